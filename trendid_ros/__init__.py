@@ -1,0 +1,7 @@
+"""trendid_ros: grasp-weight prediction with a latent Trend ID for food-grasping cells.
+
+Layers (imports point one way): ``core`` (ROS-free: torch/numpy), ``bagio`` (rosbags/mcap),
+``nodes`` (rclpy), ``cli`` (the ``trendid`` command).
+"""
+
+__version__ = '0.1.0'

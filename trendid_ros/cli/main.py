@@ -1,0 +1,46 @@
+"""The ``trendid`` command line: a thin layer that parses arguments and calls the library.
+
+Each subcommand lives in its own module of this package with ``HELP``, ``configure(parser)``
+and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from trendid_ros import __version__
+
+SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'replay', 'bench', 'demo')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog='trendid',
+        description='Grasp-weight prediction with a latent Trend ID: simulate cell sessions, '
+        'train, evaluate, replay bags into the node, benchmark, and run the demo.',
+    )
+    parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    for name in SUBCOMMANDS:
+        module = importlib.import_module(f'trendid_ros.cli.{name}')
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.configure(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``trendid`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args))
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The ROS-free core: simulator, model, Trend estimation and policy (torch/numpy only)."""

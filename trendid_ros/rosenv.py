@@ -1,0 +1,61 @@
+"""DDS isolation for every process this project starts (tests, demo, bench, replay).
+
+DDS traffic must stay on this machine, and parallel runs must not see each other:
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` claimed exclusively through
+a lock file under the system temp directory (held until the claiming process exits). ROS-free.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import IO
+
+DOMAIN_IDS = range(1, 102)
+"""Domain ids 1..101 (0 is the ROS default, left to people's shells)."""
+
+_LOCK_DIR = Path(tempfile.gettempdir()) / 'trendid_ros_domains'
+_held: dict[int, IO[str]] = {}
+
+
+def claim_domain_id() -> int:
+    """Claim a ROS domain id no other cooperating process on this machine holds.
+
+    The claim lasts as long as this process (its lock file stays open). Raises RuntimeError
+    when all 101 ids are taken.
+    """
+    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    ids = list(DOMAIN_IDS)
+    random.shuffle(ids)
+    for domain in ids:
+        if domain in _held:
+            continue
+        f = open(_LOCK_DIR / f'{domain}.lock', 'w')  # noqa: SIM115 - held for the process life
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        f.write(str(os.getpid()))
+        f.flush()
+        _held[domain] = f
+        return domain
+    raise RuntimeError(
+        f'all ROS domain ids {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} are '
+        f'claimed by other processes (lock files in {_LOCK_DIR})'
+    )
+
+
+def isolate(env: dict[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
+    """Set loopback-only discovery and a claimed domain id in ``env`` (default os.environ).
+
+    Returns the environment dictionary it changed, to pass to child processes.
+    """
+    target = os.environ if env is None else env
+    target['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    target.pop('ROS_STATIC_PEERS', None)
+    target['ROS_DOMAIN_ID'] = str(claim_domain_id() if domain_id is None else domain_id)
+    return dict(target)
