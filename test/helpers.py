@@ -1,0 +1,26 @@
+"""Shared test helpers: run the project's own console scripts as users do."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def script(name: str) -> str:
+    """Path of a console script installed in the test interpreter's environment."""
+    path = BIN / name
+    if not path.exists():
+        raise FileNotFoundError(f'console script {name} not installed in {BIN}')
+    return str(path)
+
+
+def run(args: list[str], timeout: float = 300, **kw: object) -> subprocess.CompletedProcess[str]:
+    """Run a command with the test's (DDS-isolated) environment, capturing text output."""
+    return subprocess.run(  # type: ignore[call-overload, no-any-return]
+        args, capture_output=True, text=True, timeout=timeout, env=dict(os.environ), **kw
+    )
