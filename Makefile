@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck lock clean
+.PHONY: demo test lint typecheck lock bags clean
 
 $(STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,11 @@ lock: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[ros,dev]'
 	{ head -n 2 requirements.lock; $(BIN)/pip freeze --exclude-editable --all | grep -v "^pip==" | sed 's/^torch==2.13.0+cpu/torch==2.13.0/'; } > requirements.lock.new
 	mv requirements.lock.new requirements.lock
+
+# Regenerate the shipped simulated session bags (after a simulator change).
+bags: $(STAMP)
+	rm -rf bags/f*_20*
+	$(BIN)/trendid simulate --out bags --sessions 2 --seed 0
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .mypy_cache .ruff_cache

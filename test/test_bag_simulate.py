@@ -1,0 +1,93 @@
+"""`trendid simulate` writes one bag per simulated session; the shipped bags are its output."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from helpers import REPO, run, script
+from trendid_ros.bagio import read_session
+from trendid_ros.core.sim import SimConfig, generate_dataset
+
+SMALL = ['--sessions', '1', '--grasps', '6', '--materials', 'chili', '--factories', '2']
+SMALL += ['--image-size', '48']
+SHIPPED = 'trendid simulate --out bags --sessions 2 --seed 0'
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob('*')) if p.is_file()
+    }
+
+
+def test_simulate_writes_the_simulated_sessions(tmp_path: Path) -> None:
+    out = tmp_path / 'a'
+    result = run([script('trendid'), 'simulate', '--out', str(out), '--seed', '3', *SMALL])
+    assert result.returncode == 0, result.stderr
+    assert f'to {out}' in result.stdout
+    assert 'simulate: 100%' in result.stderr  # the progress bar
+    cfg = SimConfig(
+        seed=3,
+        sessions_per_material=1,
+        grasps_per_session=6,
+        materials=('chili',),
+        n_factories=2,
+        image_px=48,
+    )
+    sessions = generate_dataset(cfg)
+    assert sorted(p.name for p in out.iterdir()) == sorted(s.name for s in sessions)
+    for want in sessions:
+        r = read_session(out / want.name)
+        got = r.session
+        assert r.report.paired == 6 and not r.rejections
+        assert got.facts == want.facts
+        np.testing.assert_array_equal(got.images_mm, want.images_mm)  # the sim quantises to mm
+        for name in ('depths_mm', 'weights_g', 'times_s', 'latent', 'expected_g'):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
+    outs = {}
+    for name, seed in (('a', '3'), ('b', '3'), ('c', '4')):
+        outs[name] = tmp_path / name
+        result = run(
+            [script('trendid'), 'simulate', '--out', str(outs[name]), '--seed', seed, *SMALL]
+        )
+        assert result.returncode == 0, result.stderr
+    a, b, c = (_files(outs[k]) for k in 'abc')
+    assert a == b
+    assert [v for k, v in sorted(a.items()) if k.endswith('.mcap')] != [
+        v for k, v in sorted(c.items()) if k.endswith('.mcap')
+    ]
+
+
+def test_simulate_refuses_to_overwrite_and_bad_options(tmp_path: Path) -> None:
+    args = [script('trendid'), 'simulate', '--out', str(tmp_path), *SMALL]
+    assert run(args).returncode == 0
+    again = run(args)
+    assert again.returncode == 1 and 'bags exist already' in again.stderr
+    bad = run([script('trendid'), 'simulate', '--out', str(tmp_path / 'x'), '--image-size', '4'])
+    assert bad.returncode == 2 and 'image_px must be >= 8' in bad.stderr
+    assert not (tmp_path / 'x').exists()
+
+
+def test_shipped_bags_are_what_the_readme_command_writes(tmp_path: Path) -> None:
+    readme = (REPO / 'bags' / 'README.md').read_text()
+    assert SHIPPED in readme
+    out = tmp_path / 'bags'
+    args = SHIPPED.split()[2:]
+    args[args.index('bags')] = str(out)
+    result = run([script('trendid'), 'simulate', *args])
+    assert result.returncode == 0, result.stderr
+    shipped = {k: v for k, v in _files(REPO / 'bags').items() if k != 'README.md'}
+    fresh = _files(out)
+    assert sorted(shipped) == sorted(fresh)
+    stale = [k for k in fresh if shipped[k] != fresh[k]]
+    assert not stale, f'bags/ is stale; delete the session folders and run: {SHIPPED}'
+    assert sum(map(len, shipped.values())) < 4_000_000
+    for name in sorted({k.split('/')[0] for k in shipped}):
+        assert re.search(rf'`{name}/`', readme), name
+        r = read_session(REPO / 'bags' / name)
+        assert r.report.paired == 45 and r.report.unpaired_images == 0 and not r.rejections

@@ -1,0 +1,99 @@
+"""The layout of a cell session bag: topics, message types, timing, QoS, metadata keys."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.typesys import Stores, get_typestore
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+"""Message definitions of ROS 2 Jazzy: every type the package writes is one of them."""
+
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+FLOAT64_TYPE = 'std_msgs/msg/Float64'
+WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
+
+STANDARD_GRAVITY = 9.80665
+"""g in m/s^2: grams = 1000 * force_z_N / g."""
+
+ScaleMsgType = Literal['float64', 'wrench']
+ImageEncoding = Literal['16UC1', '32FC1']
+
+RESERVED_KEYS = ('session', 'latent', 'expected_g')
+"""``custom_data`` keys the writer owns; every other key is a session fact."""
+
+
+@dataclass(frozen=True)
+class TopicConfig:
+    """Topic names and message forms of a cell session bag (writer and reader)."""
+
+    image: str = '/depth/image_raw'
+    """Depth images, ``sensor_msgs/msg/Image``."""
+    executed_depth: str = '/grasp/executed_depth'
+    """Executed insertion depth, mm, ``std_msgs/msg/Float64``."""
+    weight: str = '/scale/weight'
+    """Grasped weight: ``std_msgs/msg/Float64`` grams, or ``WrenchStamped`` (see below)."""
+    scale_msg_type: ScaleMsgType = 'float64'
+    """``float64`` (grams) or ``wrench`` (``geometry_msgs/msg/WrenchStamped``, force.z in N)."""
+    image_encoding: ImageEncoding = '16UC1'
+    """Encoding the writer uses: ``16UC1`` mm (0 invalid) or ``32FC1`` m (NaN invalid); the
+    reader accepts either (and ``mono16``) whatever this says."""
+    image_frame_id: str = 'depth_camera'
+    """``header.frame_id`` of written images."""
+    scale_frame_id: str = 'scale'
+    """``header.frame_id`` of written ``WrenchStamped`` weights."""
+
+
+@dataclass(frozen=True)
+class CellTiming:
+    """When the writer logs each message of a cycle, relative to the grasp time t (the stamp).
+
+    Cycle order: image at t + image_latency_s < executed depth at t + executed_delay_s <
+    weight at t + weight_delay_s < the next grasp's t.
+    """
+
+    image_latency_s: float = 0.035
+    """Camera-to-recorder latency: the image is logged this long after its header stamp."""
+    executed_delay_s: float = 1.6
+    """The robot reports the executed depth this long after the image (approach and grasp)."""
+    weight_delay_s: float = 3.2
+    """The scale reports the weight this long after the image (place and settle)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.image_latency_s < self.executed_delay_s < self.weight_delay_s:
+            raise ValueError(
+                'CellTiming needs 0 <= image_latency_s < executed_delay_s < weight_delay_s, '
+                f'got {self.image_latency_s}, {self.executed_delay_s}, {self.weight_delay_s}'
+            )
+
+
+_INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as rosbag2 records it
+
+
+def _qos(reliability: QosReliability, depth: int) -> Qos:
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        reliability,
+        QosDurability.VOLATILE,
+        _INFINITE,
+        _INFINITE,
+        QosLiveliness.AUTOMATIC,
+        _INFINITE,
+        False,
+    )
+
+
+IMAGE_QOS = _qos(QosReliability.BEST_EFFORT, 5)
+"""Offered by a depth camera driver: sensor data (best effort, keep last 5)."""
+EVENT_QOS = _qos(QosReliability.RELIABLE, 10)
+"""Offered by the robot and the scale: reliable, keep last 10 (INTERFACE.md)."""

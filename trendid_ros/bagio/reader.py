@@ -1,0 +1,237 @@
+"""Read a cell session bag into a :class:`Session`, pairing messages by the grasp-cycle rule.
+
+Messages are taken in log-time order (the recorder's reception order). Each image is the
+decision of its cycle (:meth:`GraspPairer.on_image`, time = log time, grasp time = header
+stamp); executed depths and weights at their log times. Whatever does not pair is reported in
+:class:`ReadResult`, never dropped silently. Works for any bag of this layout, simulated or
+recorded from a cell (topic names and scale message type from :class:`TopicConfig`).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import Connection
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
+
+from trendid_ros.bagio.convert import image_mm, msgtype_of, ns_to_seconds, stamp_ns, weight_g
+from trendid_ros.bagio.errors import (
+    BagDamagedError,
+    BagError,
+    BagMessageError,
+    BagNotFoundError,
+    BagTopicError,
+)
+from trendid_ros.bagio.layout import (
+    FLOAT64_TYPE,
+    IMAGE_TYPE,
+    RESERVED_KEYS,
+    TYPESTORE,
+    TopicConfig,
+)
+from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, PairingReport, Rejection
+from trendid_ros.core.session import FloatArray, ImageArray, Session
+
+_DAMAGE = (ReaderError, OSError, EOFError, struct.error, ValueError, IndexError, MemoryError)
+"""What rosbags raises on a damaged file (MemoryError: a corrupt record size read as huge)."""
+
+
+@dataclass
+class ReadResult:
+    """A bag read back: the labelled grasps as a session, and what could not be paired."""
+
+    session: Session
+    """The paired grasps in order; ``latent``/``expected_g`` rows of the paired images."""
+    report: PairingReport
+    """Counts: paired, rejected by reason, unpaired images."""
+    rejections: list[tuple[str, Rejection]] = field(default_factory=list)
+    """(topic, rejection) for every rejected message, in bag order."""
+    unpaired_stamps_s: list[float] = field(default_factory=list)
+    """Header stamps of the images that no weight paired with."""
+    message_counts: dict[str, int] = field(default_factory=dict)
+    """Messages read per topic."""
+
+    def summary(self) -> str:
+        """One line: grasps paired, images unpaired, rejections by reason."""
+        reasons = ', '.join(f'{r.value} {n}' for r, n in self.report.rejected.items() if n)
+        return (
+            f'{self.session.name}: {self.report.paired} labelled grasps, '
+            f'{self.report.unpaired_images} unpaired images, '
+            f'rejected: {reasons or "none"}'
+        )
+
+
+def _connections(reader: Reader, path: Path, topic: str, msgtype: str) -> list[Connection]:
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        present = sorted({c.topic for c in reader.connections})
+        raise BagTopicError(f'{path}: topic {topic} is missing (topics in the bag: {present})')
+    wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
+    if wrong:
+        raise BagTopicError(f'{path}: topic {topic} carries {wrong[0]}, expected {msgtype}')
+    return conns
+
+
+def _truth(custom: dict[str, str], key: str, n: int, path: Path) -> FloatArray | None:
+    if key not in custom:
+        return None
+    try:
+        values = np.asarray(json.loads(custom[key]), dtype=np.float64)
+    except (ValueError, TypeError) as err:
+        raise BagMessageError(f'{path}: custom_data {key!r} is not a JSON array: {err}') from err
+    if len(values) != n:
+        raise BagMessageError(f'{path}: custom_data {key!r} has {len(values)} rows, {n} images')
+    return values
+
+
+def _open(path: Path) -> Reader:
+    if not path.exists():
+        raise BagNotFoundError(f'{path}: no such bag')
+    if path.is_dir() and not (path / 'metadata.yaml').exists():
+        raise BagDamagedError(f'{path}: not a rosbag2 bag (no metadata.yaml)')
+    try:
+        reader = Reader(path)
+        reader.open()
+    except _DAMAGE as err:
+        raise BagDamagedError(
+            f'{path}: cannot open bag: {err} (a truncated recording may be salvaged with '
+            '`mcap recover` or `ros2 bag reindex`)'
+        ) from err
+    return reader
+
+
+def read_session(path: Path | str, *, topics: TopicConfig = TopicConfig()) -> ReadResult:  # noqa: B008
+    """Read the bag at ``path`` (a rosbag2 directory, or a bare .mcap file)."""
+    path = Path(path)
+    reader = _open(path)
+    try:
+        return _read(reader, path, topics)
+    finally:
+        reader.close()
+
+
+def _read(reader: Reader, path: Path, topics: TopicConfig) -> ReadResult:
+    kinds: dict[int, str] = {}
+    for kind, topic, msgtype in (
+        ('image', topics.image, IMAGE_TYPE),
+        ('executed', topics.executed_depth, FLOAT64_TYPE),
+        ('weight', topics.weight, msgtype_of(topics.scale_msg_type)),
+    ):
+        for conn in _connections(reader, path, topic, msgtype):
+            kinds[conn.id] = kind
+    wanted = [c for c in reader.connections if c.id in kinds]
+    pairer: GraspPairer[int] = GraspPairer()
+    images: dict[int, ImageArray] = {}  # only those that may still pair, and the paired
+    stamps: list[float] = []
+    shape: tuple[int, ...] | None = None
+    grasps: list[LabelledGrasp[int]] = []
+    rejections: list[tuple[str, Rejection]] = []
+    unpaired: list[int] = []
+    counts = dict.fromkeys((topics.image, topics.executed_depth, topics.weight), 0)
+    try:
+        for conn, t_ns, raw in reader.messages(connections=wanted):
+            kind = kinds[conn.id]
+            counts[conn.topic] += 1
+            t_s = ns_to_seconds(t_ns)
+            msg = _deserialize(raw, conn, counts[conn.topic], path)
+            out: Any
+            if kind == 'image':
+                image = _image(msg, conn, counts[conn.topic], path, shape)
+                shape = image.shape
+                images[len(stamps)] = image
+                stamps.append(ns_to_seconds(stamp_ns(msg.header)))
+                out = pairer.on_image(t_s, len(stamps) - 1, stamps[-1])
+            elif kind == 'executed':
+                out = pairer.on_executed_depth(t_s, float(msg.data))
+            else:
+                out = pairer.on_weight(t_s, weight_g(msg, topics.scale_msg_type))
+            if isinstance(out, Rejection):
+                rejections.append((conn.topic, out))
+            elif out is not None:
+                grasps.append(out)
+            for ref in pairer.drain_unpaired():
+                unpaired.append(ref)
+                del images[ref]
+    except _DAMAGE as err:
+        raise BagDamagedError(f'{path}: damaged bag, reading stopped: {err}') from err
+    _check_complete(path, wanted, counts)
+    unpaired = sorted(unpaired + pairer.finish())
+    return ReadResult(
+        session=_session(reader, path, images, len(stamps), shape, grasps),
+        report=pairer.report,
+        rejections=rejections,
+        unpaired_stamps_s=[stamps[i] for i in unpaired],
+        message_counts=counts,
+    )
+
+
+def _check_complete(path: Path, conns: list[Connection], counts: dict[str, int]) -> None:
+    """Fewer messages than the bag's index declares: damaged chunks that were skipped."""
+    declared: dict[str, int] = {}
+    for conn in conns:
+        declared[conn.topic] = declared.get(conn.topic, 0) + conn.msgcount
+    for topic, n in declared.items():
+        if counts[topic] != n:
+            raise BagDamagedError(
+                f'{path}: damaged bag: read {counts[topic]} of the {n} messages its index '
+                f'declares on {topic}'
+            )
+
+
+def _deserialize(raw: bytes, conn: Connection, index: int, path: Path) -> Any:
+    try:
+        return TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+    except Exception as err:  # rosbags raises assorted errors on malformed CDR
+        raise BagMessageError(
+            f'{path}: message {index} on {conn.topic} is not a valid {conn.msgtype}: {err}'
+        ) from err
+
+
+def _image(
+    msg: Any, conn: Connection, index: int, path: Path, shape: tuple[int, ...] | None
+) -> ImageArray:
+    try:
+        image = image_mm(msg)
+    except BagMessageError as err:
+        raise BagMessageError(f'{path}: image {index} on {conn.topic}: {err}') from err
+    if shape is not None and image.shape != shape:
+        raise BagMessageError(
+            f'{path}: image {index} on {conn.topic} is {image.shape[1]}x{image.shape[0]}, '
+            f'the first image is {shape[1]}x{shape[0]}'
+        )
+    return image
+
+
+def _session(
+    reader: Reader,
+    path: Path,
+    images: dict[int, ImageArray],
+    n_images: int,
+    shape: tuple[int, ...] | None,
+    grasps: list[LabelledGrasp[int]],
+) -> Session:
+    custom = dict(reader.storage.metadata.custom or {})
+    refs = [g.ref for g in grasps]
+    latent = _truth(custom, 'latent', n_images, path)
+    expected = _truth(custom, 'expected_g', n_images, path)
+    try:
+        return Session(
+            name=custom.get('session', path.name.removesuffix('.mcap')),
+            images_mm=np.stack([images[i] for i in refs])
+            if refs
+            else np.zeros((0, *(shape or (0, 0))), np.float32),
+            depths_mm=np.array([g.depth_mm for g in grasps], dtype=np.float64),
+            weights_g=np.array([g.weight_g for g in grasps], dtype=np.float64),
+            times_s=np.array([g.t_s for g in grasps], dtype=np.float64),
+            facts={k: v for k, v in custom.items() if k not in RESERVED_KEYS},
+            latent=latent[refs] if latent is not None else None,
+            expected_g=expected[refs] if expected is not None else None,
+        )
+    except ValueError as err:
+        raise BagError(f'{path}: {err}') from err
