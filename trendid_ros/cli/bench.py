@@ -1,18 +1,54 @@
-"""`trendid bench`: not implemented yet (filled by its issue)."""
+"""`trendid bench`: measure decision, update, training, replay and memory against the targets."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
-HELP = 'bench (not implemented yet)'
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.errors import BenchError
+from trendid_ros.bench.report import table
+from trendid_ros.bench.runner import run_bench
+
+HELP = (
+    'benchmark decision latency (K candidates, vs naive), the online Trend update (vs '
+    'fine-tuning), training time, bag replay through the live node, and node memory'
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid bench`."""
+    parser.add_argument(
+        '--out', type=Path, required=True, metavar='FILE', help='write the report as JSON'
+    )
+    parser.add_argument(
+        '--quick',
+        action='store_true',
+        help='few repetitions and a small training (a smoke run; not the figures to report)',
+    )
+    parser.add_argument(
+        '--bag',
+        type=Path,
+        metavar='BAG',
+        help='session bag to replay (default: an unseen simulated 45-grasp session)',
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run `trendid bench`."""
-    print('trendid bench: not implemented yet', file=sys.stderr)
-    return 1
+    """Run `trendid bench`; 0 whether or not targets are met (the table says)."""
+    cfg = BenchConfig().quick() if args.quick else BenchConfig()
+    if args.bag is not None and not args.bag.exists():
+        print(f'trendid bench: --bag {args.bag}: no such bag', file=sys.stderr)
+        return 2
+    try:
+        report = run_bench(cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr))
+    except BenchError as e:
+        print(f'trendid bench: {e}', file=sys.stderr)
+        return 1
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + '\n')
+    print(table(report))
+    print(f'report: {args.out}')
+    return 0

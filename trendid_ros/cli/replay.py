@@ -1,18 +1,156 @@
-"""`trendid replay`: not implemented yet (filled by its issue)."""
+"""`trendid replay`: play session bags into the live node and report its online metrics."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import tempfile
+from pathlib import Path
 
-HELP = 'replay (not implemented yet)'
+from trendid_ros.bagio import BagError
+from trendid_ros.nodes import process
+from trendid_ros.nodes.replayer import (
+    ReplayConfig,
+    ReplayError,
+    ReplayReport,
+    grasp_line,
+    run_replay,
+)
+
+HELP = (
+    'play session bags into grasp_weight_node with their recorded timing and report its '
+    'online metrics (MAE, NLL, coverage of the prediction made before each weight)'
+)
+
+LOOP_FOREVER = 10**9
+"""Passes of ``--loop`` (until Ctrl-C)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid replay`."""
+    parser.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='rosbag2 session bags')
+    parser.add_argument(
+        '--rate',
+        type=float,
+        default=1.0,
+        metavar='R',
+        help='speed factor of the recorded timing; 0: as fast as the grasp cycle allows '
+        '(default %(default)s)',
+    )
+    loop = parser.add_mutually_exclusive_group()
+    loop.add_argument('--loop', action='store_true', help='repeat until Ctrl-C')
+    loop.add_argument('--loops', type=int, default=1, metavar='N', help='repeat N times')
+    parser.add_argument(
+        '--record',
+        type=Path,
+        metavar='OUT',
+        help='record what was sent and what the node published into a new MCAP bag OUT',
+    )
+    parser.add_argument(
+        '--model',
+        type=Path,
+        metavar='FILE',
+        help='start grasp_weight_node with this checkpoint (on a private DDS domain) instead '
+        'of talking to a running one',
+    )
+    parser.add_argument(
+        '--state-dir', type=Path, metavar='DIR', help='state_dir of the node started by --model'
+    )
+    parser.add_argument(
+        '--param',
+        action='append',
+        default=[],
+        metavar='NAME=VALUE',
+        help='another parameter of the node started by --model (repeatable)',
+    )
+    parser.add_argument(
+        '--no-reset',
+        action='store_true',
+        help='do not reset the Trend state between bags (default: each bag is a new environment)',
+    )
+    parser.add_argument(
+        '--wait',
+        type=float,
+        default=ReplayConfig.discovery_timeout_s,
+        metavar='S',
+        help='seconds to wait for the node to appear (default %(default)s)',
+    )
+    parser.add_argument('--out', type=Path, metavar='FILE', help='write the report as JSON')
+    parser.add_argument('--quiet', action='store_true', help='no line per grasp')
+
+
+def _param(text: str) -> tuple[str, process.ParamValue]:
+    name, sep, raw = text.partition('=')
+    if not sep or not name:
+        raise ValueError(f'--param {text!r}: expected NAME=VALUE')
+    value: process.ParamValue = raw
+    for kind in (int, float):
+        try:
+            value = kind(raw)
+            break
+        except ValueError:
+            continue
+    if raw.lower() in ('true', 'false'):
+        value = raw.lower() == 'true'
+    return name, value
+
+
+def _summary(report: ReplayReport) -> str:
+    r = report.as_dict()
+    return (
+        f'labelled grasps sent {r["labelled_grasps_sent"]}, seen by the node '
+        f'{r["labelled_grasps_seen"]} (Trend updates {r["trend_updates_seen"]}); images '
+        f'{r["images_sent"]}, undecided {r["images_undecided"]}\n'
+        f'online prediction before each weight: MAE {r["mae_g"]:.3f} g, NLL {r["nll"]:.3f}, '
+        f'coverage90 {r["coverage90"]:.3f}\n'
+        f'{r["bag_seconds"]:.1f} s of recording in {r["wall_seconds"]:.2f} s '
+        f'(x{r["realtime_factor"]:.1f}); image -> decision p50 {r["round_trip_ms_p50"]:.1f} ms'
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid replay`."""
-    print('trendid replay: not implemented yet', file=sys.stderr)
-    return 1
+    cfg = ReplayConfig(
+        rate=max(args.rate, 0.0),
+        loops=LOOP_FOREVER if args.loop else args.loops,
+        reset_between_bags=not args.no_reset,
+        discovery_timeout_s=args.wait,
+    )
+    node = None
+    try:
+        params = dict(_param(p) for p in args.param)
+        if args.model is not None:
+            params['model_path'] = str(args.model.resolve())
+            if args.state_dir is not None:
+                params['state_dir'] = str(args.state_dir.resolve())
+            log = Path(tempfile.mkdtemp(prefix='trendid_replay_')) / 'grasp_weight_node.log'
+            node = process.RosProcess.module(process.NODE_MODULE, params, log)
+            print(f'started grasp_weight_node (pid {node.pid}, log {log})', file=sys.stderr)
+
+        def live(i: int, g: object) -> None:
+            if not args.quiet:
+                print(grasp_line(i, g), flush=True)  # type: ignore[arg-type]
+
+        report = run_replay(args.bags, cfg, args.record, live)
+    except (BagError, ValueError) as e:
+        print(f'trendid replay: {e}', file=sys.stderr)
+        return 2
+    except ReplayError as e:
+        print(f'trendid replay: {e}', file=sys.stderr)
+        if node is not None and node.poll() is not None:
+            print(
+                f'the node exited with {node.poll()}:\n{node.log_text()[-2000:]}', file=sys.stderr
+            )
+        return 1
+    finally:
+        if node is not None:
+            node.stop()
+    print(_summary(report))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report.as_dict(), indent=2) + '\n')
+    if args.record is not None:
+        print(f'recorded {args.record}')
+    lost = report.labelled_grasps_seen < report.labelled_grasps_sent
+    return 1 if lost and not report.interrupted else 0

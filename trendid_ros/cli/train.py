@@ -1,18 +1,142 @@
-"""`trendid train`: not implemented yet (filled by its issue)."""
+"""`trendid train`: train the grasp-weight model from session bags or freshly simulated data."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
+from pathlib import Path
 
-HELP = 'train (not implemented yet)'
+import torch
+
+from trendid_ros.bagio import BagError, read_session
+from trendid_ros.core.model import ModelError, TrainConfig, train_model
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
+
+HELP = 'train the grasp-weight model (F, G and the Trend trajectories) and write a checkpoint'
+
+_TRAIN = TrainConfig()
+_SIM = SimConfig()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid train`."""
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        '--bags', type=Path, metavar='DIR', help='train on every session bag under DIR'
+    )
+    src.add_argument(
+        '--sim', action='store_true', help='train on freshly simulated sessions (--seed, ...)'
+    )
+    parser.add_argument(
+        '--out', type=Path, required=True, metavar='FILE', help='checkpoint to write'
+    )
+    parser.add_argument(
+        '--seed', type=int, default=_SIM.seed, metavar='N', help='simulator seed (--sim)'
+    )
+    parser.add_argument(
+        '--sessions',
+        type=int,
+        default=_SIM.sessions_per_material,
+        metavar='N',
+        help='simulated sessions per material (--sim, default %(default)s)',
+    )
+    parser.add_argument(
+        '--grasps',
+        type=int,
+        default=_SIM.grasps_per_session,
+        metavar='N',
+        help='labelled grasps per simulated session (--sim, default %(default)s)',
+    )
+    parser.add_argument(
+        '--trend-dim',
+        type=int,
+        default=_TRAIN.model.trend_dim,
+        metavar='D',
+        help='dimension of the Trend ID (0: no Trend; default %(default)s)',
+    )
+    parser.add_argument(
+        '--stage1-epochs',
+        type=int,
+        default=_TRAIN.stage1_epochs,
+        metavar='N',
+        help='most epochs of stage 1, the CNN (default %(default)s)',
+    )
+    parser.add_argument(
+        '--stage2-epochs',
+        type=int,
+        default=_TRAIN.stage2_epochs,
+        metavar='N',
+        help='most epochs of stage 2, head and Trends (default %(default)s)',
+    )
+    parser.add_argument(
+        '--train-seed', type=int, default=_TRAIN.seed, metavar='N', help='training seed'
+    )
+    parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
+    parser.add_argument(
+        '--threads',
+        type=int,
+        default=0,
+        metavar='N',
+        help='torch threads (default: torch chooses)',
+    )
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def _bag_paths(root: Path) -> list[Path]:
+    """Every rosbag2 directory (with metadata.yaml) and loose .mcap file under root, sorted."""
+    dirs = sorted({p.parent for p in root.rglob('metadata.yaml')})
+    loose = [p for p in sorted(root.rglob('*.mcap')) if not any(d in p.parents for d in dirs)]
+    return dirs + loose
+
+
+def _read_bags(root: Path) -> list[Session]:
+    if not root.is_dir():
+        raise BagError(f'{root}: no such directory')
+    paths = _bag_paths(root)
+    if not paths:
+        raise BagError(f'{root}: no rosbag2 bags under it')
+    sessions = []
+    for path in paths:
+        result = read_session(path)
+        print(result.summary(), file=sys.stderr)
+        if len(result.session):
+            sessions.append(result.session)
+    return sessions
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run `trendid train`."""
-    print('trendid train: not implemented yet', file=sys.stderr)
-    return 1
+    """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    try:
+        if args.sim:
+            sim = SimConfig(
+                seed=args.seed,
+                sessions_per_material=args.sessions,
+                grasps_per_session=args.grasps,
+            )
+            sessions = generate_dataset(sim)
+        else:
+            sessions = _read_bags(args.bags)
+        cfg = replace(
+            _TRAIN,
+            model=replace(_TRAIN.model, trend_dim=args.trend_dim),
+            seed=args.train_seed,
+            stage1_epochs=args.stage1_epochs,
+            stage2_epochs=args.stage2_epochs,
+        )
+        if args.quick:
+            cfg = cfg.quick()
+        model = train_model(sessions, cfg, progress=not args.no_progress)
+        model.save(args.out)
+    except (BagError, ModelError, SimConfigError, OSError) as err:
+        print(f'trendid train: {err}', file=sys.stderr)
+        return 1
+    info = model.info
+    print(
+        f'trained on {int(info["samples"])} grasps of {len(sessions)} sessions in '
+        f'{info["seconds"]:.1f} s; wrote {args.out}'
+    )
+    return 0

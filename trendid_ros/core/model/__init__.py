@@ -1,0 +1,50 @@
+"""The grasp-weight model with a latent Trend ID (ROS-free; torch and numpy only).
+
+F (`extractor`) maps the depth image of the grasp region (`preprocess`) to features f; G
+(`head`) maps [f; z] to N(mu(a), sigma(a)^2) for every insertion depth a at once; the Trend
+state-space (`trend`) drives z. `training` learns F, G and the training sessions' Trend
+trajectories; `estimation` and `tracker` estimate a new session's Trend with F and G frozen;
+`checkpoint` stores everything in a weights-only file.
+"""
+
+from trendid_ros.core.model.checkpoint import load_checkpoint, save_checkpoint
+from trendid_ros.core.model.config import ModelConfig, TrendLossConfig
+from trendid_ros.core.model.errors import (
+    CheckpointError,
+    ModelConfigError,
+    ModelError,
+    ModelInputError,
+)
+from trendid_ros.core.model.estimation import (
+    EstimatorConfig,
+    TrendPosterior,
+    empty_posterior,
+    fit_trend,
+)
+from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior
+from trendid_ros.core.model.reference import predict_per_candidate
+from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
+from trendid_ros.core.model.training import TrainConfig, train_model
+
+__all__ = [
+    'CheckpointError',
+    'EstimatorConfig',
+    'GraspModel',
+    'ModelConfig',
+    'ModelConfigError',
+    'ModelError',
+    'ModelInputError',
+    'TrackerConfig',
+    'TrainConfig',
+    'TrainedTrend',
+    'TrendLossConfig',
+    'TrendPosterior',
+    'TrendPrior',
+    'TrendTracker',
+    'empty_posterior',
+    'fit_trend',
+    'load_checkpoint',
+    'predict_per_candidate',
+    'save_checkpoint',
+    'train_model',
+]

@@ -1,0 +1,34 @@
+# Parameters of the cell: grasp_weight_node (node name grasp_weight_predictor) and sim_cell.
+# Use with `--ros-args --params-file config/params.yaml` or launch/cell.launch.py.
+# Descriptions and ranges: `ros2 param describe /grasp_weight_predictor <name>`.
+grasp_weight_predictor:
+  ros__parameters:
+    # model_path: set it on the command line or the launch file's model_path argument.
+    # depth_min_mm / depth_max_mm: default to the model's trained depth range.
+    target_weight_g: 8.0
+    tolerance_g: 1.0
+    num_candidates: 64
+    policy: max_in_tolerance       # or explore (random depths, for collecting data)
+    state_dir: ''                  # a directory: the journal survives restarts
+    scale_msg_type: float64        # or wrench (geometry_msgs/WrenchStamped, force.z in N)
+    image_reliability: best_effort # or reliable
+    max_weight_g: 1000.0
+    min_valid_fraction: 0.05
+    seed: 0
+    diagnostics_period_s: 1.0
+
+sim_cell:
+  ros__parameters:
+    factory: f1
+    material: green_onion
+    seed: 1000
+    condition: -1
+    date: ''
+    grasps: 45
+    period_s: 0.0
+    decision_timeout_s: 2.0
+    image_encoding: 16UC1
+    image_px: 64
+    scale_msg_type: float64
+    publish_executed_depth: true
+    min_subscribers: 1

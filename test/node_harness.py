@@ -1,0 +1,249 @@
+"""Shared by the node tests: a tiny trained model, the node as a real process, and a client.
+
+The client is an rclpy node in the test process (its own Context, spun on a thread) that
+plays the cell: it publishes images, executed depths and weights, listens to everything the
+node publishes, and calls its parameter and reset services. DDS isolation comes from
+conftest (children inherit the environment).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import Trigger
+
+from trendid_ros.nodes import convert, process, topics
+from trendid_ros.nodes.diagnostics import values_of
+
+BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+BAGS = REPO / 'bags'
+
+
+@functools.cache
+def tiny_model() -> Path:
+    """A quickly trained checkpoint (once per test process, ~5 s on one thread)."""
+    import torch
+
+    from trendid_ros.core.model.training import TrainConfig, train_model
+    from trendid_ros.core.sim import SimConfig, generate_dataset
+
+    path = Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt'
+    sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small nets: threads only contend with the other test workers
+    try:
+        train_model(sessions, TrainConfig().quick()).save(path)
+    finally:
+        torch.set_num_threads(threads)
+    return path
+
+
+def start_node(
+    log_dir: Path, params: dict[str, Any] | None = None, extra: list[str] | None = None
+) -> process.RosProcess:
+    """``grasp_weight_node --ros-args -p ...`` exactly as a user runs it."""
+    p = {'model_path': str(tiny_model()), **(params or {})}
+    cmd = [str(BIN / 'grasp_weight_node'), *process.ros_args(p), *(extra or [])]
+    return process.RosProcess(cmd, log_dir / f'node_{time.monotonic_ns()}.log', dict(_env()))
+
+
+def start_sim_cell(log_dir: Path, params: dict[str, Any]) -> process.RosProcess:
+    """``sim_cell --ros-args -p ...``."""
+    cmd = [str(BIN / 'sim_cell'), *process.ros_args(params)]
+    return process.RosProcess(cmd, log_dir / f'sim_cell_{time.monotonic_ns()}.log', dict(_env()))
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ)
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout_s} s waiting for {what}')
+        time.sleep(0.02)
+
+
+class CellClient(Node):
+    """The test's side of the grasp cycle (module docstring)."""
+
+    def __init__(self, context: rclpy.Context, wrench: bool = False) -> None:
+        super().__init__('test_cell_client', context=context)
+        self.predictions: list[np.ndarray] = []
+        self.depths: list[float] = []
+        self.trends: list[np.ndarray] = []
+        self.diag: dict[str, str] = {}
+        self._lock = threading.Lock()
+        self.pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
+        self.pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
+        self.pub_weight = self.create_publisher(
+            WrenchStamped if wrench else Float64, topics.WEIGHT, topics.EVENT_QOS
+        )
+        self.create_subscription(
+            Float64MultiArray,
+            topics.PREDICTION,
+            lambda m: self._add(self.predictions, convert.prediction_from_msg(m)),
+            topics.EVENT_QOS,
+        )
+        self.create_subscription(
+            Float64,
+            topics.INSERTION_DEPTH,
+            lambda m: self._add(self.depths, m.data),
+            topics.EVENT_QOS,
+        )
+        self.create_subscription(
+            Float64MultiArray,
+            topics.TREND,
+            lambda m: self._add(self.trends, convert.trend_from_msg(m)),
+            topics.TREND_QOS,
+        )
+        self.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS
+        )
+        node = f'/{topics.NODE_NAME}'
+        self.reset_client = self.create_client(Trigger, f'{node}/reset_trend')
+        self.set_client = self.create_client(SetParameters, f'{node}/set_parameters')
+        self.get_client = self.create_client(GetParameters, f'{node}/get_parameters')
+
+    def _add(self, target: list[Any], value: Any) -> None:
+        with self._lock:
+            target.append(value)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        values = values_of(msg, topics.NODE_NAME)
+        if values is not None:
+            with self._lock:
+                self.diag = values
+
+    def counter(self, key: str) -> int:
+        with self._lock:
+            return int(self.diag.get(key, '-1'))
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        wait_until(
+            lambda: (
+                self.pub_image.get_subscription_count() > 0
+                and self.pub_weight.get_subscription_count() > 0
+                and self.counter('decisions') >= 0
+                and len(self.trends) > 0
+            ),
+            timeout_s,
+            'the node to come up',
+        )
+
+    def image(self, image_mm: np.ndarray, t_s: float, encoding: str = '16UC1') -> Image:
+        msg = convert.mm_to_image(image_mm, encoding)
+        msg.header.stamp = convert.s_to_stamp(t_s)
+        return msg
+
+    def decide(self, msg: Image, timeout_s: float = 5.0) -> tuple[np.ndarray, float]:
+        """Publish an image (again if lost) until the node answers; (K x 3 rows, depth)."""
+        for _ in range(3):
+            n = len(self.depths), len(self.predictions)
+            self.pub_image.publish(msg)
+            try:
+                wait_until(
+                    lambda n=n: len(self.depths) > n[0] and len(self.predictions) > n[1],
+                    timeout_s,
+                    'a decision',
+                )
+            except AssertionError:
+                continue
+            with self._lock:
+                return self.predictions[-1], self.depths[-1]
+        raise AssertionError('no decision for the image after 3 tries')
+
+    def no_decision(self, msg: Image, settle_s: float = 0.5) -> None:
+        """Publish an image and assert that the node does not answer it."""
+        n = len(self.depths)
+        self.pub_image.publish(msg)
+        time.sleep(settle_s)
+        assert len(self.depths) == n, 'the node answered an image it should have rejected'
+
+    def weigh(self, grams: float) -> None:
+        if self.pub_weight.msg_type is WrenchStamped:
+            self.pub_weight.publish(convert.g_to_wrench(grams))
+        else:
+            self.pub_weight.publish(Float64(data=grams))
+
+    def _call(self, client: Any, request: Any, timeout_s: float = 10.0) -> Any:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'{client.srv_name} missing'
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(timeout_s), f'{client.srv_name} did not answer'
+        return future.result()
+
+    def reset(self) -> Trigger.Response:
+        return self._call(self.reset_client, Trigger.Request())
+
+    def set_params(self, **values: Any) -> list[Any]:
+        req = SetParameters.Request()
+        req.parameters = [
+            ParameterMsg(name=k, value=Parameter(k, value=v).get_parameter_value())
+            for k, v in values.items()
+        ]
+        return list(self._call(self.set_client, req).results)
+
+    def get_params(self, *names: str) -> dict[str, Any]:
+        req = GetParameters.Request(names=list(names))
+        values = self._call(self.get_client, req).values
+        return {
+            n: Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value
+            for n, v in zip(names, values, strict=True)
+        }
+
+
+@contextmanager
+def cell_client(wrench: bool = False) -> Iterator[CellClient]:
+    """A spinning :class:`CellClient` in its own rclpy Context."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    client = CellClient(context, wrench)
+    executor.add_node(client)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        yield client
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        thread.join(2.0)
+        client.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def sim_images(n: int, seed: int = 5, px: int = 64) -> tuple[list[np.ndarray], list[float]]:
+    """n depth images and times from a simulated cell (grasping at mid depth)."""
+    from trendid_ros.core.sim import SimCell, SimConfig
+
+    cell = SimCell(SimConfig(image_px=px), 'f1', 'green_onion', seed)
+    images, times = [], []
+    for _ in range(n):
+        img, t = cell.observe()
+        cell.grasp(30.0)
+        images.append(img)
+        times.append(t)
+    return images, times

@@ -1,0 +1,117 @@
+"""The bench's own logic: percentiles, call counts, targets, /proc memory, configs."""
+
+from __future__ import annotations
+
+import os
+import resource
+
+import numpy as np
+import pytest
+
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.errors import BenchError
+from trendid_ros.bench.memory import status_mb
+from trendid_ros.bench.report import checks, table
+from trendid_ros.bench.timing import Timing, time_calls, torch_threads
+
+
+def test_percentiles_are_numpy_linear_ones() -> None:
+    t = Timing(np.arange(1.0, 101.0))
+    assert t.p50 == pytest.approx(50.5)
+    assert t.p99 == pytest.approx(99.01)
+    assert t.n == 100
+
+
+def test_time_calls_warms_up_then_times_each_call_once() -> None:
+    seen: list[int] = []
+    t = time_calls(seen.append, reps=7, warmup=3)
+    assert seen == [0, 1, 2, 0, 1, 2, 3, 4, 5, 6]
+    assert t.n == 7 and np.all(t.ms >= 0)
+
+
+def test_torch_threads_restores_the_count() -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+
+
+def _report(**changes: float) -> dict:
+    r = {
+        'decision': {'p99_ms': 2.0, 'naive_p99_ms': 100.0},
+        'update': {'p99_ms': 5.0, 'finetune_p99_ms': 400.0},
+        'train': {'seconds': 50.0},
+        'replay': {
+            'realtime_factor': 150.0,
+            'labelled_grasps_sent': 45.0,
+            'labelled_grasps_seen': 45.0,
+        },
+        'node': {'rss_mb': 300.0},
+        'machine': {
+            'cpu_model': 'cpu',
+            'cores': 2.0,
+            'usable_cores': 2.0,
+            'torch_version': '2',
+            'threads': 2.0,
+            'load_average_start': 0.1,
+            'load_average_end': 0.2,
+        },
+        'quick': False,
+    }
+    for path, value in changes.items():
+        section, key = path.split('__')
+        r[section][key] = value
+    return r
+
+
+def test_all_targets_met() -> None:
+    assert all(c['passed'] for c in checks(_report()))
+
+
+@pytest.mark.parametrize(
+    ('change', 'name'),
+    [
+        ({'decision__p99_ms': 3.5}, 'decision p99'),
+        ({'decision__naive_p99_ms': 39.0}, 'decision naive p99 / p99'),  # 19.5x < 20x
+        ({'update__p99_ms': 10.5, 'update__finetune_p99_ms': 1000.0}, 'update p99'),
+        ({'update__finetune_p99_ms': 245.0}, 'update fine-tune p99 / p99'),  # 49x
+        ({'train__seconds': 61.0}, 'train seconds'),
+        ({'replay__realtime_factor': 99.0}, 'replay real-time factor'),
+        ({'replay__labelled_grasps_seen': 44.0}, 'replay labelled grasps seen'),
+        ({'node__rss_mb': 501.0}, 'node RSS'),
+        ({'train__seconds': float('nan')}, 'train seconds'),  # not measured: a miss
+    ],
+)
+def test_a_missed_target_is_the_only_miss(change: dict, name: str) -> None:
+    report = _report(**change)
+    missed = [c['name'] for c in checks(report) if not c['passed']]
+    assert missed == [name]
+    report['checks'] = checks(report)
+    line = next(ln for ln in table(report).splitlines() if ln.startswith(name))
+    assert line.rstrip().endswith('MISS')
+
+
+def test_rss_of_this_process_matches_getrusage_peak() -> None:
+    rss, peak = status_mb(os.getpid()), status_mb(os.getpid(), 'VmHWM')
+    # ru_maxrss is the peak resident set in kB on Linux: the same figure as VmHWM
+    assert peak == pytest.approx(
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, rel=0.05
+    )
+    assert 1 < rss <= peak
+
+
+def test_rss_of_a_missing_process_is_a_clear_error() -> None:
+    with pytest.raises(BenchError, match='cannot read'):
+        status_mb(2**22 + 12345)
+
+
+def test_quick_config_is_smaller_and_bad_sizes_are_refused() -> None:
+    full, quick = BenchConfig(), BenchConfig().quick()
+    assert quick.decision_reps < full.decision_reps and quick.train_quick
+    assert full.train_sessions_per_material * 2 * 45 == 900  # the paper-sized data
+    with pytest.raises(ValueError, match='>= 1'):
+        BenchConfig(decision_reps=0)
+    with pytest.raises(ValueError, match='finetune_sessions'):
+        BenchConfig(test_sessions_per_material=1, finetune_sessions=3)

@@ -1,0 +1,82 @@
+"""`trendid bench --quick` end to end: every INTERFACE.md key, sane values, the table.
+
+Figures are not asserted against their targets here (timings are not unit tests); only that
+each benchmark ran, measured something positive and finite, and kept its own invariants.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from helpers import run, script
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+KEYS = {
+    'decision': ('p50_ms', 'p99_ms', 'naive_p99_ms'),
+    'update': ('p50_ms', 'p99_ms', 'finetune_p99_ms'),
+    'train': ('seconds', 'samples', 'epochs'),
+    'replay': ('realtime_factor', 'labelled_grasps_sent', 'labelled_grasps_seen'),
+    'node': ('rss_mb',),
+    'machine': ('cores', 'threads'),
+}
+
+
+@pytest.fixture(scope='module')
+def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+    out = tmp_path_factory.mktemp('bench') / 'bench.json'
+    result = run([script('trendid'), 'bench', '--quick', '--out', str(out)], timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(Path(out).read_text()), result.stdout
+
+
+def test_report_has_every_interface_key_with_a_positive_finite_value(
+    quick: tuple[dict, str],
+) -> None:
+    report, _ = quick
+    for section, keys in KEYS.items():
+        for key in keys:
+            value = report[section][key]
+            assert isinstance(value, float), (section, key, value)
+            assert math.isfinite(value) and value > 0, (section, key, value)
+    assert isinstance(report['machine']['torch_version'], str)
+
+
+def test_every_number_is_finite(quick: tuple[dict, str]) -> None:
+    report, _ = quick
+    for section, values in report.items():
+        if isinstance(values, dict):
+            for key, value in values.items():
+                if isinstance(value, float):
+                    assert math.isfinite(value), (section, key)
+
+
+def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
+    report, _ = quick
+    d, u, r = report['decision'], report['update'], report['replay']
+    assert d['candidates'] == 64
+    assert (d['image_width'], d['image_height']) == (64, 64)
+    assert (d['large_image_width'], d['large_image_height']) == (640, 480)
+    assert d['naive_max_abs_diff_g'] < 1e-3  # the naive paths compute the same prediction
+    assert d['p50_ms'] <= d['p99_ms'] and u['p50_ms'] <= u['p99_ms']
+    assert u['updates'] == 2 * 45 and u['finetune_updates'] == 45
+    assert 0 <= u['finetune_reached'] <= 1
+    assert r['labelled_grasps_sent'] == 45  # one pass over a 45-grasp session
+    assert r['labelled_grasps_seen'] == r['labelled_grasps_sent']
+    assert report['train']['samples'] == 4 * 45
+    assert report['node']['peak_rss_mb'] >= report['node']['rss_mb']
+    assert report['quick'] is True
+
+
+def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
+    report, stdout = quick
+    names = [c['name'] for c in report['checks']]
+    assert len(names) == 8
+    for c in report['checks']:
+        line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
+        assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line
+    assert 'QUICK run' in stdout and 'torch' in stdout

@@ -1,0 +1,114 @@
+"""The model-based methods under the prequential protocol: no label leaks, no forgetting."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from test_eval_protocol import label_leaks
+
+from trendid_ros.core.evaluation.adapters import (
+    FeatureCache,
+    FinetuneAdapter,
+    FinetuneConfig,
+    HindsightAdapter,
+    NoTrendAdapter,
+    TrendAdapter,
+)
+from trendid_ros.core.evaluation.prequential import (
+    MethodFactory,
+    frozen,
+    run_hindsight,
+    run_prequential,
+)
+from trendid_ros.core.model.estimation import EstimatorConfig
+from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.tracker import TrackerConfig
+from trendid_ros.core.model.training import TrainConfig, train_model
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import SimConfig, generate_dataset
+
+SIM = SimConfig(seed=3, sessions_per_material=3, grasps_per_session=14)
+
+
+@pytest.fixture(scope='module')
+def setup() -> tuple[list[Session], GraspModel, GraspModel]:
+    torch.set_num_threads(1)
+    data = generate_dataset(SIM)
+    tc = TrainConfig(stage1_epochs=2, stage2_epochs=40, seed=1)
+    model = train_model(data[:5], tc)
+    base = train_model(data[:5], replace(tc, model=replace(tc.model, trend_dim=0)), base=model)
+    return data, model, base
+
+
+def _factories(model: GraspModel, base: GraspModel) -> dict[str, MethodFactory]:
+    fm, fb = FeatureCache(model), FeatureCache(base)
+    return {
+        'trend': lambda _u: TrendAdapter(fm, TrackerConfig()),
+        'static_trend': lambda _u: TrendAdapter(fm, TrackerConfig(static=True), online=False),
+        'no_trend': lambda _u: NoTrendAdapter(fb),
+        'finetune': lambda _u: FinetuneAdapter(fb, FinetuneConfig(1e-3, 5, 2)),
+    }
+
+
+@pytest.mark.parametrize('name', ['trend', 'static_trend', 'no_trend', 'finetune'])
+def test_no_method_uses_a_label_before_predicting_it(
+    setup: tuple[list[Session], GraspModel, GraspModel], name: str
+) -> None:
+    data, model, base = setup
+    assert not label_leaks(_factories(model, base)[name], data[5], shots=3)
+
+
+def test_online_trend_learns_and_frozen_does_not(
+    setup: tuple[list[Session], GraspModel, GraspModel],
+) -> None:
+    data, model, base = setup
+    make = _factories(model, base)['trend']
+    online = run_prequential(make, data[5], shots=3)
+    fixed = run_prequential(frozen(make), data[5], shots=3)
+    np.testing.assert_array_equal(online.mu[0], fixed.mu[0])  # same shots, same first forecast
+    assert not np.array_equal(online.mu[1:], fixed.mu[1:])  # online updates change the rest
+
+
+def test_hindsight_sees_its_own_labels(
+    setup: tuple[list[Session], GraspModel, GraspModel],
+) -> None:
+    """The hindsight floor is the one method that fits the labels it scores (by design)."""
+    data, model, _ = setup
+    make = lambda _u: HindsightAdapter(FeatureCache(model), EstimatorConfig())  # noqa: E731
+    s = data[5]
+    w = s.weights_g.copy()
+    w[-1] += 5.0
+    changed = Session(s.name, s.images_mm, s.depths_mm, w, s.times_s)
+    a, b = run_hindsight(make, s, 3), run_hindsight(make, changed, 3)
+    assert a.mu[-1] != b.mu[-1]
+
+
+def test_adaptation_leaves_the_models_untouched(
+    setup: tuple[list[Session], GraspModel, GraspModel],
+) -> None:
+    data, model, base = setup
+    feats = model.features(data[0].images_mm)
+    z = model.sessions[0].states[:, : model.trend_dim]
+    before = model.predict(feats, z, data[0].depths_mm[:, None])
+    before_base = base.predict(feats, None, data[0].depths_mm[:, None])
+    for make in _factories(model, base).values():
+        run_prequential(make, data[5], shots=3)
+    after = model.predict(model.features(data[0].images_mm), z, data[0].depths_mm[:, None])
+    after_base = base.predict(feats, None, data[0].depths_mm[:, None])
+    for x, y in zip((*before, *before_base), (*after, *after_base), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_feature_cache_matches_the_model(
+    setup: tuple[list[Session], GraspModel, GraspModel],
+) -> None:
+    data, model, _ = setup
+    cache = FeatureCache(model)
+    images = data[5].images_mm
+    cache.prefetch(images[:4])
+    direct = model.features(images).astype(np.float64)
+    np.testing.assert_array_equal(cache(list(images)), direct)
+    np.testing.assert_array_equal(cache.one(images[7]), direct[7])

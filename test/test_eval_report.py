@@ -1,0 +1,78 @@
+"""`trendid evaluate --quick` end to end: a report with every interface key, and figures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from helpers import run, script
+
+METHODS = ('trend', 'no_trend', 'static_trend', 'finetune', 'hindsight_trend', 'physics_oracle')
+POLICIES = ('trend', 'no_trend', 'fixed_depth', 'physics_oracle')
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, float) and math.isfinite(x)
+
+
+@pytest.mark.slow
+def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
+    out = tmp_path / 'eval.json'
+    result = run([script('trendid'), 'evaluate', '--quick', '--out', str(out)], timeout=400)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert 'summary over 1 split(s), M = 5' in result.stdout
+    report = json.loads(out.read_text())
+    for name in METHODS:
+        for key in ('mae_g', 'nll', 'coverage90'):
+            assert _finite(report['methods'][name][key]), (name, key)
+        assert 0.0 <= report['methods'][name]['coverage90'] <= 1.0
+    forgetting = report['forgetting']
+    assert forgetting['trend_max_abs_change_g'] == 0.0
+    assert _finite(forgetting['finetune_train_mae_change_g'])
+    for policy in POLICIES:
+        rate = report['closed_loop'][policy]['success_rate']
+        assert _finite(rate) and 0.0 <= rate <= 1.0, policy
+    assert report['splits'] == 1 and report['shots'] == 5
+    assert set(report['sweep']) == {'1', '3', '5', '10'}
+    assert set(report['few_shot']) == {'1', '3', '5', '10', 'scored_from_grasp'}
+    assert set(report['train_fit']) == {'trend', 'no_trend'}
+    assert 'targets (M = shots)' in result.stdout
+    assert set(report['ablation']) == {
+        'per_sample_ids',
+        'no_beta',
+        'no_gamma',
+        'no_zeta',
+        'no_z_noise',
+    }
+    assert set(report['latent_r2']['train']) == {'moisture', 'packing', 'particle_mm'}
+    assert report['machine']['cores'] >= 1 and report['timings']['total_s'] > 0
+    # the oracle knows the truth: it must beat every learnt method
+    oracle = report['methods']['physics_oracle']['mae_g']
+    assert all(oracle < report['methods'][m]['mae_g'] for m in METHODS[:-1])
+    for figure in report['figures'].values():
+        assert Path(figure).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert set(report['figures']) == {'trend_space', 'adaptation'}
+
+
+def test_bad_options_are_usage_errors(tmp_path: Path) -> None:
+    result = run(
+        [script('trendid'), 'evaluate', '--out', str(tmp_path / 'r.json'), '--shots', '50']
+    )
+    assert result.returncode == 2
+    assert 'shots must be 1..44' in result.stderr
+    result = run(
+        [script('trendid'), 'evaluate', '--out', str(tmp_path / 'r.json'), '--splits', '0']
+    )
+    assert result.returncode == 2 and 'splits' in result.stderr
+
+
+def test_unwritable_report_fails_before_the_work(tmp_path: Path) -> None:
+    blocker = tmp_path / 'file'
+    blocker.write_text('')
+    result = run([script('trendid'), 'evaluate', '--quick', '--out', str(blocker / 'r.json')])
+    assert result.returncode == 1
+    assert f'cannot write the evaluation report {blocker / "r.json"}' in result.stderr
+    assert 'split 0' not in result.stdout

@@ -1,0 +1,123 @@
+"""The node's journal: durable appends, exact read-back, torn-tail recovery, resets."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trendid_ros.core.session import Grasp
+from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
+
+
+def _grasp(i: int, shape: tuple[int, int] = (6, 9)) -> Grasp:
+    rng = np.random.default_rng(i)
+    img = rng.uniform(300, 400, shape).astype(np.float32)
+    img[rng.random(shape) < 0.2] = np.nan
+    return Grasp(img, 10.0 + i, 5.0 + 0.1 * i, 100.0 + 15.0 * i)
+
+
+def _same(a: Grasp, b: Grasp) -> None:
+    np.testing.assert_array_equal(a.image_mm, b.image_mm)  # NaN positions included
+    assert (a.depth_mm, a.weight_g, a.t_s) == (b.depth_mm, b.weight_g, b.t_s)
+
+
+def test_reads_back_exactly_what_was_appended(tmp_path: Path) -> None:
+    j = Journal(tmp_path)
+    grasps = [_grasp(i, (4 + i, 7)) for i in range(5)]
+    for g in grasps:
+        j.append_grasp(g, decided_depth_mm=g.depth_mm + 1)
+    j.close()
+    back = Journal(tmp_path)
+    assert back.report.grasps == 5 and back.report.torn_bytes == 0
+    assert back.report.damaged_lines == 0
+    for a, b in zip(grasps, back.since_reset, strict=True):
+        _same(a, b)
+
+
+def test_reset_marker_keeps_journal_but_restarts_the_fit(tmp_path: Path) -> None:
+    j = Journal(tmp_path)
+    for i in range(3):
+        j.append_grasp(_grasp(i))
+    j.append_reset()
+    j.append_grasp(_grasp(7))
+    j.close()
+    back = Journal(tmp_path)
+    assert (back.report.grasps, back.report.resets) == (4, 1)
+    assert len(back.since_reset) == 1
+    _same(back.since_reset[0], _grasp(7))
+
+
+@pytest.mark.parametrize('cut', [1, 9, 100, -1])
+def test_torn_last_record_is_cut_and_journal_stays_appendable(tmp_path: Path, cut: int) -> None:
+    j = Journal(tmp_path)
+    for i in range(4):
+        j.append_grasp(_grasp(i))
+    j.close()
+    path = tmp_path / JOURNAL_NAME
+    data = path.read_bytes()
+    last = data.rstrip(b'\n').rfind(b'\n') + 1
+    keep = last + cut if cut >= 0 else len(data) - 1  # -1: only the newline missing
+    path.write_bytes(data[:keep])
+    back = Journal(tmp_path)
+    assert back.report.grasps == 3
+    assert back.report.torn_bytes == keep - last
+    assert path.stat().st_size == last
+    back.append_grasp(_grasp(9))
+    back.close()
+    again = Journal(tmp_path)
+    assert again.report.grasps == 4 and again.report.torn_bytes == 0
+    _same(again.since_reset[-1], _grasp(9))
+
+
+def test_damaged_middle_record_is_skipped_and_counted(tmp_path: Path) -> None:
+    j = Journal(tmp_path)
+    for i in range(3):
+        j.append_grasp(_grasp(i))
+    j.close()
+    path = tmp_path / JOURNAL_NAME
+    lines = path.read_bytes().split(b'\n')
+    mid = bytearray(lines[1])
+    mid[40] ^= 0x01
+    lines[1] = bytes(mid)
+    path.write_bytes(b'\n'.join(lines))
+    back = Journal(tmp_path)
+    assert back.report.grasps == 2 and back.report.damaged_lines == 1
+    assert back.report.torn_bytes == 0
+    _same(back.since_reset[0], _grasp(0))
+    _same(back.since_reset[1], _grasp(2))
+
+
+def test_nothing_acknowledged_is_lost_by_kill_9(tmp_path: Path) -> None:
+    """A writer prints after each append returns; SIGKILL it; every printed grasp is there."""
+    code = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_journal import _grasp
+        from trendid_ros.nodes.journal import Journal
+        j = Journal({str(tmp_path)!r})
+        i = 0
+        while True:
+            j.append_grasp(_grasp(i, (48, 64)))
+            print(i, flush=True)
+            i += 1
+    """)
+    p = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    acked = -1
+    for line in p.stdout:
+        acked = int(line)
+        if acked >= 30:
+            break
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    back = Journal(tmp_path)
+    assert back.report.grasps >= acked + 1
+    for i, g in enumerate(back.since_reset):
+        _same(g, _grasp(i, (48, 64)))

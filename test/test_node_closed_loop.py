@@ -1,0 +1,75 @@
+"""The node and sim_cell in closed loop over DDS, as two processes, both encodings and scales."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from node_harness import cell_client, start_node, start_sim_cell, wait_until
+from rclpy.executors import SingleThreadedExecutor
+
+from trendid_ros.core.sim import SimConfig
+from trendid_ros.nodes.monitor import CellMonitor
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+GRASPS = 15
+
+
+@pytest.mark.parametrize(('encoding', 'scale'), [('16UC1', 'float64'), ('32FC1', 'wrench')])
+def test_closed_loop_runs_every_cycle(tmp_path: Path, encoding: str, scale: str) -> None:
+    cfg = SimConfig()
+    node_params = {
+        'scale_msg_type': scale,
+        'image_reliability': 'reliable',
+        'target_weight_g': cfg.target_weight_g,
+        'tolerance_g': cfg.tolerance_g,
+    }
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    monitor = CellMonitor(context=context) if scale == 'float64' else None
+    if monitor is not None:
+        executor.add_node(monitor)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        with start_node(tmp_path, node_params) as node, cell_client(scale == 'wrench') as c:
+            c.wait_ready()
+            if monitor is not None:
+                wait_until(monitor.hears_node, 20.0, 'the monitor to hear the node')
+            cell = start_sim_cell(
+                tmp_path,
+                {
+                    'seed': 4242,
+                    'grasps': GRASPS,
+                    'image_encoding': encoding,
+                    'scale_msg_type': scale,
+                    'material': 'chili',
+                    'factory': 'f2',
+                    'min_subscribers': 1 if monitor is None else 2,
+                },
+            )
+            assert cell.wait(60.0) == 0, cell.log_text()
+            wait_until(lambda: c.counter('trend_updates') == GRASPS, 10.0, 'every update')
+            assert c.counter('decisions') == GRASPS
+            assert c.counter('labelled_grasps_total') == GRASPS
+            assert c.counter('rejected_total') == 0, c.diag
+            assert len(c.depths) == GRASPS
+            assert all(cfg.depth_min_mm - 1 <= d <= cfg.depth_max_mm + 1 for d in c.depths)
+            assert float(c.diag['last_decision_ms']) < 100.0
+            assert node.poll() is None
+            if monitor is not None:
+                wait_until(lambda: monitor.count() == GRASPS, 5.0, 'the monitor')
+                recs = monitor.records
+                assert all(np.isfinite(r.mean_g) and r.std_g > 0 for r in recs)
+                assert [r.chosen_mm for r in recs] == pytest.approx(c.depths)
+                # the executed depth is the commanded one (in range, so not clipped)
+                assert [r.executed_mm for r in recs] == pytest.approx(c.depths)
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(2.0)
+        rclpy.try_shutdown(context=context)

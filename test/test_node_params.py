@@ -1,0 +1,142 @@
+"""Parameters: declared with descriptors, refused with a reason at start and at run time."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from node_harness import BIN, REPO, cell_client, sim_images, start_node, tiny_model
+
+from trendid_ros.nodes.params import FIELDS, NodeParams, problems
+
+MODEL_RANGE = (10.0, 50.0)
+
+
+def test_problems_checks_ranges_choices_and_depth_order() -> None:
+    ok = NodeParams()
+    assert problems(ok, MODEL_RANGE) == {}
+    assert 'tolerance_g' in problems(ok.replace(tolerance_g=-1.0))
+    assert 'tolerance_g' in problems(ok.replace(tolerance_g=math.nan))
+    assert 'num_candidates' in problems(ok.replace(num_candidates=1))
+    assert 'policy' in problems(ok.replace(policy='greedy'))
+    bad = problems(ok.replace(depth_min_mm=30.0, depth_max_mm=20.0), MODEL_RANGE)
+    assert 'must be <' in bad['depth_max_mm']
+    far = problems(ok.replace(depth_max_mm=80.0), MODEL_RANGE)
+    assert 'trained depth range' in far['depth_max_mm']
+    assert problems(ok.replace(depth_max_mm=51.0), MODEL_RANGE) == {}  # within the 5% margin
+
+
+def test_params_yaml_matches_the_declared_parameters() -> None:
+    raw = yaml.safe_load((REPO / 'config' / 'params.yaml').read_text())
+    node = raw['grasp_weight_predictor']['ros__parameters']
+    assert set(node) <= set(FIELDS)
+    for name, value in node.items():
+        if name not in ('model_path', 'depth_min_mm', 'depth_max_mm'):
+            assert value == getattr(NodeParams(), name), name
+    assert 'sim_cell' in raw
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_runtime_changes_are_checked_and_refusals_keep_the_old_value(tmp_path: Path) -> None:
+    images, times = sim_images(6)
+    with start_node(tmp_path) as node, cell_client() as c:
+        c.wait_ready()
+        (r,) = c.set_params(target_weight_g=9.5)
+        assert r.successful
+        assert c.get_params('target_weight_g') == {'target_weight_g': 9.5}
+        refusals = {
+            'tolerance_g': -1.0,
+            'target_weight_g': math.nan,
+            'num_candidates': 1,
+            'policy': 'greedy',
+            'depth_max_mm': 5.0,  # below depth_min_mm
+            'depth_min_mm': 200.0,  # beyond the model's range
+            'model_path': '/elsewhere.pt',  # read-only
+            'scale_msg_type': 'wrench',  # read-only
+        }
+        before = c.get_params(*refusals)
+        for name, value in refusals.items():
+            (r,) = c.set_params(**{name: value})
+            assert not r.successful, name
+            assert r.reason, name
+        (r,) = c.set_params(num_candidates='many')  # wrong type
+        assert not r.successful and 'type' in r.reason.lower()
+        assert c.get_params(*refusals) == before
+        # Both depth bounds at once: checked together.
+        results = c.set_params(depth_min_mm=20.0, depth_max_mm=30.0, num_candidates=11)
+        assert all(r.successful for r in results)
+        rows, _ = c.decide(c.image(images[0], times[0]))
+        assert rows.shape == (11, 3)
+        np.testing.assert_allclose(rows[:, 0], np.linspace(20.0, 30.0, 11))
+        # explore: random depths in range
+        (r,) = c.set_params(policy='explore')
+        assert r.successful
+        depths = [c.decide(c.image(images[i], times[i]))[1] for i in range(1, 6)]
+        assert all(20.0 <= d <= 30.0 for d in depths) and len(set(depths)) > 1
+        assert node.poll() is None
+        assert 'parameter change refused' in node.log_text()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_bad_start_values_are_refused_and_defaults_used(tmp_path: Path) -> None:
+    bad = {
+        'tolerance_g': -5.0,
+        'num_candidates': 1,
+        'policy': 'greedy',
+        'depth_min_mm': 40.0,
+        'depth_max_mm': 20.0,
+    }
+    with start_node(tmp_path, bad, ['-p', 'target_weight_g:=abc']) as node, cell_client() as c:
+        c.wait_ready()
+        got = c.get_params(*bad, 'target_weight_g')
+        d = NodeParams()
+        assert got['tolerance_g'] == d.tolerance_g
+        assert got['num_candidates'] == d.num_candidates
+        assert got['policy'] == d.policy
+        assert got['target_weight_g'] == d.target_weight_g
+        assert got['depth_min_mm'] < got['depth_max_mm']
+        log = node.log_text()
+        for name in ('tolerance_g', 'num_candidates', 'policy', 'target_weight_g'):
+            assert f'parameter {name}: refused at start' in log
+
+
+@pytest.mark.ros
+def test_params_file_starts_the_node(tmp_path: Path) -> None:
+    extra = ['--params-file', str(REPO / 'config' / 'params.yaml')]
+    with start_node(tmp_path, {}, extra) as node, cell_client() as c:
+        c.wait_ready()
+        assert c.get_params('policy') == {'policy': 'max_in_tolerance'}
+        assert node.poll() is None
+
+
+@pytest.mark.ros
+def test_unusable_model_file_exits_non_zero_with_a_clear_error(tmp_path: Path) -> None:
+    data = tiny_model().read_bytes()
+    (tmp_path / 'damaged.pt').write_bytes(data[: len(data) // 2])
+    cases = {
+        'unset': ([], 'model_path is empty'),
+        **{
+            kind: (['--ros-args', '-p', f'model_path:={tmp_path / kind}.pt'], f'{kind}.pt')
+            for kind in ('missing', 'damaged')
+        },
+    }
+    runs = {  # all at once: each is mostly interpreter start-up
+        kind: subprocess.Popen(
+            [str(BIN / 'grasp_weight_node'), *args],
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        for kind, (args, _) in cases.items()
+    }
+    for kind, p in runs.items():
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 1, (kind, err)
+        assert 'cannot start' in err and cases[kind][1] in err, (kind, err)
+        assert 'Traceback' not in err, (kind, err)

@@ -1,0 +1,103 @@
+"""A shipped bag replayed into the node over DDS: decisions, predictions, Trend, metrics."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from node_harness import BAGS, BIN, cell_client, start_node, tiny_model
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader
+from std_msgs.msg import Float64MultiArray
+
+from trendid_ros.bagio import read_session
+from trendid_ros.nodes import convert
+from trendid_ros.nodes.replayer import ReplayConfig, run_replay
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+BAG = BAGS / 'f2_green_onion_2026-03-02'
+
+
+def test_trendid_replay_cli_records_and_reports(tmp_path: Path) -> None:
+    out, rec = tmp_path / 'report.json', tmp_path / 'rec'
+    cmd = [
+        str(BIN / 'trendid'),
+        'replay',
+        str(BAG),
+        '--rate',
+        '0',
+        '--model',
+        str(tiny_model()),
+        '--record',
+        str(rec),
+        '--out',
+        str(out),
+        '--state-dir',
+        str(tmp_path / 'state'),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads(out.read_text())
+    truth = read_session(BAG).session
+    n = len(truth)
+    assert n == 45
+    # Every image decided, every labelled grasp seen and applied once.
+    assert report['images_sent'] == n and report['images_undecided'] == 0
+    assert report['labelled_grasps_sent'] == n == report['labelled_grasps_seen']
+    assert report['trend_updates_seen'] == n
+    # Metrics sane for a small quick model: better than predicting the mean of the
+    # population badly (MAE below the weights' spread), calibrated-ish.
+    spread = float(np.mean(np.abs(truth.weights_g - truth.weights_g.mean())))
+    assert 0 < report['mae_g'] < 2.0 * spread
+    assert np.isfinite(report['nll'])
+    assert 0.5 <= report['coverage90'] <= 1.0
+    assert report['realtime_factor'] > 20
+    assert f'{n:4d} {BAG.name}' in done.stdout  # the live line per grasp
+
+    # The recording holds what was sent (a readable session bag) and what the node said.
+    back = read_session(rec)
+    assert back.report.paired == n
+    np.testing.assert_array_equal(back.session.weights_g, truth.weights_g)
+    reader = Reader(rec)
+    reader.open()
+    counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts['/grasp/weight_prediction'] == n == counts['/grasp/insertion_depth']
+    assert counts['/trend/state'] >= n  # one per update (plus the start state)
+    preds = [
+        convert.prediction_from_msg(deserialize_message(raw, Float64MultiArray))
+        for c, _, raw in reader.messages()
+        if c.topic == '/grasp/weight_prediction'
+    ]
+    reader.close()
+    for rows in preds:
+        assert rows.shape == (64, 3)
+        assert np.all(np.diff(rows[:, 0]) > 0)  # candidate depths ascending
+        assert np.all(np.diff(rows[:, 1]) >= -1e-6)  # deeper never grasps less
+        assert np.all(rows[:, 2] > 0)
+
+
+def test_replay_keeps_the_recorded_timing_scaled_by_rate(tmp_path: Path) -> None:
+    rate = 1000.0
+    with start_node(tmp_path) as node, cell_client() as c:
+        c.wait_ready()
+        t0 = time.monotonic()
+        report = run_replay([BAG], ReplayConfig(rate=rate))
+        wall = time.monotonic() - t0
+        assert node.poll() is None
+    span = report.bag_seconds
+    assert span == pytest.approx(np.ptp(read_session(BAG).session.times_s) + 3.2 - 0.035, abs=1.0)
+    assert span / rate * 0.98 <= wall <= span / rate + 5.0
+    assert report.labelled_grasps_seen == report.labelled_grasps_sent == 45
+    assert report.image_repeats == 0
+
+
+def test_replay_without_a_node_says_what_is_missing() -> None:
+    cmd = [str(BIN / 'trendid'), 'replay', str(BAG), '--rate', '0', '--wait', '2']
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1
+    assert 'no grasp_weight_node' in done.stderr and '--model' in done.stderr

@@ -1,0 +1,246 @@
+"""kill -9 at random moments across a replayed session: no acknowledged grasp lost, none twice.
+
+The test is the cell and its scale: it replays two shipped session bags (90 grasps) cycle by
+cycle into a real ``grasp_weight_node`` with a ``state_dir``, and a timer thread sends SIGKILL
+at a random moment: a third of the lives are killed during start-up (import, model load,
+journal refit, DDS discovery), the rest 50-1000 ms into the grasp cycles, whatever the node
+is doing then (converting an image, journaling, fsyncing, updating the Trend, publishing).
+Small random pauses between the steps of a cycle spread the kills over its phases. After
+each kill the node is restarted on the same state_dir, and the cycles go on with the next
+grasp of the session (a weight the dead node may have missed is not sent again).
+
+Definitions:
+
+- A grasp is *published* when the scale has published its weight.
+- It is *acknowledged* when, after that, a ``/diagnostics`` message of the node shows
+  ``labelled_grasps_total`` counting it. The node journals (write, flush, fsync) before it
+  counts, so an acknowledged grasp is on disk. A grasp published but not acknowledged at the
+  kill may or may not be in the journal; both are correct.
+
+Checked at every restart, on a copy of the journal as the killed node left it: every
+acknowledged grasp is there, every record is a published grasp with exactly its image,
+executed depth, weight and stamp, in order, none twice; and the restarted node's
+``trend/state`` equals a from-scratch Trend fit of the test's own on those records
+(``TrendTracker`` fed in journal order, as a fresh process would; tolerance 1e-9, both sides
+use one torch thread and the same float32 features).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from node_harness import BAGS, CellClient, cell_client, start_node, tiny_model, wait_until
+from std_msgs.msg import Float64
+
+from trendid_ros.bagio.reader import read_session
+from trendid_ros.core.model import GraspModel, TrendTracker
+from trendid_ros.core.session import Grasp, Session
+from trendid_ros.nodes import convert, process
+from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+KILLS = 20
+"""Lives ended by SIGKILL (one more life runs to the end and stops cleanly)."""
+STARTUP_EVERY = 3
+"""Every third life is killed during start-up, 0.3-3.5 s after spawning."""
+
+
+def _replayed_session() -> Session:
+    """Two shipped bags back to back (their times follow each other): 90 grasps."""
+    parts = [
+        read_session(BAGS / n).session
+        for n in ('f3_chili_2026-03-03', 'f3_green_onion_2026-03-05')
+    ]
+    return Session(
+        'killed',
+        np.concatenate([p.images_mm for p in parts]),
+        np.concatenate([p.depths_mm for p in parts]),
+        np.concatenate([p.weights_g for p in parts]),
+        np.concatenate([p.times_s for p in parts]),
+    )
+
+
+def _wire_stamp(t_s: float) -> float:
+    return convert.stamp_to_s(convert.s_to_stamp(t_s))
+
+
+@dataclass
+class Scale:
+    """What the test (the cell's scale) published and had acknowledged."""
+
+    session: Session
+    published: dict[float, int] = field(default_factory=dict)
+    """Image stamp -> session index of every grasp whose weight was published."""
+    acked: set[int] = field(default_factory=set)
+    """Session indices of acknowledged grasps."""
+    next_i: int = 0
+    """Next grasp of the session to play."""
+    next_i_at_start: int = 0
+    """next_i when the current life started."""
+    in_flight_at_kill: list[int] = field(default_factory=list)
+    """Published but unacknowledged when the node died."""
+
+    def check_journal(self, grasps: list[Grasp]) -> list[int]:
+        """The module docstring's journal checks; the session indices of the records."""
+        stamps = [g.t_s for g in grasps]
+        assert len(stamps) == len(set(stamps)), 'a labelled grasp is in the journal twice'
+        idx = [self.published.get(t) for t in stamps]
+        assert None not in idx, 'the journal holds a grasp whose weight was never published'
+        assert idx == sorted(idx), 'journal out of order'
+        s = self.session
+        for g, i in zip(grasps, idx, strict=True):
+            sent = convert.image_to_mm(convert.mm_to_image(s.images_mm[i]))
+            assert np.array_equal(g.image_mm, sent, equal_nan=True), f'image of grasp {i}'
+            assert (g.depth_mm, g.weight_g) == (s.depths_mm[i], s.weights_g[i]), i
+        lost = self.acked - set(idx)  # type: ignore[arg-type]
+        assert not lost, f'acknowledged grasps missing from the journal: {sorted(lost)}'
+        return idx  # type: ignore[return-value]
+
+
+def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
+    """The journal as the dead node left it (read on a copy: the next node must cut any tear)."""
+    scratch.mkdir()
+    if (state / JOURNAL_NAME).exists():
+        shutil.copy(state / JOURNAL_NAME, scratch / JOURNAL_NAME)
+    j = Journal(scratch)
+    j.close()
+    return list(j.since_reset), j.report.torn_bytes
+
+
+def _alive(node: process.RosProcess) -> bool:
+    return node.poll() is None
+
+
+def _wait(pred, node: process.RosProcess, timeout_s: float = 15.0) -> bool:
+    """True once pred holds; False if the node died first."""
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if not _alive(node):
+            return pred()
+        if time.monotonic() > deadline:
+            raise AssertionError(f'live node did not answer in {timeout_s} s:\n{node.log_text()}')
+        time.sleep(0.005)
+    return True
+
+
+def _ready(c: CellClient, node: process.RosProcess) -> bool:
+    return _wait(
+        lambda: (
+            c.pub_image.get_subscription_count() > 0
+            and c.pub_weight.get_subscription_count() > 0
+            and bool(c.trends)
+            and bool(c.diag)
+        ),
+        node,
+        30.0,
+    )
+
+
+def _cycles(c: CellClient, node: process.RosProcess, scale: Scale, base: int, rng) -> None:
+    """Play grasps until the node dies or the session ends; ``base``: grasps it resumed."""
+    s = scale.session
+    sent_here = 0
+    while scale.next_i < len(s) and _alive(node):
+        i = scale.next_i
+        msg = c.image(s.images_mm[i], s.times_s[i])
+        n = len(c.depths)
+        for _ in range(3):  # images are best effort: resend if lost
+            c.pub_image.publish(msg)
+            try:
+                if not _wait(lambda n=n: len(c.depths) > n, node, 2.0):
+                    return
+                break
+            except AssertionError:
+                continue
+        else:
+            raise AssertionError(f'no decision for grasp {i}:\n{node.log_text()}')
+        scale.next_i += 1
+        time.sleep(rng.uniform(0, 0.02))
+        c.pub_exec.publish(Float64(data=float(s.depths_mm[i])))
+        time.sleep(rng.uniform(0, 0.02))
+        c.weigh(float(s.weights_g[i]))
+        scale.published[_wire_stamp(s.times_s[i])] = i
+        sent_here += 1
+        want = base + sent_here
+        if not _wait(lambda w=want: c.counter('labelled_grasps_total') >= w, node):
+            scale.in_flight_at_kill.append(i)
+            return
+        scale.acked.add(i)
+
+
+def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    model = GraspModel.load(tiny_model())
+    scale = Scale(_replayed_session())
+    rng = np.random.default_rng(20260307)
+    state = tmp_path / 'state'
+    params = {'state_dir': str(state), 'diagnostics_period_s': 0.2}
+    reference = TrendTracker(model)
+    fed = 0
+    killed_in_startup = torn_restarts = 0
+    t_start = time.monotonic()
+    for life in range(KILLS + 1):
+        grasps, torn = _journal_copy(state, tmp_path / f'journal_after_{life}')
+        scale.check_journal(grasps)
+        torn_restarts += torn > 0
+        for g in grasps[fed:]:
+            reference.add(model.features(g.image_mm[None])[0], g.depth_mm, g.weight_g, g.t_s)
+        fed = len(grasps)
+        last = life == KILLS
+        with start_node(tmp_path, params) as node, cell_client() as c:
+            timer: threading.Timer | None = None
+
+            def kill(pid: int = node.pid) -> None:
+                os.kill(pid, signal.SIGKILL)
+
+            if not last and life % STARTUP_EVERY == 0:
+                timer = threading.Timer(rng.uniform(0.3, 3.5), kill)
+                timer.start()
+            scale.next_i_at_start = scale.next_i
+            if _ready(c, node):
+                z = reference.posterior.Z
+                np.testing.assert_allclose(c.trends[-1].ravel(), z, rtol=0, atol=1e-9)
+                assert c.counter('labelled_grasps_resumed') == len(grasps)
+                if timer is None and not last:
+                    timer = threading.Timer(rng.uniform(0.05, 1.0), kill)
+                    timer.start()
+                _cycles(c, node, scale, len(grasps), rng)
+            else:
+                killed_in_startup += 1
+            if last:
+                assert scale.next_i == len(scale.session), 'the last life must finish'
+                live = len(scale.session) - scale.next_i_at_start
+                wait_until(lambda n=live: len(c.trends) == 1 + n, 10.0, 'every Trend update')
+                final_state = c.trends[-1].ravel().copy()
+                assert node.stop() == 0, node.log_text()
+            else:
+                assert timer is not None
+                timer.join()
+                assert node.wait(10.0) == -signal.SIGKILL
+    elapsed = time.monotonic() - t_start
+
+    final, _ = _journal_copy(state, tmp_path / 'journal_final')
+    idx = scale.check_journal(final)
+    assert len(scale.acked) >= len(scale.session) - KILLS  # at most one in flight per kill
+    fresh = TrendTracker(model)  # the live end state equals a from-scratch fit on the journal
+    for g in final:
+        fresh.add(model.features(g.image_mm[None])[0], g.depth_mm, g.weight_g, g.t_s)
+    np.testing.assert_allclose(final_state, fresh.posterior.Z, rtol=0, atol=1e-9)
+    in_flight_kept = sum(i in idx for i in scale.in_flight_at_kill)
+    print(
+        f'\nRELIABILITY kill -9: {KILLS} kills ({killed_in_startup} before ready), '
+        f'{len(scale.published)} grasps published, {len(scale.acked)} acknowledged, '
+        f'{len(final)} journaled, {len(scale.in_flight_at_kill)} in flight at a kill '
+        f'({in_flight_kept} of them journaled), {torn_restarts} restarts found a torn tail, '
+        f'0 lost, 0 duplicated; {elapsed:.0f} s'
+    )

@@ -1,0 +1,197 @@
+"""Decision latency: a ``sensor_msgs/Image`` (16UC1) in, the insertion depth out, K candidates.
+
+- node path (``decision.p50_ms``, ``p99_ms``): `GraspWeightNode._on_image`, the node's image
+  callback itself, on a real node in this process (`inprocess`): conversion, validity and
+  time checks, `engine.decide` with the node's Trend posterior (after one full unseen
+  session), publishing ``grasp/weight_prediction`` and ``grasp/insertion_depth`` (no
+  subscriber: no DDS transfer), the pairer;
+- engine (``engine_p99_ms``): `engine.decide` alone (F once, one batched G pass over the 2d
+  sigma points x K candidates, the policy);
+- naive (``naive_p99_ms``): the same conversion and policy with one full model pass (F and
+  G, `reference.predict_per_candidate`, at the posterior's mean z) per candidate depth;
+  ``naive_head_p99_ms``: F once, then one posterior G pass per candidate. Each naive path
+  must agree with the batched pass it replaces (``naive_max_abs_diff_g``).
+
+Images: the unseen sessions' simulated images (the size the sim cell publishes), and the same
+images resized to ``large_image`` (640 x 480 by default). Header stamps increase by 1 ms per
+decision after the posterior's last grasp, as the node requires.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from sensor_msgs.msg import Image
+
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.data import image_messages
+from trendid_ros.bench.errors import BenchError
+from trendid_ros.bench.inprocess import inprocess_node
+from trendid_ros.bench.timing import Timing, time_calls
+from trendid_ros.core.model.estimation import TrendPosterior
+from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.reference import predict_per_candidate
+from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.session import FloatArray, ImageArray, Session
+from trendid_ros.nodes import convert
+from trendid_ros.nodes.engine import LabelledItem, candidate_depths, decide
+from trendid_ros.nodes.grasp_weight_node import GraspWeightNode
+
+STAMP_STEP_S = 1e-3
+"""Header stamp increment between two timed decisions, s."""
+
+
+def head_per_candidate(
+    model: GraspModel,
+    posterior: TrendPosterior,
+    image_mm: ImageArray,
+    depths_mm: FloatArray,
+    t_s: float,
+) -> tuple[FloatArray, FloatArray]:
+    """mu, sigma (K,): F once, then one posterior G pass per candidate depth."""
+    mu, sigma = np.empty(len(depths_mm)), np.empty(len(depths_mm))
+    feat = model.features(image_mm[None])[0]
+    for k in range(len(depths_mm)):
+        m, s = posterior.predict(model, feat, depths_mm[k : k + 1], t_s)
+        mu[k], sigma[k] = m[0], s[0]
+    return mu, sigma
+
+
+class _Stamped:
+    """Messages cycled with increasing header stamps from ``t0_s``."""
+
+    def __init__(self, msgs: list[Image], t0_s: float) -> None:
+        self.msgs, self.t0_s = msgs, t0_s
+        self.count = 0
+
+    def next(self) -> tuple[Image, float]:
+        msg = self.msgs[self.count % len(self.msgs)]
+        t = self.t0_s + STAMP_STEP_S * self.count
+        msg.header.stamp = convert.s_to_stamp(t)
+        self.count += 1
+        return msg, t
+
+
+def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
+    """Feed one session's labelled grasps to the node's Trend worker (in this thread)."""
+    feats = node.model.features(session.images_mm)
+    for i in range(len(session)):
+        node._worker.apply(
+            LabelledItem(
+                feats[i],
+                float(session.depths_mm[i]),
+                float(session.weights_g[i]),
+                float(session.times_s[i]),
+            )
+        )
+    posterior: TrendPosterior = node._worker.posterior
+    return posterior
+
+
+def _node_path(node: GraspWeightNode, stamped: _Stamped, reps: int, warmup: int) -> Timing:
+    before = node.stats.decisions
+
+    def call(_: int) -> None:
+        msg, _t = stamped.next()
+        node._on_image(msg)
+
+    timing = time_calls(call, reps, warmup)
+    made = node.stats.decisions - before
+    if made != reps + warmup:
+        raise BenchError(
+            f'the node decided {made} of {reps + warmup} images; rejected: '
+            f'{node._rejections.snapshot()}'
+        )
+    return timing
+
+
+def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) -> dict[str, Any]:
+    """``decision.{p50_ms, p99_ms, naive_p99_ms, ...}`` (module docstring)."""
+    warm, probe = sessions[0], sessions[-1]
+    small = image_messages(probe)
+    large = image_messages(probe, cfg.large_image)
+    with inprocess_node(model_path, cfg.num_candidates) as node:
+        model, params = node.model, node.params
+        posterior = _warm_posterior(node, warm)
+        t0 = float(warm.times_s[-1]) + 1.0
+        stamped = _Stamped(small, t0)
+        node_small = _node_path(node, stamped, cfg.decision_reps, cfg.decision_warmup)
+        stamped_large = _Stamped(large, stamped.t0_s + STAMP_STEP_S * (stamped.count + 1))
+        node_large = _node_path(node, stamped_large, max(cfg.decision_reps // 4, 1), 5)
+        threads = torch.get_num_threads()
+        images = [convert.image_to_mm(m) for m in small]
+        rng = np.random.default_rng(0)
+        t_probe = stamped_large.t0_s + STAMP_STEP_S * (stamped_large.count + 1)
+        engine = time_calls(
+            lambda i: decide(model, posterior, images[i % len(images)], t_probe, params, rng),
+            cfg.decision_reps,
+            cfg.decision_warmup,
+        )
+        depths = candidate_depths(params)
+        z = posterior.state_at(np.array([t_probe]))[0][0, : model.trend_dim]
+
+        def naive(i: int, head_only: bool = False) -> int:
+            image = convert.image_to_mm(small[i % len(small)])
+            if head_only:
+                mu, sigma = head_per_candidate(model, posterior, image, depths, t_probe)
+            else:
+                mu, sigma = predict_per_candidate(model, image, z, depths)
+            return choose_depth(
+                depths, mu, sigma, params.target_weight_g, params.tolerance_g, params.policy, rng
+            )
+
+        naive_t = time_calls(naive, cfg.naive_reps, 2)
+        naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, 2)
+        diff = _max_abs_diff(model, posterior, z, images, depths, t_probe)
+    return {
+        'p50_ms': node_small.p50,
+        'p99_ms': node_small.p99,
+        'naive_p99_ms': naive_t.p99,
+        'naive_p50_ms': naive_t.p50,
+        'naive_head_p99_ms': naive_head.p99,
+        'engine_p50_ms': engine.p50,
+        'engine_p99_ms': engine.p99,
+        'speedup_p99': naive_t.p99 / node_small.p99,
+        'large_p50_ms': node_large.p50,
+        'large_p99_ms': node_large.p99,
+        'image_width': float(small[0].width),
+        'image_height': float(small[0].height),
+        'large_image_width': float(large[0].width),
+        'large_image_height': float(large[0].height),
+        'candidates': float(cfg.num_candidates),
+        'reps': float(node_small.n),
+        'naive_reps': float(naive_t.n),
+        'threads': float(threads),
+        'naive_max_abs_diff_g': diff,
+    }
+
+
+def _max_abs_diff(
+    model: GraspModel,
+    posterior: TrendPosterior,
+    z: FloatArray,
+    images: list[ImageArray],
+    depths: FloatArray,
+    t_s: float,
+) -> float:
+    """Largest difference, g, between the naive paths and the batched passes they replace."""
+    worst = 0.0
+    for image in images[:3]:
+        feat = model.features(image[None])
+        pairs = (
+            (
+                posterior.predict(model, feat[0], depths, t_s),
+                head_per_candidate(model, posterior, image, depths, t_s),
+            ),
+            (model.predict(feat, z[None], depths), predict_per_candidate(model, image, z, depths)),
+        )
+        for (mu, sigma), (mu_n, sigma_n) in pairs:
+            worst = max(
+                worst,
+                float(np.abs(np.ravel(mu) - mu_n).max()),
+                float(np.abs(np.ravel(sigma) - sigma_n).max()),
+            )
+    return worst

@@ -1,0 +1,44 @@
+# mypy: disable-error-code="no-untyped-call"
+"""A real `GraspWeightNode` inside the benchmark process, for calling its callbacks directly.
+
+rclpy gets a context of its own (no signal handlers) on this process's isolated DDS domain;
+no executor spins, so no message arrives and nothing but the node's own publishers runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown
+
+from trendid_ros.nodes import process
+from trendid_ros.nodes.grasp_weight_node import GraspWeightNode
+
+
+@contextmanager
+def inprocess_node(model_path: Path, num_candidates: int) -> Iterator[GraspWeightNode]:
+    """The node with ``model_path`` and K candidates; destroyed (and rclpy shut down) after."""
+    process.child_env()  # isolates this process's DDS first if nothing has yet
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = GraspWeightNode(
+            context=context,
+            parameter_overrides=[
+                Parameter('model_path', value=str(model_path)),
+                Parameter('num_candidates', value=num_candidates),
+            ],
+        )
+        yield node
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        try_shutdown(context=context)

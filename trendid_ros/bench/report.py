@@ -1,0 +1,123 @@
+"""The bench report: INTERFACE.md's keys, the targets, and the printed table.
+
+Targets (issue 6): decision p99 <= 3 ms and >= 20x faster than naive; update p99 <= 10 ms and
+>= 50x faster than fine-tuning; training <= 60 s; replay >= 100x real time with every
+labelled grasp seen; node resident memory <= 500 MB.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+Report = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Target:
+    """One pass/miss check of the report."""
+
+    name: str
+    """What is checked (the table's first column)."""
+    value: Callable[[Report], float]
+    """The measured value from the report."""
+    op: str
+    """``<=``, ``>=`` or ``==``."""
+    goal: Callable[[Report], float]
+    """The value to meet."""
+    unit: str
+    """Unit shown after the numbers."""
+
+
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    '<=': operator.le,
+    '>=': operator.ge,
+    '==': operator.eq,
+}
+
+
+def _key(section: str, key: str) -> Callable[[Report], float]:
+    return lambda r: float(r[section][key])
+
+
+def _const(x: float) -> Callable[[Report], float]:
+    return lambda r: x
+
+
+TARGETS = (
+    Target('decision p99', _key('decision', 'p99_ms'), '<=', _const(3.0), 'ms'),
+    Target(
+        'decision naive p99 / p99',
+        lambda r: r['decision']['naive_p99_ms'] / r['decision']['p99_ms'],
+        '>=',
+        _const(20.0),
+        'x',
+    ),
+    Target('update p99', _key('update', 'p99_ms'), '<=', _const(10.0), 'ms'),
+    Target(
+        'update fine-tune p99 / p99',
+        lambda r: r['update']['finetune_p99_ms'] / r['update']['p99_ms'],
+        '>=',
+        _const(50.0),
+        'x',
+    ),
+    Target('train seconds', _key('train', 'seconds'), '<=', _const(60.0), 's'),
+    Target('replay real-time factor', _key('replay', 'realtime_factor'), '>=', _const(100.0), 'x'),
+    Target(
+        'replay labelled grasps seen',
+        _key('replay', 'labelled_grasps_seen'),
+        '==',
+        _key('replay', 'labelled_grasps_sent'),
+        '',
+    ),
+    Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
+)
+"""The targets, in table order."""
+
+
+def checks(report: Report) -> list[dict[str, Any]]:
+    """Each target with its value, goal and whether it passed."""
+    out = []
+    for t in TARGETS:
+        value, goal = t.value(report), t.goal(report)
+        passed = math.isfinite(value) and _OPS[t.op](value, goal)
+        out.append(
+            {
+                'name': t.name,
+                'value': value,
+                'op': t.op,
+                'goal': goal,
+                'unit': t.unit,
+                'passed': passed,
+            }
+        )
+    return out
+
+
+def table(report: Report) -> str:
+    """The figures beside their targets, one line each, and the machine."""
+    rows = [('figure', 'value', 'target', 'result')]
+    for c in report['checks']:
+        unit = f' {c["unit"]}' if c['unit'] else ''
+        rows.append(
+            (
+                c['name'],
+                f'{c["value"]:.4g}{unit}',
+                f'{c["op"]} {c["goal"]:.4g}{unit}',
+                'pass' if c['passed'] else 'MISS',
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ['  '.join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)) for r in rows]
+    lines.insert(1, '  '.join('-' * w for w in widths))
+    m = report['machine']
+    lines.append(
+        f'machine: {m["cpu_model"]}, {m["cores"]:g} cores ({m["usable_cores"]:g} usable), torch '
+        f'{m["torch_version"]} ({m["threads"]:g} threads by default), load average '
+        f'{m["load_average_start"]:.2f} -> {m["load_average_end"]:.2f}'
+        + ('; QUICK run: not the figures to report' if report['quick'] else '')
+    )
+    return '\n'.join(lines)

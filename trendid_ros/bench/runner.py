@@ -1,0 +1,60 @@
+"""`run_bench`: every benchmark in one run on this machine, into one report.
+
+Order: machine facts; training (its model serves the rest, saved and loaded as the node
+loads it); decision latency; online update; bag replay through the live node and the node's
+memory; the checks against the targets. The replayed bag is ``bag``, or one unseen simulated
+45-grasp session written with the cell's timing.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from trendid_ros.bagio import write_session
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.data import unseen_sessions
+from trendid_ros.bench.decision import bench_decision
+from trendid_ros.bench.machine import load_average, machine_facts
+from trendid_ros.bench.replay import bench_replay
+from trendid_ros.bench.report import Report, checks
+from trendid_ros.bench.train import bench_train
+from trendid_ros.bench.update import bench_update
+from trendid_ros.core.model.grasp_model import GraspModel
+
+
+def run_bench(
+    cfg: BenchConfig,
+    quick: bool = False,
+    bag: Path | None = None,
+    log: Callable[[str], None] = print,
+) -> Report:
+    """The report (INTERFACE.md's keys, plus details and ``checks``); ``log`` gets progress."""
+    report: Report = {'quick': quick, 'machine': machine_facts()}
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix='trendid_bench_') as tmp:
+        work = Path(tmp)
+        log('train: the paper-sized data' if not quick else 'train: small data (quick)')
+        trained, report['train'] = bench_train(cfg)
+        log(f'  {report["train"]["seconds"]:.1f} s')
+        model_path = work / 'model.pt'
+        trained.save(model_path)
+        model = GraspModel.load(model_path)
+        sessions = unseen_sessions(cfg)
+        log(f'decision: K = {cfg.num_candidates}, {cfg.decision_reps} images')
+        report['decision'] = bench_decision(model_path, sessions, cfg)
+        log(f'  p99 {report["decision"]["p99_ms"]:.3f} ms')
+        log(f'update: {len(sessions)} sessions x {len(sessions[0])} grasps')
+        report['update'] = bench_update(model, sessions, cfg)
+        log(f'  p99 {report["update"]["p99_ms"]:.3f} ms')
+        if bag is None:
+            bag = write_session(sessions[0], work / 'bags')
+        log(f'replay: {bag} x {cfg.replay_loops} through a live grasp_weight_node')
+        report['replay'], report['node'] = bench_replay(model_path, bag, cfg, work)
+        log(f'  x{report["replay"]["realtime_factor"]:.1f} real time')
+    report['machine']['load_average_end'] = load_average()
+    report['machine']['bench_seconds'] = time.perf_counter() - start
+    report['checks'] = checks(report)
+    return report

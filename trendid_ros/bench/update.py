@@ -1,0 +1,140 @@
+# mypy: disable-error-code="no-untyped-call"
+"""Online update after a labelled grasp, beside fine-tuning G on the same grasps to the same error.
+
+Trend (``update.p50_ms``, ``p99_ms``): `TrendTracker.add` (warm-started, what the node's Trend
+worker calls) timed for every grasp of each unseen 45-grasp session, a fresh tracker per
+session, ``update_repeats`` passes, after one untimed pass over the first session.
+
+Fine-tuning (``finetune_p50_ms``, ``finetune_p99_ms``), after each grasp n of the first
+``finetune_sessions`` sessions: a copy G' of the trained head, with z at the population mean
+(the model without Trend information), takes full-batch Adam steps (lr of `FinetuneConfig`)
+on the same n grasps, minimising the mean of (y - mu')^2 / sigma'^2 + log(2 pi sigma'^2),
+until it fits them as well as the Trend update did. Same error: the same in-sample MAE,
+
+    (1/n) sum_i |w_i - mu'(f_i, a_i)|  <=  (1/n) sum_i |w_i - mu(f_i, z*_i, a_i)|
+
+with z*_i the tracker's MAP states after grasp n, or ``finetune_max_steps`` steps (then the
+time is a lower bound; ``finetune_reached`` is the fraction of updates that got there).
+Every update starts from the trained G: fine-tuning adapts the network itself, while the
+Trend update carries its warm start in 2d numbers per grasp. (The predictive error of a
+fine-tuned G' against the Trend's is `trendid evaluate`'s ``methods.finetune``.)
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.timing import Timing, torch_threads
+from trendid_ros.core.evaluation.adapters import FinetuneConfig
+from trendid_ros.core.model.estimation import TrendPosterior
+from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
+from trendid_ros.core.model.training import gaussian_nll2
+from trendid_ros.core.session import FloatArray, Session
+
+
+def _add(tracker: TrendTracker, s: Session, feats: FloatArray, i: int) -> TrendPosterior:
+    return tracker.add(feats[i], float(s.depths_mm[i]), float(s.weights_g[i]), float(s.times_s[i]))
+
+
+def trend_times(model: GraspModel, session: Session, feats: FloatArray) -> FloatArray:
+    """Milliseconds of every `TrendTracker.add` over the session (a fresh tracker)."""
+    tracker = TrendTracker(model, TrackerConfig())
+    out = np.empty(len(session))
+    for i in range(len(session)):
+        t0 = time.perf_counter_ns()
+        _add(tracker, session, feats, i)
+        out[i] = (time.perf_counter_ns() - t0) / 1e6
+    return out
+
+
+def trend_mae_g(
+    model: GraspModel, post: TrendPosterior, feats: FloatArray, session: Session
+) -> float:
+    """In-sample MAE (g) of the grasps in the posterior's window at its MAP states."""
+    n, d = post.n_grasps, model.trend_dim
+    sl = slice(len(feats) - n, len(feats))  # the window holds the newest n grasps
+    mu, _ = model.predict(feats[sl], post.states[:, :d], session.depths_mm[sl, None])
+    return float(np.abs(session.weights_g[sl] - mu[:, 0]).mean())
+
+
+def finetune_to(
+    model: GraspModel, session: Session, feats: FloatArray, n: int, mae_g: float, max_steps: int
+) -> tuple[float, int, bool]:
+    """(ms, steps, reached): fine-tune G on the first n grasps to in-sample MAE ``mae_g``."""
+    scale = model.config.weight_scale_g
+    inputs = model.head_input(torch.as_tensor(feats[:n], dtype=torch.float32), None)
+    depth = torch.as_tensor(session.depths_mm[:n], dtype=torch.float32)[:, None]
+    y = torch.as_tensor(session.weights_g[:n] / scale, dtype=torch.float32)[:, None]
+    t0 = time.perf_counter_ns()
+    head = copy.deepcopy(model.head).requires_grad_(True)
+    opt = torch.optim.Adam(head.parameters(), lr=FinetuneConfig().lr)
+    steps = 0
+    while True:
+        mu, sigma = head(inputs, depth)
+        reached = scale * float((mu - y).abs().mean().detach()) <= mae_g
+        if reached or steps >= max_steps:
+            break
+        loss = gaussian_nll2(y, mu, sigma).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        steps += 1
+    return (time.perf_counter_ns() - t0) / 1e6, steps, reached
+
+
+def _finetune_session(
+    model: GraspModel, session: Session, feats: FloatArray, max_steps: int
+) -> list[tuple[float, int, bool]]:
+    tracker = TrendTracker(model, TrackerConfig())
+    out = []
+    for n in range(1, len(session) + 1):
+        post = _add(tracker, session, feats, n - 1)
+        target = trend_mae_g(model, post, feats[:n], session)
+        out.append(finetune_to(model, session, feats, n, target, max_steps))
+    return out
+
+
+def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -> dict[str, Any]:
+    """``update.{p50_ms, p99_ms, finetune_p99_ms, ...}`` (module docstring)."""
+    with torch_threads(cfg.node_threads):
+        feats = [np.asarray(model.features(s.images_mm), dtype=np.float64) for s in sessions]
+        trend_times(model, sessions[0], feats[0])  # warm-up
+        trend = Timing(
+            np.concatenate(
+                [
+                    trend_times(model, s, f)
+                    for _ in range(cfg.update_repeats)
+                    for s, f in zip(sessions, feats, strict=True)
+                ]
+            )
+        )
+        finetune_to(model, sessions[0], feats[0], 5, 0.0, 5)  # warm-up
+        runs = [
+            r
+            for s, f in zip(sessions[: cfg.finetune_sessions], feats, strict=False)
+            for r in _finetune_session(model, s, f, cfg.finetune_max_steps)
+        ]
+        threads = torch.get_num_threads()
+    fine = Timing(np.array([ms for ms, _, _ in runs]))
+    return {
+        'p50_ms': trend.p50,
+        'p99_ms': trend.p99,
+        'max_ms': float(trend.ms.max()),
+        'finetune_p50_ms': fine.p50,
+        'finetune_p99_ms': fine.p99,
+        'speedup_p99': fine.p99 / trend.p99,
+        'finetune_steps_p50': float(np.median([k for _, k, _ in runs])),
+        'finetune_steps_max': float(max(k for _, k, _ in runs)),
+        'finetune_reached': float(np.mean([r for _, _, r in runs])),
+        'updates': float(trend.n),
+        'finetune_updates': float(fine.n),
+        'grasps_per_session': float(len(sessions[0])),
+        'threads': float(threads),
+    }

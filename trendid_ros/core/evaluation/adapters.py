@@ -1,0 +1,228 @@
+"""The model-based methods as prequential adapters (F and the trained G are never changed).
+
+- ``trend``: `TrendTracker` on the Trend model: few-shot batch fit of Z_0, eps on the shots,
+  then one warm-started update per labelled grasp; predictions carry the Laplace posterior of
+  the Trend (`TrendPosterior.predict`).
+- ``static_trend``: one constant z per session (zdot = 0, no eps) fitted on the shots only.
+- ``no_trend``: the base model (trend_dim = 0): N(mu(f, a), sigma(f, a)^2), learns nothing.
+- ``finetune``: transfer learning: a copy G' of the base model's head, trained by Adam on
+  every labelled grasp seen so far, minimising (1/n) sum_i (y_i - mu_i)^2 / sigma_i^2
+  + log(sigma_i^2) (``shot_steps`` steps on the shots, ``update_steps`` per new grasp).
+- ``hindsight_trend``: `fit_trend` on the whole session; grasp i is predicted from the
+  smoothed state Z_i (use with `run_hindsight`).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from trendid_ros.core.evaluation.metrics import FloatArray
+from trendid_ros.core.evaluation.prequential import Query
+from trendid_ros.core.model import (
+    EstimatorConfig,
+    GraspModel,
+    TrackerConfig,
+    TrendPosterior,
+    TrendTracker,
+    fit_trend,
+)
+from trendid_ros.core.session import Grasp, ImageArray
+
+
+class FeatureCache:
+    """Features f = F(image) under one model's frozen F, computed once per distinct image.
+
+    Images are keyed by a digest of their bytes, so a session's images can be computed in
+    one batch up front (`prefetch`: inputs only, never labels) and looked up later.
+    """
+
+    def __init__(self, model: GraspModel) -> None:
+        self.model = model
+        """The model whose F computes the features."""
+        self._memo: dict[bytes, FloatArray] = {}
+
+    @staticmethod
+    def _key(image: ImageArray) -> bytes:
+        a = np.ascontiguousarray(image, dtype=np.float32)
+        h = hashlib.blake2b(str(a.shape).encode(), digest_size=16)
+        h.update(a.tobytes())
+        return h.digest()
+
+    def prefetch(self, images_mm: ImageArray) -> None:
+        """Compute the features of (N, H, W) images not seen yet, in one batch."""
+        keys = [self._key(im) for im in images_mm]
+        todo = [i for i, k in enumerate(keys) if k not in self._memo]
+        if todo:
+            feats = self.model.features(images_mm[todo])
+            for i, f in zip(todo, feats, strict=True):
+                self._memo[keys[i]] = np.asarray(f, dtype=np.float64)
+
+    def __call__(self, images_mm: Sequence[ImageArray]) -> FloatArray:
+        """(B, Df) features of B images."""
+        stack = np.stack(list(images_mm))
+        self.prefetch(stack)
+        out: FloatArray = np.stack([self._memo[self._key(im)] for im in stack])
+        return out
+
+    def one(self, image_mm: ImageArray) -> FloatArray:
+        """(Df,) features of one image."""
+        self.prefetch(image_mm[None])
+        return self._memo[self._key(image_mm)]
+
+
+class TrendAdapter:
+    """The Trend method (or, with ``online=False``, Trend frozen after the first batch)."""
+
+    def __init__(self, features: FeatureCache, cfg: TrackerConfig, online: bool = True) -> None:
+        self._features = features
+        self._model = model = features.model
+        self._tracker = TrendTracker(model, cfg)
+        self._online = online
+        self.history: list[tuple[float, FloatArray]] = []
+        """(time, Z) of the newest state after every update: the estimated trajectory."""
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """N(mu, sigma^2) at the query's depths from the posterior extrapolated to its time."""
+        feat = self._features.one(query.image_mm)
+        return self._tracker.posterior.predict(self._model, feat, query.depths_mm, query.t_s)
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """First batch: few-shot fit; later grasps: one online update each (if online)."""
+        if not grasps or (self.history and not self._online):
+            return
+        feats = self._features([g.image_mm for g in grasps])
+        first = not self.history
+        if first:
+            post = self._tracker.add_many(
+                feats,
+                [g.depth_mm for g in grasps],
+                [g.weight_g for g in grasps],
+                [g.t_s for g in grasps],
+            )
+            self.history.append((grasps[-1].t_s, post.Z.copy()))
+            return
+        for f, g in zip(feats, grasps, strict=True):
+            post = self._tracker.add(f, g.depth_mm, g.weight_g, g.t_s)
+            self.history.append((g.t_s, post.Z.copy()))
+
+
+class NoTrendAdapter:
+    """The base model without Trend input; learns nothing."""
+
+    def __init__(self, features: FeatureCache) -> None:
+        model = features.model
+        if model.trend_dim != 0:
+            raise ValueError(f'no_trend needs a model with trend_dim 0, got {model.trend_dim}')
+        self._features = features
+        self._model = model
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """N(mu(f, a), sigma(f, a)^2) at the query's depths."""
+        feat = self._features.one(query.image_mm)
+        mu, sigma = self._model.predict(feat[None], None, query.depths_mm)
+        return mu[0], sigma[0]
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """Nothing to learn."""
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    """Fine-tuning of the base model's head G on an unseen session's labelled grasps."""
+
+    lr: float = 1e-3
+    """Adam learning rate."""
+    shot_steps: int = 100
+    """Full-batch Adam steps on the shots."""
+    update_steps: int = 10
+    """Full-batch Adam steps on all grasps seen so far after each new labelled grasp."""
+
+
+class FinetuneAdapter:
+    """Transfer learning: a private copy G' of the base head trained on the session so far."""
+
+    def __init__(self, features: FeatureCache, cfg: FinetuneConfig) -> None:
+        model = features.model
+        if model.trend_dim != 0:
+            raise ValueError(f'finetune needs a model with trend_dim 0, got {model.trend_dim}')
+        self._features = features
+        self._model = model
+        self._cfg = cfg
+        self.head = copy.deepcopy(model.head).requires_grad_(True)
+        """The fine-tuned copy G' (the model's own head is never touched)."""
+        self._opt = torch.optim.Adam(self.head.parameters(), lr=cfg.lr)
+        self._feats: list[FloatArray] = []
+        self._depths: list[float] = []
+        self._y: list[float] = []
+
+    def predict_batch(
+        self, feats: FloatArray, depths_mm: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """mu, sigma (B, K) grams under G' for features (B, Df), depths (K,) or (B, K)."""
+        f = torch.as_tensor(feats, dtype=torch.float32)
+        a = torch.as_tensor(depths_mm, dtype=torch.float32)
+        with torch.no_grad():
+            mu, sigma = self.head(self._model.head_input(f, None), a)
+        scale = self._model.config.weight_scale_g
+        return mu.double().numpy() * scale, sigma.double().numpy() * scale
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """N(mu'(f, a), sigma'(f, a)^2) under the fine-tuned head."""
+        feat = self._features.one(query.image_mm)
+        mu, sigma = self.predict_batch(feat[None], query.depths_mm)
+        return mu[0], sigma[0]
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """Add the grasps and run Adam steps on everything seen so far."""
+        if not grasps:
+            return
+        steps = self._cfg.update_steps if self._feats else self._cfg.shot_steps
+        self._feats.extend(self._features([g.image_mm for g in grasps]))
+        self._depths.extend(g.depth_mm for g in grasps)
+        self._y.extend(g.weight_g / self._model.config.weight_scale_g for g in grasps)
+        f = torch.as_tensor(np.stack(self._feats), dtype=torch.float32)
+        inputs = self._model.head_input(f, None)
+        a = torch.as_tensor(self._depths, dtype=torch.float32)[:, None]
+        y = torch.as_tensor(self._y, dtype=torch.float32)[:, None]
+        for _ in range(steps):
+            mu, sigma = self.head(inputs, a)
+            r = (y - mu) / sigma
+            loss = (r * r + 2.0 * torch.log(sigma)).mean()
+            self._opt.zero_grad(set_to_none=True)
+            torch.autograd.backward(loss)
+            self._opt.step()
+
+
+class HindsightAdapter:
+    """Trend fitted on the whole session; grasp i predicted from its smoothed state Z_i."""
+
+    def __init__(self, features: FeatureCache, cfg: EstimatorConfig) -> None:
+        self._features = features
+        self._model = features.model
+        self._cfg = cfg
+        self.posterior: TrendPosterior | None = None
+        """The fit on all grasps (after `learn`)."""
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """Fit Z_0 and every eps_i on all the session's grasps at once."""
+        self.posterior = fit_trend(
+            self._model,
+            self._features([g.image_mm for g in grasps]),
+            [g.depth_mm for g in grasps],
+            [g.weight_g for g in grasps],
+            [g.t_s for g in grasps],
+            self._cfg,
+        )
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """N(mu, sigma^2) from the smoothed state at the query's time."""
+        if self.posterior is None:
+            raise RuntimeError('hindsight predicts only after learning the whole session')
+        feat = self._features.one(query.image_mm)
+        return self.posterior.predict(self._model, feat, query.depths_mm, query.t_s)

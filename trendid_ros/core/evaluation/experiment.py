@@ -1,0 +1,417 @@
+"""The evaluation experiment: per held-out split, train, adapt to the unseen sessions, score.
+
+Per split (its own training seed): train the Trend model and, over its frozen F, the no-trend
+base model (trend_dim = 0); then on each unseen session, for every M of the sweep, run the
+prequential protocol (`prequential`) for ``trend``, ``no_trend``, ``static_trend`` and
+``finetune``, and score ``hindsight_trend`` and ``physics_oracle`` on the same grasps (i >= M).
+Pooled over the split's unseen sessions, each method gets one (MAE, NLL, coverage90) per split;
+the report gives their mean and std over splits. The few-shot curve scores each method
+adapted on the first M shots only (then frozen) on the common grasps i >= max sweep, so that
+curves over M compare like with like. At M = shots also: the ablation models
+(``trend`` protocol), forgetting, the closed loop on the unseen environments, and R^2 of the
+true latent state explained by z.
+
+Latent R^2 (the simulator knows the true latent state x): an affine map x ~ z W + b is fitted
+on the training trajectories (R^2 there); applied to the unseen sessions' online estimates it
+explains 1 - MSE / Var_train(x) of the population's variance (negative: worse than the
+population mean); refitted on the unseen estimates alone it gives their in-sample R^2.
+
+Forgetting: ``trend_max_abs_change_g`` = max over training grasps |mu_after - mu_before| of the
+Trend model at the trained trajectories, before vs after all adaptation of the split;
+``finetune_train_mae_change_g`` = MAE on the training sessions under G' (after fine-tuning on
+an unseen session) minus under G, averaged over unseen sessions and splits.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from functools import partial
+from typing import TextIO
+
+import numpy as np
+
+from trendid_ros.core.evaluation.adapters import (
+    FeatureCache,
+    FinetuneAdapter,
+    HindsightAdapter,
+    NoTrendAdapter,
+    TrendAdapter,
+)
+from trendid_ros.core.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
+from trendid_ros.core.evaluation.closed_loop import (
+    Chooser,
+    ClosedLoopRun,
+    FixedDepthPolicy,
+    Policy,
+    PredictivePolicy,
+    run_closed_loop,
+)
+from trendid_ros.core.evaluation.config import ABLATIONS, EvalConfig
+from trendid_ros.core.evaluation.metrics import (
+    FloatArray,
+    Scores,
+    apply_affine,
+    fit_affine,
+    linear_r2,
+    r2_of,
+)
+from trendid_ros.core.evaluation.prequential import (
+    Adapter,
+    MethodFactory,
+    Predictions,
+    Unlabelled,
+    frozen,
+    run_hindsight,
+    run_prequential,
+)
+from trendid_ros.core.evaluation.report import Table, format_pm
+from trendid_ros.core.evaluation.splits import Split
+from trendid_ros.core.model import EstimatorConfig, GraspModel, train_model
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import noise_std_g, session_cell
+
+PREQUENTIAL_METHODS = ('trend', 'no_trend', 'static_trend', 'finetune')
+"""Methods scored by the prequential protocol."""
+METHODS = (*PREQUENTIAL_METHODS, 'hindsight_trend', 'physics_oracle')
+"""Every method of the report, in table order."""
+POLICIES = ('trend', 'no_trend', 'fixed_depth', 'physics_oracle')
+"""Closed-loop policies."""
+
+
+@dataclass
+class SplitResult:
+    """Everything one split measured."""
+
+    split: Split
+    """The split."""
+    scores: dict[int, dict[str, Scores]] = field(default_factory=dict)
+    """scores[M][method], pooled over the split's unseen sessions."""
+    few_shot: dict[int, dict[str, Scores]] = field(default_factory=dict)
+    """few_shot[M][method]: adapted on M shots then frozen, scored on grasps i >= max sweep."""
+    ablation: dict[str, Scores] = field(default_factory=dict)
+    """Prequential scores at M = shots of each ablation model."""
+    trend_max_abs_change_g: float = float('nan')
+    """Max |change| of the Trend model's training predictions after adaptation, g."""
+    finetune_train_mae_change_g: float = float('nan')
+    """Training MAE under the fine-tuned head minus under the base head, g (mean)."""
+    train_fit: dict[str, Scores] = field(default_factory=dict)
+    """Scores on the training grasps (trend: at the trained trajectories; no_trend)."""
+    closed_loop: dict[str, float] = field(default_factory=dict)
+    """Success rate per policy, pooled over the unseen environments."""
+    closed_loop_mae_to_target_g: dict[str, float] = field(default_factory=dict)
+    """Mean |w - target| per policy over the counted closed-loop grasps, g."""
+    fixed_depth_mm: float = float('nan')
+    """The fixed_depth policy's depth, mm."""
+    latent_r2_train: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """(L,) R^2 of the affine map z -> true latent on the training trajectories."""
+    latent_r2_unseen: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """(L,) 1 - MSE / Var_train of that same map on the unseen sessions' online estimates."""
+    latent_r2_unseen_refit: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """(L,) R^2 of an affine map fitted to the unseen online estimates themselves."""
+    train_trajectories: list[tuple[str, FloatArray]] = field(default_factory=list)
+    """(name, (N, d) z) of every training session."""
+    unseen_trajectories: list[tuple[str, FloatArray]] = field(default_factory=list)
+    """(name, (n, d) z) online estimates after each update of every unseen session (M = shots)."""
+    seconds: dict[str, float] = field(default_factory=dict)
+    """Wall time per phase, s."""
+
+
+def _train_predictions(model: GraspModel, sessions: Sequence[Session]) -> Predictions:
+    """The Trend model at every training grasp with its trained trajectory (F recomputed)."""
+    trained = {t.name: t for t in model.sessions}
+    d = model.trend_dim
+    parts = []
+    for s in sessions:
+        z = trained[s.name].states[:, :d]
+        mu, sigma = model.predict(model.features(s.images_mm), z, s.depths_mm[:, None])
+        parts.append(Predictions(np.arange(len(s)), s.weights_g, mu[:, 0], sigma[:, 0]))
+    return Predictions.concat(parts)
+
+
+class SplitRunner:
+    """Runs one split of the experiment (module docstring)."""
+
+    def __init__(
+        self,
+        cfg: EvalConfig,
+        data: Sequence[Session],
+        split: Split,
+        choose: Chooser,
+        out: TextIO,
+        progress: bool = False,
+    ) -> None:
+        self.cfg = cfg
+        self.split = split
+        self.train = [data[i] for i in split.train]
+        self.unseen = [data[i] for i in split.unseen]
+        self.choose = choose
+        self.out = out
+        self.progress = progress
+        self.result = SplitResult(split)
+        self._noise = lambda e: noise_std_g(e, cfg.sim)
+
+    def _timed(self, phase: str, t0: float, what: str = '') -> None:
+        """Add the time since t0 to a phase and print a progress line."""
+        dt = time.perf_counter() - t0
+        self.result.seconds[phase] = self.result.seconds.get(phase, 0.0) + dt
+        print(f'  split {self.split.index}: {phase}{what} {dt:.1f} s', file=self.out, flush=True)
+
+    def run(self) -> SplitResult:
+        """Train, run every method and the closed loop, measure forgetting."""
+        cfg, tc = self.cfg, replace(self.cfg.train, seed=self.split.seed)
+        t0 = time.perf_counter()
+        model = train_model(self.train, tc, progress=self.progress)
+        self._timed('train_trend', t0)
+        t0 = time.perf_counter()
+        base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
+        base = train_model(self.train, base_tc, base=model, progress=self.progress)
+        self._timed('train_no_trend', t0)
+        before = _train_predictions(model, self.train)
+        t0 = time.perf_counter()
+        trend_f, base_f = self._features(model), self._features(base)
+        self._prequential(trend_f, base_f)
+        self._timed('prequential', t0)
+        if self.split.index < cfg.ablation_splits:
+            for name in cfg.ablations:
+                t0 = time.perf_counter()
+                abl = train_model(self.train, ABLATIONS[name](tc), progress=self.progress)
+                self._timed('train_ablations', t0, f' ({name})')
+                t0 = time.perf_counter()
+                make = partial(TrendAdapter, self._features(abl), cfg.tracker)
+                preds = self._pooled(make, cfg.shots)
+                self.result.ablation[name] = preds.scores()
+                self._timed('prequential_ablations', t0)
+        t0 = time.perf_counter()
+        self._closed_loop(trend_f, base_f)
+        self._timed('closed_loop', t0)
+        after = _train_predictions(model, self.train)
+        change = np.maximum(np.abs(after.mu - before.mu), np.abs(after.sigma - before.sigma))
+        self.result.trend_max_abs_change_g = float(np.max(change))
+        self.result.train_fit['trend'] = before.scores()
+        self._latent(model)
+        return self.result
+
+    def _features(self, model: GraspModel) -> FeatureCache:
+        """A feature cache of the model, filled with the unseen sessions' images."""
+        cache = FeatureCache(model)
+        for s in self.unseen:
+            cache.prefetch(s.images_mm)
+        return cache
+
+    def _pooled(self, make: Callable[[], Adapter], shots: int) -> Predictions:
+        factory: MethodFactory = lambda _inputs: make()  # noqa: E731
+        return Predictions.concat([run_prequential(factory, s, shots) for s in self.unseen])
+
+    def _prequential(self, model: FeatureCache, base: FeatureCache) -> None:
+        cfg = self.cfg
+        hindsight = [
+            run_hindsight(lambda _u: HindsightAdapter(model, EstimatorConfig()), s, 0)
+            for s in self.unseen
+        ]
+        oracle = [
+            run_prequential(lambda u: SessionOracle(u, self._noise), s, 0) for s in self.unseen
+        ]
+        window = max(cfg.sweep)
+        for m in cfg.sweep:
+            scores: dict[str, Scores] = {}
+            few: dict[str, Scores] = {}
+            online, trends, finetunes = self._factories(model, base)
+            for name, factory in online.items():
+                parts = [run_prequential(factory, s, m) for s in self.unseen]
+                scores[name] = Predictions.concat(parts).scores()
+            for name, factory in self._factories(model, base)[0].items():
+                parts = [run_prequential(frozen(factory), s, m) for s in self.unseen]
+                few[name] = _after(parts, window).scores()
+            scores['hindsight_trend'] = _after(hindsight, m).scores()
+            scores['physics_oracle'] = _after(oracle, m).scores()
+            few['hindsight_trend'] = _after(hindsight, window).scores()
+            few['physics_oracle'] = _after(oracle, window).scores()
+            self.result.scores[m] = scores
+            self.result.few_shot[m] = few
+            if m == cfg.shots:
+                self._finetune_forgetting(base.model, finetunes)
+                d = model.model.trend_dim
+                self.result.unseen_trajectories = [
+                    (s.name, np.stack([z[:d] for _, z in a.history]))
+                    for s, a in zip(self.unseen, trends, strict=True)
+                ]
+
+    def _factories(
+        self, model: FeatureCache, base: FeatureCache
+    ) -> tuple[dict[str, MethodFactory], list[TrendAdapter], list[FinetuneAdapter]]:
+        """The prequential methods, and lists that collect the trend/finetune adapters built."""
+        cfg = self.cfg
+        static_cfg = replace(cfg.tracker, static=True)
+        trends: list[TrendAdapter] = []
+        finetunes: list[FinetuneAdapter] = []
+
+        def trend(_inputs: Unlabelled) -> Adapter:
+            trends.append(TrendAdapter(model, cfg.tracker))
+            return trends[-1]
+
+        def finetune(_inputs: Unlabelled) -> Adapter:
+            finetunes.append(FinetuneAdapter(base, cfg.finetune))
+            return finetunes[-1]
+
+        factories: dict[str, MethodFactory] = {
+            'trend': trend,
+            'no_trend': lambda _u: NoTrendAdapter(base),
+            'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),
+            'finetune': finetune,
+        }
+        return factories, trends, finetunes
+
+    def _finetune_forgetting(self, base: GraspModel, adapters: Sequence[FinetuneAdapter]) -> None:
+        feats = [base.features(s.images_mm) for s in self.train]
+        y = np.concatenate([s.weights_g for s in self.train])
+        preds = [
+            base.predict(f, None, s.depths_mm[:, None])
+            for f, s in zip(feats, self.train, strict=True)
+        ]
+        mu0 = np.concatenate([mu[:, 0] for mu, _ in preds])
+        sigma0 = np.concatenate([sigma[:, 0] for _, sigma in preds])
+        self.result.train_fit['no_trend'] = Scores.of(y, mu0, sigma0)
+        mae0 = float(np.mean(np.abs(y - mu0)))
+        changes = []
+        for a in adapters:
+            mu = np.concatenate(
+                [
+                    a.predict_batch(np.asarray(f, np.float64), s.depths_mm[:, None])[0][:, 0]
+                    for f, s in zip(feats, self.train, strict=True)
+                ]
+            )
+            changes.append(float(np.mean(np.abs(y - mu))) - mae0)
+        self.result.finetune_train_mae_change_g = float(np.mean(changes))
+
+    def _closed_loop(self, model: FeatureCache, base: FeatureCache) -> None:
+        cfg = self.cfg
+        lo, hi = cfg.sim.depth_min_mm, cfg.sim.depth_max_mm
+        candidates = np.linspace(lo, hi, cfg.num_candidates)
+        fixed = best_fixed_depth(self.train, candidates, cfg.target, cfg.tolerance)
+        self.result.fixed_depth_mm = float(candidates[fixed])
+        runs: dict[str, list[ClosedLoopRun]] = {p: [] for p in POLICIES}
+        for index in self.split.unseen:
+            for name in POLICIES:
+                cell = session_cell(cfg.sim, index)
+                policy: Policy
+                if name == 'trend':
+                    policy = PredictivePolicy(TrendAdapter(model, cfg.tracker), self.choose)
+                elif name == 'no_trend':
+                    policy = PredictivePolicy(NoTrendAdapter(base), self.choose)
+                elif name == 'fixed_depth':
+                    policy = FixedDepthPolicy(fixed)
+                else:
+                    policy = PredictivePolicy(CellOracle(cell), self.choose)
+                runs[name].append(
+                    run_closed_loop(
+                        cell,
+                        policy,
+                        candidates,
+                        cfg.closed_loop_grasps,
+                        cfg.target,
+                        cfg.tolerance,
+                        warmup=cfg.shots,
+                    )
+                )
+        for name, rs in runs.items():
+            self.result.closed_loop[name] = ClosedLoopRun.pooled_rate(rs)
+            err = np.concatenate([np.abs(r.weights_g[r.warmup :] - cfg.target) for r in rs])
+            self.result.closed_loop_mae_to_target_g[name] = float(err.mean())
+
+    def _latent(self, model: GraspModel) -> None:
+        d = model.trend_dim
+        trained = {t.name: t for t in model.sessions}
+        z_train = [trained[s.name].states[:, :d] for s in self.train]
+        self.result.train_trajectories = [
+            (s.name, z) for s, z in zip(self.train, z_train, strict=True)
+        ]
+        lat = [s.latent for s in self.train]
+        if d == 0 or any(x is None for x in lat):
+            return
+        x, y = np.concatenate(z_train), np.concatenate([x for x in lat if x is not None])
+        w = fit_affine(x, y)
+        self.result.latent_r2_train = r2_of(apply_affine(w, x), y)
+        zs, ys = [], []
+        for s, (_, z) in zip(self.unseen, self.result.unseen_trajectories, strict=True):
+            if s.latent is not None:
+                zs.append(z)
+                ys.append(s.latent[self.cfg.shots - 1 :])
+        if zs:
+            zu, yu = np.concatenate(zs), np.concatenate(ys)
+            mse = np.mean((apply_affine(w, zu) - yu) ** 2, axis=0)
+            self.result.latent_r2_unseen = 1.0 - mse / y.var(axis=0)
+            self.result.latent_r2_unseen_refit = linear_r2(zu, yu)
+
+
+def _after(parts: Sequence[Predictions], shots: int) -> Predictions:
+    """The predictions of grasps i >= shots of each session, pooled."""
+    kept = []
+    for p in parts:
+        sel = p.index >= shots
+        kept.append(Predictions(p.index[sel], p.y[sel], p.mu[sel], p.sigma[sel]))
+    return Predictions.concat(kept)
+
+
+def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
+    """One split's rows: the methods at M = shots, ablations, closed loop, forgetting."""
+    s = result.split
+    table = Table(
+        f'split {s.index} (unseen sessions {list(s.unseen)}, seed {s.seed}), M = {shots}',
+        ('MAE g', 'NLL', 'cover90'),
+        out,
+        width=12,
+    )
+    rows = [*result.scores[shots].items(), *((f'abl:{k}', v) for k, v in result.ablation.items())]
+    for name, sc in rows:
+        table.row(name, [f'{sc.mae_g:.3f}', f'{sc.nll:.3f}', f'{sc.coverage90:.3f}'])
+    cl = '  '.join(f'{k} {v:.3f}' for k, v in result.closed_loop.items())
+    print(f'closed-loop success: {cl}', file=out)
+    print(
+        f'forgetting: trend max |change| {result.trend_max_abs_change_g:.3g} g, '
+        f'finetune train MAE change {result.finetune_train_mae_change_g:+.3f} g',
+        file=out,
+    )
+    secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
+    print(f'seconds: {secs}', file=out, flush=True)
+
+
+def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> None:
+    """Mean +- std over splits of every method, ablation and closed-loop policy."""
+    table = Table(
+        f'summary over {len(results)} split(s), M = {shots} (mean +- std over splits)',
+        ('MAE g', 'NLL', 'cover90'),
+        out,
+        width=22,
+    )
+    for name in METHODS:
+        sc = [r.scores[shots][name] for r in results]
+        table.row(
+            name,
+            [
+                format_pm([x.mae_g for x in sc]),
+                format_pm([x.nll for x in sc]),
+                format_pm([x.coverage90 for x in sc]),
+            ],
+        )
+    names = [k for k in results[0].ablation]
+    for name in names:
+        sc = [r.ablation[name] for r in results if name in r.ablation]
+        table.row(
+            f'abl:{name}',
+            [
+                format_pm([x.mae_g for x in sc]),
+                format_pm([x.nll for x in sc]),
+                format_pm([x.coverage90 for x in sc]),
+            ],
+        )
+    cl = Table('closed loop', ('success rate', '|w - target| g'), out, width=22)
+    for name in POLICIES:
+        cl.row(
+            name,
+            [
+                format_pm([r.closed_loop[name] for r in results]),
+                format_pm([r.closed_loop_mae_to_target_g[name] for r in results]),
+            ],
+        )

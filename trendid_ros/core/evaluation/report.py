@@ -1,0 +1,127 @@
+"""The evaluation report: JSON with plain floats, a progress table, machine information.
+
+The report's keys follow the interface contract (``methods.<name>.{mae_g, nll, coverage90}``,
+``forgetting.*``, ``closed_loop.<policy>.success_rate``, ``splits``, ``shots``); non-finite
+numbers are written as ``null`` so the file stays strict JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import torch
+
+from trendid_ros.core.evaluation.metrics import mean_std
+
+JsonValue = object
+"""A value of the report tree: dict, list, str, bool, None or a number."""
+
+
+class ReportError(OSError):
+    """The report (or a figure) cannot be written where asked."""
+
+
+def plain(value: JsonValue) -> JsonValue:
+    """A copy of a report tree with numpy scalars/arrays as Python floats; nan/inf -> None."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return [plain(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if value is None or isinstance(value, str):
+        return value
+    raise TypeError(f'report value of type {type(value).__name__} is not JSON: {value!r}')
+
+
+def ensure_writable(path: Path) -> None:
+    """Fail early (ReportError) if a report cannot be written at ``path``."""
+    probe = path.with_name(path.name + '.probe')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe.write_text('')
+        probe.unlink()
+    except OSError as e:
+        raise ReportError(f'cannot write the evaluation report {path}: {e.strerror}') from e
+
+
+def write_report(path: Path, report: Mapping[str, JsonValue]) -> None:
+    """Write the report as indented strict JSON (atomically: temp file then rename)."""
+    text = json.dumps(plain(report), indent=2, allow_nan=False) + '\n'
+    tmp = path.with_name(path.name + '.tmp')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError as e:
+        raise ReportError(f'cannot write the evaluation report {path}: {e.strerror}') from e
+
+
+def machine_info() -> dict[str, JsonValue]:
+    """Cores, torch version and threads, Python and platform of this run."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        usable = os.cpu_count() or 1
+    return {
+        'cores': usable,
+        'cpu_count': os.cpu_count() or 1,
+        'torch_version': torch.__version__,
+        'torch_threads': torch.get_num_threads(),
+        'python': sys.version.split()[0],
+        'platform': platform.platform(),
+        'processor': platform.machine(),
+    }
+
+
+def summary(values: Sequence[float]) -> dict[str, float]:
+    """``{mean, std}`` of per-split values (population std)."""
+    m, s = mean_std(list(values))
+    return {'mean': m, 'std': s}
+
+
+def format_pm(values: Sequence[float], digits: int = 3) -> str:
+    """``mean +- std`` of per-split values, fixed width (exponent form from 1e4)."""
+    m, s = mean_std(list(values))
+    kind = 'e' if max(abs(m), s) >= 1e4 else 'f'
+    return f'{m:8.{digits}{kind}} +- {s:<7.{digits}{kind}}'
+
+
+NAME_WIDTH = 20
+"""Width of a table's row-name column."""
+
+
+class Table:
+    """A fixed-width table printed row by row as results arrive."""
+
+    def __init__(self, title: str, columns: Sequence[str], out: TextIO, width: int = 20) -> None:
+        self._out = out
+        self._width = width
+        self._columns = list(columns)
+        print(f'\n{title}', file=out)
+        header = f'{"":{NAME_WIDTH}s}' + ''.join(f'{c:>{width}s}' for c in self._columns)
+        print(header, file=out)
+        print('-' * len(header), file=out, flush=True)
+
+    def row(self, name: str, cells: Sequence[str]) -> None:
+        """Print one row (cells in column order)."""
+        if len(cells) != len(self._columns):
+            raise ValueError(f'row {name}: {len(cells)} cells for {len(self._columns)} columns')
+        cols = ''.join(f'{c:>{self._width}s}' for c in cells)
+        print(f'{name:{NAME_WIDTH}s}{cols}', file=self._out)
+        self._out.flush()

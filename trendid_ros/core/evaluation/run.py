@@ -1,0 +1,249 @@
+"""`run_evaluation`: the whole experiment, printed as it goes, as one report dict.
+
+Report keys (the interface contract, then extensions; numbers are plain floats):
+
+- ``methods.<name>.{mae_g, nll, coverage90}`` at M = ``shots``, mean over ``splits`` splits,
+  with ``*_std`` (population std over splits) beside each;
+- ``forgetting.{trend_max_abs_change_g, finetune_train_mae_change_g}``;
+- ``closed_loop.<policy>.success_rate`` (+ ``success_rate_std``, ``mae_to_target_g``);
+- ``sweep.<M>.<method>.{mae_g, nll, coverage90}`` (prequential after M shots);
+  ``few_shot.<M>.<method>...``: adapted on M shots then frozen, scored on grasps i >=
+  ``few_shot.scored_from_grasp`` (= max sweep) so that every M scores the same grasps;
+- ``ablation.<name>.{mae_g, nll, coverage90}`` (over the first ``ablation_splits`` splits);
+- ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
+  factor (`experiment` docstring);
+- ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
+- ``targets``: each acceptance target with its measured value and whether it is met;
+- ``machine``, ``timings``, ``config``, ``split_sessions``, ``figures``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO, cast
+
+import numpy as np
+
+from trendid_ros.core.evaluation.closed_loop import Chooser
+from trendid_ros.core.evaluation.config import EvalConfig
+from trendid_ros.core.evaluation.experiment import (
+    METHODS,
+    POLICIES,
+    SplitResult,
+    SplitRunner,
+    print_split,
+    print_summary,
+)
+from trendid_ros.core.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
+from trendid_ros.core.evaluation.metrics import FloatArray, Scores, mean_std
+from trendid_ros.core.evaluation.report import JsonValue, machine_info, plain
+from trendid_ros.core.evaluation.splits import make_splits
+from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
+
+CURVE = ('trend', 'no_trend', 'static_trend', 'finetune')
+"""Methods drawn in the adaptation curves."""
+FLOORS = ('hindsight_trend', 'physics_oracle')
+"""Reference methods drawn as horizontal lines (at M = shots)."""
+
+
+def max_in_tolerance(target_g: float, tol_g: float) -> Chooser:
+    """The node's policy: the candidate maximising P(|w - target| <= tol) (`choose_depth`)."""
+
+    def choose(depths: FloatArray, mu: FloatArray, sigma: FloatArray) -> int:
+        return choose_depth(depths, mu, sigma, target_g, tol_g, 'max_in_tolerance')
+
+    return choose
+
+
+def _scores(values: Sequence[Scores]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for key in ('mae_g', 'nll', 'coverage90'):
+        m, s = mean_std([getattr(v, key) for v in values])
+        out[key], out[f'{key}_std'] = m, s
+    return out
+
+
+def _mean(values: Sequence[float]) -> tuple[float, float]:
+    finite = [v for v in values if math.isfinite(v)]
+    return mean_std(finite) if finite else (float('nan'), float('nan'))
+
+
+def _r2(results: Sequence[SplitResult], attr: str) -> dict[str, float]:
+    rows = [getattr(r, attr) for r in results if len(getattr(r, attr))]
+    if not rows:
+        return {}
+    mean = np.nanmean(np.stack(rows), axis=0)
+    return {name: float(v) for name, v in zip(LATENT_NAMES, mean, strict=True)}
+
+
+def build_report(
+    cfg: EvalConfig,
+    results: Sequence[SplitResult],
+    seconds: float,
+    figures: dict[str, str] | None = None,
+) -> dict[str, JsonValue]:
+    """The report dict of the finished splits (module docstring)."""
+    m = cfg.shots
+    methods = {name: _scores([r.scores[m][name] for r in results]) for name in METHODS}
+    sweep = {
+        str(k): {name: _scores([r.scores[k][name] for r in results]) for name in METHODS}
+        for k in cfg.sweep
+    }
+    few_shot: dict[str, JsonValue] = {
+        str(k): {name: _scores([r.few_shot[k][name] for r in results]) for name in METHODS}
+        for k in cfg.sweep
+    }
+    few_shot['scored_from_grasp'] = max(cfg.sweep)
+    ablation: dict[str, JsonValue] = {}
+    for name in cfg.ablations:
+        got = [r.ablation[name] for r in results if name in r.ablation]
+        if got:
+            ablation[name] = {**_scores(got), 'splits': len(got)}
+    rates = {name: mean_std([r.closed_loop[name] for r in results]) for name in POLICIES}
+    closed: dict[str, dict[str, float]] = {
+        name: {
+            'success_rate': rates[name][0],
+            'success_rate_std': rates[name][1],
+            'mae_to_target_g': mean_std([r.closed_loop_mae_to_target_g[name] for r in results])[0],
+        }
+        for name in POLICIES
+    }
+    closed['fixed_depth']['depth_mm'] = mean_std([r.fixed_depth_mm for r in results])[0]
+    trend_change = max(r.trend_max_abs_change_g for r in results)
+    ft_change, ft_std = _mean([r.finetune_train_mae_change_g for r in results])
+    t, nt, hs = methods['trend'], methods['no_trend'], methods['hindsight_trend']
+    cl_gain = rates['trend'][0] - rates['no_trend'][0]
+    targets = {
+        'trend_mae_over_hindsight': {
+            'value': t['mae_g'] / hs['mae_g'],
+            'at_most': 1.15,
+            'met': t['mae_g'] <= 1.15 * hs['mae_g'],
+        },
+        'trend_mae_over_no_trend': {
+            'value': t['mae_g'] / nt['mae_g'],
+            'at_most': 0.6,
+            'met': t['mae_g'] <= 0.6 * nt['mae_g'],
+        },
+        'trend_coverage90': {
+            'value': t['coverage90'],
+            'within': [0.85, 0.95],
+            'met': 0.85 <= t['coverage90'] <= 0.95,
+        },
+        'closed_loop_trend_minus_no_trend': {
+            'value': cl_gain,
+            'at_least': 0.2,
+            'met': cl_gain >= 0.2,
+        },
+    }
+    timings: dict[str, float] = {'total_s': seconds}
+    for r in results:
+        for phase, s in r.seconds.items():
+            timings[f'{phase}_s'] = timings.get(f'{phase}_s', 0.0) + s
+    return {
+        'methods': methods,
+        'forgetting': {
+            'trend_max_abs_change_g': trend_change,
+            'finetune_train_mae_change_g': ft_change,
+            'finetune_train_mae_change_g_std': ft_std,
+        },
+        'closed_loop': closed,
+        'splits': len(results),
+        'shots': m,
+        'sweep': sweep,
+        'few_shot': few_shot,
+        'ablation': ablation,
+        'train_fit': {
+            name: _scores([r.train_fit[name] for r in results]) for name in ('trend', 'no_trend')
+        },
+        'latent_r2': {
+            'train': _r2(results, 'latent_r2_train'),
+            'unseen': _r2(results, 'latent_r2_unseen'),
+            'unseen_refit': _r2(results, 'latent_r2_unseen_refit'),
+        },
+        'targets': targets,
+        'split_sessions': [
+            {'unseen': [int(i) for i in r.split.unseen], 'seed': r.split.seed} for r in results
+        ],
+        'machine': machine_info(),
+        'timings': timings,
+        'config': plain(dataclasses.asdict(cfg)),
+        'figures': figures or {},
+    }
+
+
+def write_figures(cfg: EvalConfig, results: Sequence[SplitResult], folder: Path) -> dict[str, str]:
+    """Trend space of the first split and the adaptation curve; their paths."""
+    first = results[0]
+    paths: dict[str, str] = {}
+    if first.train_trajectories and first.train_trajectories[0][1].shape[1] > 0:
+        path = folder / 'trend_space.png'
+        plot_trend_space(
+            first.train_trajectories,
+            first.unseen_trajectories,
+            path,
+            f'Trend space, split {first.split.index}: training sessions and unseen estimates',
+        )
+        paths['trend_space'] = str(path)
+    path = folder / 'adaptation.png'
+    window = max(cfg.sweep)
+    panels = [
+        CurvePanel(
+            f'few-shot: adapted on M shots, then frozen (grasps i >= {window})',
+            {n: [[r.few_shot[k][n].mae_g for r in results] for k in cfg.sweep] for n in CURVE},
+            {n: [r.few_shot[window][n].mae_g for r in results] for n in FLOORS},
+        ),
+        CurvePanel(
+            'prequential: online after M shots (grasps i >= M)',
+            {n: [[r.scores[k][n].mae_g for r in results] for k in cfg.sweep] for n in CURVE},
+            {n: [r.scores[cfg.shots][n].mae_g for r in results] for n in FLOORS},
+        ),
+    ]
+    plot_adaptation(list(cfg.sweep), panels, path)
+    paths['adaptation'] = str(path)
+    return paths
+
+
+def run_evaluation(
+    cfg: EvalConfig, out: TextIO, figures: Path | None = None, progress: bool = False
+) -> dict[str, JsonValue]:
+    """Run every split, print each split's table and the summary, return the report."""
+    start = time.perf_counter()
+    data = generate_dataset(cfg.sim)
+    splits = make_splits(len(data), cfg.unseen_per_split, cfg.splits, cfg.seed)
+    n_train = len(data) - cfg.unseen_per_split
+    print(
+        f'trendid evaluate: {len(data)} sessions x {cfg.sim.grasps_per_session} grasps, '
+        f'{len(splits)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
+        f'M = {cfg.shots}, sweep {list(cfg.sweep)}, closed loop target '
+        f'{cfg.target:g} +- {cfg.tolerance:g} g ({time.perf_counter() - start:.1f} s)',
+        file=out,
+        flush=True,
+    )
+    choose = max_in_tolerance(cfg.target, cfg.tolerance)
+    results = []
+    for split in splits:
+        result = SplitRunner(cfg, data, split, choose, out, progress).run()
+        results.append(result)
+        print_split(result, cfg.shots, out)
+    print_summary(results, cfg.shots, out)
+    paths = write_figures(cfg, results, figures) if figures is not None else {}
+    report = build_report(cfg, results, time.perf_counter() - start, paths)
+    print_targets(cast(dict[str, dict[str, JsonValue]], report['targets']), out)
+    return report
+
+
+def print_targets(targets: dict[str, dict[str, JsonValue]], out: TextIO) -> None:
+    """One line per acceptance target: measured value, goal, met or missed."""
+    print('\ntargets (M = shots)', file=out)
+    for name, t in targets.items():
+        goal = ' '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
+        print(
+            f'  {name:36s} {t["value"]:8.3f}  ({goal}): {"met" if t["met"] else "MISSED"}',
+            file=out,
+        )
+    out.flush()

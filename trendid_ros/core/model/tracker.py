@@ -1,0 +1,200 @@
+"""`TrendTracker`: online Trend estimation, one labelled grasp at a time, bounded work.
+
+Each `add` appends the grasp to a window of at most ``window`` grasps, warm-starts theta from
+the previous optimum extended by eps_n = 0 (the constant-velocity prediction), and runs at
+most ``max_iters`` Levenberg-Marquardt iterations of the problem in `estimation` (the model
+stays frozen). When the window is full the oldest grasp leaves it and the Laplace marginal
+N(Z_1, C_1) of the new first state becomes the window's prior (a fixed-lag smoother), so
+nothing learnt is thrown away and the cost per update stays bounded. Each update returns an
+immutable `TrendPosterior`. An update that diverges (a non-finite posterior, or L rising by
+more than ``max_loss_jump``, e.g. a residual of over 100 sigma) or raises is rolled back: the
+tracker is exactly as before it, and `TrendDivergedError` (or the error) is raised. Not
+thread-safe itself: one thread updates, any thread may use the snapshots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from trendid_ros.core.model.blas import single_threaded
+from trendid_ros.core.model.errors import ModelConfigError, ModelInputError, TrendDivergedError
+from trendid_ros.core.model.estimation import (
+    EstimatorConfig,
+    Labelled,
+    TrendPosterior,
+    TrendProblem,
+    _no_trend,
+    empty_posterior,
+    population_prior,
+)
+from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.session import FloatArray
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Work bounds of the online tracker."""
+
+    window: int = 64
+    """Most labelled grasps optimised at once; older ones live on in the window's prior."""
+    max_iters: int = 6
+    """LM iterations per `add` (warm-started)."""
+    batch_iters: int = 40
+    """LM iterations per `add_many` (a few-shot batch)."""
+    abs_tol: float = 0.01
+    """Stop an update early when L is predicted to fall by less than this."""
+    static: bool = False
+    """Track one constant z (the static-Trend baseline)."""
+    max_loss_jump: float = 1e4
+    """An update raising L by more than this diverged and is rolled back (normal grasps add
+    under 10; a weight 100 predicted sigma off adds about 1e4)."""
+
+    def __post_init__(self) -> None:
+        if self.window < 2 or self.max_iters < 1 or self.batch_iters < 1:
+            raise ModelConfigError('need window >= 2, max_iters >= 1, batch_iters >= 1')
+
+    def estimator(self, iters: int) -> EstimatorConfig:
+        """The LM options of one update."""
+        return EstimatorConfig(max_iters=iters, abs_tol=self.abs_tol, static=self.static)
+
+
+class TrendTracker:
+    """Online Trend estimate of the current environment (module docstring)."""
+
+    def __init__(self, model: GraspModel, cfg: TrackerConfig | None = None) -> None:
+        self.model = model
+        self.cfg = cfg or TrackerConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the environment: back to the population prior (a new material lot)."""
+        self._feats: list[FloatArray] = []
+        self._depths: list[float] = []
+        self._weights: list[float] = []
+        self._times: list[float] = []
+        self._theta: FloatArray | None = None
+        self._damping: float | None = None
+        self._prior = population_prior(self.model) if self.model.trend_dim else None
+        self._posterior = empty_posterior(self.model, self.cfg.static)
+
+    @property
+    def posterior(self) -> TrendPosterior:
+        """The latest immutable snapshot."""
+        return self._posterior
+
+    def add(
+        self, feat: npt.ArrayLike, depth_mm: float, weight_g: float, t_s: float
+    ) -> TrendPosterior:
+        """Take one labelled grasp (features (Df,)), re-optimise, return the new posterior."""
+        f = np.asarray(feat, dtype=np.float64).reshape(1, -1)
+        return self.add_many(f, [depth_mm], [weight_g], [t_s], iters=self.cfg.max_iters)
+
+    def add_many(
+        self,
+        feats: npt.ArrayLike,
+        depths_mm: npt.ArrayLike,
+        weights_g: npt.ArrayLike,
+        times_s: npt.ArrayLike,
+        iters: int | None = None,
+    ) -> TrendPosterior:
+        """Take labelled grasps (B, Df) in time order at once (``batch_iters`` iterations).
+
+        All or nothing: a diverged or failed update is rolled back (module docstring).
+        """
+        saved = (
+            list(self._feats),
+            list(self._depths),
+            list(self._weights),
+            list(self._times),
+            self._theta,
+            self._damping,
+            self._prior,
+            self._posterior,
+        )
+        try:
+            post = self._add_many(feats, depths_mm, weights_g, times_s, iters)
+            _check_update(saved[-1], post, self.cfg.max_loss_jump)
+        except Exception:
+            (self._feats, self._depths, self._weights, self._times) = saved[:4]
+            self._theta, self._damping, self._prior, self._posterior = saved[4:]
+            raise
+        return post
+
+    def _add_many(
+        self,
+        feats: npt.ArrayLike,
+        depths_mm: npt.ArrayLike,
+        weights_g: npt.ArrayLike,
+        times_s: npt.ArrayLike,
+        iters: int | None,
+    ) -> TrendPosterior:
+        new = Labelled.of(self.model, feats, depths_mm, weights_g, times_s)
+        if self._times and len(new) and new.times_s[0] < self._times[-1]:
+            raise ModelInputError(
+                f'labelled grasp at t={new.times_s[0]:.3f} s is older than the last one '
+                f'(t={self._times[-1]:.3f} s)'
+            )
+        if not len(new):
+            return self._posterior
+        self._feats.extend(np.asarray(feats, dtype=np.float64).reshape(len(new), -1))
+        self._depths.extend(float(a) for a in new.depths_mm)
+        self._weights.extend(float(w) for w in np.asarray(weights_g, dtype=np.float64).ravel())
+        self._times.extend(float(t) for t in new.times_s)
+        model, d = self.model, self.model.trend_dim
+        if d == 0:
+            self._posterior = _no_trend(self._posterior, self._window())
+            return self._posterior
+        with single_threaded():
+            self._slide()
+            assert self._prior is not None
+            problem = TrendProblem(model, self._window(), *self._prior, self.cfg.static)
+            theta = problem.initial()
+            n_iter = iters if iters is not None else self.cfg.batch_iters
+            if self._theta is None:  # cold start
+                theta, post = problem.fit(theta, self.cfg.estimator(n_iter))
+            else:
+                theta[: len(self._theta)] = self._theta
+                theta, hess, loss, it, self._damping = problem.solve(
+                    theta, self.cfg.estimator(n_iter), self._damping
+                )
+                post = problem.posterior(theta, hess, loss, it)
+            self._theta = theta
+            self._posterior = post
+        return self._posterior
+
+    def _window(self) -> Labelled:
+        return Labelled.of(
+            self.model, np.stack(self._feats), self._depths, self._weights, self._times
+        )
+
+    def _slide(self) -> None:
+        """Drop the oldest grasps beyond the window; their information moves into the prior."""
+        drop = len(self._times) - self.cfg.window
+        if drop <= 0:
+            return
+        post, d = self._posterior, self.model.trend_dim
+        fitted = post.n_grasps  # grasps of the previous optimum, a prefix of the window
+        if drop >= fitted or self._theta is None:
+            raise ModelInputError(
+                f'{len(self._times)} grasps at once exceed the tracker window {self.cfg.window}'
+            )
+        mean, cov = post.states[drop], post.covs[drop]
+        self._prior = (mean, np.linalg.inv(cov + 1e-12 * np.eye(len(cov))))
+        first = mean.reshape(2, d)
+        self._theta = first[:1] if self.cfg.static else np.vstack([first, self._theta[2 + drop :]])
+        del self._feats[:drop], self._depths[:drop], self._weights[:drop], self._times[:drop]
+
+
+def _check_update(before: TrendPosterior, after: TrendPosterior, max_jump: float) -> None:
+    """Raise TrendDivergedError unless ``after`` is finite and L grew by at most max_jump."""
+    arrays = (after.states, after.covs)
+    if not (all(np.isfinite(a).all() for a in arrays) and np.isfinite(after.loss)):
+        raise TrendDivergedError('Trend update diverged: non-finite posterior; rolled back')
+    if after.loss - before.loss > max_jump:
+        raise TrendDivergedError(
+            f'Trend update diverged: L rose by {after.loss - before.loss:.4g} '
+            f'(> max_loss_jump {max_jump:g}); rolled back'
+        )

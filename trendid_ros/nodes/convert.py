@@ -1,0 +1,190 @@
+"""Message <-> array conversion at the node boundary (the only place messages become numbers).
+
+Depth images follow REP-118: ``16UC1`` (or ``mono16``, as some drivers name it) holds
+millimetres with 0 = no reading; ``32FC1`` holds metres with NaN (or any non-finite or
+non-positive value) = no reading. Both become the canonical float32 millimetre array of
+:mod:`trendid_ros.core.session` with NaN invalid:
+
+    mm = uint16 value         (0 -> NaN)                 for 16UC1
+    mm = 1000 * float32 value (non-finite, <= 0 -> NaN)  for 32FC1
+
+Rows may be padded (``step >= width * bytes_per_pixel``) and either byte order is accepted.
+A message that cannot be read raises :class:`InputRejectedError` naming the reason.
+
+Arrays on the wire (``std_msgs/Float64MultiArray``, labels as INTERFACE.md says):
+``grasp/weight_prediction`` is K x 3 rows of (depth_mm, mean_g, std_g); ``trend/state`` is
+2 x d: z then z-dot. Weights from a ``WrenchStamped`` scale: grams = 1000 * force.z / g0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from trendid_ros.core.session import ImageArray
+
+FloatArray = npt.NDArray[np.float64]
+
+STANDARD_GRAVITY = 9.80665
+"""g0 in m/s^2: a scale's force in newtons is 1000 * F / g0 grams."""
+
+PREDICTION_LABELS = ('candidate', 'depth_mm,mean_g,std_g')
+"""``layout.dim`` labels of ``grasp/weight_prediction``."""
+
+TREND_LABELS = ('z,z_dot', 'dim')
+"""``layout.dim`` labels of ``trend/state``."""
+
+ENCODINGS = ('16UC1', '32FC1', 'mono16')
+"""Depth encodings accepted on ``depth/image_raw``: REP-118's two, and ``mono16`` as 16UC1."""
+
+
+class InputRejectedError(ValueError):
+    """An input message the node cannot use; ``reason`` is its diagnostics key."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f'{reason}: {detail}')
+        self.reason = reason
+        """Short key counted in ``/diagnostics`` (e.g. ``image_encoding``)."""
+        self.detail = detail
+        """What exactly was wrong, for the log."""
+
+
+def stamp_to_s(stamp: Time) -> float:
+    """Seconds of a ``builtin_interfaces/Time``: (1e9 sec + nanosec) / 1e9, correctly rounded."""
+    return (int(stamp.sec) * 10**9 + int(stamp.nanosec)) / 10**9
+
+
+def s_to_stamp(t_s: float) -> Time:
+    """``builtin_interfaces/Time`` of t_s >= 0 seconds (rounded to the nanosecond)."""
+    ns = round(t_s * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def image_to_mm(msg: Image) -> ImageArray:
+    """(H, W) float32 depth in mm, NaN invalid, of a 16UC1 or 32FC1 image message."""
+    if msg.encoding not in ENCODINGS:
+        raise InputRejectedError(
+            'image_encoding',
+            f'encoding {msg.encoding!r}; expected 16UC1 (mm, 0 = invalid) '
+            'or 32FC1 (m, NaN = invalid)',
+        )
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    if h == 0 or w == 0:
+        raise InputRejectedError('image_empty', f'{h} x {w} image')
+    bpp = 4 if msg.encoding == '32FC1' else 2
+    if step < w * bpp:
+        raise InputRejectedError(
+            'image_size', f'step {step} < width {w} x {bpp} bytes of {msg.encoding}'
+        )
+    n = len(msg.data)
+    if n != step * h:
+        raise InputRejectedError('image_size', f'{n} data bytes != step {step} x height {h}')
+    rows = np.frombuffer(msg.data, dtype=np.uint8).reshape(h, step)[:, : w * bpp]
+    order = '>' if msg.is_bigendian else '<'
+    if bpp == 2:
+        raw = np.ascontiguousarray(rows).view(f'{order}u2')
+        mm = raw.astype(np.float32)
+        mm[raw == 0] = np.nan
+    else:
+        metres = np.ascontiguousarray(rows).view(f'{order}f4').astype(np.float32)
+        with np.errstate(invalid='ignore', over='ignore'):
+            mm = metres * np.float32(1000.0)
+            mm[~(np.isfinite(mm) & (metres > 0))] = np.nan
+    return np.asarray(mm, dtype=np.float32)
+
+
+def mm_to_image(image_mm: ImageArray, encoding: str = '16UC1') -> Image:
+    """Image message (header left for the caller) of a float32 mm array, NaN invalid.
+
+    16UC1 rounds to whole mm (NaN and values outside [1, 65535] mm become 0 = invalid);
+    32FC1 stores metres (NaN stays NaN).
+    """
+    if image_mm.ndim != 2:
+        raise ValueError(f'image must be (H, W), got shape {image_mm.shape}')
+    h, w = image_mm.shape
+    if encoding in ('16UC1', 'mono16'):
+        with np.errstate(invalid='ignore'):
+            r = np.rint(image_mm)
+            ok = np.isfinite(r) & (r >= 1) & (r <= 65535)
+        data = np.where(ok, r, 0).astype('<u2')
+        bpp = 2
+    elif encoding == '32FC1':
+        data = (image_mm.astype(np.float32) / np.float32(1000.0)).astype('<f4')
+        bpp = 4
+    else:
+        raise ValueError(f'encoding {encoding!r}; expected one of {ENCODINGS}')
+    msg = Image()
+    msg.height, msg.width, msg.encoding = h, w, encoding
+    msg.is_bigendian = 0
+    msg.step = w * bpp
+    msg.data = data.tobytes()
+    return msg
+
+
+def _matrix_msg(rows: FloatArray, labels: tuple[str, str]) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    n, m = rows.shape
+    msg.layout.dim = [
+        MultiArrayDimension(label=labels[0], size=n, stride=n * m),
+        MultiArrayDimension(label=labels[1], size=m, stride=m),
+    ]
+    msg.layout.data_offset = 0
+    msg.data = np.ascontiguousarray(rows, dtype=np.float64).ravel()
+    return msg
+
+
+def _matrix_of(msg: Float64MultiArray, labels: tuple[str, str], what: str) -> FloatArray:
+    dims = msg.layout.dim
+    got = tuple(d.label for d in dims)
+    if got != labels:
+        raise ValueError(f'{what}: layout labels {got}, expected {labels}')
+    n, m = int(dims[0].size), int(dims[1].size)
+    off = int(msg.layout.data_offset)
+    data = np.asarray(msg.data, dtype=np.float64)
+    if len(data) < off + n * m:
+        raise ValueError(f'{what}: {len(data)} values for {n} x {m} at offset {off}')
+    return data[off : off + n * m].reshape(n, m).copy()
+
+
+def prediction_to_msg(
+    depths_mm: FloatArray, mu_g: FloatArray, sigma_g: FloatArray
+) -> Float64MultiArray:
+    """``grasp/weight_prediction``: K x 3 rows (depth_mm, mean_g, std_g)."""
+    return _matrix_msg(np.stack([depths_mm, mu_g, sigma_g], axis=1), PREDICTION_LABELS)
+
+
+def prediction_from_msg(msg: Float64MultiArray) -> FloatArray:
+    """(K, 3) rows (depth_mm, mean_g, std_g) of a ``grasp/weight_prediction`` message."""
+    rows = _matrix_of(msg, PREDICTION_LABELS, 'grasp/weight_prediction')
+    if rows.shape[1] != 3:
+        raise ValueError(f'grasp/weight_prediction: {rows.shape[1]} columns, expected 3')
+    return rows
+
+
+def trend_to_msg(z: FloatArray, z_dot: FloatArray) -> Float64MultiArray:
+    """``trend/state``: 2 x d, z then z-dot."""
+    return _matrix_msg(np.stack([z, z_dot]), TREND_LABELS)
+
+
+def trend_from_msg(msg: Float64MultiArray) -> FloatArray:
+    """(2, d) rows z, z-dot of a ``trend/state`` message."""
+    rows = _matrix_of(msg, TREND_LABELS, 'trend/state')
+    if rows.shape[0] != 2:
+        raise ValueError(f'trend/state: {rows.shape[0]} rows, expected 2 (z, z_dot)')
+    return rows
+
+
+def wrench_to_g(msg: WrenchStamped) -> float:
+    """Grams on a force scale: 1000 * force.z / g0 (force.z in N, positive = load)."""
+    return 1000.0 * float(msg.wrench.force.z) / STANDARD_GRAVITY
+
+
+def g_to_wrench(weight_g: float) -> WrenchStamped:
+    """``WrenchStamped`` (header left for the caller) whose force.z weighs ``weight_g``."""
+    msg = WrenchStamped()
+    msg.wrench.force.z = weight_g * STANDARD_GRAVITY / 1000.0
+    return msg

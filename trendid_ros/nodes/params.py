@@ -1,0 +1,193 @@
+"""Parameters of ``grasp_weight_node``: one dataclass, its ranges, and the checks of a change.
+
+Every field of :class:`NodeParams` is a ROS parameter of the same name, declared with a
+``ParameterDescriptor`` built from the field's metadata (description, range or choices,
+read-only). :func:`problems` is the single check used at start and at run time: the
+descriptor ranges, the choices, ``depth_min_mm < depth_max_mm`` and the model's trained depth
+range. ROS-free except :func:`descriptor`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+from trendid_ros.core.policy import POLICIES
+
+RANGE_MARGIN = 0.05
+"""Candidate depths may exceed the model's trained depth range by this fraction of its span."""
+
+SCALE_MSG_TYPES = ('float64', 'wrench')
+RELIABILITIES = ('best_effort', 'reliable')
+
+
+def _spec(
+    description: str,
+    low: float | None = None,
+    high: float | None = None,
+    choices: tuple[str, ...] = (),
+    read_only: bool = False,
+) -> dict[str, Any]:
+    return {
+        'description': description,
+        'low': low,
+        'high': high,
+        'choices': choices,
+        'read_only': read_only,
+    }
+
+
+@dataclass(frozen=True)
+class NodeParams:
+    """The node's parameters; each field's description and range are in its metadata.
+
+    Defaults live here only, except the depth range: unset, it is the model's trained range.
+    """
+
+    model_path: str = field(
+        default='',
+        metadata=_spec('Checkpoint file of the trained model (trendid train).', read_only=True),
+    )
+    target_weight_g: float = field(
+        default=8.0, metadata=_spec('Target grasp weight, grams.', 0.01, 10000.0)
+    )
+    tolerance_g: float = field(
+        default=1.0,
+        metadata=_spec('Half-width of the accepted band around the target, grams.', 0.01, 1000.0),
+    )
+    depth_min_mm: float = field(
+        default=10.0,
+        metadata=_spec(
+            'Smallest candidate insertion depth, mm (within the model trained range; '
+            'default: its lower end).',
+            0.0,
+            1000.0,
+        ),
+    )
+    depth_max_mm: float = field(
+        default=50.0,
+        metadata=_spec(
+            'Largest candidate insertion depth, mm (> depth_min_mm, within the model '
+            'trained range; default: its upper end).',
+            0.0,
+            1000.0,
+        ),
+    )
+    num_candidates: int = field(
+        default=64,
+        metadata=_spec('Number K of candidate depths, evenly spaced in the range.', 2, 1024),
+    )
+    policy: str = field(
+        default='max_in_tolerance',
+        metadata=_spec(
+            'max_in_tolerance: the depth maximising P(|w - target| <= tolerance); explore: a '
+            'uniformly random depth in range (data collection).',
+            choices=POLICIES,
+        ),
+    )
+    state_dir: str = field(
+        default='',
+        metadata=_spec(
+            'Directory of the journal of labelled grasps; a restart resumes the Trend state '
+            'from it. Empty: in memory only.',
+            read_only=True,
+        ),
+    )
+    scale_msg_type: str = field(
+        default='float64',
+        metadata=_spec(
+            'Message type on scale/weight: float64 (std_msgs/Float64, grams) or wrench '
+            '(geometry_msgs/WrenchStamped, force.z in N).',
+            choices=SCALE_MSG_TYPES,
+            read_only=True,
+        ),
+    )
+    image_reliability: str = field(
+        default='best_effort',
+        metadata=_spec(
+            'QoS reliability of the depth/image_raw subscription: best_effort or reliable.',
+            choices=RELIABILITIES,
+            read_only=True,
+        ),
+    )
+    max_weight_g: float = field(
+        default=1000.0,
+        metadata=_spec('Weights above this are rejected as absurd, grams.', 0.01, 1e6),
+    )
+    min_valid_fraction: float = field(
+        default=0.05,
+        metadata=_spec(
+            'Images with fewer valid pixels than this fraction are rejected.', 0.0, 1.0
+        ),
+    )
+    seed: int = field(
+        default=0,
+        metadata=_spec('Seed of the explore policy random depth.', 0, 2**31 - 1, read_only=True),
+    )
+    diagnostics_period_s: float = field(
+        default=1.0,
+        metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
+    )
+
+    def replace(self, **changes: Any) -> NodeParams:
+        """A copy with some fields changed (no checks: see :func:`problems`)."""
+        return dataclasses.replace(self, **changes)
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(NodeParams)}
+"""Field of each parameter name."""
+
+
+def descriptor(name: str) -> ParameterDescriptor:
+    """The ROS parameter descriptor of one field: description, range, read-only."""
+    meta = FIELDS[name].metadata
+    d = ParameterDescriptor(name=name, read_only=meta['read_only'])
+    d.description = meta['description']
+    if meta['choices']:
+        d.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
+    kind = FIELDS[name].type
+    if meta['low'] is not None and kind == 'float':
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(meta['low']), to_value=float(meta['high']))
+        ]
+    elif meta['low'] is not None and kind == 'int':
+        d.integer_range = [
+            IntegerRange(from_value=int(meta['low']), to_value=int(meta['high']), step=1)
+        ]
+    return d
+
+
+def problems(p: NodeParams, model_range_mm: tuple[float, float] | None = None) -> dict[str, str]:
+    """Reasons, by parameter name, why ``p`` cannot be used (empty: it can)."""
+    out: dict[str, str] = {}
+    for name, f in FIELDS.items():
+        value = getattr(p, name)
+        meta = f.metadata
+        if meta['choices'] and value not in meta['choices']:
+            out[name] = f'{name} = {value!r} is not one of {", ".join(meta["choices"])}'
+        elif meta['low'] is not None and not (
+            isinstance(value, int | float)
+            and math.isfinite(value)
+            and meta['low'] <= value <= meta['high']
+        ):
+            out[name] = f'{name} = {value!r} is outside [{meta["low"]}, {meta["high"]}]'
+    if 'depth_min_mm' not in out and 'depth_max_mm' not in out:
+        if not p.depth_min_mm < p.depth_max_mm:
+            out['depth_max_mm'] = (
+                f'depth_min_mm ({p.depth_min_mm}) must be < depth_max_mm ({p.depth_max_mm})'
+            )
+        elif model_range_mm is not None:
+            lo, hi = model_range_mm
+            margin = RANGE_MARGIN * (hi - lo)
+            for name in ('depth_min_mm', 'depth_max_mm'):
+                v = getattr(p, name)
+                if not lo - margin <= v <= hi + margin:
+                    out[name] = (
+                        f'{name} = {v} is outside the model trained depth range '
+                        f'[{lo:g}, {hi:g}] mm (+- {margin:.3g} mm)'
+                    )
+    return out

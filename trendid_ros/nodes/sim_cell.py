@@ -1,0 +1,202 @@
+# mypy: disable-error-code="no-untyped-call"
+"""``sim_cell``: the simulated SCARA cell (:class:`SimCell`) as a live cell over ROS topics.
+
+One cycle: observe the next candidate region and publish its depth image on
+``depth/image_raw`` (header stamp = the simulated time, so the Trend sees the cell's real
+time gaps); wait for ``grasp/insertion_depth``; grasp at that depth (clipped to the cell's
+range); publish ``grasp/executed_depth`` (optional) and then ``scale/weight``; after
+``period_s`` of wall time, the next image. An image with no answer within
+``decision_timeout_s`` is published again (best-effort delivery may drop it). After ``grasps``
+cycles (0: never) the node waits up to 1 s for its last weight to be acknowledged (the reader
+acknowledges on the writer's next heartbeat, so this often times out although the weight was
+delivered at once) and exits 0.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.utilities import ok, try_shutdown
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64
+
+from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
+from trendid_ros.nodes import convert, topics
+
+PARAMETERS: dict[str, tuple[Any, str]] = {
+    'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3.'),
+    'material': ('green_onion', 'Material: green_onion or chili.'),
+    'seed': (1000, 'Seed of the environment (tray, latent drift, noise, timing).'),
+    'condition': (-1, "Index of the material's latent condition; -1: drawn from the seed."),
+    'date': ('', 'ISO date of the session (its start time); empty: the simulator default.'),
+    'grasps': (45, 'Cycles to run before exiting; 0: run until stopped.'),
+    'period_s': (0.0, 'Wall-clock seconds between a weight and the next image; 0: at once.'),
+    'decision_timeout_s': (2.0, 'Publish the image again if no depth came within this, s.'),
+    'image_encoding': ('16UC1', 'Depth image encoding: 16UC1 (mm) or 32FC1 (m).'),
+    'image_px': (64, 'Side of the simulated depth image, pixels.'),
+    'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
+    'publish_executed_depth': (True, 'Publish grasp/executed_depth before each weight.'),
+    'min_subscribers': (
+        1,
+        'Start once this many subscribers listen on scale/weight and grasp/executed_depth '
+        '(the node, plus any monitor).',
+    ),
+}
+"""Name: (default, description) of every parameter."""
+
+
+class SimCellNode(Node):
+    """The cell loop (module docstring), driven by a 10 ms timer and the depth callback."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sim_cell', **kwargs)
+        p = {
+            name: self.declare_parameter(name, d, _describe(doc)).value
+            for name, (d, doc) in PARAMETERS.items()
+        }
+        self.p = p
+        """Parameter values (read at start)."""
+        if p['image_encoding'] not in ('16UC1', '32FC1'):
+            raise SimConfigError(f'image_encoding {p["image_encoding"]!r}: 16UC1 or 32FC1')
+        if p['scale_msg_type'] not in ('float64', 'wrench'):
+            raise SimConfigError(f'scale_msg_type {p["scale_msg_type"]!r}: float64 or wrench')
+        self.cfg = SimConfig(image_px=int(p['image_px']))
+        self.cell = SimCell(
+            self.cfg,
+            p['factory'],
+            p['material'],
+            int(p['seed']),
+            None if p['condition'] < 0 else int(p['condition']),
+            p['date'] or None,
+        )
+        self._pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
+        self._pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
+        weight_type = WrenchStamped if p['scale_msg_type'] == 'wrench' else Float64
+        self._pub_weight = self.create_publisher(weight_type, topics.WEIGHT, topics.EVENT_QOS)
+        self._sub_depth = self.create_subscription(
+            Float64, topics.INSERTION_DEPTH, self._on_depth, topics.EVENT_QOS
+        )
+        self.done = 0
+        """Cycles completed."""
+        self.finished = False
+        """True once ``grasps`` cycles are done."""
+        self._image: Image | None = None
+        self._sent_at = 0.0
+        self._next_at = 0.0
+        self._retries = 0
+        self.create_timer(0.01, self._tick)
+        self.get_logger().info(
+            f'cell {p["factory"]} {p["material"]} seed {p["seed"]} condition '
+            f'{self.cell.condition}: {p["grasps"] or "unlimited"} grasps, waiting for the node'
+        )
+
+    def _ready(self) -> bool:
+        return (
+            self._pub_image.get_subscription_count() > 0
+            and self._sub_depth.get_publisher_count() > 0
+            and self._pub_weight.get_subscription_count() >= self.p['min_subscribers']
+            and (
+                not self.p['publish_executed_depth']
+                or self._pub_exec.get_subscription_count() >= self.p['min_subscribers']
+            )
+        )
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self._image is None:
+            if now >= self._next_at and self._ready():
+                if not self.done and not self._retries:
+                    self.get_logger().info('the node is there: starting')
+                self._observe()
+        elif now - self._sent_at > self.p['decision_timeout_s']:
+            self._retries += 1
+            self.get_logger().warning(
+                f'no insertion depth within {self.p["decision_timeout_s"]} s; '
+                f'publishing the image again ({self._retries} so far)'
+            )
+            self._send_image()
+
+    def _observe(self) -> None:
+        image_mm, t_s = self.cell.observe()
+        msg = convert.mm_to_image(image_mm, self.p['image_encoding'])
+        msg.header.stamp = convert.s_to_stamp(t_s)
+        msg.header.frame_id = 'depth_camera'
+        self._image = msg
+        self._send_image()
+
+    def _send_image(self) -> None:
+        assert self._image is not None
+        self._sent_at = time.monotonic()
+        self._pub_image.publish(self._image)
+
+    def _on_depth(self, msg: Float64) -> None:
+        if self._image is None or self.finished:
+            return  # an answer to an image already grasped (a repeat): nothing to do
+        depth = float(msg.data)
+        if not math.isfinite(depth):
+            self.get_logger().warning(f'ignoring insertion depth {depth}')
+            return
+        depth = float(np.clip(depth, self.cfg.depth_min_mm, self.cfg.depth_max_mm))
+        weight = self.cell.grasp(depth)
+        stamp = self._image.header.stamp
+        self._image = None
+        if self.p['publish_executed_depth']:
+            self._pub_exec.publish(Float64(data=depth))
+        if self.p['scale_msg_type'] == 'wrench':
+            w = convert.g_to_wrench(weight)
+            w.header.stamp = stamp
+            w.header.frame_id = 'scale'
+            self._pub_weight.publish(w)
+        else:
+            self._pub_weight.publish(Float64(data=weight))
+        self.done += 1
+        self._next_at = time.monotonic() + self.p['period_s']
+        if self.p['grasps'] and self.done >= self.p['grasps']:
+            self.finished = True
+            t0 = time.monotonic()
+            acked = self._pub_weight.wait_for_all_acked(Duration(seconds=1.0))
+            self.get_logger().info(
+                f'{self.done} grasps done (last messages acknowledged: {acked}, '
+                f'{time.monotonic() - t0:.2f} s)'
+            )
+
+
+def _describe(doc: str) -> ParameterDescriptor:
+    return ParameterDescriptor(description=doc, read_only=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point (Jazzy form): run the cell until done or SIGINT/SIGTERM."""
+    code = 0
+    node: SimCellNode | None = None
+    try:
+        rclpy.init(args=args)
+        node = SimCellNode()
+        while ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (SimConfigError, ValueError) as e:
+        print(f'sim_cell: cannot start: {e}', file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,69 @@
+# mypy: disable-error-code="no-untyped-call"
+"""Topic and service names and QoS of the grasp cycle (INTERFACE.md), shared by every node.
+
+Names are relative, so a cell remaps or namespaces them; ``/diagnostics`` is absolute.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+IMAGE = 'depth/image_raw'
+"""In: ``sensor_msgs/msg/Image`` depth image (16UC1 mm or 32FC1 m)."""
+WEIGHT = 'scale/weight'
+"""In: ``std_msgs/msg/Float64`` grams, or ``geometry_msgs/msg/WrenchStamped``."""
+EXECUTED_DEPTH = 'grasp/executed_depth'
+"""In: ``std_msgs/msg/Float64`` insertion depth the robot used, mm."""
+INSERTION_DEPTH = 'grasp/insertion_depth'
+"""Out: ``std_msgs/msg/Float64`` chosen insertion depth, mm."""
+PREDICTION = 'grasp/weight_prediction'
+"""Out: ``std_msgs/msg/Float64MultiArray`` K x 3 (depth_mm, mean_g, std_g)."""
+TREND = 'trend/state'
+"""Out: ``std_msgs/msg/Float64MultiArray`` 2 x d (z, z_dot)."""
+DIAGNOSTICS = '/diagnostics'
+"""Out: ``diagnostic_msgs/msg/DiagnosticArray``."""
+RESET_TREND = '~/reset_trend'
+"""Service ``std_srvs/srv/Trigger``: forget the Trend state, keep the journal."""
+NODE_NAME = 'grasp_weight_predictor'
+"""Node name of ``grasp_weight_node``."""
+RESET_TREND_SERVICE = f'/{NODE_NAME}/reset_trend'
+"""Full name of the reset service of a node in the root namespace."""
+
+
+def image_qos(reliable: bool = False) -> QoSProfile:
+    """Sensor data: keep last 1, best effort (reliable when asked)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+EVENT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Weights, depths, predictions: reliable, keep last 10."""
+
+TREND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Trend state: reliable, keep last 1, transient local (a late joiner gets the latest)."""
+
+DIAGNOSTICS_QOS = QoSProfile(depth=10)
+"""Default QoS: reliable, keep last 10, volatile."""
+
+PUBLISHER_IMAGE_QOS = image_qos(reliable=True)
+"""What image sources here (sim_cell, replay) offer: reliable keep last 1 matches both a
+best-effort and a reliable subscriber."""
