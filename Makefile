@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck lock bags clean
+.PHONY: demo test lint typecheck lock bags model clean
 
 $(STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ lock: $(STAMP)
 bags: $(STAMP)
 	rm -rf bags/f*_20*
 	$(BIN)/trendid simulate --out bags --sessions 2 --seed 0
+
+# Regenerate the shipped default models (after a model or simulator change): models/README.md.
+model: $(STAMP)
+	$(BIN)/trendid train --sim --out models/default.pt
+	$(BIN)/trendid train --sim --trend-dim 0 --base models/default.pt --out models/no_trend.pt
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .mypy_cache .ruff_cache

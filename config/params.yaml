@@ -5,8 +5,8 @@ grasp_weight_predictor:
   ros__parameters:
     # model_path: set it on the command line or the launch file's model_path argument.
     # depth_min_mm / depth_max_mm: default to the model's trained depth range.
-    target_weight_g: 8.0
-    tolerance_g: 1.0
+    target_weight_g: 6.0         # the simulated cell's recommended target
+    tolerance_g: 0.75
     num_candidates: 64
     policy: max_in_tolerance       # or explore (random depths, for collecting data)
     state_dir: ''                  # a directory: the journal survives restarts

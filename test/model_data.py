@@ -32,9 +32,11 @@ def random_model(cfg: ModelConfig | None = None, seed: int = 0) -> GraspModel:
     head = WeightHead(cfg, cfg.feature_dim + 1 + cfg.trend_dim)
     with torch.no_grad():
         for p in head.parameters():
-            p.add_(0.5 * torch.randn_like(p))
+            p.add_(0.3 * torch.randn_like(p))
     k = 2 * cfg.trend_dim
-    prior = TrendPrior(np.zeros(k), np.diag(np.r_[np.ones(cfg.trend_dim), np.full(cfg.trend_dim, 1e-4)]))
+    prior = TrendPrior(
+        np.zeros(k), np.diag(np.r_[np.ones(cfg.trend_dim), np.full(cfg.trend_dim, 1e-4)])
+    )
     df = cfg.feature_dim + 1
     return GraspModel(cfg, FeatureCNN(cfg), head, torch.zeros(df), torch.ones(df), prior)
 

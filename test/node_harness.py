@@ -217,6 +217,16 @@ class CellClient(Node):
 
 
 @contextmanager
+def log_on_failure(*procs: process.RosProcess) -> Iterator[None]:
+    """Append the processes' logs to any assertion that fails inside."""
+    try:
+        yield
+    except AssertionError as e:
+        logs = '\n'.join(f'--- {p.command[0]} log:\n{p.log_text()[-4000:]}' for p in procs)
+        raise AssertionError(f'{e}\n{logs}') from e
+
+
+@contextmanager
 def cell_client(wrench: bool = False) -> Iterator[CellClient]:
     """A spinning :class:`CellClient` in its own rclpy Context."""
     context = rclpy.Context()

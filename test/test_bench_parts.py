@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import os
 import resource
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers import run, script
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
@@ -27,6 +29,7 @@ def test_time_calls_warms_up_then_times_each_call_once() -> None:
     t = time_calls(seen.append, reps=7, warmup=3)
     assert seen == [0, 1, 2, 0, 1, 2, 3, 4, 5, 6]
     assert t.n == 7 and np.all(t.ms >= 0)
+    assert t.cpu_ms is not None and len(t.cpu_ms) == 7 and np.all(t.cpu_ms >= 0)
 
 
 def test_torch_threads_restores_the_count() -> None:
@@ -115,3 +118,21 @@ def test_quick_config_is_smaller_and_bad_sizes_are_refused() -> None:
         BenchConfig(decision_reps=0)
     with pytest.raises(ValueError, match='finetune_sessions'):
         BenchConfig(test_sessions_per_material=1, finetune_sessions=3)
+
+
+def test_missing_bag_is_a_usage_error(tmp_path: Path) -> None:
+    missing = tmp_path / 'nope'
+    result = run(
+        [
+            script('trendid'),
+            'bench',
+            '--quick',
+            '--out',
+            str(tmp_path / 'b.json'),
+            '--bag',
+            str(missing),
+        ]
+    )
+    assert result.returncode == 2
+    assert f'--bag {missing}: no such bag' in result.stderr
+    assert not (tmp_path / 'b.json').exists()

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from helpers import run, script
+from trendid_ros.cli.main import main
 
 METHODS = ('trend', 'no_trend', 'static_trend', 'finetune', 'hindsight_trend', 'physics_oracle')
 POLICIES = ('trend', 'no_trend', 'fixed_depth', 'physics_oracle')
@@ -57,22 +58,22 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
     assert set(report['figures']) == {'trend_space', 'adaptation'}
 
 
-def test_bad_options_are_usage_errors(tmp_path: Path) -> None:
-    result = run(
-        [script('trendid'), 'evaluate', '--out', str(tmp_path / 'r.json'), '--shots', '50']
-    )
-    assert result.returncode == 2
-    assert 'shots must be 1..44' in result.stderr
-    result = run(
-        [script('trendid'), 'evaluate', '--out', str(tmp_path / 'r.json'), '--splits', '0']
-    )
-    assert result.returncode == 2 and 'splits' in result.stderr
+def test_bad_options_are_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = str(tmp_path / 'r.json')
+    assert main(['evaluate', '--out', out, '--shots', '50']) == 2
+    assert 'shots must be 1..44' in capsys.readouterr().err
+    assert main(['evaluate', '--out', out, '--splits', '0']) == 2
+    assert 'splits' in capsys.readouterr().err
+    assert main(['evaluate', '--out', out, '--threads', '0']) == 2
+    assert '--threads must be >= 1' in capsys.readouterr().err
 
 
-def test_unwritable_report_fails_before_the_work(tmp_path: Path) -> None:
+def test_unwritable_report_fails_before_the_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     blocker = tmp_path / 'file'
     blocker.write_text('')
-    result = run([script('trendid'), 'evaluate', '--quick', '--out', str(blocker / 'r.json')])
-    assert result.returncode == 1
-    assert f'cannot write the evaluation report {blocker / "r.json"}' in result.stderr
-    assert 'split 0' not in result.stdout
+    assert main(['evaluate', '--quick', '--out', str(blocker / 'r.json')]) == 1
+    captured = capsys.readouterr()
+    assert f'cannot write the evaluation report {blocker / "r.json"}' in captured.err
+    assert 'split 0' not in captured.out

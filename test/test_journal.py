@@ -121,3 +121,59 @@ def test_nothing_acknowledged_is_lost_by_kill_9(tmp_path: Path) -> None:
     assert back.report.grasps >= acked + 1
     for i, g in enumerate(back.since_reset):
         _same(g, _grasp(i, (48, 64)))
+
+
+def test_opening_and_refitting_hold_one_record_at_a_time(tmp_path: Path) -> None:
+    import tracemalloc
+
+    j = Journal(tmp_path)
+    for i in range(40):
+        j.append_grasp(_grasp(i, (240, 320)))  # ~300 kB of pixels each, 12 MB in all
+    j.close()
+    tracemalloc.start()
+    try:
+        back = Journal(tmp_path)
+        assert back.count_since_reset == 40
+        peak_open = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        for i, g in enumerate(back.iter_since_reset()):
+            _same(g, _grasp(i, (240, 320)))
+        peak_iter = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak_open < 4e6 and peak_iter < 6e6, (peak_open, peak_iter)
+
+
+def test_16uc1_images_are_stored_as_uint16_and_read_back_exactly(tmp_path: Path) -> None:
+    whole = np.rint(_grasp(3, (48, 64)).image_mm)  # NaN stays NaN
+    frac = whole + np.float32(0.25)
+    j = Journal(tmp_path)
+    j.append_grasp(Grasp(whole, 20.0, 5.0, 1.0))
+    j.append_grasp(Grasp(frac, 21.0, 5.5, 2.0))
+    j.close()
+    lines = (tmp_path / JOURNAL_NAME).read_bytes().splitlines()
+    assert b'"dtype":"u2"' in lines[0] and b'"dtype":"f4"' in lines[1]
+    assert len(lines[0]) < 0.85 * len(lines[1])  # half the raw bytes (noise compresses badly)
+    back = Journal(tmp_path).since_reset
+    np.testing.assert_array_equal(back[0].image_mm, whole)
+    np.testing.assert_array_equal(back[1].image_mm, frac)
+
+
+def test_intact_records_of_an_unknown_kind_at_the_end_are_kept(tmp_path: Path) -> None:
+    from trendid_ros.nodes.journal import _encode
+
+    j = Journal(tmp_path)
+    for i in range(3):
+        j.append_grasp(_grasp(i))
+    j.close()
+    path = tmp_path / JOURNAL_NAME
+    future = _encode({'v': 2, 'kind': 'snapshot', 'z': [0.1, 0.2]})
+    with open(path, 'ab') as f:
+        f.write(future + future)
+    size = path.stat().st_size
+    back = Journal(tmp_path)
+    assert back.report.torn_bytes == 0
+    assert back.report.unknown_records == 2
+    assert back.report.grasps == 3 and len(back.since_reset) == 3
+    back.close()
+    assert path.stat().st_size == size

@@ -43,7 +43,9 @@ def test_round_trip_is_exact_and_weights_only(tmp_path: Path) -> None:
     f = model.features(images)
     assert np.array_equal(back.features(images), f)
     z = back.sessions[0].states[:4, :2]
-    assert np.array_equal(back.predict(f, z, [10.0, 30.0])[0], model.predict(f, z, [10.0, 30.0])[0])
+    assert np.array_equal(
+        back.predict(f, z, [10.0, 30.0])[0], model.predict(f, z, [10.0, 30.0])[0]
+    )
 
 
 class _Payload:
@@ -85,7 +87,9 @@ def _damaged(tmp_path: Path, kind: str) -> Path:
         head[key] = torch.zeros(3, 3)
         torch.save({**blob, 'head': head}, path)
     elif kind == 'nan':
-        torch.save({**blob, 'feature_std': torch.full_like(blob['feature_std'], float('nan'))}, path)
+        torch.save(
+            {**blob, 'feature_std': torch.full_like(blob['feature_std'], float('nan'))}, path
+        )
     return path
 
 

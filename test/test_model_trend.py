@@ -63,7 +63,7 @@ def _truth(model: GraspModel, n: int, seed: int) -> dict[str, np.ndarray]:
     return {'feats': feats, 'depths': depths, 'weights': weights, 'times': times, 'z': z}
 
 
-def _fit(model: GraspModel, t: dict[str, np.ndarray], n: int | None = None):  # noqa: ANN202
+def _fit(model: GraspModel, t: dict[str, np.ndarray], n: int | None = None):
     sl = slice(None, n)
     return fit_trend(model, t['feats'][sl], t['depths'][sl], t['weights'][sl], t['times'][sl])
 
@@ -89,12 +89,15 @@ def test_gradient_matches_finite_differences() -> None:
     data = Labelled.of(model, t['feats'], t['depths'], t['weights'], t['times'])
     problem = TrendProblem(model, data, *population_prior(model))
     theta = problem.initial() + np.random.default_rng(1).normal(0, 1e-2, (13, 2))
-    loss, grad, hess = problem.derivatives(theta)
+    _, grad, hess = problem.derivatives(theta)
     h = 1e-6
     num = np.array(
         [
-            (problem.derivatives(theta + h * e.reshape(theta.shape))[0]
-             - problem.derivatives(theta - h * e.reshape(theta.shape))[0]) / (2 * h)
+            (
+                problem.derivatives(theta + h * e.reshape(theta.shape))[0]
+                - problem.derivatives(theta - h * e.reshape(theta.shape))[0]
+            )
+            / (2 * h)
             for e in np.eye(theta.size)
         ]
     )

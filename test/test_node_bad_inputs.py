@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import cell_client, sim_images, start_node, wait_until
+from node_harness import cell_client, log_on_failure, sim_images, start_node, wait_until
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
@@ -20,7 +20,14 @@ def _counts(client, prefix: str = 'rejected.') -> dict[str, int]:
 
 def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: Path) -> None:
     images, times = sim_images(4)
-    with start_node(tmp_path, {'state_dir': str(tmp_path / 'state')}) as node, cell_client() as c:
+    with (
+        # reliable images: best-effort 640x480 frames are often lost on a busy host
+        start_node(
+            tmp_path, {'state_dir': str(tmp_path / 'state'), 'image_reliability': 'reliable'}
+        ) as node,
+        cell_client() as c,
+        log_on_failure(node),
+    ):
         c.wait_ready()
         trend0 = c.trends[-1].copy()
         good = c.image(images[0], times[0])

@@ -24,7 +24,7 @@ def test_closed_loop_runs_every_cycle(tmp_path: Path, encoding: str, scale: str)
     cfg = SimConfig()
     node_params = {
         'scale_msg_type': scale,
-        'image_reliability': 'reliable',
+        'image_reliability': 'reliable' if scale == 'wrench' else 'best_effort',
         'target_weight_g': cfg.target_weight_g,
         'tolerance_g': cfg.tolerance_g,
     }

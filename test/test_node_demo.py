@@ -1,15 +1,34 @@
-"""`trendid demo` (first version): closed loop over unseen environments, no process left."""
+"""`trendid demo` end to end on the shipped models: live lines, table, JSON, figures, and no
+process left behind."""
 
 from __future__ import annotations
 
-import os
+import contextlib
+import json
+import re
 import subprocess
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
-from node_harness import BIN, tiny_model
+from node_harness import BIN
+
+from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.demo.models import SHIPPED_NO_TREND, SHIPPED_TREND
+from trendid_ros.nodes import convert
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ENVS, GRASPS, SHOTS = 2, 7, 5
+PERIOD_S = 0.2
+"""Cell period of the test: ample time for each Trend update before the next image."""
+TARGET, TOL = 6.0, 0.75
+LINE = re.compile(
+    r'^    grasp +(\d+)/\d+  depth +([\d.]+) mm  predicted +([\d.]+) \+- +([\d.]+) g  '
+    r'weighed +([\d.]+) g  (in|OUT of) tolerance$'
+)
 
 
 def _children_of(pid: int) -> list[int]:
@@ -25,23 +44,117 @@ def _children_of(pid: int) -> list[int]:
     return out
 
 
-def test_demo_runs_the_closed_loop_and_leaves_no_process(tmp_path: Path) -> None:
-    cmd = [str(BIN / 'trendid'), 'demo', '--model', str(tiny_model()), '--environments', '2',
-           '--grasps', '6', '--out', str(tmp_path)]
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+    except OSError:
+        return ''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return 'zombie' not in Path(f'/proc/{pid}/status').read_text().lower()
+    except OSError:
+        return False
+
+
+def _run_demo(out_dir: Path) -> tuple[str, str, dict[int, str]]:
+    """Run the demo; its stdout, stderr and every child (pid: command line) seen meanwhile."""
+    cmd = [str(BIN / 'trendid'), 'demo', '--environments', str(ENVS), '--grasps', str(GRASPS)]
+    cmd += ['--period', str(PERIOD_S), '--out', str(out_dir)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    pids: set[int] = set()
+    children: dict[int, str] = {}
     while p.poll() is None:
-        pids.update(_children_of(p.pid))
-        try:
-            p.wait(0.2)
-        except subprocess.TimeoutExpired:
-            pass
+        for pid in _children_of(p.pid):
+            children.setdefault(pid, _cmdline(pid))
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(0.1)
     out, err = p.communicate()
-    assert p.returncode == 0, out + err
-    assert out.count('  grasp ') == 12, out
-    assert 'environment 2/2' in out and 'success' in out
-    assert len(pids) >= 3  # the node and two cells were separate processes
-    alive = [pid for pid in pids if Path(f'/proc/{pid}').exists()
-             and 'zombie' not in (Path(f'/proc/{pid}/status').read_text().lower())]
-    assert alive == [], f'left behind: {alive}'
-    assert os.path.exists(tmp_path / 'grasp_weight_node.log')
+    logs = '\n'.join(f'--- {f.name}:\n{f.read_text()[-3000:]}' for f in out_dir.glob('*.log'))
+    assert p.returncode == 0, out + err + logs
+    return out, err, children
+
+
+def _offline(model: GraspModel, r: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """(weights, predicted means) of a run redone in-process on the same depths: the cell's
+    16UC1 images, and a TrendTracker fed every grasp before the one predicted."""
+    cell = SimCell(SimConfig(), r['factory'], r['material'], r['seed'])
+    tracker = TrendTracker(model, TrackerConfig())
+    weights, means = [], []
+    for depth in r['grasps']['depth_mm']:
+        image_mm, t_s = cell.observe()
+        image = convert.image_to_mm(convert.mm_to_image(image_mm, '16UC1'))
+        feat = model.features(image[None])[0]
+        means.append(tracker.posterior.predict(model, feat, np.array([depth]), t_s)[0][0])
+        weights.append(cell.grasp(float(depth)))
+        tracker.add(feat, depth, weights[-1], t_s)
+    return np.array(weights), np.array(means)
+
+
+def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
+    out, err, children = _run_demo(tmp_path)
+
+    # the nodes and cells were separate processes, and none is left
+    nodes = [c for c in children.values() if 'trendid_ros.nodes.grasp_weight_node' in c]
+    cells = [c for c in children.values() if 'trendid_ros.nodes.sim_cell' in c]
+    assert len(nodes) == 2 and len(cells) == 2 * ENVS, children
+    left = {pid: c for pid, c in children.items() if _alive(pid)}
+    assert left == {}, f'left behind: {left}'
+
+    # the shipped models, no training
+    assert 'models/default.pt' in out and 'models/no_trend.pt' in out, out
+    assert 'training the' not in out + err
+
+    # one live line per grasp, per model and environment
+    grasps = [LINE.match(line) for line in out.splitlines() if line.startswith('    grasp')]
+    assert len(grasps) == 2 * ENVS * GRASPS and all(grasps), out
+    rows = np.array([[float(m.group(k)) for k in (1, 2, 3, 5)] for m in grasps if m])
+    ok = np.array([m.group(6) == 'in' for m in grasps if m])
+    assert np.array_equal(ok, np.abs(rows[:, 3] - TARGET) <= TOL)
+    assert np.array_equal(rows[:, 0], np.tile(np.arange(1, GRASPS + 1), 2 * ENVS))
+
+    # the JSON holds the printed grasps; its weights are the simulator's at those depths
+    summary = json.loads((tmp_path / 'demo.json').read_text())
+    paths = {'trend': SHIPPED_TREND, 'no_trend': SHIPPED_NO_TREND}
+    models = {method: GraspModel.load(path) for method, path in paths.items()}
+    runs = summary['runs']
+    assert [(r['environment'], r['method']) for r in runs] == [
+        (env, method)
+        for env in ('f1_green_onion_seed90000', 'f2_chili_seed90001')
+        for method in ('trend', 'no_trend')
+    ]
+    for k, r in enumerate(runs):
+        g = {name: np.array(v) for name, v in r['grasps'].items()}
+        printed = rows[k * GRASPS : (k + 1) * GRASPS]
+        np.testing.assert_allclose(printed[:, 1], g['depth_mm'], atol=0.051)
+        np.testing.assert_allclose(printed[:, 2], g['mean_g'], atol=0.0051)
+        np.testing.assert_allclose(printed[:, 3], g['weight_g'], atol=0.0051)
+        # the simulator gives the same weights at those depths, and the node predicted each
+        # grasp with the Trend of all grasps before it (no decision ran on a stale state)
+        weights, means = _offline(models[r['method']], r)
+        np.testing.assert_allclose(g['weight_g'], weights, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(g['mean_g'], means, rtol=0, atol=1e-6)
+        if r['method'] == 'trend':  # one trend/state per labelled grasp, z of dimension 2
+            assert g['trend_z'].shape == (GRASPS, 2)
+        first, after = g['weight_g'][:SHOTS], g['weight_g'][SHOTS:]
+        err_first = np.abs(first - g['mean_g'][:SHOTS]).mean()
+        for key, w in (('success_first', first), ('success_after', after)):
+            assert r['scores'][key] == pytest.approx(np.mean(np.abs(w - TARGET) <= TOL))
+        assert r['scores']['mae_first_g'] == pytest.approx(err_first)
+
+    # the table: a row per environment and model, and the pooled rows
+    table = out[out.index('environment   ') :]
+    for name in ('f1_green_onion_seed90000', 'f2_chili_seed90001', 'all 2 environments'):
+        assert re.search(rf'^{name} +Trend +[\d.]+', table, re.M), table
+    assert len(re.findall(r'^ +no Trend +[\d. ]+$', table, re.M)) == ENVS + 1, table
+    pooled = summary['methods']['trend']
+    pooled_row = re.search(r'^all 2 environments +Trend +([\d. ]+)$', table, re.M)
+    assert pooled_row is not None
+    assert float(pooled_row.group(1).split()[2]) == pytest.approx(pooled['success'], abs=0.005)
+
+    # the figures, at the paths printed
+    for role in ('trend_space', 'adaptation', 'summary'):
+        path = Path(re.search(rf'^{role}: (.+)$', out, re.M).group(1))  # type: ignore[union-attr]
+        assert path.parent == tmp_path and path.stat().st_size > 1000
+        if role != 'summary':
+            assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

@@ -81,19 +81,20 @@ def test_trendid_replay_cli_records_and_reports(tmp_path: Path) -> None:
         assert np.all(rows[:, 2] > 0)
 
 
-def test_replay_keeps_the_recorded_timing_scaled_by_rate(tmp_path: Path) -> None:
-    rate = 1000.0
+def test_replay_keeps_the_recorded_timing_scaled_by_rate_and_loops(tmp_path: Path) -> None:
+    rate = 2000.0
     with start_node(tmp_path) as node, cell_client() as c:
         c.wait_ready()
         t0 = time.monotonic()
-        report = run_replay([BAG], ReplayConfig(rate=rate))
+        report = run_replay([BAG], ReplayConfig(rate=rate, loops=2))
         wall = time.monotonic() - t0
         assert node.poll() is None
-    span = report.bag_seconds
-    assert span == pytest.approx(np.ptp(read_session(BAG).session.times_s) + 3.2 - 0.035, abs=1.0)
-    assert span / rate * 0.98 <= wall <= span / rate + 5.0
-    assert report.labelled_grasps_seen == report.labelled_grasps_sent == 45
-    assert report.image_repeats == 0
+        assert c.counter('rejected_total') == 0  # the second pass's stamps moved on in time
+    span = np.ptp(read_session(BAG).session.times_s) + 3.2 - 0.035  # first image to last weight
+    assert report.bag_seconds == pytest.approx(2 * span, abs=0.01)
+    assert 2 * span / rate * 0.98 <= wall <= 2 * span / rate + 5.0
+    assert report.labelled_grasps_seen == report.labelled_grasps_sent == 90
+    assert report.images_undecided == 0
 
 
 def test_replay_without_a_node_says_what_is_missing() -> None:

@@ -30,7 +30,9 @@ def test_probability_matches_numeric_integral(
     mu: float, sigma: float, target: float, tol: float
 ) -> None:
     p = float(in_tolerance_probability(np.array([mu]), np.array([sigma]), target, tol)[0])
-    assert p == pytest.approx(_numeric_probability(mu, sigma, target - tol, target + tol), abs=1e-6)
+    assert p == pytest.approx(
+        _numeric_probability(mu, sigma, target - tol, target + tol), abs=1e-6
+    )
 
 
 def test_far_tail_probability_stays_exact_and_ordered() -> None:

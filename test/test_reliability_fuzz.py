@@ -4,7 +4,9 @@ Message -> array (``nodes.convert.image_to_mm``): any ``sensor_msgs/Image`` a pe
 (arbitrary encodings, step and size lies, gigantic dimensions, either byte order, any bytes)
 either becomes exactly the REP-118 reading an independent per-pixel decoder computes, or is
 refused with :class:`InputRejectedError` and one of the node's diagnostics reasons; nothing
-else is raised, and a lie about the size allocates nothing.
+else is raised, and a lie about the size allocates nothing. Past the boundary, every array
+it can return (any size, holes, any positive finite float32 mm up to 3.4e38) gives finite
+features and finite, depth-monotone predictions with sigma > 0.
 
 Pairing (``core.pairing.GraspPairer``): any event stream (times backwards, equal, NaN/Inf,
 huge; values NaN/Inf/huge) gives exactly what a brute-force reading of the grasp-cycle rule
@@ -14,16 +16,20 @@ labelled grasp times never go backwards.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import tracemalloc
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from node_harness import tiny_model
 from sensor_msgs.msg import Image
 
+from trendid_ros.core.model import GraspModel, TrendTracker
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, Reject, Rejection
 from trendid_ros.nodes import convert
 from trendid_ros.nodes.convert import InputRejectedError
@@ -291,3 +297,42 @@ def test_reference_pairer_agrees_on_a_hand_written_cycle() -> None:
     assert isinstance(a, LabelledGrasp) and (a.ref, a.depth_mm, a.t_s) == (0, 21.5, -0.1)
     assert isinstance(b, LabelledGrasp) and (b.ref, b.depth_mm) == (1, 30.0)
     assert isinstance(c, Rejection) and c.reason is Reject.DUPLICATE
+
+
+@functools.cache
+def _model() -> GraspModel:
+    torch.set_num_threads(1)
+    return GraspModel.load(tiny_model())
+
+
+@st.composite
+def accepted_images(draw: st.DrawFn) -> np.ndarray:
+    """Arrays image_to_mm can return: any size, NaN holes, any positive finite float32 mm."""
+    h, w = draw(st.integers(1, 40)), draw(st.integers(1, 40))
+    mm = draw(
+        st.sampled_from([1.0, 340.0, 65535.0, 1e-30, 1e30, 3.4e38])
+        | st.floats(float(np.float32(1e-38)), float(np.float32(3.4e38)), width=32)
+    )
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    relief = draw(st.sampled_from([0.0, 1e-3, 0.5, 1.0, 10.0]))
+    with np.errstate(over='ignore'):
+        img = (mm * (1 + relief * rng.uniform(-0.5, 0.5, (h, w)))).astype(np.float32)
+    img[~np.isfinite(img) | (img <= 0)] = np.nan
+    holes = draw(st.floats(0.0, 0.95))
+    img[rng.random((h, w)) < holes] = np.nan
+    if np.isnan(img).all():
+        img[0, 0] = np.float32(mm) if np.isfinite(np.float32(mm)) else 1.0
+    return img
+
+
+@settings(max_examples=150, deadline=None)
+@given(accepted_images())
+def test_any_readable_image_gives_finite_features_and_predictions(image: np.ndarray) -> None:
+    """Past the boundary, no image the node accepts makes the model emit NaN or Inf."""
+    model = _model()
+    feat = model.features(image[None])[0]
+    assert np.isfinite(feat).all(), feat
+    depths = np.linspace(model.config.depth_min_mm, model.config.depth_max_mm, 16)
+    mu, sigma = TrendTracker(model).posterior.predict(model, feat, depths, 0.0)
+    assert np.isfinite(mu).all() and np.isfinite(sigma).all() and np.all(sigma > 0), (mu, sigma)
+    assert np.all(np.diff(mu) >= -1e-9 * np.abs(mu).max())

@@ -2,7 +2,7 @@
 
 The test is the cell and its scale: it replays two shipped session bags (90 grasps) cycle by
 cycle into a real ``grasp_weight_node`` with a ``state_dir``, and a timer thread sends SIGKILL
-at a random moment: a third of the lives are killed during start-up (import, model load,
+at a random moment: half of the lives are killed during start-up (import, model load,
 journal refit, DDS discovery), the rest 50-1000 ms into the grasp cycles, whatever the node
 is doing then (converting an image, journaling, fsyncing, updating the Trend, publishing).
 Small random pauses between the steps of a cycle spread the kills over its phases. After
@@ -51,8 +51,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 KILLS = 20
 """Lives ended by SIGKILL (one more life runs to the end and stops cleanly)."""
-STARTUP_EVERY = 3
-"""Every third life is killed during start-up, 0.3-3.5 s after spawning."""
+STARTUP_EVERY = 2
+"""Every other life is killed during start-up, 0.3-3.5 s after spawning."""
 
 
 def _replayed_session() -> Session:
@@ -94,17 +94,18 @@ class Scale:
         """The module docstring's journal checks; the session indices of the records."""
         stamps = [g.t_s for g in grasps]
         assert len(stamps) == len(set(stamps)), 'a labelled grasp is in the journal twice'
-        idx = [self.published.get(t) for t in stamps]
-        assert None not in idx, 'the journal holds a grasp whose weight was never published'
+        unknown = [t for t in stamps if t not in self.published]
+        assert not unknown, f'the journal holds grasps never published: stamps {unknown}'
+        idx = [self.published[t] for t in stamps]
         assert idx == sorted(idx), 'journal out of order'
         s = self.session
         for g, i in zip(grasps, idx, strict=True):
             sent = convert.image_to_mm(convert.mm_to_image(s.images_mm[i]))
             assert np.array_equal(g.image_mm, sent, equal_nan=True), f'image of grasp {i}'
             assert (g.depth_mm, g.weight_g) == (s.depths_mm[i], s.weights_g[i]), i
-        lost = self.acked - set(idx)  # type: ignore[arg-type]
+        lost = self.acked - set(idx)
         assert not lost, f'acknowledged grasps missing from the journal: {sorted(lost)}'
-        return idx  # type: ignore[return-value]
+        return idx
 
 
 def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
@@ -113,8 +114,9 @@ def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
     if (state / JOURNAL_NAME).exists():
         shutil.copy(state / JOURNAL_NAME, scratch / JOURNAL_NAME)
     j = Journal(scratch)
+    grasps = j.since_reset
     j.close()
-    return list(j.since_reset), j.report.torn_bytes
+    return grasps, j.report.torn_bytes
 
 
 def _alive(node: process.RosProcess) -> bool:

@@ -50,6 +50,8 @@ class Kind:
     """Publishes it (the second argument is a fresh, increasing image stamp)."""
     reason: str | None
     """Diagnostics reason it must be counted under; None: a careful node accepts it."""
+    result: str = ''
+    """What happens, when it is not a rejection or an answered image."""
 
 
 def _img(c: CellClient, t: float, shape: tuple[int, int] = (48, 64), mm: float = 340.0) -> Image:
@@ -150,7 +152,12 @@ WEIGHT_KINDS = [
         _executed(400.0),
         'executed_depth_out_of_range',
     ),
-    Kind('WrenchStamped on the Float64 weight topic', _wrench_on_float_topic, None),
+    Kind(
+        'WrenchStamped on the Float64 weight topic',
+        _wrench_on_float_topic,
+        None,
+        'never delivered (DDS does not match the types), nothing counted',
+    ),
 ]
 ACCEPTED_KINDS = [
     Kind('16UC1 big-endian', _big_endian, None),
@@ -175,7 +182,7 @@ def _rejections(c: CellClient) -> dict[str, int]:
     return {k[9:]: int(v) for k, v in dict(c.diag).items() if k.startswith('rejected.')}
 
 
-class Sequence:
+class Campaign:
     """Sends kinds one by one with the checks of the module docstring; records the results."""
 
     def __init__(self, c: CellClient) -> None:
@@ -212,11 +219,11 @@ class Sequence:
         want = dict(self.expected)
         wait_until(lambda: _rejections(c) == want, 5.0, f'{k.name}: rejections {want}')
         if answered:  # an accepted image: its own decision comes, finite
-            for _ in range(2):  # images are best effort: a large one may be lost, send again
-                if self._answered(n_rows, 3.0):
+            for _ in range(20):  # best effort: a lone 614 kB image is often lost on loopback
+                if self._answered(n_rows, 0.3):
                     break
                 k.send(c, self.stamp())
-            wait_until(lambda: len(c.predictions) > n_rows, 3.0, f'{k.name}: a decision')
+            wait_until(lambda: len(c.predictions) > n_rows, 1.0, f'{k.name}: a decision')
             assert np.isfinite(c.predictions[-1]).all(), f'{k.name}: {c.predictions[-1]}'
         else:
             assert c.counter('decisions') == n_rows, f'{k.name}: answered'
@@ -224,7 +231,8 @@ class Sequence:
         assert len(c.trends) == trends, f'{k.name}: trend/state was published'
         np.testing.assert_array_equal(c.trends[-1], value)
         assert c.counter('trend_updates') == updates, f'{k.name}: a Trend update ran'
-        self.results.append((k.name, f'rejected.{k.reason}' if k.reason else 'accepted'))
+        result = k.result or 'accepted, answered (finite prediction)'
+        self.results.append((k.name, f'rejected.{k.reason}' if k.reason else result))
 
 
 def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Path) -> None:
@@ -235,7 +243,7 @@ def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Pat
         cell_client() as c,
     ):
         c.wait_ready()
-        seq = Sequence(c)
+        seq = Campaign(c)
         # No decision yet: a weight has nothing to pair with.
         seq.send(Kind('weight with no decision', _weight(5.0), 'weight_no_pending_decision'))
         for k in IMAGE_KINDS + WEIGHT_KINDS:

@@ -12,7 +12,10 @@ themselves go to docs/RELIABILITY.md):
 - resident memory stays flat: median RSS of the second half <= first half + 50 MB;
 - no backlog (newest image wins): at most one decision arrives more than 0.3 s after the
   last image was sent, and the node answers fewer images than were sent;
-- no labelled grasp dropped: every weight is paired, journaled and applied to the Trend.
+- no labelled grasp dropped: every weight is paired, journaled, and applied to the Trend
+  (grasps are made at whole seconds, probes only 0.3-0.7 s into a second; should a busy
+  machine delay a grasp into the probes, it pairs with a probe image, is journaled all the
+  same, and its diverging update is rolled back: counted, never applied).
 """
 
 from __future__ import annotations
@@ -48,6 +51,10 @@ def _rss_mb(pid: int) -> float:
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024
     raise AssertionError('no VmRSS')
+
+
+def _rolled_back(diag: dict[str, str]) -> int:
+    return int(diag.get('rejected.trend_update_rolled_back', '0'))
 
 
 def _p(values: list[float], q: float) -> float:
@@ -104,10 +111,11 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
-        grasps = []
+        grasps, phases = [], []
         for sec in range(1, int(SOAK_S)):  # a grasp at every whole second, between probes
             time.sleep(max(0.0, t0 + sec - time.monotonic()))
             i = sec % len(session)
+            phases.append(time.monotonic() - t0 - sec)
             c.pub_exec.publish(Float64(data=float(session.depths_mm[i])))
             time.sleep(0.05)
             c.weigh(float(session.weights_g[i]))
@@ -117,9 +125,12 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         done.set()
         sampler.join()
         n = len(grasps)
-        wait_until(lambda: c.counter('trend_updates') == n, 20.0, f'{n} Trend updates')
-        wait_until(lambda: c.counter('labelled_grasps_total') == n, 5.0, 'every grasp paired')
-        assert c.counter('rejected_total') == 0, c.diag
+        wait_until(lambda: c.counter('labelled_grasps_total') == n, 10.0, 'every grasp paired')
+        wait_until(
+            lambda: c.counter('trend_updates') + _rolled_back(c.diag) == n, 20.0, 'the updates'
+        )
+        rolled_back = _rolled_back(c.diag)
+        assert c.counter('rejected_total') == rolled_back, c.diag
         assert node.stop() == 0
 
     frames = json.loads(out.read_text())['frames']
@@ -141,6 +152,12 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     rss_second = [m for t, m in rss if mid <= t <= last_send]
     late = [r for r, _ in soak if r > last_send + 0.3]
     journal = Journal(state)
+    # A grasp sent late (a busy machine) may pair with a probe's decision: its absurd image is
+    # then journaled like any other and its diverging Trend update rolled back, never applied.
+    on_probe = sum(
+        any(np.all(g.image_mm == mm) for mm in PROBES.values()) for g in journal.since_reset
+    )
+    assert rolled_back <= on_probe
     figures = {
         'rate_hz': len(frames) / (last_send - frames[0][2]),
         'seconds': last_send - frames[0][2],
@@ -157,6 +174,9 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         'decisions_after_last_image': len(late),
         'grasps_sent': n,
         'grasps_journaled': journal.report.grasps,
+        'grasps_on_a_probe_image': on_probe,
+        'updates_rolled_back': rolled_back,
+        'latest_grasp_phase_s': max(phases),
     }
     print('\nRELIABILITY load:', json.dumps(figures, indent=1))
     assert len(first) >= 30 and len(second) >= 30, figures

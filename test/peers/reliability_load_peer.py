@@ -2,8 +2,8 @@
 
 Usage: ``reliability_load_peer.py RATE_HZ SECONDS OUT_JSON``. Once the node's subscription
 matches, the peer fixes t0 (time.monotonic, printed as ``T0 <value>``) and sends frame k at
-t0 + k / RATE_HZ, stamped with the wall-clock time of sending. Frames 12..47 of every second
-(the middle of the second, away from the grasps the test makes at whole seconds) are, every
+t0 + k / RATE_HZ, stamped with the wall-clock time of sending. Frames 0.3-0.7 s into every
+second (away from the grasps the test makes at whole seconds) are, every
 third frame, one of two probes (flat images at 65535 mm and 10000 mm) whose predictions are
 far from any real image's, so the test can tell which frame a decision answered; every other
 frame is one of eight real depth images (a new one each second, as the scene changes after a
@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from sensor_msgs.msg import Image
 
 from trendid_ros.bagio.reader import read_session
 from trendid_ros.nodes import convert, topics
@@ -31,16 +32,16 @@ PROBES = {'A': 65535.0, 'B': 10000.0}
 def kind_of(k: int, rate_hz: int) -> str:
     """'A', 'B' or 'normal' for frame k (module docstring)."""
     phase = k % rate_hz
-    lo, hi = round(0.2 * rate_hz), round(0.8 * rate_hz)
+    lo, hi = round(0.3 * rate_hz), round(0.7 * rate_hz)
     if lo <= phase < hi and k % 3 == 0:
         return 'A' if (k // 3) % 2 == 0 else 'B'
     return 'normal'
 
 
-def frames() -> dict[str, object]:
+def frames() -> dict[str, Image]:
     """Prebuilt messages: the probes and eight real images upscaled to 640 x 480."""
     session = read_session(BAG).session
-    out: dict[str, object] = {}
+    out: dict[str, Image] = {}
     for i in range(8):
         small = session.images_mm[i]
         ys = np.arange(480) * small.shape[0] // 480
@@ -56,7 +57,7 @@ def main() -> int:
     msgs = frames()
     rclpy.init()
     node = rclpy.create_node('reliability_load_peer')
-    pub = node.create_publisher(type(msgs['A']), topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
+    pub = node.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
     deadline = time.monotonic() + 30
     while pub.get_subscription_count() == 0:
         if time.monotonic() > deadline:
@@ -69,7 +70,7 @@ def main() -> int:
         time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
         kind = kind_of(k, rate)
         msg = msgs[kind if kind != 'normal' else f'normal{(k // rate) % 8}']
-        msg.header.stamp = convert.s_to_stamp(time.time())  # type: ignore[attr-defined]
+        msg.header.stamp = convert.s_to_stamp(time.time())
         t_send = time.monotonic()
         pub.publish(msg)
         sent.append([k, kind, t_send])

@@ -30,7 +30,7 @@ from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import image_messages
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.inprocess import inprocess_node
-from trendid_ros.bench.timing import Timing, time_calls
+from trendid_ros.bench.timing import Timing, time_calls, torch_threads
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.reference import predict_per_candidate
@@ -42,6 +42,8 @@ from trendid_ros.nodes.grasp_weight_node import GraspWeightNode
 
 STAMP_STEP_S = 1e-3
 """Header stamp increment between two timed decisions, s."""
+NAIVE_WARMUP = 2
+"""Untimed naive decisions (each is K model passes already)."""
 
 
 def head_per_candidate(
@@ -67,12 +69,16 @@ class _Stamped:
         self.msgs, self.t0_s = msgs, t0_s
         self.count = 0
 
-    def next(self) -> tuple[Image, float]:
+    def next(self) -> Image:
         msg = self.msgs[self.count % len(self.msgs)]
-        t = self.t0_s + STAMP_STEP_S * self.count
-        msg.header.stamp = convert.s_to_stamp(t)
+        msg.header.stamp = convert.s_to_stamp(self.t0_s + STAMP_STEP_S * self.count)
         self.count += 1
-        return msg, t
+        return msg
+
+    @property
+    def after(self) -> float:
+        """A stamp later than every one sent, s."""
+        return self.t0_s + STAMP_STEP_S * (self.count + 1)
 
 
 def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
@@ -95,8 +101,7 @@ def _node_path(node: GraspWeightNode, stamped: _Stamped, reps: int, warmup: int)
     before = node.stats.decisions
 
     def call(_: int) -> None:
-        msg, _t = stamped.next()
-        node._on_image(msg)
+        node._on_image(stamped.next())
 
     timing = time_calls(call, reps, warmup)
     made = node.stats.decisions - before
@@ -113,18 +118,20 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
     warm, probe = sessions[0], sessions[-1]
     small = image_messages(probe)
     large = image_messages(probe, cfg.large_image)
-    with inprocess_node(model_path, cfg.num_candidates) as node:
+    with torch_threads(cfg.node_threads), inprocess_node(model_path, cfg.num_candidates) as node:
         model, params = node.model, node.params
         posterior = _warm_posterior(node, warm)
         t0 = float(warm.times_s[-1]) + 1.0
         stamped = _Stamped(small, t0)
         node_small = _node_path(node, stamped, cfg.decision_reps, cfg.decision_warmup)
-        stamped_large = _Stamped(large, stamped.t0_s + STAMP_STEP_S * (stamped.count + 1))
-        node_large = _node_path(node, stamped_large, max(cfg.decision_reps // 4, 1), 5)
+        stamped_large = _Stamped(large, stamped.after)
+        node_large = _node_path(
+            node, stamped_large, max(cfg.decision_reps // 4, 1), cfg.decision_warmup
+        )
         threads = torch.get_num_threads()
         images = [convert.image_to_mm(m) for m in small]
         rng = np.random.default_rng(0)
-        t_probe = stamped_large.t0_s + STAMP_STEP_S * (stamped_large.count + 1)
+        t_probe = stamped_large.after
         engine = time_calls(
             lambda i: decide(model, posterior, images[i % len(images)], t_probe, params, rng),
             cfg.decision_reps,
@@ -143,8 +150,8 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
                 depths, mu, sigma, params.target_weight_g, params.tolerance_g, params.policy, rng
             )
 
-        naive_t = time_calls(naive, cfg.naive_reps, 2)
-        naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, 2)
+        naive_t = time_calls(naive, cfg.naive_reps, NAIVE_WARMUP)
+        naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, NAIVE_WARMUP)
         diff = _max_abs_diff(model, posterior, z, images, depths, t_probe)
     return {
         'p50_ms': node_small.p50,
@@ -152,6 +159,9 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         'naive_p99_ms': naive_t.p99,
         'naive_p50_ms': naive_t.p50,
         'naive_head_p99_ms': naive_head.p99,
+        'cpu_p50_ms': node_small.cpu(50),
+        'cpu_p99_ms': node_small.cpu(99),
+        'naive_cpu_p99_ms': naive_t.cpu(99),
         'engine_p50_ms': engine.p50,
         'engine_p99_ms': engine.p99,
         'speedup_p99': naive_t.p99 / node_small.p99,

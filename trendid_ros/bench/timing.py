@@ -1,7 +1,9 @@
-"""Repeated wall-clock timing and its percentiles.
+"""Repeated timing and its percentiles.
 
-Each call is timed alone with ``time.perf_counter_ns`` after ``warmup`` untimed calls and a
-garbage collection; the percentiles are numpy's linear-interpolation ones.
+Each call is timed alone after ``warmup`` untimed calls and a garbage collection: wall time
+(``time.perf_counter_ns``, the figure) and the calling thread's CPU time
+(``time.thread_time_ns``: what the call cost without the waits for a busy CPU, to read a
+figure from a loaded machine by). Percentiles are numpy's linear-interpolation ones.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ class Timing:
 
     ms: MsArray
     """(n,) wall time of each timed call, ms."""
+    cpu_ms: MsArray | None = None
+    """(n,) CPU time of the calling thread in each call, ms (None: not recorded)."""
 
     @property
     def p50(self) -> float:
@@ -35,6 +39,10 @@ class Timing:
     def p99(self) -> float:
         """99th percentile, ms."""
         return float(np.percentile(self.ms, 99))
+
+    def cpu(self, q: float) -> float:
+        """Percentile q of the thread CPU time, ms (NaN when not recorded)."""
+        return float(np.percentile(self.cpu_ms, q)) if self.cpu_ms is not None else float('nan')
 
     @property
     def n(self) -> int:
@@ -47,12 +55,13 @@ def time_calls(fn: Callable[[int], object], reps: int, warmup: int = 0) -> Timin
     for i in range(warmup):
         fn(i)
     gc.collect()
-    out = np.empty(reps)
+    wall, cpu = np.empty(reps), np.empty(reps)
     for i in range(reps):
-        t0 = time.perf_counter_ns()
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
         fn(i)
-        out[i] = (time.perf_counter_ns() - t0) / 1e6
-    return Timing(out)
+        cpu[i] = (time.thread_time_ns() - c0) / 1e6
+        wall[i] = (time.perf_counter_ns() - t0) / 1e6
+    return Timing(wall, cpu)
 
 
 @contextmanager

@@ -1,7 +1,11 @@
 """Training time on the paper-sized simulated data (20 sessions x 45 grasps by default).
 
-Times `train_model` with the default `TrainConfig` (stage 1 on F, then ~1000 full-batch
-stage-2 epochs) with ``train_threads`` torch threads; data generation is not timed.
+Times `train_model` (what ``trendid train`` runs) with the default `TrainConfig` except
+``val_frac = 0``: no held-out grasps and no early stopping, so the workload is fixed at every
+grasp for ``stage1_epochs`` stage-1 epochs and ``stage2_epochs`` (1000) full-batch stage-2
+epochs, whatever the data. ``train_threads`` torch threads; data generation is not timed.
+``cpu_seconds``: CPU time of this process (all threads) meanwhile, to read ``seconds`` on a
+busy machine by.
 """
 
 from __future__ import annotations
@@ -11,8 +15,7 @@ from typing import Any
 
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.timing import torch_threads
-from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.training import TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, TrainConfig, train_model
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 
@@ -21,13 +24,15 @@ def bench_train(cfg: BenchConfig) -> tuple[GraspModel, dict[str, Any]]:
     t0 = time.perf_counter()
     sessions = generate_dataset(SimConfig(sessions_per_material=cfg.train_sessions_per_material))
     data_s = time.perf_counter() - t0
-    tc = TrainConfig().quick() if cfg.train_quick else TrainConfig()
+    tc = TrainConfig(val_frac=0.0)
+    tc = tc.quick() if cfg.train_quick else tc
     with torch_threads(cfg.train_threads):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = train_model(sessions, tc)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     return model, {
         'seconds': seconds,
+        'cpu_seconds': cpu,
         'samples': float(sum(len(s) for s in sessions)),
         'epochs': float(tc.stage2_epochs),
         'stage1_epochs': float(tc.stage1_epochs),

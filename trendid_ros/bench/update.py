@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from trendid_ros.bench.config import BenchConfig
-from trendid_ros.bench.timing import Timing, torch_threads
+from trendid_ros.bench.timing import Timing, time_calls, torch_threads
 from trendid_ros.core.evaluation.adapters import FinetuneConfig
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel
@@ -43,15 +43,10 @@ def _add(tracker: TrendTracker, s: Session, feats: FloatArray, i: int) -> TrendP
     return tracker.add(feats[i], float(s.depths_mm[i]), float(s.weights_g[i]), float(s.times_s[i]))
 
 
-def trend_times(model: GraspModel, session: Session, feats: FloatArray) -> FloatArray:
-    """Milliseconds of every `TrendTracker.add` over the session (a fresh tracker)."""
+def trend_times(model: GraspModel, session: Session, feats: FloatArray) -> Timing:
+    """Every `TrendTracker.add` over the session (a fresh tracker), timed."""
     tracker = TrendTracker(model, TrackerConfig())
-    out = np.empty(len(session))
-    for i in range(len(session)):
-        t0 = time.perf_counter_ns()
-        _add(tracker, session, feats, i)
-        out[i] = (time.perf_counter_ns() - t0) / 1e6
-    return out
+    return time_calls(lambda i: _add(tracker, session, feats, i), len(session))
 
 
 def trend_mae_g(
@@ -66,13 +61,13 @@ def trend_mae_g(
 
 def finetune_to(
     model: GraspModel, session: Session, feats: FloatArray, n: int, mae_g: float, max_steps: int
-) -> tuple[float, int, bool]:
-    """(ms, steps, reached): fine-tune G on the first n grasps to in-sample MAE ``mae_g``."""
+) -> tuple[float, float, int, bool]:
+    """(ms, CPU ms, steps, reached): fine-tune G on the first n grasps to in-sample MAE mae_g."""
     scale = model.config.weight_scale_g
     inputs = model.head_input(torch.as_tensor(feats[:n], dtype=torch.float32), None)
     depth = torch.as_tensor(session.depths_mm[:n], dtype=torch.float32)[:, None]
     y = torch.as_tensor(session.weights_g[:n] / scale, dtype=torch.float32)[:, None]
-    t0 = time.perf_counter_ns()
+    t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
     head = copy.deepcopy(model.head).requires_grad_(True)
     opt = torch.optim.Adam(head.parameters(), lr=FinetuneConfig().lr)
     steps = 0
@@ -86,12 +81,13 @@ def finetune_to(
         loss.backward()
         opt.step()
         steps += 1
-    return (time.perf_counter_ns() - t0) / 1e6, steps, reached
+    cpu = (time.thread_time_ns() - c0) / 1e6
+    return (time.perf_counter_ns() - t0) / 1e6, cpu, steps, reached
 
 
 def _finetune_session(
     model: GraspModel, session: Session, feats: FloatArray, max_steps: int
-) -> list[tuple[float, int, bool]]:
+) -> list[tuple[float, float, int, bool]]:
     tracker = TrendTracker(model, TrackerConfig())
     out = []
     for n in range(1, len(session) + 1):
@@ -106,14 +102,14 @@ def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -
     with torch_threads(cfg.node_threads):
         feats = [np.asarray(model.features(s.images_mm), dtype=np.float64) for s in sessions]
         trend_times(model, sessions[0], feats[0])  # warm-up
+        parts = [
+            trend_times(model, s, f)
+            for _ in range(cfg.update_repeats)
+            for s, f in zip(sessions, feats, strict=True)
+        ]
         trend = Timing(
-            np.concatenate(
-                [
-                    trend_times(model, s, f)
-                    for _ in range(cfg.update_repeats)
-                    for s, f in zip(sessions, feats, strict=True)
-                ]
-            )
+            np.concatenate([p.ms for p in parts]),
+            np.concatenate([p.cpu_ms for p in parts if p.cpu_ms is not None]),
         )
         finetune_to(model, sessions[0], feats[0], 5, 0.0, 5)  # warm-up
         runs = [
@@ -122,17 +118,20 @@ def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -
             for r in _finetune_session(model, s, f, cfg.finetune_max_steps)
         ]
         threads = torch.get_num_threads()
-    fine = Timing(np.array([ms for ms, _, _ in runs]))
+    fine = Timing(np.array([r[0] for r in runs]), np.array([r[1] for r in runs]))
     return {
         'p50_ms': trend.p50,
         'p99_ms': trend.p99,
         'max_ms': float(trend.ms.max()),
+        'cpu_p50_ms': trend.cpu(50),
+        'cpu_p99_ms': trend.cpu(99),
         'finetune_p50_ms': fine.p50,
         'finetune_p99_ms': fine.p99,
+        'finetune_cpu_p99_ms': fine.cpu(99),
         'speedup_p99': fine.p99 / trend.p99,
-        'finetune_steps_p50': float(np.median([k for _, k, _ in runs])),
-        'finetune_steps_max': float(max(k for _, k, _ in runs)),
-        'finetune_reached': float(np.mean([r for _, _, r in runs])),
+        'finetune_steps_p50': float(np.median([r[2] for r in runs])),
+        'finetune_steps_max': float(max(r[2] for r in runs)),
+        'finetune_reached': float(np.mean([r[3] for r in runs])),
         'updates': float(trend.n),
         'finetune_updates': float(fine.n),
         'grasps_per_session': float(len(sessions[0])),

@@ -7,11 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-from trendid_ros.bench.config import BenchConfig
-from trendid_ros.bench.errors import BenchError
-from trendid_ros.bench.report import table
-from trendid_ros.bench.runner import run_bench
-
 HELP = (
     'benchmark decision latency (K candidates, vs naive), the online Trend update (vs '
     'fine-tuning), training time, bag replay through the live node, and node memory'
@@ -38,6 +33,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid bench`; 0 whether or not targets are met (the table says)."""
+    # Imported here: torch, rclpy and the node load only when the benchmark runs.
+    from trendid_ros.bench.config import BenchConfig
+    from trendid_ros.bench.errors import BenchError
+    from trendid_ros.bench.report import table
+    from trendid_ros.bench.runner import run_bench
+
     cfg = BenchConfig().quick() if args.quick else BenchConfig()
     if args.bag is not None and not args.bag.exists():
         print(f'trendid bench: --bag {args.bag}: no such bag', file=sys.stderr)

@@ -67,7 +67,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--no-reset',
         action='store_true',
-        help='do not reset the Trend state between bags (default: each bag is a new environment)',
+        help='do not reset the Trend state between bags and passes (default: each pass over a '
+        'bag is a new environment)',
     )
     parser.add_argument(
         '--wait',

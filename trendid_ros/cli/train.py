@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from trendid_ros.bagio import BagError, read_session
-from trendid_ros.core.model import ModelError, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
 
@@ -73,13 +73,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--train-seed', type=int, default=_TRAIN.seed, metavar='N', help='training seed'
     )
+    parser.add_argument(
+        '--base',
+        type=Path,
+        metavar='FILE',
+        help="reuse this checkpoint's frozen CNN F and train the head only (e.g. with "
+        "--trend-dim 0: the no-Trend model on the Trend model's features, as evaluate builds it)",
+    )
     parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
     parser.add_argument(
         '--threads',
         type=int,
-        default=0,
+        default=1,
         metavar='N',
-        help='torch threads (default: torch chooses)',
+        help='torch threads; the small convolutions gain nothing from more, and on a busy '
+        '2-core machine 2 threads took twice as long as 1 (default %(default)s; 0: torch '
+        'chooses)',
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -129,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
         )
         if args.quick:
             cfg = cfg.quick()
-        model = train_model(sessions, cfg, progress=not args.no_progress)
+        base = GraspModel.load(args.base) if args.base is not None else None
+        model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
         model.save(args.out)
     except (BagError, ModelError, SimConfigError, OSError) as err:
         print(f'trendid train: {err}', file=sys.stderr)

@@ -32,7 +32,7 @@ class PolicyError(ValueError):
 
 def _upper_tail(x: FloatArray) -> FloatArray:
     """Q(x) = 1 - Phi(x) = erfc(x / sqrt 2) / 2, exact in the far tail."""
-    out: FloatArray = 0.5 * _ERFC(x / _SQRT2).astype(np.float64)
+    out: FloatArray = 0.5 * np.asarray(_ERFC(x / _SQRT2), dtype=np.float64)
     return out
 
 

@@ -77,7 +77,7 @@ class NodeStats:
     window: int = 0
     """Labelled grasps in the Trend tracker's window (bounded; older ones live in its prior)."""
     last_update_wall_s: float = math.nan
-    """Wall-clock time of the last Trend update, UNIX seconds."""
+    """Wall-clock time of the last Trend update, UNIX seconds (reported to the ms)."""
     last_update_ms: float = math.nan
     """Duration of the last Trend update, milliseconds."""
     last_nll: float = math.nan
@@ -92,8 +92,8 @@ class NodeStats:
     """Labelled grasps waiting for the Trend worker."""
 
 
-def _fmt(v: float) -> str:
-    return 'nan' if not math.isfinite(v) else f'{v:.6g}'
+def _fmt(v: float, spec: str = '.6g') -> str:
+    return 'nan' if not math.isfinite(v) else format(v, spec)
 
 
 def status_array(
@@ -130,7 +130,7 @@ def status_array(
         'trend_updates': str(stats.updates),
         'trend_updates_pending': str(stats.pending()),
         'trend_resets': str(stats.resets),
-        'last_update_time': _fmt(stats.last_update_wall_s),
+        'last_update_time': _fmt(stats.last_update_wall_s, '.3f'),
         'last_update_ms': _fmt(stats.last_update_ms),
         'last_update_nll': _fmt(stats.last_nll),
         'mean_nll': _fmt(stats.mean_nll),

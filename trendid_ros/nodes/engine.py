@@ -7,11 +7,15 @@ policy's choice k* (``max_in_tolerance``: argmax_k P(|w - target| <= tol); ``exp
 uniform).
 
 Trend worker (its own thread): takes labelled grasps in order from an unbounded FIFO (one per
-grasp cycle, so it holds only the backlog), scores each against the posterior it had before
-(the online NLL), applies ``TrendTracker.add`` and swaps the new immutable posterior in with
-one reference assignment, which the next decision reads. A reset goes through the same FIFO,
-so it applies in order with the grasps. A journal refit at start calls the same
-:meth:`TrendWorker.apply` in the caller's thread, so a restarted node reaches the same state.
+grasp cycle, so it holds only the backlog). For each it first appends the grasp to the
+journal (write, flush, fsync: on disk before anything acts on it, and off the decision
+thread, where a 640x480 record's compression and fsync would hold decisions up for tens of
+ms), then scores it against the posterior it had before (the online NLL), applies
+``TrendTracker.add`` and swaps the new immutable posterior in with one reference assignment,
+which the next decision reads. A reset goes through the same FIFO (its journal marker too),
+so it applies in order with the grasps. Stopping journals what is still queued, without
+updating. A journal refit at start calls the same :meth:`TrendWorker.apply` in the caller's
+thread, so a restarted node reaches the same state.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ import numpy.typing as npt
 
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrendPosterior, TrendTracker
 from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.session import FloatArray, ImageArray
+from trendid_ros.core.session import FloatArray, Grasp, ImageArray
+from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.params import NodeParams
 
 FeatArray = npt.NDArray[np.float32]
@@ -93,6 +98,10 @@ class LabelledItem:
     """Weight, g."""
     t_s: float
     """Grasp time (image stamp), s."""
+    image_mm: ImageArray | None = None
+    """The grasp's image, for the journal (None: not journaled)."""
+    decided_depth_mm: float = math.nan
+    """Depth the decision asked for, mm (journaled alongside)."""
 
 
 @dataclass(frozen=True)
@@ -122,16 +131,22 @@ class TrendWorker:
         config: TrackerConfig,
         on_update: Callable[[Update | None], None],
         on_error: Callable[[Exception], None],
+        journal: Journal | None = None,
+        on_labelled: Callable[[], None] | None = None,
     ) -> None:
         """Worker for ``model``; callbacks run on the worker thread.
 
-        ``on_update`` after each update (None after a reset); ``on_error`` when an update
-        raised (the worker goes on with the next item).
+        ``on_labelled`` after each grasp is journaled (or taken, without a journal), before
+        its update; ``on_update`` after each update (None after a reset); ``on_error`` when a
+        journal write or an update raised (the worker goes on with the next item).
         """
         self._model = model
         self._tracker = TrendTracker(model, config)
         self._on_update = on_update
         self._on_error = on_error
+        self._journal = journal
+        self._on_labelled = on_labelled
+        self._stopping = False
         self._busy = False
         self._fifo: deque[object] = deque()
         self._cv = threading.Condition()
@@ -175,12 +190,12 @@ class TrendWorker:
         with self._cv:
             return len(self._fifo)
 
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop after the item in progress (queued grasps are in the journal already)."""
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Journal what is queued (no more updates), then end the thread."""
         with self._cv:
-            self._fifo.clear()
+            self._stopping = True
             self._fifo.append(_STOP)
-            self._cv.notify()
+            self._cv.notify_all()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
 
@@ -194,6 +209,24 @@ class TrendWorker:
                     return False
                 self._cv.wait(left)
         return True
+
+    def _journal_item(self, item: object) -> None:
+        """Append a grasp or a reset marker to the journal (durably) before acting on it."""
+        journal = self._journal
+        try:
+            if journal is not None and item is _RESET:
+                journal.append_reset()
+            elif (
+                journal is not None
+                and isinstance(item, LabelledItem)
+                and item.image_mm is not None
+            ):
+                grasp = Grasp(item.image_mm, item.depth_mm, item.weight_g, item.t_s)
+                journal.append_grasp(grasp, item.decided_depth_mm)
+        except JournalError as e:
+            self._on_error(e)  # the cell goes on; diagnostics report the fault
+        if isinstance(item, LabelledItem) and self._on_labelled is not None:
+            self._on_labelled()
 
     def _put(self, item: object) -> None:
         with self._cv:
@@ -210,6 +243,9 @@ class TrendWorker:
             if item is _STOP:
                 return
             try:
+                self._journal_item(item)
+                if self._stopping:
+                    continue
                 if item is _RESET:
                     self.reset_now()
                     self._on_update(None)

@@ -8,11 +8,12 @@ Topics, QoS, parameters and the grasp cycle are INTERFACE.md's. Threads:
   published as ``grasp/weight_prediction`` then ``grasp/insertion_depth``; executed depths and
   weights are paired with decisions (:class:`GraspPairer`, event time = when the callback
   runs; the weight and executed-depth subscriptions are created before the image one, so
-  when messages arrive together the cycle's order wins); a labelled grasp is journaled
-  (flush + fsync) and queued for the worker;
-- the Trend worker thread (:class:`engine.TrendWorker`) applies each labelled grasp with
-  ``TrendTracker.add``, publishes ``trend/state`` and triggers a guard condition, on which the
-  executor thread publishes ``/diagnostics`` (so only that thread reads the counters).
+  when messages arrive together the cycle's order wins); a labelled grasp is queued for the
+  worker;
+- the Trend worker thread (:class:`engine.TrendWorker`) journals each labelled grasp (write,
+  flush, fsync), counts it, applies it with ``TrendTracker.add``, publishes ``trend/state``
+  and triggers a guard condition, on which the executor thread publishes ``/diagnostics``.
+  ``labelled_grasps_total`` thus only counts grasps that are on disk.
 
 Every rejected input is counted by reason and logged (throttled); none touches the Trend.
 """
@@ -45,7 +46,7 @@ from std_srvs.srv import Trigger
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
-from trendid_ros.core.session import Grasp, ImageArray
+from trendid_ros.core.session import ImageArray
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.convert import InputRejectedError
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, status_array
@@ -122,9 +123,18 @@ class GraspWeightNode(Node):
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
 
-        self._worker = TrendWorker(self.model, TrackerConfig(), self._on_update, self._on_error)
-        self.stats.pending = self._worker.pending
         self._journal = self._open_journal(self.params.state_dir)
+        self._worker = TrendWorker(
+            self.model,
+            TrackerConfig(),
+            self._on_update,
+            self._on_error,
+            self._journal,
+            self._on_labelled,
+        )
+        self.stats.pending = self._worker.pending
+        if self._journal is not None:
+            self._refit(self._journal)
         self._publish_trend()
 
         # Creation order = processing order of messages that are ready together.
@@ -209,9 +219,12 @@ class GraspWeightNode(Node):
                 f'journal {r.path}: cut a torn last record ({r.torn_bytes} bytes), '
                 f'skipped {r.damaged_lines} damaged records'
             )
+        return journal
+
+    def _refit(self, journal: Journal) -> None:
+        """The Trend state from the journal's grasps since the last reset, as they were fed."""
         t0 = time.perf_counter()
-        update = None
-        for g in journal.since_reset:
+        for g in journal.iter_since_reset():  # one image in memory at a time
             self._last_stamp = max(self._last_stamp, g.t_s)
             feat = self.model.features(g.image_mm[None])[0]
             try:
@@ -220,13 +233,13 @@ class GraspWeightNode(Node):
                 self._on_error(e)
                 continue
             self._record(update)
-        n = len(journal.since_reset)
+        n = journal.count_since_reset
         self.stats.resumed = self.stats.labelled_total = n
+        r = journal.report
         self.get_logger().info(
             f'journal {r.path}: {r.grasps} labelled grasps, {r.resets} resets; Trend state '
             f'refitted on the {n} since the last reset in {time.perf_counter() - t0:.2f} s'
         )
-        return journal
 
     # -- callbacks ----------------------------------------------------------------------------
 
@@ -305,26 +318,18 @@ class GraspWeightNode(Node):
             self._rejections.reject(f'weight_{result.reason.value}', f'weight {grams} g')
             return
         pending = result.ref
-        if self._journal is not None:
-            try:
-                self._journal.append_grasp(
-                    Grasp(pending.image_mm, result.depth_mm, result.weight_g, result.t_s),
-                    result.decided_depth_mm,
-                )
-            except JournalError as e:
-                self._rejections.reject('journal_write_failed', str(e))
-        self.stats.labelled_total += 1
-        self._worker.submit(
-            LabelledItem(pending.feat, result.depth_mm, result.weight_g, result.t_s)
+        self._worker.submit(  # journaled, then counted, then applied, on the worker thread
+            LabelledItem(
+                pending.feat,
+                result.depth_mm,
+                result.weight_g,
+                result.t_s,
+                pending.image_mm,
+                result.decided_depth_mm,
+            )
         )
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if self._journal is not None:
-            try:
-                self._journal.append_reset()
-            except JournalError as e:
-                response.success, response.message = False, str(e)
-                return response
         self._pairer = GraspPairer()
         self._last_stamp = -math.inf
         self._worker.reset()
@@ -354,9 +359,14 @@ class GraspWeightNode(Node):
         self._publish_trend()
         self._diag_now.trigger()  # diagnostics are built on the executor thread
 
+    def _on_labelled(self) -> None:
+        self.stats.labelled_total += 1
+
     def _on_error(self, e: Exception) -> None:
         if isinstance(e, TrendDivergedError):  # the tracker rolled it back
             self._rejections.reject('trend_update_rolled_back', str(e))
+        elif isinstance(e, JournalError):
+            self._rejections.reject('journal_write_failed', str(e))
         else:
             self._internal_error('Trend update', e)
 
@@ -381,7 +391,7 @@ class GraspWeightNode(Node):
         )
 
     def close(self) -> None:
-        """Stop the worker and close the journal (every labelled grasp is already on disk)."""
+        """Stop the worker (it journals what is still queued) and close the journal."""
         self._worker.stop()
         if self._journal is not None:
             self._journal.close()

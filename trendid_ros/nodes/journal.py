@@ -3,16 +3,18 @@
 One record per line: 8 hex digits of zlib.crc32 of the JSON bytes, a space, the JSON, a
 newline. Kinds:
 
-- ``grasp``: t_s, depth_mm, weight_g, decided_depth_mm, the image's shape and its float32
-  little-endian mm pixels, zlib-compressed and base64-encoded (NaN = invalid, as in
-  :class:`~trendid_ros.core.session.Grasp`).
+- ``grasp``: t_s, depth_mm, weight_g, decided_depth_mm, the image's shape and its mm pixels,
+  little endian, zlib-compressed and base64-encoded: ``dtype`` ``u2`` (uint16, 0 = invalid)
+  when every valid pixel is a whole mm in [1, 65535], as a 16UC1 image's are, else ``f4``
+  (float32, NaN = invalid); either reads back exactly as the
+  :class:`~trendid_ros.core.session.Grasp` image it was.
 - ``reset``: the Trend state was reset (``~/reset_trend``); a restart refits only on the
   grasps after the last reset.
 
 Every append is written, flushed and fsynced before it returns, so a grasp the node acts on is
-on disk. Opening a journal reads every intact record; a torn last line (a kill -9 mid-write:
-no newline, bad CRC or bad JSON) is cut off, and a damaged line in the middle is skipped; both
-are reported in :class:`JournalReport`. ROS-free.
+on disk. Opening a journal checks every record, streaming; a torn last line (a kill -9
+mid-write: no newline, bad CRC or bad JSON) is cut off, and a damaged line in the middle is
+skipped; both are reported in :class:`JournalReport`. ROS-free.
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ import math
 import os
 import threading
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from trendid_ros.core.session import Grasp
+from trendid_ros.core.session import Grasp, ImageArray
 
 JOURNAL_NAME = 'journal.jsonl'
 """File name of the journal inside the node's ``state_dir``."""
@@ -56,6 +59,8 @@ class JournalReport:
     """Bytes of a torn last record that were cut off (0: none)."""
     damaged_lines: int
     """Damaged records in the middle of the file, skipped."""
+    unknown_records: int = 0
+    """Intact records this version cannot use (kept in the file, skipped)."""
 
 
 def _encode(body: dict[str, Any]) -> bytes:
@@ -78,8 +83,28 @@ def _decode(line: bytes) -> dict[str, Any] | None:
     return body if isinstance(body, dict) else None
 
 
+def _pixels(image_mm: ImageArray) -> tuple[str, bytes]:
+    """Pixel type and little-endian bytes: ``u2`` (0 = NaN) if lossless, else ``f4``."""
+    img = np.asarray(image_mm, dtype=np.float32)
+    with np.errstate(invalid='ignore'):
+        valid = np.isfinite(img)
+        whole = np.all(~valid | ((img == np.rint(img)) & (img >= 1) & (img <= 65535)))
+    if whole:
+        return 'u2', np.where(valid, img, 0).astype('<u2').tobytes()
+    return 'f4', np.ascontiguousarray(img, dtype='<f4').tobytes()
+
+
+def _image_of(dtype: str, raw: bytes, h: int, w: int) -> ImageArray:
+    if dtype == 'u2':
+        u = np.frombuffer(raw, dtype='<u2').reshape(h, w)
+        return np.where(u == 0, np.float32(np.nan), u.astype(np.float32))
+    if dtype == 'f4':
+        return np.frombuffer(raw, dtype='<f4').reshape(h, w).astype(np.float32)
+    raise ValueError(f'unknown pixel type {dtype!r}')
+
+
 def _grasp_body(grasp: Grasp, decided_depth_mm: float) -> dict[str, Any]:
-    img = np.ascontiguousarray(grasp.image_mm, dtype='<f4')
+    dtype, raw = _pixels(grasp.image_mm)
     return {
         'v': VERSION,
         'kind': 'grasp',
@@ -87,75 +112,81 @@ def _grasp_body(grasp: Grasp, decided_depth_mm: float) -> dict[str, Any]:
         'depth_mm': grasp.depth_mm,
         'weight_g': grasp.weight_g,
         'decided_depth_mm': decided_depth_mm,
-        'shape': list(img.shape),
-        'image': base64.b64encode(zlib.compress(img.tobytes(), 1)).decode('ascii'),
+        'shape': list(grasp.image_mm.shape),
+        'dtype': dtype,
+        'image': base64.b64encode(zlib.compress(raw, 1)).decode('ascii'),
     }
 
 
 def _record_of(line: bytes) -> Grasp | str | None:
-    """The grasp or the ``'reset'`` of one complete line, None if damaged."""
+    """The grasp, ``'reset'`` or ``'unknown'`` of one complete line (no newline).
+
+    None if the line is damaged (bad CRC or JSON). ``'unknown'``: an intact record this version
+    cannot use (another kind, e.g. written by a newer node); it is kept in the file, never cut.
+    """
     body = _decode(line)
     if body is None:
         return None
     if body.get('kind') == 'reset':
         return 'reset'
     if body.get('kind') != 'grasp':
-        return None
+        return 'unknown'
     try:
         h, w = (int(v) for v in body['shape'])
         raw = zlib.decompress(base64.b64decode(body['image']))
-        image = np.frombuffer(raw, dtype='<f4').reshape(h, w).astype(np.float32)
+        image = _image_of(str(body.get('dtype', 'f4')), raw, h, w)
         return Grasp(image, float(body['depth_mm']), float(body['weight_g']), float(body['t_s']))
     except (KeyError, ValueError, TypeError, zlib.error):
-        return None
+        return 'unknown'
 
 
 class Journal:
-    """Append-only journal file of one node's labelled grasps and resets."""
+    """Append-only journal file of one node's labelled grasps and resets.
+
+    Opening reads the file line by line and keeps only the offsets of the grasps after the
+    last reset, so memory stays bounded however long the journal; :meth:`iter_since_reset`
+    reads those grasps back one at a time.
+    """
 
     def __init__(self, state_dir: Path) -> None:
-        """Open (creating if needed) ``state_dir/journal.jsonl`` and read it back.
-
-        After this, :attr:`since_reset` holds the grasps after the last reset, in order.
-        """
+        """Open (creating if needed) ``state_dir/journal.jsonl`` and check every record."""
         self.path = Path(state_dir) / JOURNAL_NAME
+        self._lock = threading.Lock()
+        self._offsets: list[int] = []
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             created = not self.path.exists()
             self._f = open(self.path, 'a+b')  # noqa: SIM115 - held open for appends
             if created:
                 _fsync_dir(self.path.parent)
-            self._f.seek(0)
-            content = self._f.read()
+            self.report = self._load()
+            """What was found on opening."""
         except OSError as e:
             raise JournalError(f'journal {self.path}: cannot open: {e}') from e
-        self._lock = threading.Lock()
-        self.since_reset: list[Grasp] = []
-        """Grasps after the last reset record, in journal order."""
-        self.report = self._load(content)
-        """What was found on opening."""
 
-    def _load(self, content: bytes) -> JournalReport:
-        grasps = resets = damaged = damaged_before = 0
+    def _load(self) -> JournalReport:
+        grasps = resets = unknown = damaged = damaged_before = 0
         pos = good_end = 0
-        while pos < len(content):
-            nl = content.find(b'\n', pos)
-            end = len(content) if nl < 0 else nl
-            record = _record_of(content[pos:end]) if nl >= 0 else None
+        self._f.seek(0)
+        for line in self._f:
+            whole = line.endswith(b'\n')
+            record = _record_of(line[:-1]) if whole else None
             if record is None:
                 damaged_before += 1
             else:
                 damaged = damaged_before
                 if isinstance(record, Grasp):
                     grasps += 1
-                    self.since_reset.append(record)
-                else:
+                    self._offsets.append(pos)
+                elif record == 'reset':
                     resets += 1
-                    self.since_reset = []
-                good_end = end + 1
-            pos = end + 1
+                    self._offsets = []
+                else:
+                    unknown += 1
+                good_end = pos + len(line)
+            pos += len(line)
         # Damaged lines after the last intact record are the torn tail of an interrupted write.
-        torn = len(content) - good_end
+        torn = pos - good_end
         if torn:
             try:
                 self._f.truncate(good_end)
@@ -163,7 +194,28 @@ class Journal:
                 os.fsync(self._f.fileno())
             except OSError as e:
                 raise JournalError(f'journal {self.path}: cannot cut torn tail: {e}') from e
-        return JournalReport(self.path, grasps, resets, torn, damaged)
+        return JournalReport(self.path, grasps, resets, torn, damaged, unknown)
+
+    @property
+    def count_since_reset(self) -> int:
+        """Grasps after the last reset record (as of opening)."""
+        return len(self._offsets)
+
+    def iter_since_reset(self) -> Iterator[Grasp]:
+        """The grasps after the last reset record (as of opening), read one at a time."""
+        for offset in list(self._offsets):
+            with self._lock:
+                self._f.seek(offset)
+                line = self._f.readline()
+            grasp = _record_of(line[:-1])
+            if not isinstance(grasp, Grasp):  # checked on opening: only if changed since
+                raise JournalError(f'journal {self.path}: record at byte {offset} changed')
+            yield grasp
+
+    @property
+    def since_reset(self) -> list[Grasp]:
+        """All of :meth:`iter_since_reset` at once."""
+        return list(self.iter_since_reset())
 
     def _append(self, body: dict[str, Any]) -> None:
         line = _encode(body)

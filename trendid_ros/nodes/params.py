@@ -53,10 +53,10 @@ class NodeParams:
         metadata=_spec('Checkpoint file of the trained model (trendid train).', read_only=True),
     )
     target_weight_g: float = field(
-        default=8.0, metadata=_spec('Target grasp weight, grams.', 0.01, 10000.0)
+        default=6.0, metadata=_spec('Target grasp weight, grams.', 0.01, 10000.0)
     )
     tolerance_g: float = field(
-        default=1.0,
+        default=0.75,
         metadata=_spec('Half-width of the accepted band around the target, grams.', 0.01, 1000.0),
     )
     depth_min_mm: float = field(

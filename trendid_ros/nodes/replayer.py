@@ -85,7 +85,8 @@ class ReplayConfig:
     settle_timeout_s: float = 20.0
     """How long to wait at the end for the node to report every labelled grasp, s."""
     reset_between_bags: bool = True
-    """Call the node's ``~/reset_trend`` before each bag after the first (a new environment)."""
+    """Call the node's ``~/reset_trend`` before each bag pass after the first: a bag (and
+    each repeat of it) starts from its environment's first state."""
     topics: TopicConfig = field(default_factory=TopicConfig)
     """Topic names of the bags (the node's must match, remap it otherwise)."""
 
@@ -426,8 +427,8 @@ class Replayer(Node):
         try:
             for _ in range(self.cfg.loops):
                 for i, bag in enumerate(bags):
-                    if report.bag_seconds and self.cfg.reset_between_bags and len(bags) > 1:
-                        self.reset_trend()
+                    if report.images_sent and self.cfg.reset_between_bags:
+                        self.reset_trend()  # each pass over a bag starts its environment anew
                     span_ns, count = self._play_bag(bag, shifts[i], wall0, report)
                     report.bag_seconds += span_ns / 1e9
                     shifts[i] += span_ns + span_ns // max(count - 1, 1)

@@ -32,6 +32,7 @@ from trendid_ros.core.model import (
     TrendTracker,
     fit_trend,
 )
+from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Grasp, ImageArray
 
 
@@ -86,6 +87,8 @@ class TrendAdapter:
         self._online = online
         self.history: list[tuple[float, FloatArray]] = []
         """(time, Z) of the newest state after every update: the estimated trajectory."""
+        self.rejected = 0
+        """Labelled grasps whose update diverged and was rolled back (as the node does)."""
 
     def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
         """N(mu, sigma^2) at the query's depths from the posterior extrapolated to its time."""
@@ -93,22 +96,32 @@ class TrendAdapter:
         return self._tracker.posterior.predict(self._model, feat, query.depths_mm, query.t_s)
 
     def learn(self, grasps: Sequence[Grasp]) -> None:
-        """First batch: few-shot fit; later grasps: one online update each (if online)."""
+        """First batch: few-shot fit; later grasps: one online update each (if online).
+
+        An update that diverges leaves the tracker as it was (the grasp is skipped).
+        """
         if not grasps or (self.history and not self._online):
             return
         feats = self._features([g.image_mm for g in grasps])
-        first = not self.history
-        if first:
-            post = self._tracker.add_many(
-                feats,
-                [g.depth_mm for g in grasps],
-                [g.weight_g for g in grasps],
-                [g.t_s for g in grasps],
-            )
+        if not self.history:
+            try:
+                post = self._tracker.add_many(
+                    feats,
+                    [g.depth_mm for g in grasps],
+                    [g.weight_g for g in grasps],
+                    [g.t_s for g in grasps],
+                )
+            except TrendDivergedError:
+                self.rejected += len(grasps)
+                return
             self.history.append((grasps[-1].t_s, post.Z.copy()))
             return
         for f, g in zip(feats, grasps, strict=True):
-            post = self._tracker.add(f, g.depth_mm, g.weight_g, g.t_s)
+            try:
+                post = self._tracker.add(f, g.depth_mm, g.weight_g, g.t_s)
+            except TrendDivergedError:
+                self.rejected += 1
+                continue
             self.history.append((g.t_s, post.Z.copy()))
 
 

@@ -25,9 +25,8 @@ an unseen session) minus under G, averaged over unseen sessions and splits.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import partial
 from typing import TextIO
 
 import numpy as np
@@ -112,8 +111,12 @@ class SplitResult:
     """(L,) R^2 of an affine map fitted to the unseen online estimates themselves."""
     train_trajectories: list[tuple[str, FloatArray]] = field(default_factory=list)
     """(name, (N, d) z) of every training session."""
+    unseen_histories: list[list[tuple[float, FloatArray]]] = field(default_factory=list)
+    """(t, Z) online estimates after each update, per unseen session (trend at M = shots)."""
     unseen_trajectories: list[tuple[str, FloatArray]] = field(default_factory=list)
-    """(name, (n, d) z) online estimates after each update of every unseen session (M = shots)."""
+    """(name, (n, d) z) of those estimates."""
+    rejected: dict[str, int] = field(default_factory=dict)
+    """Labelled grasps whose Trend update diverged and was skipped: trend, ablation.<name>."""
     seconds: dict[str, float] = field(default_factory=dict)
     """Wall time per phase, s."""
 
@@ -179,9 +182,13 @@ class SplitRunner:
                 abl = train_model(self.train, ABLATIONS[name](tc), progress=self.progress)
                 self._timed('train_ablations', t0, f' ({name})')
                 t0 = time.perf_counter()
-                make = partial(TrendAdapter, self._features(abl), cfg.tracker)
-                preds = self._pooled(make, cfg.shots)
-                self.result.ablation[name] = preds.scores()
+                adapters = [TrendAdapter(self._features(abl), cfg.tracker) for _ in self.unseen]
+                parts = [
+                    run_prequential(_given(a), s, cfg.shots)
+                    for s, a in zip(self.unseen, adapters, strict=True)
+                ]
+                self.result.ablation[name] = Predictions.concat(parts).scores()
+                self.result.rejected[f'ablation.{name}'] = sum(a.rejected for a in adapters)
                 self._timed('prequential_ablations', t0)
         t0 = time.perf_counter()
         self._closed_loop(trend_f, base_f)
@@ -199,10 +206,6 @@ class SplitRunner:
         for s in self.unseen:
             cache.prefetch(s.images_mm)
         return cache
-
-    def _pooled(self, make: Callable[[], Adapter], shots: int) -> Predictions:
-        factory: MethodFactory = lambda _inputs: make()  # noqa: E731
-        return Predictions.concat([run_prequential(factory, s, shots) for s in self.unseen])
 
     def _prequential(self, model: FeatureCache, base: FeatureCache) -> None:
         cfg = self.cfg
@@ -232,11 +235,8 @@ class SplitRunner:
             self.result.few_shot[m] = few
             if m == cfg.shots:
                 self._finetune_forgetting(base.model, finetunes)
-                d = model.model.trend_dim
-                self.result.unseen_trajectories = [
-                    (s.name, np.stack([z[:d] for _, z in a.history]))
-                    for s, a in zip(self.unseen, trends, strict=True)
-                ]
+                self.result.rejected['trend'] = sum(a.rejected for a in trends)
+                self.result.unseen_histories = [a.history for a in trends]
 
     def _factories(
         self, model: FeatureCache, base: FeatureCache
@@ -334,15 +334,23 @@ class SplitRunner:
         w = fit_affine(x, y)
         self.result.latent_r2_train = r2_of(apply_affine(w, x), y)
         zs, ys = [], []
-        for s, (_, z) in zip(self.unseen, self.result.unseen_trajectories, strict=True):
-            if s.latent is not None:
+        for s, history in zip(self.unseen, self.result.unseen_histories, strict=True):
+            z = np.stack([state[:d] for _, state in history]).reshape(-1, d)
+            self.result.unseen_trajectories.append((s.name, z))
+            if s.latent is not None and len(z):
+                at = np.searchsorted(s.times_s, [t for t, _ in history], side='right') - 1
                 zs.append(z)
-                ys.append(s.latent[self.cfg.shots - 1 :])
+                ys.append(s.latent[at])
         if zs:
             zu, yu = np.concatenate(zs), np.concatenate(ys)
             mse = np.mean((apply_affine(w, zu) - yu) ** 2, axis=0)
             self.result.latent_r2_unseen = 1.0 - mse / y.var(axis=0)
             self.result.latent_r2_unseen_refit = linear_r2(zu, yu)
+
+
+def _given(adapter: Adapter) -> MethodFactory:
+    """A factory that hands out this one adapter."""
+    return lambda _inputs: adapter
 
 
 def _after(parts: Sequence[Predictions], shots: int) -> Predictions:
@@ -373,6 +381,9 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
         f'finetune train MAE change {result.finetune_train_mae_change_g:+.3f} g',
         file=out,
     )
+    if any(result.rejected.values()):
+        rej = '  '.join(f'{k} {v}' for k, v in result.rejected.items() if v)
+        print(f'diverged Trend updates skipped: {rej}', file=out)
     secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
     print(f'seconds: {secs}', file=out, flush=True)
 

@@ -101,9 +101,14 @@ def build_report(
     few_shot['scored_from_grasp'] = max(cfg.sweep)
     ablation: dict[str, JsonValue] = {}
     for name in cfg.ablations:
-        got = [r.ablation[name] for r in results if name in r.ablation]
+        got = [r for r in results if name in r.ablation]
         if got:
-            ablation[name] = {**_scores(got), 'splits': len(got)}
+            ablation[name] = {
+                **_scores([r.ablation[name] for r in got]),
+                'splits': len(got),
+                'rejected_updates': sum(r.rejected[f'ablation.{name}'] for r in got),
+            }
+    methods['trend']['rejected_updates'] = sum(r.rejected['trend'] for r in results)
     rates = {name: mean_std([r.closed_loop[name] for r in results]) for name in POLICIES}
     closed: dict[str, dict[str, float]] = {
         name: {

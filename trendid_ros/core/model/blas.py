@@ -40,7 +40,7 @@ def _find() -> tuple[Callable[[], int], Callable[[int], None]] | None:
                 get_fn, set_fn = getattr(lib, get_name), getattr(lib, set_name)
                 get_fn.restype = ctypes.c_int
                 set_fn.argtypes = [ctypes.c_int]
-                return (lambda: int(get_fn())), (lambda n: set_fn(n))
+                return get_fn, set_fn
     return None
 
 

@@ -65,7 +65,7 @@ class TrendLossConfig:
 
     @property
     def process_noise_rate(self) -> float:
-        """q = sigma_eps^2 / beta: variance of the velocity noise per time unit (0 if beta = 0)."""
+        """Velocity noise variance per time unit q = sigma_eps^2 / beta (0 if beta = 0)."""
         return self.sigma_eps**2 / self.beta if self.beta > 0 else 0.0
 
 
@@ -106,6 +106,9 @@ class ModelConfig:
     """Lower bound of sigma in weight units."""
     sigma_max: float = 1.5
     """Upper bound of sigma in weight units."""
+    sigma_scale: float = 1.0
+    """Calibration c of sigma (its bounds become c sigma_min, c sigma_max): set at training
+    to the RMS standardised residual of the held-out validation grasps."""
     time_unit_s: float = 30.0
     """Time unit of the Trend dynamics, s (set to the training data's median grasp interval)."""
     trend_loss: TrendLossConfig = field(default_factory=TrendLossConfig)
@@ -126,7 +129,13 @@ class ModelConfig:
             )
         if not 0 < self.sigma_min < self.sigma_max:
             raise ModelConfigError('need 0 < sigma_min < sigma_max')
-        positive = ('depth_scale_mm', 'level_scale_mm', 'weight_scale_g', 'time_unit_s')
+        positive = (
+            'depth_scale_mm',
+            'level_scale_mm',
+            'weight_scale_g',
+            'time_unit_s',
+            'sigma_scale',
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ModelConfigError(f'{name} must be > 0')

@@ -17,6 +17,10 @@ tracker's window slides. Minimised by Levenberg-Marquardt on the Gauss-Newton/Fi
 for the Gauss-Newton form 1 - cos = |u_k - u_{k-1}|^2 / 2 of L_p); a step
 (H + lambda diag H) delta = -grad is kept only if L decreases; lambda follows the gain ratio
 rho = (actual decrease) / (decrease the model predicts): / 3 above 0.75, x 2 below 0.25.
+A cold start (`TrendProblem.fit`) first picks z_0 from a grid over the prior and the training
+sessions' start states, then solves without L_p before solving with it (1 - cos has barriers:
+a velocity cannot turn around without passing through 0); a warm start (the tracker) solves
+directly.
 
 Laplace approximation: theta ~ N(theta*, 2 H^-1), so each state Z_i = T_i theta has covariance
 C_i = 2 T_i H^-1 T_i^T. Predicting at time t from the latest grasp j at or before t
@@ -53,7 +57,7 @@ class EstimatorConfig:
     """Options of the Levenberg-Marquardt Trend fit."""
 
     max_iters: int = 40
-    """Largest number of LM iterations (each one G pass with gradients, one without)."""
+    """Largest number of LM iterations (each one pass of G with its Jacobian in z)."""
     abs_tol: float = 0.01
     """Stop when the Gauss-Newton model predicts L to fall by less than this (L is twice the
     negative log posterior: 0.005 nats)."""
@@ -135,9 +139,9 @@ class TrendPosterior:
         a = np.broadcast_to(np.eye(k), (len(t), k, k)).copy()
         a[:, :d, d:] = tau[:, None, None] * np.eye(d)
         q = self.process_noise_rate
-        block = np.stack(
-            [tau**3 / 3.0, tau**2 / 2.0, tau**2 / 2.0, tau], axis=-1
-        ).reshape(-1, 2, 2)
+        block = np.stack([tau**3 / 3.0, tau**2 / 2.0, tau**2 / 2.0, tau], axis=-1).reshape(
+            -1, 2, 2
+        )
         noise = q * np.einsum('bij,pq->bipjq', block, np.eye(d)).reshape(len(t), k, k)
         mean = np.einsum('bij,bj->bi', a, self.states[j])
         cov = a @ self.covs[j] @ a.transpose(0, 2, 1) + noise
@@ -312,7 +316,7 @@ class TrendProblem:
         self.interp = interp_weights(data.depths_mm, model.config)  # (n, knots)
 
     def initial(self) -> FloatArray:
-        """theta (r, d) at the prior mean with no process noise."""
+        """The start theta (r, d): the prior mean, no process noise."""
         theta = np.zeros((self.rows, self.d))
         theta[0] = self.prior_mean[: self.d]
         if not self.static:
@@ -407,13 +411,48 @@ class TrendProblem:
                     break
         return theta, hess + ridge, loss, it, lam
 
+    def _best_start(self, theta: FloatArray) -> FloatArray:
+        """The theta with z_0 moved to the best (L_obs + L_0 at constant z) of a few candidates.
+
+        Candidates: theta's own z_0, the grid m + sum_j k_j s_j (k_j in -2..2 prior std along
+        each principal axis s_j of the prior z-covariance; along the axes only for d > 3), and
+        the training sessions' start states (G can be multimodal in z; a local method needs
+        a start in the right basin).
+        """
+        d, m = self.d, self.prior_mean
+        lam, vec = np.linalg.eigh(self.prior_cov[:d, :d])
+        axes = (vec * np.sqrt(np.maximum(lam, 0.0))).T  # (d, d) rows: principal std vectors
+        levels = np.arange(-2.0, 2.5, 1.0)
+        if d <= 3:
+            grid = np.stack(np.meshgrid(*[levels] * d, indexing='ij'), -1).reshape(-1, d)
+        else:
+            grid = np.concatenate([np.outer(levels, row) for row in np.eye(d)])
+        cands = [theta[0], *(m[:d] + grid @ axes), *(s.states[0, :d] for s in self.model.sessions)]
+        z = np.asarray(cands)  # (C, d)
+        n = len(self.data)
+        inputs = np.concatenate(
+            [np.tile(self.data.feats, (len(z), 1)), np.repeat(z, n, axis=0)], axis=1
+        )
+        mu_k, sigma_k = self.head.curves(inputs)
+        w = np.tile(self.interp, (len(z), 1))
+        mu, sigma = (mu_k * w).sum(1), (sigma_k * w).sum(1)
+        r = (np.tile(self.data.y, len(z)) - mu) / sigma
+        obs = (r * r + 2.0 * np.log(sigma)).reshape(len(z), n).sum(1)
+        e = np.concatenate([z, np.tile(theta[1] if not self.static else m[d:], (len(z), 1))], 1)
+        e = e - m
+        score = self.lc.alpha * obs + np.einsum('ci,ij,cj->c', e, self.prior_prec, e)
+        out = theta.copy()
+        out[0] = z[int(np.argmin(score))]
+        return out
+
     def fit(self, theta: FloatArray, cfg: EstimatorConfig) -> tuple[FloatArray, TrendPosterior]:
-        """Cold start: LM without L_p (smooth, finds the path), then with it.
+        """Cold start: the best start (`_best_start`), LM without L_p (smooth), then with it.
 
         1 - cos has barriers (a velocity cannot turn around without passing through 0), so
         the second phase starts from the better (in L) of the first phase's path and the
         straight line through its ends (eps = 0, zdot = (z_n - z_0) / T, L_p = 0).
         """
+        theta = self._best_start(theta)
         iters = 0
         if self.zeta > 0 and len(self.data) > 2 and not self.static:
             self.zeta = 0.0
@@ -432,11 +471,12 @@ class TrendProblem:
         self, theta: FloatArray, hess: FloatArray, loss: float, iterations: int
     ) -> TrendPosterior:
         """Laplace posterior of every state of the window (module docstring)."""
+        cov_theta: FloatArray
         try:
             chol_inv = np.linalg.inv(np.linalg.cholesky(hess))
             cov_theta = 2.0 * chol_inv.T @ chol_inv
         except np.linalg.LinAlgError:
-            cov_theta = 2.0 * np.linalg.pinv(hess)
+            cov_theta = 2.0 * np.asarray(np.linalg.pinv(hess), dtype=np.float64)
         states = self.t_all @ theta.reshape(-1)
         covs = (self.t_all @ cov_theta) @ self.t_all.transpose(0, 2, 1)
         covs = 0.5 * (covs + covs.transpose(0, 2, 1))
@@ -457,7 +497,8 @@ class TrendProblem:
 def population_prior(model: GraspModel) -> tuple[FloatArray, FloatArray]:
     """Prior (mean, precision P = eta S_0^-1) of a new session's first state."""
     eta = model.config.trend_loss.eta
-    return model.prior.mean, eta * np.linalg.inv(model.prior.cov)
+    prec = eta * np.asarray(np.linalg.inv(model.prior.cov), dtype=np.float64)
+    return model.prior.mean, prec
 
 
 def empty_posterior(model: GraspModel, static: bool = False) -> TrendPosterior:

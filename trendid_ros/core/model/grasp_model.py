@@ -1,7 +1,7 @@
 """`GraspModel`: the frozen F and G with everything a checkpoint describes.
 
-    f          = ([F(x); level] - feature_mean) / feature_std       (B, Df) with Df = feature_dim + 1
-    mu, sigma  = weight_scale_g * G([f; z])(a)                        grams, for every depth a
+    f         = ([F(x); level] - feature_mean) / feature_std    (B, Df), Df = feature_dim + 1
+    mu, sigma = weight_scale_g * G([f; z])(a)                     grams, for every depth a
 
 With ``z = None`` a Trend model predicts at the population mean z of its training sessions'
 start states (no Trend information). The modules are in eval mode with requires_grad False:
@@ -21,6 +21,7 @@ from trendid_ros.core.model.config import ModelConfig
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import HeadArrays, WeightHead
+from trendid_ros.core.model.inference import inference_copy
 from trendid_ros.core.model.preprocess import preprocess
 from trendid_ros.core.session import FloatArray
 
@@ -75,6 +76,8 @@ class GraspModel:
         """Self-described configuration: input size, Trend dimension, depth range, units."""
         self.extractor = extractor.eval().requires_grad_(False)
         """F (frozen)."""
+        self.extractor_fast = inference_copy(self.extractor)
+        """The same F with BatchNorm folded and dense convolutions, for `features` (speed)."""
         self.head = head.eval().requires_grad_(False)
         """G (frozen)."""
         self.head_arrays = HeadArrays.of(self.head)
@@ -107,7 +110,7 @@ class GraspModel:
             x, level = preprocess(images_mm, self.config)
             for start in range(0, len(x), FEATURE_BATCH):
                 sl = slice(start, start + FEATURE_BATCH)
-                raw = torch.cat([self.extractor(x[sl]), level[sl, None]], dim=1)
+                raw = torch.cat([self.extractor_fast(x[sl]), level[sl, None]], dim=1)
                 parts.append((raw - self.feature_mean) / self.feature_std)
         return torch.cat(parts).numpy() if parts else np.zeros((0, self.feature_dim), np.float32)
 
@@ -117,7 +120,7 @@ class GraspModel:
             raise ModelInputError(f'features must be (B, {self.feature_dim}), got {feats.shape}')
         d = self.trend_dim
         if z is None:
-            z = torch.as_tensor(self.prior.mean[:d], dtype=feats.dtype).expand(len(feats), d)
+            z = torch.tensor(self.prior.mean[:d], dtype=feats.dtype).expand(len(feats), d)
         elif z.shape != (len(feats), d):
             raise ModelInputError(f'z must be ({len(feats)}, {d}), got {tuple(z.shape)}')
         return torch.cat([feats, z.to(feats.dtype)], dim=1)
@@ -126,7 +129,8 @@ class GraspModel:
         self, feats: torch.Tensor, z: torch.Tensor | None, depths_mm: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """mu, sigma (B, K) in weight units; differentiable in z (for Trend estimation)."""
-        return self.head(self.head_input(feats, z), depths_mm)
+        mu, sigma = self.head(self.head_input(feats, z), depths_mm)
+        return mu, sigma
 
     def predict(
         self, feats: npt.ArrayLike, z: npt.ArrayLike | None, depths_mm: npt.ArrayLike

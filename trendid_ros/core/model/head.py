@@ -4,7 +4,9 @@ An MLP maps [f; z] to 2 n values (u_k, s_k) at n depth knots a_0 < ... < a_{n-1}
 evenly over [depth_min_mm, depth_max_mm]:
 
     mu_k    = sum_{j <= k} softplus(u_j)                       >= 0, non-decreasing in k
-    sigma_k = sigma_min + (sigma_max - sigma_min) sigmoid(s_k)  in (sigma_min, sigma_max)
+    sigma_k = c (sigma_min + (sigma_max - sigma_min) sigmoid(s_k))   in c (sigma_min, sigma_max)
+
+(c = sigma_scale, the calibration set at training)
 
 and mu(a), sigma(a) interpolate linearly between knots (a clamped to the knot range), so
 mu is non-decreasing in a and sigma stays within its bounds. All in weight units
@@ -58,7 +60,10 @@ class WeightHead(nn.Module):
         """(mu_k, sigma_k), each (B, knots), from inputs (B, in_dim) (module formulas)."""
         u, s = self.mlp(inputs).split(self.cfg.knots, dim=-1)
         mu = torch.cumsum(nnf.softplus(u), dim=-1)
-        sigma = self.cfg.sigma_min + (self.cfg.sigma_max - self.cfg.sigma_min) * torch.sigmoid(s)
+        cfg = self.cfg
+        sigma = cfg.sigma_scale * (
+            cfg.sigma_min + (cfg.sigma_max - cfg.sigma_min) * torch.sigmoid(s)
+        )
         return mu, sigma
 
     def forward(
@@ -80,8 +85,11 @@ class WeightHead(nn.Module):
 
 
 def interp_weights(depths_mm: npt.ArrayLike, cfg: ModelConfig) -> FloatArray:
-    """Weights w_k = max(0, 1 - |p(a) - k|) (..., K, n) of the n knots at depths (..., K),
-    p(a) = (n - 1) (a - depth_min) / (depth_max - depth_min), a clamped to the knot range."""
+    """Interpolation weights (..., K, n) of the n knots at depths (..., K).
+
+    w_k = max(0, 1 - |p(a) - k|), p(a) = (n - 1) (a - depth_min) / (depth_max - depth_min),
+    a clamped to the knot range.
+    """
     n = cfg.knots
     a = np.clip(np.asarray(depths_mm, dtype=np.float64), cfg.depth_min_mm, cfg.depth_max_mm)
     pos = (a - cfg.depth_min_mm) * ((n - 1) / (cfg.depth_max_mm - cfg.depth_min_mm))
@@ -90,7 +98,7 @@ def interp_weights(depths_mm: npt.ArrayLike, cfg: ModelConfig) -> FloatArray:
 
 
 def _sigmoid(x: FloatArray) -> FloatArray:
-    out: FloatArray = 0.5 * (1.0 + np.tanh(0.5 * x))
+    out: FloatArray = 1.0 / (1.0 + np.exp(-np.maximum(x, -700.0)))
     return out
 
 
@@ -99,7 +107,7 @@ class HeadArrays:
     """G in float64 numpy with its Jacobian in z: the fast path of Trend estimation.
 
     Same function as `WeightHead` (a test holds them equal); Jacobians by hand:
-    d mu / d u_j = sigmoid(u_j) sum_{k >= j} w_k and d sigma / d s_j = (sigma_max -
+    d mu / d u_j = sigmoid(u_j) sum_{k >= j} w_k and d sigma / d s_j = c (sigma_max -
     sigma_min) sigmoid'(s_j) w_j for interpolation weights w, then back through the MLP
     (silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))).
     """
@@ -109,9 +117,9 @@ class HeadArrays:
     knots: int
     """Number of knots n."""
     sigma_min: float
-    """Lower bound of sigma."""
+    """Lower bound of sigma, c sigma_min."""
     sigma_span: float
-    """sigma_max - sigma_min."""
+    """c (sigma_max - sigma_min)."""
 
     @staticmethod
     def of(head: WeightHead) -> HeadArrays:
@@ -125,14 +133,21 @@ class HeadArrays:
                 b.setflags(write=False)
                 layers.append((w, b))
         cfg = head.cfg
-        return HeadArrays(tuple(layers), cfg.knots, cfg.sigma_min, cfg.sigma_max - cfg.sigma_min)
+        c = cfg.sigma_scale
+        return HeadArrays(
+            tuple(layers), cfg.knots, c * cfg.sigma_min, c * (cfg.sigma_max - cfg.sigma_min)
+        )
 
-    def _hidden(self, inputs: FloatArray) -> tuple[list[FloatArray], FloatArray]:
+    def _hidden(
+        self, inputs: FloatArray
+    ) -> tuple[list[tuple[FloatArray, FloatArray]], FloatArray]:
+        """Pre-activations with their sigmoids per hidden layer, and the output."""
         pre, h = [], inputs
         for w, b in self.layers[:-1]:
             x = h @ w.T + b
-            pre.append(x)
-            h = x * _sigmoid(x)
+            sx = _sigmoid(x)
+            pre.append((x, sx))
+            h = x * sx
         w, b = self.layers[-1]
         return pre, h @ w.T + b
 
@@ -146,8 +161,10 @@ class HeadArrays:
     def with_jacobian(
         self, inputs: FloatArray, weights: FloatArray, d: int
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """mu, sigma (B,) at one depth per row (weights (B, n)) and their Jacobians (B, d)
-        in the last d inputs."""
+        """mu, sigma (B,) at one depth per row (weights (B, n)) and their z-Jacobians (B, d).
+
+        z is the last d inputs.
+        """
         pre, out = self._hidden(inputs)
         n = self.knots
         u, s = out[:, :n], out[:, n:]
@@ -160,8 +177,8 @@ class HeadArrays:
         g_out[1, :, n:] = self.sigma_span * sg * (1.0 - sg) * weights
         g = g_out @ self.layers[-1][0]
         for k in range(len(pre) - 1, -1, -1):
-            sx = _sigmoid(pre[k])
-            g = g * (sx * (1.0 + pre[k] * (1.0 - sx)))
+            x, sx = pre[k]
+            g = g * (sx * (1.0 + x * (1.0 - sx)))
             w = self.layers[k][0]
             g = g @ (w if k else w[:, w.shape[1] - d :])
         return mu, sigma, g[0], g[1]

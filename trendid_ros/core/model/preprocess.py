@@ -56,8 +56,6 @@ def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor
     rel = torch.where(valid, rel, torch.zeros_like(rel))
     x = torch.stack([rel, valid.to(rel.dtype)], dim=1)
     if side != cfg.input_px:
-        x = nnf.interpolate(
-            x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True
-        )
+        x = nnf.interpolate(x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True)
     level = (med - cfg.level_ref_mm) / cfg.level_scale_mm
     return x, level

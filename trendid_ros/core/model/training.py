@@ -2,27 +2,35 @@
 
 Units are set from the data: weight_scale_g = mean weight, time_unit_s = median interval
 between consecutive grasps, depth range = executed depths' range, level_ref_mm = median
-surface distance (all stored in the checkpoint's ModelConfig).
+surface distance (all stored in the checkpoint's ModelConfig). A fraction val_frac of each
+session's grasps is held out of every loss (validation): it picks the epoch of each stage
+(early stopping) and calibrates sigma.
 
 Stage 1 (F and a head G_1): every session s gets one free static Trend ID e_s, so F need not
 encode which session an image came from to explain the session's weight level; minimise
 
-    (1/N) sum_i (y_i - mu_i)^2 / sigma_i^2 + log(2 pi sigma_i^2),  [mu_i, sigma_i] = G_1([F(x_i); e_s + n])
+    (1/N) sum_i (y_i - mu_i)^2 / sigma_i^2 + log(2 pi sigma_i^2),
+    [mu_i, sigma_i] = G_1([F(x_i); e_s + n])
 
 with n ~ N(0, z_noise_std^2) and random horizontal/vertical flips of the image (the footprint
 is centred and symmetric). F is then frozen, its features cached and normalised.
 
 Stage 2 (F frozen; G and the Trend states): G starts from G_1 (the normalisation folded into
-its first layer), each session from Z_0 = [e_s; 0], eps = 0. Minimise, over all sessions
-batched and padded (no loop over grasps),
+its first layer), each session from Z_0 = [e_s; 0], eps = 0. Minimise, over all sessions at
+once (padded; no loop over grasps),
 
-    (alpha L_obs + beta L_eps + gamma L_v + zeta L_p) / N_total
+    (alpha L_obs + beta L_eps + gamma L_v + zeta L_p) / N_fit
 
-(terms in config.TrendLossConfig) with Gaussian noise N(0, z_noise_std^2) on z in L_obs;
-the noise fixes the scale of the Trend space (otherwise G could grow its z-weights while every
-prior shrinks z). The Trend states are optimised in whitened units (trend.whitening: zdot_0 =
-s_v w_0, eps_i = s_e sqrt(dt_i) w_i) so that one learning rate suits them all. AdamW,
-cosine-decayed learning rates, full batch by default.
+(terms in config.TrendLossConfig, L_obs over the non-held-out grasps) with Gaussian noise
+N(0, z_noise_std^2) on z and N(0, feature_noise_std^2) on f in L_obs; the z noise fixes the
+scale of the Trend space (otherwise G could grow its z-weights while every prior shrinks z).
+The Trend states are optimised in whitened units (trend.whitening: zdot_0 = s_v w_0, eps_i =
+s_e sqrt(dt_i) w_i) so that one learning rate suits them all. AdamW with cosine-decayed
+learning rates, full batch.
+
+Calibration: sigma_scale c = sqrt(mean r^2) of the held-out grasps' standardised residuals
+r = (y - mu) / sigma at their trained Trend states (sigma is otherwise fitted to the grasps it
+was trained on and too small for new ones).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import copy
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -156,7 +165,9 @@ def _units(sessions: Sequence[Session], cfg: ModelConfig) -> ModelConfig:
     lo, hi = float(depths.min()), float(depths.max())
     if hi - lo < 1e-3:
         lo, hi = lo - 1.0, hi + 1.0
-    level = np.concatenate([np.nanmedian(s.images_mm.reshape(len(s), -1), axis=1) for s in sessions])
+    level = np.concatenate(
+        [np.nanmedian(s.images_mm.reshape(len(s), -1), axis=1) for s in sessions]
+    )
     level = level[np.isfinite(level)]
     return replace(
         cfg,
@@ -219,12 +230,9 @@ def _stage1(
     extractor = FeatureCNN(cfg)
     head = WeightHead(cfg, cfg.feature_dim + 1 + d)
     emb = nn.Parameter(tc.z_noise_std * torch.randn(len(data.y), d, generator=gen))
-    params = [*extractor.parameters(), *head.parameters()]
-    opt = torch.optim.AdamW(
-        [{'params': params}, {'params': [emb], 'weight_decay': 0.0}],
-        lr=tc.stage1_lr,
-        weight_decay=tc.weight_decay,
-    )
+    params: list[torch.Tensor] = [*extractor.parameters(), *head.parameters()]
+    groups: list[dict[str, Any]] = [{'params': params}, {'params': [emb], 'weight_decay': 0.0}]
+    opt = torch.optim.AdamW(groups, lr=tc.stage1_lr, weight_decay=tc.weight_decay)
     y_all = data.y[data.sid, data.slot]
     a_all = data.depth[data.sid, data.slot]
     held = data.val[data.sid, data.slot]
@@ -243,7 +251,7 @@ def _stage1(
             mu, sigma = head(torch.cat([f, z], dim=1), a_all[idx, None])
             loss = gaussian_nll2(y_all[idx, None], mu, sigma).mean()
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
         bar.update(1)
         if len(val_idx):
@@ -254,7 +262,11 @@ def _stage1(
                 mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
                 val = float(gaussian_nll2(y_all[val_idx, None], mu, sigma).mean())
             if val < best[0]:
-                best = (val, epoch + 1, copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)))
+                best = (
+                    val,
+                    epoch + 1,
+                    copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)),
+                )
             bar.set_postfix(stage=1, val_nll2=f'{val:.3f}')
             if epoch + 1 - best[1] >= tc.stage1_patience:
                 bar.update(tc.stage1_epochs - epoch - 1)
@@ -266,6 +278,16 @@ def _stage1(
     head.load_state_dict(best[2][1])
     extractor.eval()
     return extractor, head, best[2][2].detach().clone(), best[1]
+
+
+def _cosine(
+    opt: torch.optim.Optimizer, steps: int, final: float
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """Learning rates decayed as final + (1 - final) (1 + cos(pi k / steps)) / 2."""
+    n = max(steps, 1)
+    return torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: final + (1 - final) * 0.5 * (1 + float(np.cos(np.pi * min(k / n, 1.0))))
+    )
 
 
 def _raw_features(extractor: FeatureCNN, data: _Data) -> torch.Tensor:
@@ -282,7 +304,7 @@ def _fold(head: WeightHead, mean: torch.Tensor, std: torch.Tensor) -> WeightHead
     df = len(mean)
     with torch.no_grad():
         w = first.weight[:, :df].clone()
-        first.bias += w @ mean
+        first.bias.add_(w @ mean)
         first.weight[:, :df] = w * std[None, :]
     return out
 
@@ -316,12 +338,7 @@ def _stage2(
         ],
         weight_decay=tc.weight_decay,
     )
-    steps = max(tc.stage2_epochs, 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt,
-        lambda k: tc.final_lr_frac
-        + (1 - tc.final_lr_frac) * 0.5 * (1 + float(np.cos(np.pi * min(k / steps, 1.0)))),
-    )
+    sched = _cosine(opt, tc.stage2_epochs, tc.final_lr_frac)
     interp = torch.from_numpy(interp_weights(data.depth.double().numpy(), cfg)).float()
     interp = interp.reshape(-1, 1, cfg.knots)  # one depth per grasp
     y = data.y.reshape(-1, 1)
@@ -336,17 +353,18 @@ def _stage2(
             zn = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
             fn = f + tc.feature_noise_std * torch.randn(f.shape, generator=gen)
         mu, sigma = head.at(torch.cat([fn, zn], dim=-1).reshape(-1, f.shape[-1] + d), interp)
-        return z, v, gaussian_nll2(y, mu, sigma).reshape(n_sess, n)
+        r = ((y - mu) / sigma).reshape(n_sess, n)
+        return z, v, gaussian_nll2(y, mu, sigma).reshape(n_sess, n), r
 
     best = (float('inf'), 0, copy.deepcopy((head.state_dict(), [t.data for t in trend])))
     facts = {'stage2_loss': float('nan')}
     for epoch in range(tc.stage2_epochs):
-        z, v, nll2 = forward(True)
+        z, v, nll2, _ = forward(True)
         l_eps, l_v, l_p = prior_terms(z, v, eps_scale * eps_w, dt, data.mask[:, 1:], lc)
         l_obs = (nll2 * fit).sum()
         loss = (lc.alpha * l_obs + lc.beta * l_eps + lc.gamma * l_v + lc.zeta * l_p) / total
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
         sched.step()
         bar.update(1)
@@ -356,7 +374,11 @@ def _stage2(
             with torch.no_grad():
                 val = float(forward(False)[2][data.val].mean())
             if val < best[0]:
-                best = (val, epoch + 1, copy.deepcopy((head.state_dict(), [t.data for t in trend])))
+                best = (
+                    val,
+                    epoch + 1,
+                    copy.deepcopy((head.state_dict(), [t.data for t in trend])),
+                )
             bar.set_postfix(stage=2, loss=f'{facts["stage2_loss"]:.3f}', val_nll2=f'{val:.3f}')
             if (epoch + 1 - best[1]) >= tc.stage2_patience * tc.val_every:
                 bar.update(tc.stage2_epochs - epoch - 1)
@@ -367,8 +389,9 @@ def _stage2(
     with torch.no_grad():
         for t, value in zip(trend, best[2][1], strict=True):
             t.copy_(value)
-        z, v, _ = forward(False)
-    facts.update(stage2_best_epoch=float(best[1]), stage2_val_nll2=best[0])
+        z, v, _, r = forward(False)
+    scale = float(torch.sqrt((r[data.val] ** 2).mean())) if has_val else 1.0
+    facts.update(stage2_best_epoch=float(best[1]), stage2_val_nll2=best[0], sigma_scale=scale)
     return z, v, facts
 
 
@@ -411,7 +434,10 @@ def train_model(
     d = cfg.trend_dim
     epochs1 = 0
     with tqdm(
-        total=(0 if base else tc.stage1_epochs) + tc.stage2_epochs, desc='train', unit='epoch', disable=not progress
+        total=(0 if base else tc.stage1_epochs) + tc.stage2_epochs,
+        desc='train',
+        unit='epoch',
+        disable=not progress,
     ) as bar:
         if base is None:
             extractor, head1, emb, epochs1 = _stage1(data, cfg, tc, gen, bar)
@@ -427,6 +453,9 @@ def train_model(
         feats = (raw - mean) / std
         head.train()
         z, v, facts = _stage2(feats, data, head, emb, cfg, tc, gen, bar)
+    cfg = replace(cfg, sigma_scale=facts['sigma_scale'])
+    calibrated = WeightHead(cfg, cfg.feature_dim + 1 + d)
+    calibrated.load_state_dict(head.state_dict())
     states = torch.cat([z, v], dim=-1)
     trained = tuple(
         TrainedTrend(s.name, readonly(s.times_s), readonly(states[k, : len(s)].numpy()))
@@ -443,7 +472,7 @@ def train_model(
     return GraspModel(
         cfg,
         extractor,
-        head,
+        calibrated,
         mean,
         std,
         _population_prior(states[:, 0], tc.prior_ridge),
@@ -455,6 +484,8 @@ def train_model(
 _BASE_FIELDS = (
     'input_px',
     'depth_scale_mm',
+    'surface_patch',
+    'bottleneck',
     'level_scale_mm',
     'level_ref_mm',
     'channels',

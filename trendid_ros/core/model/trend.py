@@ -83,7 +83,9 @@ def transition(tau: float, d: int, dtype: torch.dtype = torch.float64) -> torch.
     return a
 
 
-def process_noise(tau: float, q: float, d: int, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+def process_noise(
+    tau: float, q: float, d: int, dtype: torch.dtype = torch.float64
+) -> torch.Tensor:
     """Q(tau) = q [[tau^3/3 I, tau^2/2 I], [tau^2/2 I, tau I]], (2d, 2d)."""
     block = torch.tensor([[tau**3 / 3.0, tau**2 / 2.0], [tau**2 / 2.0, tau]], dtype=dtype)
     return q * torch.kron(block, torch.eye(d, dtype=dtype))

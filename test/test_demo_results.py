@@ -1,0 +1,83 @@
+"""The demo's scores and table on runs whose numbers are worked out by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from trendid_ros.core.sim import SimConfig
+from trendid_ros.demo.config import Environment
+from trendid_ros.demo.replay import first_mismatch, replay
+from trendid_ros.demo.results import Run, Scores, table
+
+ENV_A = Environment('f1', 'green_onion', 1)
+ENV_B = Environment('f2', 'chili', 2)
+
+
+def _run(env: Environment, method: str, weights: list[float], means: list[float]) -> Run:
+    w = np.array(weights)
+    return Run(
+        env=env,
+        method=method,
+        chosen_mm=np.full(len(w), 30.0),
+        depth_mm=np.full(len(w), 30.0),
+        mean_g=np.array(means),
+        std_g=np.full(len(w), 0.5),
+        weight_g=w,
+        expected_g=w - 0.1,
+        trend_z=np.zeros((len(w), 2)) if method == 'trend' else np.zeros((0, 0)),
+    )
+
+
+def test_scores_pool_the_first_grasps_and_the_rest() -> None:
+    # target 6 +- 0.75: in tolerance are 6.5, 5.5 (first two of A) and 6.0 (B's third)
+    a = _run(ENV_A, 'trend', [6.5, 5.5, 8.0, 4.0], [6.0, 6.0, 6.0, 6.0])
+    b = _run(ENV_B, 'trend', [3.0, 9.0, 6.0], [4.0, 8.0, 5.0])
+    s = Scores.of([a, b], 6.0, 0.75, shots=2)
+    assert s.grasps == 7
+    assert s.success_first == pytest.approx(2 / 4)  # 6.5, 5.5 | 3, 9
+    assert s.success_after == pytest.approx(1 / 3)  # 8, 4 | 6
+    assert s.success == pytest.approx(3 / 7)
+    assert s.mae_first_g == pytest.approx((0.5 + 0.5 + 1.0 + 1.0) / 4)
+    assert s.mae_after_g == pytest.approx((2.0 + 2.0 + 1.0) / 3)
+    assert s.oracle_mae_g == pytest.approx(0.1)
+    short = Scores.of([b], 6.0, 0.75, shots=5)
+    assert math.isnan(short.success_after) and math.isnan(short.mae_after_g)
+
+
+def test_table_rows_per_environment_and_pooled() -> None:
+    runs = [
+        _run(ENV_A, 'trend', [6.0, 6.0, 6.0], [6.0, 6.5, 6.0]),
+        _run(ENV_A, 'no_trend', [4.0, 4.0, 6.0], [6.0, 6.0, 6.0]),
+        _run(ENV_B, 'trend', [6.0, 9.0, 6.0], [6.0, 6.0, 6.0]),
+        _run(ENV_B, 'no_trend', [4.0, 4.0, 4.0], [6.0, 6.0, 6.0]),
+    ]
+    lines = table(runs, 6.0, 0.75, shots=2).splitlines()
+    head = ['environment', 'model', '1-2', '3-3', 'all', '1-2', '3-3', 'oracle']
+    assert lines[1].split() == head
+    width = lines[1].index('model')
+    names = [line[:width].strip() for line in lines[2:8]]
+    assert names == [ENV_A.name, '', ENV_B.name, '', 'all 2 environments', '']
+    values = [line[width:].split() for line in lines[2:8]]
+    #            model       success 1-2, 3-3, all  MAE 1-2, 3-3  oracle
+    assert values == [
+        ['Trend', '1.00', '1.00', '1.00', '0.25', '0.00', '0.10'],
+        ['no', 'Trend', '0.00', '1.00', '0.33', '2.00', '0.00', '0.10'],
+        ['Trend', '0.50', '1.00', '0.67', '1.50', '0.00', '0.10'],
+        ['no', 'Trend', '0.00', '0.00', '0.00', '2.00', '2.00', '0.10'],
+        ['Trend', '0.75', '1.00', '0.83', f'{(0.5 + 3.0) / 4:.2f}', '0.00', '0.10'],
+        ['no', 'Trend', '0.00', '0.50', '0.17', '2.00', '1.00', '0.10'],
+    ]
+
+
+def test_the_replayed_simulator_reproduces_a_cells_weights() -> None:
+    sim = SimConfig()
+    depths = np.array([12.0, 30.0, 48.0, 25.0])
+    w1, e1 = replay(ENV_A, sim, depths)
+    w2, e2 = replay(ENV_A, sim, depths)
+    assert first_mismatch(w1, w2) is None and np.array_equal(e1, e2)
+    assert np.all(np.abs(w1 - e1) < 5 * (sim.noise_floor_g + sim.noise_rel * e1))
+    w3, _ = replay(ENV_A, sim, np.array([12.0, 31.0, 48.0, 25.0]))
+    assert first_mismatch(w1, w3) == 1  # a different depth at grasp 2: a different weight

@@ -1,0 +1,119 @@
+"""Every command the README shows is exercised: `trendid` lines run verbatim, ROS lines checked.
+
+`ros2` itself is not installable here, so its lines are checked against what they name: the
+package's executables, launch file, parameters, topics and service.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import shlex
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from helpers import BIN, REPO
+from trendid_ros.cli.main import build_parser
+from trendid_ros.nodes import topics
+from trendid_ros.nodes.params import FIELDS
+
+README = (REPO / 'README.md').read_text()
+ENTRY_POINTS = ('trendid', 'grasp_weight_node', 'sim_cell')
+
+
+def _commands() -> list[list[str]]:
+    commands = []
+    for block in re.findall(r'```bash\n(.*?)```', README, flags=re.S):
+        for line in block.replace('\\\n', ' ').splitlines():
+            if line.strip():
+                commands.append(shlex.split(line))
+    return commands
+
+
+COMMANDS = _commands()
+TRENDID = [c for c in COMMANDS if c[0] == 'trendid']
+ROS2 = [c for c in COMMANDS if c[0] == 'ros2']
+
+
+def test_every_command_is_known() -> None:
+    assert len(TRENDID) >= 5 and len(ROS2) >= 4
+    for command in COMMANDS:
+        assert command[0] in ('make', 'trendid', 'ros2'), command
+    makefile = (REPO / 'Makefile').read_text()
+    for command in COMMANDS:
+        if command[0] == 'make':
+            assert re.search(rf'^{command[1]}:', makefile, flags=re.M), command
+
+
+@pytest.mark.parametrize('command', TRENDID, ids=lambda c: ' '.join(c[:2]))
+def test_trendid_lines_parse(command: list[str]) -> None:
+    build_parser().parse_args(command[1:])
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_trendid_lines_run_verbatim_in_order(tmp_path: Path) -> None:
+    (tmp_path / 'bags').symlink_to(REPO / 'bags')
+    env = dict(os.environ, PATH=f'{BIN}{os.pathsep}{os.environ["PATH"]}')
+    for command in TRENDID:
+        result = subprocess.run(
+            command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+        )
+        assert result.returncode == 0, (command, result.stdout[-2000:], result.stderr[-2000:])
+    for produced in ('sessions', 'model.pt', 'replay.json', 'eval.json', 'bench.json'):
+        assert (tmp_path / 'out' / produced).exists(), produced
+
+
+def _ros_args(command: list[str]) -> tuple[dict[str, str], dict[str, str]]:
+    params, remaps = {}, {}
+    for flag, value in itertools.pairwise(command):
+        if flag == '-p':
+            name, _, v = value.partition(':=')
+            params[name] = v
+        elif flag == '-r':
+            src, _, dst = value.partition(':=')
+            remaps[src] = dst
+    return params, remaps
+
+
+@pytest.mark.parametrize('command', ROS2, ids=lambda c: ' '.join(c[:2]))
+def test_ros2_lines_name_what_exists(command: list[str]) -> None:
+    verb = command[1]
+    node_topics = {
+        topics.IMAGE,
+        topics.WEIGHT,
+        topics.EXECUTED_DEPTH,
+        topics.INSERTION_DEPTH,
+        topics.PREDICTION,
+        topics.TREND,
+    }
+    if verb == 'run':
+        assert command[2] == 'trendid_ros' and command[3] in ENTRY_POINTS
+        params, remaps = _ros_args(command)
+        assert set(params) <= set(FIELDS), set(params) - set(FIELDS)
+        assert set(remaps) <= node_topics
+    elif verb == 'launch':
+        assert command[2] == 'trendid_ros' and (REPO / 'launch' / command[3]).is_file()
+        launch = (REPO / 'launch' / command[3]).read_text()
+        for arg in command[4:]:
+            assert f"DeclareLaunchArgument('{arg.partition(':=')[0]}'" in launch, arg
+    elif verb == 'topic':
+        assert command[3].lstrip('/') in node_topics
+    elif verb == 'service':
+        assert command[3] == topics.RESET_TREND_SERVICE
+        assert command[4] == 'std_srvs/srv/Trigger'
+    elif verb == 'bag':
+        recorded = {t.lstrip('/') for t in command if t.startswith('/')}
+        assert recorded == {topics.IMAGE, topics.EXECUTED_DEPTH, topics.WEIGHT}
+    else:
+        pytest.fail(f'unchecked ros2 verb {verb}')
+
+
+def test_model_path_in_readme_exists() -> None:
+    for command in ROS2:
+        params, _ = _ros_args(command)
+        if 'model_path' in params:
+            assert (REPO / params['model_path']).is_file(), params['model_path']

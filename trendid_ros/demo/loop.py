@@ -1,0 +1,304 @@
+# mypy: disable-error-code="no-untyped-call"
+"""The demo's closed loops over DDS: one ``grasp_weight_node`` per model, ``sim_cell`` runs.
+
+Each model gets a station: its node in a namespace of its own (``/trend``, ``/no_trend``),
+started once, with a `CellMonitor` (one record per grasp) and, for the Trend model, a
+`TrendLog` of every ``trend/state``, all listening from this process. For each environment,
+each station in turn runs a ``sim_cell`` with the environment's seed in its namespace; before
+every environment after the first, the node's Trend is reset (``~/reset_trend``), as an
+operator would for a new lot. After a cell exits, the station waits for its last records and
+the Trend update of its last grasp, so the next environment's trajectory starts clean.
+Children are started from the calling (main) thread and always stopped on the way out.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
+from trendid_ros.demo.replay import first_mismatch, replay
+from trendid_ros.demo.results import Run
+from trendid_ros.nodes import convert, process, topics
+from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
+
+TREND_LOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Matches the node's ``trend/state`` (reliable, transient local) and keeps every update."""
+
+
+class TrendLog(Node):
+    """Every ``trend/state`` z of one node, in arrival order (thread-safe reads)."""
+
+    def __init__(self, **kw: Any) -> None:
+        """``kw``: of `rclpy.node.Node` (context, namespace)."""
+        super().__init__('trendid_demo_trend_log', **kw)
+        self._lock = threading.Lock()
+        self._z: list[np.ndarray] = []
+        self.create_subscription(Float64MultiArray, topics.TREND, self._on_trend, TREND_LOG_QOS)
+
+    def _on_trend(self, msg: Float64MultiArray) -> None:
+        z = convert.trend_from_msg(msg)[0].copy()
+        with self._lock:
+            self._z.append(z)
+
+    def count(self) -> int:
+        """Messages so far."""
+        with self._lock:
+            return len(self._z)
+
+    def has(self, n: int) -> bool:
+        """True once ``n`` messages have come."""
+        return self.count() >= n
+
+    def since(self, start: int) -> np.ndarray:
+        """(m, d) z of the messages from index ``start`` on."""
+        with self._lock:
+            rows = self._z[start:]
+        return np.array(rows) if rows else np.zeros((0, 0))
+
+
+@dataclass
+class _Tally:
+    """What a station's monitor saw in the current environment (its executor thread writes)."""
+
+    records: list[CycleRecord] = field(default_factory=list)
+    """One record per grasp, in order."""
+
+
+@dataclass
+class _Station:
+    """One model's node and this process's listeners on it."""
+
+    method: str
+    """``trend`` or ``no_trend``."""
+    namespace: str
+    """Namespace of the node, its cells and the listeners."""
+    node: process.RosProcess
+    """The node's process."""
+    monitor: CellMonitor
+    """Records every grasp of the station's cell."""
+    tally: _Tally
+    """The current environment's records."""
+    trend: TrendLog | None
+    """Every ``trend/state`` (the Trend model only)."""
+
+
+def _wait_for(ready: Callable[[], bool], timeout_s: float, node: process.RosProcess) -> bool:
+    """Poll ``ready`` until true (True) or timeout (False); DemoError if the node exits."""
+    deadline = time.monotonic() + timeout_s
+    while not ready():
+        if node.poll() is not None:
+            raise DemoError(f'grasp_weight_node exited:\n{node.log_text()[-2000:]}')
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+class DemoLoop:
+    """Runs the environments on every station (module docstring); use as a context manager."""
+
+    def __init__(
+        self,
+        cfg: DemoConfig,
+        models: dict[str, Path],
+        out: Path,
+        log: Callable[[str], None] = print,
+    ) -> None:
+        """One station per (method, checkpoint) of ``models``; child logs go to ``out``."""
+        self.cfg = cfg
+        self.out = out
+        self.log = log
+        self._models = models
+        self._env = process.child_env()  # isolates this process too, before rclpy starts
+        self._children: list[process.RosProcess] = []
+        self._context = Context()
+        self._executor: SingleThreadedExecutor | None = None
+        self._spinner: threading.Thread | None = None
+        self._stations: list[_Station] = []
+
+    def __enter__(self) -> DemoLoop:
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        self._executor = executor = SingleThreadedExecutor(context=self._context)
+        sim = self.cfg.sim
+        for method, path in self._models.items():
+            ns = f'/{method}'
+            node = process.RosProcess.module(
+                process.NODE_MODULE,
+                {
+                    'model_path': str(path.resolve()),
+                    'target_weight_g': sim.target_weight_g,
+                    'tolerance_g': sim.tolerance_g,
+                },
+                self.out / f'grasp_weight_node_{method}.log',
+                remaps={'__ns': ns},
+                env=self._env,
+            )
+            self._children.append(node)
+            tally = _Tally()
+            monitor = CellMonitor(self._printer(tally), context=self._context, namespace=ns)
+            trend = TrendLog(context=self._context, namespace=ns) if method == 'trend' else None
+            for listener in (monitor, trend):
+                if listener is not None:
+                    executor.add_node(listener)
+            self._stations.append(_Station(method, ns, node, monitor, tally, trend))
+        self._spinner = threading.Thread(target=executor.spin, daemon=True)
+        self._spinner.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(timeout_sec=2.0)
+        if self._spinner is not None:
+            self._spinner.join(2.0)
+        for child in reversed(self._children):
+            child.stop()
+        try_shutdown(context=self._context)
+
+    def _printer(self, tally: _Tally) -> Callable[[CycleRecord], None]:
+        target, tol = self.cfg.sim.target_weight_g, self.cfg.sim.tolerance_g
+
+        def on_cycle(r: CycleRecord) -> None:
+            tally.records.append(r)
+            ok = abs(r.weight_g - target) <= tol
+            self.log(
+                f'    grasp {len(tally.records):2d}/{self.cfg.grasps}  '
+                f'depth {r.executed_mm:4.1f} mm  predicted {r.mean_g:5.2f} +- {r.std_g:4.2f} g  '
+                f'weighed {r.weight_g:5.2f} g  '
+                f'{"in tolerance" if ok else "OUT of tolerance"}'
+            )
+
+        return on_cycle
+
+    def run(self) -> list[Run]:
+        """Every environment on every station, in order; one `Run` each."""
+        cfg = self.cfg
+        for st in self._stations:
+            if not _wait_for(st.monitor.hears_node, cfg.start_timeout_s, st.node):
+                raise DemoError(
+                    f'the {LABELS[st.method]} node was not discovered within '
+                    f'{cfg.start_timeout_s:g} s (log: {st.node.log_path})'
+                )
+            if st.trend is not None and not _wait_for(partial(st.trend.has, 1), 10.0, st.node):
+                raise DemoError(f'no {topics.TREND} from the Trend node (log: {st.node.log_path})')
+        runs = []
+        envs = cfg.envs()
+        for k, env in enumerate(envs):
+            self.log(
+                f'environment {k + 1}/{len(envs)}: factory {env.factory}, {env.material}, seed '
+                f'{env.seed} (unseen in training); target {cfg.sim.target_weight_g:g} +- '
+                f'{cfg.sim.tolerance_g:g} g'
+            )
+            for st in self._stations:
+                if k:
+                    self._reset(st)
+                runs.append(self._run_cell(k, env, st))
+        return runs
+
+    def _reset(self, st: _Station) -> None:
+        """``~/reset_trend`` on the station's node; waits for the reset's ``trend/state``."""
+        name = f'{st.namespace}/{topics.NODE_NAME}/reset_trend'
+        client = st.monitor.create_client(Trigger, name)
+        try:
+            if not client.wait_for_service(timeout_sec=10.0):
+                raise DemoError(f'{name} is not available')
+            before = st.trend.count() if st.trend is not None else 0
+            done = threading.Event()
+            future = client.call_async(Trigger.Request())
+            future.add_done_callback(lambda _: done.set())
+            if not done.wait(5.0) or not future.result().success:
+                raise DemoError(f'{name} did not reset the Trend')
+        finally:
+            st.monitor.destroy_client(client)
+        log = st.trend
+        if log is not None:
+            _wait_for(partial(log.has, before + 1), self.cfg.settle_timeout_s, st.node)
+
+    def _run_cell(self, k: int, env: Environment, st: _Station) -> Run:
+        """One ``sim_cell`` run of ``env`` against the station's node."""
+        cfg = self.cfg
+        st.tally.records = []
+        start = st.trend.count() if st.trend is not None else 0
+        self.log(f'  {LABELS[st.method]} model ({self._models[st.method]}):')
+        cell = process.RosProcess.module(
+            process.SIM_CELL_MODULE,
+            {
+                'factory': env.factory,
+                'material': env.material,
+                'seed': env.seed,
+                'grasps': cfg.grasps,
+                'period_s': float(cfg.period_s),
+                'image_px': cfg.sim.image_px,
+                'min_subscribers': 2,  # the node and our monitor
+            },
+            self.out / f'sim_cell_{k + 1}_{st.method}.log',
+            remaps={'__ns': st.namespace},
+            env=self._env,
+        )
+        self._children.append(cell)
+        limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + 2.0)
+        if not _wait_for(lambda: cell.poll() is not None, limit, st.node):
+            raise DemoError(f'sim_cell did not finish within {limit:g} s (log: {cell.log_path})')
+        code = cell.stop()
+        if code != 0:
+            raise DemoError(f'sim_cell exited with code {code}:\n{cell.log_text()[-2000:]}')
+        settle = cfg.settle_timeout_s
+        _wait_for(lambda: len(st.tally.records) >= cfg.grasps, settle, st.node)
+        records = list(st.tally.records)
+        if len(records) < cfg.grasps:
+            self.log(f'  warning: {len(records)} of {cfg.grasps} grasps seen on the topics')
+        log = st.trend
+        if log is not None:
+            _wait_for(partial(log.has, start + len(records)), settle, st.node)
+        return self._to_run(env, st.method, records, log.since(start) if log else None)
+
+    def _to_run(
+        self,
+        env: Environment,
+        method: str,
+        records: list[CycleRecord],
+        trend_z: np.ndarray | None,
+    ) -> Run:
+        """The records as arrays, checked against the simulator replayed on their depths."""
+        depth = np.array([r.executed_mm for r in records])
+        weight = np.array([r.weight_g for r in records])
+        replayed, expected = replay(env, self.cfg.sim, depth)
+        bad = first_mismatch(weight, replayed)
+        if bad is not None:
+            raise DemoError(
+                f'{env.name}, {LABELS[method]} grasp {bad + 1}: weight {weight[bad]:.6f} g on '
+                f'{topics.WEIGHT} but the simulator gives {replayed[bad]:.6f} g at the same depth '
+                '(the topics were not joined grasp by grasp)'
+            )
+        return Run(
+            env=env,
+            method=method,
+            chosen_mm=np.array([r.chosen_mm for r in records]),
+            depth_mm=depth,
+            mean_g=np.array([r.mean_g for r in records]),
+            std_g=np.array([r.std_g for r in records]),
+            weight_g=weight,
+            expected_g=expected,
+            trend_z=trend_z if trend_z is not None else np.zeros((0, 0)),
+        )

@@ -1,0 +1,37 @@
+"""The demo's environment replayed in-process on the depths a run executed.
+
+`SimCell` is deterministic given its seed and the depths it is sent (times, regions and drift
+do not depend on the depths), so replaying ``observe(); grasp(depth_i)`` reproduces every
+weight ``sim_cell`` published: a check that the topics were joined grasp by grasp without a
+slip, and the physics oracle's E[w] at each executed depth (the MAE's noise floor).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trendid_ros.core.session import FloatArray
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.demo.config import Environment
+
+WEIGHT_ATOL_G = 1e-9
+"""Largest difference between a published and a replayed weight that counts as equal, g."""
+
+
+def replay(
+    env: Environment, sim: SimConfig, depths_mm: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(weights, expected weights) (n,) of the environment grasped at ``depths_mm``."""
+    cell = SimCell(sim, env.factory, env.material, env.seed)
+    weights, expected = np.empty(len(depths_mm)), np.empty(len(depths_mm))
+    for i, depth in enumerate(depths_mm):
+        cell.observe()
+        expected[i] = cell.expected_weight([depth])[0]
+        weights[i] = cell.grasp(float(depth))
+    return weights, expected
+
+
+def first_mismatch(published_g: FloatArray, replayed_g: FloatArray) -> int | None:
+    """Index of the first grasp whose published weight is not the replayed one (None: all)."""
+    bad = np.flatnonzero(np.abs(published_g - replayed_g) > WEIGHT_ATOL_G)
+    return int(bad[0]) if len(bad) else None

@@ -1,0 +1,164 @@
+"""What the demo measured: one `Run` per (environment, model), scores, the table, the JSON.
+
+For grasp i of a run: success s_i = [|w_i - target| <= tol]; error e_i = |w_i - mu_i| with
+mu_i the node's predicted mean at the executed depth (before the weight was known). The
+table pools the first ``shots`` grasps of every environment ("first") and the rest ("after").
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trendid_ros.core.session import FloatArray
+from trendid_ros.demo.config import LABELS, METHODS, DemoError, Environment
+
+GRASP_FIELDS = ('chosen_mm', 'depth_mm', 'mean_g', 'std_g', 'weight_g', 'expected_g', 'trend_z')
+"""The per-grasp arrays of a `Run` (the JSON summary lists each)."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One model's closed loop on one environment, grasp by grasp."""
+
+    env: Environment
+    """The environment."""
+    method: str
+    """``trend`` or ``no_trend``."""
+    chosen_mm: FloatArray
+    """(n,) depth the node chose, mm."""
+    depth_mm: FloatArray
+    """(n,) depth the cell executed, mm."""
+    mean_g: FloatArray
+    """(n,) predicted mean at the executed depth, g."""
+    std_g: FloatArray
+    """(n,) predicted std at the executed depth, g."""
+    weight_g: FloatArray
+    """(n,) weighed result, g."""
+    expected_g: FloatArray
+    """(n,) the simulator's expected weight at the executed depth (physics oracle), g."""
+    trend_z: FloatArray
+    """(m, d) Trend z after each of the node's updates (m = n unless one was rolled back;
+    (0, 0) for the no-Trend model)."""
+
+    def __len__(self) -> int:
+        return len(self.weight_g)
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Success rate and MAE of some runs, over the first grasps, the rest and all."""
+
+    grasps: int
+    """Grasps scored."""
+    success_first: float
+    """Fraction within tolerance among each run's first ``shots`` grasps."""
+    success_after: float
+    """... among the grasps after them (NaN if none)."""
+    success: float
+    """... among all grasps."""
+    mae_first_g: float
+    """Mean |w - mu| over the first ``shots`` grasps, g."""
+    mae_after_g: float
+    """... over the grasps after them, g (NaN if none)."""
+    oracle_mae_g: float
+    """Mean |w - E[w]| of the physics oracle on the same grasps (the noise floor), g."""
+
+    @staticmethod
+    def of(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> Scores:
+        """Pooled scores of ``runs`` (module docstring)."""
+        if not runs or not sum(len(r) for r in runs):
+            raise DemoError('no grasps to score')
+        ok = [np.abs(r.weight_g - target_g) <= tol_g for r in runs]
+        err = [np.abs(r.weight_g - r.mean_g) for r in runs]
+
+        def mean(parts: list[np.ndarray]) -> float:
+            flat = np.concatenate(parts)
+            return float(flat.mean()) if len(flat) else math.nan
+
+        return Scores(
+            grasps=sum(len(r) for r in runs),
+            success_first=mean([o[:shots] for o in ok]),
+            success_after=mean([o[shots:] for o in ok]),
+            success=mean(ok),
+            mae_first_g=mean([e[:shots] for e in err]),
+            mae_after_g=mean([e[shots:] for e in err]),
+            oracle_mae_g=mean([np.abs(r.weight_g - r.expected_g) for r in runs]),
+        )
+
+
+def table(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> str:
+    """Per environment and pooled: success rate and MAE, first grasps and after, per model."""
+    envs = list(dict.fromkeys(r.env for r in runs))
+    n = max(len(r) for r in runs)
+    first, after = f'1-{shots}', f'{shots + 1}-{n}' if n > shots else '-'
+    width = 2 + max([len(e.name) for e in envs] + [len(f'all {len(envs)} environments')])
+    lines = [
+        f'{"":{width}s}{"":10s}   {"success rate":-^22s}     {"MAE (g)":-^23s}',
+        f'{"environment":{width}s}{"model":10s}{first:>8s}{after:>9s}{"all":>8s}  '
+        f'{first:>8s}{after:>9s}{"oracle":>9s}',
+    ]
+    groups = [(e.name, [r for r in runs if r.env == e]) for e in envs]
+    if len(envs) > 1:
+        groups.append((f'all {len(envs)} environments', list(runs)))
+    for title, group in groups:
+        for k, method in enumerate(METHODS):
+            chosen = [r for r in group if r.method == method]
+            if not chosen:
+                continue
+            s = Scores.of(chosen, target_g, tol_g, shots)
+            lines.append(
+                f'{title if k == 0 else "":{width}s}{LABELS[method]:10s}'
+                f'{s.success_first:8.2f}{s.success_after:9.2f}{s.success:8.2f}  '
+                f'{s.mae_first_g:8.2f}{s.mae_after_g:9.2f}{s.oracle_mae_g:9.2f}'
+            )
+    lines += [
+        f'success: weighed within {target_g:g} +- {tol_g:g} g.  MAE: |weighed - predicted mean|,',
+        'predicted before the weighing.  oracle: MAE of the true expected weight (noise floor).',
+    ]
+    return '\n'.join(lines)
+
+
+def _plain(x: float) -> float | None:
+    return None if math.isnan(x) else x
+
+
+def summary(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> dict[str, Any]:
+    """Everything the table shows, and every grasp, as plain JSON values."""
+
+    def scores(group: Sequence[Run]) -> dict[str, float | int | None]:
+        s = Scores.of(group, target_g, tol_g, shots)
+        return {k: _plain(v) if isinstance(v, float) else v for k, v in vars(s).items()}
+
+    return {
+        'target_weight_g': target_g,
+        'tolerance_g': tol_g,
+        'shots': shots,
+        'methods': {m: scores([r for r in runs if r.method == m]) for m in METHODS},
+        'runs': [
+            {
+                'environment': r.env.name,
+                'factory': r.env.factory,
+                'material': r.env.material,
+                'seed': r.env.seed,
+                'method': r.method,
+                'scores': scores([r]),
+                'grasps': {name: np.asarray(getattr(r, name)).tolist() for name in GRASP_FIELDS},
+            }
+            for r in runs
+        ],
+    }
+
+
+def write_summary(path: Path, data: dict[str, Any]) -> None:
+    """Write the JSON summary (DemoError naming the file if it cannot)."""
+    try:
+        path.write_text(json.dumps(data, indent=1) + '\n')
+    except OSError as e:
+        raise DemoError(f'cannot write {path}: {e.strerror}') from e

@@ -1,0 +1,60 @@
+"""The whole demo in order: models, closed loops, table, JSON summary, figures."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from trendid_ros.core.evaluation.report import ReportError
+from trendid_ros.demo import figures
+from trendid_ros.demo.config import DemoConfig, DemoError
+from trendid_ros.demo.loop import DemoLoop
+from trendid_ros.demo.models import demo_models
+from trendid_ros.demo.results import Run, summary, table, write_summary
+
+
+@dataclass(frozen=True)
+class DemoOutcome:
+    """What a demo run produced."""
+
+    runs: list[Run]
+    """One run per (environment, model)."""
+    table: str
+    """The final table."""
+    files: dict[str, Path]
+    """Written files by role: ``summary``, ``trend_space``, ``adaptation``."""
+    seconds: float
+    """Wall time of the whole demo, s."""
+
+
+def run_demo(
+    cfg: DemoConfig,
+    out: Path,
+    log: Callable[[str], None] = print,
+    model: Path | None = None,
+    no_trend_model: Path | None = None,
+) -> DemoOutcome:
+    """Run the demo into ``out`` (DemoError with the reason if it cannot)."""
+    t0 = time.monotonic()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DemoError(f'cannot create {out}: {e.strerror}') from e
+    models = demo_models(out, log, model, no_trend_model)
+    paths = {'trend': models.trend_path, 'no_trend': models.no_trend_path}
+    with DemoLoop(cfg, paths, out, log) as loop:
+        runs = loop.run()
+    sim = cfg.sim
+    text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots)
+    files = {'summary': out / 'demo.json'}
+    write_summary(files['summary'], summary(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots))
+    try:
+        if figures.trend_space(models.trend, runs, out / 'trend_space.png'):
+            files['trend_space'] = out / 'trend_space.png'
+        figures.adaptation(runs, cfg.shots, out / 'adaptation.png')
+        files['adaptation'] = out / 'adaptation.png'
+    except ReportError as e:
+        raise DemoError(str(e)) from e
+    return DemoOutcome(runs, text, files, time.monotonic() - t0)
