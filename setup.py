@@ -17,6 +17,7 @@ setup(
         (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
         (f'share/{PACKAGE}/msg_schemas', glob('msg_schemas/*.msg')),
+        (f'share/{PACKAGE}/models', glob('models/*.pt')),
     ],
     python_requires='>=3.10',
     install_requires=[

@@ -6,7 +6,10 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+import signal
 import subprocess
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -65,8 +68,8 @@ def _run_demo(out_dir: Path) -> tuple[str, str, dict[int, str]]:
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     children: dict[int, str] = {}
     while p.poll() is None:
-        for pid in _children_of(p.pid):
-            children.setdefault(pid, _cmdline(pid))
+        for pid in _children_of(p.pid):  # read again: until its exec, a child shows our command
+            children[pid] = _cmdline(pid) or children.get(pid, '')
         with contextlib.suppress(subprocess.TimeoutExpired):
             p.wait(0.1)
     out, err = p.communicate()
@@ -158,3 +161,25 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
         assert path.parent == tmp_path and path.stat().st_size > 1000
         if role != 'summary':
             assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_ctrl_c_mid_environment_stops_every_child(tmp_path: Path) -> None:
+    cmd = [str(BIN / 'trendid'), 'demo', '--environments', '1', '--out', str(tmp_path)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert p.stdout is not None
+    children: dict[int, str] = {}
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(p.stdout or ()), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 120.0
+    while not any(line.startswith('    grasp  3/') for line in lines):  # mid-environment
+        assert p.poll() is None and time.monotonic() < deadline, ''.join(lines)
+        for pid in _children_of(p.pid):
+            children[pid] = _cmdline(pid) or children.get(pid, '')
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    assert p.wait(30.0) == 130
+    reader.join(5.0)
+    assert len(children) == 3, children  # two nodes and the first cell
+    assert {pid: c for pid, c in children.items() if _alive(pid)} == {}
+    assert not any(line.startswith('    grasp 45/') for line in lines)

@@ -17,8 +17,9 @@ class BenchConfig:
     """Training data: sessions per material of the simulator (2 materials: 20 x 45 grasps)."""
     train_quick: bool = False
     """Train with `TrainConfig.quick` (few epochs) instead of the full schedule."""
-    train_threads: int = 2
-    """torch threads while training (the target is for 2 CPU cores)."""
+    train_threads: int = 1
+    """torch threads while training: 1, what `trendid train` uses by default (on 2 cores the
+    small convolutions gain nothing from a second thread)."""
     test_seed: int = 7
     """Simulator seed of the unseen sessions used by decision, update and replay."""
     test_sessions_per_material: int = 2

@@ -3,14 +3,16 @@
 Uses the shipped checkpoints (models/, ``make model``) or trains them, starts one
 ``grasp_weight_node`` per model and a ``sim_cell`` per environment over DDS on loopback, prints
 a line per grasp, then the table and the paths of the JSON summary and the figures. Every
-child is stopped on the way out (also on Ctrl-C or an error).
+child is stopped on the way out (also on Ctrl-C, SIGTERM or an error).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
 
 from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
 from trendid_ros.demo.run import run_demo
@@ -72,8 +74,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM: leave through the same clean-up as Ctrl-C (exit status 128 + signal)."""
+    raise SystemExit(128 + signum)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `trendid demo`."""
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         cfg = DemoConfig(
             environments=args.environments,
@@ -85,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     except DemoError as e:
         print(f'trendid demo: {e}', file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print()
     print(result.table)
     print()

@@ -139,6 +139,15 @@ class DemoLoop:
         self._stations: list[_Station] = []
 
     def __enter__(self) -> DemoLoop:
+        try:
+            self._start()
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def _start(self) -> None:
+        """Start every node (at once, so they load in parallel) and this process's listeners."""
         rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
         self._executor = executor = SingleThreadedExecutor(context=self._context)
         sim = self.cfg.sim
@@ -165,9 +174,9 @@ class DemoLoop:
             self._stations.append(_Station(method, ns, node, monitor, tally, trend))
         self._spinner = threading.Thread(target=executor.spin, daemon=True)
         self._spinner.start()
-        return self
 
     def __exit__(self, *exc: object) -> None:
+        """Stop listening, then stop every child, the last started first."""
         if self._executor is not None:
             self._executor.shutdown(timeout_sec=2.0)
         if self._spinner is not None:

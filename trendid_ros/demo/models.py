@@ -112,7 +112,9 @@ def _first_usable(
             model, why = None, 'made for another Trend model (its F differs)'
         if model is not None:
             return path, model
-        if path.parent == SHIPPED_DIR or path.is_file():
+        if path.parent == SHIPPED_DIR:
+            log(f'{path}: {why} (make model regenerates it)')
+        elif path.is_file():
             log(f'{path}: {why}')
     return None
 

@@ -44,6 +44,11 @@ def run_demo(
         raise DemoError(f'cannot create {out}: {e.strerror}') from e
     models = demo_models(out, log, model, no_trend_model)
     paths = {'trend': models.trend_path, 'no_trend': models.no_trend_path}
+    log(
+        f'Trend model {models.trend_path} vs no-Trend model {models.no_trend_path}: '
+        f'{cfg.environments} unseen environments x {cfg.grasps} grasps each, a grasp every '
+        f'{cfg.period_s:g} s + compute; node and cell logs in {out}'
+    )
     with DemoLoop(cfg, paths, out, log) as loop:
         runs = loop.run()
     sim = cfg.sim

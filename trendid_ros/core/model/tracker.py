@@ -40,8 +40,9 @@ class TrackerConfig:
 
     window: int = 64
     """Most labelled grasps optimised at once; older ones live on in the window's prior."""
-    max_iters: int = 6
-    """LM iterations per `add` (warm-started)."""
+    max_iters: int = 3
+    """LM iterations per `add` (warm-started). 3 as accurate as 6 in `trendid evaluate` (trend
+    MAE 0.717 vs 0.720 g over 2 splits) at about two thirds of the update p99."""
     batch_iters: int = 40
     """LM iterations per `add_many` (a few-shot batch)."""
     abs_tol: float = 0.01
