@@ -13,7 +13,14 @@ from trendid_ros.core.policy import PolicyError, choose_depth, in_tolerance_prob
 
 
 def _numeric_probability(mu: float, sigma: float, lo: float, hi: float) -> float:
-    """Trapezoid integral of the normal density over [lo, hi] (ground truth)."""
+    """Trapezoid integral of the normal density over [lo, hi] (ground truth).
+
+    The interval is clipped to mu +- 12 sigma (the mass outside is below 1e-32), so the grid
+    step is at most 0.0012 sigma and the trapezoid error far below the test's 1e-6.
+    """
+    lo, hi = max(lo, mu - 12 * sigma), min(hi, mu + 12 * sigma)
+    if hi <= lo:
+        return 0.0
     x = np.linspace(lo, hi, 20001)
     pdf = np.exp(-0.5 * ((x - mu) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
     return float(np.trapezoid(pdf, x))
