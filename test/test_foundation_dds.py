@@ -63,3 +63,15 @@ def test_image_and_weight_cross_processes_intact(qos: str) -> None:
         assert weights == [12.345678901234567 + i for i in range(20)]
     else:
         assert weights
+
+
+def test_a_shell_domain_is_not_trusted_but_a_claimed_one_is() -> None:
+    from trendid_ros import rosenv
+    from trendid_ros.nodes.process import child_env
+
+    assert rosenv.is_isolated()  # conftest claimed this process's domain
+    assert child_env()['ROS_DOMAIN_ID'] == os.environ['ROS_DOMAIN_ID']
+    shell = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '0'}
+    assert not rosenv.is_isolated(shell)
+    claimed = rosenv.isolate(dict(shell))
+    assert rosenv.is_isolated(claimed) and claimed['ROS_DOMAIN_ID'] != '0'

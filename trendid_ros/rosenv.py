@@ -17,6 +17,10 @@ from typing import IO
 DOMAIN_IDS = range(1, 102)
 """Domain ids 1..101 (0 is the ROS default, left to people's shells)."""
 
+CLAIMED = 'TRENDID_ROS_CLAIMED_DOMAIN'
+"""Set by :func:`isolate` to the domain id it set: a child seeing it equal to its
+``ROS_DOMAIN_ID`` knows a live ancestor claimed that id (a shell's own id is not trusted)."""
+
 _LOCK_DIR = Path(tempfile.gettempdir()) / 'trendid_ros_domains'
 _held: dict[int, IO[str]] = {}
 
@@ -58,4 +62,15 @@ def isolate(env: dict[str, str] | None = None, domain_id: int | None = None) -> 
     target['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     target.pop('ROS_STATIC_PEERS', None)
     target['ROS_DOMAIN_ID'] = str(claim_domain_id() if domain_id is None else domain_id)
+    target[CLAIMED] = target['ROS_DOMAIN_ID']
     return dict(target)
+
+
+def is_isolated(env: dict[str, str] | None = None) -> bool:
+    """True if ``env`` (default os.environ) carries a domain id claimed by :func:`isolate`."""
+    e = os.environ if env is None else env
+    return (
+        e.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST'
+        and 'ROS_DOMAIN_ID' in e
+        and e.get(CLAIMED) == e['ROS_DOMAIN_ID']
+    )

@@ -53,10 +53,9 @@ def child_env(extra: Mapping[str, str] | None = None) -> dict[str, str]:
     """The environment of a child: ours, with our DDS isolation (claimed first if none yet)."""
     env = dict(os.environ)
     env.update(extra or {})
-    domain = os.environ.get('ROS_DOMAIN_ID')
-    if domain is None or os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
+    if not rosenv.is_isolated():
         rosenv.isolate()  # this process first, so that it can talk to its children
-        domain = os.environ['ROS_DOMAIN_ID']
+    domain = os.environ['ROS_DOMAIN_ID']
     env['PYTHONUNBUFFERED'] = '1'
     return rosenv.isolate(env, domain_id=int(domain))
 
