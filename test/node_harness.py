@@ -25,7 +25,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
@@ -34,6 +33,7 @@ from std_srvs.srv import Trigger
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.diagnostics import values_of
+from trendid_ros.nodes.spinner import background_spinner
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -229,20 +229,11 @@ def log_on_failure(*procs: process.RosProcess) -> Iterator[None]:
 @contextmanager
 def cell_client(wrench: bool = False) -> Iterator[CellClient]:
     """A spinning :class:`CellClient` in its own rclpy Context."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    client = CellClient(context, wrench)
-    executor.add_node(client)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    try:
+    with background_spinner() as spinner:
+        client = CellClient(spinner.context, wrench)
+        spinner.add(client)
+        spinner.start()
         yield client
-    finally:
-        executor.shutdown(timeout_sec=2.0)
-        thread.join(2.0)
-        client.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def sim_images(n: int, seed: int = 5, px: int = 64) -> tuple[list[np.ndarray], list[float]]:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from helpers import REPO, run, script
 from trendid_ros.bagio import read_session
@@ -73,7 +75,19 @@ def test_simulate_refuses_to_overwrite_and_bad_options(tmp_path: Path) -> None:
     assert not (tmp_path / 'x').exists()
 
 
+FLOAT = re.compile(r'-?\d+\.\d+(?:e[-+]?\d+)?')
+
+
 def test_shipped_bags_are_what_the_readme_command_writes(tmp_path: Path) -> None:
+    """bags/ holds what the README's command writes, to within the CPU's rounding.
+
+    Bytes differ between CPUs (numpy's SIMD kernels round the last bit of exp and friends
+    differently), so the bags are compared decoded: the same files; metadata (YAML parsed,
+    since its line folding follows the digits) equal but for floats; floats within rtol
+    1e-12; images (quantised to mm, NaN where invalid) off by at most 1 mm in at most 0.01%
+    of the pixels. Byte-for-byte determinism on one machine is
+    test_same_seed_same_bytes_other_seed_other_bytes.
+    """
     readme = (REPO / 'bags' / 'README.md').read_text()
     assert SHIPPED in readme
     out = tmp_path / 'bags'
@@ -84,10 +98,26 @@ def test_shipped_bags_are_what_the_readme_command_writes(tmp_path: Path) -> None
     shipped = {k: v for k, v in _files(REPO / 'bags').items() if k != 'README.md'}
     fresh = _files(out)
     assert sorted(shipped) == sorted(fresh)
-    stale = [k for k in fresh if shipped[k] != fresh[k]]
-    assert not stale, f'bags/ is stale; delete the session folders and run: {SHIPPED}'
+    stale = f'bags/ is stale; delete the session folders and run: {SHIPPED}'
+    for name in [k for k in fresh if k.endswith('metadata.yaml')]:
+        want, got = (FLOAT.sub('#', json.dumps(yaml.safe_load(d[name]))) for d in (shipped, fresh))
+        assert want == got, f'{name}: {stale}'
     assert sum(map(len, shipped.values())) < 4_000_000
     for name in sorted({k.split('/')[0] for k in shipped}):
         assert re.search(rf'`{name}/`', readme), name
         r = read_session(REPO / 'bags' / name)
         assert r.report.paired == 45 and r.report.unpaired_images == 0 and not r.rejections
+        want, got = r.session, read_session(out / name).session
+        assert got.facts == want.facts, f'{name}: {stale}'
+        invalid = np.isnan(want.images_mm)  # the invalid pixels (0 in the bag)
+        np.testing.assert_array_equal(np.isnan(got.images_mm), invalid, err_msg=stale)
+        off = np.abs(got.images_mm - want.images_mm)[~invalid]
+        assert off.max() <= 1 and np.count_nonzero(off) <= 1e-4 * off.size, f'{name}: {stale}'
+        for field in ('depths_mm', 'weights_g', 'times_s', 'latent', 'expected_g'):
+            np.testing.assert_allclose(
+                getattr(got, field),
+                getattr(want, field),
+                rtol=1e-12,
+                atol=1e-12,
+                err_msg=f'{name} {field}: {stale}',
+            )

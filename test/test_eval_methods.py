@@ -110,5 +110,8 @@ def test_feature_cache_matches_the_model(
     images = data[5].images_mm
     cache.prefetch(images[:4])
     direct = model.features(images).astype(np.float64)
-    np.testing.assert_array_equal(cache(list(images)), direct)
-    np.testing.assert_array_equal(cache.one(images[7]), direct[7])
+    # Batches of 4 and of the whole session take other conv kernels (per batch size and
+    # CPU): float32 features agree to a few ulp of their scale, not bit for bit.
+    tol = {'rtol': 1e-4, 'atol': 1e-4 * float(np.abs(direct).max())}
+    np.testing.assert_allclose(cache(list(images)), direct, **tol)
+    np.testing.assert_allclose(cache.one(images[7]), direct[7], **tol)

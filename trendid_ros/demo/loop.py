@@ -22,13 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import try_shutdown
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -37,6 +32,7 @@ from trendid_ros.demo.replay import first_mismatch, replay
 from trendid_ros.demo.results import Run
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
+from trendid_ros.nodes.spinner import BackgroundSpinner
 
 TREND_LOG_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -133,9 +129,7 @@ class DemoLoop:
         self._models = models
         self._env = process.child_env()  # isolates this process too, before rclpy starts
         self._children: list[process.RosProcess] = []
-        self._context = Context()
-        self._executor: SingleThreadedExecutor | None = None
-        self._spinner: threading.Thread | None = None
+        self._spin: BackgroundSpinner | None = None
         self._stations: list[_Station] = []
 
     def __enter__(self) -> DemoLoop:
@@ -148,8 +142,7 @@ class DemoLoop:
 
     def _start(self) -> None:
         """Start every node (at once, so they load in parallel) and this process's listeners."""
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-        self._executor = executor = SingleThreadedExecutor(context=self._context)
+        self._spin = spin = BackgroundSpinner()
         sim = self.cfg.sim
         for method, path in self._models.items():
             ns = f'/{method}'
@@ -166,24 +159,20 @@ class DemoLoop:
             )
             self._children.append(node)
             tally = _Tally()
-            monitor = CellMonitor(self._printer(tally), context=self._context, namespace=ns)
-            trend = TrendLog(context=self._context, namespace=ns) if method == 'trend' else None
+            monitor = CellMonitor(self._printer(tally), context=spin.context, namespace=ns)
+            trend = TrendLog(context=spin.context, namespace=ns) if method == 'trend' else None
             for listener in (monitor, trend):
                 if listener is not None:
-                    executor.add_node(listener)
+                    spin.add(listener)
             self._stations.append(_Station(method, ns, node, monitor, tally, trend))
-        self._spinner = threading.Thread(target=executor.spin, daemon=True)
-        self._spinner.start()
+        spin.start()
 
     def __exit__(self, *exc: object) -> None:
         """Stop listening, then stop every child, the last started first."""
-        if self._executor is not None:
-            self._executor.shutdown(timeout_sec=2.0)
-        if self._spinner is not None:
-            self._spinner.join(2.0)
+        if self._spin is not None:
+            self._spin.close()
         for child in reversed(self._children):
             child.stop()
-        try_shutdown(context=self._context)
 
     def _printer(self, tally: _Tally) -> Callable[[CycleRecord], None]:
         target, tol = self.cfg.sim.target_weight_g, self.cfg.sim.tolerance_g

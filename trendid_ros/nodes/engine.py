@@ -13,9 +13,11 @@ thread, where a 640x480 record's compression and fsync would hold decisions up f
 ms), then scores it against the posterior it had before (the online NLL), applies
 ``TrendTracker.add`` and swaps the new immutable posterior in with one reference assignment,
 which the next decision reads. A reset goes through the same FIFO (its journal marker too),
-so it applies in order with the grasps. Stopping journals what is still queued, without
-updating. A journal refit at start calls the same :meth:`TrendWorker.apply` in the caller's
-thread, so a restarted node reaches the same state.
+so it is journaled in order with the grasps, but decisions see its prior at once: ``reset``
+swaps the prior posterior in before it returns, and grasps queued before it are journaled
+without being applied (the reset discards them anyway, as a journal refit does). Stopping
+journals what is still queued, without updating. A journal refit at start calls the same
+:meth:`TrendWorker.apply` in the caller's thread, so a restarted node reaches the same state.
 """
 
 from __future__ import annotations
@@ -152,7 +154,9 @@ class TrendWorker:
         self._cv = threading.Condition()
         self._thread = threading.Thread(target=self._run, name='trend-worker', daemon=True)
         self._since_reset = 0
-        self.posterior: TrendPosterior = self._tracker.posterior
+        self._resets_queued = 0
+        self._prior: TrendPosterior = self._tracker.posterior
+        self.posterior: TrendPosterior = self._prior
         """The newest posterior (replaced whole, so reading it is thread-safe)."""
 
     def apply(self, item: LabelledItem) -> Update:
@@ -164,7 +168,9 @@ class TrendWorker:
         post = self._tracker.add(item.feat, item.depth_mm, item.weight_g, item.t_s)
         seconds = time.perf_counter() - t0
         self._since_reset += 1
-        self.posterior = post
+        with self._cv:
+            if not self._resets_queued:  # else a reset came meanwhile: decisions keep its prior
+                self.posterior = post
         return Update(post, nll, seconds, self._since_reset)
 
     def reset_now(self) -> None:
@@ -182,8 +188,15 @@ class TrendWorker:
         self._put(item)
 
     def reset(self) -> None:
-        """Queue a reset, applied after the grasps queued before it."""
-        self._put(_RESET)
+        """Back to the prior for every decision from now on; the reset itself is queued.
+
+        The grasps queued before it are journaled, then discarded with the tracker's state.
+        """
+        with self._cv:
+            self._resets_queued += 1
+            self.posterior = self._prior
+            self._fifo.append(_RESET)
+            self._cv.notify_all()
 
     def pending(self) -> int:
         """Queued items not yet applied."""
@@ -228,6 +241,10 @@ class TrendWorker:
         if isinstance(item, LabelledItem) and self._on_labelled is not None:
             self._on_labelled()
 
+    def _reset_queued(self) -> bool:
+        with self._cv:
+            return self._resets_queued > 0
+
     def _put(self, item: object) -> None:
         with self._cv:
             self._fifo.append(item)
@@ -248,8 +265,10 @@ class TrendWorker:
                     continue
                 if item is _RESET:
                     self.reset_now()
+                    with self._cv:
+                        self._resets_queued -= 1
                     self._on_update(None)
-                elif isinstance(item, LabelledItem):
+                elif isinstance(item, LabelledItem) and not self._reset_queued():
                     self._on_update(self.apply(item))
             except Exception as e:  # an update must never end the worker
                 self._on_error(e)

@@ -6,9 +6,13 @@ wall time start + (t_j - t_0) / rate (as fast as possible for rate 0), like ``ro
 play``. The grasp cycle's order is kept whatever the rate: after each image the replayer
 waits for the node's decision (``grasp/weight_prediction`` and ``grasp/insertion_depth``)
 before it sends that cycle's executed depth and weight, and publishes the image again if no
-decision came within ``decision_timeout_s``. With ``loops`` > 1 every later pass over a bag
-shifts its header stamps by its span plus one mean gap between messages, so time never goes
-backwards for the node. Messages are read from the bag as they are played.
+decision came within ``decision_timeout_s``; after a labelled grasp's weight it waits for the
+node's Trend update (its ``trend/state``, at most ``update_timeout_s``: a rolled-back update
+publishes none) before the next image, as a cell's grasp cycle does, so every decision is
+made with the Trend of all the grasps before it, whatever the load on the machine. With
+``loops`` > 1 every later pass over a bag shifts its header stamps by its span plus one mean
+gap between messages, so time never goes backwards for the node. Messages are read from the
+bag as they are played.
 
 Metrics, for each labelled grasp sent (a weight after a decided image): the node's
 prediction at the executed depth, linearly interpolated between its K candidates, against the
@@ -27,15 +31,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import try_shutdown
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError
 from sensor_msgs.msg import Image
@@ -47,6 +46,7 @@ from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH
 from trendid_ros.core.evaluation.metrics import Scores
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.diagnostics import values_of
+from trendid_ros.nodes.spinner import background_spinner
 
 _TYPES: dict[str, Any] = {IMAGE_TYPE: Image, FLOAT64_TYPE: Float64, WRENCH_TYPE: WrenchStamped}
 
@@ -78,6 +78,8 @@ class ReplayConfig:
     """Passes over the bags (each pass plays every bag)."""
     decision_timeout_s: float = 5.0
     """Publish an image again when no decision came within this, s."""
+    update_timeout_s: float = 5.0
+    """Longest wait for the node's Trend update after a labelled grasp's weight, s."""
     image_retries: int = 3
     """Publishes of one image before it counts as undecided."""
     discovery_timeout_s: float = 30.0
@@ -480,6 +482,8 @@ class Replayer(Node):
                 executed = float(msg.data)
                 self._send('executed', msg)
             else:
+                with self._cv:
+                    updates = self._trend_count
                 self._send('weight', msg)
                 if decision is None:
                     continue  # no decision to pair with: not a labelled grasp for the node
@@ -492,6 +496,11 @@ class Replayer(Node):
                 if self._on_grasp is not None:
                     self._on_grasp(len(report.grasps), record)
                 decision = None
+
+                def updated(n: int = updates) -> bool:
+                    return self._trend_count > n
+
+                self._wait(updated, self.cfg.update_timeout_s)
         report.partial_bag_s = 0.0
         return (t_last - t0 if t0 is not None else 0), count
 
@@ -530,21 +539,11 @@ def run_replay(
     weight_types = {b.weight_type for b in bags}
     if len(weight_types) > 1:
         raise BagTopicError(f'the bags mix weight types {sorted(weight_types)}')
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    executor = SingleThreadedExecutor(context=context)
-    spinner = threading.Thread(target=executor.spin, name='replay-spin', daemon=True)
-    try:
-        node = Replayer(cfg, weight_types.pop(), record, context=context)
-        executor.add_node(node)
+    with background_spinner() as spinner:
+        node = Replayer(cfg, weight_types.pop(), record, context=spinner.context)
+        spinner.add(node)
         spinner.start()
-        return node.play(bags, on_grasp)
-    finally:
-        executor.shutdown(timeout_sec=2.0)
-        if spinner.is_alive():
-            spinner.join(2.0)
-        if node is not None:
+        try:
+            return node.play(bags, on_grasp)
+        finally:
             node.close()
-            node.destroy_node()
-        try_shutdown(context=context)

@@ -1,0 +1,73 @@
+# mypy: disable-error-code="no-untyped-call"
+"""An rclpy Context with a SingleThreadedExecutor spun on a background thread, torn down safely.
+
+The thread loops ``spin_once(timeout_sec=period_s)`` until told to stop. Teardown joins the
+thread *before* anything is destroyed: the executor's own ``shutdown`` in Jazzy destroys its
+guard condition without waiting for a spin in progress, and a node destroyed while another
+thread is inside ``rcl_wait`` on it crashes the process (seen as a segfault in
+``destroy_node`` on a loaded machine).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown
+
+
+class BackgroundSpinner:
+    """A Context of its own, an executor on a thread, and the nodes added to it."""
+
+    def __init__(self, period_s: float = 0.05) -> None:
+        """Initialise rclpy in a new Context (no signal handlers: the caller owns Ctrl-C)."""
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self._period_s = period_s
+        self._stop = threading.Event()
+        self._nodes: list[Node] = []
+        self._thread = threading.Thread(target=self._spin, name='rclpy-spin', daemon=True)
+
+    def add(self, node: Node) -> None:
+        """Spin ``node`` too (it must have been made with ``context=self.context``)."""
+        self._nodes.append(node)
+        self.executor.add_node(node)
+
+    def start(self) -> None:
+        """Start the spinning thread."""
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while not self._stop.is_set() and self.context.ok():
+                self.executor.spin_once(timeout_sec=self._period_s)
+        except ExternalShutdownException:
+            pass
+
+    def close(self) -> None:
+        """Stop and join the thread, then destroy the nodes and shut the Context down."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        self.executor.shutdown()
+        for node in reversed(self._nodes):
+            node.destroy_node()
+        self._nodes.clear()
+        try_shutdown(context=self.context)
+
+
+@contextmanager
+def background_spinner(period_s: float = 0.05) -> Iterator[BackgroundSpinner]:
+    """A :class:`BackgroundSpinner`, closed on exit: add nodes made in its context, start."""
+    spinner = BackgroundSpinner(period_s)
+    try:
+        yield spinner
+    finally:
+        spinner.close()
