@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck lock bags model clean
+.PHONY: demo test test-stress lint typecheck lock bags model clean
 
 $(STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,10 @@ demo: $(STAMP)
 
 test: $(STAMP) lint typecheck
 	$(BIN)/python -m pytest
+
+# The ros-marked tests beside two CPU burners, 3 runs in a row (RUNS=n to change).
+test-stress: $(STAMP)
+	bash .ci/stress
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

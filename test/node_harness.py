@@ -175,12 +175,18 @@ class CellClient(Node):
                 return self.predictions[-1], self.depths[-1]
         raise AssertionError('no decision for the image after 3 tries')
 
-    def no_decision(self, msg: Image, settle_s: float = 0.5) -> None:
-        """Publish an image and assert that the node does not answer it."""
-        n = len(self.depths)
+    def no_decision(self, msg: Image, timeout_s: float = 30.0) -> None:
+        """Publish an image; assert that the node counts it as rejected and does not answer it.
+
+        Waits on the event (the node's ``rejected_total`` growing in ``/diagnostics``), so it
+        holds however slow the machine is; with reliable images nothing is lost on the way.
+        """
+        with self._lock:
+            n, rejected = len(self.depths), int(self.diag.get('rejected_total', '0'))
         self.pub_image.publish(msg)
-        time.sleep(settle_s)
-        assert len(self.depths) == n, 'the node answered an image it should have rejected'
+        wait_until(lambda: self.counter('rejected_total') > rejected, timeout_s, 'a rejection')
+        with self._lock:
+            assert len(self.depths) == n, 'the node answered an image it should have rejected'
 
     def weigh(self, grams: float) -> None:
         if self.pub_weight.msg_type is WrenchStamped:

@@ -39,7 +39,7 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
         expected: dict[str, int] = {}
 
         def bad(reason: str, msg: Image) -> None:
-            c.no_decision(msg, settle_s=0.3)
+            c.no_decision(msg)
             expected[reason] = expected.get(reason, 0) + 1
 
         for enc in ('rgb8', 'mono8', '8UC1'):
