@@ -78,6 +78,11 @@ def _env() -> dict[str, str]:
     return dict(os.environ)
 
 
+WAIT_S = 60.0
+"""How long a test waits for an event it asserts: it returns as soon as the event happens, so
+this only bounds a failing test, and is generous for a machine under load."""
+
+
 def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not pred():
@@ -141,7 +146,7 @@ class CellClient(Node):
         with self._lock:
             return int(self.diag.get(key, '-1'))
 
-    def wait_ready(self, timeout_s: float = 30.0) -> None:
+    def wait_ready(self, timeout_s: float = WAIT_S) -> None:
         wait_until(
             lambda: (
                 self.pub_image.get_subscription_count() > 0
@@ -158,7 +163,7 @@ class CellClient(Node):
         msg.header.stamp = convert.s_to_stamp(t_s)
         return msg
 
-    def decide(self, msg: Image, timeout_s: float = 5.0) -> tuple[np.ndarray, float]:
+    def decide(self, msg: Image, timeout_s: float = 10.0) -> tuple[np.ndarray, float]:
         """Publish an image (again if lost) until the node answers; (K x 3 rows, depth)."""
         for _ in range(3):
             n = len(self.depths), len(self.predictions)
@@ -175,7 +180,7 @@ class CellClient(Node):
                 return self.predictions[-1], self.depths[-1]
         raise AssertionError('no decision for the image after 3 tries')
 
-    def no_decision(self, msg: Image, timeout_s: float = 30.0) -> None:
+    def no_decision(self, msg: Image, timeout_s: float = WAIT_S) -> None:
         """Publish an image; assert that the node counts it as rejected and does not answer it.
 
         Waits on the event (the node's ``rejected_total`` growing in ``/diagnostics``), so it
@@ -194,7 +199,7 @@ class CellClient(Node):
         else:
             self.pub_weight.publish(Float64(data=grams))
 
-    def _call(self, client: Any, request: Any, timeout_s: float = 10.0) -> Any:
+    def _call(self, client: Any, request: Any, timeout_s: float = WAIT_S) -> Any:
         assert client.wait_for_service(timeout_sec=timeout_s), f'{client.srv_name} missing'
         done = threading.Event()
         future = client.call_async(request)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import cell_client, log_on_failure, sim_images, start_node, wait_until
+from node_harness import WAIT_S, cell_client, log_on_failure, sim_images, start_node, wait_until
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
@@ -68,13 +68,13 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
         c.pub_exec.publish(Float64(data=math.nan))
         c.pub_exec.publish(Float64(data=-5.0))
         expected.update(executed_depth_not_finite=1, executed_depth_out_of_range=1)
-        wait_until(lambda: _counts(c) == expected, 5.0, f'rejections {expected}')
+        wait_until(lambda: _counts(c) == expected, WAIT_S, f'rejections {expected}')
         assert c.counter('labelled_grasps_total') == 0 and c.counter('trend_updates') == 0
 
         # One valid labelled grasp: it pairs; a second weight for it has no pending decision.
         c.pub_exec.publish(Float64(data=25.0))
         c.weigh(6.0)
-        wait_until(lambda: c.counter('trend_updates') == 1, 10.0, 'one Trend update')
+        wait_until(lambda: c.counter('trend_updates') == 1, WAIT_S, 'one Trend update')
         c.weigh(6.5)
         expected['weight_duplicate'] = 1
         rows, _ = c.decide(c.image(images[1], times[1]))
@@ -82,7 +82,7 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
         # Time going backwards: an image stamped before the last one.
         bad('image_time_backwards', c.image(images[2], times[0] - 100.0))
         c.weigh(5.0)  # pairs with the decision on images[1]
-        wait_until(lambda: c.counter('trend_updates') == 2, 10.0, 'two Trend updates')
+        wait_until(lambda: c.counter('trend_updates') == 2, WAIT_S, 'two Trend updates')
 
         # A huge and an odd-sized image are fine (the model crops and resizes).
         for shape in ((480, 640), (37, 91)):
@@ -90,7 +90,7 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
             rows, _ = c.decide(c.image(big.astype(np.float32), times[3]))
             assert rows.shape == (64, 3) and np.all(np.isfinite(rows))
 
-        wait_until(lambda: _counts(c) == expected, 5.0, f'rejections {expected}')
+        wait_until(lambda: _counts(c) == expected, WAIT_S, f'rejections {expected}')
         assert c.counter('labelled_grasps_total') == 2
         assert c.counter('rejected_total') == sum(expected.values())
         assert node.poll() is None, node.log_text()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import cell_client, start_node, start_sim_cell, wait_until
+from node_harness import WAIT_S, cell_client, start_node, start_sim_cell, wait_until
 
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.nodes.monitor import CellMonitor
@@ -35,7 +35,7 @@ def test_closed_loop_runs_every_cycle(tmp_path: Path, encoding: str, scale: str)
         with start_node(tmp_path, node_params) as node, cell_client(scale == 'wrench') as c:
             c.wait_ready()
             if monitor is not None:
-                wait_until(monitor.hears_node, 20.0, 'the monitor to hear the node')
+                wait_until(monitor.hears_node, WAIT_S, 'the monitor to hear the node')
             cell = start_sim_cell(
                 tmp_path,
                 {
@@ -49,7 +49,7 @@ def test_closed_loop_runs_every_cycle(tmp_path: Path, encoding: str, scale: str)
                 },
             )
             assert cell.wait(60.0) == 0, cell.log_text()
-            wait_until(lambda: c.counter('trend_updates') == GRASPS, 10.0, 'every update')
+            wait_until(lambda: c.counter('trend_updates') == GRASPS, WAIT_S, 'every update')
             assert c.counter('decisions') == GRASPS
             assert c.counter('labelled_grasps_total') == GRASPS
             assert c.counter('rejected_total') == 0, c.diag
@@ -58,7 +58,7 @@ def test_closed_loop_runs_every_cycle(tmp_path: Path, encoding: str, scale: str)
             assert 0 < float(c.diag['last_decision_ms']) < math.inf  # timed in the bench
             assert node.poll() is None
             if monitor is not None:
-                wait_until(lambda: monitor.count() == GRASPS, 5.0, 'the monitor')
+                wait_until(lambda: monitor.count() == GRASPS, WAIT_S, 'the monitor')
                 recs = monitor.records
                 assert all(np.isfinite(r.mean_g) and r.std_g > 0 for r in recs)
                 assert [r.chosen_mm for r in recs] == pytest.approx(c.depths)

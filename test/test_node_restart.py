@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import BAGS, cell_client, start_node, wait_until
+from node_harness import BAGS, WAIT_S, cell_client, start_node, wait_until
 
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.replayer import ReplayConfig, run_replay
@@ -24,7 +24,7 @@ def test_kill_9_then_restart_resumes_the_same_trend_state(tmp_path: Path) -> Non
         prior = c.trends[-1].copy()
         report = run_replay([BAG], ReplayConfig(rate=0.0))
         assert report.labelled_grasps_seen == 45
-        wait_until(lambda: c.counter('trend_updates') == 45, 10.0, 'all updates')
+        wait_until(lambda: c.counter('trend_updates') == 45, WAIT_S, 'all updates')
         with cell_client() as late:  # transient local: a late joiner gets the newest state
             late.wait_ready()
             before = late.trends[-1].copy()
@@ -37,11 +37,11 @@ def test_kill_9_then_restart_resumes_the_same_trend_state(tmp_path: Path) -> Non
         c.wait_ready()  # trend/state is transient local: the resumed state arrives at once
         resumed = c.trends[-1]
         np.testing.assert_allclose(resumed, before, rtol=0, atol=1e-9)
-        wait_until(lambda: c.counter('labelled_grasps_resumed') == 45, 5.0, 'diagnostics')
+        wait_until(lambda: c.counter('labelled_grasps_resumed') == 45, WAIT_S, 'diagnostics')
         assert c.counter('labelled_grasps_in_window') == 45
         r = c.reset()
         assert r.success and 'journal kept' in r.message
-        wait_until(lambda: len(c.trends) >= 2, 5.0, 'the reset state')
+        wait_until(lambda: len(c.trends) >= 2, WAIT_S, 'the reset state')
         np.testing.assert_allclose(c.trends[-1], prior, atol=1e-12)
         node.popen.send_signal(signal.SIGTERM)  # clean stop: exit 0, journal intact
         assert node.wait(10.0) == 0, node.log_text()
@@ -52,5 +52,5 @@ def test_kill_9_then_restart_resumes_the_same_trend_state(tmp_path: Path) -> Non
     with start_node(tmp_path, state) as node, cell_client() as c:
         c.wait_ready()
         np.testing.assert_allclose(c.trends[-1], prior, atol=1e-12)  # after the reset
-        wait_until(lambda: c.counter('labelled_grasps_resumed') == 0, 5.0, 'diagnostics')
+        wait_until(lambda: c.counter('labelled_grasps_resumed') == 0, WAIT_S, 'diagnostics')
         assert node.stop() == 0

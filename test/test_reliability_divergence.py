@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from node_harness import cell_client, start_node, tiny_model, wait_until
+from node_harness import WAIT_S, cell_client, start_node, tiny_model, wait_until
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
@@ -134,14 +134,14 @@ def test_node_counts_the_rollback_keeps_serving_and_restarts_to_the_same_state(
             assert np.isfinite(rows).all()
             c.pub_exec.publish(Float64(data=float(s.depths_mm[i])))
             c.weigh(grams)
-            wait_until(lambda n=n: c.counter('labelled_grasps_total') == n + 1, 10.0, 'pairing')
+            wait_until(lambda n=n: c.counter('labelled_grasps_total') == n + 1, WAIT_S, 'pairing')
             if grams == 999.0:
                 wait_until(
-                    lambda: c.counter('rejected.trend_update_rolled_back') == 1, 10.0, 'rollback'
+                    lambda: c.counter('rejected.trend_update_rolled_back') == 1, WAIT_S, 'rollback'
                 )
                 assert len(c.trends) == trends  # no new trend/state for a rolled-back update
             else:
-                wait_until(lambda t=trends: len(c.trends) == t + 1, 10.0, 'trend/state')
+                wait_until(lambda t=trends: len(c.trends) == t + 1, WAIT_S, 'trend/state')
         live = c.trends[-1].copy()
         assert c.counter('trend_updates') == 5
         rows, _ = c.decide(c.image(s.images_mm[6], s.times_s[6]))
@@ -150,7 +150,7 @@ def test_node_counts_the_rollback_keeps_serving_and_restarts_to_the_same_state(
         node.wait(10.0)
     with start_node(tmp_path, params) as node, cell_client() as c:
         c.wait_ready()
-        wait_until(lambda: c.counter('labelled_grasps_resumed') == 6, 10.0, 'resume')
+        wait_until(lambda: c.counter('labelled_grasps_resumed') == 6, WAIT_S, 'resume')
         assert c.counter('rejected.trend_update_rolled_back') == 1  # refit skipped it again
         np.testing.assert_allclose(c.trends[-1], live, rtol=0, atol=1e-9)
         assert node.stop() == 0

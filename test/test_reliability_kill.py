@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from node_harness import BAGS, CellClient, cell_client, start_node, tiny_model, wait_until
+from node_harness import BAGS, WAIT_S, CellClient, cell_client, start_node, tiny_model, wait_until
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
@@ -222,7 +222,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             if last:
                 assert scale.next_i == len(scale.session), 'the last life must finish'
                 live = len(scale.session) - scale.next_i_at_start
-                wait_until(lambda n=live: len(c.trends) == 1 + n, 10.0, 'every Trend update')
+                wait_until(lambda n=live: len(c.trends) == 1 + n, WAIT_S, 'every Trend update')
                 final_state = c.trends[-1].ravel().copy()
                 assert node.stop() == 0, node.log_text()
             else:

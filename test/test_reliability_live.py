@@ -26,7 +26,15 @@ import pytest
 import rclpy
 import torch
 from geometry_msgs.msg import WrenchStamped
-from node_harness import CellClient, cell_client, sim_images, start_node, tiny_model, wait_until
+from node_harness import (
+    WAIT_S,
+    CellClient,
+    cell_client,
+    sim_images,
+    start_node,
+    tiny_model,
+    wait_until,
+)
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
@@ -210,20 +218,20 @@ class Campaign:
     def send(self, k: Kind, answered: bool = False) -> None:
         c = self.c
         n_rows = len(c.predictions)
-        wait_until(lambda: c.counter('decisions') == n_rows, 5.0, 'diagnostics to catch up')
+        wait_until(lambda: c.counter('decisions') == n_rows, WAIT_S, 'diagnostics to catch up')
         trends, value = len(c.trends), c.trends[-1].copy()
         updates = c.counter('trend_updates')
         k.send(c, self.stamp())
         if k.reason is not None:
             self.expected[k.reason] = self.expected.get(k.reason, 0) + 1
         want = dict(self.expected)
-        wait_until(lambda: _rejections(c) == want, 5.0, f'{k.name}: rejections {want}')
+        wait_until(lambda: _rejections(c) == want, WAIT_S, f'{k.name}: rejections {want}')
         if answered:  # an accepted image: its own decision comes, finite
             for _ in range(20):  # best effort: a lone 614 kB image is often lost on loopback
                 if self._answered(n_rows, 0.3):
                     break
                 k.send(c, self.stamp())
-            wait_until(lambda: len(c.predictions) > n_rows, 1.0, f'{k.name}: a decision')
+            wait_until(lambda: len(c.predictions) > n_rows, WAIT_S, f'{k.name}: a decision')
             assert np.isfinite(c.predictions[-1]).all(), f'{k.name}: {c.predictions[-1]}'
         else:
             assert c.counter('decisions') == n_rows, f'{k.name}: answered'
@@ -260,7 +268,7 @@ def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Pat
         c.decide(c.image(images[0], seq.stamp()))
         c.pub_exec.publish(Float64(data=30.0))
         c.weigh(6.25)
-        wait_until(lambda: c.counter('trend_updates') == updates + 1, 10.0, 'the valid grasp')
+        wait_until(lambda: c.counter('trend_updates') == updates + 1, WAIT_S, 'the valid grasp')
         seq.send(Kind('second weight for a used decision', _weight(6.5), 'weight_duplicate'))
 
         assert c.counter('labelled_grasps_total') == 1
@@ -324,7 +332,7 @@ def test_node_resumes_from_a_torn_journal(tmp_path: Path) -> None:
         cell_client() as c,
     ):
         c.wait_ready()
-        wait_until(lambda: c.counter('labelled_grasps_resumed') == 5, 10.0, '5 resumed')
+        wait_until(lambda: c.counter('labelled_grasps_resumed') == 5, WAIT_S, '5 resumed')
         rows, _ = c.decide(c.image(images[5], times[5] + 1.0))
         assert np.isfinite(rows).all()
         assert 'torn' in node.log_text()

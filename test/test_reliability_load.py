@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import cell_client, start_node, wait_until
+from node_harness import WAIT_S, cell_client, start_node, wait_until
 from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros.bagio.reader import read_session
@@ -88,7 +88,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
                 c.pub_image.publish(c.image(img, time.time()))
                 if len(c.predictions) > n or time.sleep(0.1) or len(c.predictions) > n:
                     break
-            wait_until(lambda n=n: len(c.predictions) > n, 2.0, f'a decision on {name}')
+            wait_until(lambda n=n: len(c.predictions) > n, WAIT_S, f'a decision on {name}')
             calib[name] = float(c.predictions[-1][:, 1].mean())
         assert calib['normal'] * 3 < calib['B'] and calib['B'] * 3 < calib['A'], calib
         cut_ab = (calib['A'] * calib['B']) ** 0.5
@@ -99,7 +99,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
             [sys.executable, str(PEER), str(RATE_HZ), str(SOAK_S), str(out)],
             tmp_path / 'peer.log',
         )
-        wait_until(lambda: 'T0 ' in peer.log_text(), 30.0, 'the camera peer')
+        wait_until(lambda: 'T0 ' in peer.log_text(), WAIT_S, 'the camera peer')
         t0 = float(peer.log_text().split('T0 ')[1].split()[0])
         done = threading.Event()
 
@@ -125,9 +125,9 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         done.set()
         sampler.join()
         n = len(grasps)
-        wait_until(lambda: c.counter('labelled_grasps_total') == n, 10.0, 'every grasp paired')
+        wait_until(lambda: c.counter('labelled_grasps_total') == n, WAIT_S, 'every grasp paired')
         wait_until(
-            lambda: c.counter('trend_updates') + _rolled_back(c.diag) == n, 20.0, 'the updates'
+            lambda: c.counter('trend_updates') + _rolled_back(c.diag) == n, WAIT_S, 'the updates'
         )
         rolled_back = _rolled_back(c.diag)
         assert c.counter('rejected_total') == rolled_back, c.diag

@@ -4,8 +4,11 @@
 One cycle: observe the next candidate region and publish its depth image on
 ``depth/image_raw`` (header stamp = the simulated time, so the Trend sees the cell's real
 time gaps); wait for ``grasp/insertion_depth``; grasp at that depth (clipped to the cell's
-range); publish ``grasp/executed_depth`` (optional) and then ``scale/weight``; after
-``period_s`` of wall time, the next image. An image with no answer within
+range); publish ``grasp/executed_depth`` (optional) and then ``scale/weight``; once the
+node's ``trend/state`` for that grasp came (``wait_for_trend``; at most
+``decision_timeout_s``) and ``period_s`` of wall time passed, the next image. Waiting for the
+update, as a real cell's seconds-long cycle does, makes every decision use the Trend of all the
+grasps before it however loaded the machine is. An image with no answer within
 ``decision_timeout_s`` is published again (best-effort delivery may drop it). After ``grasps``
 cycles (0: never) the node waits up to 1 s for its last weight to be acknowledged (the reader
 acknowledges on the writer's next heartbeat, so this often times out although the weight was
@@ -28,7 +31,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
 from trendid_ros.nodes import convert, topics
@@ -42,6 +45,11 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'grasps': (45, 'Cycles to run before exiting; 0: run until stopped.'),
     'period_s': (0.0, 'Wall-clock seconds between a weight and the next image; 0: at once.'),
     'decision_timeout_s': (2.0, 'Publish the image again if no depth came within this, s.'),
+    'wait_for_trend': (
+        True,
+        "Before the next image, wait (at most decision_timeout_s) for the node's trend/state "
+        'after the weight.',
+    ),
     'image_encoding': ('16UC1', 'Depth image encoding: 16UC1 (mm) or 32FC1 (m).'),
     'image_px': (64, 'Side of the simulated depth image, pixels.'),
     'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
@@ -86,6 +94,9 @@ class SimCellNode(Node):
         self._sub_depth = self.create_subscription(
             Float64, topics.INSERTION_DEPTH, self._on_depth, topics.EVENT_QOS
         )
+        self._trends = 0
+        self._trends_at_weight: int | None = None  # trend/state count when the weight went
+        self.create_subscription(Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_QOS)
         self.done = 0
         """Cycles completed."""
         self.finished = False
@@ -94,6 +105,7 @@ class SimCellNode(Node):
         self._sent_at = 0.0
         self._next_at = 0.0
         self._retries = 0
+        self._weighed_at = 0.0
         self.create_timer(0.01, self._tick)
         self.get_logger().info(
             f'cell {p["factory"]} {p["material"]} seed {p["seed"]} condition '
@@ -116,7 +128,7 @@ class SimCellNode(Node):
             return
         now = time.monotonic()
         if self._image is None:
-            if now >= self._next_at and self._ready():
+            if now >= self._next_at and self._updated(now) and self._ready():
                 if not self.done and not self._retries:
                     self.get_logger().info('the node is there: starting')
                 self._observe()
@@ -127,6 +139,17 @@ class SimCellNode(Node):
                 f'publishing the image again ({self._retries} so far)'
             )
             self._send_image()
+
+    def _on_trend(self, _msg: Float64MultiArray) -> None:
+        self._trends += 1
+
+    def _updated(self, now: float) -> bool:
+        """The node published its Trend after the last weight (or it never will in time)."""
+        return (
+            self._trends_at_weight is None
+            or self._trends > self._trends_at_weight
+            or now - self._weighed_at > self.p['decision_timeout_s']
+        )
 
     def _observe(self) -> None:
         image_mm, t_s = self.cell.observe()
@@ -154,6 +177,8 @@ class SimCellNode(Node):
         self._image = None
         if self.p['publish_executed_depth']:
             self._pub_exec.publish(Float64(data=depth))
+        if self.p['wait_for_trend']:
+            self._trends_at_weight, self._weighed_at = self._trends, time.monotonic()
         if self.p['scale_msg_type'] == 'wrench':
             w = convert.g_to_wrench(weight)
             w.header.stamp = stamp
