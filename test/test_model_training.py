@@ -122,3 +122,22 @@ def test_cli_reports_a_bad_bag_directory(
 ) -> None:
     assert main(['train', '--bags', str(tmp_path / 'none'), '--out', str(tmp_path / 'm.pt')]) == 1
     assert 'no such directory' in capsys.readouterr().err
+
+
+def test_same_data_and_seed_train_bit_identical_weights() -> None:
+    """Training is deterministic on one machine: the same sessions and seed give the same
+    bytes of every weight and Trend state (across machines they differ in the last bits)."""
+    train = small_sessions()[:3]
+    cfg = TrainConfig(stage1_epochs=2, stage2_epochs=20, seed=3)
+    a, b = train_model(train, cfg), train_model(train, cfg)
+    c = train_model(train, replace(cfg, seed=4))
+
+    def weights(m: GraspModel) -> list[torch.Tensor]:
+        nets = (*m.extractor.state_dict().values(), *m.head.state_dict().values())
+        return [*nets, m.feature_mean, m.feature_std, torch.from_numpy(m.prior.mean)]
+
+    assert all(torch.equal(x, y) for x, y in zip(weights(a), weights(b), strict=True))
+    assert all(
+        np.array_equal(x.states, y.states) for x, y in zip(a.sessions, b.sessions, strict=True)
+    )
+    assert not all(torch.equal(x, y) for x, y in zip(weights(a), weights(c), strict=True))

@@ -1,0 +1,37 @@
+"""``~/reset_trend``: the decision right after the reply is made with the prior."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from node_harness import WAIT_S, cell_client, sim_images, start_node, wait_until
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def test_a_decision_after_the_reset_reply_uses_the_prior(tmp_path: Path) -> None:
+    """Grasps still queued behind the journal's fsync when the reset comes cannot leak into
+    the next decision: the reply means the reset holds for every decision after it."""
+    images, times = sim_images(12)
+    with (
+        start_node(
+            tmp_path, {'state_dir': str(tmp_path / 'state'), 'image_reliability': 'reliable'}
+        ) as node,
+        cell_client() as c,
+    ):
+        c.wait_ready()
+        probe = c.image(images[0], times[0])
+        prior_rows, _ = c.decide(probe)
+        for rounds in range(2):  # the second round checks the state after a reset too
+            for img, t in zip(images[1:], times[1:], strict=True):
+                c.decide(c.image(img, t + 100.0 * rounds))
+                c.weigh(6.0)  # updates queue up behind the journal's fsync on the worker
+            assert c.reset().success
+            rows, _ = c.decide(probe)  # same image, same stamp: same features and time
+            np.testing.assert_allclose(rows, prior_rows, rtol=0, atol=1e-9)
+        n = 2 * (len(images) - 1)
+        wait_until(lambda: c.counter('labelled_grasps_total') == n, WAIT_S, 'every grasp')
+        assert c.counter('trend_resets') == 2
+        assert node.poll() is None
