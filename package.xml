@@ -8,18 +8,33 @@
   <maintainer email="trendid@example.com">trendid_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- ROS packages the nodes and the launch file import -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+
+  <!-- Python libraries with a rosdep key -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
 
+  <!-- pip only (no rosdep key that gives these versions), installed by
+       `pip install .` from setup.py's install_requires, not by rosdep:
+       torch==2.13.0 (CPU build; a bare torch requirement pulls CUDA), rosbags>=0.11,
+       mcap>=1.1 -->
+
   <test_depend>python3-pytest</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,7 +1,8 @@
 # Parameters of the cell: grasp_weight_node (node name grasp_weight_predictor) and sim_cell.
-# Use with `--ros-args --params-file config/params.yaml` or launch/cell.launch.py.
+# Use with `--ros-args --params-file config/params.yaml` or launch/cell.launch.py; the keys
+# match the node names in any namespace (`/**/`), so a namespaced cell uses the same file.
 # Descriptions and ranges: `ros2 param describe /grasp_weight_predictor <name>`.
-grasp_weight_predictor:
+/**/grasp_weight_predictor:
   ros__parameters:
     # model_path: set it on the command line or the launch file's model_path argument.
     # depth_min_mm / depth_max_mm: default to the model's trained depth range.
@@ -17,7 +18,7 @@ grasp_weight_predictor:
     seed: 0
     diagnostics_period_s: 1.0
 
-sim_cell:
+/**/sim_cell:
   ros__parameters:
     factory: f1
     material: green_onion

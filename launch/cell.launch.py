@@ -2,8 +2,12 @@
 
     ros2 launch trendid_ros cell.launch.py model_path:=/path/to/model.pt
     ros2 launch trendid_ros cell.launch.py model_path:=model.pt sim:=true
+    ros2 launch trendid_ros cell.launch.py model_path:=model.pt namespace:=cell1 \\
+        use_sim_time:=true params_file:=/etc/trendid/params.yaml
 
-Remap the topics to the cell's own with the usual launch remappings (see README).
+Remap the topics to the cell's own with the usual launch remappings (see README). With a
+``namespace`` the node's topics, its services and its parameters-file key move under it
+(``/cell1/grasp_weight_predictor``); ``/diagnostics`` stays absolute.
 """
 
 from pathlib import Path
@@ -13,28 +17,40 @@ from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:
     params = Path(get_package_share_directory('trendid_ros')) / 'config' / 'params.yaml'
+    namespace = LaunchConfiguration('namespace')
+    params_file = LaunchConfiguration('params_file')
+    sim_time = ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool)
     return LaunchDescription(
         [
             DeclareLaunchArgument('model_path', description='checkpoint of the trained model'),
-            DeclareLaunchArgument('params_file', default_value=str(params)),
+            DeclareLaunchArgument('params_file', default_value=str(params), description='YAML'),
             DeclareLaunchArgument('state_dir', default_value='', description='journal dir'),
+            DeclareLaunchArgument('namespace', default_value='', description='of the cell'),
+            DeclareLaunchArgument('use_sim_time', default_value='false', description='/clock'),
             DeclareLaunchArgument('sim', default_value='false', description='start sim_cell'),
             Node(
                 package='trendid_ros',
                 executable='grasp_weight_node',
                 name='grasp_weight_predictor',
+                namespace=namespace,
                 output='screen',
                 parameters=[
-                    LaunchConfiguration('params_file'),
+                    params_file,
                     {
-                        'model_path': LaunchConfiguration('model_path'),
-                        'state_dir': LaunchConfiguration('state_dir'),
+                        'model_path': ParameterValue(
+                            LaunchConfiguration('model_path'), value_type=str
+                        ),
+                        'state_dir': ParameterValue(
+                            LaunchConfiguration('state_dir'), value_type=str
+                        ),
+                        'use_sim_time': sim_time,
                     },
                 ],
             ),
@@ -42,8 +58,9 @@ def generate_launch_description() -> LaunchDescription:
                 package='trendid_ros',
                 executable='sim_cell',
                 name='sim_cell',
+                namespace=namespace,
                 output='screen',
-                parameters=[LaunchConfiguration('params_file')],
+                parameters=[params_file, {'use_sim_time': sim_time}],
                 condition=IfCondition(LaunchConfiguration('sim')),
             ),
         ]

@@ -49,7 +49,7 @@ def test_contract_names_every_parameter_topic_and_diagnostics_key() -> None:
         topics.RESET_TREND,
     ):
         assert f'`{name}`' in INTERFACE, name
-    arr = status_array('n', NodeStats(), {}, Time())
+    arr = status_array('n', '/n', NodeStats(), {}, {}, Time())
     for kv in arr.status[0].values:
         assert f'`{kv.key}`' in INTERFACE, kv.key
     for reason in diagnostics.FAULTS:

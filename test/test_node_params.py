@@ -32,12 +32,12 @@ def test_problems_checks_ranges_choices_and_depth_order() -> None:
 
 def test_params_yaml_matches_the_declared_parameters() -> None:
     raw = yaml.safe_load((REPO / 'config' / 'params.yaml').read_text())
-    node = raw['grasp_weight_predictor']['ros__parameters']
+    node = raw['/**/grasp_weight_predictor']['ros__parameters']
     assert set(node) <= set(FIELDS)
     for name, value in node.items():
         if name not in ('model_path', 'depth_min_mm', 'depth_max_mm'):
             assert value == getattr(NodeParams(), name), name
-    assert 'sim_cell' in raw
+    assert '/**/sim_cell' in raw
 
 
 @pytest.mark.ros
@@ -84,26 +84,39 @@ def test_runtime_changes_are_checked_and_refusals_keep_the_old_value(tmp_path: P
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_bad_start_values_are_refused_and_defaults_used(tmp_path: Path) -> None:
-    bad = {
-        'tolerance_g': -5.0,
-        'num_candidates': 1,
-        'policy': 'greedy',
-        'depth_min_mm': 40.0,
-        'depth_max_mm': 20.0,
+def test_bad_start_values_stop_the_node_with_a_reason_and_exit_1() -> None:
+    model = f'model_path:={tiny_model()}'
+    cases = {  # parameter: (its bad start values, words the message must hold)
+        'tolerance_g': (['tolerance_g:=-3.0'], 'tolerance_g = -3.0 is outside [0.01, 1000.0]'),
+        'num_candidates': (['num_candidates:=1'], 'num_candidates = 1 is outside [2, 1024]'),
+        'policy': (['policy:=greedy'], "policy = 'greedy' is not one of max_in_tolerance"),
+        'target_weight_g': (['target_weight_g:=abc'], "'abc' is a string, expected a double"),
+        'depth_max_mm': (
+            ['depth_min_mm:=40.0', 'depth_max_mm:=20.0'],
+            'depth_min_mm (40.0) must be < depth_max_mm (20.0)',
+        ),
     }
-    with start_node(tmp_path, bad, ['-p', 'target_weight_g:=abc']) as node, cell_client() as c:
-        c.wait_ready()
-        got = c.get_params(*bad, 'target_weight_g')
-        d = NodeParams()
-        assert got['tolerance_g'] == d.tolerance_g
-        assert got['num_candidates'] == d.num_candidates
-        assert got['policy'] == d.policy
-        assert got['target_weight_g'] == d.target_weight_g
-        assert got['depth_min_mm'] < got['depth_max_mm']
-        log = node.log_text()
-        for name in ('tolerance_g', 'num_candidates', 'policy', 'target_weight_g'):
-            assert f'parameter {name}: refused at start' in log
+    runs = {  # all at once: each is mostly interpreter start-up
+        name: subprocess.Popen(
+            [
+                str(BIN / 'grasp_weight_node'),
+                '--ros-args',
+                '-p',
+                model,
+                *(a for v in values for a in ('-p', v)),
+            ],
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        for name, (values, _) in cases.items()
+    }
+    for name, p in runs.items():
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 1, (name, err)
+        assert f'cannot start: parameter {name} refused: ' in err, (name, err)
+        assert cases[name][1] in err, (name, err)
+        assert 'Traceback' not in err, (name, err)
 
 
 @pytest.mark.ros

@@ -3,6 +3,16 @@
 Rejected inputs are counted by reason and logged at most once per ``THROTTLE_S`` per reason
 (with the number suppressed since the last line), so a flood of bad messages neither spams
 the log nor hides a new kind of problem.
+
+Level, as ``rqt_robot_monitor`` and the diagnostic aggregator read it:
+
+- ERROR: the last journal append failed, an ``internal_error`` happened in the last period,
+  or the Trend worker is stuck (grasps wait and it finished nothing for ``STALL_S``);
+- WARN: otherwise, inputs were rejected or a Trend update was rolled back in the last period
+  (since the previous periodic status), or more than ``LAG_WARN`` grasps wait for the worker;
+- OK: otherwise.
+
+``hardware_id`` is the node's fully qualified name (the cell); the model is a key.
 """
 
 from __future__ import annotations
@@ -22,6 +32,12 @@ DECISION_WINDOW = 1000
 
 FAULTS = ('journal_write_failed', 'internal_error')
 """Rejection reasons that are the node's own fault, not the input's: status ERROR."""
+
+STALL_S = 10.0
+"""The Trend worker counts as stuck when grasps wait and it finished none for this long, s."""
+
+LAG_WARN = 10
+"""More grasps than this waiting for the Trend worker: status WARN."""
 
 THROTTLE_S = 5.0
 """Shortest interval between two log lines of one rejection reason, seconds."""
@@ -76,8 +92,9 @@ class NodeStats:
     """Trend updates applied (equals labelled_total once the worker has caught up)."""
     window: int = 0
     """Labelled grasps in the Trend tracker's window (bounded; older ones live in its prior)."""
-    last_update_wall_s: float = math.nan
-    """Wall-clock time of the last Trend update, UNIX seconds (reported to the ms)."""
+    last_update_s: float = math.nan
+    """Time of the last Trend update on the node's clock (ROS time: sim time with
+    use_sim_time), seconds (reported to the ms)."""
     last_update_ms: float = math.nan
     """Duration of the last Trend update, milliseconds."""
     last_nll: float = math.nan
@@ -90,36 +107,63 @@ class NodeStats:
     """Trend resets since start."""
     pending: Callable[[], int] = field(default=lambda: 0)
     """Labelled grasps waiting for the Trend worker."""
+    journal_failing: bool = False
+    """The last journal append failed."""
+    stalled_s: float = 0.0
+    """Seconds the Trend worker has had grasps waiting without finishing one (0: draining)."""
 
 
 def _fmt(v: float, spec: str = '.6g') -> str:
     return 'nan' if not math.isfinite(v) else format(v, spec)
 
 
+def _counts(counts: dict[str, int]) -> str:
+    return ', '.join(f'{k} x{v}' for k, v in sorted(counts.items()))
+
+
 def status_array(
-    node_name: str, stats: NodeStats, rejected: dict[str, int], stamp: object
+    node_name: str,
+    hardware_id: str,
+    stats: NodeStats,
+    rejected: dict[str, int],
+    recent: dict[str, int],
+    stamp: object,
 ) -> DiagnosticArray:
-    """The DiagnosticArray of one status ``<node>: grasp weight prediction``."""
+    """The DiagnosticArray of one status ``<node>: grasp weight prediction`` (module doc).
+
+    ``rejected``: counts since start by reason; ``recent``: those of the last period.
+    """
     total_rejected = sum(rejected.values())
     lat = np.array(stats.decision_ms)
+    pending = stats.pending()
     s = DiagnosticStatus()
     s.name = f'{node_name}: grasp weight prediction'
-    s.hardware_id = stats.model
+    s.hardware_id = hardware_id
     if stats.decisions == 0 and stats.labelled_total == 0:
-        s.level, s.message = DiagnosticStatus.OK, 'ready, waiting for depth images'
+        message = ['ready, waiting for depth images']
     else:
-        s.level = DiagnosticStatus.OK
-        s.message = (
+        message = [
             f'{stats.decisions} decisions, {stats.labelled_total} labelled grasps, '
             f'{total_rejected} inputs rejected'
+        ]
+    errors, warnings = [], []
+    if stats.journal_failing:
+        errors.append(f'journal write failing (x{rejected.get("journal_write_failed", 0)})')
+    if recent.get('internal_error'):
+        errors.append(f'internal_error x{recent["internal_error"]} in the last period')
+    if stats.stalled_s >= STALL_S:
+        errors.append(
+            f'Trend worker stuck: {pending} grasps waiting, none done for {stats.stalled_s:.0f} s'
         )
-    if stats.pending() > 10:
-        s.level = DiagnosticStatus.WARN
-        s.message += f'; Trend updates lag by {stats.pending()} grasps'
-    faults = {k: v for k, v in rejected.items() if k in FAULTS and v}
-    if faults:
-        s.level = DiagnosticStatus.ERROR
-        s.message += '; ' + ', '.join(f'{k} x{v}' for k, v in sorted(faults.items()))
+    inputs = {k: v for k, v in recent.items() if k not in FAULTS}
+    if inputs:
+        warnings.append(f'rejected in the last period: {_counts(inputs)}')
+    if pending > LAG_WARN:
+        warnings.append(f'Trend updates lag by {pending} grasps')
+    s.level = DiagnosticStatus.OK
+    if errors or warnings:
+        s.level = DiagnosticStatus.ERROR if errors else DiagnosticStatus.WARN
+    s.message = '; '.join(message + errors + warnings)
     values = {
         'model': stats.model,
         'model_info': stats.model_info,
@@ -128,9 +172,11 @@ def status_array(
         'labelled_grasps_resumed': str(stats.resumed),
         'labelled_grasps_in_window': str(stats.window),
         'trend_updates': str(stats.updates),
-        'trend_updates_pending': str(stats.pending()),
+        'trend_updates_pending': str(pending),
+        'trend_worker_stalled_s': _fmt(stats.stalled_s, '.3f'),
         'trend_resets': str(stats.resets),
-        'last_update_time': _fmt(stats.last_update_wall_s, '.3f'),
+        'journal_failing': str(stats.journal_failing).lower(),
+        'last_update_time': _fmt(stats.last_update_s, '.3f'),
         'last_update_ms': _fmt(stats.last_update_ms),
         'last_update_nll': _fmt(stats.last_nll),
         'mean_nll': _fmt(stats.mean_nll),
@@ -138,6 +184,7 @@ def status_array(
         'decision_ms_p50': _fmt(float(np.percentile(lat, 50)) if len(lat) else math.nan),
         'decision_ms_p99': _fmt(float(np.percentile(lat, 99)) if len(lat) else math.nan),
         'rejected_total': str(total_rejected),
+        'rejected_last_period': str(sum(recent.values())),
     }
     values.update({f'rejected.{k}': str(v) for k, v in sorted(rejected.items())})
     s.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -145,6 +192,19 @@ def status_array(
     arr.header.stamp = stamp
     arr.status = [s]
     return arr
+
+
+def since(now: dict[str, int], before: dict[str, int]) -> dict[str, int]:
+    """Counts added between two snapshots, by reason (reasons with none left out)."""
+    return {k: v - before.get(k, 0) for k, v in now.items() if v > before.get(k, 0)}
+
+
+def status_of(arr: DiagnosticArray, node_name: str) -> DiagnosticStatus | None:
+    """The status of ``node_name`` in a DiagnosticArray (None if it holds none)."""
+    for s in arr.status:
+        if s.name.startswith(f'{node_name}:'):
+            return s
+    return None
 
 
 def values_of(arr: DiagnosticArray, node_name: str) -> dict[str, str] | None:

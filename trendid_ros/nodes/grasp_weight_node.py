@@ -21,6 +21,7 @@ Every rejected input is counted by reason and logged (throttled); none touches t
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 import traceback
@@ -49,7 +50,7 @@ from trendid_ros.core.pairing import GraspPairer, Rejection
 from trendid_ros.core.session import ImageArray
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.convert import InputRejectedError
-from trendid_ros.nodes.diagnostics import NodeStats, Rejections, status_array
+from trendid_ros.nodes.diagnostics import NodeStats, Rejections, since, status_array
 from trendid_ros.nodes.engine import Decision, LabelledItem, TrendWorker, Update, decide
 from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.params import FIELDS, RANGE_MARGIN, NodeParams, descriptor, problems
@@ -65,6 +66,19 @@ class _Pending:
 
     image_mm: ImageArray
     feat: np.ndarray
+
+
+def _start_refusal(name: str, e: Exception) -> str:
+    """Why rclpy refused the start value of ``name``, in the words of :func:`problems`."""
+    text = str(e)
+    meta = FIELDS[name].metadata
+    value = re.search(r'Invalid parameter value \((.*?)\) for parameter', text)
+    typed = re.search(r"to '(.*?)' of type '(\w+)', expecting type '(\w+)'", text)
+    if value is not None:
+        return f'{name} = {value[1]} is outside [{meta["low"]}, {meta["high"]}]'
+    if typed is not None:
+        return f'{name} = {typed[1]!r} is a {typed[2].lower()}, expected a {typed[3].lower()}'
+    return text
 
 
 def _load_model(path: str) -> GraspModel:
@@ -113,6 +127,11 @@ class GraspWeightNode(Node):
         self._pairer: GraspPairer[_Pending] = GraspPairer()
         self._last_stamp = -math.inf
         self._nll_sum = 0.0
+        self._journal_failed = False
+        self._worker_seen = time.monotonic()
+        """When the Trend worker last finished something, or was handed work while idle."""
+        self._period_start: dict[str, int] = {}
+        """Rejection counts at the last periodic status."""
 
         self._pub_prediction = self.create_publisher(
             Float64MultiArray, topics.PREDICTION, topics.EVENT_QOS
@@ -150,7 +169,9 @@ class GraspWeightNode(Node):
             topics.image_qos(self.params.image_reliability == 'reliable'),
         )
         self.create_service(Trigger, topics.RESET_TREND, self._on_reset)
-        self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
+        self.create_timer(
+            self.params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
+        )
         self._diag_now = self.create_guard_condition(self._publish_diagnostics)
         self._worker.start()
         self.get_logger().info(
@@ -162,12 +183,11 @@ class GraspWeightNode(Node):
     # -- parameters ---------------------------------------------------------------------------
 
     def _declare(self, name: str, default: Any) -> Any:
-        """Declare one parameter; a bad start value is refused (logged) and the default kept."""
+        """Declare one parameter; a bad start value stops the node (NodeStartError)."""
         try:
             return self.declare_parameter(name, default, descriptor(name)).value
         except (InvalidParameterValueException, InvalidParameterTypeException) as e:
-            self.get_logger().error(f'parameter {name}: refused at start ({e}); using {default!r}')
-            return self.declare_parameter(name, default, descriptor(name), True).value
+            raise NodeStartError(f'parameter {name} refused: {_start_refusal(name, e)}') from e
 
     def _declare_all(self, defaults: NodeParams) -> NodeParams:
         values = {'model_path': defaults.model_path}
@@ -175,20 +195,10 @@ class GraspWeightNode(Node):
             if name != 'model_path':
                 values[name] = self._declare(name, getattr(defaults, name))
         p = defaults.replace(**values)
-        for name, reason in problems(p, self._model_range).items():
-            self.get_logger().error(
-                f'parameter {name}: refused at start ({reason}); using {getattr(defaults, name)!r}'
-            )
-            p = p.replace(**{name: getattr(defaults, name)})
-            self.set_parameters([Parameter(name, value=getattr(defaults, name))])
         bad = problems(p, self._model_range)
-        if bad:  # e.g. only one depth bound reverted: revert both
-            p = p.replace(depth_min_mm=defaults.depth_min_mm, depth_max_mm=defaults.depth_max_mm)
-            self.set_parameters(
-                [
-                    Parameter('depth_min_mm', value=p.depth_min_mm),
-                    Parameter('depth_max_mm', value=p.depth_max_mm),
-                ]
+        if bad:
+            raise NodeStartError(
+                '; '.join(f'parameter {name} refused: {reason}' for name, reason in bad.items())
             )
         return p
 
@@ -318,6 +328,8 @@ class GraspWeightNode(Node):
             self._rejections.reject(f'weight_{result.reason.value}', f'weight {grams} g')
             return
         pending = result.ref
+        if self._worker.pending() == 0:  # idle until now: a stall counts from here
+            self._worker_seen = time.monotonic()
         self._worker.submit(  # journaled, then counted, then applied, on the worker thread
             LabelledItem(
                 pending.feat,
@@ -348,21 +360,28 @@ class GraspWeightNode(Node):
             return
         s.updates += 1
         s.window = u.posterior.n_grasps
-        s.last_update_wall_s = time.time()
+        s.last_update_s = self.get_clock().now().nanoseconds * 1e-9
         s.last_update_ms = 1e3 * u.seconds
         s.last_nll = u.nll
         self._nll_sum += u.nll
         s.mean_nll = self._nll_sum / u.since_reset
 
     def _on_update(self, u: Update | None) -> None:
+        self._worker_seen = time.monotonic()
         self._record(u)
         self._publish_trend()
         self._diag_now.trigger()  # diagnostics are built on the executor thread
 
     def _on_labelled(self) -> None:
+        self._worker_seen = time.monotonic()
         self.stats.labelled_total += 1
+        self.stats.journal_failing = self._journal_failed
+        self._journal_failed = False
 
     def _on_error(self, e: Exception) -> None:
+        self._worker_seen = time.monotonic()
+        if isinstance(e, JournalError):
+            self._journal_failed = True  # read by _on_labelled, which follows on this thread
         if isinstance(e, TrendDivergedError):  # the tracker rolled it back
             self._rejections.reject('trend_update_rolled_back', str(e))
         elif isinstance(e, JournalError):
@@ -380,15 +399,23 @@ class GraspWeightNode(Node):
         d = len(z) // 2
         self._pub_trend.publish(convert.trend_to_msg(z[:d], z[d:]))
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, periodic: bool = False) -> None:
+        """The status; ``periodic`` (the timer): the next period's counts start here."""
+        rejected = self._rejections.snapshot()
+        pending = self._worker.pending()
+        self.stats.stalled_s = max(0.0, time.monotonic() - self._worker_seen) if pending else 0.0
         self._pub_diag.publish(
             status_array(
                 self.get_name(),
+                self.get_fully_qualified_name(),
                 self.stats,
-                self._rejections.snapshot(),
+                rejected,
+                since(rejected, self._period_start),
                 self.get_clock().now().to_msg(),
             )
         )
+        if periodic:
+            self._period_start = rejected
 
     def close(self) -> None:
         """Stop the worker (it journals what is still queued) and close the journal."""
