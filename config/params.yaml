@@ -17,6 +17,7 @@
     min_valid_fraction: 0.05
     seed: 0
     diagnostics_period_s: 1.0
+    autostart: true                # false: a managed node, driven by ~/change_state
 
 /**/sim_cell:
   ros__parameters:

@@ -7,7 +7,8 @@
 
 Remap the topics to the cell's own with the usual launch remappings (see README). With a
 ``namespace`` the node's topics, its services and its parameters-file key move under it
-(``/cell1/grasp_weight_predictor``); ``/diagnostics`` stays absolute.
+(``/cell1/grasp_weight_predictor``); ``/diagnostics`` stays absolute. ``autostart:=false``
+starts the node unconfigured, for a lifecycle manager to drive (``~/change_state``).
 """
 
 from pathlib import Path
@@ -34,6 +35,7 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument('state_dir', default_value='', description='journal dir'),
             DeclareLaunchArgument('namespace', default_value='', description='of the cell'),
             DeclareLaunchArgument('use_sim_time', default_value='false', description='/clock'),
+            DeclareLaunchArgument('autostart', default_value='true', description='or managed'),
             DeclareLaunchArgument('sim', default_value='false', description='start sim_cell'),
             Node(
                 package='trendid_ros',
@@ -51,6 +53,9 @@ def generate_launch_description() -> LaunchDescription:
                             LaunchConfiguration('state_dir'), value_type=str
                         ),
                         'use_sim_time': sim_time,
+                        'autostart': ParameterValue(
+                            LaunchConfiguration('autostart'), value_type=bool
+                        ),
                     },
                 ],
             ),

@@ -38,9 +38,15 @@ def test_launch_arguments_reach_the_nodes() -> None:
         for c in _calls(tree, 'DeclareLaunchArgument')
         if isinstance(c.args[0], ast.Constant)
     }
-    assert {'model_path', 'params_file', 'state_dir', 'namespace', 'use_sim_time', 'sim'} <= (
-        declared
-    )
+    assert {
+        'model_path',
+        'params_file',
+        'state_dir',
+        'namespace',
+        'use_sim_time',
+        'autostart',
+        'sim',
+    } <= declared
     used = {
         c.args[0].value
         for c in _calls(tree, 'LaunchConfiguration')

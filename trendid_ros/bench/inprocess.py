@@ -36,6 +36,7 @@ def inprocess_node(model_path: Path, num_candidates: int) -> Iterator[GraspWeigh
                 Parameter('num_candidates', value=num_candidates),
             ],
         )
+        node.configure_and_activate()
         yield node
     finally:
         if node is not None:

@@ -107,6 +107,8 @@ class NodeStats:
     """Trend resets since start."""
     pending: Callable[[], int] = field(default=lambda: 0)
     """Labelled grasps waiting for the Trend worker."""
+    lifecycle_state: str = 'active'
+    """Lifecycle state of the node: active or inactive (configured, not answering)."""
     journal_failing: bool = False
     """The last journal append failed."""
     stalled_s: float = 0.0
@@ -139,7 +141,9 @@ def status_array(
     s = DiagnosticStatus()
     s.name = f'{node_name}: grasp weight prediction'
     s.hardware_id = hardware_id
-    if stats.decisions == 0 and stats.labelled_total == 0:
+    if stats.lifecycle_state != 'active':
+        message = [f'{stats.lifecycle_state}: not answering depth images']
+    elif stats.decisions == 0 and stats.labelled_total == 0:
         message = ['ready, waiting for depth images']
     else:
         message = [
@@ -167,6 +171,7 @@ def status_array(
     values = {
         'model': stats.model,
         'model_info': stats.model_info,
+        'lifecycle_state': stats.lifecycle_state,
         'decisions': str(stats.decisions),
         'labelled_grasps_total': str(stats.labelled_total),
         'labelled_grasps_resumed': str(stats.resumed),

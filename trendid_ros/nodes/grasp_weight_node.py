@@ -1,7 +1,11 @@
 # mypy: disable-error-code="no-untyped-call"
 """``grasp_weight_node``: online grasp-weight prediction, depth choice and Trend re-estimation.
 
-Topics, QoS, parameters and the grasp cycle are INTERFACE.md's. Threads:
+Topics, QoS, parameters, the lifecycle and the grasp cycle are docs/INTERFACE.md's. A
+managed node: configure loads the model and the journal and starts the worker, activate
+creates the subscriptions and the reset service and enables the publishers, deactivate
+removes them, cleanup releases everything; ``autostart`` does configure + activate at start.
+Threads (configured states):
 
 - the executor thread (SingleThreadedExecutor) runs every callback: an image becomes a
   decision (:func:`engine.decide` with the newest Trend posterior; never waits for an update),
@@ -36,9 +40,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.service import Service
+from rclpy.task import Future
 from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
@@ -95,15 +101,128 @@ def _load_model(path: str) -> GraspModel:
         raise NodeStartError(f'model_path {path}: {e}') from e
 
 
-class GraspWeightNode(Node):
-    """The online predictor (module docstring)."""
+class GraspWeightNode(LifecycleNode):
+    """The online predictor (module docstring), a managed (lifecycle) node.
+
+    configure: load the model, check the parameters, open the journal, refit the Trend
+    state, start the worker; activate: subscribe, offer ``~/reset_trend``, publish;
+    deactivate: stop answering (no subscriptions, no service); cleanup: stop the worker,
+    close the journal, release the model; shutdown: from any state, then the process ends.
+    ``autostart`` (default true): configure and activate at start, as an unmanaged node.
+    """
+
+    model: GraspModel
+    """The model (configured states only)."""
+    stats: NodeStats
+    """Counters of ``/diagnostics`` (configured states only)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.NODE_NAME, **kwargs)
         torch.set_num_threads(1)
         self._rejections = Rejections(self.get_logger().warning)
-        model_path = self._declare('model_path', NodeParams.model_path)
-        self.model = _load_model(str(model_path))
+        self.autostart = bool(self._declare('autostart', NodeParams.autostart))
+        """Configure and activate at start (main)."""
+        self.params = NodeParams()
+        """The parameters in force once configured (replaced whole on a successful change)."""
+        self._configured = False
+        self._model_range = (self.params.depth_min_mm, self.params.depth_max_mm)
+        self._active: list[Any] = []
+        """Subscriptions and service of the active state."""
+        self.start_error: str = ''
+        """Why the last configure failed (empty: it did not)."""
+        self.finished: Future = Future()
+        """Done once the node is finalized (shutdown transition)."""
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def configure_and_activate(self) -> None:
+        """What ``autostart`` does (main; the benchmark's in-process node); NodeStartError."""
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise NodeStartError(self.start_error or 'configure failed')
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise NodeStartError('activate failed')
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load model and journal, refit, start the worker (class docstring)."""
+        try:
+            self._configure()
+        except NodeStartError as e:
+            self.start_error = str(e)
+        except Exception as e:  # a transition must answer, not crash the node
+            self.start_error = f'{e!r}\n{traceback.format_exc(limit=4)}'
+        else:
+            self.start_error = ''
+            return TransitionCallbackReturn.SUCCESS
+        if not self.autostart:  # with autostart, main reports it and exits
+            self.get_logger().error(f'cannot configure: {self.start_error}')
+        self._release()
+        return TransitionCallbackReturn.FAILURE
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Subscribe, offer the reset service, enable the publishers."""
+        super().on_activate(state)  # the lifecycle publishers
+        # Creation order = processing order of messages that are ready together.
+        weight_type = WrenchStamped if self.params.scale_msg_type == 'wrench' else Float64
+        reliable = self.params.image_reliability == 'reliable'
+        self._active = [
+            self.create_subscription(
+                Float64, topics.EXECUTED_DEPTH, self._on_executed_depth, topics.EVENT_QOS
+            ),
+            self.create_subscription(
+                weight_type, topics.WEIGHT, self._on_weight, topics.EVENT_QOS
+            ),
+            self.create_subscription(
+                Image, topics.IMAGE, self._on_image, topics.image_qos(reliable)
+            ),
+            self.create_service(Trigger, topics.RESET_TREND, self._on_reset),
+        ]
+        self.stats.lifecycle_state = 'active'
+        self._publish_trend()
+        self.get_logger().info('active: answering depth images')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop answering: drop the subscriptions and the service, disable the publishers."""
+        self._deactivate()
+        super().on_deactivate(state)
+        self.get_logger().info('inactive: not answering')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop the worker (it journals what is queued), close the journal, drop the model."""
+        self._release()
+        self.get_logger().info('unconfigured: model and journal released')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any state: release everything; main then ends the process."""
+        self._deactivate()
+        self._release()
+        self.get_logger().info('finalized')
+        self.finished.set_result(True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: release everything, back to unconfigured."""
+        self._deactivate()
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _deactivate(self) -> None:
+        for entity in self._active:
+            if isinstance(entity, Service):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._active = []
+        if self._configured:
+            self.stats.lifecycle_state = 'inactive'
+
+    def _configure(self) -> None:
+        model_path = str(self._param('model_path', NodeParams.model_path))
+        self.model = _load_model(model_path)
         cfg = self.model.config
         self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
         defaults = NodeParams().replace(
@@ -111,19 +230,17 @@ class GraspWeightNode(Node):
             depth_min_mm=self._model_range[0],
             depth_max_mm=self._model_range[1],
         )
-        self.params = self._declare_all(defaults)
-        """The parameters in force (replaced whole on a successful change)."""
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        params = self._declare_all(defaults)
 
         self.stats = NodeStats(
-            model=str(model_path),
+            model=model_path,
             model_info=(
                 f'trend_dim {cfg.trend_dim}, depths {cfg.depth_min_mm:g}-{cfg.depth_max_mm:g} '
                 f'mm, input {cfg.input_px} px'
             ),
+            lifecycle_state='inactive',
         )
-        self._rng = np.random.default_rng(self.params.seed)
+        self._rng = np.random.default_rng(params.seed)
         self._pairer: GraspPairer[_Pending] = GraspPairer()
         self._last_stamp = -math.inf
         self._nll_sum = 0.0
@@ -133,16 +250,19 @@ class GraspWeightNode(Node):
         self._period_start: dict[str, int] = {}
         """Rejection counts at the last periodic status."""
 
-        self._pub_prediction = self.create_publisher(
+        self._journal = self._open_journal(params.state_dir)
+        self._pub_prediction = self.create_lifecycle_publisher(
             Float64MultiArray, topics.PREDICTION, topics.EVENT_QOS
         )
-        self._pub_depth = self.create_publisher(Float64, topics.INSERTION_DEPTH, topics.EVENT_QOS)
-        self._pub_trend = self.create_publisher(Float64MultiArray, topics.TREND, topics.TREND_QOS)
-        self._pub_diag = self.create_publisher(
+        self._pub_depth = self.create_lifecycle_publisher(
+            Float64, topics.INSERTION_DEPTH, topics.EVENT_QOS
+        )
+        self._pub_trend = self.create_lifecycle_publisher(
+            Float64MultiArray, topics.TREND, topics.TREND_QOS
+        )
+        self._pub_diag = self.create_publisher(  # also while inactive: the state is visible
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
-
-        self._journal = self._open_journal(self.params.state_dir)
         self._worker = TrendWorker(
             self.model,
             TrackerConfig(),
@@ -152,48 +272,65 @@ class GraspWeightNode(Node):
             self._on_labelled,
         )
         self.stats.pending = self._worker.pending
+        self.params = params
+        self._configured = True
         if self._journal is not None:
             self._refit(self._journal)
-        self._publish_trend()
-
-        # Creation order = processing order of messages that are ready together.
-        self.create_subscription(
-            Float64, topics.EXECUTED_DEPTH, self._on_executed_depth, topics.EVENT_QOS
-        )
-        weight_type = WrenchStamped if self.params.scale_msg_type == 'wrench' else Float64
-        self.create_subscription(weight_type, topics.WEIGHT, self._on_weight, topics.EVENT_QOS)
-        self.create_subscription(
-            Image,
-            topics.IMAGE,
-            self._on_image,
-            topics.image_qos(self.params.image_reliability == 'reliable'),
-        )
-        self.create_service(Trigger, topics.RESET_TREND, self._on_reset)
-        self.create_timer(
-            self.params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
+        self._diag_timer = self.create_timer(
+            params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
         self._diag_now = self.create_guard_condition(self._publish_diagnostics)
         self._worker.start()
         self.get_logger().info(
-            f'ready: model {model_path} ({self.stats.model_info}), {self.params.num_candidates} '
-            f'candidates in [{self.params.depth_min_mm:g}, {self.params.depth_max_mm:g}] mm, '
-            f'policy {self.params.policy}, state_dir {self.params.state_dir or "(none)"}'
+            f'configured: model {model_path} ({self.stats.model_info}), '
+            f'{params.num_candidates} candidates in [{params.depth_min_mm:g}, '
+            f'{params.depth_max_mm:g}] mm, policy {params.policy}, '
+            f'state_dir {params.state_dir or "(none)"}'
         )
+
+    def _release(self) -> None:
+        """Undo :meth:`_configure`, as far as it got (idempotent)."""
+        worker = self.__dict__.pop('_worker', None)
+        if worker is not None:
+            worker.stop()  # journals what is queued; no callback runs after this
+        journal = self.__dict__.pop('_journal', None)
+        if journal is not None:
+            journal.close()
+        for name in ('_pub_prediction', '_pub_depth', '_pub_trend'):
+            pub = self.__dict__.pop(name, None)
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+        for name, destroy in (
+            ('_pub_diag', self.destroy_publisher),
+            ('_diag_timer', self.destroy_timer),
+            ('_diag_now', self.destroy_guard_condition),
+        ):
+            entity = self.__dict__.pop(name, None)
+            if entity is not None:
+                destroy(entity)
+        self.__dict__.pop('model', None)
+        self._configured = False
 
     # -- parameters ---------------------------------------------------------------------------
 
     def _declare(self, name: str, default: Any) -> Any:
-        """Declare one parameter; a bad start value stops the node (NodeStartError)."""
+        """Declare one parameter; a bad start value is a NodeStartError naming it."""
         try:
             return self.declare_parameter(name, default, descriptor(name)).value
         except (InvalidParameterValueException, InvalidParameterTypeException) as e:
             raise NodeStartError(f'parameter {name} refused: {_start_refusal(name, e)}') from e
 
+    def _param(self, name: str, default: Any) -> Any:
+        """The value of a parameter, declared on first use (a configure after a cleanup)."""
+        if self.has_parameter(name):
+            return self.get_parameter(name).value
+        return self._declare(name, default)
+
     def _declare_all(self, defaults: NodeParams) -> NodeParams:
-        values = {'model_path': defaults.model_path}
+        values = {'model_path': defaults.model_path, 'autostart': self.autostart}
         for name in FIELDS:
-            if name != 'model_path':
-                values[name] = self._declare(name, getattr(defaults, name))
+            if name not in values:
+                values[name] = self._param(name, getattr(defaults, name))
         p = defaults.replace(**values)
         bad = problems(p, self._model_range)
         if bad:
@@ -203,6 +340,8 @@ class GraspWeightNode(Node):
         return p
 
     def _check_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        if not self._configured:  # descriptors only; configure checks the whole set
+            return SetParametersResult(successful=True)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
         bad = problems(candidate, self._model_range)
         if bad:
@@ -212,6 +351,8 @@ class GraspWeightNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, changes: list[Parameter]) -> None:
+        if not self._configured:  # read again at configure
+            return
         self.params = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
 
     # -- journal ------------------------------------------------------------------------------
@@ -419,19 +560,34 @@ class GraspWeightNode(Node):
 
     def close(self) -> None:
         """Stop the worker (it journals what is still queued) and close the journal."""
-        self._worker.stop()
-        if self._journal is not None:
-            self._journal.close()
+        self._deactivate()
+        self._release()
+
+
+FINAL_SPIN_S = 0.5
+"""After the shutdown transition, spin this long so its answer reaches the caller, s."""
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point (Jazzy form): spin until SIGINT/SIGTERM; exit 1 if the node cannot start."""
+    """Entry point (Jazzy form): spin until SIGINT/SIGTERM or the shutdown transition.
+
+    Exit 1 if the node cannot start (autostart: its configure failed), else 0.
+    """
     node: GraspWeightNode | None = None
     code = 0
     try:
         rclpy.init(args=args)
         node = GraspWeightNode()
-        rclpy.spin(node)
+        if node.autostart:
+            node.configure_and_activate()
+        else:
+            node.get_logger().info('unconfigured: waiting for the configure transition')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.finished)
+        deadline = time.monotonic() + FINAL_SPIN_S
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=deadline - time.monotonic())
     except NodeStartError as e:
         rclpy.logging.get_logger(topics.NODE_NAME).fatal(f'cannot start: {e}')
         code = 1

@@ -128,6 +128,14 @@ class NodeParams:
         default=0,
         metadata=_spec('Seed of the explore policy random depth.', 0, 2**31 - 1, read_only=True),
     )
+    autostart: bool = field(
+        default=True,
+        metadata=_spec(
+            'Configure and activate at start (an unmanaged node); false: wait for the '
+            'lifecycle transitions (~/change_state).',
+            read_only=True,
+        ),
+    )
     diagnostics_period_s: float = field(
         default=1.0,
         metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
