@@ -13,6 +13,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from node_harness import (
     BIN,
+    REPO,
     CellClient,
     cell_client,
     log_on_failure,
@@ -21,6 +22,7 @@ from node_harness import (
     tiny_model,
     wait_until,
 )
+from rcl_interfaces.srv import GetParameters
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -185,3 +187,19 @@ def test_error_while_the_journal_cannot_be_written(tmp_path: Path) -> None:
         rows, _ = c.decide(c.image(images[0], times[-1] + 10.0))  # the cell goes on
         assert rows.shape == (64, 3)
         assert node.poll() is None
+
+
+@pytest.mark.slow
+def test_a_namespaced_node_reads_the_params_file_and_names_itself(tmp_path: Path) -> None:
+    text = (REPO / 'config' / 'params.yaml').read_text()
+    assert '    tolerance_g: 0.75\n' in text
+    params_file = tmp_path / 'params.yaml'
+    params_file.write_text(text.replace('    tolerance_g: 0.75\n', '    tolerance_g: 0.5\n'))
+    extra = ['--params-file', str(params_file), '-r', '__ns:=/cell1']
+    with start_node(tmp_path, {}, extra) as node, cell_client() as c, log_on_failure(node):
+        statuses = Statuses(c)
+        s = statuses.wait(OK)
+        assert s.hardware_id == f'/cell1/{topics.NODE_NAME}'
+        get = c.create_client(GetParameters, f'/cell1/{topics.NODE_NAME}/get_parameters')
+        (value,) = c._call(get, GetParameters.Request(names=['tolerance_g'])).values
+        assert value.double_value == 0.5
