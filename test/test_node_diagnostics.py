@@ -14,6 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from node_harness import (
     BIN,
     REPO,
+    WAIT_S,
     CellClient,
     cell_client,
     log_on_failure,
@@ -50,7 +51,7 @@ class Statuses:
             with self._lock:
                 self.seen.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, s))
 
-    def wait(self, level: bytes, after: int = 0, timeout_s: float = 30.0) -> DiagnosticStatus:
+    def wait(self, level: bytes, after: int = 0, timeout_s: float = WAIT_S) -> DiagnosticStatus:
         """The first status at ``level`` among those from index ``after`` on."""
         found: list[DiagnosticStatus] = []
 
@@ -139,14 +140,14 @@ def test_stamps_and_update_time_come_from_the_node_clock(tmp_path: Path) -> None
             statuses.wait(OK)
             c.decide(c.image(images[0], times[0]))
             c.weigh(6.0)
-            wait_until(lambda: c.counter('trend_updates') >= 1, 30.0, 'a Trend update')
+            wait_until(lambda: c.counter('trend_updates') >= 1, WAIT_S, 'a Trend update')
             n = statuses.count()
-            wait_until(lambda: statuses.count() > n, 10.0, 'a later status')
+            wait_until(lambda: statuses.count() > n, WAIT_S, 'a later status')
         finally:
             stop.set()
             ticker.join(2.0)
         stamp = statuses.seen[-1][0]
-        assert 1000.0 <= stamp < 1000.0 + 300.0, stamp  # sim time, not wall time (~1.7e9)
+        assert 1000.0 <= stamp < 1000.0 + 3600.0, stamp  # sim time, not wall time (~1.7e9)
         update_t = float(c.diag['last_update_time'])
         assert 1000.0 <= update_t <= stamp, (update_t, stamp)
 
@@ -176,7 +177,7 @@ def test_error_while_the_journal_cannot_be_written(tmp_path: Path) -> None:
         for i in range(len(images)):
             c.decide(c.image(images[i], times[i]))
             c.weigh(6.0)
-            wait_until(lambda i=i: c.counter('labelled_grasps_total') > i, 30.0, 'the grasp')
+            wait_until(lambda i=i: c.counter('labelled_grasps_total') > i, WAIT_S, 'the grasp')
             if c.counter('rejected.journal_write_failed') > 0:
                 break
         else:

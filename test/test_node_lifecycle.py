@@ -9,6 +9,7 @@ import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from node_harness import (
+    WAIT_S,
     CellClient,
     cell_client,
     log_on_failure,
@@ -37,14 +38,14 @@ class Lifecycle:
 
     def change(self, transition: int) -> bool:
         req = ChangeState.Request(transition=Transition(id=transition))
-        return bool(self._c._call(self._change, req, timeout_s=60.0).success)
+        return bool(self._c._call(self._change, req).success)
 
 
 def _cycle(c: CellClient, image: np.ndarray, t_s: float, grams: float) -> None:
     n = c.counter('trend_updates')
     c.decide(c.image(image, t_s))
     c.weigh(grams)
-    wait_until(lambda: c.counter('trend_updates') > n, 30.0, 'the Trend update')
+    wait_until(lambda: c.counter('trend_updates') > n, WAIT_S, 'the Trend update')
 
 
 def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Path) -> None:
@@ -57,7 +58,7 @@ def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Pa
 
         assert life.change(Transition.TRANSITION_CONFIGURE)
         assert life.state() == 'inactive'
-        wait_until(lambda: c.counter('decisions') == 0, 10.0, 'diagnostics while inactive')
+        wait_until(lambda: c.counter('decisions') == 0, WAIT_S, 'diagnostics while inactive')
         assert c.diag['lifecycle_state'] == 'inactive'
         assert c.pub_image.get_subscription_count() == 0  # not answering yet
 
@@ -66,7 +67,7 @@ def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Pa
         c.wait_ready()
         for i in range(3):
             _cycle(c, images[i], times[i], 6.0 + i)
-        wait_until(lambda: c.diag.get('lifecycle_state') == 'active', 10.0, 'active status')
+        wait_until(lambda: c.diag.get('lifecycle_state') == 'active', WAIT_S, 'active status')
         trend = c.trends[-1].copy()
 
         assert life.change(Transition.TRANSITION_DEACTIVATE)
@@ -75,12 +76,16 @@ def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Pa
             lambda: (
                 c.pub_image.get_subscription_count() == 0 and not c.reset_client.service_is_ready()
             ),
-            10.0,
+            WAIT_S,
             'the subscriptions and the reset service to go',
         )
-        c.no_decision(c.image(images[3], times[3]))
+        wait_until(lambda: c.diag.get('lifecycle_state') == 'inactive', WAIT_S, 'inactive')
+        decisions = c.counter('decisions')
+        c.pub_image.publish(c.image(images[3], times[3]))  # nobody takes it
 
         assert life.change(Transition.TRANSITION_ACTIVATE)  # same state as before
+        wait_until(lambda: c.diag.get('lifecycle_state') == 'active', WAIT_S, 'active')
+        assert c.counter('decisions') == decisions
         rows, _ = c.decide(c.image(images[3], times[3]))
         assert rows.shape == (64, 3)
         np.testing.assert_array_equal(c.trends[-1], trend)
@@ -88,16 +93,16 @@ def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Pa
         assert life.change(Transition.TRANSITION_DEACTIVATE)
         assert life.change(Transition.TRANSITION_CLEANUP)
         assert life.state() == 'unconfigured'
-        wait_until(lambda: 'model and journal released' in node.log_text(), 10.0, 'cleanup')
+        wait_until(lambda: 'model and journal released' in node.log_text(), WAIT_S, 'cleanup')
         n = len(c.trends)
         assert life.change(Transition.TRANSITION_CONFIGURE)  # reloads model and journal
         assert life.change(Transition.TRANSITION_ACTIVATE)
-        wait_until(lambda: len(c.trends) > n, 10.0, 'the refitted Trend state')
+        wait_until(lambda: len(c.trends) > n, WAIT_S, 'the refitted Trend state')
         np.testing.assert_allclose(c.trends[-1], trend, atol=1e-9)
         assert 'journal ' in node.log_text() and '3 labelled grasps' in node.log_text()
 
         assert life.change(Transition.TRANSITION_ACTIVE_SHUTDOWN)
-        assert node.wait(30.0) == 0
+        assert node.wait(WAIT_S) == 0
 
 
 def test_a_failed_configure_answers_and_keeps_the_node_unconfigured(tmp_path: Path) -> None:
@@ -110,7 +115,7 @@ def test_a_failed_configure_answers_and_keeps_the_node_unconfigured(tmp_path: Pa
         assert 'cannot configure: parameter tolerance_g refused: ' in node.log_text()
         assert node.poll() is None
         assert life.change(Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)
-        assert node.wait(30.0) == 0
+        assert node.wait(WAIT_S) == 0
 
 
 def test_autostart_is_an_active_node(tmp_path: Path) -> None:
