@@ -10,12 +10,12 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
-    package_data={PACKAGE: ['py.typed']},
+    package_data={PACKAGE: ['py.typed', 'dds/*.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
-        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob(f'{PACKAGE}/dds/*.xml')),
         (f'share/{PACKAGE}/msg_schemas', glob('msg_schemas/*.msg')),
         (f'share/{PACKAGE}/models', glob('models/*.pt')),
     ],
@@ -41,6 +41,8 @@ setup(
             'pytest-timeout>=2',
             'pytest-xdist>=3',
             'pyinstrument>=4',
+            # An independent DDS implementation: the interoperability test drives the node.
+            'cyclonedds==11.0.1',
         ],
     },
     zip_safe=True,

@@ -2,7 +2,9 @@
 
 DDS traffic must stay on this machine, and parallel runs must not see each other:
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` claimed exclusively through
-a lock file under the system temp directory (held until the claiming process exits). ROS-free.
+a lock file under the system temp directory (held until the claiming process exits), and the
+shipped Fast DDS profile (:data:`FASTDDS_PROFILE`: UDP on 127.0.0.1 only, big shared-memory
+segments) unless the user chose a profile of their own. ROS-free.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import fcntl
 import os
 import random
 import tempfile
+from collections.abc import MutableMapping
 from pathlib import Path
 from typing import IO
 
@@ -20,6 +23,12 @@ DOMAIN_IDS = range(1, 102)
 CLAIMED = 'TRENDID_ROS_CLAIMED_DOMAIN'
 """Set by :func:`isolate` to the domain id it set: a child seeing it equal to its
 ``ROS_DOMAIN_ID`` knows a live ancestor claimed that id (a shell's own id is not trusted)."""
+
+PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+"""Where Fast DDS 2.x (Jazzy) and 3.x look for a default XML profile file."""
+
+FASTDDS_PROFILE = Path(__file__).resolve().parent / 'dds' / 'fastdds_localhost.xml'
+"""The shipped profile (package data; also installed as share/trendid_ros/config/)."""
 
 _LOCK_DIR = Path(tempfile.gettempdir()) / 'trendid_ros_domains'
 _held: dict[int, IO[str]] = {}
@@ -53,12 +62,28 @@ def claim_domain_id() -> int:
     )
 
 
-def isolate(env: dict[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
-    """Set loopback-only discovery and a claimed domain id in ``env`` (default os.environ).
+def use_fastdds_profile(env: MutableMapping[str, str] | None = None) -> bool:
+    """Point Fast DDS at :data:`FASTDDS_PROFILE` in ``env`` (default os.environ).
 
-    Returns the environment dictionary it changed, to pass to child processes.
+    Leaves ``env`` alone (and returns False) when the user set either of
+    :data:`PROFILE_VARS`. Must run before rclpy starts in the process it is for.
     """
     target = os.environ if env is None else env
+    if any(target.get(var) for var in PROFILE_VARS):
+        return False
+    for var in PROFILE_VARS:
+        target[var] = str(FASTDDS_PROFILE)
+    return True
+
+
+def isolate(env: dict[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
+    """Set loopback-only discovery, a claimed domain id and the Fast DDS profile in ``env``.
+
+    ``env`` defaults to os.environ. Returns the environment dictionary it changed, to pass to
+    child processes.
+    """
+    target = os.environ if env is None else env
+    use_fastdds_profile(target)
     target['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     target.pop('ROS_STATIC_PEERS', None)
     target['ROS_DOMAIN_ID'] = str(claim_domain_id() if domain_id is None else domain_id)

@@ -43,6 +43,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
+from trendid_ros import rosenv
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
@@ -401,6 +402,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy form): spin until SIGINT/SIGTERM; exit 1 if the node cannot start."""
     node: GraspWeightNode | None = None
     code = 0
+    rosenv.use_fastdds_profile()  # before rclpy: loopback UDP, big SHM segments
     try:
         rclpy.init(args=args)
         node = GraspWeightNode()

@@ -30,6 +30,7 @@ from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
+from trendid_ros import rosenv
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
 from trendid_ros.nodes import convert, topics
 
@@ -181,6 +182,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy form): run the cell until done or SIGINT/SIGTERM."""
     code = 0
     node: SimCellNode | None = None
+    rosenv.use_fastdds_profile()  # before rclpy: loopback UDP, big SHM segments
     try:
         rclpy.init(args=args)
         node = SimCellNode()
