@@ -1,12 +1,11 @@
 # mypy: disable-error-code="no-untyped-call"
 """Lone 640x480 depth images over best effort: how many arrive, with and without the profile.
 
-``python -m trendid_ros.bench.delivery --images N --rate HZ`` subscribes (best effort, keep
-last 1, as the node does), starts a publisher child (``--publish``, best effort keep last 1, as
-a camera driver offers sensor data) that sends N images one at a time at HZ once matched, and
-prints one JSON line: ``{"sent": N, "received": M, "fraction": M/N, "profile": ...}``. Both
-processes use the environment they are given, so the caller chooses the Fast DDS profile
-(:func:`measure`).
+One run (:func:`measure`): a subscriber process (best effort, keep last 1, as the node
+subscribes) starts a publisher child (best effort, keep last 1, as a camera driver offers
+sensor data) that sends N images one at a time at HZ once matched; the subscriber counts the
+distinct images that arrived: ``{"sent": N, "received": M, "fraction": M/N, ...}``. Both
+processes get the same environment: the shipped Fast DDS profile, or none.
 """
 
 from __future__ import annotations
@@ -18,6 +17,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 
@@ -78,7 +78,8 @@ def _subscribe(n: int, rate_hz: float) -> dict[str, object]:
     node.create_subscription(Image, TOPIC, on_image, image_qos())
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    cmd = [sys.executable, '-m', MODULE, '--publish', '--images', str(n), '--rate', str(rate_hz)]
+    cmd = [sys.executable, '-m', MODULE, '--role', 'publisher', '--images', str(n)]
+    cmd += ['--rate', str(rate_hz)]
     peer = subprocess.Popen(cmd, env=dict(os.environ))
     while peer.poll() is None:
         executor.spin_once(timeout_sec=0.02)
@@ -109,7 +110,8 @@ def measure(
     if not profile:
         for var in rosenv.PROFILE_VARS:
             child.pop(var, None)
-    cmd = [sys.executable, '-m', MODULE, '--images', str(n), '--rate', str(rate_hz)]
+    cmd = [sys.executable, '-m', MODULE, '--role', 'subscriber', '--images', str(n)]
+    cmd += ['--rate', str(rate_hz)]
     out = subprocess.run(cmd, env=child, capture_output=True, text=True, check=False)
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith('{')]
     if out.returncode != 0 or not lines:
@@ -119,15 +121,31 @@ def measure(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the measurement processes (see the module docstring)."""
+    """``python -m trendid_ros.bench.delivery [--images N] [--rate HZ] [--out FILE]``.
+
+    Measures with the shipped profile and with none, prints both as JSON (and writes them to
+    ``--out``). ``--role`` is internal: the subscriber and publisher processes of one run.
+    """
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--images', type=int, default=1000)
     parser.add_argument('--rate', type=float, default=10.0)
-    parser.add_argument('--publish', action='store_true', help='(internal) the publisher child')
+    parser.add_argument('--out', type=Path, help='write the report as JSON')
+    parser.add_argument('--role', choices=('subscriber', 'publisher'), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.publish:
+    if args.role == 'publisher':
         return _publish(args.images, args.rate)
-    print(json.dumps(_subscribe(args.images, args.rate)), flush=True)
+    if args.role == 'subscriber':
+        print(json.dumps(_subscribe(args.images, args.rate)), flush=True)
+        return 0
+    report = {
+        'with_profile': measure(args.images, args.rate, profile=True),
+        'without_profile': measure(args.images, args.rate, profile=False),
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + '\n')
     return 0
 
 
