@@ -12,6 +12,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from trendid_ros.bagio import (
     BagDamagedError,
     BagExistsError,
+    BagFormatError,
     BagMessageError,
     BagNotFoundError,
     BagTopicError,
@@ -188,3 +189,30 @@ def test_negative_times_are_refused(tmp_path: Path) -> None:
     s.times_s -= 1000.0
     with pytest.raises(ValueError, match=r'session small: grasp times must be >= 0 s'):
         write_session(s, tmp_path)
+
+
+def test_non_cdr_serialisation_is_named_not_taken_for_damage(tmp_path: Path) -> None:
+    bag = tmp_path / 'json_bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic, msgtype in (
+            ('/depth/image_raw', 'sensor_msgs/msg/Image'),
+            ('/grasp/executed_depth', 'std_msgs/msg/Float64'),
+            ('/scale/weight', 'std_msgs/msg/Float64'),
+        ):
+            conn = writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, serialization_format='json'
+            )
+            writer.write(conn, 1, b'{"data": 1.0}')
+    with pytest.raises(
+        BagFormatError, match=f'{bag}: .*/scale/weight \\(json\\).*only CDR'
+    ) as info:
+        read_session(bag)
+    assert 'truncated' not in str(info.value)
+
+
+def test_ros1_bag_is_named(tmp_path: Path) -> None:
+    bag = tmp_path / 'cell.bag'
+    bag.write_bytes(b'#ROSBAG V2.0\n' + bytes(64))
+    with pytest.raises(BagFormatError, match=f'{bag}: a ROS 1 bag; convert it') as info:
+        read_session(bag)
+    assert 'truncated' not in str(info.value)

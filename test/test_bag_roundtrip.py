@@ -217,3 +217,37 @@ def test_same_session_same_bytes(tmp_path: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     c = write_session(hand_session(7), tmp_path / 'c')
     assert (a / f'{a.name}.mcap').read_bytes() != (c / f'{c.name}.mcap').read_bytes()
+
+
+def test_metadata_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
+    """ros_distro jazzy, offered QoS per topic, RIHS01 hashes of the installed messages."""
+    from ruamel.yaml import YAML
+
+    bag = write_session(hand_session(), tmp_path, topics=TopicConfig(scale_msg_type='wrench'))
+    meta = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    assert info['ros_distro'] == 'jazzy' and info['version'] == 9
+    offered = {'/depth/image_raw': ('best_effort', 5)}
+    share = Path(sys.prefix) / 'share'  # rosidl's type descriptions of the installed messages
+    for entry in info['topics_with_message_count']:
+        topic = entry['topic_metadata']
+        pkg, kind, name = topic['type'].split('/')
+        desc = json.loads((share / pkg / kind / f'{name}.json').read_text())
+        hashes = {h['type_name']: h['hash_string'] for h in desc['type_hashes']}
+        assert topic['type_description_hash'] == hashes[topic['type']].strip()
+        assert topic['type_description_hash'].startswith('RIHS01_')
+        assert topic['serialization_format'] == 'cdr'
+        (qos,) = topic['offered_qos_profiles']
+        reliability, depth = offered.get(topic['name'], ('reliable', 10))
+        assert (qos['reliability'], qos['depth'], qos['history']) == (
+            reliability,
+            depth,
+            'keep_last',
+        )
+        assert qos['durability'] == 'volatile'
+        assert qos['deadline'] == {'sec': 9223372036, 'nsec': 854775807}  # infinite
+    # The MCAP file's own copy (what rosbag2 reads when given the bare file) says the same.
+    with open(bag / f'{bag.name}.mcap', 'rb') as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == 'rosbag2']
+    (record,) = records
+    assert YAML(typ='safe').load(record.metadata['serialized_metadata'])['ros_distro'] == 'jazzy'

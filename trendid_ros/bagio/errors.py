@@ -15,6 +15,10 @@ class BagDamagedError(BagError):
     """The bag's files are truncated, corrupt, or not a rosbag2 MCAP bag."""
 
 
+class BagFormatError(BagError):
+    """The bag is intact but in a form this package cannot use (serialisation, storage, ROS 1)."""
+
+
 class BagTopicError(BagError):
     """A required topic is missing, or carries an unexpected message type."""
 

@@ -19,11 +19,14 @@ import numpy as np
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
 
 from trendid_ros.bagio.convert import image_mm, msgtype_of, ns_to_seconds, stamp_ns, weight_g
 from trendid_ros.bagio.errors import (
     BagDamagedError,
     BagError,
+    BagFormatError,
     BagMessageError,
     BagNotFoundError,
     BagTopicError,
@@ -90,26 +93,72 @@ def _truth(custom: dict[str, str], key: str, n: int, path: Path) -> FloatArray |
     return values
 
 
-def _open(path: Path) -> Reader:
+_FORMAT_PROBLEMS = (
+    'Serialization format',
+    'Storage plugin',
+    'Compression format',
+    'Unrecognized storage format',
+    'Rosbag2 version',
+)
+"""Starts of rosbags' messages for intact bags in a form it cannot read (not damage)."""
+
+
+def _check_format(path: Path) -> None:
+    """Refuse what is not a ROS 2 CDR bag before opening it, saying what it is instead."""
+    if path.suffix == '.bag':
+        raise BagFormatError(
+            f'{path}: a ROS 1 bag; convert it to a ROS 2 bag first (e.g. `rosbags-convert '
+            '--src BAG --dst DIR`)'
+        )
+    meta = path / 'metadata.yaml'
+    if not meta.is_file():
+        return
+    try:
+        text = meta.read_text(encoding='utf-8')
+        info = YAML(typ='safe').load(text)['rosbag2_bagfile_information']
+        topics = [t['topic_metadata'] for t in info.get('topics_with_message_count') or []]
+        formats = {str(t['name']): str(t.get('serialization_format', 'cdr')) for t in topics}
+    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError) as err:
+        raise BagDamagedError(f'{path}: unreadable metadata.yaml: {err}') from err
+    other = {name: fmt for name, fmt in formats.items() if fmt != 'cdr'}
+    if other:
+        listed = ', '.join(f'{name} ({fmt})' for name, fmt in sorted(other.items()))
+        raise BagFormatError(
+            f'{path}: topics serialised in a format other than CDR: {listed}; only CDR '
+            '(what rosbag2 records from ROS 2 topics) can be read'
+        )
+
+
+def open_bag(path: Path) -> Reader:
+    """An open rosbag2 reader of ``path``; BagError subclasses say why a bag cannot be read."""
     if not path.exists():
         raise BagNotFoundError(f'{path}: no such bag')
     if path.is_dir() and not (path / 'metadata.yaml').exists():
         raise BagDamagedError(f'{path}: not a rosbag2 bag (no metadata.yaml)')
+    _check_format(path)
     try:
         reader = Reader(path)
         reader.open()
+    except ReaderError as err:
+        if str(err).startswith(_FORMAT_PROBLEMS):
+            raise BagFormatError(f'{path}: cannot read this bag: {err}') from err
+        raise _damaged(path, err) from err
     except _DAMAGE as err:
-        raise BagDamagedError(
-            f'{path}: cannot open bag: {err} (a truncated recording may be salvaged with '
-            '`mcap recover` or `ros2 bag reindex`)'
-        ) from err
+        raise _damaged(path, err) from err
     return reader
+
+
+def _damaged(path: Path, err: BaseException) -> BagDamagedError:
+    return BagDamagedError(
+        f'{path}: cannot open bag: {err} (a truncated recording may be salvaged with '
+        '`mcap recover` or `ros2 bag reindex`)'
+    )
 
 
 def read_session(path: Path | str, *, topics: TopicConfig = TopicConfig()) -> ReadResult:  # noqa: B008
     """Read the bag at ``path`` (a rosbag2 directory, or a bare .mcap file)."""
     path = Path(path)
-    reader = _open(path)
+    reader = open_bag(path)
     try:
         return _read(reader, path, topics)
     finally:

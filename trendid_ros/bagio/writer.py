@@ -1,4 +1,4 @@
-"""Write a session as one rosbag2 bag (MCAP storage, metadata version 9, Jazzy types).
+"""Write a session as one rosbag2 bag (MCAP storage, metadata version 9, Jazzy types and hashes).
 
 Per grasp i with time t_i (the image stamp), in cycle order (:class:`CellTiming`)::
 
@@ -17,7 +17,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 
 from trendid_ros.bagio.convert import (
@@ -28,6 +27,7 @@ from trendid_ros.bagio.convert import (
     weight_msg,
 )
 from trendid_ros.bagio.errors import BagError, BagExistsError
+from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import (
     EVENT_QOS,
     FLOAT64_TYPE,
@@ -84,7 +84,7 @@ def write_session(
         raise BagExistsError(f'{path}: exists already, not overwriting')
     path.parent.mkdir(parents=True, exist_ok=True)
     weight_type = msgtype_of(topics.scale_msg_type)
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer = JazzyWriter(path)
     try:
         with writer:
             for key, value in custom_data(session).items():

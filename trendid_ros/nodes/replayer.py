@@ -36,16 +36,20 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import try_shutdown
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from trendid_ros.bagio import BagDamagedError, BagExistsError, BagNotFoundError, BagTopicError
+from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
+from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH_TYPE, TopicConfig
+from trendid_ros.bagio.reader import open_bag
 from trendid_ros.core.evaluation.metrics import Scores
 from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes.bag_qos import offered_qos
 from trendid_ros.nodes.diagnostics import values_of
 
 _TYPES: dict[str, Any] = {IMAGE_TYPE: Image, FLOAT64_TYPE: Float64, WRENCH_TYPE: WrenchStamped}
@@ -209,14 +213,7 @@ class BagSource:
         """Message type name on the weight topic."""
 
     def _open(self) -> Reader:
-        if not self.path.exists():
-            raise BagNotFoundError(f'{self.path}: no such bag')
-        try:
-            reader = Reader(self.path)
-            reader.open()
-        except (ReaderError, OSError, ValueError) as e:
-            raise BagDamagedError(f'{self.path}: cannot open bag: {e}') from e
-        return reader
+        return open_bag(self.path)
 
     def messages(self) -> Iterator[BagMessage]:
         """The cycle messages in log-time order, read as they are played."""
@@ -238,13 +235,18 @@ def _shift(stamp: Any, ns: int) -> Any:
 
 
 class _Recorder:
-    """Raw CDR of received and sent messages into a new MCAP bag (thread-safe)."""
+    """Raw CDR of received and sent messages into a new MCAP bag (thread-safe).
 
-    def __init__(self, path: Path) -> None:
+    Each topic's connection carries the QoS profiles its publishers offer (``qos_of``, asked
+    at the topic's first message), as rosbag2 records them.
+    """
+
+    def __init__(self, path: Path, qos_of: Callable[[str], list[Qos]]) -> None:
         if path.exists():
             raise BagExistsError(f'{path}: exists already, not overwriting')
-        self._writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer = JazzyWriter(path)
         self._writer.open()
+        self._qos_of = qos_of
         self._conns: dict[str, Any] = {}
         self._lock = threading.Lock()
 
@@ -252,7 +254,7 @@ class _Recorder:
         with self._lock:
             if topic not in self._conns:
                 self._conns[topic] = self._writer.add_connection(
-                    topic, msgtype, typestore=TYPESTORE
+                    topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=self._qos_of(topic)
                 )
             self._writer.write(self._conns[topic], time.time_ns(), raw)
 
@@ -276,7 +278,11 @@ class Replayer(Node):
         self.cfg = cfg
         tc = cfg.topics
         self._node_name = node_name
-        self._recorder = _Recorder(record) if record is not None else None
+        self._recorder = (
+            _Recorder(record, lambda topic: offered_qos(self, topic))
+            if record is not None
+            else None
+        )
         self._cv = threading.Condition()
         self._predictions: list[np.ndarray] = []
         self._depths: list[float] = []
