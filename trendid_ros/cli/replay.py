@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 
 from trendid_ros.bagio import BagError
+from trendid_ros.cli import bag_topics
 from trendid_ros.nodes import process
 from trendid_ros.nodes.replayer import (
     ReplayConfig,
@@ -79,6 +80,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument('--out', type=Path, metavar='FILE', help='write the report as JSON')
     parser.add_argument('--quiet', action='store_true', help='no line per grasp')
+    bag_topics.configure(parser)
 
 
 def _param(text: str) -> tuple[str, process.ParamValue]:
@@ -117,12 +119,14 @@ def run(args: argparse.Namespace) -> int:
         loops=LOOP_FOREVER if args.loop else args.loops,
         reset_between_bags=not args.no_reset,
         discovery_timeout_s=args.wait,
+        bag_topics=bag_topics.topic_config(args),
     )
     node = None
     try:
         params = dict(_param(p) for p in args.param)
         if args.model is not None:
             params['model_path'] = str(args.model.resolve())
+            params.setdefault('scale_msg_type', args.scale_type)  # what the bags carry
             if args.state_dir is not None:
                 params['state_dir'] = str(args.state_dir.resolve())
             log = Path(tempfile.mkdtemp(prefix='trendid_replay_')) / 'grasp_weight_node.log'

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.bagio import BagError, read_session
+from trendid_ros.bagio import BagError, TopicConfig, read_session
+from trendid_ros.cli import bag_topics
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
@@ -91,6 +92,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         'chooses)',
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    bag_topics.configure(parser)
 
 
 def _bag_paths(root: Path) -> list[Path]:
@@ -100,7 +102,7 @@ def _bag_paths(root: Path) -> list[Path]:
     return dirs + loose
 
 
-def _read_bags(root: Path) -> list[Session]:
+def _read_bags(root: Path, topics: TopicConfig) -> list[Session]:
     if not root.is_dir():
         raise BagError(f'{root}: no such directory')
     paths = _bag_paths(root)
@@ -108,7 +110,7 @@ def _read_bags(root: Path) -> list[Session]:
         raise BagError(f'{root}: no rosbag2 bags under it')
     sessions = []
     for path in paths:
-        result = read_session(path)
+        result = read_session(path, topics=topics)
         print(result.summary(), file=sys.stderr)
         if len(result.session):
             sessions.append(result.session)
@@ -128,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             )
             sessions = generate_dataset(sim)
         else:
-            sessions = _read_bags(args.bags)
+            sessions = _read_bags(args.bags, bag_topics.topic_config(args))
         cfg = replace(
             _TRAIN,
             model=replace(_TRAIN.model, trend_dim=args.trend_dim),

@@ -44,6 +44,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
+from trendid_ros.bagio.convert import msgtype_of
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH_TYPE, TopicConfig
 from trendid_ros.bagio.reader import open_bag
@@ -92,7 +93,9 @@ class ReplayConfig:
     """Call the node's ``~/reset_trend`` before each bag pass after the first: a bag (and
     each repeat of it) starts from its environment's first state."""
     topics: TopicConfig = field(default_factory=TopicConfig)
-    """Topic names of the bags (the node's must match, remap it otherwise)."""
+    """Topics the replay publishes to: the node's (remap the node when a cell renames them)."""
+    bag_topics: TopicConfig | None = None
+    """Topic names and scale type as recorded in the bags; None: the same as ``topics``."""
 
 
 @dataclass
@@ -201,14 +204,28 @@ class BagSource:
         reader = self._open()
         try:
             present = {c.topic: c.msgtype for c in reader.connections if c.topic in self._kinds}
+            in_bag = sorted({c.topic for c in reader.connections})
         finally:
             reader.close()
         for topic in (tc.image, tc.weight):
             if topic not in present:
-                raise BagTopicError(f'{self.path}: topic {topic} is missing')
+                raise BagTopicError(
+                    f'{self.path}: topic {topic} is missing (topics in the bag: {in_bag})'
+                )
+        expected = {
+            tc.image: IMAGE_TYPE,
+            tc.executed_depth: FLOAT64_TYPE,
+            tc.weight: msgtype_of(tc.scale_msg_type),
+        }
         for topic, msgtype in present.items():
-            if msgtype not in _TYPES or (topic == tc.image) != (msgtype == IMAGE_TYPE):
-                raise BagTopicError(f'{self.path}: topic {topic} carries {msgtype}')
+            if msgtype != expected[topic]:
+                hint = ''
+                if topic == tc.weight and msgtype in (FLOAT64_TYPE, WRENCH_TYPE):
+                    hint = f' (scale type {"wrench" if msgtype == WRENCH_TYPE else "float64"}?)'
+                raise BagTopicError(
+                    f'{self.path}: topic {topic} carries {msgtype}, expected '
+                    f'{expected[topic]}{hint}'
+                )
         self.weight_type = present[tc.weight]
         """Message type name on the weight topic."""
 
@@ -532,7 +549,7 @@ def run_replay(
     rclpy is initialised without its signal handlers, so a Ctrl-C ends the playing (the
     report covers what was sent) instead of tearing the context down mid-way.
     """
-    bags = [BagSource(Path(p), cfg.topics) for p in paths]
+    bags = [BagSource(Path(p), cfg.bag_topics or cfg.topics) for p in paths]
     weight_types = {b.weight_type for b in bags}
     if len(weight_types) > 1:
         raise BagTopicError(f'the bags mix weight types {sorted(weight_types)}')

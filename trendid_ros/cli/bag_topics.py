@@ -1,0 +1,51 @@
+"""Options naming a cell's own bag topics (`trendid train --bags`, `trendid replay`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from trendid_ros.bagio import TopicConfig
+
+_DEFAULT = TopicConfig()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """``--image-topic``, ``--executed-depth-topic``, ``--weight-topic``, ``--scale-type``."""
+    group = parser.add_argument_group(
+        'bag topics', 'names and types as the bags were recorded (a cell may use its own)'
+    )
+    group.add_argument(
+        '--image-topic',
+        default=_DEFAULT.image,
+        metavar='TOPIC',
+        help='depth images, sensor_msgs/msg/Image (default %(default)s)',
+    )
+    group.add_argument(
+        '--executed-depth-topic',
+        default=_DEFAULT.executed_depth,
+        metavar='TOPIC',
+        help='executed insertion depth, std_msgs/msg/Float64 mm (default %(default)s)',
+    )
+    group.add_argument(
+        '--weight-topic',
+        default=_DEFAULT.weight,
+        metavar='TOPIC',
+        help='grasped weight (default %(default)s)',
+    )
+    group.add_argument(
+        '--scale-type',
+        choices=('float64', 'wrench'),
+        default=_DEFAULT.scale_msg_type,
+        help='weight message: float64 (std_msgs/msg/Float64, grams) or wrench '
+        '(geometry_msgs/msg/WrenchStamped, force.z in N) (default %(default)s)',
+    )
+
+
+def topic_config(args: argparse.Namespace) -> TopicConfig:
+    """The :class:`TopicConfig` the options name."""
+    return TopicConfig(
+        image=args.image_topic,
+        executed_depth=args.executed_depth_topic,
+        weight=args.weight_topic,
+        scale_msg_type=args.scale_type,
+    )
