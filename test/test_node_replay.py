@@ -12,6 +12,7 @@ import pytest
 from node_harness import BAGS, BIN, cell_client, start_node, tiny_model
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
+from ruamel.yaml import YAML
 from std_msgs.msg import Float64MultiArray
 
 from trendid_ros.bagio import read_session
@@ -74,6 +75,18 @@ def test_trendid_replay_cli_records_and_reports(tmp_path: Path) -> None:
         if c.topic == '/grasp/weight_prediction'
     ]
     reader.close()
+    # rosbag2's metadata: the distribution, and each topic's publishers' offered QoS.
+    info = YAML(typ='safe').load((rec / 'metadata.yaml').read_text())
+    info = info['rosbag2_bagfile_information']
+    assert info['ros_distro'] == 'jazzy'
+    offered = {
+        t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+        for t in info['topics_with_message_count']
+    }
+    assert {q['reliability'] for q in offered['/grasp/weight_prediction']} == {'reliable'}
+    assert {q['durability'] for q in offered['/trend/state']} == {'transient_local'}
+    # What replay offers (DDS discovery carries no history depth: 0, as rosbag2 records it).
+    assert {q['reliability'] for q in offered['/depth/image_raw']} == {'reliable'}
     for rows in preds:
         assert rows.shape == (64, 3)
         assert np.all(np.diff(rows[:, 0]) > 0)  # candidate depths ascending
