@@ -63,7 +63,8 @@ def test_truncated_mcap(tmp_path: Path, keep: float) -> None:
     [
         (0.1, 0.6, BagDamagedError, 'damaged bag: read 0 of the 30 messages its index declares'),
         (0.5, 0.52, BagDamagedError, 'damaged bag: read 24 of the 30 messages'),
-        (0.3, 0.35, BagMessageError, 'is not a valid sensor_msgs/msg/Image'),
+        (0.4, 0.45, BagMessageError, 'is not a valid sensor_msgs/msg/Image'),
+        (0.28, 0.3, BagDamagedError, 'damaged bag, reading stopped'),  # a size read as huge
         (0.05, 0.9, BagDamagedError, 'cannot open bag'),  # a record size read as huge
     ],
 )

@@ -223,7 +223,8 @@ def test_metadata_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
     """ros_distro jazzy, offered QoS per topic, RIHS01 hashes of the installed messages."""
     from ruamel.yaml import YAML
 
-    bag = write_session(hand_session(), tmp_path, topics=TopicConfig(scale_msg_type='wrench'))
+    topics = TopicConfig(scale_msg_type='wrench')
+    bag = write_session(hand_session(), tmp_path, topics=topics)
     meta = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
     info = meta['rosbag2_bagfile_information']
     assert info['ros_distro'] == 'jazzy' and info['version'] == 9
@@ -246,8 +247,20 @@ def test_metadata_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
         )
         assert qos['durability'] == 'volatile'
         assert qos['deadline'] == {'sec': 9223372036, 'nsec': 854775807}  # infinite
-    # The MCAP file's own copy (what rosbag2 reads when given the bare file) says the same.
+    # The MCAP file's own copy (what rosbag2 reads when given the bare file) says the same,
+    # and each channel carries its QoS and type hash as rosbag2_storage_mcap writes them.
+    hashes = {
+        e['topic_metadata']['name']: e['topic_metadata']['type_description_hash']
+        for e in info['topics_with_message_count']
+    }
     with open(bag / f'{bag.name}.mcap', 'rb') as f:
-        records = [m for m in make_reader(f).iter_metadata() if m.name == 'rosbag2']
+        reader = make_reader(f)
+        records = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        channels = reader.get_summary().channels.values()  # type: ignore[union-attr]
     (record,) = records
     assert YAML(typ='safe').load(record.metadata['serialized_metadata'])['ros_distro'] == 'jazzy'
+    assert {c.topic: c.metadata['topic_type_hash'] for c in channels} == hashes
+    for c in channels:
+        (qos,) = YAML(typ='safe').load(c.metadata['offered_qos_profiles'])
+        assert qos['reliability'] == offered.get(c.topic, ('reliable', 10))[0]
+    assert read_session(bag, topics=topics).report.paired == N  # rosbags reads them back

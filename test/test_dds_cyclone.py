@@ -60,7 +60,8 @@ def test_cyclone_dds_peer_drives_the_node(tmp_path: Path) -> None:
         log = node.log_text()
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.splitlines()[-1])
-    print('cyclone peer:', json.dumps(result))
+    seen = {k: result.get(k) for k in ('matched', 'match_seconds', 'images_sent', 'depths')}
+    print('cyclone peer:', json.dumps(seen))
     matched = result['matched']
     assert all(n >= 1 for n in matched.values()), f'unmatched endpoints: {matched}\n{log[-2000:]}'
 

@@ -41,7 +41,16 @@ from trendid_ros.bagio.layout import (
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, PairingReport, Rejection
 from trendid_ros.core.session import FloatArray, ImageArray, Session
 
-_DAMAGE = (ReaderError, OSError, EOFError, struct.error, ValueError, IndexError, MemoryError)
+_DAMAGE = (
+    ReaderError,
+    OSError,
+    EOFError,
+    struct.error,
+    ValueError,
+    IndexError,
+    MemoryError,
+    OverflowError,
+)
 """What rosbags raises on a damaged file (MemoryError: a corrupt record size read as huge)."""
 
 
