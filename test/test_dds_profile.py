@@ -33,6 +33,9 @@ def test_a_profile_of_the_users_own_is_kept() -> None:
     rosenv.isolate(env)
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/cell/fastdds.xml'
     assert 'FASTDDS_DEFAULT_PROFILES_FILE' not in env
+    stock = {'FASTDDS_DEFAULT_PROFILES_FILE': ''}  # set empty: stock Fast DDS, no profile
+    rosenv.isolate(stock)
+    assert stock['FASTDDS_DEFAULT_PROFILES_FILE'] == '' and rosenv.PROFILE_VARS[0] not in stock
     fresh: dict[str, str] = {}
     rosenv.isolate(fresh)
     assert fresh['FASTDDS_DEFAULT_PROFILES_FILE'] == str(rosenv.FASTDDS_PROFILE)

@@ -66,10 +66,11 @@ def use_fastdds_profile(env: MutableMapping[str, str] | None = None) -> bool:
     """Point Fast DDS at :data:`FASTDDS_PROFILE` in ``env`` (default os.environ).
 
     Leaves ``env`` alone (and returns False) when the user set either of
-    :data:`PROFILE_VARS`. Must run before rclpy starts in the process it is for.
+    :data:`PROFILE_VARS`: to a profile of their own, or empty for stock Fast DDS. Must run
+    before rclpy starts in the process it is for.
     """
     target = os.environ if env is None else env
-    if any(target.get(var) for var in PROFILE_VARS):
+    if any(var in target for var in PROFILE_VARS):
         return False
     for var in PROFILE_VARS:
         target[var] = str(FASTDDS_PROFILE)
