@@ -43,6 +43,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
+from trendid_ros import rosenv
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
 from trendid_ros.bagio.convert import msgtype_of
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
@@ -553,6 +554,7 @@ def run_replay(
     weight_types = {b.weight_type for b in bags}
     if len(weight_types) > 1:
         raise BagTopicError(f'the bags mix weight types {sorted(weight_types)}')
+    rosenv.use_fastdds_profile()  # before rclpy, also when playing into a node already running
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
