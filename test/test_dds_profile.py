@@ -71,7 +71,15 @@ def test_dds_ports_listen_on_loopback_only() -> None:
     try:
         node = rclpy.create_node('profile_probe', context=context)
         node.create_publisher(Float64, 'probe', 10)
-        ports = [s for s in _udp_sockets() if first <= s[1] < first + 250]  # ... + offsets
+        ephemeral = [
+            int(p) for p in Path('/proc/sys/net/ipv4/ip_local_port_range').read_text().split()
+        ]
+        # ... + offsets; not the OS's ephemeral ports (send sockets), which domain 101 reaches.
+        ports = [
+            s
+            for s in _udp_sockets()
+            if first <= s[1] < first + 250 and not ephemeral[0] <= s[1] <= ephemeral[1]
+        ]
     finally:
         rclpy.shutdown(context=context)
     assert ports, 'no DDS port of this domain open'
