@@ -2,8 +2,9 @@
 
 The node runs on Fast DDS with the shipped profile (trendid_ros/rosenv.py); the peer uses
 Cyclone's own transport restricted to 127.0.0.1 (no multicast, unicast discovery to
-127.0.0.1) on the test's ROS_DOMAIN_ID. Image in, prediction and insertion depth out, and a
-``reset_trend`` service call: every step over plain DDS with the ROS 2 wire types.
+127.0.0.1) on the test's ROS_DOMAIN_ID. Image in, prediction and insertion depth out,
+executed depth and weight in, Trend state out, and a ``reset_trend`` service call: every
+step over plain DDS with the ROS 2 wire types.
 """
 
 from __future__ import annotations
@@ -60,7 +61,10 @@ def test_cyclone_dds_peer_drives_the_node(tmp_path: Path) -> None:
         log = node.log_text()
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.splitlines()[-1])
-    seen = {k: result.get(k) for k in ('matched', 'match_seconds', 'images_sent', 'depths')}
+    seen = {
+        k: result.get(k)
+        for k in ('matched', 'match_seconds', 'images_sent', 'depths', 'trend_updates')
+    }
     print('cyclone peer:', json.dumps(seen))
     matched = result['matched']
     assert all(n >= 1 for n in matched.values()), f'unmatched endpoints: {matched}\n{log[-2000:]}'
@@ -72,5 +76,9 @@ def test_cyclone_dds_peer_drives_the_node(tmp_path: Path) -> None:
     assert np.all(np.isfinite(mean_g)) and np.all(std_g > 0)
     chosen = result['depths'][0]
     assert depth_mm[0] - 1e-9 <= chosen <= depth_mm[-1] + 1e-9
+
+    assert result['trend_updates'] == 1, f'no Trend update from the weight\n{log[-2000:]}'
+    (trend,) = result['trend_after_weight']  # z and z-dot of the updated state
+    assert len(trend) >= 2 and len(trend) % 2 == 0 and np.all(np.isfinite(trend))
 
     assert result['reset_replies'] and result['reset_replies'][0]['success'] is True

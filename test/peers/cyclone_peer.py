@@ -3,7 +3,8 @@
 Usage: ``cyclone_peer.py IMAGE.npy`` with ``CYCLONEDDS_URI`` (loopback) and ``ROS_DOMAIN_ID``
 set. It matches the node's 9 endpoints (ROS 2 topics ``rt/...``, the reset service's
 ``rq/...Request`` / ``rr/...Reply``), publishes the 16UC1 depth image until a prediction
-comes back, calls ``reset_trend`` and prints one JSON line of what it saw.
+comes back, reports the chosen depth as executed and a weight (the node updates its Trend),
+calls ``reset_trend`` and prints one JSON line of what it saw.
 
 The IDL types below are the ROS 2 messages' wire format (XCDR1, final structs) under the
 names rosidl gives them on DDS (``pkg::msg::dds_::Name_``).
@@ -30,6 +31,7 @@ from cyclonedds.util import duration
 NODE = 'grasp_weight_predictor'
 MATCH_TIMEOUT_S = 40.0
 ANSWER_TIMEOUT_S = 30.0
+WEIGHT_G = 7.5
 
 
 @dataclass
@@ -201,6 +203,26 @@ def main() -> int:
             depths += [s.data for s in readers['depth'].take(N=10)]
             time.sleep(0.01)
     result.update(images_sent=sent, predictions=predictions[:1], depths=depths[:1])
+    if not depths:
+        print(json.dumps(result), flush=True)
+        return 0
+
+    # The robot executes the chosen depth, the scale weighs: the node updates the Trend.
+    readers['trend'].take(N=100)  # the start state (transient local), if it came
+    writers['executed'].write(Float64(depths[0]))
+    time.sleep(0.2)
+    writers['weight'].write(Float64(WEIGHT_G))
+    updates: list[int] = []  # the node's diagnostics count its Trend updates
+
+    def updated() -> bool:
+        for sample in readers['diagnostics'].take(N=100):
+            for status in sample.status:
+                updates.extend(int(kv.value) for kv in status.values if kv.key == 'trend_updates')
+        return bool(updates) and updates[-1] >= 1
+
+    _wait(updated, ANSWER_TIMEOUT_S)
+    trends = [list(t.data) for t in readers['trend'].take(N=10)]
+    result.update(trend_updates=updates[-1] if updates else None, trend_after_weight=trends[-1:])
 
     writers['request'].write(TriggerRequest())
     replies: list[dict[str, object]] = []
