@@ -47,6 +47,12 @@ def test_train_reads_a_cell_bag_by_its_topic_names(tmp_path: Path) -> None:
     plain = _run('train', '--bags', str(bag.parent), '--out', str(out), '--quick', '--no-progress')
     assert plain.returncode == 1
     assert f'topic /depth/image_raw is missing (topics in the bag: [{CELL.image!r}' in plain.stderr
+    no_scale = _run('train', '--bags', str(bag.parent), '--out', str(out), *OPTIONS[:-2])
+    assert no_scale.returncode == 1
+    assert (
+        f'topic {CELL.weight} carries geometry_msgs/msg/WrenchStamped, expected '
+        'std_msgs/msg/Float64 (a WrenchStamped scale? scale type wrench)'
+    ) in no_scale.stderr
     done = _run(
         'train', '--bags', str(bag.parent), '--out', str(out), '--quick', '--no-progress', *OPTIONS
     )

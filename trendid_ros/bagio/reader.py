@@ -36,6 +36,7 @@ from trendid_ros.bagio.layout import (
     IMAGE_TYPE,
     RESERVED_KEYS,
     TYPESTORE,
+    WRENCH_TYPE,
     TopicConfig,
 )
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, PairingReport, Rejection
@@ -86,8 +87,19 @@ def _connections(reader: Reader, path: Path, topic: str, msgtype: str) -> list[C
         raise BagTopicError(f'{path}: topic {topic} is missing (topics in the bag: {present})')
     wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
     if wrong:
-        raise BagTopicError(f'{path}: topic {topic} carries {wrong[0]}, expected {msgtype}')
+        hint = _HINTS.get((msgtype, wrong[0]), '')
+        raise BagTopicError(f'{path}: topic {topic} carries {wrong[0]}, expected {msgtype}{hint}')
     return conns
+
+
+_HINTS = {
+    (FLOAT64_TYPE, WRENCH_TYPE): ' (a WrenchStamped scale? scale type wrench)',
+    (WRENCH_TYPE, FLOAT64_TYPE): ' (a Float64 scale in grams? scale type float64)',
+    (IMAGE_TYPE, 'sensor_msgs/msg/CompressedImage'): (
+        ' (compressed depth images cannot be read: record the raw depth topic)'
+    ),
+}
+"""Hints for the (expected, found) message types a cell's bag most often mixes up."""
 
 
 def _truth(custom: dict[str, str], key: str, n: int, path: Path) -> FloatArray | None:
