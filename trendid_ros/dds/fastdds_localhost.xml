@@ -6,10 +6,12 @@
   FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_DEFAULT_PROFILES_FILE is set already.
   - UDPv4 only on 127.0.0.1 (interface allowlist): the participant announces 127.0.0.1, so a
     participant of another DDS implementation on this host (e.g. Cyclone DDS on loopback)
-    matches; nothing is sent or received on any other interface.
-  - Shared memory with a 16 MiB segment: a 640x480 16UC1 image (614 kB) travels as one
-    sample between Fast DDS participants instead of ten UDP fragments, which the stock
-    212 kB socket buffer drops when a lone image arrives under best effort.
+    matches; its DDS ports listen on 127.0.0.1 only (stock: 0.0.0.0).
+  - Shared memory with a 4 MiB segment (six 640x480 16UC1 images of 614 kB; stock: 512 kB,
+    less than one): an image travels as one sample between Fast DDS participants instead of
+    ten UDP fragments, of which a lone best-effort image often loses one (measured here: 298
+    of 1000 arrived stock, 77 of 200 over UDP alone even with the 4 MiB buffers below).
+    The segment is a sparse file in /dev/shm per participant.
   - 4 MiB UDP socket buffers (Linux caps them at net.core.rmem_max / wmem_max) for what
     still goes over UDP: participants of other DDS implementations.
 -->
@@ -19,7 +21,7 @@
       <transport_descriptor>
         <transport_id>trendid_shm</transport_id>
         <type>SHM</type>
-        <segment_size>16777216</segment_size>
+        <segment_size>4194304</segment_size>
       </transport_descriptor>
       <transport_descriptor>
         <transport_id>trendid_udp_loopback</transport_id>
