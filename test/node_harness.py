@@ -122,7 +122,7 @@ class CellClient(Node):
             Float64MultiArray,
             topics.TREND,
             lambda m: self._add(self.trends, convert.trend_from_msg(m)),
-            topics.TREND_QOS,
+            topics.TREND_LISTENER_QOS,
         )
         self.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -34,14 +33,6 @@ from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
 
-TREND_LOG_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-"""Matches the node's ``trend/state`` (reliable, transient local) and keeps every update."""
-
 
 class TrendLog(Node):
     """Every ``trend/state`` z of one node, in arrival order (thread-safe reads)."""
@@ -51,7 +42,9 @@ class TrendLog(Node):
         super().__init__('trendid_demo_trend_log', **kw)
         self._lock = threading.Lock()
         self._z: list[np.ndarray] = []
-        self.create_subscription(Float64MultiArray, topics.TREND, self._on_trend, TREND_LOG_QOS)
+        self.create_subscription(
+            Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_LISTENER_QOS
+        )
 
     def _on_trend(self, msg: Float64MultiArray) -> None:
         z = convert.trend_from_msg(msg)[0].copy()

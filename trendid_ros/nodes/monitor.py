@@ -77,7 +77,9 @@ class CellMonitor(Node):
                 (Float64, topics.WEIGHT, topics.EVENT_QOS, self._weights),
             )
         ]
-        self.create_subscription(Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_QOS)
+        self.create_subscription(
+            Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_LISTENER_QOS
+        )
 
     def _appender(self, target: list[Any]) -> Callable[[Any], None]:
         def on_msg(msg: Any) -> None:

@@ -7,12 +7,12 @@ play``. The grasp cycle's order is kept whatever the rate: after each image the 
 waits for the node's decision (``grasp/weight_prediction`` and ``grasp/insertion_depth``)
 before it sends that cycle's executed depth and weight, and publishes the image again if no
 decision came within ``decision_timeout_s``; after a labelled grasp's weight it waits for the
-node's Trend update (its ``trend/state``, at most ``update_timeout_s``: a rolled-back update
-publishes none) before the next image, as a cell's grasp cycle does, so every decision is
-made with the Trend of all the grasps before it, whatever the load on the machine. With
-``loops`` > 1 every later pass over a bag shifts its header stamps by its span plus one mean
-gap between messages, so time never goes backwards for the node. Messages are read from the
-bag as they are played.
+node's Trend update (its ``trend/state``, or a rollback counted in its ``/diagnostics``; at
+most ``update_timeout_s``) before the next image, as a cell's grasp cycle does, so every
+decision is made with the Trend of all the grasps before it, whatever the load on the
+machine. With ``loops`` > 1 every later pass over a bag shifts its header stamps by its span
+plus one mean gap between messages, so time never goes backwards for the node. Messages are
+read from the bag as they are played.
 
 Metrics, for each labelled grasp sent (a weight after a decided image): the node's
 prediction at the executed depth, linearly interpolated between its K candidates, against the
@@ -35,16 +35,22 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from trendid_ros.bagio import BagDamagedError, BagExistsError, BagNotFoundError, BagTopicError
+from trendid_ros import rosenv
+from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
+from trendid_ros.bagio.convert import msgtype_of
+from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH_TYPE, TopicConfig
+from trendid_ros.bagio.reader import open_bag
 from trendid_ros.core.evaluation.metrics import Scores
 from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes.bag_qos import offered_qos
 from trendid_ros.nodes.diagnostics import values_of
 from trendid_ros.nodes.spinner import background_spinner
 
@@ -53,7 +59,12 @@ _TYPES: dict[str, Any] = {IMAGE_TYPE: Image, FLOAT64_TYPE: Float64, WRENCH_TYPE:
 RECORDED = (
     (topics.PREDICTION, Float64MultiArray, 'std_msgs/msg/Float64MultiArray', topics.EVENT_QOS),
     (topics.INSERTION_DEPTH, Float64, FLOAT64_TYPE, topics.EVENT_QOS),
-    (topics.TREND, Float64MultiArray, 'std_msgs/msg/Float64MultiArray', topics.TREND_QOS),
+    (
+        topics.TREND,
+        Float64MultiArray,
+        'std_msgs/msg/Float64MultiArray',
+        topics.TREND_LISTENER_QOS,
+    ),
     (
         topics.DIAGNOSTICS,
         DiagnosticArray,
@@ -78,8 +89,9 @@ class ReplayConfig:
     """Passes over the bags (each pass plays every bag)."""
     decision_timeout_s: float = 5.0
     """Publish an image again when no decision came within this, s."""
-    update_timeout_s: float = 5.0
-    """Longest wait for the node's Trend update after a labelled grasp's weight, s."""
+    update_timeout_s: float = 30.0
+    """Longest wait for the node's Trend update (or its rollback, as its diagnostics report
+    it) after a labelled grasp's weight, s."""
     image_retries: int = 3
     """Publishes of one image before it counts as undecided."""
     discovery_timeout_s: float = 30.0
@@ -90,7 +102,9 @@ class ReplayConfig:
     """Call the node's ``~/reset_trend`` before each bag pass after the first: a bag (and
     each repeat of it) starts from its environment's first state."""
     topics: TopicConfig = field(default_factory=TopicConfig)
-    """Topic names of the bags (the node's must match, remap it otherwise)."""
+    """Topics the replay publishes to: the node's (remap the node when a cell renames them)."""
+    bag_topics: TopicConfig | None = None
+    """Topic names and scale type as recorded in the bags; None: the same as ``topics``."""
 
 
 @dataclass
@@ -199,26 +213,33 @@ class BagSource:
         reader = self._open()
         try:
             present = {c.topic: c.msgtype for c in reader.connections if c.topic in self._kinds}
+            in_bag = sorted({c.topic for c in reader.connections})
         finally:
             reader.close()
         for topic in (tc.image, tc.weight):
             if topic not in present:
-                raise BagTopicError(f'{self.path}: topic {topic} is missing')
+                raise BagTopicError(
+                    f'{self.path}: topic {topic} is missing (topics in the bag: {in_bag})'
+                )
+        expected = {
+            tc.image: IMAGE_TYPE,
+            tc.executed_depth: FLOAT64_TYPE,
+            tc.weight: msgtype_of(tc.scale_msg_type),
+        }
         for topic, msgtype in present.items():
-            if msgtype not in _TYPES or (topic == tc.image) != (msgtype == IMAGE_TYPE):
-                raise BagTopicError(f'{self.path}: topic {topic} carries {msgtype}')
+            if msgtype != expected[topic]:
+                hint = ''
+                if topic == tc.weight and msgtype in (FLOAT64_TYPE, WRENCH_TYPE):
+                    hint = f' (scale type {"wrench" if msgtype == WRENCH_TYPE else "float64"}?)'
+                raise BagTopicError(
+                    f'{self.path}: topic {topic} carries {msgtype}, expected '
+                    f'{expected[topic]}{hint}'
+                )
         self.weight_type = present[tc.weight]
         """Message type name on the weight topic."""
 
     def _open(self) -> Reader:
-        if not self.path.exists():
-            raise BagNotFoundError(f'{self.path}: no such bag')
-        try:
-            reader = Reader(self.path)
-            reader.open()
-        except (ReaderError, OSError, ValueError) as e:
-            raise BagDamagedError(f'{self.path}: cannot open bag: {e}') from e
-        return reader
+        return open_bag(self.path)
 
     def messages(self) -> Iterator[BagMessage]:
         """The cycle messages in log-time order, read as they are played."""
@@ -240,13 +261,18 @@ def _shift(stamp: Any, ns: int) -> Any:
 
 
 class _Recorder:
-    """Raw CDR of received and sent messages into a new MCAP bag (thread-safe)."""
+    """Raw CDR of received and sent messages into a new MCAP bag (thread-safe).
 
-    def __init__(self, path: Path) -> None:
+    Each topic's connection carries the QoS profiles its publishers offer (``qos_of``, asked
+    at the topic's first message), as rosbag2 records them.
+    """
+
+    def __init__(self, path: Path, qos_of: Callable[[str], list[Qos]]) -> None:
         if path.exists():
             raise BagExistsError(f'{path}: exists already, not overwriting')
-        self._writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer = JazzyWriter(path)
         self._writer.open()
+        self._qos_of = qos_of
         self._conns: dict[str, Any] = {}
         self._lock = threading.Lock()
 
@@ -254,7 +280,7 @@ class _Recorder:
         with self._lock:
             if topic not in self._conns:
                 self._conns[topic] = self._writer.add_connection(
-                    topic, msgtype, typestore=TYPESTORE
+                    topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=self._qos_of(topic)
                 )
             self._writer.write(self._conns[topic], time.time_ns(), raw)
 
@@ -278,7 +304,11 @@ class Replayer(Node):
         self.cfg = cfg
         tc = cfg.topics
         self._node_name = node_name
-        self._recorder = _Recorder(record) if record is not None else None
+        self._recorder = (
+            _Recorder(record, lambda topic: offered_qos(self, topic))
+            if record is not None
+            else None
+        )
         self._cv = threading.Condition()
         self._predictions: list[np.ndarray] = []
         self._depths: list[float] = []
@@ -368,6 +398,10 @@ class Replayer(Node):
                 f'within {self.cfg.discovery_timeout_s:g} s: start one (grasp_weight_node '
                 '--ros-args -p model_path:=...) or pass --model to let replay start it'
             )
+
+    def _rolled_back(self) -> int:
+        """Updates the node rolled back (they publish no trend/state), per its diagnostics."""
+        return int((self._diag or {}).get('rejected.trend_update_rolled_back', '0'))
 
     def _counter(self, key: str) -> int:
         with self._cv:
@@ -483,7 +517,7 @@ class Replayer(Node):
                 self._send('executed', msg)
             else:
                 with self._cv:
-                    updates = self._trend_count
+                    updates, rolled_back = self._trend_count, self._rolled_back()
                 self._send('weight', msg)
                 if decision is None:
                     continue  # no decision to pair with: not a labelled grasp for the node
@@ -497,8 +531,8 @@ class Replayer(Node):
                     self._on_grasp(len(report.grasps), record)
                 decision = None
 
-                def updated(n: int = updates) -> bool:
-                    return self._trend_count > n
+                def updated(n: int = updates, r: int = rolled_back) -> bool:
+                    return self._trend_count > n or self._rolled_back() > r
 
                 self._wait(updated, self.cfg.update_timeout_s)
         report.partial_bag_s = 0.0
@@ -535,10 +569,11 @@ def run_replay(
     rclpy is initialised without its signal handlers, so a Ctrl-C ends the playing (the
     report covers what was sent) instead of tearing the context down mid-way.
     """
-    bags = [BagSource(Path(p), cfg.topics) for p in paths]
+    bags = [BagSource(Path(p), cfg.bag_topics or cfg.topics) for p in paths]
     weight_types = {b.weight_type for b in bags}
     if len(weight_types) > 1:
         raise BagTopicError(f'the bags mix weight types {sorted(weight_types)}')
+    rosenv.use_fastdds_profile()  # before rclpy, also when playing into a node already running
     with background_spinner() as spinner:
         node = Replayer(cfg, weight_types.pop(), record, context=spinner.context)
         spinner.add(node)

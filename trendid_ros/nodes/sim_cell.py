@@ -33,6 +33,7 @@ from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 
+from trendid_ros import rosenv
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
 from trendid_ros.nodes import convert, topics
 
@@ -96,7 +97,9 @@ class SimCellNode(Node):
         )
         self._trends = 0
         self._trends_at_weight: int | None = None  # trend/state count when the weight went
-        self.create_subscription(Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_QOS)
+        self.create_subscription(
+            Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_LISTENER_QOS
+        )
         self.done = 0
         """Cycles completed."""
         self.finished = False
@@ -206,6 +209,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy form): run the cell until done or SIGINT/SIGTERM."""
     code = 0
     node: SimCellNode | None = None
+    rosenv.use_fastdds_profile()  # before rclpy: loopback UDP, big SHM segments
     try:
         rclpy.init(args=args)
         node = SimCellNode()

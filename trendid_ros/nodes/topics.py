@@ -61,6 +61,15 @@ TREND_QOS = QoSProfile(
 )
 """Trend state: reliable, keep last 1, transient local (a late joiner gets the latest)."""
 
+TREND_LISTENER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""How this project's listeners take ``trend/state`` (matches TREND_QOS): a reader's history
+deeper than one, so updates that arrive together on a busy machine are each counted."""
+
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 """Default QoS: reliable, keep last 10, volatile."""
 

@@ -122,6 +122,7 @@ class TrendTracker:
             (self._feats, self._depths, self._weights, self._times) = saved[:4]
             self._theta, self._damping, self._prior, self._posterior = saved[4:]
             raise
+        self._posterior = post  # only a checked posterior is ever visible to other threads
         return post
 
     def _add_many(
@@ -146,8 +147,7 @@ class TrendTracker:
         self._times.extend(float(t) for t in new.times_s)
         model, d = self.model, self.model.trend_dim
         if d == 0:
-            self._posterior = _no_trend(self._posterior, self._window())
-            return self._posterior
+            return _no_trend(self._posterior, self._window())
         with single_threaded():
             self._slide()
             assert self._prior is not None
@@ -163,8 +163,7 @@ class TrendTracker:
                 )
                 post = problem.posterior(theta, hess, loss, it)
             self._theta = theta
-            self._posterior = post
-        return self._posterior
+        return post
 
     def _window(self) -> Labelled:
         return Labelled.of(
