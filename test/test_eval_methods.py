@@ -17,13 +17,23 @@ from trendid_ros.core.evaluation.adapters import (
     NoTrendAdapter,
     TrendAdapter,
 )
+from trendid_ros.core.evaluation.competitors import (
+    ContextConfig,
+    ContextOnlyAdapter,
+    GainAdapter,
+    PopulationTrendAdapter,
+    RlsAffineAdapter,
+    RlsConfig,
+)
 from trendid_ros.core.evaluation.prequential import (
     MethodFactory,
     frozen,
     run_hindsight,
     run_prequential,
 )
+from trendid_ros.core.evaluation.tuning import ReplayAdapter, record
 from trendid_ros.core.model.estimation import EstimatorConfig
+from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.tracker import TrackerConfig
 from trendid_ros.core.model.training import TrainConfig, train_model
@@ -45,15 +55,35 @@ def setup() -> tuple[list[Session], GraspModel, GraspModel]:
 
 def _factories(model: GraspModel, base: GraspModel) -> dict[str, MethodFactory]:
     fm, fb = FeatureCache(model), FeatureCache(base)
+    unit = model.config.time_unit_s
+    gain = GainConfig()
     return {
         'trend': lambda _u: TrendAdapter(fm, TrackerConfig()),
         'static_trend': lambda _u: TrendAdapter(fm, TrackerConfig(static=True), online=False),
         'no_trend': lambda _u: NoTrendAdapter(fb),
-        'finetune': lambda _u: FinetuneAdapter(fb, FinetuneConfig(1e-3, 5, 2)),
+        'finetune': lambda _u: FinetuneAdapter(fb, FinetuneConfig(1e-3, 5, 2, 1e-2)),
+        'autotune': lambda _u: GainAdapter(NoTrendAdapter(fb), gain, unit),
+        'trend_autotune': lambda _u: GainAdapter(PopulationTrendAdapter(fm), gain, unit),
+        'trend_gain': lambda _u: GainAdapter(TrendAdapter(fm, TrackerConfig()), gain, unit, False),
+        'rls_affine': lambda _u: RlsAffineAdapter(NoTrendAdapter(fb), RlsConfig()),
+        'context_only': lambda _u: ContextOnlyAdapter(fm, ContextConfig(window=4)),
     }
 
 
-@pytest.mark.parametrize('name', ['trend', 'static_trend', 'no_trend', 'finetune'])
+ALL = [
+    'trend',
+    'static_trend',
+    'no_trend',
+    'finetune',
+    'autotune',
+    'trend_autotune',
+    'trend_gain',
+    'rls_affine',
+    'context_only',
+]
+
+
+@pytest.mark.parametrize('name', ALL)
 def test_no_method_uses_a_label_before_predicting_it(
     setup: tuple[list[Session], GraspModel, GraspModel], name: str
 ) -> None:
@@ -112,3 +142,37 @@ def test_feature_cache_matches_the_model(
     direct = model.features(images).astype(np.float64)
     np.testing.assert_array_equal(cache(list(images)), direct)
     np.testing.assert_array_equal(cache.one(images[7]), direct[7])
+
+
+@pytest.mark.parametrize('name', ['autotune', 'trend_gain'])
+def test_replayed_gain_is_the_live_gain(
+    setup: tuple[list[Session], GraspModel, GraspModel], name: str
+) -> None:
+    """Tuning replays a recorded base; the gain it scores is exactly the live adapter's."""
+    data, model, base = setup
+    fm, fb = FeatureCache(model), FeatureCache(base)
+    unit, gain, learn_shots = model.config.time_unit_s, GainConfig(p0=0.05), name == 'autotune'
+
+    def live_base(_u: object) -> NoTrendAdapter | TrendAdapter:
+        return NoTrendAdapter(fb) if name == 'autotune' else TrendAdapter(fm, TrackerConfig())
+
+    live = run_prequential(
+        lambda u: GainAdapter(live_base(u), gain, unit, learn_shots), data[5], shots=3
+    )
+    rec = record(live_base, data[5], shots=3)
+    replay = run_prequential(
+        lambda _u: GainAdapter(ReplayAdapter(*rec), gain, unit, learn_shots), data[5], shots=3
+    )
+    np.testing.assert_allclose(replay.mu, live.mu, rtol=1e-12)
+    np.testing.assert_allclose(replay.sigma, live.sigma, rtol=1e-12)
+
+
+def test_finetune_sigma_stays_above_its_floor(
+    setup: tuple[list[Session], GraspModel, GraspModel],
+) -> None:
+    data, _, base = setup
+    fb = FeatureCache(base)
+    cfg = FinetuneConfig(3e-2, 200, 50, 0.0, sigma_floor=0.5)
+    preds = run_prequential(lambda _u: FinetuneAdapter(fb, cfg), data[5], shots=3)
+    _, sigma0 = base.predict(fb(list(data[5].images_mm)), None, data[5].depths_mm[:, None])
+    assert np.all(preds.sigma >= 0.5 * sigma0[3:, 0] * (1 - 1e-5))

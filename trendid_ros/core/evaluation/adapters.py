@@ -5,9 +5,12 @@
   the Trend (`TrendPosterior.predict`).
 - ``static_trend``: one constant z per session (zdot = 0, no eps) fitted on the shots only.
 - ``no_trend``: the base model (trend_dim = 0): N(mu(f, a), sigma(f, a)^2), learns nothing.
-- ``finetune``: transfer learning: a copy G' of the base model's head, trained by Adam on
-  every labelled grasp seen so far, minimising (1/n) sum_i (y_i - mu_i)^2 / sigma_i^2
-  + log(sigma_i^2) (``shot_steps`` steps on the shots, ``update_steps`` per new grasp).
+- ``finetune``: transfer learning: a copy G' of the base model's head, warm-started from
+  grasp to grasp (one Adam state for the session), trained on every labelled grasp seen so
+  far, minimising (1/n) sum_i (y_i - mu_i)^2 / s_i^2 + log(s_i^2) + wd |theta - theta_G|^2
+  with s_i = max(sigma'_i, floor sigma_i) (sigma_i under G: sigma cannot collapse) and the
+  L2 pull towards G's weights (``shot_steps`` steps on the shots, ``update_steps`` per new
+  grasp; lr, steps and wd picked on training sessions: `tuning`).
 - ``hindsight_trend``: `fit_trend` on the whole session; grasp i is predicted from the
   smoothed state Z_i (use with `run_hindsight`).
 """
@@ -155,6 +158,10 @@ class FinetuneConfig:
     """Full-batch Adam steps on the shots."""
     update_steps: int = 10
     """Full-batch Adam steps on all grasps seen so far after each new labelled grasp."""
+    weight_decay: float = 0.0
+    """wd: weight of |theta - theta_G|^2, the pull of G' towards the base head's weights."""
+    sigma_floor: float = 0.5
+    """G' predicts sigma' >= this fraction of the base head's sigma at the same input."""
 
 
 class FinetuneAdapter:
@@ -169,6 +176,7 @@ class FinetuneAdapter:
         self._cfg = cfg
         self.head = copy.deepcopy(model.head).requires_grad_(True)
         """The fine-tuned copy G' (the model's own head is never touched)."""
+        self._start = [p.detach().clone() for p in self.head.parameters()]
         self._opt = torch.optim.Adam(self.head.parameters(), lr=cfg.lr)
         self._feats: list[FloatArray] = []
         self._depths: list[float] = []
@@ -181,7 +189,9 @@ class FinetuneAdapter:
         f = torch.as_tensor(feats, dtype=torch.float32)
         a = torch.as_tensor(depths_mm, dtype=torch.float32)
         with torch.no_grad():
-            mu, sigma = self.head(self._model.head_input(f, None), a)
+            inputs = self._model.head_input(f, None)
+            mu, sigma = self.head(inputs, a)
+            sigma = torch.maximum(sigma, self._cfg.sigma_floor * self._model.head(inputs, a)[1])
         scale = self._model.config.weight_scale_g
         return mu.double().numpy() * scale, sigma.double().numpy() * scale
 
@@ -203,10 +213,20 @@ class FinetuneAdapter:
         inputs = self._model.head_input(f, None)
         a = torch.as_tensor(self._depths, dtype=torch.float32)[:, None]
         y = torch.as_tensor(self._y, dtype=torch.float32)[:, None]
+        with torch.no_grad():
+            floor = self._cfg.sigma_floor * self._model.head(inputs, a)[1]
+        wd = self._cfg.weight_decay
         for _ in range(steps):
             mu, sigma = self.head(inputs, a)
+            sigma = torch.maximum(sigma, floor)
             r = (y - mu) / sigma
             loss = (r * r + 2.0 * torch.log(sigma)).mean()
+            if wd > 0:
+                pull = sum(
+                    ((p - p0) ** 2).sum()
+                    for p, p0 in zip(self.head.parameters(), self._start, strict=True)
+                )
+                loss = loss + wd * pull
             self._opt.zero_grad(set_to_none=True)
             torch.autograd.backward(loss)
             self._opt.step()

@@ -62,6 +62,9 @@ class EvalConfig:
     """Shot counts of the adaptation curve."""
     ablations: tuple[str, ...] = tuple(ABLATIONS)
     """Ablation models trained per split (keys of `ABLATIONS`)."""
+    tune_unseen: int = 4
+    """Training sessions held out per split to pick the competitors' hyperparameters (`tuning`;
+    the inner models train on the rest)."""
     ablation_splits: int = 3
     """Ablations are trained on the first this many splits only (each costs a full training)."""
     num_candidates: int = 9
@@ -116,6 +119,7 @@ class EvalConfig:
             train=self.train.quick(),
             finetune=replace(self.finetune, shot_steps=20, update_steps=2),
             splits=1,
+            tune_unseen=2,
             ablation_splits=min(self.ablation_splits, 1),
             closed_loop_grasps=25,
         )

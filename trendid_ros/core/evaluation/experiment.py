@@ -47,6 +47,12 @@ from trendid_ros.core.evaluation.closed_loop import (
     PredictivePolicy,
     run_closed_loop,
 )
+from trendid_ros.core.evaluation.competitors import (
+    ContextOnlyAdapter,
+    GainAdapter,
+    PopulationTrendAdapter,
+    RlsAffineAdapter,
+)
 from trendid_ros.core.evaluation.config import ABLATIONS, EvalConfig
 from trendid_ros.core.evaluation.metrics import (
     FloatArray,
@@ -67,15 +73,31 @@ from trendid_ros.core.evaluation.prequential import (
 )
 from trendid_ros.core.evaluation.report import Table, format_pm
 from trendid_ros.core.evaluation.splits import Split
-from trendid_ros.core.model import EstimatorConfig, GraspModel, train_model
+from trendid_ros.core.evaluation.tuning import Picked, inner_split, pick
+from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
+from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import noise_std_g, session_cell
 
-PREQUENTIAL_METHODS = ('trend', 'no_trend', 'static_trend', 'finetune')
+PREQUENTIAL_METHODS = (
+    'trend',
+    'trend_gain',
+    'no_trend',
+    'static_trend',
+    'finetune',
+    'autotune',
+    'trend_autotune',
+    'rls_affine',
+    'context_only',
+)
 """Methods scored by the prequential protocol."""
+COMPETITORS = ('no_trend', 'finetune', 'autotune', 'trend_autotune', 'rls_affine', 'context_only')
+"""The methods a practitioner would use instead of the Trend (the targets compare with these)."""
 METHODS = (*PREQUENTIAL_METHODS, 'hindsight_trend', 'physics_oracle')
 """Every method of the report, in table order."""
-POLICIES = ('trend', 'no_trend', 'fixed_depth', 'physics_oracle')
+ADAPTIVE_POLICIES = tuple(m for m in PREQUENTIAL_METHODS if m != 'static_trend')
+"""Closed-loop policies that predict with a method's adapter."""
+POLICIES = (*ADAPTIVE_POLICIES, 'fixed_depth', 'physics_oracle')
 """Closed-loop policies."""
 
 
@@ -101,6 +123,10 @@ class SplitResult:
     """Success rate per policy, pooled over the unseen environments."""
     closed_loop_mae_to_target_g: dict[str, float] = field(default_factory=dict)
     """Mean |w - target| per policy over the counted closed-loop grasps, g."""
+    plant: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Plant metrics per policy over the counted grasps (`plant_metrics`)."""
+    picked: Picked = field(default_factory=Picked)
+    """Hyperparameters of the competitors picked on the inner split of the training sessions."""
     fixed_depth_mm: float = float('nan')
     """The fixed_depth policy's depth, mm."""
     latent_r2_train: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -173,6 +199,9 @@ class SplitRunner:
         self._timed('train_no_trend', t0)
         before = _train_predictions(model, self.train)
         t0 = time.perf_counter()
+        self.result.picked = self._tune(tc)
+        self._timed('tune_competitors', t0)
+        t0 = time.perf_counter()
         trend_f, base_f = self._features(model), self._features(base)
         self._prequential(trend_f, base_f)
         self._timed('prequential', t0)
@@ -199,6 +228,22 @@ class SplitRunner:
         self.result.train_fit['trend'] = before.scores()
         self._latent(model)
         return self.result
+
+    def _tune(self, tc: TrainConfig) -> Picked:
+        """Train on an inner split of the training sessions, pick every competitor's grid."""
+        cfg = self.cfg
+        inner, held = inner_split(len(self.train), cfg.tune_unseen, self.split.seed)
+        train = [self.train[i] for i in inner]
+        sessions = [self.train[i] for i in held]
+        itc = replace(tc, seed=tc.seed + 1000)
+        model = train_model(train, itc, progress=self.progress)
+        base_tc = replace(itc, model=replace(itc.model, trend_dim=0))
+        base = train_model(train, base_tc, base=model, progress=self.progress)
+        caches = FeatureCache(model), FeatureCache(base)
+        for s in sessions:
+            for c in caches:
+                c.prefetch(s.images_mm)
+        return pick(*caches, sessions, cfg.shots, cfg.tracker)
 
     def _features(self, model: GraspModel) -> FeatureCache:
         """A feature cache of the model, filled with the unseen sessions' images."""
@@ -242,8 +287,9 @@ class SplitRunner:
         self, model: FeatureCache, base: FeatureCache
     ) -> tuple[dict[str, MethodFactory], list[TrendAdapter], list[FinetuneAdapter]]:
         """The prequential methods, and lists that collect the trend/finetune adapters built."""
-        cfg = self.cfg
+        cfg, picked = self.cfg, self.result.picked
         static_cfg = replace(cfg.tracker, static=True)
+        unit = model.model.config.time_unit_s
         trends: list[TrendAdapter] = []
         finetunes: list[FinetuneAdapter] = []
 
@@ -252,14 +298,23 @@ class SplitRunner:
             return trends[-1]
 
         def finetune(_inputs: Unlabelled) -> Adapter:
-            finetunes.append(FinetuneAdapter(base, cfg.finetune))
+            finetunes.append(FinetuneAdapter(base, picked.finetune))
             return finetunes[-1]
+
+        def gain(name: str, make: MethodFactory, learn_shots: bool = True) -> MethodFactory:
+            g = picked.gain.get(name, GainConfig())
+            return lambda u: GainAdapter(make(u), g, unit, learn_shots)
 
         factories: dict[str, MethodFactory] = {
             'trend': trend,
+            'trend_gain': gain('trend_gain', lambda _u: TrendAdapter(model, cfg.tracker), False),
             'no_trend': lambda _u: NoTrendAdapter(base),
             'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),
             'finetune': finetune,
+            'autotune': gain('autotune', lambda _u: NoTrendAdapter(base)),
+            'trend_autotune': gain('trend_autotune', lambda _u: PopulationTrendAdapter(model)),
+            'rls_affine': lambda _u: RlsAffineAdapter(NoTrendAdapter(base), picked.rls),
+            'context_only': lambda _u: ContextOnlyAdapter(model, picked.context),
         }
         return factories, trends, finetunes
 
@@ -293,13 +348,13 @@ class SplitRunner:
         self.result.fixed_depth_mm = float(candidates[fixed])
         runs: dict[str, list[ClosedLoopRun]] = {p: [] for p in POLICIES}
         for index in self.split.unseen:
+            factories = self._factories(model, base)[0]
+            unlabelled = _closed_loop_inputs(index)
             for name in POLICIES:
                 cell = session_cell(cfg.sim, index)
                 policy: Policy
-                if name == 'trend':
-                    policy = PredictivePolicy(TrendAdapter(model, cfg.tracker), self.choose)
-                elif name == 'no_trend':
-                    policy = PredictivePolicy(NoTrendAdapter(base), self.choose)
+                if name in factories:
+                    policy = PredictivePolicy(factories[name](unlabelled), self.choose)
                 elif name == 'fixed_depth':
                     policy = FixedDepthPolicy(fixed)
                 else:
@@ -317,8 +372,9 @@ class SplitRunner:
                 )
         for name, rs in runs.items():
             self.result.closed_loop[name] = ClosedLoopRun.pooled_rate(rs)
-            err = np.concatenate([np.abs(r.weights_g[r.warmup :] - cfg.target) for r in rs])
-            self.result.closed_loop_mae_to_target_g[name] = float(err.mean())
+            w = np.concatenate([r.weights_g[r.warmup :] for r in rs])
+            self.result.closed_loop_mae_to_target_g[name] = float(np.abs(w - cfg.target).mean())
+            self.result.plant[name] = plant_metrics(w, cfg.target, cfg.tolerance)
 
     def _latent(self, model: GraspModel) -> None:
         d = model.trend_dim
@@ -346,6 +402,28 @@ class SplitRunner:
             mse = np.mean((apply_affine(w, zu) - yu) ** 2, axis=0)
             self.result.latent_r2_unseen = 1.0 - mse / y.var(axis=0)
             self.result.latent_r2_unseen_refit = linear_r2(zu, yu)
+
+
+def plant_metrics(weights_g: FloatArray, target_g: float, tol_g: float) -> dict[str, float]:
+    """What a food plant reads off its checkweigher, over delivered weights w (n,).
+
+    cv = std(w) / mean(w), give-away = mean(max(w - target, 0)) g (product given above the
+    target, averaged over all grasps), under-fill rate = mean(1[w < target - tol]).
+    """
+    w = np.asarray(weights_g, dtype=np.float64)
+    return {
+        'cv': float(w.std() / w.mean()),
+        'giveaway_g': float(np.maximum(w - target_g, 0.0).mean()),
+        'underfill_rate': float(np.mean(w < target_g - tol_g)),
+    }
+
+
+def _closed_loop_inputs(index: int) -> Unlabelled:
+    """What a method knows of a closed-loop environment before it starts: nothing but a name."""
+    empty = np.zeros(0)
+    return Unlabelled(
+        f'closed_loop_{index}', {}, np.zeros((0, 1, 1), np.float32), empty, empty, None, None
+    )
 
 
 def _given(adapter: Adapter) -> MethodFactory:
@@ -417,12 +495,22 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
                 format_pm([x.coverage90 for x in sc]),
             ],
         )
-    cl = Table('closed loop', ('success rate', '|w - target| g'), out, width=22)
+    cl = Table(
+        'closed loop (grasps after the shots; plant: cv = std/mean, give-away = mean g above '
+        'target, under-fill = fraction below target - tol)',
+        ('success rate', '|w - target| g', 'cv', 'give-away g', 'under-fill'),
+        out,
+        width=16,
+    )
     for name in POLICIES:
+        plant = [r.plant[name] for r in results]
         cl.row(
             name,
             [
                 format_pm([r.closed_loop[name] for r in results]),
                 format_pm([r.closed_loop_mae_to_target_g[name] for r in results]),
+                f'{np.mean([p["cv"] for p in plant]):.3f}',
+                f'{np.mean([p["giveaway_g"] for p in plant]):.3f}',
+                f'{np.mean([p["underfill_rate"] for p in plant]):.3f}',
             ],
         )

@@ -5,7 +5,10 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
 - ``methods.<name>.{mae_g, nll, coverage90}`` at M = ``shots``, mean over ``splits`` splits,
   with ``*_std`` (population std over splits) beside each;
 - ``forgetting.{trend_max_abs_change_g, finetune_train_mae_change_g}``;
-- ``closed_loop.<policy>.success_rate`` (+ ``success_rate_std``, ``mae_to_target_g``);
+- ``closed_loop.<policy>.success_rate`` (+ ``success_rate_std``, ``mae_to_target_g`` and
+  the plant metrics ``cv``, ``giveaway_g``, ``underfill_rate``, means over splits);
+- ``tuning.<split>.<method>``: the hyperparameters picked on the inner split of the training
+  sessions (and their inner NLL);
 - ``sweep.<M>.<method>.{mae_g, nll, coverage90}`` (prequential after M shots);
   ``few_shot.<M>.<method>...``: adapted on M shots then frozen, scored on grasps i >=
   ``few_shot.scored_from_grasp`` (= max sweep) so that every M scores the same grasps;
@@ -13,7 +16,8 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
 - ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
   factor (`experiment` docstring);
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
-- ``targets``: each acceptance target with its measured value and whether it is met;
+- ``targets``: each acceptance target with its measured value and whether it is met
+  (``<method>_vs_competitors.*`` for trend and trend_gain against the best of `COMPETITORS`);
 - ``machine``, ``timings``, ``config``, ``split_sessions``, ``figures``.
 """
 
@@ -31,6 +35,7 @@ import numpy as np
 from trendid_ros.core.evaluation.closed_loop import Chooser
 from trendid_ros.core.evaluation.config import EvalConfig
 from trendid_ros.core.evaluation.experiment import (
+    COMPETITORS,
     METHODS,
     POLICIES,
     SplitResult,
@@ -45,7 +50,7 @@ from trendid_ros.core.evaluation.splits import make_splits
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
 
-CURVE = ('trend', 'no_trend', 'static_trend', 'finetune')
+CURVE = ('trend', 'trend_gain', 'no_trend', 'static_trend', 'finetune', 'autotune', 'rls_affine')
 """Methods drawn in the adaptation curves."""
 FLOORS = ('hindsight_trend', 'physics_oracle')
 """Reference methods drawn as horizontal lines (at M = shots)."""
@@ -115,6 +120,10 @@ def build_report(
             'success_rate': rates[name][0],
             'success_rate_std': rates[name][1],
             'mae_to_target_g': mean_std([r.closed_loop_mae_to_target_g[name] for r in results])[0],
+            **{
+                key: mean_std([r.plant[name][key] for r in results])[0]
+                for key in ('cv', 'giveaway_g', 'underfill_rate')
+            },
         }
         for name in POLICIES
     }
@@ -145,6 +154,8 @@ def build_report(
             'met': cl_gain >= 0.2,
         },
     }
+    for name in ('trend', 'trend_gain'):
+        targets.update(competitor_targets(name, methods, closed))
     timings: dict[str, float] = {'total_s': seconds}
     for r in results:
         for phase, s in r.seconds.items():
@@ -171,6 +182,7 @@ def build_report(
             'unseen_refit': _r2(results, 'latent_r2_unseen_refit'),
         },
         'targets': targets,
+        'tuning': {str(r.split.index): r.picked.describe() for r in results},
         'split_sessions': [
             {'unseen': [int(i) for i in r.split.unseen], 'seed': r.split.seed} for r in results
         ],
@@ -178,6 +190,52 @@ def build_report(
         'timings': timings,
         'config': plain(dataclasses.asdict(cfg)),
         'figures': figures or {},
+    }
+
+
+def competitor_targets(
+    name: str, methods: dict[str, dict[str, float]], closed: dict[str, dict[str, float]]
+) -> dict[str, JsonValue]:
+    """Issue-11 targets of one method against the best competitor (`COMPETITORS`).
+
+    MAE <= 0.9 x the lowest competitor MAE; NLL below every competitor's; coverage90 in
+    [0.85, 0.95]; closed-loop success >= the best competitor's + 0.05; give-away no more than
+    that best (highest-success) competitor's.
+    """
+    m, cl = methods[name], closed[name]
+    mae = min(methods[c]['mae_g'] for c in COMPETITORS)
+    nll = min(methods[c]['nll'] for c in COMPETITORS)
+    best = max(COMPETITORS, key=lambda c: closed[c]['success_rate'])
+    gap = cl['success_rate'] - closed[best]['success_rate']
+    give = cl['giveaway_g'] - closed[best]['giveaway_g']
+    return {
+        f'{name}_vs_competitors.mae_over_best': {
+            'value': m['mae_g'] / mae,
+            'at_most': 0.9,
+            'met': m['mae_g'] <= 0.9 * mae,
+        },
+        f'{name}_vs_competitors.nll_minus_best': {
+            'value': m['nll'] - nll,
+            'below': 0.0,
+            'met': m['nll'] < nll,
+        },
+        f'{name}_vs_competitors.coverage90': {
+            'value': m['coverage90'],
+            'within': [0.85, 0.95],
+            'met': 0.85 <= m['coverage90'] <= 0.95,
+        },
+        f'{name}_vs_competitors.success_minus_best': {
+            'value': gap,
+            'at_least': 0.05,
+            'best': best,
+            'met': gap >= 0.05,
+        },
+        f'{name}_vs_competitors.giveaway_minus_best': {
+            'value': give,
+            'at_most': 0.0,
+            'best': best,
+            'met': give <= 0.0,
+        },
     }
 
 

@@ -1,0 +1,201 @@
+"""Hyperparameters of the competitors, picked on training sessions only (an inner split).
+
+Per outer split, ``tune_unseen`` of its training sessions are held out (chosen with the split's
+seed) and the Trend and no-trend models are trained on the rest, as the outer split does. Each
+method runs the prequential protocol at M = shots on the held-out inner sessions for every
+value of its grid; the value with the lowest pooled NLL is used on the split's unseen sessions
+(NLL: the closed loop acts on the whole predicted distribution, not only its mean).
+
+Gain methods are replayed: their base adapter learns nothing from the gain, so its pre-learn
+prediction of every grasp is recorded once (`record`) and the gain filter of each grid value
+runs over the recording (`ReplayAdapter`), exactly what `GainAdapter` sees live.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TypeVar
+
+import numpy as np
+
+from trendid_ros.core.evaluation.adapters import (
+    FeatureCache,
+    FinetuneAdapter,
+    FinetuneConfig,
+    NoTrendAdapter,
+    TrendAdapter,
+)
+from trendid_ros.core.evaluation.competitors import (
+    ContextConfig,
+    ContextOnlyAdapter,
+    GainAdapter,
+    PopulationTrendAdapter,
+    RlsAffineAdapter,
+    RlsConfig,
+)
+from trendid_ros.core.evaluation.metrics import FloatArray
+from trendid_ros.core.evaluation.prequential import (
+    Adapter,
+    MethodFactory,
+    Predictions,
+    Query,
+    Unlabelled,
+    run_prequential,
+)
+from trendid_ros.core.model import TrackerConfig
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.session import Grasp, Session
+
+GAIN_GRID = tuple(
+    GainConfig(q_v=qv, q_g=qg, p0=p0)
+    for qv in (0.0, 1e-5, 1e-4)
+    for qg in (1e-4, 1e-3, 1e-2)
+    for p0 in (0.01, 0.1)
+)
+"""Gain filter noise: velocity rate x random-walk rate x prior variance (18 values)."""
+RLS_GRID = tuple(
+    RlsConfig(forgetting=lam, p0_offset_g=off)
+    for lam in (0.8, 0.9, 0.95, 0.99)
+    for off in (0.3, 1.0)
+)
+"""RLS forgetting x prior std of the offset (8 values)."""
+CONTEXT_GRID = tuple(ContextConfig(window=w) for w in (5, 10, 20, 40))
+"""Sliding-window lengths of ``context_only``."""
+FINETUNE_GRID = tuple(
+    FinetuneConfig(lr=lr, shot_steps=60, update_steps=steps, weight_decay=wd)
+    for lr in (3e-4, 1e-3, 3e-3)
+    for steps in (2, 5)
+    for wd in (0.0, 1e-2)
+)
+"""Fine-tuning learning rate x steps per grasp x L2 pull to G (12 values)."""
+
+
+@dataclass(frozen=True)
+class Picked:
+    """The value picked for every tuned method, and its inner-split NLL."""
+
+    gain: dict[str, GainConfig] = field(default_factory=dict)
+    """Gain filter per gain method (autotune, trend_autotune, trend_gain)."""
+    rls: RlsConfig = field(default_factory=RlsConfig)
+    """rls_affine."""
+    context: ContextConfig = field(default_factory=ContextConfig)
+    """context_only."""
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    """finetune."""
+    inner_nll: dict[str, float] = field(default_factory=dict)
+    """Pooled inner-split NLL of the picked value per method."""
+
+    def describe(self) -> dict[str, dict[str, float]]:
+        """Method -> picked hyperparameters (plain floats)."""
+        out: dict[str, dict[str, float]] = {
+            name: {k: float(v) for k, v in asdict(cfg).items()} for name, cfg in self.gain.items()
+        }
+        out['rls_affine'] = {k: float(v) for k, v in asdict(self.rls).items()}
+        out['context_only'] = {k: float(v) for k, v in asdict(self.context).items()}
+        out['finetune'] = {k: float(v) for k, v in asdict(self.finetune).items()}
+        for name, nll in self.inner_nll.items():
+            out.setdefault(name, {})['inner_nll'] = nll
+        return out
+
+
+class ReplayAdapter:
+    """Replays recorded base predictions by query index; learns nothing."""
+
+    def __init__(self, mu: FloatArray, sigma: FloatArray) -> None:
+        self._mu, self._sigma = mu, sigma
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """The recorded N(mu_i, sigma_i^2) of grasp ``query.index``."""
+        i = query.index
+        return self._mu[i : i + 1], self._sigma[i : i + 1]
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """Nothing to learn."""
+
+
+def record(factory: MethodFactory, session: Session, shots: int) -> tuple[FloatArray, FloatArray]:
+    """A base adapter's prediction of every grasp before it learns it (shots as one batch)."""
+    inputs = Unlabelled.of(session)
+    adapter = factory(inputs)
+    n = len(session)
+    mu, sigma = np.empty(n), np.empty(n)
+    for i in range(n):
+        m, s = adapter.predict(inputs.query(i))
+        mu[i], sigma[i] = float(np.asarray(m).reshape(-1)[0]), float(np.asarray(s).reshape(-1)[0])
+        if i == shots - 1:
+            adapter.learn([session.grasp(j) for j in range(shots)])
+        elif i >= shots:
+            adapter.learn([session.grasp(i)])
+    return mu, sigma
+
+
+def _nll(factory: MethodFactory, sessions: Sequence[Session], shots: int) -> float:
+    parts = [run_prequential(factory, s, shots) for s in sessions]
+    return Predictions.concat(parts).scores().nll
+
+
+C = TypeVar('C')
+
+
+def _best(
+    grid: Sequence[C], make: Callable[[C], MethodFactory], sessions: Sequence[Session], shots: int
+) -> tuple[C, float]:
+    scores = [_nll(make(c), sessions, shots) for c in grid]
+    k = int(np.argmin(scores))
+    return grid[k], scores[k]
+
+
+def _replayed(
+    rec: dict[str, tuple[FloatArray, FloatArray]], unit: float, learn_shots: bool
+) -> Callable[[GainConfig], MethodFactory]:
+    """Gain config -> factory of `GainAdapter` over the recorded base of each session."""
+
+    def make(c: GainConfig) -> MethodFactory:
+        def factory(u: Unlabelled) -> Adapter:
+            return GainAdapter(ReplayAdapter(*rec[u.name]), c, unit, learn_shots)
+
+        return factory
+
+    return make
+
+
+def pick(
+    trend: FeatureCache,
+    base: FeatureCache,
+    sessions: Sequence[Session],
+    shots: int,
+    tracker: TrackerConfig,
+) -> Picked:
+    """Pick every grid on the held-out inner sessions (module docstring)."""
+    unit = trend.model.config.time_unit_s
+    bases: dict[str, tuple[MethodFactory, bool]] = {
+        'autotune': (lambda _u: NoTrendAdapter(base), True),
+        'trend_autotune': (lambda _u: PopulationTrendAdapter(trend), True),
+        'trend_gain': (lambda _u: TrendAdapter(trend, tracker), False),
+    }
+    gains: dict[str, GainConfig] = {}
+    nll: dict[str, float] = {}
+    for name, (factory, learn_shots) in bases.items():
+        rec = {s.name: record(factory, s, shots) for s in sessions}
+        make = _replayed(rec, unit, learn_shots)
+
+        gains[name], nll[name] = _best(GAIN_GRID, make, sessions, shots)
+    rls, nll['rls_affine'] = _best(
+        RLS_GRID, lambda c: lambda _u: RlsAffineAdapter(NoTrendAdapter(base), c), sessions, shots
+    )
+    ctx, nll['context_only'] = _best(
+        CONTEXT_GRID, lambda c: lambda _u: ContextOnlyAdapter(trend, c), sessions, shots
+    )
+    ft, nll['finetune'] = _best(
+        FINETUNE_GRID, lambda c: lambda _u: FinetuneAdapter(base, c), sessions, shots
+    )
+    return Picked(gains, rls, ctx, ft, nll)
+
+
+def inner_split(n_train: int, held_out: int, seed: int) -> tuple[list[int], list[int]]:
+    """Positions (train, held out) of an inner split of n_train training sessions."""
+    if not 0 < held_out < n_train - 1:
+        raise ValueError(f'inner split: cannot hold out {held_out} of {n_train} sessions')
+    order = np.random.default_rng(seed + 7919).permutation(n_train)
+    return sorted(int(i) for i in order[held_out:]), sorted(int(i) for i in order[:held_out])
