@@ -12,13 +12,19 @@ from model_data import random_model
 from trendid_ros.core.model import (
     EstimatorConfig,
     GraspModel,
+    ModelConfigError,
     ModelInputError,
     TrackerConfig,
     TrendTracker,
     fit_trend,
 )
 from trendid_ros.core.model.config import TrendLossConfig
-from trendid_ros.core.model.estimation import Labelled, TrendProblem, population_prior
+from trendid_ros.core.model.estimation import (
+    Labelled,
+    TrendProblem,
+    population_prior,
+    scaled_loss,
+)
 from trendid_ros.core.model.trend import process_noise, rollout, transition
 
 
@@ -194,3 +200,31 @@ def test_zero_prior_weights_stay_solvable() -> None:
     t = _truth(model, 8, 11)
     post = _fit(model, t)
     assert np.all(np.isfinite(post.states)) and np.all(np.isfinite(post.covs))
+
+
+def test_noise_scale_widens_the_process_priors_and_one_is_the_trained_form() -> None:
+    model = random_model(seed=4)
+    lc = model.config.trend_loss
+    assert scaled_loss(model, 1.0) is lc
+    wide = scaled_loss(model, 3.0)
+    assert wide.sigma_eps == pytest.approx(3.0 * lc.sigma_eps)
+    assert wide.sigma_v == pytest.approx(3.0 * lc.sigma_v)
+    assert wide.process_noise_rate == pytest.approx(9.0 * lc.process_noise_rate)
+    t = _truth(model, 12, 9)
+    posts = []
+    for scale in (1.0, 3.0):
+        tracker = TrendTracker(model, TrackerConfig(noise_scale=scale))
+        assert tracker.posterior.process_noise_rate == pytest.approx(
+            scale**2 * lc.process_noise_rate
+        )
+        for i in range(12):
+            post = tracker.add(t['feats'][i], t['depths'][i], t['weights'][i], t['times'][i])
+        posts.append(post)
+    default = TrendTracker(model)
+    for i in range(12):
+        same = default.add(t['feats'][i], t['depths'][i], t['weights'][i], t['times'][i])
+    np.testing.assert_array_equal(same.states, posts[0].states)
+    # looser process priors: the newest state is less certain
+    assert np.trace(posts[1].cov) > np.trace(posts[0].cov)
+    with pytest.raises(ModelConfigError, match='noise_scale'):
+        TrackerConfig(noise_scale=0.0)

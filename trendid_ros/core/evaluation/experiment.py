@@ -81,6 +81,7 @@ from trendid_ros.core.sim import noise_std_g, session_cell
 
 PREQUENTIAL_METHODS = (
     'trend',
+    'trend_tuned',
     'trend_gain',
     'no_trend',
     'static_trend',
@@ -289,6 +290,7 @@ class SplitRunner:
         """The prequential methods, and lists that collect the trend/finetune adapters built."""
         cfg, picked = self.cfg, self.result.picked
         static_cfg = replace(cfg.tracker, static=True)
+        tuned = replace(cfg.tracker, noise_scale=picked.noise_scale)
         unit = model.model.config.time_unit_s
         trends: list[TrendAdapter] = []
         finetunes: list[FinetuneAdapter] = []
@@ -307,6 +309,7 @@ class SplitRunner:
 
         factories: dict[str, MethodFactory] = {
             'trend': trend,
+            'trend_tuned': lambda _u: TrendAdapter(model, tuned),
             'trend_gain': gain('trend_gain', lambda _u: TrendAdapter(model, cfg.tracker), False),
             'no_trend': lambda _u: NoTrendAdapter(base),
             'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),

@@ -50,7 +50,15 @@ from trendid_ros.core.evaluation.splits import make_splits
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
 
-CURVE = ('trend', 'trend_gain', 'no_trend', 'static_trend', 'finetune', 'autotune', 'rls_affine')
+CURVE = (
+    'trend',
+    'trend_tuned',
+    'no_trend',
+    'finetune',
+    'autotune',
+    'trend_autotune',
+    'context_only',
+)
 """Methods drawn in the adaptation curves."""
 FLOORS = ('hindsight_trend', 'physics_oracle')
 """Reference methods drawn as horizontal lines (at M = shots)."""
@@ -154,7 +162,7 @@ def build_report(
             'met': cl_gain >= 0.2,
         },
     }
-    for name in ('trend', 'trend_gain'):
+    for name in ('trend', 'trend_tuned', 'trend_gain'):
         targets.update(competitor_targets(name, methods, closed))
     timings: dict[str, float] = {'total_s': seconds}
     for r in results:

@@ -6,6 +6,9 @@ method runs the prequential protocol at M = shots on the held-out inner sessions
 value of its grid; the value with the lowest pooled NLL is used on the split's unseen sessions
 (NLL: the closed loop acts on the whole predicted distribution, not only its mean).
 
+``trend_tuned`` is the Trend with its tracker's process-noise scale picked the same way (the
+paper's ``trend`` keeps the trained state space, nothing picked).
+
 Gain methods are replayed: their base adapter learns nothing from the gain, so its pre-learn
 prediction of every grasp is recorded once (`record`) and the gain filter of each grid value
 runs over the recording (`ReplayAdapter`), exactly what `GainAdapter` sees live.
@@ -14,7 +17,7 @@ runs over the recording (`ReplayAdapter`), exactly what `GainAdapter` sees live.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TypeVar
 
 import numpy as np
@@ -69,6 +72,8 @@ FINETUNE_GRID = tuple(
     for wd in (0.0, 1e-2)
 )
 """Fine-tuning learning rate x steps per grasp x L2 pull to G (12 values)."""
+NOISE_SCALE_GRID = (0.5, 1.0, 2.0, 4.0, 8.0)
+"""``trend_tuned``: the tracker's process-noise scale (`TrackerConfig.noise_scale`)."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,8 @@ class Picked:
     """context_only."""
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     """finetune."""
+    noise_scale: float = 1.0
+    """trend_tuned: the tracker's process-noise scale."""
     inner_nll: dict[str, float] = field(default_factory=dict)
     """Pooled inner-split NLL of the picked value per method."""
 
@@ -94,6 +101,7 @@ class Picked:
         out['rls_affine'] = {k: float(v) for k, v in asdict(self.rls).items()}
         out['context_only'] = {k: float(v) for k, v in asdict(self.context).items()}
         out['finetune'] = {k: float(v) for k, v in asdict(self.finetune).items()}
+        out['trend_tuned'] = {'noise_scale': self.noise_scale}
         for name, nll in self.inner_nll.items():
             out.setdefault(name, {})['inner_nll'] = nll
         return out
@@ -190,7 +198,13 @@ def pick(
     ft, nll['finetune'] = _best(
         FINETUNE_GRID, lambda c: lambda _u: FinetuneAdapter(base, c), sessions, shots
     )
-    return Picked(gains, rls, ctx, ft, nll)
+    scale, nll['trend_tuned'] = _best(
+        NOISE_SCALE_GRID,
+        lambda c: lambda _u: TrendAdapter(trend, replace(tracker, noise_scale=c)),
+        sessions,
+        shots,
+    )
+    return Picked(gains, rls, ctx, ft, scale, nll)
 
 
 def inner_split(n_train: int, held_out: int, seed: int) -> tuple[list[int], list[int]]:

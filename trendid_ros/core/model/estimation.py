@@ -38,12 +38,13 @@ which carries the Trend's own uncertainty into sigma (and keeps mean non-decreas
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.model.blas import single_threaded
+from trendid_ros.core.model.config import TrendLossConfig
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
 from trendid_ros.core.model.head import interp_weights
@@ -271,11 +272,12 @@ class TrendProblem:
         prior_mean: FloatArray,
         prior_precision: FloatArray,
         static: bool = False,
+        noise_scale: float = 1.0,
     ) -> None:
         if len(data) < 1:
             raise ModelInputError('a Trend fit needs at least one labelled grasp')
         self.model, self.data, self.static = model, data, static
-        self.lc = lc = model.config.trend_loss
+        self.lc = lc = scaled_loss(model, noise_scale)
         self.zeta = lc.zeta
         """Weight of L_p in use (0 during the first phase of `fit`)."""
         self.d = d = model.trend_dim
@@ -480,7 +482,7 @@ class TrendProblem:
         states = self.t_all @ theta.reshape(-1)
         covs = (self.t_all @ cov_theta) @ self.t_all.transpose(0, 2, 1)
         covs = 0.5 * (covs + covs.transpose(0, 2, 1))
-        lc = self.model.config.trend_loss
+        lc = self.lc
         return TrendPosterior(
             times_s=self.data.times_s,
             states=readonly(states),
@@ -494,6 +496,20 @@ class TrendProblem:
         )
 
 
+def scaled_loss(model: GraspModel, noise_scale: float = 1.0) -> TrendLossConfig:
+    """The model's Trend loss with its process priors widened: sigma_eps, sigma_v x scale.
+
+    scale = 1 is the trained model's own state space (the paper's form); the tracker's
+    ``noise_scale`` lets the Trend move faster (> 1) or slower (< 1) on a new session.
+    """
+    lc = model.config.trend_loss
+    if noise_scale == 1.0:
+        return lc
+    if not noise_scale > 0:
+        raise ModelConfigError(f'noise scale must be > 0, got {noise_scale}')
+    return replace(lc, sigma_eps=lc.sigma_eps * noise_scale, sigma_v=lc.sigma_v * noise_scale)
+
+
 def population_prior(model: GraspModel) -> tuple[FloatArray, FloatArray]:
     """Prior (mean, precision P = eta S_0^-1) of a new session's first state."""
     eta = model.config.trend_loss.eta
@@ -501,16 +517,19 @@ def population_prior(model: GraspModel) -> tuple[FloatArray, FloatArray]:
     return model.prior.mean, prec
 
 
-def empty_posterior(model: GraspModel, static: bool = False) -> TrendPosterior:
+def empty_posterior(
+    model: GraspModel, static: bool = False, noise_scale: float = 1.0
+) -> TrendPosterior:
     """The posterior before any labelled grasp: the population prior of the first state."""
     k = 2 * model.trend_dim
+    rate = scaled_loss(model, noise_scale).process_noise_rate
     return TrendPosterior(
         times_s=readonly(np.zeros(0)),
         states=readonly(np.zeros((0, k))),
         covs=readonly(np.zeros((0, k, k))),
         prior_mean=model.prior.mean,
         prior_cov=readonly(model.prior.cov / max(model.config.trend_loss.eta, 1e-12)),
-        process_noise_rate=0.0 if static else model.config.trend_loss.process_noise_rate,
+        process_noise_rate=0.0 if static else rate,
         time_unit_s=model.config.time_unit_s,
         loss=0.0,
         iterations=0,

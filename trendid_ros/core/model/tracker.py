@@ -49,6 +49,9 @@ class TrackerConfig:
     """Stop an update early when L is predicted to fall by less than this."""
     static: bool = False
     """Track one constant z (the static-Trend baseline)."""
+    noise_scale: float = 1.0
+    """Process priors of the Trend on a new session: sigma_eps and sigma_v times this
+    (`estimation.scaled_loss`; 1 = the trained state space, the paper's form)."""
     max_loss_jump: float = 1e4
     """An update raising L by more than this diverged and is rolled back (normal grasps add
     under 10; a weight 100 predicted sigma off adds about 1e4)."""
@@ -56,6 +59,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         if self.window < 2 or self.max_iters < 1 or self.batch_iters < 1:
             raise ModelConfigError('need window >= 2, max_iters >= 1, batch_iters >= 1')
+        if not self.noise_scale > 0:
+            raise ModelConfigError(f'need noise_scale > 0, got {self.noise_scale}')
 
     def estimator(self, iters: int) -> EstimatorConfig:
         """The LM options of one update."""
@@ -79,7 +84,7 @@ class TrendTracker:
         self._theta: FloatArray | None = None
         self._damping: float | None = None
         self._prior = population_prior(self.model) if self.model.trend_dim else None
-        self._posterior = empty_posterior(self.model, self.cfg.static)
+        self._posterior = empty_posterior(self.model, self.cfg.static, self.cfg.noise_scale)
 
     @property
     def posterior(self) -> TrendPosterior:
@@ -151,7 +156,9 @@ class TrendTracker:
         with single_threaded():
             self._slide()
             assert self._prior is not None
-            problem = TrendProblem(model, self._window(), *self._prior, self.cfg.static)
+            problem = TrendProblem(
+                model, self._window(), *self._prior, self.cfg.static, self.cfg.noise_scale
+            )
             theta = problem.initial()
             n_iter = iters if iters is not None else self.cfg.batch_iters
             if self._theta is None:  # cold start
