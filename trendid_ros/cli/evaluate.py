@@ -37,7 +37,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='folder for the PNG figures (default: <report stem>_figures next to the report)',
     )
     parser.add_argument(
-        '--quick', action='store_true', help='small fast run (8 sessions, 1 split, short training)'
+        '--quick',
+        action='store_true',
+        help='smoke run (8 sessions, 1 split, short training): checks that it runs, not results',
     )
     parser.add_argument(
         '--splits', type=int, metavar='N', help=f'held-out splits (default {_DEFAULTS.splits})'

@@ -75,6 +75,8 @@ class EvalConfig:
     """Closed-loop target weight, g (None: the simulator's recommended target)."""
     tol_g: float | None = None
     """Closed-loop tolerance, g (None: the simulator's recommended tolerance)."""
+    smoke: bool = False
+    """A smoke run (`quick`): says so in its output and report; its figures are not results."""
 
     def __post_init__(self) -> None:
         n = len(self.sim.materials) * self.sim.sessions_per_material
@@ -122,4 +124,5 @@ class EvalConfig:
             tune_unseen=2,
             ablation_splits=min(self.ablation_splits, 1),
             closed_loop_grasps=25,
+            smoke=True,
         )

@@ -73,7 +73,7 @@ def write_report(path: Path, report: Mapping[str, JsonValue]) -> None:
 
 
 def machine_info() -> dict[str, JsonValue]:
-    """Cores, torch version and threads, Python and platform of this run."""
+    """Cores, CPU model, load average, torch version and threads, Python and platform."""
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not on Linux
@@ -86,7 +86,20 @@ def machine_info() -> dict[str, JsonValue]:
         'python': sys.version.split()[0],
         'platform': platform.platform(),
         'processor': platform.machine(),
+        'cpu_model': _cpu_model(),
+        'load_average_1min': os.getloadavg()[0] if hasattr(os, 'getloadavg') else -1.0,
     }
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo; the platform's processor string elsewhere)."""
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or 'unknown'
 
 
 def summary(values: Sequence[float]) -> dict[str, float]:

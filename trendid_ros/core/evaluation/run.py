@@ -18,6 +18,7 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
 - ``targets``: each acceptance target with its measured value and whether it is met
   (``<method>_vs_competitors.*`` for trend and trend_gain against the best of `COMPETITORS`);
+- ``smoke_run``: the smoke-run note for ``--quick`` (empty for a real run);
 - ``machine``, ``timings``, ``config``, ``split_sessions``, ``figures``.
 """
 
@@ -62,6 +63,14 @@ CURVE = (
 """Methods drawn in the adaptation curves."""
 FLOORS = ('hindsight_trend', 'physics_oracle')
 """Reference methods drawn as horizontal lines (at M = shots)."""
+
+
+SMOKE_NOTE = (
+    'SMOKE RUN (--quick: 8 sessions x 25 grasps, 1 split, short training): it checks that '
+    'everything runs; its figures and the ordering of the methods are not those of the full '
+    'run, and its targets mean nothing'
+)
+"""Printed before and after a smoke run, and stored in its report (``smoke_run``)."""
 
 
 def max_in_tolerance(target_g: float, tol_g: float) -> Chooser:
@@ -190,6 +199,7 @@ def build_report(
             'unseen_refit': _r2(results, 'latent_r2_unseen_refit'),
         },
         'targets': targets,
+        'smoke_run': SMOKE_NOTE if cfg.smoke else '',
         'tuning': {str(r.split.index): r.picked.describe() for r in results},
         'split_sessions': [
             {'unseen': [int(i) for i in r.split.unseen], 'seed': r.split.seed} for r in results
@@ -295,6 +305,8 @@ def run_evaluation(
         file=out,
         flush=True,
     )
+    if cfg.smoke:
+        print(SMOKE_NOTE, file=out, flush=True)
     choose = max_in_tolerance(cfg.target, cfg.tolerance)
     results = []
     for split in splits:
@@ -305,6 +317,8 @@ def run_evaluation(
     paths = write_figures(cfg, results, figures) if figures is not None else {}
     report = build_report(cfg, results, time.perf_counter() - start, paths)
     print_targets(cast(dict[str, dict[str, JsonValue]], report['targets']), out)
+    if cfg.smoke:
+        print(f'\n{SMOKE_NOTE}', file=out, flush=True)
     return report
 
 
