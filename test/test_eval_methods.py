@@ -16,6 +16,7 @@ from trendid_ros.core.evaluation.adapters import (
     HindsightAdapter,
     NoTrendAdapter,
     TrendAdapter,
+    TrendGainAdapter,
 )
 from trendid_ros.core.evaluation.competitors import (
     ContextConfig,
@@ -35,6 +36,7 @@ from trendid_ros.core.evaluation.tuning import ReplayAdapter, record
 from trendid_ros.core.model.estimation import EstimatorConfig
 from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.joint import TrendGainConfig
 from trendid_ros.core.model.tracker import TrackerConfig
 from trendid_ros.core.model.training import TrainConfig, train_model
 from trendid_ros.core.session import Session
@@ -67,6 +69,7 @@ def _factories(model: GraspModel, base: GraspModel) -> dict[str, MethodFactory]:
         'trend_gain': lambda _u: GainAdapter(TrendAdapter(fm, TrackerConfig()), gain, unit, False),
         'rls_affine': lambda _u: RlsAffineAdapter(NoTrendAdapter(fb), RlsConfig()),
         'context_only': lambda _u: ContextOnlyAdapter(fm, ContextConfig(window=4)),
+        'trend_ekf_gain': lambda _u: TrendGainAdapter(fm, TrendGainConfig()),
     }
 
 
@@ -80,6 +83,7 @@ ALL = [
     'trend_gain',
     'rls_affine',
     'context_only',
+    'trend_ekf_gain',
 ]
 
 

@@ -11,6 +11,8 @@
   with s_i = max(sigma'_i, floor sigma_i) (sigma_i under G: sigma cannot collapse) and the
   L2 pull towards G's weights (``shot_steps`` steps on the shots, ``update_steps`` per new
   grasp; lr, steps and wd picked on training sessions: `tuning`).
+- ``trend_ekf`` / ``trend_ekf_gain``: the Trend (and a gain state) in one state space,
+  filtered by an iterated EKF that carries the covariance (`model.joint`);
 - ``hindsight_trend``: `fit_trend` on the whole session; grasp i is predicted from the
   smoothed state Z_i (use with `run_hindsight`).
 """
@@ -35,7 +37,8 @@ from trendid_ros.core.model import (
     TrendTracker,
     fit_trend,
 )
-from trendid_ros.core.model.errors import TrendDivergedError
+from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
+from trendid_ros.core.model.joint import TrendGainConfig, TrendGainFilter
 from trendid_ros.core.session import Grasp, ImageArray
 
 
@@ -259,3 +262,29 @@ class HindsightAdapter:
             raise RuntimeError('hindsight predicts only after learning the whole session')
         feat = self._features.one(query.image_mm)
         return self.posterior.predict(self._model, feat, query.depths_mm, query.t_s)
+
+
+class TrendGainAdapter:
+    """The Trend and a gain filtered jointly (`model.joint.TrendGainFilter`), grasp by grasp."""
+
+    def __init__(self, features: FeatureCache, cfg: TrendGainConfig) -> None:
+        self._features = features
+        self.filter = TrendGainFilter(features.model, cfg)
+        """The joint filter."""
+        self.rejected = 0
+        """Labelled grasps whose update diverged and was skipped."""
+
+    def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
+        """N(mu, sigma^2) at the query's depths (`TrendGainFilter.predict`)."""
+        return self.filter.predict(self._features.one(query.image_mm), query.depths_mm, query.t_s)
+
+    def learn(self, grasps: Sequence[Grasp]) -> None:
+        """One filter update per grasp, in time order (shots included)."""
+        if not grasps:
+            return
+        feats = self._features([g.image_mm for g in grasps])
+        for f, g in zip(feats, grasps, strict=True):
+            try:
+                self.filter.update(f, g.depth_mm, g.weight_g, g.t_s)
+            except ModelInputError:
+                self.rejected += 1

@@ -37,6 +37,7 @@ from trendid_ros.core.evaluation.adapters import (
     HindsightAdapter,
     NoTrendAdapter,
     TrendAdapter,
+    TrendGainAdapter,
 )
 from trendid_ros.core.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
 from trendid_ros.core.evaluation.closed_loop import (
@@ -82,6 +83,8 @@ from trendid_ros.core.sim import noise_std_g, session_cell
 PREQUENTIAL_METHODS = (
     'trend',
     'trend_tuned',
+    'trend_ekf',
+    'trend_ekf_gain',
     'trend_gain',
     'no_trend',
     'static_trend',
@@ -310,6 +313,8 @@ class SplitRunner:
         factories: dict[str, MethodFactory] = {
             'trend': trend,
             'trend_tuned': lambda _u: TrendAdapter(model, tuned),
+            'trend_ekf': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf']),
+            'trend_ekf_gain': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf_gain']),
             'trend_gain': gain('trend_gain', lambda _u: TrendAdapter(model, cfg.tracker), False),
             'no_trend': lambda _u: NoTrendAdapter(base),
             'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),

@@ -51,13 +51,14 @@ from trendid_ros.core.evaluation.splits import make_splits
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
 
+OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
+"""Our method (``trend``, the paper's form, which the node runs) and its variants."""
 CURVE = (
     'trend',
-    'trend_tuned',
+    'trend_ekf_gain',
     'no_trend',
     'finetune',
     'autotune',
-    'trend_autotune',
     'context_only',
 )
 """Methods drawn in the adaptation curves."""
@@ -171,7 +172,7 @@ def build_report(
             'met': cl_gain >= 0.2,
         },
     }
-    for name in ('trend', 'trend_tuned', 'trend_gain'):
+    for name in OURS:
         targets.update(competitor_targets(name, methods, closed))
     timings: dict[str, float] = {'total_s': seconds}
     for r in results:

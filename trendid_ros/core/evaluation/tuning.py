@@ -6,8 +6,9 @@ method runs the prequential protocol at M = shots on the held-out inner sessions
 value of its grid; the value with the lowest pooled NLL is used on the split's unseen sessions
 (NLL: the closed loop acts on the whole predicted distribution, not only its mean).
 
-``trend_tuned`` is the Trend with its tracker's process-noise scale picked the same way (the
-paper's ``trend`` keeps the trained state space, nothing picked).
+Our variants ``trend_tuned`` (the tracker's process-noise scale), ``trend_ekf`` and
+``trend_ekf_gain`` (the joint filter's noise) are picked the same way; the paper's ``trend``
+keeps the trained state space, nothing picked.
 
 Gain methods are replayed: their base adapter learns nothing from the gain, so its pre-learn
 prediction of every grasp is recorded once (`record`) and the gain filter of each grid value
@@ -28,6 +29,7 @@ from trendid_ros.core.evaluation.adapters import (
     FinetuneConfig,
     NoTrendAdapter,
     TrendAdapter,
+    TrendGainAdapter,
 )
 from trendid_ros.core.evaluation.competitors import (
     ContextConfig,
@@ -48,6 +50,7 @@ from trendid_ros.core.evaluation.prequential import (
 )
 from trendid_ros.core.model import TrackerConfig
 from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.model.joint import TrendGainConfig
 from trendid_ros.core.session import Grasp, Session
 
 GAIN_GRID = tuple(
@@ -74,6 +77,15 @@ FINETUNE_GRID = tuple(
 """Fine-tuning learning rate x steps per grasp x L2 pull to G (12 values)."""
 NOISE_SCALE_GRID = (0.5, 1.0, 2.0, 4.0, 8.0)
 """``trend_tuned``: the tracker's process-noise scale (`TrackerConfig.noise_scale`)."""
+EKF_GRID = tuple(TrendGainConfig(noise_scale=s, q_l=0.0, p0_l=0.0) for s in NOISE_SCALE_GRID)
+"""``trend_ekf``: the Trend alone, filtered (gain fixed at 1), process-noise scale."""
+EKF_GAIN_GRID = tuple(
+    TrendGainConfig(noise_scale=s, q_l=q, p0_l=p)
+    for s in (0.5, 1.0, 2.0, 4.0)
+    for q in (1e-4, 1e-3, 1e-2)
+    for p in (0.003, 0.03)
+)
+"""``trend_ekf_gain``: process-noise scale x log-gain rate x its prior variance (24 values)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +102,8 @@ class Picked:
     """finetune."""
     noise_scale: float = 1.0
     """trend_tuned: the tracker's process-noise scale."""
+    joint: dict[str, TrendGainConfig] = field(default_factory=dict)
+    """The joint filter per method (trend_ekf, trend_ekf_gain)."""
     inner_nll: dict[str, float] = field(default_factory=dict)
     """Pooled inner-split NLL of the picked value per method."""
 
@@ -102,6 +116,8 @@ class Picked:
         out['context_only'] = {k: float(v) for k, v in asdict(self.context).items()}
         out['finetune'] = {k: float(v) for k, v in asdict(self.finetune).items()}
         out['trend_tuned'] = {'noise_scale': self.noise_scale}
+        for name, jc in self.joint.items():
+            out[name] = {k: float(v) for k, v in asdict(jc).items()}
         for name, nll in self.inner_nll.items():
             out.setdefault(name, {})['inner_nll'] = nll
         return out
@@ -204,7 +220,12 @@ def pick(
         sessions,
         shots,
     )
-    return Picked(gains, rls, ctx, ft, scale, nll)
+    joint: dict[str, TrendGainConfig] = {}
+    for name, grid in (('trend_ekf', EKF_GRID), ('trend_ekf_gain', EKF_GAIN_GRID)):
+        joint[name], nll[name] = _best(
+            grid, lambda c: lambda _u: TrendGainAdapter(trend, c), sessions, shots
+        )
+    return Picked(gains, rls, ctx, ft, scale, joint, nll)
 
 
 def inner_split(n_train: int, held_out: int, seed: int) -> tuple[list[int], list[int]]:
