@@ -1,0 +1,104 @@
+"""The README's result tables rendered from the committed reports in docs/results/.
+
+A table in the README is preceded by ``<!-- table: FILE KIND -->``; `render` gives the text the
+table must have for that report (`test_readme_results` holds them equal). To refresh the
+README after a new run: ``python test/readme_results.py`` prints every table.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / 'docs' / 'results'
+MARK = re.compile(r'<!-- table: (\S+) (\w+) -->\n((?:\|.*\n)+)')
+
+WHAT = {
+    'trend': "ours, the paper's form (the node runs it): LM tracker, trained state space",
+    'trend_tuned': 'ours: tracker process noise scaled, scale picked on training sessions',
+    'trend_ekf': 'ours: the same state space filtered by an iterated EKF (gain fixed at 1)',
+    'trend_ekf_gain': 'ours: Trend + log-gain state in one state space, iterated EKF',
+    'trend_gain': 'ours: LM tracker times a separate gain filter',
+    'static_trend': 'ablation: one constant z from the shots',
+    'no_trend': 'competitor: base model, no Trend input, never adapts',
+    'finetune': 'competitor: fine-tune G grasp to grasp (lr, steps, wd picked), sigma floor',
+    'autotune': 'competitor: no_trend x online gain (scalar Kalman filter)',
+    'trend_autotune': 'competitor: Trend model at the population z x the same gain',
+    'rls_affine': 'competitor: no_trend + forgetting RLS on (1, mu)',
+    'context_only': 'competitor: static z on a sliding window, no state-space prior',
+    'fixed_depth': 'competitor: the best fixed depth on the training sessions',
+    'hindsight_trend': 'floor: Trend fitted on the whole unseen session',
+    'physics_oracle': 'floor: true latent state and noise',
+}
+"""One line per method, for the README tables."""
+
+
+def _pm(d: dict[str, float], key: str) -> str:
+    return f'{d[key]:.3f} +- {d[key + "_std"]:.3f}'
+
+
+def render(report: dict[str, Any], kind: str) -> str:
+    """The README table of one kind for one report."""
+    if kind == 'methods':
+        rows = ['| method | what | MAE g | NLL | coverage90 |', '| --- | --- | --- | --- | --- |']
+        for name, m in report['methods'].items():
+            cells = [_pm(m, 'mae_g'), _pm(m, 'nll'), _pm(m, 'coverage90')]
+            rows.append(f'| `{name}` | {WHAT[name]} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'closed_loop':
+        rows = [
+            '| policy | success rate | abs(w - target) g | cv | give-away g | under-fill |',
+            '| --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, c in report['closed_loop'].items():
+            cells = [
+                _pm(c, 'success_rate'),
+                f'{c["mae_to_target_g"]:.3f}',
+                f'{c["cv"]:.3f}',
+                f'{c["giveaway_g"]:.3f}',
+                f'{c["underfill_rate"]:.3f}',
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'targets':
+        rows = ['| target | measured | goal | met |', '| --- | --- | --- | --- |']
+        for name, t in report['targets'].items():
+            goal = ', '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
+            met = 'met' if t['met'] else '**missed**'
+            rows.append(f'| `{name}` | {t["value"]:.3f} | {goal} | {met} |')
+    elif kind == 'curve':
+        rows = [
+            '| M | `trend` prequential MAE g | `trend` frozen after M shots, MAE g (grasps >= '
+            f'{report["few_shot"]["scored_from_grasp"]}) |',
+            '| --- | --- | --- |',
+        ]
+        for m in sorted((k for k in report['sweep']), key=int):
+            pre, few = report['sweep'][m]['trend'], report['few_shot'][m]['trend']
+            rows.append(f'| {m} | {_pm(pre, "mae_g")} | {_pm(few, "mae_g")} |')
+    elif kind == 'latent_r2':
+        r2 = report['latent_r2']
+        rows = [
+            '| latent factor | R^2 training trajectories | R^2 unseen, training map | '
+            'R^2 unseen, refitted |',
+            '| --- | --- | --- | --- |',
+        ]
+        for name in r2['train']:
+            cells = [f'{r2[k][name]:.2f}' for k in ('train', 'unseen', 'unseen_refit')]
+            rows.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    else:
+        raise ValueError(f'unknown README table kind {kind}')
+    return '\n'.join(rows) + '\n'
+
+
+def load(name: str) -> dict[str, Any]:
+    """A committed report of docs/results."""
+    out: dict[str, Any] = json.loads((RESULTS / name).read_text())
+    return out
+
+
+if __name__ == '__main__':
+    for file, kind in (a.split(':') for a in sys.argv[1:]):
+        print(f'<!-- table: {file} {kind} -->')
+        print(render(load(file), kind))
