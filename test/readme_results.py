@@ -35,6 +35,20 @@ WHAT = {
     'physics_oracle': 'floor: true latent state and noise',
 }
 """One line per method, for the README tables."""
+TUNED_KEYS = {
+    'trend_tuned': ('noise_scale',),
+    'trend_ekf': ('noise_scale',),
+    'trend_ekf_gain': ('noise_scale', 'q_l', 'p0_l'),
+    'trend_gain': ('q_v', 'q_g', 'p0'),
+    'finetune': ('lr', 'update_steps', 'weight_decay'),
+    'autotune': ('q_v', 'q_g', 'p0'),
+    'trend_autotune': ('q_v', 'q_g', 'p0'),
+    'rls_affine': ('forgetting', 'p0_offset_g'),
+    'context_only': ('window',),
+}
+"""The picked hyperparameters the README shows per method (the report has them all)."""
+TARGETS_OF = ('trend_vs_', 'trend_ekf_gain_vs_')
+"""The methods whose competitor targets the README lists (the report has every variant's)."""
 
 
 def _pm(d: dict[str, float], key: str) -> str:
@@ -65,6 +79,8 @@ def render(report: dict[str, Any], kind: str) -> str:
     elif kind == 'targets':
         rows = ['| target | measured | goal | met |', '| --- | --- | --- | --- |']
         for name, t in report['targets'].items():
+            if '_vs_competitors.' in name and not name.startswith(TARGETS_OF):
+                continue
             goal = ', '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
             met = 'met' if t['met'] else '**missed**'
             rows.append(f'| `{name}` | {t["value"]:.3f} | {goal} | {met} |')
@@ -87,6 +103,32 @@ def render(report: dict[str, Any], kind: str) -> str:
         for name in r2['train']:
             cells = [f'{r2[k][name]:.2f}' for k in ('train', 'unseen', 'unseen_refit')]
             rows.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'ablation':
+        rows = [
+            '| ablation | splits | MAE g | NLL | coverage90 |',
+            '| --- | --- | --- | --- | --- |',
+        ]
+        for name, a in report['ablation'].items():
+            cells = [f'{a["mae_g"]:.4g}', f'{a["nll"]:.3f}', f'{a["coverage90"]:.3f}']
+            rows.append(f'| `{name}` | {a["splits"]} | ' + ' | '.join(cells) + ' |')
+        f = report['forgetting']
+        change, spread = f['finetune_train_mae_change_g'], f['finetune_train_mae_change_g_std']
+        ft = f'{change:+.3f} +- {spread:.3f}'
+        rows.append(
+            f'| forgetting: training MAE change after adaptation | {report["splits"]} | '
+            f'trend {f["trend_max_abs_change_g"]:.3g} g (max), finetune {ft} g | | |'
+        )
+    elif kind == 'tuning':
+        splits = sorted(report['tuning'], key=int)
+        rows = [
+            '| method | ' + ' | '.join(f'split {k}' for k in splits) + ' |',
+            '| --- |' + ' --- |' * len(splits),
+        ]
+        for name, keys in TUNED_KEYS.items():
+            cells = [
+                ' '.join(f'{k}={report["tuning"][i][name][k]:g}' for k in keys) for i in splits
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
     else:
         raise ValueError(f'unknown README table kind {kind}')
     return '\n'.join(rows) + '\n'

@@ -1,0 +1,23 @@
+"""The README's result figures are the committed reports' (docs/results/*.json), to the digit."""
+
+from __future__ import annotations
+
+from readme_results import MARK, REPO, load, render
+
+README = (REPO / 'README.md').read_text()
+
+
+def test_every_result_table_matches_its_report() -> None:
+    tables = MARK.findall(README)
+    kinds = {(file, kind) for file, kind, _ in tables}
+    assert ('evaluate.json', 'methods') in kinds and ('evaluate.json', 'closed_loop') in kinds
+    assert ('evaluate_seed1.json', 'methods') in kinds
+    for file, kind, text in tables:
+        assert text == render(load(file), kind), f'README table {file} {kind} is stale'
+
+
+def test_reports_are_real_runs_and_name_their_machine() -> None:
+    for name in ('evaluate.json', 'evaluate_seed1.json'):
+        report = load(name)
+        assert report['smoke_run'] == '' and report['splits'] == 5, name
+        assert report['machine']['cpu_model'] in README, name
