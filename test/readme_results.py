@@ -7,6 +7,7 @@ README after a new run: ``python test/readme_results.py`` prints every table.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import sys
@@ -47,6 +48,16 @@ TUNED_KEYS = {
     'context_only': ('window',),
 }
 """The picked hyperparameters the README shows per method (the report has them all)."""
+BY_DEPTH = (
+    'trend',
+    'trend_ekf_gain',
+    'context_only',
+    'trend_autotune',
+    'autotune',
+    'rls_affine',
+    'no_trend',
+)
+"""The methods the README's MAE-by-depth table shows."""
 TARGETS_OF = ('trend_vs_', 'trend_ekf_gain_vs_')
 """The methods whose competitor targets the README lists (the report has every variant's)."""
 
@@ -118,6 +129,17 @@ def render(report: dict[str, Any], kind: str) -> str:
             f'| forgetting: training MAE change after adaptation | {report["splits"]} | '
             f'trend {f["trend_max_abs_change_g"]:.3g} g (max), finetune {ft} g | | |'
         )
+    elif kind == 'by_depth':
+        bd = report['by_depth']
+        edges = bd['edges_mm']
+        bins = [f'{a:.0f}-{b:.0f} mm' for a, b in itertools.pairwise(edges)]
+        rows = [
+            '| method | ' + ' | '.join(f'MAE g, depth {b}' for b in bins) + ' |',
+            '| --- |' + ' --- |' * len(bins),
+        ]
+        for name in BY_DEPTH:
+            cells = ['-' if v is None else f'{v:.3f}' for v in bd[name]]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
     elif kind == 'tuning':
         splits = sorted(report['tuning'], key=int)
         rows = [

@@ -11,8 +11,11 @@ import pytest
 from helpers import run, script
 from trendid_ros.cli.main import main
 
-METHODS = ('trend', 'no_trend', 'static_trend', 'finetune', 'hindsight_trend', 'physics_oracle')
-POLICIES = ('trend', 'no_trend', 'fixed_depth', 'physics_oracle')
+OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
+COMPETITORS = ('no_trend', 'finetune', 'autotune', 'trend_autotune', 'rls_affine', 'context_only')
+METHODS = (*OURS, 'static_trend', *COMPETITORS, 'hindsight_trend', 'physics_oracle')
+POLICIES = (*OURS, *COMPETITORS, 'fixed_depth', 'physics_oracle')
+TUNED = (*OURS[1:], *COMPETITORS[1:])
 
 
 def _finite(x: object) -> bool:
@@ -34,8 +37,19 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
     assert forgetting['trend_max_abs_change_g'] == 0.0
     assert _finite(forgetting['finetune_train_mae_change_g'])
     for policy in POLICIES:
-        rate = report['closed_loop'][policy]['success_rate']
+        closed = report['closed_loop'][policy]
+        rate = closed['success_rate']
         assert _finite(rate) and 0.0 <= rate <= 1.0, policy
+        assert _finite(closed['cv']) and closed['cv'] > 0, policy
+        assert _finite(closed['giveaway_g']) and closed['giveaway_g'] >= 0, policy
+        assert 0.0 <= closed['underfill_rate'] <= 1.0, policy
+    for name in TUNED:  # every tuned method says what was picked on the training sessions
+        assert _finite(report['tuning']['0'][name]['inner_nll']), name
+    assert report['smoke_run'].startswith('SMOKE RUN') and 'SMOKE RUN' in result.stdout
+    for name in OURS:
+        assert f'{name}_vs_competitors.mae_over_best' in report['targets'], name
+    assert len(report['by_depth']['edges_mm']) == 4
+    assert all(len(report['by_depth'][m]) == 3 for m in METHODS[:-2])
     assert report['splits'] == 1 and report['shots'] == 5
     assert set(report['sweep']) == {'1', '3', '5', '10'}
     assert set(report['few_shot']) == {'1', '3', '5', '10', 'scored_from_grasp'}

@@ -103,6 +103,8 @@ ADAPTIVE_POLICIES = tuple(m for m in PREQUENTIAL_METHODS if m != 'static_trend')
 """Closed-loop policies that predict with a method's adapter."""
 POLICIES = (*ADAPTIVE_POLICIES, 'fixed_depth', 'physics_oracle')
 """Closed-loop policies."""
+DEPTH_BINS = 3
+"""Equal bins of the simulator's depth range for the MAE by executed depth (``by_depth``)."""
 
 
 @dataclass
@@ -129,6 +131,8 @@ class SplitResult:
     """Mean |w - target| per policy over the counted closed-loop grasps, g."""
     plant: dict[str, dict[str, float]] = field(default_factory=dict)
     """Plant metrics per policy over the counted grasps (`plant_metrics`)."""
+    by_depth: dict[str, list[float]] = field(default_factory=dict)
+    """Prequential MAE at M = shots per method in each depth bin (`DEPTH_BINS`), g."""
     picked: Picked = field(default_factory=Picked)
     """Hyperparameters of the competitors picked on the inner split of the training sessions."""
     fixed_depth_mm: float = float('nan')
@@ -273,6 +277,8 @@ class SplitRunner:
             for name, factory in online.items():
                 parts = [run_prequential(factory, s, m) for s in self.unseen]
                 scores[name] = Predictions.concat(parts).scores()
+                if m == cfg.shots:
+                    self.result.by_depth[name] = self._by_depth(parts)
             for name, factory in self._factories(model, base)[0].items():
                 parts = [run_prequential(frozen(factory), s, m) for s in self.unseen]
                 few[name] = _after(parts, window).scores()
@@ -286,6 +292,20 @@ class SplitRunner:
                 self._finetune_forgetting(base.model, finetunes)
                 self.result.rejected['trend'] = sum(a.rejected for a in trends)
                 self.result.unseen_histories = [a.history for a in trends]
+
+    def _by_depth(self, parts: Sequence[Predictions]) -> list[float]:
+        """MAE (g) in each of `DEPTH_BINS` equal bins of the depth range (NaN: no grasp)."""
+        sim = self.cfg.sim
+        edges = np.linspace(sim.depth_min_mm, sim.depth_max_mm, DEPTH_BINS + 1)
+        depth = np.concatenate(
+            [s.depths_mm[p.index] for s, p in zip(self.unseen, parts, strict=True)]
+        )
+        err = np.concatenate([np.abs(p.y - p.mu) for p in parts])
+        k = np.clip(np.searchsorted(edges, depth, side='right') - 1, 0, DEPTH_BINS - 1)
+        return [
+            float(err[k == b].mean()) if np.any(k == b) else float('nan')
+            for b in range(DEPTH_BINS)
+        ]
 
     def _factories(
         self, model: FeatureCache, base: FeatureCache

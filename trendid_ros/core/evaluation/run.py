@@ -18,6 +18,8 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
 - ``targets``: each acceptance target with its measured value and whether it is met
   (``<method>_vs_competitors.*`` for trend and trend_gain against the best of `COMPETITORS`);
+- ``by_depth``: prequential MAE at M = shots per method in equal bins of the executed depth
+  (``edges_mm``), mean over splits: where a method's errors sit;
 - ``smoke_run``: the smoke-run note for ``--quick`` (empty for a real run);
 - ``machine``, ``timings``, ``config``, ``split_sessions``, ``figures``.
 """
@@ -37,8 +39,10 @@ from trendid_ros.core.evaluation.closed_loop import Chooser
 from trendid_ros.core.evaluation.config import EvalConfig
 from trendid_ros.core.evaluation.experiment import (
     COMPETITORS,
+    DEPTH_BINS,
     METHODS,
     POLICIES,
+    PREQUENTIAL_METHODS,
     SplitResult,
     SplitRunner,
     print_split,
@@ -200,6 +204,7 @@ def build_report(
             'unseen_refit': _r2(results, 'latent_r2_unseen_refit'),
         },
         'targets': targets,
+        'by_depth': by_depth(cfg, results),
         'smoke_run': SMOKE_NOTE if cfg.smoke else '',
         'tuning': {str(r.split.index): r.picked.describe() for r in results},
         'split_sessions': [
@@ -210,6 +215,17 @@ def build_report(
         'config': plain(dataclasses.asdict(cfg)),
         'figures': figures or {},
     }
+
+
+def by_depth(cfg: EvalConfig, results: Sequence[SplitResult]) -> dict[str, JsonValue]:
+    """Prequential MAE per executed-depth bin (mean over splits) per method, and the bins."""
+    edges = np.linspace(cfg.sim.depth_min_mm, cfg.sim.depth_max_mm, DEPTH_BINS + 1)
+    out: dict[str, JsonValue] = {'edges_mm': [float(e) for e in edges]}
+    for name in PREQUENTIAL_METHODS:
+        rows = np.array([r.by_depth[name] for r in results if name in r.by_depth])
+        if len(rows):
+            out[name] = [float(v) for v in np.nanmean(rows, axis=0)]
+    return out
 
 
 def competitor_targets(
