@@ -1,15 +1,18 @@
 """The evaluation experiment: per held-out split, train, adapt to the unseen sessions, score.
 
 Per split (its own training seed): train the Trend model and, over its frozen F, the no-trend
-base model (trend_dim = 0); then on each unseen session, for every M of the sweep, run the
-prequential protocol (`prequential`) for ``trend``, ``no_trend``, ``static_trend`` and
-``finetune``, and score ``hindsight_trend`` and ``physics_oracle`` on the same grasps (i >= M).
+base model (trend_dim = 0); pick the competitors' (and our variants') hyperparameters on an
+inner split of the training sessions (`tuning`); then on each unseen session, for every M of
+the sweep, run the prequential protocol (`prequential`) for every method of
+`PREQUENTIAL_METHODS` (ours: `adapters`; the competitors: `competitors`), and score
+``hindsight_trend`` and ``physics_oracle`` on the same grasps (i >= M).
 Pooled over the split's unseen sessions, each method gets one (MAE, NLL, coverage90) per split;
 the report gives their mean and std over splits. The few-shot curve scores each method
 adapted on the first M shots only (then frozen) on the common grasps i >= max sweep, so that
 curves over M compare like with like. At M = shots also: the ablation models
-(``trend`` protocol), forgetting, the closed loop on the unseen environments, and R^2 of the
-true latent state explained by z.
+(``trend`` protocol), forgetting, the closed loop on the unseen environments (every adaptive
+method as a policy, with the plant metrics `plant_metrics`), the MAE per executed-depth bin,
+and R^2 of the true latent state explained by z.
 
 Latent R^2 (the simulator knows the true latent state x): an affine map x ~ z W + b is fitted
 on the training trajectories (R^2 there); applied to the unseen sessions' online estimates it
