@@ -62,6 +62,9 @@ class EvalConfig:
     """Shot counts of the adaptation curve."""
     ablations: tuple[str, ...] = tuple(ABLATIONS)
     """Ablation models trained per split (keys of `ABLATIONS`)."""
+    tune_unseen: int = 4
+    """Training sessions held out per split to pick the competitors' hyperparameters (`tuning`;
+    the inner models train on the rest)."""
     ablation_splits: int = 3
     """Ablations are trained on the first this many splits only (each costs a full training)."""
     num_candidates: int = 9
@@ -72,6 +75,8 @@ class EvalConfig:
     """Closed-loop target weight, g (None: the simulator's recommended target)."""
     tol_g: float | None = None
     """Closed-loop tolerance, g (None: the simulator's recommended tolerance)."""
+    smoke: bool = False
+    """A smoke run (`quick`): says so in its output and report; its figures are not results."""
 
     def __post_init__(self) -> None:
         n = len(self.sim.materials) * self.sim.sessions_per_material
@@ -116,6 +121,8 @@ class EvalConfig:
             train=self.train.quick(),
             finetune=replace(self.finetune, shot_steps=20, update_steps=2),
             splits=1,
+            tune_unseen=2,
             ablation_splits=min(self.ablation_splits, 1),
             closed_loop_grasps=25,
+            smoke=True,
         )

@@ -1,0 +1,168 @@
+"""The README's result tables rendered from the committed reports in docs/results/.
+
+A table in the README is preceded by ``<!-- table: FILE KIND -->``; `render` gives the text the
+table must have for that report (`test_readme_results` holds them equal). To refresh the
+README after a new run: ``python test/readme_results.py`` prints every table.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / 'docs' / 'results'
+MARK = re.compile(r'<!-- table: (\S+) (\w+) -->\n((?:\|.*\n)+)')
+
+WHAT = {
+    'trend': "ours, the paper's form (the node runs it): LM tracker, trained state space",
+    'trend_tuned': 'ours: tracker process noise scaled, scale picked on training sessions',
+    'trend_ekf': 'ours: the same state space filtered by an iterated EKF (gain fixed at 1)',
+    'trend_ekf_gain': 'ours: Trend + log-gain state in one state space, iterated EKF',
+    'trend_gain': 'ours: LM tracker times a separate gain filter',
+    'static_trend': 'ablation: one constant z from the shots',
+    'no_trend': 'competitor: base model, no Trend input, never adapts',
+    'finetune': 'competitor: fine-tune G grasp to grasp (lr, steps, wd picked), sigma floor',
+    'autotune': 'competitor: no_trend x online gain (scalar Kalman filter)',
+    'trend_autotune': 'competitor: Trend model at the population z x the same gain',
+    'rls_affine': 'competitor: no_trend + forgetting RLS on (1, mu)',
+    'context_only': 'competitor: static z on a sliding window, no state-space prior',
+    'fixed_depth': 'competitor: the best fixed depth on the training sessions',
+    'hindsight_trend': 'floor: Trend fitted on the whole unseen session',
+    'physics_oracle': 'floor: true latent state and noise',
+}
+"""One line per method, for the README tables."""
+TUNED_KEYS = {
+    'trend_tuned': ('noise_scale',),
+    'trend_ekf': ('noise_scale',),
+    'trend_ekf_gain': ('noise_scale', 'q_l', 'p0_l'),
+    'trend_gain': ('q_v', 'q_g', 'p0'),
+    'finetune': ('lr', 'update_steps', 'weight_decay'),
+    'autotune': ('q_v', 'q_g', 'p0'),
+    'trend_autotune': ('q_v', 'q_g', 'p0'),
+    'rls_affine': ('forgetting', 'p0_offset_g'),
+    'context_only': ('window',),
+}
+"""The picked hyperparameters the README shows per method (the report has them all)."""
+BY_DEPTH = (
+    'trend',
+    'trend_ekf_gain',
+    'context_only',
+    'trend_autotune',
+    'autotune',
+    'rls_affine',
+    'no_trend',
+)
+"""The methods the README's MAE-by-depth table shows."""
+TARGETS_OF = ('trend_vs_', 'trend_ekf_gain_vs_')
+"""The methods whose competitor targets the README lists (the report has every variant's)."""
+
+
+def _pm(d: dict[str, float], key: str) -> str:
+    return f'{d[key]:.3f} +- {d[key + "_std"]:.3f}'
+
+
+def render(report: dict[str, Any], kind: str) -> str:
+    """The README table of one kind for one report."""
+    if kind == 'methods':
+        rows = ['| method | what | MAE g | NLL | coverage90 |', '| --- | --- | --- | --- | --- |']
+        for name, m in report['methods'].items():
+            cells = [_pm(m, 'mae_g'), _pm(m, 'nll'), _pm(m, 'coverage90')]
+            rows.append(f'| `{name}` | {WHAT[name]} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'closed_loop':
+        rows = [
+            '| policy | success rate | abs(w - target) g | cv | give-away g | under-fill |',
+            '| --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, c in report['closed_loop'].items():
+            cells = [
+                _pm(c, 'success_rate'),
+                f'{c["mae_to_target_g"]:.3f}',
+                f'{c["cv"]:.3f}',
+                f'{c["giveaway_g"]:.3f}',
+                f'{c["underfill_rate"]:.3f}',
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'targets':
+        rows = ['| target | measured | goal | met |', '| --- | --- | --- | --- |']
+        for name, t in report['targets'].items():
+            if '_vs_competitors.' in name and not name.startswith(TARGETS_OF):
+                continue
+            goal = ', '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
+            met = 'met' if t['met'] else '**missed**'
+            rows.append(f'| `{name}` | {t["value"]:.3f} | {goal} | {met} |')
+    elif kind == 'curve':
+        rows = [
+            '| M | `trend` prequential MAE g | `trend` frozen after M shots, MAE g (grasps >= '
+            f'{report["few_shot"]["scored_from_grasp"]}) |',
+            '| --- | --- | --- |',
+        ]
+        for m in sorted((k for k in report['sweep']), key=int):
+            pre, few = report['sweep'][m]['trend'], report['few_shot'][m]['trend']
+            rows.append(f'| {m} | {_pm(pre, "mae_g")} | {_pm(few, "mae_g")} |')
+    elif kind == 'latent_r2':
+        r2 = report['latent_r2']
+        rows = [
+            '| latent factor | R^2 training trajectories | R^2 unseen, training map | '
+            'R^2 unseen, refitted |',
+            '| --- | --- | --- | --- |',
+        ]
+        for name in r2['train']:
+            cells = [f'{r2[k][name]:.2f}' for k in ('train', 'unseen', 'unseen_refit')]
+            rows.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'ablation':
+        rows = [
+            '| ablation | splits | MAE g | NLL | coverage90 |',
+            '| --- | --- | --- | --- | --- |',
+        ]
+        for name, a in report['ablation'].items():
+            cells = [f'{a["mae_g"]:.4g}', f'{a["nll"]:.3f}', f'{a["coverage90"]:.3f}']
+            rows.append(f'| `{name}` | {a["splits"]} | ' + ' | '.join(cells) + ' |')
+        f = report['forgetting']
+        change, spread = f['finetune_train_mae_change_g'], f['finetune_train_mae_change_g_std']
+        ft = f'{change:+.3f} +- {spread:.3f}'
+        rows.append(
+            f'| forgetting: training MAE change after adaptation | {report["splits"]} | '
+            f'trend {f["trend_max_abs_change_g"]:.3g} g (max), finetune {ft} g | | |'
+        )
+    elif kind == 'by_depth':
+        bd = report['by_depth']
+        edges = bd['edges_mm']
+        bins = [f'{a:.0f}-{b:.0f} mm' for a, b in itertools.pairwise(edges)]
+        rows = [
+            '| method | ' + ' | '.join(f'MAE g, depth {b}' for b in bins) + ' |',
+            '| --- |' + ' --- |' * len(bins),
+        ]
+        for name in BY_DEPTH:
+            cells = ['-' if v is None else f'{v:.3f}' for v in bd[name]]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'tuning':
+        splits = sorted(report['tuning'], key=int)
+        rows = [
+            '| method | ' + ' | '.join(f'split {k}' for k in splits) + ' |',
+            '| --- |' + ' --- |' * len(splits),
+        ]
+        for name, keys in TUNED_KEYS.items():
+            cells = [
+                ' '.join(f'{k}={report["tuning"][i][name][k]:g}' for k in keys) for i in splits
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    else:
+        raise ValueError(f'unknown README table kind {kind}')
+    return '\n'.join(rows) + '\n'
+
+
+def load(name: str) -> dict[str, Any]:
+    """A committed report of docs/results."""
+    out: dict[str, Any] = json.loads((RESULTS / name).read_text())
+    return out
+
+
+if __name__ == '__main__':
+    for file, kind in (a.split(':') for a in sys.argv[1:]):
+        print(f'<!-- table: {file} {kind} -->')
+        print(render(load(file), kind))
