@@ -15,6 +15,14 @@
     image_reliability: best_effort # or reliable
     max_weight_g: 1000.0
     min_valid_fraction: 0.05
+    # Region of interest of the camera frame, pixels (0 sizes: to the frame's edge, so the
+    # default is the whole image); topic depth/roi (sensor_msgs/RegionOfInterest) overrides it.
+    roi_x: 0
+    roi_y: 0
+    roi_width: 0
+    roi_height: 0
+    roi_mm_per_px: 0.0             # camera mm per pixel at the tray; 0: scale not checked
+    roi_scale_tolerance: 0.2       # region size in mm vs the model's trained region
     seed: 0
     diagnostics_period_s: 1.0
     autostart: true                # false: a managed node, driven by ~/change_state

@@ -40,6 +40,7 @@ def test_contract_names_every_parameter_topic_and_diagnostics_key() -> None:
         assert f'| `{name}` |' in INTERFACE, name
     for name in (
         topics.IMAGE,
+        topics.ROI,
         topics.WEIGHT,
         topics.EXECUTED_DEPTH,
         topics.INSERTION_DEPTH,

@@ -53,6 +53,7 @@ rosbag2_bagfile_information:
       [0.04641143350801985, 0.36127562374895217, 5.69980007027438]]'
     latent_names: moisture,packing,particle_mm
     material: chili
+    mm_per_px: '1.0'
     seed: '3685993406'
     session: f1_chili_2026-03-06
     session_index: '3'

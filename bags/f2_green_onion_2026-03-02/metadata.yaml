@@ -53,6 +53,7 @@ rosbag2_bagfile_information:
       [0.09747016311499802, 0.48389068776603594, 8.664171942302104]]'
     latent_names: moisture,packing,particle_mm
     material: green_onion
+    mm_per_px: '1.0'
     seed: '3757552657'
     session: f2_green_onion_2026-03-02
     session_index: '0'

@@ -53,6 +53,7 @@ rosbag2_bagfile_information:
       [0.10156026826467812, 0.5651873931270927, 4.945215722408462]]'
     latent_names: moisture,packing,particle_mm
     material: chili
+    mm_per_px: '1.0'
     seed: '3241444873'
     session: f3_chili_2026-03-03
     session_index: '2'

@@ -53,6 +53,7 @@ rosbag2_bagfile_information:
       [0.1434369904227692, 0.4008572639119307, 4.991289537244944]]'
     latent_names: moisture,packing,particle_mm
     material: green_onion
+    mm_per_px: '1.0'
     seed: '673228719'
     session: f3_green_onion_2026-03-05
     session_index: '1'

@@ -19,6 +19,11 @@ Threads (configured states):
   and triggers a guard condition, on which the executor thread publishes ``/diagnostics``.
   ``labelled_grasps_total`` thus only counts grasps that are on disk.
 
+Images are cropped to the region of interest (parameters ``roi_*``, or the newest
+``sensor_msgs/RegionOfInterest`` on ``depth/roi`` until a ``roi_*`` parameter changes) before
+anything else; :mod:`trendid_ros.core.roi` says how, and how its scale is checked against the
+model's trained region.
+
 Every rejected input is counted by reason and logged (throttled); none touches the Trend.
 """
 
@@ -46,7 +51,7 @@ from rclpy.parameter import Parameter
 from rclpy.service import Service
 from rclpy.task import Future
 from rclpy.utilities import ok, try_shutdown
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -54,13 +59,21 @@ from trendid_ros import rosenv
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
+from trendid_ros.core.roi import Roi, RoiError, crop, scale_problem
 from trendid_ros.core.session import ImageArray
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.convert import InputRejectedError
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, since, status_array
 from trendid_ros.nodes.engine import Decision, LabelledItem, TrendWorker, Update, decide
 from trendid_ros.nodes.journal import Journal, JournalError
-from trendid_ros.nodes.params import FIELDS, RANGE_MARGIN, NodeParams, descriptor, problems
+from trendid_ros.nodes.params import (
+    FIELDS,
+    RANGE_MARGIN,
+    ROI_FIELDS,
+    NodeParams,
+    descriptor,
+    problems,
+)
 
 
 class NodeStartError(RuntimeError):
@@ -127,6 +140,10 @@ class GraspWeightNode(LifecycleNode):
         """The parameters in force once configured (replaced whole on a successful change)."""
         self._configured = False
         self._model_range = (self.params.depth_min_mm, self.params.depth_max_mm)
+        self._model_region_mm = 0.0
+        """Side of the model's trained region, mm (0: unknown, the scale is not checked)."""
+        self._roi_topic: Roi | None = None
+        """The newest region from ``depth/roi`` (None: the parameters' region)."""
         self._active: list[Any] = []
         """Subscriptions and service of the active state."""
         self.start_error: str = ''
@@ -174,6 +191,7 @@ class GraspWeightNode(LifecycleNode):
             self.create_subscription(
                 weight_type, topics.WEIGHT, self._on_weight, topics.EVENT_QOS
             ),
+            self.create_subscription(RegionOfInterest, topics.ROI, self._on_roi, topics.EVENT_QOS),
             self.create_subscription(
                 Image, topics.IMAGE, self._on_image, topics.image_qos(reliable)
             ),
@@ -226,6 +244,8 @@ class GraspWeightNode(LifecycleNode):
         self.model = _load_model(model_path)
         cfg = self.model.config
         self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
+        self._model_region_mm = float(cfg.region_mm)
+        self._roi_topic = None
         defaults = NodeParams().replace(
             model_path=model_path,
             depth_min_mm=self._model_range[0],
@@ -237,7 +257,8 @@ class GraspWeightNode(LifecycleNode):
             model=model_path,
             model_info=(
                 f'trend_dim {cfg.trend_dim}, depths {cfg.depth_min_mm:g}-{cfg.depth_max_mm:g} '
-                f'mm, input {cfg.input_px} px'
+                f'mm, input {cfg.input_px} px, region '
+                f'{f"{cfg.region_mm:g} mm" if cfg.region_mm else "size unknown"}'
             ),
             lifecycle_state='inactive',
         )
@@ -286,8 +307,13 @@ class GraspWeightNode(LifecycleNode):
             f'configured: model {model_path} ({self.stats.model_info}), '
             f'{params.num_candidates} candidates in [{params.depth_min_mm:g}, '
             f'{params.depth_max_mm:g}] mm, policy {params.policy}, '
-            f'state_dir {params.state_dir or "(none)"}'
+            f'state_dir {params.state_dir or "(none)"}, region of interest {params.roi.text()}'
         )
+        if params.roi_mm_per_px and not cfg.region_mm:
+            self.get_logger().warning(
+                'the model does not record its trained region size (an older checkpoint): '
+                'the scale of the region of interest is not checked'
+            )
 
     def _release(self) -> None:
         """Undo :meth:`_configure`, as far as it got (idempotent)."""
@@ -333,7 +359,7 @@ class GraspWeightNode(LifecycleNode):
             if name not in values:
                 values[name] = self._param(name, getattr(defaults, name))
         p = defaults.replace(**values)
-        bad = problems(p, self._model_range)
+        bad = problems(p, self._model_range, self._model_region_mm)
         if bad:
             raise NodeStartError(
                 '; '.join(f'parameter {name} refused: {reason}' for name, reason in bad.items())
@@ -344,7 +370,7 @@ class GraspWeightNode(LifecycleNode):
         if not self._configured:  # descriptors only; configure checks the whole set
             return SetParametersResult(successful=True)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
-        bad = problems(candidate, self._model_range)
+        bad = problems(candidate, self._model_range, self._model_region_mm)
         if bad:
             reason = '; '.join(bad.values())
             self.get_logger().warning(f'parameter change refused: {reason}')
@@ -355,6 +381,9 @@ class GraspWeightNode(LifecycleNode):
         if not self._configured:  # read again at configure
             return
         self.params = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
+        if any(c.name in ROI_FIELDS for c in changes) and self._roi_topic is not None:
+            self._roi_topic = None
+            self.get_logger().info(f'region of interest from parameters: {self.params.roi.text()}')
 
     # -- journal ------------------------------------------------------------------------------
 
@@ -399,7 +428,7 @@ class GraspWeightNode(LifecycleNode):
         t0 = time.perf_counter()
         now = time.monotonic()
         try:
-            image = convert.image_to_mm(msg)
+            image = self._region(convert.image_to_mm(msg))
             valid = float(np.isfinite(image).mean())
             if valid < max(self.params.min_valid_fraction, 1e-12):
                 raise InputRejectedError(
@@ -429,6 +458,42 @@ class GraspWeightNode(LifecycleNode):
             self._rejections.reject(f'image_{rejected.reason.value}', 'cannot pair this image')
         self.stats.decisions += 1
         self.stats.decision_ms.append(1e3 * (time.perf_counter() - t0))
+
+    def _region(self, frame: ImageArray) -> ImageArray:
+        """The region of interest of a frame, its scale checked; InputRejectedError if not."""
+        roi = self._roi_topic or self.params.roi
+        try:
+            image = crop(frame, roi)
+        except RoiError as e:
+            raise InputRejectedError('image_roi_outside', str(e)) from e
+        p = self.params
+        why = scale_problem(
+            min(image.shape), p.roi_mm_per_px, self._model_region_mm, p.roi_scale_tolerance
+        )
+        if why is not None:
+            raise InputRejectedError('image_roi_scale', f'region {roi.text()}: {why}')
+        return image
+
+    def _on_roi(self, msg: RegionOfInterest) -> None:
+        roi = Roi(int(msg.x_offset), int(msg.y_offset), int(msg.width), int(msg.height))
+        p = self.params
+        why = None
+        if roi.width and roi.height:
+            why = scale_problem(
+                min(roi.width, roi.height),
+                p.roi_mm_per_px,
+                self._model_region_mm,
+                p.roi_scale_tolerance,
+            )
+        if why is not None:
+            self._rejections.reject(
+                'roi_scale_mismatch',
+                f'region {roi.text()}: {why}; kept {(self._roi_topic or p.roi).text()}',
+            )
+            return
+        if roi != self._roi_topic:
+            self.get_logger().info(f'region of interest from {topics.ROI}: {roi.text()}')
+        self._roi_topic = roi
 
     def _publish_decision(self, d: Decision) -> None:
         self._pub_prediction.publish(convert.prediction_to_msg(d.depths_mm, d.mu_g, d.sigma_g))

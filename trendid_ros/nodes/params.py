@@ -3,8 +3,9 @@
 Every field of :class:`NodeParams` is a ROS parameter of the same name, declared with a
 ``ParameterDescriptor`` built from the field's metadata (description, range or choices,
 read-only). :func:`problems` is the single check used at start and at run time: the
-descriptor ranges, the choices, ``depth_min_mm < depth_max_mm`` and the model's trained depth
-range. ROS-free except :func:`descriptor`.
+descriptor ranges, the choices, ``depth_min_mm < depth_max_mm``, the model's trained depth
+range and the scale of a sized region of interest against the model's trained region
+(:mod:`trendid_ros.core.roi`). ROS-free except :func:`descriptor`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from trendid_ros.core.policy import POLICIES
+from trendid_ros.core.roi import Roi, scale_problem
 
 RANGE_MARGIN = 0.05
 """Candidate depths may exceed the model's trained depth range by this fraction of its span."""
@@ -124,6 +126,41 @@ class NodeParams:
             'Images with fewer valid pixels than this fraction are rejected.', 0.0, 1.0
         ),
     )
+    roi_x: int = field(
+        default=0,
+        metadata=_spec('Region of interest in the camera frame: first column, pixels.', 0, 65535),
+    )
+    roi_y: int = field(
+        default=0,
+        metadata=_spec('Region of interest: first row, pixels.', 0, 65535),
+    )
+    roi_width: int = field(
+        default=0,
+        metadata=_spec('Region of interest: columns, pixels (0: to the right edge).', 0, 65535),
+    )
+    roi_height: int = field(
+        default=0,
+        metadata=_spec('Region of interest: rows, pixels (0: to the bottom edge).', 0, 65535),
+    )
+    roi_mm_per_px: float = field(
+        default=0.0,
+        metadata=_spec(
+            'Ground sampling of the camera at the tray, mm per pixel; with it the region '
+            "(shorter side x mm_per_px) must match the model's trained region size. 0: "
+            'unknown, not checked.',
+            0.0,
+            1000.0,
+        ),
+    )
+    roi_scale_tolerance: float = field(
+        default=0.2,
+        metadata=_spec(
+            "Accepted relative difference between the region's size in mm and the model's "
+            'trained region size.',
+            0.01,
+            1.0,
+        ),
+    )
     seed: int = field(
         default=0,
         metadata=_spec('Seed of the explore policy random depth.', 0, 2**31 - 1, read_only=True),
@@ -140,6 +177,11 @@ class NodeParams:
         default=1.0,
         metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
     )
+
+    @property
+    def roi(self) -> Roi:
+        """The region of interest of the parameters."""
+        return Roi(self.roi_x, self.roi_y, self.roi_width, self.roi_height)
 
     def replace(self, **changes: Any) -> NodeParams:
         """A copy with some fields changed (no checks: see :func:`problems`)."""
@@ -169,8 +211,20 @@ def descriptor(name: str) -> ParameterDescriptor:
     return d
 
 
-def problems(p: NodeParams, model_range_mm: tuple[float, float] | None = None) -> dict[str, str]:
-    """Reasons, by parameter name, why ``p`` cannot be used (empty: it can)."""
+ROI_FIELDS = ('roi_x', 'roi_y', 'roi_width', 'roi_height')
+"""The parameters of the region of interest (a change of any replaces a topic's region)."""
+
+
+def problems(
+    p: NodeParams,
+    model_range_mm: tuple[float, float] | None = None,
+    model_region_mm: float = 0.0,
+) -> dict[str, str]:
+    """Reasons, by parameter name, why ``p`` cannot be used (empty: it can).
+
+    The region's scale is checked here when both its sizes are set (an edge-reaching region
+    is checked on each image, whose size it depends on).
+    """
     out: dict[str, str] = {}
     for name, f in FIELDS.items():
         value = getattr(p, name)
@@ -198,4 +252,14 @@ def problems(p: NodeParams, model_range_mm: tuple[float, float] | None = None) -
                         f'{name} = {v} is outside the model trained depth range '
                         f'[{lo:g}, {hi:g}] mm (+- {margin:.3g} mm)'
                     )
+    scale = ('roi_width', 'roi_height', 'roi_mm_per_px', 'roi_scale_tolerance')
+    if p.roi_width and p.roi_height and not set(scale) & set(out):
+        why = scale_problem(
+            min(p.roi_width, p.roi_height),
+            p.roi_mm_per_px,
+            model_region_mm,
+            p.roi_scale_tolerance,
+        )
+        if why is not None:
+            out['roi_width'] = f'region of interest {p.roi.text()}: {why}'
     return out

@@ -15,6 +15,8 @@ from rclpy.qos import (
 
 IMAGE = 'depth/image_raw'
 """In: ``sensor_msgs/msg/Image`` depth image (16UC1 mm or 32FC1 m)."""
+ROI = 'depth/roi'
+"""In: ``sensor_msgs/msg/RegionOfInterest`` of ``depth/image_raw`` (overrides ``roi_*``)."""
 WEIGHT = 'scale/weight'
 """In: ``std_msgs/msg/Float64`` grams, or ``geometry_msgs/msg/WrenchStamped``."""
 EXECUTED_DEPTH = 'grasp/executed_depth'

@@ -75,6 +75,10 @@ class ModelConfig:
 
     input_px: int = 32
     """Side of the square network input; images are centre-cropped square and resized to it."""
+    region_mm: float = 0.0
+    """Side of the square of tray the training images' centre crop covered, mm (side px x the
+    sessions' ``mm_per_px`` fact); the node checks a camera region's scale against it. 0:
+    unknown (a checkpoint from before this field, or data without the fact): not checked."""
     depth_scale_mm: float = 10.0
     """Relief scale: x = (D - m) / depth_scale_mm, m the local surface distance (preprocess)."""
     surface_patch: float = 0.1
@@ -139,6 +143,8 @@ class ModelConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ModelConfigError(f'{name} must be > 0')
+        if not self.region_mm >= 0:
+            raise ModelConfigError(f'region_mm must be >= 0 (0: unknown), got {self.region_mm}')
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of numbers, strings and lists (what a checkpoint stores)."""

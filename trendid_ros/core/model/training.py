@@ -2,9 +2,10 @@
 
 Units are set from the data: weight_scale_g = mean weight, time_unit_s = median interval
 between consecutive grasps, depth range = executed depths' range, level_ref_mm = median
-surface distance (all stored in the checkpoint's ModelConfig). A fraction val_frac of each
-session's grasps is held out of every loss (validation): it picks the epoch of each stage
-(early stopping) and calibrates sigma.
+surface distance, region_mm = image side x the sessions' ``mm_per_px`` fact (unset when a
+session lacks it or they disagree), all stored in the checkpoint's ModelConfig. A fraction
+val_frac of each session's grasps is held out of every loss (validation): it picks the epoch
+of each stage (early stopping) and calibrates sigma.
 
 Stage 1 (F and a head G_1): every session s gets one free static Trend ID e_s, so F need not
 encode which session an image came from to explain the session's weight level; minimise
@@ -36,6 +37,7 @@ was trained on and too small for new ones).
 from __future__ import annotations
 
 import copy
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -176,7 +178,20 @@ def _units(sessions: Sequence[Session], cfg: ModelConfig) -> ModelConfig:
         weight_scale_g=max(float(weights.mean()), 1e-3),
         time_unit_s=float(np.median(gaps)) if len(gaps) else cfg.time_unit_s,
         level_ref_mm=float(np.median(level)) if len(level) else 0.0,
+        region_mm=_region_mm(sessions, cfg.region_mm),
     )
+
+
+def _region_mm(sessions: Sequence[Session], default: float) -> float:
+    """min(H, W) x ``mm_per_px`` if every session states the same; else ``default``."""
+    sides = set()
+    for s in sessions:
+        try:
+            sides.add(min(s.images_mm.shape[1:]) * float(s.facts.get('mm_per_px', 'nan')))
+        except ValueError:
+            return default
+    side = sides.pop() if len(sides) == 1 else math.nan
+    return side if math.isfinite(side) and side > 0 else default
 
 
 def _tensors(
@@ -483,6 +498,7 @@ def train_model(
 
 _BASE_FIELDS = (
     'input_px',
+    'region_mm',
     'depth_scale_mm',
     'surface_patch',
     'bottleneck',

@@ -147,7 +147,7 @@ def run_session(cfg: SimConfig, plan: SessionPlan) -> Session:
         depths_mm=depths,
         weights_g=weights,
         times_s=times,
-        facts=plan.facts(),
+        facts={**plan.facts(), 'mm_per_px': repr(cfg.mm_per_px)},
         latent=latent,
         expected_g=expected,
     )
