@@ -11,7 +11,9 @@ import torch
 from model_data import TRAIN_SESSIONS, quick_model, small_sessions
 
 from trendid_ros.cli.main import main
+from trendid_ros.cli.train import state_mm_per_px
 from trendid_ros.core.model import GraspModel, TrainConfig, TrendTracker, train_model
+from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 
 pytestmark = pytest.mark.slow
@@ -109,12 +111,27 @@ def test_cli_trains_on_simulated_data_and_on_bags(tmp_path: Path) -> None:
     args = ['train', '--sim', '--sessions', '2', '--grasps', '8', '--quick', '--no-progress']
     assert main([*args, '--out', str(out)]) == 0
     assert GraspModel.load(out).info['sessions'] == 4
+    assert GraspModel.load(out).config.region_mm == 64.0  # 64 px x the simulator's 1 mm
     bags = Path(__file__).resolve().parents[1] / 'bags'
     out2 = tmp_path / 'bags.pt'
     assert (
         main(['train', '--bags', str(bags), '--quick', '--no-progress', '--out', str(out2)]) == 0
     )
     assert len(GraspModel.load(out2).sessions) == len(list(bags.glob('*/metadata.yaml')))
+    assert GraspModel.load(out2).config.region_mm == 64.0  # the bags' mm_per_px fact
+
+
+def test_cli_states_the_pixel_scale_of_sessions_without_it() -> None:
+    a, b = small_sessions()[:2]
+    bare = [
+        replace(s, facts={k: v for k, v in s.facts.items() if k != 'mm_per_px'}) for s in (a, b)
+    ]
+    state_mm_per_px(bare, 0.5)
+    assert [s.facts['mm_per_px'] for s in bare] == ['0.5', '0.5']
+    with pytest.raises(ModelInputError, match=r'states mm_per_px 1\.0, --mm-per-px says 0\.5'):
+        state_mm_per_px([replace(a, facts=dict(a.facts))], 0.5)
+    with pytest.raises(ModelInputError, match='must be > 0'):
+        state_mm_per_px(bare, 0.0)
 
 
 def test_cli_reports_a_bad_bag_directory(

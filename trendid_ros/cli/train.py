@@ -12,6 +12,7 @@ import torch
 from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.cli import bag_topics
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
+from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
 
@@ -81,6 +82,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="reuse this checkpoint's frozen CNN F and train the head only (e.g. with "
         "--trend-dim 0: the no-Trend model on the Trend model's features, as evaluate builds it)",
     )
+    parser.add_argument(
+        '--mm-per-px',
+        type=float,
+        metavar='MM',
+        help="mm of tray per image pixel, for sessions whose bags lack the 'mm_per_px' fact "
+        "(the checkpoint records image side x it as the model's region_mm, which the node "
+        'checks a camera region against; simulated sessions state it)',
+    )
     parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
     parser.add_argument(
         '--threads',
@@ -117,6 +126,18 @@ def _read_bags(root: Path, topics: TopicConfig) -> list[Session]:
     return sessions
 
 
+def state_mm_per_px(sessions: list[Session], mm_per_px: float) -> None:
+    """Give every session without an ``mm_per_px`` fact this one; ModelInputError on a clash."""
+    if not mm_per_px > 0:
+        raise ModelInputError(f'--mm-per-px must be > 0, got {mm_per_px}')
+    for s in sessions:
+        stated = s.facts.setdefault('mm_per_px', repr(mm_per_px))
+        if stated != repr(mm_per_px):
+            raise ModelInputError(
+                f'session {s.name} states mm_per_px {stated}, --mm-per-px says {mm_per_px}'
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
     if args.threads > 0:
@@ -131,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
             sessions = generate_dataset(sim)
         else:
             sessions = _read_bags(args.bags, bag_topics.topic_config(args))
+        if args.mm_per_px is not None:
+            state_mm_per_px(sessions, args.mm_per_px)
         cfg = replace(
             _TRAIN,
             model=replace(_TRAIN.model, trend_dim=args.trend_dim),
@@ -147,6 +170,13 @@ def run(args: argparse.Namespace) -> int:
         print(f'trendid train: {err}', file=sys.stderr)
         return 1
     info = model.info
+    if not model.config.region_mm:
+        print(
+            "trendid train: the sessions do not all state one 'mm_per_px': the checkpoint "
+            'records no region size and the node cannot check a camera region against it '
+            '(pass --mm-per-px)',
+            file=sys.stderr,
+        )
     print(
         f'trained on {int(info["samples"])} grasps of {len(sessions)} sessions in '
         f'{info["seconds"]:.1f} s; wrote {args.out}'
