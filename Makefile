@@ -3,13 +3,17 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg)
 
 .PHONY: demo test test-stress lint typecheck lock bags model clean
 
-$(STAMP): requirements.lock setup.py
+# The venv from the lock, then the interface package built into it (msg_schemas/README.md).
+$(STAMP): requirements.lock setup.py msg_schemas/build_into_venv.sh \
+		msg_schemas/trendid_interfaces/CMakeLists.txt msg_schemas/trendid_interfaces/package.xml $(MSGS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --no-deps -r requirements.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	bash msg_schemas/build_into_venv.sh $(VENV)
 	touch $(STAMP)
 
 demo: $(STAMP)

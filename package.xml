@@ -21,6 +21,8 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- this repository's msg_schemas/trendid_interfaces: its .msg files give the bag types -->
+  <exec_depend>trendid_interfaces</exec_depend>
 
   <!-- Python libraries with a rosdep key -->
   <exec_depend>python3-numpy</exec_depend>

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 from rosbags.interfaces import (
     Qos,
@@ -13,14 +14,54 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-"""Message definitions of ROS 2 Jazzy: every type the package writes is one of them."""
+if TYPE_CHECKING:
+    from rosbags.interfaces.typing import Typesdict
+
+INTERFACES_PACKAGE = 'trendid_interfaces'
+"""The project's own interface package (``msg_schemas/trendid_interfaces``)."""
+
+
+def interface_msg_dir() -> Path:
+    """The ``msg/`` folder of trendid_interfaces: the source tree's, else the installed one."""
+    source = Path(__file__).resolve().parents[2] / 'msg_schemas' / INTERFACES_PACKAGE / 'msg'
+    if source.is_dir():
+        return source
+    from ament_index_python.packages import (
+        PackageNotFoundError,
+        get_package_share_directory,
+    )
+
+    try:
+        return Path(get_package_share_directory(INTERFACES_PACKAGE)) / 'msg'
+    except PackageNotFoundError as err:
+        raise RuntimeError(
+            f'{INTERFACES_PACKAGE} not found: neither {source} nor an installed package '
+            '(build msg_schemas/trendid_interfaces with colcon and source its setup file)'
+        ) from err
+
+
+def _typestore_with_interfaces() -> Typestore:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: Typesdict = {}
+    for path in sorted(interface_msg_dir().glob('*.msg')):
+        types.update(get_types_from_msg(path.read_text(), f'{INTERFACES_PACKAGE}/msg/{path.stem}'))
+    store.register(types)
+    return store
+
+
+TYPESTORE = _typestore_with_interfaces()
+"""Message definitions of ROS 2 Jazzy plus trendid_interfaces' own, read from the same
+``.msg`` files that rosidl builds (so the CDR bytes and RIHS01 type hashes are the same)."""
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 FLOAT64_TYPE = 'std_msgs/msg/Float64'
 WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
+GRASP_PREDICTION_TYPE = 'trendid_interfaces/msg/GraspPrediction'
+TREND_STATE_TYPE = 'trendid_interfaces/msg/TrendState'
+LOT_CHANGE_TYPE = 'trendid_interfaces/msg/LotChange'
 
 STANDARD_GRAVITY = 9.80665
 """g in m/s^2: grams = 1000 * force_z_N / g."""
