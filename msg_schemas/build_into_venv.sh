@@ -18,7 +18,15 @@ grep -rlZ --include='*Export.cmake' '/opt/python/cp3' "$venv/share" |
     -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/lib/python3\.[0-9]+/site-packages#$site#g"
 
 export AMENT_PREFIX_PATH=$venv CMAKE_PREFIX_PATH=$venv PATH=$venv/bin:$PATH
-cmake -S "$src" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" -DPython3_EXECUTABLE="$py" \
-  -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release --log-level=WARNING
-cmake --build "$build" -j "$(nproc)"
-cmake --install "$build" > /dev/null
+log=$venv/build/trendid_interfaces.log
+mkdir -p "$venv/build"
+if ! {
+  cmake -S "$src" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" -DPython3_EXECUTABLE="$py" \
+    -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release &&
+    cmake --build "$build" -j "$(nproc)" -- --no-print-directory &&
+    cmake --install "$build"
+} > "$log" 2>&1; then
+  tail -n 40 "$log" >&2
+  echo "build_into_venv.sh: building $src into $venv failed; full log: $log" >&2
+  exit 1
+fi
