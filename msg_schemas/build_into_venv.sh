@@ -12,7 +12,7 @@ build=$venv/build/trendid_interfaces
 # were built in (/opt/python/cp311-cp311/...): point them at this venv's interpreter.
 inc=$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 site=$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
-grep -rlZ --include='*Export.cmake' '/opt/python/cp3' "$venv/share" |
+{ grep -rlZ --include='*Export.cmake' '/opt/python/cp3' "$venv/share" || true; } |
   xargs -0 -r sed -i -E \
     -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+#$inc#g" \
     -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/lib/python3\.[0-9]+/site-packages#$site#g"
