@@ -30,6 +30,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
+from trendid_interfaces.msg import GraspPrediction
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.diagnostics import values_of
@@ -97,6 +98,7 @@ class CellClient(Node):
     def __init__(self, context: rclpy.Context, wrench: bool = False) -> None:
         super().__init__('test_cell_client', context=context)
         self.predictions: list[np.ndarray] = []
+        self.grasp_predictions: list[GraspPrediction] = []
         self.depths: list[float] = []
         self.trends: list[np.ndarray] = []
         self.diag: dict[str, str] = {}
@@ -110,6 +112,12 @@ class CellClient(Node):
             Float64MultiArray,
             topics.PREDICTION,
             lambda m: self._add(self.predictions, convert.prediction_from_msg(m)),
+            topics.EVENT_QOS,
+        )
+        self.create_subscription(
+            GraspPrediction,
+            topics.GRASP_PREDICTION,
+            lambda m: self._add(self.grasp_predictions, m),
             topics.EVENT_QOS,
         )
         self.create_subscription(

@@ -44,6 +44,7 @@ def test_contract_names_every_parameter_topic_and_diagnostics_key() -> None:
         topics.EXECUTED_DEPTH,
         topics.INSERTION_DEPTH,
         topics.PREDICTION,
+        topics.GRASP_PREDICTION,
         topics.TREND,
         topics.DIAGNOSTICS,
         topics.RESET_TREND,

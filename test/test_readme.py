@@ -88,6 +88,7 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
         topics.EXECUTED_DEPTH,
         topics.INSERTION_DEPTH,
         topics.PREDICTION,
+        topics.GRASP_PREDICTION,
         topics.TREND,
     }
     if verb == 'run':

@@ -14,6 +14,8 @@ A message that cannot be read raises :class:`InputRejectedError` naming the reas
 Arrays on the wire (``std_msgs/Float64MultiArray``, labels as INTERFACE.md says):
 ``grasp/weight_prediction`` is K x 3 rows of (depth_mm, mean_g, std_g); ``trend/state`` is
 2 x d: z then z-dot. Weights from a ``WrenchStamped`` scale: grams = 1000 * force.z / g0.
+``grasp/prediction`` (``trendid_interfaces/msg/GraspPrediction``) carries the same decision in
+SI units: m = mm / 1000, kg = g / 1000.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ import numpy.typing as npt
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from trendid_interfaces.msg import GraspPrediction
 
+from trendid_ros.core.policy import in_tolerance_probability
 from trendid_ros.core.session import ImageArray
 
 FloatArray = npt.NDArray[np.float64]
@@ -155,6 +159,30 @@ def prediction_to_msg(
 ) -> Float64MultiArray:
     """``grasp/weight_prediction``: K x 3 rows (depth_mm, mean_g, std_g)."""
     return _matrix_msg(np.stack([depths_mm, mu_g, sigma_g], axis=1), PREDICTION_LABELS)
+
+
+def grasp_prediction_to_msg(
+    header: Header,
+    depths_mm: FloatArray,
+    mu_g: FloatArray,
+    sigma_g: FloatArray,
+    index: int,
+    target_g: float,
+    tol_g: float,
+) -> GraspPrediction:
+    """``grasp/prediction``: the decision in SI units, P(|w - target| <= tol) per candidate."""
+    p = in_tolerance_probability(mu_g, sigma_g, target_g, tol_g)
+    return GraspPrediction(
+        header=header,
+        depths_m=(np.asarray(depths_mm, dtype=np.float64) / 1000.0).tolist(),
+        mean_kg=(np.asarray(mu_g, dtype=np.float64) / 1000.0).tolist(),
+        std_kg=(np.asarray(sigma_g, dtype=np.float64) / 1000.0).tolist(),
+        p_in_tolerance=p.tolist(),
+        target_kg=target_g / 1000.0,
+        tolerance_kg=tol_g / 1000.0,
+        chosen_depth_m=float(depths_mm[index]) / 1000.0,
+        chosen_index=int(index),
+    )
 
 
 def prediction_from_msg(msg: Float64MultiArray) -> FloatArray:

@@ -9,7 +9,8 @@ Threads (configured states):
 
 - the executor thread (SingleThreadedExecutor) runs every callback: an image becomes a
   decision (:func:`engine.decide` with the newest Trend posterior; never waits for an update),
-  published as ``grasp/weight_prediction`` then ``grasp/insertion_depth``; executed depths and
+  published as ``grasp/prediction`` (SI, the image's header), ``grasp/weight_prediction``,
+  then ``grasp/insertion_depth``; executed depths and
   weights are paired with decisions (:class:`GraspPairer`, event time = when the callback
   runs; the weight and executed-depth subscriptions are created before the image one, so
   when messages arrive together the cycle's order wins); a labelled grasp is queued for the
@@ -47,8 +48,9 @@ from rclpy.service import Service
 from rclpy.task import Future
 from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray, Header
 from std_srvs.srv import Trigger
+from trendid_interfaces.msg import GraspPrediction
 
 from trendid_ros import rosenv
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
@@ -258,6 +260,9 @@ class GraspWeightNode(LifecycleNode):
         self._pub_depth = self.create_lifecycle_publisher(
             Float64, topics.INSERTION_DEPTH, topics.EVENT_QOS
         )
+        self._pub_grasp_prediction = self.create_lifecycle_publisher(
+            GraspPrediction, topics.GRASP_PREDICTION, topics.EVENT_QOS
+        )
         self._pub_trend = self.create_lifecycle_publisher(
             Float64MultiArray, topics.TREND, topics.TREND_QOS
         )
@@ -297,7 +302,7 @@ class GraspWeightNode(LifecycleNode):
         journal = self.__dict__.pop('_journal', None)
         if journal is not None:
             journal.close()
-        for name in ('_pub_prediction', '_pub_depth', '_pub_trend'):
+        for name in ('_pub_prediction', '_pub_depth', '_pub_grasp_prediction', '_pub_trend'):
             pub = self.__dict__.pop(name, None)
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
@@ -421,7 +426,7 @@ class GraspWeightNode(LifecycleNode):
         except Exception as e:
             self._internal_error('decision', e)
             return
-        self._publish_decision(d)
+        self._publish_decision(d, msg.header)
         self._last_stamp = stamp
         rejected = self._pairer.on_decision(now, d.depth_mm, _Pending(image, d.feat), stamp)
         self._pairer.drain_unpaired()
@@ -430,7 +435,13 @@ class GraspWeightNode(LifecycleNode):
         self.stats.decisions += 1
         self.stats.decision_ms.append(1e3 * (time.perf_counter() - t0))
 
-    def _publish_decision(self, d: Decision) -> None:
+    def _publish_decision(self, d: Decision, header: Header) -> None:
+        p = self.params
+        self._pub_grasp_prediction.publish(
+            convert.grasp_prediction_to_msg(
+                header, d.depths_mm, d.mu_g, d.sigma_g, d.index, p.target_weight_g, p.tolerance_g
+            )
+        )
         self._pub_prediction.publish(convert.prediction_to_msg(d.depths_mm, d.mu_g, d.sigma_g))
         self._pub_depth.publish(Float64(data=d.depth_mm))
 

@@ -23,6 +23,8 @@ INSERTION_DEPTH = 'grasp/insertion_depth'
 """Out: ``std_msgs/msg/Float64`` chosen insertion depth, mm."""
 PREDICTION = 'grasp/weight_prediction'
 """Out: ``std_msgs/msg/Float64MultiArray`` K x 3 (depth_mm, mean_g, std_g)."""
+GRASP_PREDICTION = 'grasp/prediction'
+"""Out: ``trendid_interfaces/msg/GraspPrediction``, header = the image's, SI units."""
 TREND = 'trend/state'
 """Out: ``std_msgs/msg/Float64MultiArray`` 2 x d (z, z_dot)."""
 DIAGNOSTICS = '/diagnostics'

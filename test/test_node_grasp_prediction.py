@@ -1,0 +1,40 @@
+"""``grasp/prediction`` over DDS: the image's header, the same decision in SI units."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from node_harness import WAIT_S, cell_client, log_on_failure, sim_images, start_node, wait_until
+
+from trendid_ros.core.policy import in_tolerance_probability
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+TARGET_G, TOL_G = 6.0, 0.75
+
+
+def test_grasp_prediction_matches_the_decision(tmp_path: Path) -> None:
+    images, times = sim_images(3)
+    params = {'target_weight_g': TARGET_G, 'tolerance_g': TOL_G, 'image_reliability': 'reliable'}
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()
+        for i, (img, t) in enumerate(zip(images, times, strict=True)):
+            msg = c.image(img, t)
+            msg.header.frame_id = f'depth_camera_{i}'
+            rows, depth_mm = c.decide(msg)
+            # Published before the other two, so it is here or on its way.
+            wait_until(lambda i=i: len(c.grasp_predictions) > i, WAIT_S, 'grasp/prediction')
+            got = c.grasp_predictions[i]
+            assert got.header == msg.header  # stamp and frame_id, unchanged
+            # The same float64 numbers divided by 1000: equal to the last ulp or two.
+            np.testing.assert_allclose(got.depths_m, rows[:, 0] / 1000, rtol=1e-15)
+            np.testing.assert_allclose(got.mean_kg, rows[:, 1] / 1000, rtol=1e-15)
+            np.testing.assert_allclose(got.std_kg, rows[:, 2] / 1000, rtol=1e-15)
+            want_p = in_tolerance_probability(rows[:, 1], rows[:, 2], TARGET_G, TOL_G)
+            np.testing.assert_allclose(got.p_in_tolerance, want_p, rtol=1e-12, atol=1e-300)
+            assert (got.target_kg, got.tolerance_kg) == (TARGET_G / 1000, TOL_G / 1000)
+            assert got.chosen_depth_m == depth_mm / 1000
+            assert got.depths_m[got.chosen_index] == got.chosen_depth_m
+        assert node.poll() is None
