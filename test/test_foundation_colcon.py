@@ -15,6 +15,7 @@ from helpers import REPO, script
 pytestmark = pytest.mark.slow
 
 SCRIPTS = ('trendid', 'grasp_weight_node', 'sim_cell')
+PACKAGES = ('trendid_ros', 'trendid_interfaces')
 
 
 def test_colcon_build_installs_scripts_share_and_interfaces(tmp_path: Path) -> None:
@@ -58,23 +59,39 @@ def test_colcon_build_installs_scripts_share_and_interfaces(tmp_path: Path) -> N
         installed = sorted(p.name for p in (share / folder).glob(pattern))
         assert installed == shipped, folder
 
-    # The workspace's own trendid_interfaces (not the venv's) imports and serialises.
-    ws = tmp_path / 'install' / 'trendid_interfaces'
-    env['PYTHONPATH'] = str(
-        ws / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / 'site-packages'
+    # The workspace's own packages (not the venv's): trendid_interfaces imports and serialises,
+    # and the installed trendid_ros's bag typestore reads its installed .msg files.
+    ws = tmp_path / 'install'
+    site = (
+        Path('lib') / f'python{sys.version_info.major}.{sys.version_info.minor}' / 'site-packages'
     )
-    env['LD_LIBRARY_PATH'] = f'{ws / "lib"}{os.pathsep}{env.get("LD_LIBRARY_PATH", "")}'
+    env['PYTHONPATH'] = os.pathsep.join(str(ws / p / site) for p in PACKAGES)
+    env['LD_LIBRARY_PATH'] = (
+        f'{ws / "trendid_interfaces" / "lib"}{os.pathsep}{env["LD_LIBRARY_PATH"]}'
+    )
     code = (
-        'import trendid_interfaces\n'
+        'import trendid_interfaces, trendid_ros\n'
         'from rclpy.serialization import deserialize_message, serialize_message\n'
         'from trendid_interfaces.msg import LotChange\n'
+        'from trendid_ros.bagio.layout import TYPESTORE, interface_msg_dir\n'
         'm = LotChange(reason=LotChange.REASON_ANNOUNCED, grasps_in_lot=5)\n'
-        'assert deserialize_message(serialize_message(m), LotChange) == m\n'
-        'print(trendid_interfaces.__file__)\n'
+        'raw = serialize_message(m)\n'
+        'assert deserialize_message(raw, LotChange) == m\n'
+        "got = TYPESTORE.deserialize_cdr(raw, 'trendid_interfaces/msg/LotChange')\n"
+        "assert (got.reason, got.grasps_in_lot) == ('announced', 5), got\n"
+        'print(trendid_interfaces.__file__, trendid_ros.__file__, interface_msg_dir())\n'
     )
-    check = subprocess.run(
-        [sys.executable, '-c', code], capture_output=True, text=True, timeout=120, env=env
+    check = subprocess.run(  # cwd: not the repository, whose trendid_ros `-c` would import
+        [sys.executable, '-c', code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=tmp_path,
     )
     assert check.returncode == 0, check.stderr
-    assert Path(check.stdout.strip()).is_relative_to(ws), check.stdout
-    assert (ws / 'share' / 'trendid_interfaces' / 'msg' / 'GraspPrediction.msg').is_file()
+    iface, ros, msg_dir = (Path(p) for p in check.stdout.split())
+    assert iface.is_relative_to(ws / 'trendid_interfaces'), check.stdout
+    assert ros.is_relative_to(ws / 'trendid_ros'), check.stdout
+    assert msg_dir == ws / 'trendid_interfaces' / 'share' / 'trendid_interfaces' / 'msg'
+    assert (msg_dir / 'GraspPrediction.msg').is_file()

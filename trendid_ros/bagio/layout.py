@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -25,22 +26,25 @@ INTERFACES_PACKAGE = 'trendid_interfaces'
 
 
 def interface_msg_dir() -> Path:
-    """The ``msg/`` folder of trendid_interfaces: the source tree's, else the installed one."""
+    """The ``msg/`` folder of trendid_interfaces: the source tree's, else the installed one.
+
+    Installed (colcon or ``make``), the Python package is ``PREFIX/lib/pythonX.Y/site-packages/
+    trendid_interfaces`` and the ``.msg`` files are ``PREFIX/share/trendid_interfaces/msg``; found
+    without importing it, so bag I/O starts no ROS.
+    """
     source = Path(__file__).resolve().parents[2] / 'msg_schemas' / INTERFACES_PACKAGE / 'msg'
     if source.is_dir():
         return source
-    from ament_index_python.packages import (
-        PackageNotFoundError,
-        get_package_share_directory,
+    spec = importlib.util.find_spec(INTERFACES_PACKAGE)
+    for folder in (spec.submodule_search_locations or []) if spec is not None else []:
+        installed = Path(folder).resolve().parents[3] / 'share' / INTERFACES_PACKAGE / 'msg'
+        if installed.is_dir():
+            return installed
+    raise RuntimeError(
+        f'{INTERFACES_PACKAGE} not found: neither {source} nor an installed package '
+        '(colcon build msg_schemas/trendid_interfaces and source install/setup.bash, or '
+        'bash msg_schemas/build_into_venv.sh VENV)'
     )
-
-    try:
-        return Path(get_package_share_directory(INTERFACES_PACKAGE)) / 'msg'
-    except PackageNotFoundError as err:
-        raise RuntimeError(
-            f'{INTERFACES_PACKAGE} not found: neither {source} nor an installed package '
-            '(build msg_schemas/trendid_interfaces with colcon and source its setup file)'
-        ) from err
 
 
 def _typestore_with_interfaces() -> Typestore:
