@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction
+from trendid_interfaces.msg import GraspPrediction, TrendState
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.diagnostics import values_of
@@ -99,6 +99,7 @@ class CellClient(Node):
         super().__init__('test_cell_client', context=context)
         self.predictions: list[np.ndarray] = []
         self.grasp_predictions: list[GraspPrediction] = []
+        self.trend_states: list[TrendState] = []
         self.depths: list[float] = []
         self.trends: list[np.ndarray] = []
         self.diag: dict[str, str] = {}
@@ -119,6 +120,12 @@ class CellClient(Node):
             topics.GRASP_PREDICTION,
             lambda m: self._add(self.grasp_predictions, m),
             topics.EVENT_QOS,
+        )
+        self.create_subscription(
+            TrendState,
+            topics.TREND_STAMPED,
+            lambda m: self._add(self.trend_states, m),
+            topics.TREND_LISTENER_QOS,
         )
         self.create_subscription(
             Float64,

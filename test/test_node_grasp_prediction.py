@@ -1,4 +1,4 @@
-"""``grasp/prediction`` over DDS: the image's header, the same decision in SI units."""
+"""``grasp/prediction`` and ``trend/stamped`` over DDS: stamped, SI, the same numbers."""
 
 from __future__ import annotations
 
@@ -38,3 +38,34 @@ def test_grasp_prediction_matches_the_decision(tmp_path: Path) -> None:
             assert got.chosen_depth_m == depth_mm / 1000
             assert got.depths_m[got.chosen_index] == got.chosen_depth_m
         assert node.poll() is None
+
+
+def test_trend_stamped_is_the_trend_state_with_its_covariance(tmp_path: Path) -> None:
+    images, times = sim_images(4)
+    with (
+        start_node(tmp_path, {'image_reliability': 'reliable'}) as node,
+        cell_client() as c,
+        log_on_failure(node),
+    ):
+        c.wait_ready()
+        wait_until(lambda: len(c.trend_states) >= 1, WAIT_S, 'the start state')
+        start = c.trend_states[-1]
+        assert start.grasps_in_window == start.grasps_in_lot == 0
+        for img, t in zip(images, times, strict=True):
+            n, m = len(c.trend_states), len(c.trends)
+            c.decide(c.image(img, t))
+            c.weigh(6.0)
+            wait_until(lambda n=n: len(c.trend_states) > n, WAIT_S, 'trend/stamped')
+            wait_until(lambda m=m: len(c.trends) > m, WAIT_S, 'trend/state')
+            got, rows = c.trend_states[-1], c.trends[-1]
+            np.testing.assert_array_equal(got.z, rows[0])  # the same float64 numbers
+            np.testing.assert_array_equal(got.z_dot, rows[1])
+            k = 2 * len(got.z)
+            cov = np.array(got.covariance).reshape(k, k)
+            np.testing.assert_allclose(cov, cov.T, rtol=1e-9, atol=1e-15)
+            assert np.all(np.linalg.eigvalsh(cov) > 0)
+            stamp = got.header.stamp.sec + 1e-9 * got.header.stamp.nanosec
+            assert stamp == pytest.approx(t, abs=1e-6)  # the grasp image's stamp
+        assert got.grasps_in_lot == len(images) == got.grasps_in_window
+        assert c.reset().success
+        wait_until(lambda: c.trend_states[-1].grasps_in_lot == 0, WAIT_S, 'the reset state')

@@ -26,7 +26,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
-from trendid_interfaces.msg import GraspPrediction
+from trendid_interfaces.msg import GraspPrediction, TrendState
 
 from trendid_ros.core.policy import in_tolerance_probability
 from trendid_ros.core.session import ImageArray
@@ -196,6 +196,22 @@ def prediction_from_msg(msg: Float64MultiArray) -> FloatArray:
 def trend_to_msg(z: FloatArray, z_dot: FloatArray) -> Float64MultiArray:
     """``trend/state``: 2 x d, z then z-dot."""
     return _matrix_msg(np.stack([z, z_dot]), TREND_LABELS)
+
+
+def trend_state_to_msg(
+    header: Header, state: FloatArray, cov: FloatArray, in_window: int, in_lot: int
+) -> TrendState:
+    """``trend/stamped``: Z = [z; z_dot] (2d,) and its (2d, 2d) covariance, row-major."""
+    z = np.asarray(state, dtype=np.float64)
+    d = len(z) // 2
+    return TrendState(
+        header=header,
+        z=z[:d].tolist(),
+        z_dot=z[d:].tolist(),
+        covariance=np.asarray(cov, dtype=np.float64).ravel().tolist(),
+        grasps_in_window=int(in_window),
+        grasps_in_lot=int(in_lot),
+    )
 
 
 def trend_from_msg(msg: Float64MultiArray) -> FloatArray:

@@ -179,6 +179,11 @@ class TrendWorker:
         self._since_reset = 0
         self.posterior = self._tracker.posterior
 
+    @property
+    def since_reset(self) -> int:
+        """Labelled grasps applied since the start or the last reset."""
+        return self._since_reset
+
     def start(self) -> None:
         """Start the worker thread."""
         self._thread.start()

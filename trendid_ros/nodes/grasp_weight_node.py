@@ -55,7 +55,7 @@ from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray, Header
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction
+from trendid_interfaces.msg import GraspPrediction, TrendState
 
 from trendid_ros import rosenv
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
@@ -287,6 +287,9 @@ class GraspWeightNode(LifecycleNode):
         self._pub_trend = self.create_lifecycle_publisher(
             Float64MultiArray, topics.TREND, topics.TREND_QOS
         )
+        self._pub_trend_stamped = self.create_lifecycle_publisher(
+            TrendState, topics.TREND_STAMPED, topics.TREND_QOS
+        )
         self._pub_diag = self.create_publisher(  # also while inactive: the state is visible
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
@@ -328,7 +331,13 @@ class GraspWeightNode(LifecycleNode):
         journal = self.__dict__.pop('_journal', None)
         if journal is not None:
             journal.close()
-        for name in ('_pub_prediction', '_pub_depth', '_pub_grasp_prediction', '_pub_trend'):
+        for name in (
+            '_pub_prediction',
+            '_pub_depth',
+            '_pub_grasp_prediction',
+            '_pub_trend',
+            '_pub_trend_stamped',
+        ):
             pub = self.__dict__.pop(name, None)
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
@@ -613,9 +622,21 @@ class GraspWeightNode(LifecycleNode):
         )
 
     def _publish_trend(self) -> None:
-        z = np.asarray(self._worker.posterior.Z, dtype=np.float64)
+        post = self._worker.posterior
+        z = np.asarray(post.Z, dtype=np.float64)
         d = len(z) // 2
         self._pub_trend.publish(convert.trend_to_msg(z[:d], z[d:]))
+        # Stamped with the newest grasp's image stamp, or the node's clock before any grasp.
+        stamp = (
+            convert.s_to_stamp(float(post.times_s[-1]))
+            if post.n_grasps
+            else self.get_clock().now().to_msg()
+        )
+        self._pub_trend_stamped.publish(
+            convert.trend_state_to_msg(
+                Header(stamp=stamp), post.Z, post.cov, post.n_grasps, self._worker.since_reset
+            )
+        )
 
     def _publish_diagnostics(self, periodic: bool = False) -> None:
         """The status; ``periodic`` (the timer): the next period's counts start here."""

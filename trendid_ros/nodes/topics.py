@@ -29,6 +29,8 @@ GRASP_PREDICTION = 'grasp/prediction'
 """Out: ``trendid_interfaces/msg/GraspPrediction``, header = the image's, SI units."""
 TREND = 'trend/state'
 """Out: ``std_msgs/msg/Float64MultiArray`` 2 x d (z, z_dot)."""
+TREND_STAMPED = 'trend/stamped'
+"""Out: ``trendid_interfaces/msg/TrendState``: the same state, stamped, with its covariance."""
 DIAGNOSTICS = '/diagnostics'
 """Out: ``diagnostic_msgs/msg/DiagnosticArray``."""
 RESET_TREND = '~/reset_trend'
