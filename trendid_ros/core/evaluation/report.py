@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from trendid_ros.core.evaluation.metrics import mean_std
+from trendid_ros.core.machine import cpu_model, load_average
 
 JsonValue = object
 """A value of the report tree: dict, list, str, bool, None or a number."""
@@ -86,20 +87,9 @@ def machine_info() -> dict[str, JsonValue]:
         'python': sys.version.split()[0],
         'platform': platform.platform(),
         'processor': platform.machine(),
-        'cpu_model': _cpu_model(),
-        'load_average_1min': os.getloadavg()[0] if hasattr(os, 'getloadavg') else -1.0,
+        'cpu_model': cpu_model(),
+        'load_average_1min': load_average(),
     }
-
-
-def _cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo; the platform's processor string elsewhere)."""
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown'
 
 
 def summary(values: Sequence[float]) -> dict[str, float]:
