@@ -11,7 +11,8 @@ themselves go to docs/RELIABILITY.md):
 - latency stays flat: p99 of the second half <= 2 x p99 of the first half + 25 ms;
 - resident memory stays flat: median RSS of the second half <= first half + 50 MB;
 - no backlog (newest image wins): at most one decision arrives more than 0.3 s after the
-  last image was sent, and the node answers fewer images than were sent;
+  last image was sent, and the node never answers more images than were sent (as many on a
+  machine that keeps up, fewer on a busy one);
 - no labelled grasp dropped: every weight is paired, journaled, and applied to the Trend
   (grasps are made at whole seconds, probes only 0.3-0.7 s into a second; should a busy
   machine delay a grasp into the probes, it pairs with a probe image, is journaled all the
@@ -183,5 +184,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     assert _p(second, 99) <= 2 * _p(first, 99) + 25.0, figures
     assert figures['rss_mb_second_half_median'] <= figures['rss_mb_first_half_median'] + 50
     assert len(late) <= 1, figures
-    assert len(soak) < len(frames)
+    # A machine that keeps up answers every frame (with the shipped profile an idle one does);
+    # a busy one answers fewer, dropping the older frames, never queueing them (late above).
+    assert len(soak) <= len(frames)
     assert [g.weight_g for g in journal.since_reset] == [session.weights_g[i] for i in grasps]
