@@ -51,6 +51,10 @@ FIELDS: dict[str, dict[str, Any]] = {
         'reason': LotChange.REASON_DETECTED,
         'score': 12.5,
         'grasps_in_lot': 37,
+        'onset': 3,
+        'ended_lot': '/cell1/grasp_weight_predictor:1767225600.250000',
+        'component': 'population',
+        'lot_changes': 4,
     },
 }
 RCLPY = {

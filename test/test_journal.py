@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from trendid_ros.core.session import Grasp
-from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
+from trendid_ros.nodes.journal import JOURNAL_NAME, Journal, LotMark
 
 
 def _grasp(i: int, shape: tuple[int, int] = (6, 9)) -> Grasp:
@@ -52,6 +54,49 @@ def test_reset_marker_keeps_journal_but_restarts_the_fit(tmp_path: Path) -> None
     assert (back.report.grasps, back.report.resets) == (4, 1)
     assert len(back.since_reset) == 1
     _same(back.since_reset[0], _grasp(7))
+
+
+def test_a_detected_lot_keeps_its_onset_grasps_and_the_marks_read_back(tmp_path: Path) -> None:
+    j = Journal(tmp_path)
+    for i in range(6):
+        j.append_grasp(_grasp(i))
+    # fired on grasp 5; grasps 4 and 5 belong to the new lot (onset 2 from stamp of grasp 4)
+    mark = LotMark('detected', _grasp(5).t_s, 7.5, 2, _grasp(4).t_s, 4, 'c:100.0', 'c:1.0')
+    j.append_reset(mark)
+    j.append_grasp(_grasp(6))
+    j.close()
+    back = Journal(tmp_path)
+    r = back.report
+    assert (r.grasps, r.resets, r.lots, r.unknown_records) == (7, 0, 1, 0)
+    assert r.last_change == mark
+    assert [g.t_s for g in back.since_reset] == [_grasp(i).t_s for i in (4, 5, 6)]
+    # the onset's stamp wins over its count (a grasp before it that the tracker rolled back)
+    j = Journal(tmp_path)
+    j.append_reset(LotMark('detected', _grasp(8).t_s, 9.0, 3, _grasp(6).t_s + 1.0))
+    j.append_reset(LotMark('announced', 500.0, grasps_in_lot=1, ended_lot='c:2'))
+    j.append_reset()  # the old form: an announced change, details unknown
+    j.close()
+    back = Journal(tmp_path)
+    assert (back.report.lots, back.report.resets) == (2, 2)
+    last = back.report.last_change
+    assert last is not None and last.reason == 'announced' and math.isnan(last.t_s)
+    assert back.since_reset == []
+
+
+def test_old_reset_records_read_as_announced_lot_changes(tmp_path: Path) -> None:
+    (tmp_path / JOURNAL_NAME).write_bytes(b'')
+    j = Journal(tmp_path)
+    j.append_grasp(_grasp(0))
+    j.close()
+    body = b'{"kind":"reset","v":1}'  # exactly what the node wrote before issue 13
+    with open(tmp_path / JOURNAL_NAME, 'ab') as f:
+        f.write(b'%08x %s\n' % (zlib.crc32(body), body))
+    back = Journal(tmp_path)
+    assert (back.report.resets, back.report.lots, back.report.unknown_records) == (1, 0, 0)
+    last = back.report.last_change
+    assert last is not None and last.reason == 'announced' and math.isnan(last.t_s)
+    assert (last.score, last.onset, last.ended_lot, last.component) == (0.0, 0, '', '')
+    assert back.since_reset == []
 
 
 @pytest.mark.parametrize('cut', [1, 9, 100, -1])

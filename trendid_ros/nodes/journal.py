@@ -8,8 +8,21 @@ newline. Kinds:
   when every valid pixel is a whole mm in [1, 65535], as a 16UC1 image's are, else ``f4``
   (float32, NaN = invalid); either reads back exactly as the
   :class:`~trendid_ros.core.session.Grasp` image it was.
-- ``reset``: the Trend state was reset (``~/reset_trend``); a restart refits only on the
-  grasps after the last reset.
+- ``reset``: an announced lot change (``~/reset_trend``): the Trend state was reset; since
+  issue 13 also ``t_s`` (the node's clock at the request), ``grasps_in_lot``, ``ended_lot``,
+  ``component`` (older records lack them: NaN, 0, empty).
+- ``lot``: a lot change the node detected itself: ``t_s`` (the image stamp of the grasp that
+  fired), ``score``, ``onset`` (the newest grasps before it that belong to the new lot) and
+  ``start_s`` (the stamp of the first of them), ``grasps_in_lot``, ``ended_lot``,
+  ``component`` (:class:`LotMark`). Written after the grasp that fired it and after the lot
+  library was saved.
+
+A restart refits only the current lot: the grasps after the last ``reset``, or those of the
+last ``lot`` record's onset (the grasps before it stamped ``start_s`` or later, at most
+``onset`` of them) and every grasp after it (whichever change is later). Detected
+changes are journaled rather than detected again on a refit, so the lots a restarted node
+resumes are the ones it published, whatever its threshold or library is now. An older node
+reads a ``lot`` record as unknown (kept, skipped).
 
 Every append is written, flushed and fsynced before it returns, so a grasp the node acts on is
 on disk. Opening a journal checks every record, streaming; a torn last line (a kill -9
@@ -20,6 +33,7 @@ skipped; both are reported in :class:`JournalReport`. ROS-free.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import math
 import os
@@ -61,6 +75,52 @@ class JournalReport:
     """Damaged records in the middle of the file, skipped."""
     unknown_records: int = 0
     """Intact records this version cannot use (kept in the file, skipped)."""
+    lots: int = 0
+    """Detected lot change records (``lot``)."""
+    last_change: LotMark | None = None
+    """The last lot change (``reset`` or ``lot``) in the file; None: none."""
+
+
+@dataclass(frozen=True)
+class LotMark:
+    """One journaled lot change (``reset``: announced, ``lot``: detected)."""
+
+    reason: str
+    """``detected`` or ``announced``."""
+    t_s: float = math.nan
+    """When it took effect: the firing grasp's image stamp, or the reset time, s."""
+    score: float = 0.0
+    """The detector's score when it fired (0 when announced)."""
+    onset: int = 0
+    """Grasps before the change attributed to the new lot (0 when announced)."""
+    start_s: float = math.nan
+    """Image stamp of the first of those grasps (NaN: none); a refit starts the lot there."""
+    grasps_in_lot: int = 0
+    """Weighed grasps in the lot that ended."""
+    ended_lot: str = ''
+    """lot_id of the lot that ended (empty: none recorded)."""
+    component: str = ''
+    """Where the new lot started: a library lot_id or ``population`` (empty: unknown)."""
+
+    def body(self) -> dict[str, Any]:
+        """The journal record of this change."""
+        kind = 'lot' if self.reason == 'detected' else 'reset'
+        return {'v': VERSION, 'kind': kind, **dataclasses.asdict(self)}
+
+    @staticmethod
+    def of(body: dict[str, Any]) -> LotMark:
+        """The change of a ``reset`` or ``lot`` record (ValueError/TypeError if malformed)."""
+        detected = body['kind'] == 'lot'
+        return LotMark(
+            reason='detected' if detected else 'announced',
+            t_s=float(body.get('t_s', math.nan)),
+            score=float(body.get('score', 0.0)),
+            onset=int(body['onset']) if detected else 0,
+            start_s=float(body.get('start_s', math.nan)),
+            grasps_in_lot=int(body.get('grasps_in_lot', 0)),
+            ended_lot=str(body.get('ended_lot', '')),
+            component=str(body.get('component', '')),
+        )
 
 
 def _encode(body: dict[str, Any]) -> bytes:
@@ -118,8 +178,8 @@ def _grasp_body(grasp: Grasp, decided_depth_mm: float) -> dict[str, Any]:
     }
 
 
-def _record_of(line: bytes) -> Grasp | str | None:
-    """The grasp, ``'reset'`` or ``'unknown'`` of one complete line (no newline).
+def _record_of(line: bytes) -> Grasp | LotMark | str | None:
+    """The grasp, lot change or ``'unknown'`` of one complete line (no newline).
 
     None if the line is damaged (bad CRC or JSON). ``'unknown'``: an intact record this version
     cannot use (another kind, e.g. written by a newer node); it is kept in the file, never cut.
@@ -127,8 +187,11 @@ def _record_of(line: bytes) -> Grasp | str | None:
     body = _decode(line)
     if body is None:
         return None
-    if body.get('kind') == 'reset':
-        return 'reset'
+    if body.get('kind') in ('reset', 'lot'):
+        try:
+            return LotMark.of(body)
+        except (KeyError, ValueError, TypeError):
+            return 'unknown'
     if body.get('kind') != 'grasp':
         return 'unknown'
     try:
@@ -141,18 +204,19 @@ def _record_of(line: bytes) -> Grasp | str | None:
 
 
 class Journal:
-    """Append-only journal file of one node's labelled grasps and resets.
+    """Append-only journal file of one node's labelled grasps and lot changes.
 
-    Opening reads the file line by line and keeps only the offsets of the grasps after the
-    last reset, so memory stays bounded however long the journal; :meth:`iter_since_reset`
-    reads those grasps back one at a time.
+    Opening reads the file line by line and keeps only the offsets of the current lot's
+    grasps (module docstring), so memory stays bounded however long the journal;
+    :meth:`iter_since_reset` reads those grasps back one at a time.
     """
 
     def __init__(self, state_dir: Path) -> None:
         """Open (creating if needed) ``state_dir/journal.jsonl`` and check every record."""
         self.path = Path(state_dir) / JOURNAL_NAME
         self._lock = threading.Lock()
-        self._offsets: list[int] = []
+        self._offsets: list[tuple[int, float]] = []
+        """(byte offset, stamp) of the current lot's grasps."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             created = not self.path.exists()
@@ -165,7 +229,8 @@ class Journal:
             raise JournalError(f'journal {self.path}: cannot open: {e}') from e
 
     def _load(self) -> JournalReport:
-        grasps = resets = unknown = damaged = damaged_before = 0
+        grasps = resets = lots = unknown = damaged = damaged_before = 0
+        last: LotMark | None = None
         pos = good_end = 0
         self._f.seek(0)
         for line in self._f:
@@ -177,10 +242,14 @@ class Journal:
                 damaged = damaged_before
                 if isinstance(record, Grasp):
                     grasps += 1
-                    self._offsets.append(pos)
-                elif record == 'reset':
-                    resets += 1
-                    self._offsets = []
+                    self._offsets.append((pos, record.t_s))
+                elif isinstance(record, LotMark):
+                    last = record
+                    lots += record.reason == 'detected'
+                    resets += record.reason != 'detected'
+                    tail = self._offsets[max(0, len(self._offsets) - record.onset) :]
+                    tail = tail if record.onset else []
+                    self._offsets = [(o, t) for o, t in tail if not t < record.start_s]
                 else:
                     unknown += 1
                 good_end = pos + len(line)
@@ -194,16 +263,16 @@ class Journal:
                 os.fsync(self._f.fileno())
             except OSError as e:
                 raise JournalError(f'journal {self.path}: cannot cut torn tail: {e}') from e
-        return JournalReport(self.path, grasps, resets, torn, damaged, unknown)
+        return JournalReport(self.path, grasps, resets, torn, damaged, unknown, lots, last)
 
     @property
     def count_since_reset(self) -> int:
-        """Grasps after the last reset record (as of opening)."""
+        """Grasps of the current lot: since the last lot change (as of opening)."""
         return len(self._offsets)
 
     def iter_since_reset(self) -> Iterator[Grasp]:
-        """The grasps after the last reset record (as of opening), read one at a time."""
-        for offset in list(self._offsets):
+        """The current lot's grasps (as of opening; module docstring), one at a time."""
+        for offset, _ in list(self._offsets):
             with self._lock:
                 self._f.seek(offset)
                 line = self._f.readline()
@@ -232,9 +301,12 @@ class Journal:
         """Write one labelled grasp durably (flush + fsync) before returning."""
         self._append(_grasp_body(grasp, decided_depth_mm))
 
-    def append_reset(self) -> None:
-        """Write a reset marker durably: a restart refits only on later grasps."""
-        self._append({'v': VERSION, 'kind': 'reset'})
+    def append_reset(self, mark: LotMark | None = None) -> None:
+        """Write a lot change durably (default: an announced one, details unknown).
+
+        A restart refits only on the current lot's grasps (module docstring).
+        """
+        self._append((mark or LotMark('announced')).body())
 
     def close(self) -> None:
         """Close the file (appends after this raise JournalError)."""
