@@ -6,10 +6,12 @@ the log nor hides a new kind of problem.
 
 Level, as ``rqt_robot_monitor`` and the diagnostic aggregator read it:
 
-- ERROR: the last journal append failed, an ``internal_error`` happened in the last period,
-  or the Trend worker is stuck (grasps wait and it finished nothing for ``STALL_S``);
+- ERROR: the last journal append or lot library save failed, an ``internal_error`` happened
+  in the last period, or the Trend worker is stuck (grasps wait and it finished nothing for
+  ``STALL_S``);
 - WARN: otherwise, inputs were rejected or a Trend update was rolled back in the last period
-  (since the previous periodic status), or more than ``LAG_WARN`` grasps wait for the worker;
+  (since the previous periodic status), more than ``LAG_WARN`` grasps wait for the worker, or
+  the lot library file was unusable at start (the node runs on the seed library);
 - OK: otherwise.
 
 ``hardware_id`` is the node's fully qualified name (the cell); the model is a key.
@@ -30,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 DECISION_WINDOW = 1000
 """Decisions over which the latency percentiles of ``/diagnostics`` are taken."""
 
-FAULTS = ('journal_write_failed', 'internal_error')
+FAULTS = ('journal_write_failed', 'library_write_failed', 'internal_error')
 """Rejection reasons that are the node's own fault, not the input's: status ERROR."""
 
 STALL_S = 10.0
@@ -113,6 +115,28 @@ class NodeStats:
     """The last journal append failed."""
     stalled_s: float = 0.0
     """Seconds the Trend worker has had grasps waiting without finishing one (0: draining)."""
+    grasps_in_lot: int = 0
+    """Labelled grasps applied in the current lot."""
+    lot_detection: str = 'on'
+    """Lot-change detection: on or off."""
+    lot_changes_detected: int = 0
+    """Lot changes the node detected, the journal's included."""
+    lot_changes_announced: int = 0
+    """Announced lot changes (resets), the journal's included."""
+    last_lot_score: float = math.nan
+    """Score of the last lot change (0 when announced)."""
+    last_lot_time_s: float = math.nan
+    """When the last lot change took effect (image stamp, or the node's clock for a reset)."""
+    component: str = ''
+    """Where the current lot started: a library lot_id or population."""
+    library: str = 'off'
+    """The lot library: off, in memory, file, seeded (no file yet) or damaged."""
+    library_lots: int = 0
+    """Lots in the library."""
+    library_problem: str = ''
+    """Why the library file could not be used at start (empty: it could)."""
+    library_failing: bool = False
+    """The last lot library save failed."""
 
 
 def _fmt(v: float, spec: str = '.6g') -> str:
@@ -153,6 +177,10 @@ def status_array(
     errors, warnings = [], []
     if stats.journal_failing:
         errors.append(f'journal write failing (x{rejected.get("journal_write_failed", 0)})')
+    if stats.library_failing:
+        errors.append(f'lot library save failing (x{rejected.get("library_write_failed", 0)})')
+    if stats.library_problem:
+        warnings.append(stats.library_problem)
     if recent.get('internal_error'):
         errors.append(f'internal_error x{recent["internal_error"]} in the last period')
     if stats.stalled_s >= STALL_S:
@@ -181,6 +209,16 @@ def status_array(
         'trend_worker_stalled_s': _fmt(stats.stalled_s, '.3f'),
         'trend_resets': str(stats.resets),
         'journal_failing': str(stats.journal_failing).lower(),
+        'grasps_in_lot': str(stats.grasps_in_lot),
+        'lot_detection': stats.lot_detection,
+        'lot_changes_detected': str(stats.lot_changes_detected),
+        'lot_changes_announced': str(stats.lot_changes_announced),
+        'last_lot_change_score': _fmt(stats.last_lot_score),
+        'last_lot_change_time': _fmt(stats.last_lot_time_s, '.3f'),
+        'lot_component': stats.component,
+        'lot_library': stats.library,
+        'lot_library_lots': str(stats.library_lots),
+        'lot_library_failing': str(stats.library_failing).lower(),
         'last_update_time': _fmt(stats.last_update_s, '.3f'),
         'last_update_ms': _fmt(stats.last_update_ms),
         'last_update_nll': _fmt(stats.last_nll),

@@ -11,13 +11,19 @@ grasp cycle, so it holds only the backlog). For each it first appends the grasp 
 journal (write, flush, fsync: on disk before anything acts on it, and off the decision
 thread, where a 640x480 record's compression and fsync would hold decisions up for tens of
 ms), then scores it against the posterior it had before (the online NLL), applies
-``TrendTracker.add`` and swaps the new immutable posterior in with one reference assignment,
-which the next decision reads. A reset goes through the same FIFO (its journal marker too),
-so it is journaled in order with the grasps, but decisions see its prior at once: ``reset``
-swaps the prior posterior in before it returns, and grasps queued before it are journaled
-without being applied (the reset discards them anyway, as a journal refit does). Stopping
-journals what is still queued, without updating. A journal refit at start calls the same
-:meth:`TrendWorker.apply` in the caller's thread, so a restarted node reaches the same state.
+``LotTracker.add`` and swaps the new immutable posterior in with one reference assignment,
+which the next decision reads. When the tracker's detector fires (a lot change), the worker
+saves the lot library (the ended lot joined it), journals a ``lot`` record (after the grasp
+that fired it) and reports the change (``on_lot``). A reset (an announced lot change) goes
+through the same FIFO (its journal record too), so it is journaled in order with the grasps,
+but decisions see the new lot's prior at once: ``reset`` swaps the prior posterior in before
+it returns, and grasps queued before it are journaled without being applied (the reset
+discards them anyway, as a journal refit does); the worker then runs ``LotTracker.new_lot``,
+saves the library and reports the change. Stopping journals what is still queued, without
+updating, and closes the current lot into the library (``LotTracker.close``). A journal refit
+at start calls the same :meth:`TrendWorker.apply` in the caller's thread, so a restarted node
+reaches the same state; a change detected during the refit (the node died between the grasp
+and its ``lot`` record) is journaled and reported then.
 """
 
 from __future__ import annotations
@@ -32,10 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from trendid_ros.core.model import GraspModel, TrackerConfig, TrendPosterior, TrendTracker
+from trendid_ros.core.lots import LotEvent, LotTracker
+from trendid_ros.core.model import GraspModel, TrendPosterior
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
-from trendid_ros.nodes.journal import Journal, JournalError
+from trendid_ros.nodes.journal import Journal, JournalError, LotMark
 from trendid_ros.nodes.params import NodeParams
 
 FeatArray = npt.NDArray[np.float32]
@@ -115,49 +122,81 @@ class Update:
     nll: float
     """NLL of the grasp under the posterior before it (the online, prequential score)."""
     seconds: float
-    """Time spent in ``TrendTracker.add``."""
+    """Time spent in ``LotTracker.add``."""
     since_reset: int
-    """Labelled grasps applied since the start or the last reset."""
+    """Labelled grasps applied in the current lot (since the start or the last lot change)."""
+    component: str
+    """Where the current lot started: a library lot_id or ``population``."""
 
 
-_RESET = object()
+@dataclass(frozen=True)
+class LotChanged:
+    """A lot change the worker made (detected in an update, or an announced reset)."""
+
+    event: LotEvent
+    """The tracker's event (reason, score, stamp, the lot that ended, onset)."""
+    component: str
+    """Where the new lot started: a library lot_id or ``population``."""
+    changes: int
+    """Lot changes so far (journal included), this one counted."""
+    library_lots: int
+    """Lots in the library after it (0 without a library)."""
+
+
+@dataclass(frozen=True)
+class _Reset:
+    t_s: float
+    """When the reset was asked (node clock), s."""
+
+
 _STOP = object()
 
 
 class TrendWorker:
-    """Applies labelled grasps to a TrendTracker on a thread of its own (module docstring)."""
+    """Applies labelled grasps to a LotTracker on a thread of its own (module docstring)."""
 
     def __init__(
         self,
         model: GraspModel,
-        config: TrackerConfig,
+        tracker: LotTracker,
         on_update: Callable[[Update | None], None],
         on_error: Callable[[Exception], None],
         journal: Journal | None = None,
         on_labelled: Callable[[], None] | None = None,
+        on_lot: Callable[[LotChanged], None] | None = None,
+        save_library: Callable[[], None] | None = None,
+        changes: int = 0,
     ) -> None:
         """Worker for ``model``; callbacks run on the worker thread.
 
         ``on_labelled`` after each grasp is journaled (or taken, without a journal), before
-        its update; ``on_update`` after each update (None after a reset); ``on_error`` when a
-        journal write or an update raised (the worker goes on with the next item).
+        its update; ``on_update`` after each update (None after a reset); ``on_lot`` on a
+        lot change (before that change's ``on_update``); ``on_error`` when a journal write, a library
+        save or an update raised (the worker goes on with the next item); ``save_library``
+        writes the tracker's library (None: not saved); ``changes``: lot changes before this
+        worker (from the journal).
         """
         self._model = model
-        self._tracker = TrendTracker(model, config)
+        self._tracker = tracker
         self._on_update = on_update
         self._on_error = on_error
         self._journal = journal
         self._on_labelled = on_labelled
+        self._on_lot = on_lot
+        self._save_library = save_library
+        self.changes = changes
+        """Lot changes so far, the journal's included."""
         self._stopping = False
         self._busy = False
         self._fifo: deque[object] = deque()
         self._cv = threading.Condition()
         self._thread = threading.Thread(target=self._run, name='trend-worker', daemon=True)
-        self._since_reset = 0
         self._resets_queued = 0
-        self._prior: TrendPosterior = self._tracker.posterior
-        self.posterior: TrendPosterior = self._prior
+        self._prior: TrendPosterior = tracker.prior
+        self.posterior: TrendPosterior = tracker.posterior
         """The newest posterior (replaced whole, so reading it is thread-safe)."""
+        self.component: str = tracker.component
+        """Where the current lot started (replaced whole)."""
 
     def apply(self, item: LabelledItem) -> Update:
         """One update, in the caller's thread (the worker and the journal refit use this)."""
@@ -165,24 +204,69 @@ class TrendWorker:
         mu, sigma = before.predict(self._model, item.feat, np.array([item.depth_mm]), item.t_s)
         nll = gaussian_nll(item.weight_g, float(mu[0]), float(sigma[0]))
         t0 = time.perf_counter()
-        post = self._tracker.add(item.feat, item.depth_mm, item.weight_g, item.t_s)
+        step = self._tracker.add(item.feat, item.depth_mm, item.weight_g, item.t_s)
         seconds = time.perf_counter() - t0
-        self._since_reset += 1
+        if step.change is not None:
+            self._prior = self._tracker.prior
         with self._cv:
             if not self._resets_queued:  # else a reset came meanwhile: decisions keep its prior
-                self.posterior = post
-        return Update(post, nll, seconds, self._since_reset)
+                self.posterior = step.posterior
+                self.component = step.component
+        update = Update(step.posterior, nll, seconds, self._tracker.grasps_in_lot, step.component)
+        if step.change is not None:
+            self._changed(step.change, step.posterior)
+        return update
 
-    def reset_now(self) -> None:
-        """Forget the Trend state, in the caller's thread."""
-        self._tracker.reset()
-        self._since_reset = 0
+    def _changed(self, event: LotEvent, post: TrendPosterior) -> None:
+        """After a lot change: save the library, journal a detected one, report it."""
+        self.changes += 1
+        if self._save_library is not None:
+            try:
+                self._save_library()
+            except Exception as e:  # the cell goes on; diagnostics report the fault
+                self._on_error(e)
+        if event.reason == 'detected' and self._journal is not None:
+            start = math.nan  # the stamp of the new lot's first grasp
+            if 0 < event.onset <= post.n_grasps:
+                start = float(post.times_s[-event.onset])
+            mark = LotMark(
+                'detected',
+                event.t_s,
+                event.score,
+                event.onset,
+                start,
+                event.grasps_in_lot,
+                event.ended.lot_id if event.ended is not None else '',
+                self._tracker.component,
+            )
+            try:
+                self._journal.append_reset(mark)
+            except JournalError as e:
+                self._on_error(e)
+        if self._on_lot is not None:
+            library = self._tracker.library
+            self._on_lot(
+                LotChanged(
+                    event,
+                    self._tracker.component,
+                    self.changes,
+                    len(library.records) if library is not None else 0,
+                )
+            )
+
+    def new_lot_now(self, t_s: float) -> None:
+        """An announced lot change, in the caller's thread (the worker runs this)."""
+        event = self._tracker.new_lot('announced', t_s)
+        self._prior = self._tracker.prior
         self.posterior = self._tracker.posterior
+        self.component = self._tracker.component
+        self._changed(event, self.posterior)
+        self._on_update(None)
 
     @property
     def since_reset(self) -> int:
-        """Labelled grasps applied since the start or the last reset."""
-        return self._since_reset
+        """Labelled grasps applied in the current lot."""
+        return self._tracker.grasps_in_lot
 
     def start(self) -> None:
         """Start the worker thread."""
@@ -192,15 +276,16 @@ class TrendWorker:
         """Queue a labelled grasp (returns at once)."""
         self._put(item)
 
-    def reset(self) -> None:
-        """Back to the prior for every decision from now on; the reset itself is queued.
+    def reset(self, t_s: float) -> None:
+        """Back to the prior for every decision from now on; the lot change itself is queued.
 
         The grasps queued before it are journaled, then discarded with the tracker's state.
+        ``t_s``: when it was asked (the node's clock), s.
         """
         with self._cv:
             self._resets_queued += 1
             self.posterior = self._prior
-            self._fifo.append(_RESET)
+            self._fifo.append(_Reset(t_s))
             self._cv.notify_all()
 
     def pending(self) -> int:
@@ -209,13 +294,24 @@ class TrendWorker:
             return len(self._fifo)
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """Journal what is queued (no more updates), then end the thread."""
+        """Journal what is queued (no more updates), end the thread, close the current lot.
+
+        The lot joins the library (saved) only if the thread ended (else it may still be
+        updating the tracker).
+        """
         with self._cv:
             self._stopping = True
             self._fifo.append(_STOP)
             self._cv.notify_all()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            return
+        try:
+            if self._tracker.close() is not None and self._save_library is not None:
+                self._save_library()
+        except Exception as e:
+            self._on_error(e)
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Block until the FIFO is empty and no update runs; False on timeout."""
@@ -229,11 +325,12 @@ class TrendWorker:
         return True
 
     def _journal_item(self, item: object) -> None:
-        """Append a grasp or a reset marker to the journal (durably) before acting on it."""
+        """Append a grasp or a reset record to the journal (durably) before acting on it."""
         journal = self._journal
         try:
-            if journal is not None and item is _RESET:
-                journal.append_reset()
+            if journal is not None and isinstance(item, _Reset):
+                grasps = self._tracker.grasps_in_lot
+                journal.append_reset(LotMark('announced', item.t_s, grasps_in_lot=grasps))
             elif (
                 journal is not None
                 and isinstance(item, LabelledItem)
@@ -268,11 +365,10 @@ class TrendWorker:
                 self._journal_item(item)
                 if self._stopping:
                     continue
-                if item is _RESET:
-                    self.reset_now()
+                if isinstance(item, _Reset):
                     with self._cv:
                         self._resets_queued -= 1
-                    self._on_update(None)
+                    self.new_lot_now(item.t_s)
                 elif isinstance(item, LabelledItem) and not self._reset_queued():
                     self._on_update(self.apply(item))
             except Exception as e:  # an update must never end the worker

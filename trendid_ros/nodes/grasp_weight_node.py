@@ -55,9 +55,10 @@ from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray, Header
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
 from trendid_ros import rosenv
+from trendid_ros.core.lots import LotConfig, LotTracker
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
@@ -66,8 +67,16 @@ from trendid_ros.core.session import ImageArray
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.convert import InputRejectedError
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, since, status_array
-from trendid_ros.nodes.engine import Decision, LabelledItem, TrendWorker, Update, decide
+from trendid_ros.nodes.engine import (
+    Decision,
+    LabelledItem,
+    LotChanged,
+    TrendWorker,
+    Update,
+    decide,
+)
 from trendid_ros.nodes.journal import Journal, JournalError
+from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import (
     FIELDS,
     RANGE_MARGIN,
@@ -201,6 +210,9 @@ class GraspWeightNode(LifecycleNode):
         ]
         self.stats.lifecycle_state = 'active'
         self._publish_trend()
+        for msg in self._unpublished:
+            self._pub_lot.publish(msg)
+        self._unpublished = []
         self.get_logger().info('active: answering depth images')
         return TransitionCallbackReturn.SUCCESS
 
@@ -268,6 +280,8 @@ class GraspWeightNode(LifecycleNode):
         self._pairer: GraspPairer[_Pending] = GraspPairer()
         self._last_stamp = -math.inf
         self._nll_sum = 0.0
+        self._nll_n = 0
+        """NLLs summed in _nll_sum: the grasps since start or the last lot change."""
         self._journal_failed = False
         self._worker_seen = time.monotonic()
         """When the Trend worker last finished something, or was handed work while idle."""
@@ -290,17 +304,15 @@ class GraspWeightNode(LifecycleNode):
         self._pub_trend_stamped = self.create_lifecycle_publisher(
             TrendState, topics.TREND_STAMPED, topics.TREND_QOS
         )
+        self._pub_lot = self.create_lifecycle_publisher(
+            LotChange, topics.LOT_CHANGE, topics.LOT_QOS
+        )
+        self._unpublished: list[LotChange] = []
+        """Lot changes detected by the refit (the publishers are off): sent on activation."""
         self._pub_diag = self.create_publisher(  # also while inactive: the state is visible
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
-        self._worker = TrendWorker(
-            self.model,
-            TrackerConfig(),
-            self._on_update,
-            self._on_error,
-            self._journal,
-            self._on_labelled,
-        )
+        self._worker = self._lot_worker(params)
         self.stats.pending = self._worker.pending
         self.params = params
         self._configured = True
@@ -315,13 +327,55 @@ class GraspWeightNode(LifecycleNode):
             f'configured: model {model_path} ({self.stats.model_info}), '
             f'{params.num_candidates} candidates in [{params.depth_min_mm:g}, '
             f'{params.depth_max_mm:g}] mm, policy {params.policy}, '
-            f'state_dir {params.state_dir or "(none)"}, region of interest {params.roi.text()}'
+            f'state_dir {params.state_dir or "(none)"}, region of interest {params.roi.text()}, '
+            f'lot detection {self.stats.lot_detection}, lot library {self.stats.library}'
         )
         if params.roi_mm_per_px and not cfg.region_mm:
             self.get_logger().warning(
                 'the model does not record its trained region size (an older checkpoint): '
                 'the scale of the region of interest is not checked'
             )
+
+    def _lot_worker(self, p: NodeParams) -> TrendWorker:
+        """The LotTracker (library opened, lot parameters applied) and its worker."""
+        journal = self._journal
+        cell = self.get_fully_qualified_name()
+        s = self.stats
+        self._store: LotStore | None = None
+        if p.lot_library:
+            start = journal.lot_start_s if journal is not None else math.nan
+            self._store = LotStore.open(p.state_dir, self.model, cell, start)
+            if self._store.problem:
+                self.get_logger().error(self._store.problem)
+                s.library_problem = self._store.problem
+            s.library = self._store.source
+            s.library_lots = len(self._store.library.records)
+        cfg = LotConfig(
+            detect=p.lot_detection, threshold=p.lot_change_threshold, library=p.lot_library
+        )
+        tracker = LotTracker(
+            self.model,
+            TrackerConfig(),
+            cfg,
+            self._store.library if self._store is not None else None,
+            cell=cell,
+        )
+        s.lot_detection = 'on' if p.lot_detection else 'off'
+        s.component = tracker.component
+        if journal is not None:
+            s.lot_changes_detected = journal.report.lots
+            s.lot_changes_announced = journal.report.resets
+        return TrendWorker(
+            self.model,
+            tracker,
+            self._on_update,
+            self._on_error,
+            journal,
+            self._on_labelled,
+            self._on_lot,
+            self._save_library,
+            s.lot_changes_detected + s.lot_changes_announced,
+        )
 
     def _release(self) -> None:
         """Undo :meth:`_configure`, as far as it got (idempotent)."""
@@ -337,6 +391,7 @@ class GraspWeightNode(LifecycleNode):
             '_pub_grasp_prediction',
             '_pub_trend',
             '_pub_trend_stamped',
+            '_pub_lot',
         ):
             pub = self.__dict__.pop(name, None)
             if pub is not None:
@@ -431,9 +486,18 @@ class GraspWeightNode(LifecycleNode):
         n = journal.count_since_reset
         self.stats.resumed = self.stats.labelled_total = n
         r = journal.report
+        store = self._store
         self.get_logger().info(
-            f'journal {r.path}: {r.grasps} labelled grasps, {r.resets} resets; Trend state '
-            f'refitted on the {n} since the last reset in {time.perf_counter() - t0:.2f} s'
+            f'journal {r.path}: {r.grasps} labelled grasps, {r.lots} detected lot changes, '
+            f'{r.resets} resets; Trend state refitted on the {n} grasps of the current lot in '
+            f'{time.perf_counter() - t0:.2f} s'
+            + (
+                f'; lot library {store.path or "(in memory)"}: {store.source}, '
+                f'{len(store.library.records)} lots'
+                + (f' ({store.dropped} copy of the resumed lot left out)' if store.dropped else '')
+                if store is not None
+                else '; lot library off'
+            )
         )
 
     # -- callbacks ----------------------------------------------------------------------------
@@ -571,10 +635,13 @@ class GraspWeightNode(LifecycleNode):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._pairer = GraspPairer()
         self._last_stamp = -math.inf
-        self._worker.reset()
+        self._worker.reset(self.get_clock().now().nanoseconds * 1e-9)
         self.stats.resets += 1
         response.success = True
-        response.message = 'Trend state reset for a new environment; journal kept'
+        response.message = (
+            'Trend state reset for a new environment (an announced lot change, published on '
+            f'{topics.LOT_CHANGE}); journal kept'
+        )
         self.get_logger().info(response.message)
         return response
 
@@ -584,14 +651,65 @@ class GraspWeightNode(LifecycleNode):
         s = self.stats
         if u is None:
             s.window, self._nll_sum, s.mean_nll, s.last_nll = 0, 0.0, math.nan, math.nan
+            self._nll_n = s.grasps_in_lot = 0
             return
         s.updates += 1
         s.window = u.posterior.n_grasps
+        s.grasps_in_lot = u.since_reset
+        s.component = u.component
         s.last_update_s = self.get_clock().now().nanoseconds * 1e-9
         s.last_update_ms = 1e3 * u.seconds
         s.last_nll = u.nll
         self._nll_sum += u.nll
-        s.mean_nll = self._nll_sum / u.since_reset
+        self._nll_n += 1
+        s.mean_nll = self._nll_sum / self._nll_n
+
+    def _on_lot(self, c: LotChanged) -> None:
+        """A lot change (worker thread, or the refit's): count, log, publish."""
+        e, s = c.event, self.stats
+        s.lot_changes_detected += e.reason == 'detected'
+        s.lot_changes_announced += e.reason != 'detected'
+        s.last_lot_score = e.score
+        s.last_lot_time_s = e.t_s
+        s.component = c.component
+        s.library_lots = c.library_lots
+        self._nll_sum, self._nll_n = 0.0, 0  # the firing grasp opens the new lot's mean
+        ended = e.ended.lot_id if e.ended is not None else ''
+        self.get_logger().info(
+            f'lot change {c.changes} ({e.reason}'
+            + (f', score {e.score:.3g}, onset {e.onset} grasps' if e.reason == 'detected' else '')
+            + f') at {e.t_s:.3f} s: the lot {ended or "(not recorded)"} ended after '
+            f'{e.grasps_in_lot} grasps; the new lot starts from {c.component}'
+            + (f' ({c.library_lots} lots in the library)' if self._store is not None else '')
+        )
+        msg = LotChange(
+            reason=e.reason,
+            score=float(e.score),
+            grasps_in_lot=int(e.grasps_in_lot),
+            onset=int(e.onset),
+            ended_lot=ended,
+            component=c.component,
+            lot_changes=int(c.changes),
+        )
+        msg.header.stamp = (
+            convert.s_to_stamp(e.t_s) if math.isfinite(e.t_s) else self.get_clock().now().to_msg()
+        )
+        if self.stats.lifecycle_state == 'active':
+            self._pub_lot.publish(msg)
+        else:
+            self._unpublished.append(msg)
+
+    def _save_library(self) -> None:
+        store = self._store
+        if store is None:
+            return
+        try:
+            store.save()
+        except Exception as e:
+            self.stats.library_failing = True
+            self._rejections.reject('library_write_failed', f'lot library {store.path}: {e}')
+            return
+        self.stats.library_failing = False
 
     def _on_update(self, u: Update | None) -> None:
         self._worker_seen = time.monotonic()

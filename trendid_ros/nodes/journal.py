@@ -270,6 +270,11 @@ class Journal:
         """Grasps of the current lot: since the last lot change (as of opening)."""
         return len(self._offsets)
 
+    @property
+    def lot_start_s(self) -> float:
+        """Image stamp of the current lot's first grasp (as of opening), NaN if none."""
+        return self._offsets[0][1] if self._offsets else math.nan
+
     def iter_since_reset(self) -> Iterator[Grasp]:
         """The current lot's grasps (as of opening; module docstring), one at a time."""
         for offset, _ in list(self._offsets):

@@ -17,11 +17,15 @@ from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from trendid_ros.core.lots import LotConfig
 from trendid_ros.core.policy import POLICIES
 from trendid_ros.core.roi import Roi, scale_problem
 
 RANGE_MARGIN = 0.05
 """Candidate depths may exceed the model's trained depth range by this fraction of its span."""
+
+THRESHOLD_RANGE = (0.1, 1000.0)
+"""Accepted range of ``lot_change_threshold`` (its descriptor)."""
 
 SCALE_MSG_TYPES = ('float64', 'wrench')
 RELIABILITIES = ('best_effort', 'reliable')
@@ -170,6 +174,33 @@ class NodeParams:
         metadata=_spec(
             'Configure and activate at start (an unmanaged node); false: wait for the '
             'lifecycle transitions (~/change_state).',
+            read_only=True,
+        ),
+    )
+    lot_detection: bool = field(
+        default=LotConfig.detect,
+        metadata=_spec(
+            'Detect lot changes from the weights (the lot-change detector on the standardised '
+            'predictive residuals): on a change the Trend state starts a new lot, published on '
+            'trend/lot_change. false: only ~/reset_trend starts a lot.',
+            read_only=True,
+        ),
+    )
+    lot_change_threshold: float = field(
+        default=LotConfig.threshold,
+        metadata=_spec(
+            "Sensitivity of the lot-change detector: its threshold (LotConfig.threshold); "
+            'lower detects a change after fewer grasps and raises more false alarms.',
+            *THRESHOLD_RANGE,
+            read_only=True,
+        ),
+    )
+    lot_library: bool = field(
+        default=LotConfig.library,
+        metadata=_spec(
+            'Keep a library of past lots (state_dir/lots.json, seeded by the training '
+            "sessions) and start a new lot from the mixture over it and the population; false: "
+            'every lot starts from the population prior, no library is read or written.',
             read_only=True,
         ),
     )

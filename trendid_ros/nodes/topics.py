@@ -31,6 +31,8 @@ TREND = 'trend/state'
 """Out: ``std_msgs/msg/Float64MultiArray`` 2 x d (z, z_dot)."""
 TREND_STAMPED = 'trend/stamped'
 """Out: ``trendid_interfaces/msg/TrendState``: the same state, stamped, with its covariance."""
+LOT_CHANGE = 'trend/lot_change'
+"""Out: ``trendid_interfaces/msg/LotChange``: a new material lot (detected or announced)."""
 DIAGNOSTICS = '/diagnostics'
 """Out: ``diagnostic_msgs/msg/DiagnosticArray``."""
 RESET_TREND = '~/reset_trend'
@@ -75,6 +77,16 @@ TREND_LISTENER_QOS = QoSProfile(
 )
 """How this project's listeners take ``trend/state`` (matches TREND_QOS): a reader's history
 deeper than one, so updates that arrive together on a busy machine are each counted."""
+
+LOT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Lot changes: reliable, keep last 10, transient local: a late joiner (a dashboard, a fleet
+sync) gets this process's last 10 changes; a volatile reader matches too. The durable record
+is the journal (a restarted node does not publish the changes of its previous life again)."""
 
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 """Default QoS: reliable, keep last 10, volatile."""
