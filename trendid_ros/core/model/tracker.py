@@ -14,7 +14,7 @@ thread-safe itself: one thread updates, any thread may use the snapshots.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +30,7 @@ from trendid_ros.core.model.estimation import (
     empty_posterior,
     population_prior,
 )
-from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.grasp_model import GraspModel, readonly
 from trendid_ros.core.session import FloatArray
 
 
@@ -67,6 +67,20 @@ class TrackerConfig:
         return EstimatorConfig(max_iters=iters, abs_tol=self.abs_tol, static=self.static)
 
 
+@dataclass(frozen=True)
+class TrackerSnapshot:
+    """A `TrendTracker`'s mutable state at one moment (`TrendTracker.snapshot`)."""
+
+    feats: list[FloatArray]
+    depths: list[float]
+    weights: list[float]
+    times: list[float]
+    theta: FloatArray | None
+    damping: float | None
+    prior: tuple[FloatArray, FloatArray] | None
+    posterior: TrendPosterior
+
+
 class TrendTracker:
     """Online Trend estimate of the current environment (module docstring)."""
 
@@ -75,16 +89,55 @@ class TrendTracker:
         self.cfg = cfg or TrackerConfig()
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the environment: back to the population prior (a new material lot)."""
+    def reset(self, prior: tuple[FloatArray, FloatArray] | None = None) -> None:
+        """Forget the environment (a new material lot): back to the population prior.
+
+        With ``prior`` = (mean (2d,), precision (2d, 2d)): back to that prior of the first
+        state instead (e.g. a past lot's).
+        """
         self._feats: list[FloatArray] = []
         self._depths: list[float] = []
         self._weights: list[float] = []
         self._times: list[float] = []
         self._theta: FloatArray | None = None
         self._damping: float | None = None
-        self._prior = population_prior(self.model) if self.model.trend_dim else None
-        self._posterior = empty_posterior(self.model, self.cfg.static, self.cfg.noise_scale)
+        self._prior: tuple[FloatArray, FloatArray] | None
+        post = empty_posterior(self.model, self.cfg.static, self.cfg.noise_scale)
+        if prior is not None and self.model.trend_dim:
+            mean, prec = (np.array(a, dtype=np.float64) for a in prior)
+            k = 2 * self.model.trend_dim
+            if mean.shape != (k,) or prec.shape != (k, k) or not np.isfinite(prec).all():
+                raise ModelInputError(
+                    f'reset prior must be a finite mean ({k},) and precision ({k}, {k}), got '
+                    f'{mean.shape} and {prec.shape}'
+                )
+            self._prior = (readonly(mean), readonly(prec))
+            post = replace(
+                post, prior_mean=self._prior[0], prior_cov=readonly(np.linalg.inv(prec))
+            )
+        else:
+            self._prior = population_prior(self.model) if self.model.trend_dim else None
+        self._posterior = post
+
+    def snapshot(self) -> TrackerSnapshot:
+        """Everything an update changes, to `restore` later (e.g. to roll back several calls)."""
+        return TrackerSnapshot(
+            list(self._feats),
+            list(self._depths),
+            list(self._weights),
+            list(self._times),
+            self._theta,
+            self._damping,
+            self._prior,
+            self._posterior,
+        )
+
+    def restore(self, snap: TrackerSnapshot) -> None:
+        """Back to exactly the state of `snapshot` (its lists are copied again)."""
+        self._feats, self._depths = list(snap.feats), list(snap.depths)
+        self._weights, self._times = list(snap.weights), list(snap.times)
+        self._theta, self._damping, self._prior = snap.theta, snap.damping, snap.prior
+        self._posterior = snap.posterior
 
     @property
     def posterior(self) -> TrendPosterior:
@@ -110,22 +163,12 @@ class TrendTracker:
 
         All or nothing: a diverged or failed update is rolled back (module docstring).
         """
-        saved = (
-            list(self._feats),
-            list(self._depths),
-            list(self._weights),
-            list(self._times),
-            self._theta,
-            self._damping,
-            self._prior,
-            self._posterior,
-        )
+        saved = self.snapshot()
         try:
             post = self._add_many(feats, depths_mm, weights_g, times_s, iters)
-            _check_update(saved[-1], post, self.cfg.max_loss_jump)
+            _check_update(saved.posterior, post, self.cfg.max_loss_jump)
         except Exception:
-            (self._feats, self._depths, self._weights, self._times) = saved[:4]
-            self._theta, self._damping, self._prior, self._posterior = saved[4:]
+            self.restore(saved)
             raise
         self._posterior = post  # only a checked posterior is ever visible to other threads
         return post

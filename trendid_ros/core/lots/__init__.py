@@ -1,0 +1,32 @@
+"""Lots (ROS-free): lot-change detection and a library of past lots for the Trend tracker.
+
+`config` (`LotConfig`), `library` (`LotRecord`, `LotLibrary`, `model_fingerprint`,
+`library_from_model`), `mixture` (the population + library prior), `tracker` (`LotTracker`).
+"""
+
+from trendid_ros.core.lots.config import LotConfig, LotConfigError
+from trendid_ros.core.lots.library import (
+    LIBRARY_NAME,
+    LotLibrary,
+    LotLibraryError,
+    LotRecord,
+    library_from_model,
+    model_fingerprint,
+)
+from trendid_ros.core.lots.mixture import POPULATION
+from trendid_ros.core.lots.tracker import LotEvent, LotStep, LotTracker
+
+__all__ = [
+    'LIBRARY_NAME',
+    'POPULATION',
+    'LotConfig',
+    'LotConfigError',
+    'LotEvent',
+    'LotLibrary',
+    'LotLibraryError',
+    'LotRecord',
+    'LotStep',
+    'LotTracker',
+    'library_from_model',
+    'model_fingerprint',
+]
