@@ -24,6 +24,7 @@ from node_harness import WAIT_S, cell_client, start_node, tiny_model, wait_until
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
+from trendid_ros.core.lots import LotConfig, LotTracker
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Session
@@ -98,7 +99,8 @@ def test_worker_reports_the_rollback_and_keeps_its_last_good_state(setup) -> Non
     model, s, f = setup
     updates: list[Update | None] = []
     errors: list[Exception] = []
-    worker = TrendWorker(model, TrackerConfig(), updates.append, errors.append)
+    tracker = LotTracker(model, TrackerConfig(), LotConfig(library=False))
+    worker = TrendWorker(model, tracker, updates.append, errors.append)
     reference = TrendTracker(model)
     worker.start()
     try:

@@ -171,10 +171,10 @@ class TrendWorker:
 
         ``on_labelled`` after each grasp is journaled (or taken, without a journal), before
         its update; ``on_update`` after each update (None after a reset); ``on_lot`` on a
-        lot change (before that change's ``on_update``); ``on_error`` when a journal write, a library
-        save or an update raised (the worker goes on with the next item); ``save_library``
-        writes the tracker's library (None: not saved); ``changes``: lot changes before this
-        worker (from the journal).
+        lot change (before that change's ``on_update``); ``on_error`` when a journal write,
+        a library save or an update raised (the worker goes on with the next item);
+        ``save_library`` writes the tracker's library (None: not saved); ``changes``: lot
+        changes before this worker (from the journal).
         """
         self._model = model
         self._tracker = tracker
@@ -193,6 +193,8 @@ class TrendWorker:
         self._thread = threading.Thread(target=self._run, name='trend-worker', daemon=True)
         self._resets_queued = 0
         self._prior: TrendPosterior = tracker.prior
+        """Where every new lot starts (a fresh lot's prior: the population's); taken before
+        any refit."""
         self.posterior: TrendPosterior = tracker.posterior
         """The newest posterior (replaced whole, so reading it is thread-safe)."""
         self.component: str = tracker.component
@@ -206,8 +208,6 @@ class TrendWorker:
         t0 = time.perf_counter()
         step = self._tracker.add(item.feat, item.depth_mm, item.weight_g, item.t_s)
         seconds = time.perf_counter() - t0
-        if step.change is not None:
-            self._prior = self._tracker.prior
         with self._cv:
             if not self._resets_queued:  # else a reset came meanwhile: decisions keep its prior
                 self.posterior = step.posterior
@@ -254,10 +254,38 @@ class TrendWorker:
                 )
             )
 
+    def resume(self, items: list[LabelledItem], mark: LotMark | None) -> None:
+        """Rebuild the current lot from the journal (its grasps and the change it began with).
+
+        ``LotTracker.resume`` puts the lot back as the live tracker had it (the onset grasps
+        refitted from the journaled component, the ended lot masked); a change it detects on
+        the way (the node died before journaling it) is journaled and reported now.
+        """
+        if not items:
+            return
+        onset = mark.onset if mark is not None and mark.reason == 'detected' else 0
+        resume = getattr(self._tracker, 'resume', None)
+        if resume is None:  # until the core has it: the grasps one by one (approximate)
+            for item in items:
+                try:
+                    self.apply(item)
+                except Exception as e:  # as in the worker: state as before, counted, go on
+                    self._on_error(e)
+            return
+        step = resume(
+            [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in items],
+            onset,
+            mark.component if mark is not None else '',
+            mark.ended_lot if mark is not None else '',
+        )
+        self.posterior = self._tracker.posterior
+        self.component = self._tracker.component
+        if step is not None and step.change is not None:
+            self._changed(step.change, step.posterior)
+
     def new_lot_now(self, t_s: float) -> None:
         """An announced lot change, in the caller's thread (the worker runs this)."""
         event = self._tracker.new_lot('announced', t_s)
-        self._prior = self._tracker.prior
         self.posterior = self._tracker.posterior
         self.component = self._tracker.component
         self._changed(event, self.posterior)
@@ -329,8 +357,11 @@ class TrendWorker:
         journal = self._journal
         try:
             if journal is not None and isinstance(item, _Reset):
-                grasps = self._tracker.grasps_in_lot
-                journal.append_reset(LotMark('announced', item.t_s, grasps_in_lot=grasps))
+                t = self._tracker
+                ended = str(getattr(t, 'lot_id', ''))  # the lot this reset ends
+                journal.append_reset(
+                    LotMark('announced', item.t_s, grasps_in_lot=t.grasps_in_lot, ended_lot=ended)
+                )
             elif (
                 journal is not None
                 and isinstance(item, LabelledItem)

@@ -212,7 +212,7 @@ class GraspWeightNode(LifecycleNode):
         self._publish_trend()
         for msg in self._unpublished:
             self._pub_lot.publish(msg)
-        self._unpublished = []
+        self._unpublished.clear()
         self.get_logger().info('active: answering depth images')
         return TransitionCallbackReturn.SUCCESS
 
@@ -472,17 +472,18 @@ class GraspWeightNode(LifecycleNode):
         return journal
 
     def _refit(self, journal: Journal) -> None:
-        """The Trend state from the journal's grasps since the last reset, as they were fed."""
+        """The Trend state from the journal: the current lot's grasps (TrendWorker.resume)."""
         t0 = time.perf_counter()
+        items = []
         for g in journal.iter_since_reset():  # one image in memory at a time
             self._last_stamp = max(self._last_stamp, g.t_s)
             feat = self.model.features(g.image_mm[None])[0]
-            try:
-                update = self._worker.apply(LabelledItem(feat, g.depth_mm, g.weight_g, g.t_s))
-            except Exception as e:  # as in the worker: state as before, counted, go on
-                self._on_error(e)
-                continue
-            self._record(update)
+            items.append(LabelledItem(feat, g.depth_mm, g.weight_g, g.t_s))
+        self._worker.resume(items, journal.report.last_change)
+        post = self._worker.posterior
+        self.stats.window = post.n_grasps
+        self.stats.grasps_in_lot = self._worker.since_reset
+        self.stats.component = self._worker.component
         n = journal.count_since_reset
         self.stats.resumed = self.stats.labelled_total = n
         r = journal.report

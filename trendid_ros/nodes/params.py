@@ -189,7 +189,7 @@ class NodeParams:
     lot_change_threshold: float = field(
         default=LotConfig.threshold,
         metadata=_spec(
-            "Sensitivity of the lot-change detector: its threshold (LotConfig.threshold); "
+            'Sensitivity of the lot-change detector: its threshold (LotConfig.threshold); '
             'lower detects a change after fewer grasps and raises more false alarms.',
             *THRESHOLD_RANGE,
             read_only=True,
@@ -199,7 +199,7 @@ class NodeParams:
         default=LotConfig.library,
         metadata=_spec(
             'Keep a library of past lots (state_dir/lots.json, seeded by the training '
-            "sessions) and start a new lot from the mixture over it and the population; false: "
+            'sessions) and start a new lot from the mixture over it and the population; false: '
             'every lot starts from the population prior, no library is read or written.',
             read_only=True,
         ),
