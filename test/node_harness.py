@@ -30,10 +30,10 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
 from trendid_ros.nodes import convert, process, topics
-from trendid_ros.nodes.diagnostics import values_of
+from trendid_ros.nodes.diagnostics import status_of, values_of
 from trendid_ros.nodes.spinner import background_spinner
 
 BIN = Path(sys.executable).parent
@@ -102,7 +102,10 @@ class CellClient(Node):
         self.trend_states: list[TrendState] = []
         self.depths: list[float] = []
         self.trends: list[np.ndarray] = []
+        self.lot_changes: list[LotChange] = []
         self.diag: dict[str, str] = {}
+        self.diag_level = b''
+        """Level of the newest status (DiagnosticStatus.OK/WARN/ERROR)."""
         self._lock = threading.Lock()
         self.pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self.pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
@@ -140,6 +143,12 @@ class CellClient(Node):
             topics.TREND_LISTENER_QOS,
         )
         self.create_subscription(
+            LotChange,
+            topics.LOT_CHANGE,
+            lambda m: self._add(self.lot_changes, m),
+            topics.LOT_QOS,
+        )
+        self.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS
         )
         node = f'/{topics.NODE_NAME}'
@@ -153,9 +162,11 @@ class CellClient(Node):
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         values = values_of(msg, topics.NODE_NAME)
-        if values is not None:
+        status = status_of(msg, topics.NODE_NAME)
+        if values is not None and status is not None:
             with self._lock:
                 self.diag = values
+                self.diag_level = status.level
 
     def counter(self, key: str) -> int:
         with self._lock:

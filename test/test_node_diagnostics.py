@@ -88,6 +88,8 @@ def test_levels_follow_the_last_period() -> None:
     assert level(_stats(pending=lambda: 11), {}) == WARN
     assert level(_stats(), {'internal_error': 1}) == ERROR
     assert level(_stats(journal_failing=True), {}) == ERROR
+    assert level(_stats(library_failing=True), {'library_write_failed': 1}) == ERROR
+    assert level(_stats(library_problem='lot library lots.json unusable'), {}) == WARN
     assert level(_stats(stalled_s=STALL_S, pending=lambda: 1), {'image_size': 1}) == ERROR
     assert level(_stats(stalled_s=STALL_S - 0.5, pending=lambda: 1), {}) == OK
 

@@ -23,8 +23,9 @@ uint32 onset
 # lot_id of the lot that ended, as recorded in the lot library; empty if it had no grasps
 # (or the library is off).
 string ended_lot
-# Where the new lot's Trend state started: the lot_id of the library lot whose state it
-# started from, or "population" (the model's population prior).
+# Where the new lot's Trend state started at the change: the lot_id of the library lot whose
+# state it started from, or "population" (the model's population prior). The node chooses it
+# again after each of the lot's first few grasps (/diagnostics key lot_component: the current).
 string component
 # Lot changes (detected and announced) in the node's journal so far, this one included
 # (since start without a state_dir).

@@ -1,0 +1,141 @@
+"""Lot changes in the node over real DDS: detected, announced, journaled, resumed, the library.
+
+The test plays the cell in closed loop (the node's depth grasped in the simulator, its weight
+published) with the shipped model: one simulated lot (f1 green onion), then, unannounced,
+another (f2 chili, a new factory and material). Ground truth is where the cell switched.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
+from trendid_interfaces.msg import LotChange
+
+from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, model_fingerprint
+from trendid_ros.core.model import GraspModel
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.demo.models import SHIPPED_TREND
+from trendid_ros.nodes import convert
+from trendid_ros.nodes.journal import Journal
+from trendid_ros.nodes.lot_store import DAMAGED_SUFFIX
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+FIRST, SECOND = 12, 8
+"""Grasps of the first lot, then at most this many of the second before a detection."""
+FEW = 6
+"""The detection must come within this many grasps of the second lot."""
+NODE = f'/{"grasp_weight_predictor"}'
+
+
+def _cell(factory: str, material: str, seed: int, date: str) -> SimCell:
+    return SimCell(SimConfig(), factory, material, seed, date=date)
+
+
+def _grasp(c: CellClient, cell: SimCell) -> float:
+    """One closed-loop cycle; returns the image stamp (as on the wire) once the node updated."""
+    image_mm, t_s = cell.observe()
+    n = len(c.trends)
+    _, depth = c.decide(c.image(image_mm, t_s))
+    c.weigh(cell.grasp(depth))
+    wait_until(lambda: len(c.trends) > n, WAIT_S, 'the Trend update')
+    return convert.stamp_to_s(convert.s_to_stamp(t_s))
+
+
+def _stamp(m: LotChange) -> float:
+    return convert.stamp_to_s(m.header.stamp)
+
+
+def test_an_unannounced_lot_change_is_detected_published_and_survives_kill_9(
+    tmp_path: Path,
+) -> None:
+    state = tmp_path / 'state'
+    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
+    params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
+    a = _cell('f1', 'green_onion', 90000, '2026-03-01')
+    b = _cell('f2', 'chili', 90001, '2026-04-01')
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()
+        for _ in range(FIRST):
+            _grasp(c, a)
+        assert c.lot_changes == [], 'a lot change inside one simulated lot (a false alarm)'
+        stamps = []
+        while not c.lot_changes and len(stamps) < SECOND:
+            stamps.append(_grasp(c, b))
+        wait_until(lambda: bool(c.lot_changes), 5.0, 'a LotChange')  # published with it
+        (m,) = c.lot_changes
+        assert m.reason == LotChange.REASON_DETECTED and m.score > 0
+        assert _stamp(m) in stamps, 'stamped with the image of the grasp that fired it'
+        k = stamps.index(_stamp(m))
+        assert k < FEW, f'detected after {k + 1} grasps of the new lot'
+        assert 1 <= m.onset <= k + 1 + 2  # the onset may reach a little into the old lot
+        assert m.grasps_in_lot == FIRST + k + 1 - m.onset
+        assert m.lot_changes == 1 and m.ended_lot and m.component
+        for _ in range(3):  # a few grasps into the new lot, then die
+            stamps.append(_grasp(c, b))
+        in_lot = m.onset + len(stamps) - k - 1
+        wait_until(lambda: c.counter('grasps_in_lot') == in_lot, WAIT_S, 'diagnostics')
+        assert c.counter('lot_changes_detected') == 1
+        component = c.diag['lot_component']  # chosen again over the new lot's first grasps
+        before = c.trends[-1].copy()
+        node.popen.send_signal(signal.SIGKILL)
+        assert node.wait(10.0) == -signal.SIGKILL
+
+    model = GraspModel.load(SHIPPED_TREND)
+    library = LotLibrary.load(state / LIBRARY_NAME, model_fingerprint(model))
+    ended = [r for r in library.records if r.lot_id == m.ended_lot]
+    assert len(ended) == 1 and ended[0].grasps == m.grasps_in_lot and ended[0].source == 'local'
+    assert Journal(state).report.lots == 1
+
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()  # trend/state is transient local: the resumed state arrives at once
+        np.testing.assert_allclose(c.trends[-1], before, rtol=0, atol=1e-9)
+        wait_until(lambda: c.counter('grasps_in_lot') == in_lot, WAIT_S, 'diagnostics')
+        assert c.counter('labelled_grasps_resumed') == in_lot
+        assert c.counter('lot_changes_detected') == 1 and c.diag['lot_component'] == component
+        assert c.lot_changes == []  # the change of the previous life is not published again
+        r = c.reset()  # an announced change: published too, and the lot joins the library
+        assert r.success
+        wait_until(lambda: bool(c.lot_changes), WAIT_S, 'the announced LotChange')
+        (m2,) = c.lot_changes
+        assert m2.reason == LotChange.REASON_ANNOUNCED and m2.score == 0.0
+        assert (m2.grasps_in_lot, m2.onset, m2.lot_changes) == (in_lot, 0, 2)
+        assert m2.component == 'population' and m2.ended_lot
+        wait_until(lambda: c.counter('lot_changes_announced') == 1, WAIT_S, 'diagnostics')
+        assert node.stop() == 0
+    library = LotLibrary.load(state / LIBRARY_NAME, model_fingerprint(model))
+    assert {m.ended_lot, m2.ended_lot} <= {r.lot_id for r in library.records}
+
+
+def test_a_damaged_library_file_is_set_aside_and_the_node_runs_on_the_seed(
+    tmp_path: Path,
+) -> None:
+    state = tmp_path / 'state'
+    state.mkdir()
+    (state / LIBRARY_NAME).write_text('{"lots": [{"lot_id": 3')  # torn by hand
+    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
+    params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
+    a = _cell('f1', 'green_onion', 90000, '2026-03-01')
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()
+        wait_until(lambda: c.diag.get('lot_library') == 'damaged', WAIT_S, 'diagnostics')
+        assert c.diag_level == DiagnosticStatus.WARN
+        model = GraspModel.load(SHIPPED_TREND)
+        assert c.counter('lot_library_lots') == len(model.sessions)  # the seed library
+        assert (state / (LIBRARY_NAME + DAMAGED_SUFFIX)).read_text().startswith('{"lots"')
+        for _ in range(2):
+            _grasp(c, a)
+        assert c.reset().success
+        wait_until(lambda: bool(c.lot_changes), WAIT_S, 'the announced LotChange')
+        assert node.stop() == 0
+    assert 'lot library' in node.log_text() and 'unusable' in node.log_text()
+    saved = json.loads((state / LIBRARY_NAME).read_text())  # written afresh, loadable
+    assert saved
+    library = LotLibrary.load(state / LIBRARY_NAME, model_fingerprint(model))
+    assert len(library.records) == len(model.sessions) + 1
