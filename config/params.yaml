@@ -24,6 +24,12 @@
     roi_mm_per_px: 0.0             # camera mm per pixel at the tray; 0: scale not checked
     roi_scale_tolerance: 0.2       # region size in mm vs the model's trained region
     seed: 0
+    # Lots (docs/INTERFACE.md, Lots): detection of unannounced material lot changes, its
+    # sensitivity (the CUSUM threshold, nats: lower = earlier detection, more false alarms),
+    # and the library of past lots (state_dir/lots.json) new lots start from.
+    lot_detection: true
+    lot_change_threshold: 8.0
+    lot_library: true
     diagnostics_period_s: 1.0
     autostart: true                # false: a managed node, driven by ~/change_state
 
