@@ -40,6 +40,7 @@
     seed: 1000
     condition: -1
     date: ''
+    start_s: 0.0
     grasps: 45
     period_s: 0.0
     decision_timeout_s: 2.0

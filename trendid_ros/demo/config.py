@@ -4,13 +4,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from trendid_ros.core.sim import SimConfig
+from trendid_ros.core.sim import SimCell, SimConfig
 
 UNSEEN_SEED = 90_000
 """Seed of the demo's first environment; far from the 32-bit seeds the training data draws."""
 
-ENVIRONMENTS = (('f1', 'green_onion'), ('f2', 'chili'), ('f3', 'green_onion'), ('f1', 'chili'))
-"""(factory, material) of the demo's environments, in order."""
+ENVIRONMENTS = (
+    ('f1', 'green_onion', -1),
+    ('f2', 'chili', -1),
+    ('f1', 'green_onion', 0),
+    ('f3', 'green_onion', -1),
+)
+"""(factory, material, recurring) of the demo's environments, in order: one material lot each,
+each starting ``CHANGEOVER_S`` after the last grasp of the one before, the cell switching
+from one to the next unannounced (no reset: the node must detect the change itself).
+``recurring`` >= 0: the same lot as that earlier environment comes back (its factory,
+material and latent condition; a new tray and seed)."""
+
+CHANGEOVER_S = 600.0
+"""Time between the last grasp of one environment's lot and the first of the next, s."""
 
 METHODS = ('trend', 'no_trend')
 """The models the demo compares: the Trend model, and the same F with a head without Trend."""
@@ -33,11 +45,31 @@ class Environment:
     """Material: green_onion or chili."""
     seed: int
     """Seed of the cell: tray, latent drift, noise and timing."""
+    start_s: float = 0.0
+    """UNIX time of the cell's first image (``sim_cell`` parameter ``start_s``; 0: the
+    simulator's default start)."""
+    condition: int = -1
+    """Latent condition of the material (-1: drawn from the seed)."""
+    recurring: int = -1
+    """Index of the earlier environment whose lot this one is again (-1: a new lot)."""
 
     @property
     def name(self) -> str:
         """``<factory>_<material>_seed<seed>``."""
         return f'{self.factory}_{self.material}_seed{self.seed}'
+
+    def cell(self, sim: SimConfig) -> SimCell:
+        """The simulated cell of this environment (what ``sim_cell`` runs)."""
+        cell = SimCell(
+            sim,
+            self.factory,
+            self.material,
+            self.seed,
+            None if self.condition < 0 else self.condition,
+        )
+        if self.start_s > 0:
+            cell.t_s = self.start_s
+        return cell
 
 
 @dataclass(frozen=True)
@@ -73,8 +105,15 @@ class DemoConfig:
             raise DemoError(f'period must be >= 0 s, got {self.period_s}')
 
     def envs(self) -> list[Environment]:
-        """The environments to run, in order."""
-        return [
-            Environment(factory, material, self.seed + k)
-            for k, (factory, material) in enumerate(ENVIRONMENTS[: self.environments])
-        ]
+        """The environments to run, in order (module docstring of ENVIRONMENTS)."""
+        out: list[Environment] = []
+        start = 0.0
+        for k, (factory, material, again) in enumerate(ENVIRONMENTS[: self.environments]):
+            condition = out[again].cell(self.sim).condition if again >= 0 else -1
+            env = Environment(factory, material, self.seed + k, start, condition, again)
+            out.append(env)
+            cell = env.cell(self.sim)
+            for _ in range(self.grasps):
+                cell.observe()
+            start = cell.t_s + CHANGEOVER_S
+        return out

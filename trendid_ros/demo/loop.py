@@ -3,16 +3,19 @@
 
 Each model gets a station: its node in a namespace of its own (``/trend``, ``/no_trend``),
 started once, with a `CellMonitor` (one record per grasp) and, for the Trend model, a
-`TrendLog` of every ``trend/state``, all listening from this process. For each environment,
-each station in turn runs a ``sim_cell`` with the environment's seed in its namespace; before
-every environment after the first, the node's Trend is reset (``~/reset_trend``), as an
-operator would for a new lot. After a cell exits, the station waits for its last records and
-the Trend update of its last grasp, so the next environment's trajectory starts clean.
+`TrendLog` of every ``trend/state`` and ``trend/lot_change``, all listening from this process.
+For each environment, each station in turn runs a ``sim_cell`` with the environment's seed,
+date and condition in its namespace. Nobody resets the Trend between environments: the lot
+changes are unannounced, and the Trend node (lot detection on, its lot library in
+``OUT/state_trend``, emptied at the start) must notice them itself. After a cell exits, the
+station waits for its last records and the Trend update of its last grasp.
 Children are started from the calling (main) thread and always stopped on the way out.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -24,27 +27,45 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
-from std_srvs.srv import Trigger
+from trendid_interfaces.msg import LotChange
 
 from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
-from trendid_ros.demo.replay import first_mismatch, replay
-from trendid_ros.demo.results import Run
+from trendid_ros.demo.replay import first_mismatch, replay, stamps
+from trendid_ros.demo.results import LotNote, Run
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
 
 
 class TrendLog(Node):
-    """Every ``trend/state`` z of one node, in arrival order (thread-safe reads)."""
+    """Every ``trend/state`` z and ``trend/lot_change`` of one node (thread-safe reads)."""
 
     def __init__(self, **kw: Any) -> None:
         """``kw``: of `rclpy.node.Node` (context, namespace)."""
         super().__init__('trendid_demo_trend_log', **kw)
         self._lock = threading.Lock()
         self._z: list[np.ndarray] = []
+        self._lots: list[LotChange] = []
         self.create_subscription(
             Float64MultiArray, topics.TREND, self._on_trend, topics.TREND_LISTENER_QOS
         )
+        self.create_subscription(LotChange, topics.LOT_CHANGE, self._on_lot, topics.LOT_QOS)
+
+    def _on_lot(self, msg: LotChange) -> None:
+        with self._lock:
+            self._lots.append(msg)
+
+    def lots(self, stamps_s: np.ndarray) -> tuple[LotNote, ...]:
+        """The lot changes stamped with one of ``stamps_s`` (a run's images), as notes."""
+        with self._lock:
+            msgs = list(self._lots)
+        index = {float(t): k for k, t in enumerate(stamps_s)}
+        notes = []
+        for m in msgs:
+            k = index.get(convert.stamp_to_s(m.header.stamp))
+            if k is not None:
+                notes.append(LotNote(k + 1, m.reason, m.score, m.onset, m.ended_lot, m.component))
+        return tuple(notes)
 
     def _on_trend(self, msg: Float64MultiArray) -> None:
         z = convert.trend_from_msg(msg)[0].copy()
@@ -139,13 +160,18 @@ class DemoLoop:
         sim = self.cfg.sim
         for method, path in self._models.items():
             ns = f'/{method}'
+            params: dict[str, Any] = {
+                'model_path': str(path.resolve()),
+                'target_weight_g': sim.target_weight_g,
+                'tolerance_g': sim.tolerance_g,
+            }
+            if method == 'trend':  # its lot library, for the figure: a fresh one each run
+                state = self.out / 'state_trend'
+                shutil.rmtree(state, ignore_errors=True)
+                params['state_dir'] = str(state.resolve())
             node = process.RosProcess.module(
                 process.NODE_MODULE,
-                {
-                    'model_path': str(path.resolve()),
-                    'target_weight_g': sim.target_weight_g,
-                    'tolerance_g': sim.tolerance_g,
-                },
+                params,
                 self.out / f'grasp_weight_node_{method}.log',
                 remaps={'__ns': ns},
                 env=self._env,
@@ -202,29 +228,8 @@ class DemoLoop:
                 f'{cfg.sim.tolerance_g:g} g'
             )
             for st in self._stations:
-                if k:
-                    self._reset(st)
                 runs.append(self._run_cell(k, env, st))
         return runs
-
-    def _reset(self, st: _Station) -> None:
-        """``~/reset_trend`` on the station's node; waits for the reset's ``trend/state``."""
-        name = f'{st.namespace}/{topics.NODE_NAME}/reset_trend'
-        client = st.monitor.create_client(Trigger, name)
-        try:
-            if not client.wait_for_service(timeout_sec=10.0):
-                raise DemoError(f'{name} is not available')
-            before = st.trend.count() if st.trend is not None else 0
-            done = threading.Event()
-            future = client.call_async(Trigger.Request())
-            future.add_done_callback(lambda _: done.set())
-            if not done.wait(5.0) or not future.result().success:
-                raise DemoError(f'{name} did not reset the Trend')
-        finally:
-            st.monitor.destroy_client(client)
-        log = st.trend
-        if log is not None:
-            _wait_for(partial(log.has, before + 1), self.cfg.settle_timeout_s, st.node)
 
     def _run_cell(self, k: int, env: Environment, st: _Station) -> Run:
         """One ``sim_cell`` run of ``env`` against the station's node."""
@@ -238,6 +243,8 @@ class DemoLoop:
                 'factory': env.factory,
                 'material': env.material,
                 'seed': env.seed,
+                'start_s': env.start_s,
+                'condition': env.condition,
                 'grasps': cfg.grasps,
                 'period_s': float(cfg.period_s),
                 'image_px': cfg.sim.image_px,
@@ -262,7 +269,16 @@ class DemoLoop:
         log = st.trend
         if log is not None:
             _wait_for(partial(log.has, start + len(records)), settle, st.node)
-        return self._to_run(env, st.method, records, log.since(start) if log else None)
+        run = self._to_run(env, st.method, records, log.since(start) if log else None)
+        if log is None:
+            return run
+        lots = log.lots(stamps(env, cfg.sim, len(records)))
+        for n in lots:
+            self.log(
+                f'  lot change {n.reason} at grasp {n.grasp} (score {n.score:.1f}, onset '
+                f'{n.onset}): the new lot starts from {n.component}'
+            )
+        return dataclasses.replace(run, lots=lots)
 
     def _to_run(
         self,

@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from trendid_ros.core.session import FloatArray
-from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
+from trendid_ros.nodes import convert
 
 WEIGHT_ATOL_G = 1e-9
 """Largest difference between a published and a replayed weight that counts as equal, g."""
@@ -22,13 +23,19 @@ def replay(
     env: Environment, sim: SimConfig, depths_mm: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """(weights, expected weights) (n,) of the environment grasped at ``depths_mm``."""
-    cell = SimCell(sim, env.factory, env.material, env.seed)
+    cell = env.cell(sim)
     weights, expected = np.empty(len(depths_mm)), np.empty(len(depths_mm))
     for i, depth in enumerate(depths_mm):
         cell.observe()
         expected[i] = cell.expected_weight([depth])[0]
         weights[i] = cell.grasp(float(depth))
     return weights, expected
+
+
+def stamps(env: Environment, sim: SimConfig, n: int) -> FloatArray:
+    """(n,) image stamps of the environment's first n grasps, as sent on the wire, s."""
+    cell = env.cell(sim)
+    return np.array([convert.stamp_to_s(convert.s_to_stamp(cell.observe()[1])) for _ in range(n)])
 
 
 def first_mismatch(published_g: FloatArray, replayed_g: FloatArray) -> int | None:

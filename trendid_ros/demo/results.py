@@ -3,6 +3,9 @@
 For grasp i of a run: success s_i = [|w_i - target| <= tol]; error e_i = |w_i - mu_i| with
 mu_i the node's predicted mean at the executed depth (before the weight was known). The
 table pools the first ``shots`` grasps of every environment ("first") and the rest ("after").
+The lot table lists, for each environment after the first (an unannounced lot change), the
+Trend node's `LotChange` s within it: detected at which grasp, and the library component the
+new lot started from (for a recurring lot: whether it is the lot of the earlier environment).
 """
 
 from __future__ import annotations
@@ -46,9 +49,29 @@ class Run:
     trend_z: FloatArray
     """(m, d) Trend z after each of the node's updates (m = n unless one was rolled back;
     (0, 0) for the no-Trend model)."""
+    lots: tuple[LotNote, ...] = ()
+    """The node's lot changes stamped with one of this run's images, in order."""
 
     def __len__(self) -> int:
         return len(self.weight_g)
+
+
+@dataclass(frozen=True)
+class LotNote:
+    """One ``trend/lot_change`` of a run."""
+
+    grasp: int
+    """Grasp of the environment whose weight fired it, 1-based."""
+    reason: str
+    """``detected`` or ``announced``."""
+    score: float
+    """The detector's score, nats."""
+    onset: int
+    """Grasps before it moved into the new lot."""
+    ended_lot: str
+    """lot_id of the lot that ended."""
+    component: str
+    """Where the new lot started: a library lot_id or ``population``."""
 
 
 @dataclass(frozen=True)
@@ -125,6 +148,44 @@ def table(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> str
     return '\n'.join(lines)
 
 
+def lot_table(runs: Sequence[Run]) -> str:
+    """The Trend node's lot changes per environment (module docstring); empty if one env."""
+    trend = [r for r in runs if r.method == 'trend']
+    if len(trend) < 2:
+        return ''
+    width = 2 + max(len(r.env.name) for r in trend)
+    lines = [
+        'lot changes (the cell switched lots unannounced; the Trend node detects them):',
+        f'{"environment":{width}s}{"lot":22s}change seen by the node',
+    ]
+    for r in trend[1:]:
+        again = r.env.recurring
+        kind = f'recurring (env {again + 1})' if again >= 0 else 'new'
+        if not r.lots:
+            seen = f'not detected in {len(r)} grasps'
+        else:
+            n = r.lots[0]
+            seen = (
+                f'{n.reason} at grasp {n.grasp} (score {n.score:.1f}, onset {n.onset}), '
+                f'started from {n.component}'
+            )
+            if again >= 0:  # env `again`'s lot ended at the first change seen after it
+                earlier = [x.ended_lot for x in trend[again + 1].lots[:1]]
+                if not earlier:
+                    seen += f' (the lot of env {again + 1} was never closed on its own)'
+                elif n.component == earlier[0]:
+                    seen += f': the lot of env {again + 1}, recognised'
+                else:
+                    seen += f', not the lot of env {again + 1}'
+            if len(r.lots) > 1:
+                seen += f'; +{len(r.lots) - 1} more in this environment'
+        lines.append(f'{r.env.name:{width}s}{kind:22s}{seen}')
+    first = trend[0]
+    if first.lots:
+        lines.append(f'{first.env.name:{width}s}{"first":22s}{len(first.lots)} false alarm(s)')
+    return '\n'.join(lines)
+
+
 def _plain(x: float) -> float | None:
     return None if math.isnan(x) else x
 
@@ -147,7 +208,11 @@ def summary(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> d
                 'factory': r.env.factory,
                 'material': r.env.material,
                 'seed': r.env.seed,
+                'start_s': r.env.start_s,
+                'condition': r.env.condition,
+                'recurring_of': r.env.recurring,
                 'method': r.method,
+                'lot_changes': [vars(n) for n in r.lots],
                 'scores': scores([r]),
                 'grasps': {name: np.asarray(getattr(r, name)).tolist() for name in GRASP_FIELDS},
             }

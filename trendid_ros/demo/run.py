@@ -8,11 +8,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from trendid_ros.core.evaluation.report import ReportError
+from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError, model_fingerprint
 from trendid_ros.demo import figures
 from trendid_ros.demo.config import DemoConfig, DemoError
 from trendid_ros.demo.loop import DemoLoop
 from trendid_ros.demo.models import demo_models
-from trendid_ros.demo.results import Run, summary, table, write_summary
+from trendid_ros.demo.results import Run, lot_table, summary, table, write_summary
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,7 @@ class DemoOutcome:
     table: str
     """The final table."""
     files: dict[str, Path]
-    """Written files by role: ``summary``, ``trend_space``, ``adaptation``."""
+    """Written files by role: ``summary``, ``trend_space``, ``adaptation``, ``lots``."""
     seconds: float
     """Wall time of the whole demo, s."""
 
@@ -53,6 +54,15 @@ def run_demo(
         runs = loop.run()
     sim = cfg.sim
     text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots)
+    lots_text = lot_table(runs)
+    if lots_text:
+        text += '\n\n' + lots_text
+    library = None
+    try:  # the Trend node's library, as it saved it on stopping
+        path = out / 'state_trend' / LIBRARY_NAME
+        library = LotLibrary.load(path, model_fingerprint(models.trend))
+    except LotLibraryError as e:
+        log(f'warning: no lot library for the figure: {e}')
     files = {'summary': out / 'demo.json'}
     write_summary(files['summary'], summary(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots))
     try:
@@ -60,6 +70,8 @@ def run_demo(
             files['trend_space'] = out / 'trend_space.png'
         figures.adaptation(runs, cfg.shots, out / 'adaptation.png')
         files['adaptation'] = out / 'adaptation.png'
+        if figures.lots(runs, library, out / 'lots.png'):
+            files['lots'] = out / 'lots.png'
     except ReportError as e:
         raise DemoError(str(e)) from e
     return DemoOutcome(runs, text, files, time.monotonic() - t0)

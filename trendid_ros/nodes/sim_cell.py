@@ -43,6 +43,11 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'seed': (1000, 'Seed of the environment (tray, latent drift, noise, timing).'),
     'condition': (-1, "Index of the material's latent condition; -1: drawn from the seed."),
     'date': ('', 'ISO date of the session (its start time); empty: the simulator default.'),
+    'start_s': (
+        0.0,
+        'UNIX time of the first image, s (e.g. a lot following another in the same shift); '
+        '0: from date.',
+    ),
     'grasps': (45, 'Cycles to run before exiting; 0: run until stopped.'),
     'period_s': (0.0, 'Wall-clock seconds between a weight and the next image; 0: at once.'),
     'decision_timeout_s': (2.0, 'Publish the image again if no depth came within this, s.'),
@@ -88,6 +93,8 @@ class SimCellNode(Node):
             None if p['condition'] < 0 else int(p['condition']),
             p['date'] or None,
         )
+        if p['start_s'] > 0:
+            self.cell.t_s = float(p['start_s'])  # the first observation is stamped with it
         self._pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self._pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
         weight_type = WrenchStamped if p['scale_msg_type'] == 'wrench' else Float64
