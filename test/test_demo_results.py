@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
 from trendid_ros.demo.replay import first_mismatch, replay
-from trendid_ros.demo.results import Run, Scores, table
+from trendid_ros.demo.results import LotNote, Run, Scores, lot_table, table
 
 ENV_A = Environment('f1', 'green_onion', 1)
 ENV_B = Environment('f2', 'chili', 2)
@@ -81,3 +82,38 @@ def test_the_replayed_simulator_reproduces_a_cells_weights() -> None:
     assert np.all(np.abs(w1 - e1) < 5 * (sim.noise_floor_g + sim.noise_rel * e1))
     w3, _ = replay(ENV_A, sim, np.array([12.0, 31.0, 48.0, 25.0]))
     assert first_mismatch(w1, w3) == 1  # a different depth at grasp 2: a different weight
+
+
+def test_lot_table_marks_detections_and_whether_a_recurring_lot_was_recognised() -> None:
+    first = Environment('f1', 'green_onion', 1)
+    new = Environment('f2', 'chili', 2)
+    again = Environment('f1', 'green_onion', 3, condition=2, recurring=0)
+    lot_a = LotNote(3, 'detected', 9.5, 2, 'cell:1.0', 'training:x')
+    back = LotNote(4, 'detected', 8.25, 3, 'cell:2.0', 'cell:1.0')  # starts from env 1's lot
+    runs = [
+        _run(first, 'trend', [6.0] * 5, [6.0] * 5),
+        replace(_run(new, 'trend', [6.0] * 5, [6.0] * 5), lots=(lot_a,)),
+        replace(_run(again, 'trend', [6.0] * 5, [6.0] * 5), lots=(back,)),
+        _run(new, 'no_trend', [6.0] * 5, [6.0] * 5),
+    ]
+    lines = lot_table(runs).splitlines()
+    assert lines[2].split()[:8] == [
+        new.name,
+        'new',
+        'detected',
+        'at',
+        'grasp',
+        '3',
+        '(score',
+        '9.5,',
+    ]
+    assert 'started from training:x' in lines[2]
+    assert lines[3].startswith(again.name) and 'recurring (env 1)' in lines[3]
+    assert lines[3].endswith('started from cell:1.0: the lot of env 1, recognised')
+    missed = replace(runs[2], lots=())
+    assert (
+        lot_table([runs[0], runs[1], missed]).splitlines()[3].endswith('not detected in 5 grasps')
+    )
+    other = replace(runs[2], lots=(replace(back, component='population'),))
+    assert lot_table([runs[0], runs[1], other]).splitlines()[3].endswith(', not the lot of env 1')
+    assert lot_table(runs[:1]) == ''  # one environment: no lot change to show

@@ -17,10 +17,13 @@ import numpy as np
 import pytest
 from node_harness import BIN
 
-from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
-from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
+from trendid_ros.core.model import GraspModel, TrackerConfig
+from trendid_ros.core.sim import SimConfig
+from trendid_ros.demo.config import Environment
 from trendid_ros.demo.models import SHIPPED_NO_TREND, SHIPPED_TREND
 from trendid_ros.nodes import convert
+from trendid_ros.nodes.topics import NODE_NAME
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -78,20 +81,31 @@ def _run_demo(out_dir: Path) -> tuple[str, str, dict[int, str]]:
     return out, err, children
 
 
-def _offline(model: GraspModel, r: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(weights, predicted means) of a run redone in-process on the same depths: the cell's
-    16UC1 images, and a TrendTracker fed every grasp before the one predicted."""
-    cell = SimCell(SimConfig(), r['factory'], r['material'], r['seed'])
-    tracker = TrendTracker(model, TrackerConfig())
-    weights, means = [], []
-    for depth in r['grasps']['depth_mm']:
-        image_mm, t_s = cell.observe()
-        image = convert.image_to_mm(convert.mm_to_image(image_mm, '16UC1'))
-        feat = model.features(image[None])[0]
-        means.append(tracker.posterior.predict(model, feat, np.array([depth]), t_s)[0][0])
-        weights.append(cell.grasp(float(depth)))
-        tracker.add(feat, depth, weights[-1], t_s)
-    return np.array(weights), np.array(means)
+def _offline(
+    model: GraspModel, runs: list[dict[str, Any]]
+) -> list[tuple[np.ndarray, np.ndarray, list[int]]]:
+    """(weights, predicted means, detections) of one model's runs redone in-process on the
+    same depths: the cells' 16UC1 images, one LotTracker (the node's: seeded library, lot
+    detection) fed every grasp before the one predicted, across the environments in order
+    (the demo never resets the node); detections: 1-based grasps of each run that fired."""
+    tracker = LotTracker(
+        model, TrackerConfig(), LotConfig(), library_from_model(model), '/trend/' + NODE_NAME
+    )
+    out = []
+    for r in runs:
+        env = Environment(r['factory'], r['material'], r['seed'], r['start_s'], r['condition'])
+        cell = env.cell(SimConfig())
+        weights, means, fired = [], [], []
+        for k, depth in enumerate(r['grasps']['depth_mm']):
+            image_mm, t_s = cell.observe()
+            image = convert.image_to_mm(convert.mm_to_image(image_mm, '16UC1'))
+            feat = model.features(image[None])[0]
+            means.append(tracker.posterior.predict(model, feat, np.array([depth]), t_s)[0][0])
+            weights.append(cell.grasp(float(depth)))
+            if tracker.add(feat, depth, weights[-1], t_s).change is not None:
+                fired.append(k + 1)
+        out.append((np.array(weights), np.array(means), fired))
+    return out
 
 
 def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
@@ -126,6 +140,7 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
         for env in ('f1_green_onion_seed90000', 'f2_chili_seed90001')
         for method in ('trend', 'no_trend')
     ]
+    offline = {m: _offline(models[m], [r for r in runs if r['method'] == m]) for m in paths}
     for k, r in enumerate(runs):
         g = {name: np.array(v) for name, v in r['grasps'].items()}
         printed = rows[k * GRASPS : (k + 1) * GRASPS]
@@ -133,10 +148,13 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
         np.testing.assert_allclose(printed[:, 2], g['mean_g'], atol=0.0051)
         np.testing.assert_allclose(printed[:, 3], g['weight_g'], atol=0.0051)
         # the simulator gives the same weights at those depths, and the node predicted each
-        # grasp with the Trend of all grasps before it (no decision ran on a stale state)
-        weights, means = _offline(models[r['method']], r)
+        # grasp with the Trend of all grasps before it (no decision ran on a stale state),
+        # carried across the unannounced lot change, and detected the same changes
+        weights, means, fired = offline[r['method']][k // 2]
         np.testing.assert_allclose(g['weight_g'], weights, rtol=0, atol=1e-9)
         np.testing.assert_allclose(g['mean_g'], means, rtol=0, atol=1e-6)
+        assert [n['grasp'] for n in r['lot_changes']] == (fired if r['method'] == 'trend' else [])
+        assert all(n['reason'] == 'detected' for n in r['lot_changes'])
         if r['method'] == 'trend':  # one trend/state per labelled grasp, z of dimension 2
             assert g['trend_z'].shape == (GRASPS, 2)
         first, after = g['weight_g'][:SHOTS], g['weight_g'][SHOTS:]
@@ -155,8 +173,14 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
     assert pooled_row is not None
     assert float(pooled_row.group(1).split()[2]) == pytest.approx(pooled['success'], abs=0.005)
 
+    # the lot table: the second environment came unannounced; what the node saw of it
+    lots = out[out.index('lot changes (') :]
+    second = runs[2]['lot_changes']
+    seen = f'detected at grasp {second[0]["grasp"]}' if second else 'not detected in'
+    assert re.search(rf'^f2_chili_seed90001 +new +{seen}', lots, re.M), lots
+
     # the figures, at the paths printed
-    for role in ('trend_space', 'adaptation', 'summary'):
+    for role in ('trend_space', 'adaptation', 'lots', 'summary'):
         path = Path(re.search(rf'^{role}: (.+)$', out, re.M).group(1))  # type: ignore[union-attr]
         assert path.parent == tmp_path and path.stat().st_size > 1000
         if role != 'summary':
