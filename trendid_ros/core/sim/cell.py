@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from trendid_ros.core.session import FloatArray, ImageArray
 from trendid_ros.core.sim.camera import depth_image
-from trendid_ros.core.sim.config import SimConfig
+from trendid_ros.core.sim.config import Condition, SimConfig
 from trendid_ros.core.sim.latent import LatentDrift
 from trendid_ros.core.sim.physics import (
     footprint_mask,
@@ -56,8 +56,13 @@ class SimCell:
         seed: int,
         condition: int | None = None,
         date: str | None = None,
+        prototype: Condition | None = None,
     ) -> None:
-        """Build the cell; ``condition`` indexes the material's conditions (None: by seed)."""
+        """Build the cell; ``condition`` indexes the material's conditions (None: by seed).
+
+        ``prototype`` replaces the indexed condition's start and rates (a lot of a condition
+        outside the material's table, e.g. an unseen one in an evaluation).
+        """
         self.cfg = cfg
         self.seed = seed
         self.factory = factory
@@ -73,7 +78,7 @@ class SimCell:
         self.condition = int(rng_lat.integers(n_cond)) if condition is None else condition
         if not 0 <= self.condition < n_cond:
             raise ValueError(f'condition must be 0..{n_cond - 1}, got {condition}')
-        self._drift = LatentDrift(cfg, self._spec.conditions[self.condition], rng_lat)
+        self._drift = LatentDrift(cfg, prototype or self._spec.conditions[self.condition], rng_lat)
         self._tray = Tray(cfg, self._spec, self._rng_tray)
         self._mask: npt.NDArray[np.bool_] = footprint_mask(cfg, self._gripper)
         self.t_s = date_epoch_s(self.date) + float(self._rng_t.uniform(0.0, 3600.0))

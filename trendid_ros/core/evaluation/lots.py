@@ -1,0 +1,536 @@
+"""`trendid evaluate-lots`: lot changes and recurring lots on held-out simulated environments.
+
+Per split of `trendid evaluate` (same splits, seeds and training): train the Trend model on
+the split's training sessions; its held-out environments are the split's unseen sessions plus
+extra recurring and novel ones (`lot_envs`), each played offline for ``grasps`` grasps at
+uniform random depths (with the split's features).
+
+1. Lot changes: the lots are paired back to back (the second starts ``gap_s`` after the first
+   ends, stamps continuing, a different factory and material where possible) and played
+   through a `LotTracker` per mode (`MODES`): ``announced`` (new_lot at the change, today's
+   ~/reset_trend), ``no_reset`` (today's node, nobody resets), ``detect`` (the detector,
+   population prior), ``detect_library`` (detector + library seeded by the training
+   sessions), ``announced_library``. Every grasp is predicted before it is learnt
+   (prequential); the MAE over the new lot's grasps j >= ``skip`` is pooled over pairs.
+   Detection delay = the new lot's grasps weighed when the detector fires (1 = its first).
+2. False alarms: every lot alone (ordinary drift, no lot change) through the detector modes;
+   alarms per 1000 grasps. The ``sensitivity`` sweep repeats 1 and 2 for detect_library over
+   ``thresholds``.
+3. Recurrence: each environment in closed loop from its first grasp (M = 0, no shots), the
+   node's policy (max P(|w - target| <= tol) over K candidates), a `LotTracker` from the
+   population prior (``population``: today's cold start) or from the mixture over the
+   training library (``library``); success rate and prediction MAE |w - mu(chosen depth)|
+   over the first ``skip`` grasps vs after them, for recurring and unseen (novel)
+   environments separately.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, TextIO
+
+import numpy as np
+
+from trendid_ros.core.evaluation.config import EvalConfig
+from trendid_ros.core.evaluation.lot_envs import (
+    Environment,
+    LotData,
+    pair_up,
+    play_offline,
+    split_environments,
+)
+from trendid_ros.core.evaluation.report import Table, machine_info
+from trendid_ros.core.evaluation.splits import Split, make_splits
+from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
+from trendid_ros.core.model import GraspModel, train_model
+from trendid_ros.core.model.errors import TrendDivergedError
+from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import generate_dataset
+
+MODES = ('announced', 'no_reset', 'detect', 'detect_library', 'announced_library')
+"""Lot-change rows: (announce at the change, detect, library)."""
+_MODE = {
+    'announced': (True, False, False),
+    'no_reset': (False, False, False),
+    'detect': (False, True, False),
+    'detect_library': (False, True, True),
+    'announced_library': (True, False, True),
+}
+DETECTORS = ('detect', 'detect_library')
+"""Modes with the detector on (false alarms)."""
+POLICIES = ('population', 'library')
+"""Closed-loop starts of a new lot."""
+SMOKE_NOTE = 'SMOKE RUN (--quick): checks that the evaluation runs; its figures are not results.'
+
+
+@dataclass(frozen=True)
+class LotEvalConfig:
+    """Every option of the lot evaluation."""
+
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """Dataset, splits, seeds, training, tracker, closed-loop target (as `trendid evaluate`)."""
+    lots: LotConfig = field(default_factory=LotConfig)
+    """The detector and the mixture prior under test."""
+    recurring: int = 4
+    """Extra recurring environments per split."""
+    novel: int = 6
+    """Extra environments of a novel condition per split."""
+    grasps: int = 45
+    """Grasps per lot (offline and closed loop)."""
+    gap_s: float = 60.0
+    """Time from the end of a lot to the start of the next, s."""
+    skip: int = 5
+    """The new lot's first grasps, reported apart (MAE after them is the lot-change score)."""
+    thresholds: tuple[float, ...] = (4.0, 6.0, 8.0, 12.0, 16.0)
+    """Detector thresholds of the sensitivity sweep (detect_library)."""
+    smoke: bool = False
+    """A smoke run: its figures are not results."""
+
+    def quick(self) -> LotEvalConfig:
+        """The smoke variant: `EvalConfig.quick`, one extra environment of each kind."""
+        return replace(
+            self,
+            eval=self.eval.quick(),
+            recurring=1,
+            novel=1,
+            grasps=20,
+            thresholds=(self.lots.threshold,),
+            smoke=True,
+        )
+
+
+@dataclass
+class PairRun:
+    """One back-to-back pair under one mode."""
+
+    errors: list[float]
+    """|w - mu| of the new lot's grasps, in order."""
+    delay: int | None
+    """New-lot grasps weighed when the detector first fired in it (None: not detected)."""
+    false_alarms: int
+    """Detections in the first lot, or after the first in the new lot."""
+    components: list[str]
+    """Component of the new lot after each of its grasps."""
+
+
+@dataclass
+class LoopRun:
+    """One closed-loop lot from its first grasp."""
+
+    success: list[bool]
+    """|w - target| <= tol per grasp."""
+    errors: list[float]
+    """|w - mu(chosen depth)| per grasp."""
+    component: str
+    """The component the lot ended up starting from."""
+
+
+@dataclass
+class SplitLots:
+    """Everything one split measured."""
+
+    split: Split
+    envs: list[Environment]
+    pairs: dict[str, list[PairRun]] = field(default_factory=dict)
+    drift: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """mode -> (alarms, grasps) over the lots played alone."""
+    sweep: dict[float, dict[str, Any]] = field(default_factory=dict)
+    """threshold -> {'runs': pair summary, 'alarms': alarms alone} (detect_library)."""
+    loops: dict[str, list[tuple[Environment, LoopRun]]] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def tracker_for(
+    model: GraspModel, cfg: LotEvalConfig, mode: str, library: LotLibrary, threshold: float
+) -> LotTracker:
+    """A fresh LotTracker for a mode (the library copied: each run starts from the seeds)."""
+    _, detect, lib = _MODE[mode]
+    lc = replace(cfg.lots, detect=detect, library=lib, threshold=threshold)
+    fresh = LotLibrary(library.fingerprint, library.records) if lib else None
+    return LotTracker(model, cfg.eval.tracker, lc, fresh, cell='eval')
+
+
+def _step(tracker: LotTracker, lot: LotData, i: int) -> tuple[float, bool, str]:
+    """Predict grasp i, learn it: (|w - mu|, whether a detection fired, component)."""
+    post = tracker.posterior
+    mu, _ = post.predict(tracker.model, lot.feats[i], lot.depths_mm[i : i + 1], lot.times_s[i])
+    err = abs(float(lot.weights_g[i]) - float(mu[0]))
+    try:
+        step = tracker.add(lot.feats[i], lot.depths_mm[i], lot.weights_g[i], lot.times_s[i])
+    except TrendDivergedError:
+        return err, False, tracker.component
+    return err, step.change is not None, step.component
+
+
+def run_pair(
+    model: GraspModel,
+    cfg: LotEvalConfig,
+    mode: str,
+    library: LotLibrary,
+    first: LotData,
+    second: LotData,
+    threshold: float,
+) -> PairRun:
+    """Play ``first`` then ``second`` (gap_s later) under one mode."""
+    tracker = tracker_for(model, cfg, mode, library, threshold)
+    alarms = 0
+    for i in range(len(first)):
+        alarms += _step(tracker, first, i)[1]
+    second = second.shifted(float(first.times_s[-1]) + cfg.gap_s)
+    if _MODE[mode][0]:
+        tracker.new_lot('announced', float(second.times_s[0]))
+    errors, comps, delay = [], [], None
+    for j in range(len(second)):
+        err, fired, comp = _step(tracker, second, j)
+        errors.append(err)
+        comps.append(comp)
+        if fired and delay is None:
+            delay = j + 1
+        elif fired:
+            alarms += 1
+    return PairRun(errors, delay, alarms, comps)
+
+
+def run_alone(
+    model: GraspModel,
+    cfg: LotEvalConfig,
+    mode: str,
+    library: LotLibrary,
+    lot: LotData,
+    threshold: float,
+) -> int:
+    """Detections on one lot played alone (ordinary drift): false alarms."""
+    tracker = tracker_for(model, cfg, mode, library, threshold)
+    return sum(_step(tracker, lot, i)[1] for i in range(len(lot)))
+
+
+def run_loop(
+    model: GraspModel, cfg: LotEvalConfig, policy: str, library: LotLibrary, env: Environment
+) -> LoopRun:
+    """Closed loop on a fresh cell of the environment from its first grasp (M = 0)."""
+    ec = cfg.eval
+    lc = replace(cfg.lots, library=policy == 'library')
+    fresh = LotLibrary(library.fingerprint, library.records)
+    tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval')
+    cell = env.cell(ec.sim)
+    candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
+    success, errors = [], []
+    for _ in range(cfg.grasps):
+        image, t_s = cell.observe()
+        feat = np.asarray(model.features(image[None])[0], dtype=np.float64)
+        mu, sigma = tracker.posterior.predict(model, feat, candidates, t_s)
+        k = choose_depth(candidates, mu, sigma, ec.target, ec.tolerance, 'max_in_tolerance')
+        w = float(cell.grasp(float(candidates[k])))
+        success.append(abs(w - ec.target) <= ec.tolerance)
+        errors.append(abs(w - float(mu[k])))
+        with contextlib.suppress(TrendDivergedError):  # skipped, as the node does
+            tracker.add(feat, float(candidates[k]), w, t_s)
+    return LoopRun(success, errors, tracker.component)
+
+
+def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: TextIO) -> SplitLots:
+    """Train the split's model and run the three parts (module docstring)."""
+    ec = cfg.eval
+    train = [data[i] for i in split.train]
+    t0 = time.perf_counter()
+    model = train_model(train, replace(ec.train, seed=split.seed))
+    result = SplitLots(split, [])
+    result.seconds['train'] = time.perf_counter() - t0
+    library = library_from_model(model)
+    result.envs = split_environments(
+        ec.sim, train, split.unseen, cfg.recurring, cfg.novel, split.seed
+    )
+    t0 = time.perf_counter()
+    lots = [play_offline(ec.sim, e, model, cfg.grasps) for e in result.envs]
+    pairs = pair_up(lots)
+    result.seconds['simulate'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    h = cfg.lots.threshold
+    for mode in MODES:
+        result.pairs[mode] = [run_pair(model, cfg, mode, library, a, b, h) for a, b in pairs]
+    for mode in DETECTORS:
+        alarms = sum(run_alone(model, cfg, mode, library, lot, h) for lot in lots)
+        result.drift[mode] = (alarms, sum(len(lot) for lot in lots))
+    result.seconds['lot_changes'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for th in cfg.thresholds:
+        runs = (
+            result.pairs['detect_library']
+            if th == h
+            else [run_pair(model, cfg, 'detect_library', library, a, b, th) for a, b in pairs]
+        )
+        alarms = (
+            result.drift['detect_library'][0]
+            if th == h
+            else sum(run_alone(model, cfg, 'detect_library', library, lot, th) for lot in lots)
+        )
+        result.sweep[th] = {'runs': _pair_summary(runs, cfg.skip), 'alarms': alarms}
+    result.seconds['sensitivity'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for policy in POLICIES:
+        result.loops[policy] = [(e, run_loop(model, cfg, policy, library, e)) for e in result.envs]
+    result.seconds['closed_loop'] = time.perf_counter() - t0
+    secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
+    print(
+        f'  split {split.index}: {len(lots)} lots, {len(pairs)} pairs; seconds: {secs}',
+        file=out,
+        flush=True,
+    )
+    return result
+
+
+def _mae(errors: Sequence[float]) -> float:
+    return float(np.mean(errors)) if len(errors) else math.nan
+
+
+def _pair_summary(runs: Sequence[PairRun], skip: int) -> dict[str, Any]:
+    """Pooled MAE first/after skip, detection delays and false alarms of pair runs."""
+    delays = [r.delay for r in runs if r.delay is not None]
+    return {
+        'pairs': len(runs),
+        'mae_after_g': _mae([e for r in runs for e in r.errors[skip:]]),
+        'mae_first_g': _mae([e for r in runs for e in r.errors[:skip]]),
+        'detected': len(delays),
+        'within_3': sum(d <= 3 for d in delays),
+        'delay_median': float(np.median(delays)) if delays else math.nan,
+        'delay_max': float(max(delays)) if delays else math.nan,
+        'false_alarms': sum(r.false_alarms for r in runs),
+    }
+
+
+def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
+    first = [s for r in runs for s in r.success[:skip]]
+    after = [s for r in runs for s in r.success[skip:]]
+    sf, sa = float(np.mean(first)), float(np.mean(after))
+    mf = _mae([e for r in runs for e in r.errors[:skip]])
+    ma = _mae([e for r in runs for e in r.errors[skip:]])
+    return {
+        'envs': len(runs),
+        'success_first': sf,
+        'success_after': sa,
+        'success_ratio': sf / sa if sa > 0 else math.nan,
+        'mae_first_g': mf,
+        'mae_after_g': ma,
+        'mae_ratio': mf / ma if ma > 0 else math.nan,
+        'library_picked': sum(r.component != 'population' for r in runs),
+    }
+
+
+def build_report(
+    cfg: LotEvalConfig, results: Sequence[SplitLots], seconds: float
+) -> dict[str, Any]:
+    """The JSON report (keys in INTERFACE.md "Reports")."""
+    skip = cfg.skip
+    rows = {m: _pair_summary([r for s in results for r in s.pairs[m]], skip) for m in MODES}
+    base = rows['announced']['mae_after_g']
+    assert isinstance(base, float)
+    for m in MODES:
+        mae = rows[m]['mae_after_g']
+        assert isinstance(mae, float)
+        rows[m]['mae_ratio_to_announced'] = mae / base
+        rows[m]['mae_after_g_per_split'] = [
+            _pair_summary(s.pairs[m], skip)['mae_after_g'] for s in results
+        ]
+    grasps = sum(s.drift['detect'][1] for s in results)
+    drift: dict[str, Any] = {'grasps': grasps}
+    for m in DETECTORS:
+        alarms = sum(s.drift[m][0] for s in results)
+        drift[m] = {'alarms': alarms, 'per_1000': 1000.0 * alarms / grasps}
+    sweep: list[Any] = []
+    for th in cfg.thresholds:
+        merged = _merge_sweep([s.sweep[th] for s in results])
+        merged['threshold'] = th
+        merged['false_alarms_per_1000'] = 1000.0 * float(merged.pop('alarms')) / grasps
+        sweep.append(merged)
+    recurrence: dict[str, Any] = {}
+    for kind, want in (('recurring', True), ('unseen', False)):
+        recurrence[kind] = {
+            p: _loop_summary(
+                [run for s in results for e, run in s.loops[p] if e.recurring == want], skip
+            )
+            for p in POLICIES
+        }
+    report: dict[str, Any] = {
+        'command': 'trendid evaluate-lots',
+        'smoke': cfg.smoke,
+        'machine': machine_info(),
+        'seconds': seconds,
+        'config': {
+            'splits': cfg.eval.splits,
+            'seed': cfg.eval.seed,
+            'sim_seed': cfg.eval.sim.seed,
+            'recurring_extra': cfg.recurring,
+            'novel_extra': cfg.novel,
+            'grasps': cfg.grasps,
+            'gap_s': cfg.gap_s,
+            'skip': skip,
+            'target_g': cfg.eval.target,
+            'tol_g': cfg.eval.tolerance,
+            'lots': {k: v for k, v in asdict(cfg.lots).items()},
+        },
+        'lot_change': rows,
+        'false_alarms': drift,
+        'sensitivity': sweep,
+        'recurrence': recurrence,
+        'seconds_per_split': [dict(s.seconds) for s in results],
+    }
+    report['targets'] = targets(report)
+    return report
+
+
+def _merge_sweep(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Sum counts and weight MAEs by pairs over splits' sweep entries."""
+    runs = [p['runs'] for p in parts]
+    assert all(isinstance(r, dict) for r in runs)
+    n = sum(int(r['pairs']) for r in runs if isinstance(r, dict))
+    out: dict[str, Any] = {
+        'pairs': n,
+        'alarms': sum(int(p['alarms']) for p in parts),
+    }
+    for key in ('detected', 'within_3', 'false_alarms'):
+        out[key] = sum(int(r[key]) for r in runs if isinstance(r, dict))
+    out['mae_after_g'] = float(
+        sum(float(r['mae_after_g']) * int(r['pairs']) for r in runs if isinstance(r, dict))
+        / max(n, 1)
+    )
+    return out
+
+
+def targets(report: dict[str, Any]) -> dict[str, Any]:
+    """The issue's acceptance targets: value, goal, met."""
+    rows = report['lot_change']
+    fa = report['false_alarms']
+    rec = report['recurrence']
+    assert isinstance(rows, dict) and isinstance(fa, dict) and isinstance(rec, dict)
+    out: dict[str, Any] = {}
+
+    def target(name: str, value: float, op: str, goal: float) -> None:
+        met = value <= goal if op == '<=' else value >= goal
+        out[name] = {'value': value, op: goal, 'met': bool(met and math.isfinite(value))}
+
+    for m in DETECTORS:
+        row = rows[m]
+        assert isinstance(row, dict)
+        target(f'{m}.mae_ratio_to_announced', float(row['mae_ratio_to_announced']), '<=', 1.1)
+        frac = int(row['within_3']) / max(int(row['pairs']), 1)
+        target(f'{m}.detected_within_3_fraction', frac, '>=', 1.0)
+        f = fa[m]
+        assert isinstance(f, dict)
+        target(f'{m}.false_alarms_per_1000', float(f['per_1000']), '<=', 1.0)
+    for kind in ('recurring', 'unseen'):
+        lib = rec[kind]
+        assert isinstance(lib, dict)
+        s = lib['library']
+        assert isinstance(s, dict)
+        target(f'library.{kind}.success_ratio', float(s['success_ratio']), '>=', 0.9)
+        target(f'library.{kind}.mae_ratio', float(s['mae_ratio']), '<=', 1.2)
+    return out
+
+
+def run_lot_evaluation(cfg: LotEvalConfig, out: TextIO) -> dict[str, Any]:
+    """Run every split, print the tables, return the report."""
+    start = time.perf_counter()
+    ec = cfg.eval
+    data = generate_dataset(ec.sim)
+    splits = make_splits(len(data), ec.unseen_per_split, ec.splits, ec.seed)
+    print(
+        f'trendid evaluate-lots: {len(data)} sessions, {len(splits)} split(s); per split '
+        f'{ec.unseen_per_split} unseen + {cfg.recurring} recurring + {cfg.novel} novel lots of '
+        f'{cfg.grasps} grasps',
+        file=out,
+        flush=True,
+    )
+    if cfg.smoke:
+        print(SMOKE_NOTE, file=out, flush=True)
+    results = [run_split(cfg, data, s, out) for s in splits]
+    report = build_report(cfg, results, time.perf_counter() - start)
+    print_report(report, out)
+    if cfg.smoke:
+        print(f'\n{SMOKE_NOTE}', file=out, flush=True)
+    return report
+
+
+def print_report(report: dict[str, Any], out: TextIO) -> None:
+    """The report's tables (also the committed .txt)."""
+    rows = report['lot_change']
+    assert isinstance(rows, dict)
+    t = Table(
+        'lot changes (back-to-back held-out lots; new lot scored after its first grasps)',
+        ('MAE after g', 'x announced', 'MAE first g', 'detected', 'within 3', 'delay med'),
+        out,
+        width=12,
+    )
+    for m, r in rows.items():
+        assert isinstance(r, dict)
+        t.row(
+            m,
+            [
+                f'{r["mae_after_g"]:.3f}',
+                f'{r["mae_ratio_to_announced"]:.3f}',
+                f'{r["mae_first_g"]:.3f}',
+                f'{r["detected"]}/{r["pairs"]}',
+                f'{r["within_3"]}',
+                f'{r["delay_median"]:.1f}',
+            ],
+        )
+    fa = report['false_alarms']
+    assert isinstance(fa, dict)
+    alarms = '  '.join(
+        f'{m} {v["alarms"]} ({v["per_1000"]:.2f}/1000)'
+        for m, v in fa.items()
+        if isinstance(v, dict)
+    )
+    print(f'false alarms over {fa["grasps"]} grasps of ordinary drift: {alarms}', file=out)
+    sweep = report['sensitivity']
+    assert isinstance(sweep, list)
+    s = Table('sensitivity (detect_library)', ('FA/1000', 'within 3', 'MAE after g'), out, 12)
+    for e in sweep:
+        assert isinstance(e, dict)
+        s.row(
+            f'threshold {e["threshold"]:g}',
+            [
+                f'{e["false_alarms_per_1000"]:.2f}',
+                f'{e["within_3"]}/{e["pairs"]}',
+                f'{e["mae_after_g"]:.3f}',
+            ],
+        )
+    rec = report['recurrence']
+    assert isinstance(rec, dict)
+    c = Table(
+        'recurrence: closed loop from the first grasp (M = 0)',
+        ('success 1-5', 'success 6+', 'ratio', 'MAE 1-5 g', 'MAE 6+ g', 'ratio', 'lib'),
+        out,
+        11,
+    )
+    for kind, pols in rec.items():
+        assert isinstance(pols, dict)
+        for p, v in pols.items():
+            assert isinstance(v, dict)
+            c.row(
+                f'{kind} ({v["envs"]}) {p}',
+                [
+                    f'{v["success_first"]:.3f}',
+                    f'{v["success_after"]:.3f}',
+                    f'{v["success_ratio"]:.3f}',
+                    f'{v["mae_first_g"]:.3f}',
+                    f'{v["mae_after_g"]:.3f}',
+                    f'{v["mae_ratio"]:.3f}',
+                    f'{v["library_picked"]}',
+                ],
+            )
+    tg = report['targets']
+    assert isinstance(tg, dict)
+    print('\ntargets', file=out)
+    for name, v in tg.items():
+        assert isinstance(v, dict)
+        goal = ' '.join(f'{k} {g}' for k, g in v.items() if k not in ('value', 'met'))
+        print(
+            f'  {name:40s} {v["value"]:8.3f}  ({goal}): {"met" if v["met"] else "MISSED"}',
+            file=out,
+        )
+    out.flush()
