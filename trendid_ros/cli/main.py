@@ -1,7 +1,7 @@
 """The ``trendid`` command line: a thin layer that parses arguments and calls the library.
 
-Each subcommand lives in its own module of this package with ``HELP``, ``configure(parser)``
-and ``run(args) -> int``.
+Each subcommand lives in its own module of this package (``evaluate-lots``: ``evaluate_lots``)
+with ``HELP``, ``configure(parser)`` and ``run(args) -> int``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from trendid_ros import __version__
 
-SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'replay', 'bench', 'demo')
+SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'evaluate-lots', 'replay', 'bench', 'demo')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for name in SUBCOMMANDS:
-        module = importlib.import_module(f'trendid_ros.cli.{name}')
+        module = importlib.import_module(f'trendid_ros.cli.{name.replace("-", "_")}')
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.configure(p)
         p.set_defaults(_run=module.run)
