@@ -21,8 +21,9 @@ Checked at every restart, on a copy of the journal as the killed node left it: e
 acknowledged grasp is there, every record is a published grasp with exactly its image,
 executed depth, weight and stamp, in order, none twice; and the restarted node's
 ``trend/state`` equals a from-scratch Trend fit of the test's own on those records
-(``TrendTracker`` fed in journal order, as a fresh process would; tolerance 1e-9, both sides
-use one torch thread and the same float32 features).
+(the node's ``LotTracker``: lot detection on, the seeded library; fed in journal order, as a
+fresh process would; tolerance 1e-9, both sides use one torch thread and the same float32
+features).
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ from node_harness import BAGS, WAIT_S, CellClient, cell_client, start_node, tiny
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
-from trendid_ros.core.model import GraspModel, TrendTracker
+from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
+from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.session import Grasp, Session
 from trendid_ros.nodes import convert, process
 from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
@@ -67,6 +69,13 @@ def _replayed_session() -> Session:
         np.concatenate([p.depths_mm for p in parts]),
         np.concatenate([p.weights_g for p in parts]),
         np.concatenate([p.times_s for p in parts]),
+    )
+
+
+def _tracker(model: GraspModel) -> LotTracker:
+    """What the node runs with its default parameters."""
+    return LotTracker(
+        model, TrackerConfig(), LotConfig(), library_from_model(model), '/grasp_weight_predictor'
     )
 
 
@@ -114,7 +123,7 @@ def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
     if (state / JOURNAL_NAME).exists():
         shutil.copy(state / JOURNAL_NAME, scratch / JOURNAL_NAME)
     j = Journal(scratch)
-    grasps = j.since_reset
+    grasps = list(j.iter_grasps())  # every lot's
     j.close()
     return grasps, j.report.torn_bytes
 
@@ -187,7 +196,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
     rng = np.random.default_rng(20260307)
     state = tmp_path / 'state'
     params = {'state_dir': str(state), 'diagnostics_period_s': 0.2}
-    reference = TrendTracker(model)
+    reference = _tracker(model)
     fed = 0
     killed_in_startup = torn_restarts = 0
     t_start = time.monotonic()
@@ -234,7 +243,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
     final, _ = _journal_copy(state, tmp_path / 'journal_final')
     idx = scale.check_journal(final)
     assert len(scale.acked) >= len(scale.session) - KILLS  # at most one in flight per kill
-    fresh = TrendTracker(model)  # the live end state equals a from-scratch fit on the journal
+    fresh = _tracker(model)  # the live end state equals a from-scratch fit on the journal
     for g in final:
         fresh.add(model.features(g.image_mm[None])[0], g.depth_mm, g.weight_g, g.t_s)
     np.testing.assert_allclose(final_state, fresh.posterior.Z, rtol=0, atol=1e-9)

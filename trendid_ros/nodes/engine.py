@@ -28,6 +28,7 @@ and its ``lot`` record) is journaled and reported then.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -43,6 +44,7 @@ from trendid_ros.core.model import GraspModel, TrendPosterior
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
 from trendid_ros.nodes.journal import Journal, JournalError, LotMark
+from trendid_ros.nodes.lot_resume import lot_id, resume_lot
 from trendid_ros.nodes.params import NodeParams
 
 FeatArray = npt.NDArray[np.float32]
@@ -264,23 +266,19 @@ class TrendWorker:
         if not items:
             return
         onset = mark.onset if mark is not None and mark.reason == 'detected' else 0
-        resume = getattr(self._tracker, 'resume', None)
-        if resume is None:  # until the core has it: the grasps one by one (approximate)
-            for item in items:
-                try:
-                    self.apply(item)
-                except Exception as e:  # as in the worker: state as before, counted, go on
-                    self._on_error(e)
-            return
-        step = resume(
+        fired, errors = resume_lot(
+            self._tracker,
             [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in items],
             onset,
             mark.component if mark is not None else '',
             mark.ended_lot if mark is not None else '',
         )
+        for e in errors:
+            self._on_error(e)
         self.posterior = self._tracker.posterior
         self.component = self._tracker.component
-        if step is not None and step.change is not None:
+        for step in fired:
+            assert step.change is not None
             self._changed(step.change, step.posterior)
 
     def new_lot_now(self, t_s: float) -> None:
@@ -358,10 +356,8 @@ class TrendWorker:
         try:
             if journal is not None and isinstance(item, _Reset):
                 t = self._tracker
-                ended = str(getattr(t, 'lot_id', ''))  # the lot this reset ends
-                journal.append_reset(
-                    LotMark('announced', item.t_s, grasps_in_lot=t.grasps_in_lot, ended_lot=ended)
-                )
+                mark = LotMark('announced', item.t_s, grasps_in_lot=t.grasps_in_lot)
+                journal.append_reset(dataclasses.replace(mark, ended_lot=lot_id(t)))
             elif (
                 journal is not None
                 and isinstance(item, LabelledItem)

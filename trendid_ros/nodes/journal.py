@@ -17,9 +17,10 @@ newline. Kinds:
   ``component`` (:class:`LotMark`). Written after the grasp that fired it and after the lot
   library was saved.
 
-A restart refits only the current lot: the grasps after the last ``reset``, or those of the
-last ``lot`` record's onset (the grasps before it stamped ``start_s`` or later, at most
-``onset`` of them) and every grasp after it (whichever change is later). Detected
+A restart refits only the current lot: the grasps after the last ``reset``, or, after a
+``lot`` record, its grasps stamped ``start_s`` or later (the onset grasps before the record,
+every grasp after it; without ``start_s``: the ``onset`` grasps before it), whichever change
+is later. Detected
 changes are journaled rather than detected again on a refit, so the lots a restarted node
 resumes are the ones it published, whatever its threshold or library is now. An older node
 reads a ``lot`` record as unknown (kept, skipped).
@@ -247,9 +248,11 @@ class Journal:
                     last = record
                     lots += record.reason == 'detected'
                     resets += record.reason != 'detected'
-                    tail = self._offsets[max(0, len(self._offsets) - record.onset) :]
-                    tail = tail if record.onset else []
-                    self._offsets = [(o, t) for o, t in tail if not t < record.start_s]
+                    if math.isfinite(record.start_s):  # the lot's first grasp and after
+                        self._offsets = [(o, t) for o, t in self._offsets if t >= record.start_s]
+                    else:
+                        keep = min(record.onset, len(self._offsets))
+                        self._offsets = self._offsets[len(self._offsets) - keep :]
                 else:
                     unknown += 1
                 good_end = pos + len(line)
@@ -285,6 +288,14 @@ class Journal:
             if not isinstance(grasp, Grasp):  # checked on opening: only if changed since
                 raise JournalError(f'journal {self.path}: record at byte {offset} changed')
             yield grasp
+
+    def iter_grasps(self) -> Iterator[Grasp]:
+        """Every intact grasp record of the file, all lots, in order (read anew)."""
+        with open(self.path, 'rb') as f:  # its own handle: appends only add at the end
+            for line in f:
+                record = _record_of(line[:-1]) if line.endswith(b'\n') else None
+                if isinstance(record, Grasp):
+                    yield record
 
     @property
     def since_reset(self) -> list[Grasp]:

@@ -1,0 +1,101 @@
+"""A restarted node's current lot equals the live one: `resume_lot` against a LotTracker that
+lived through the change (shipped model, simulated lots, the library through its file)."""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
+from trendid_ros.core.model import GraspModel, TrackerConfig
+from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.demo.models import SHIPPED_TREND
+from trendid_ros.nodes import convert
+from trendid_ros.nodes.lot_resume import GraspTuple, lot_id, resume_lot
+
+CELL = '/grasp_weight_predictor'
+
+
+@cache
+def _model() -> GraspModel:
+    torch.set_num_threads(1)
+    return GraspModel.load(SHIPPED_TREND)
+
+
+def _tracker(library: LotLibrary) -> LotTracker:
+    return LotTracker(_model(), TrackerConfig(), LotConfig(), library, CELL)
+
+
+def _play(t: LotTracker, cell: SimCell, n: int, out: list[GraspTuple]) -> list[int]:
+    """n closed-loop grasps into t (appended to out); indices into out that fired."""
+    model = _model()
+    depths = np.linspace(model.config.depth_min_mm, model.config.depth_max_mm, 64)
+    fired = []
+    for _ in range(n):
+        image, t_s = cell.observe()
+        feat = model.features(convert.image_to_mm(convert.mm_to_image(image))[None])[0]
+        mu, sd = t.posterior.predict(model, feat, depths, t_s)
+        k = choose_depth(depths, mu, sd, 6.0, 0.75, 'max_in_tolerance', np.random.default_rng(0))
+        g = (feat, float(depths[k]), cell.grasp(float(depths[k])), t_s)
+        out.append(g)
+        if t.add(*g).change is not None:
+            fired.append(len(out) - 1)
+    return fired
+
+
+def _same(a: LotTracker, b: LotTracker) -> None:
+    np.testing.assert_allclose(a.posterior.Z, b.posterior.Z, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.posterior.cov, b.posterior.cov, rtol=0, atol=1e-9)
+    assert (a.component, a.grasps_in_lot, lot_id(a)) == (b.component, b.grasps_in_lot, lot_id(b))
+    assert a.cusum == pytest.approx(b.cusum, abs=1e-9)
+
+
+def _restarted(live: LotTracker, path: Path) -> LotTracker:
+    assert live.library is not None
+    live.library.save(path)  # what the node saved at the change
+    return _tracker(LotLibrary.load(path, live.library.fingerprint))
+
+
+def test_resume_after_a_detection_equals_the_live_tracker(tmp_path: Path) -> None:
+    live = _tracker(library_from_model(_model()))
+    grasps: list[GraspTuple] = []
+    assert _play(live, SimCell(SimConfig(), 'f1', 'green_onion', 90000), 12, grasps) == []
+    fired = _play(live, SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01'), 8, grasps)
+    assert fired, 'no lot change detected: the scenario needs one'
+    live2 = _tracker(library_from_model(_model()))  # again, to read the change's step
+    steps = [live2.add(*g) for g in grasps[: fired[0] + 1]]
+    change = steps[-1].change
+    assert change is not None and change.ended is not None
+    component = live2.component
+    restarted = _restarted(live, tmp_path / 'lots.json')
+    lot = grasps[fired[0] + 1 - change.onset :]
+    assert resume_lot(restarted, lot, change.onset, component, change.ended.lot_id) == ([], [])
+    _same(restarted, live)
+    more: list[GraspTuple] = []  # and they go on alike
+    cell = SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01')
+    for g in grasps[12:]:
+        cell.observe()
+        cell.grasp(g[1])
+    _play(live, cell, 4, more)
+    for g in more:
+        restarted.add(*g)
+    _same(restarted, live)
+
+
+def test_resume_after_an_announced_change_equals_the_live_tracker(tmp_path: Path) -> None:
+    live = _tracker(library_from_model(_model()))
+    grasps: list[GraspTuple] = []
+    _play(live, SimCell(SimConfig(), 'f1', 'green_onion', 90000), 6, grasps)
+    ended = lot_id(live)
+    event = live.new_lot('announced', 1e10)
+    assert event.ended is not None and event.ended.lot_id == ended
+    lot: list[GraspTuple] = []
+    _play(live, SimCell(SimConfig(), 'f3', 'chili', 90002, date='2026-04-01'), 5, lot)
+    restarted = _restarted(live, tmp_path / 'lots.json')
+    assert resume_lot(restarted, lot, 0, '', ended) == ([], [])
+    _same(restarted, live)
