@@ -117,7 +117,7 @@ class Scale:
         return idx
 
 
-def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
+def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int, int]:
     """The journal as the dead node left it (read on a copy: the next node must cut any tear)."""
     scratch.mkdir()
     if (state / JOURNAL_NAME).exists():
@@ -125,7 +125,7 @@ def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
     j = Journal(scratch)
     grasps = list(j.iter_grasps())  # every lot's
     j.close()
-    return grasps, j.report.torn_bytes
+    return grasps, j.report.torn_bytes, j.count_since_reset
 
 
 def _alive(node: process.RosProcess) -> bool:
@@ -201,7 +201,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
     killed_in_startup = torn_restarts = 0
     t_start = time.monotonic()
     for life in range(KILLS + 1):
-        grasps, torn = _journal_copy(state, tmp_path / f'journal_after_{life}')
+        grasps, torn, in_lot = _journal_copy(state, tmp_path / f'journal_after_{life}')
         scale.check_journal(grasps)
         torn_restarts += torn > 0
         for g in grasps[fed:]:
@@ -221,11 +221,11 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             if _ready(c, node):
                 z = reference.posterior.Z
                 np.testing.assert_allclose(c.trends[-1].ravel(), z, rtol=0, atol=1e-9)
-                assert c.counter('labelled_grasps_resumed') == len(grasps)
+                assert c.counter('labelled_grasps_resumed') == in_lot  # the current lot's
                 if timer is None and not last:
                     timer = threading.Timer(rng.uniform(0.05, 1.0), kill)
                     timer.start()
-                _cycles(c, node, scale, len(grasps), rng)
+                _cycles(c, node, scale, in_lot, rng)
             else:
                 killed_in_startup += 1
             if last:
@@ -240,7 +240,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
                 assert node.wait(10.0) == -signal.SIGKILL
     elapsed = time.monotonic() - t_start
 
-    final, _ = _journal_copy(state, tmp_path / 'journal_final')
+    final, _, _ = _journal_copy(state, tmp_path / 'journal_final')
     idx = scale.check_journal(final)
     assert len(scale.acked) >= len(scale.session) - KILLS  # at most one in flight per kill
     fresh = _tracker(model)  # the live end state equals a from-scratch fit on the journal
