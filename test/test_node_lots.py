@@ -17,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
 from trendid_interfaces.msg import LotChange
 
-from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, model_fingerprint
+from trendid_ros.core.lots import LIBRARY_NAME, LotConfig, LotLibrary, model_fingerprint
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
@@ -31,7 +31,6 @@ FIRST, SECOND = 12, 8
 """Grasps of the first lot, then at most this many of the second before a detection."""
 FEW = 6
 """The detection must come within this many grasps of the second lot."""
-NODE = f'/{"grasp_weight_predictor"}'
 
 
 def _cell(factory: str, material: str, seed: int, date: str) -> SimCell:
@@ -74,7 +73,7 @@ def test_an_unannounced_lot_change_is_detected_published_and_survives_kill_9(
         assert _stamp(m) in stamps, 'stamped with the image of the grasp that fired it'
         k = stamps.index(_stamp(m))
         assert k < FEW, f'detected after {k + 1} grasps of the new lot'
-        assert 1 <= m.onset <= k + 1 + 2  # the onset may reach a little into the old lot
+        assert 1 <= m.onset <= LotConfig().max_onset  # it may reach back into the old lot
         assert m.grasps_in_lot == FIRST + k + 1 - m.onset
         assert m.lot_changes == 1 and m.ended_lot and m.component
         for _ in range(3):  # a few grasps into the new lot, then die
