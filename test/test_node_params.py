@@ -28,6 +28,9 @@ def test_problems_checks_ranges_choices_and_depth_order() -> None:
     far = problems(ok.replace(depth_max_mm=80.0), MODEL_RANGE)
     assert 'trained depth range' in far['depth_max_mm']
     assert problems(ok.replace(depth_max_mm=51.0), MODEL_RANGE) == {}  # within the 5% margin
+    assert 'lot_change_threshold' in problems(ok.replace(lot_change_threshold=0.0))
+    assert 'lot_change_threshold' in problems(ok.replace(lot_change_threshold=math.inf))
+    assert problems(ok.replace(lot_change_threshold=3.0, lot_detection=False)) == {}
 
 
 def test_params_yaml_matches_the_declared_parameters() -> None:
