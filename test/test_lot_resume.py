@@ -13,9 +13,12 @@ import torch
 from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.session import Grasp
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
 from trendid_ros.nodes import convert
+from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
+from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_resume import GraspTuple, lot_id, resume_lot
 
 CELL = '/grasp_weight_predictor'
@@ -99,3 +102,56 @@ def test_resume_after_an_announced_change_equals_the_live_tracker(tmp_path: Path
     restarted = _restarted(live, tmp_path / 'lots.json')
     assert resume_lot(restarted, lot, 0, '', ended) == ([], [])
     _same(restarted, live)
+
+
+def test_a_change_the_dead_node_did_not_journal_is_detected_and_journaled_by_the_refit(
+    tmp_path: Path,
+) -> None:
+    """Killed between the firing grasp's record and its ``lot`` record: the refit (the same
+    calls) fires on that grasp again, journals the change and reports it once."""
+    live = _tracker(library_from_model(_model()))
+    grasps: list[GraspTuple] = []
+    _play(live, SimCell(SimConfig(), 'f1', 'green_onion', 90000), 12, grasps)
+    fired = _play(live, SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01'), 8, grasps)
+    assert fired
+    journal = Journal(tmp_path)
+    cell = SimCell(SimConfig(), 'f1', 'green_onion', 90000)  # the images, for the records
+    for k, (_, depth, weight, t_s) in enumerate(grasps[: fired[0] + 1]):
+        if k == 12:
+            cell = SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01')
+        image, _ = cell.observe()
+        cell.grasp(depth)
+        journal.append_grasp(
+            Grasp(convert.image_to_mm(convert.mm_to_image(image)), depth, weight, t_s)
+        )
+    journal.close()
+
+    journal = Journal(tmp_path)
+    assert journal.report.lots == 0 and journal.count_since_reset == fired[0] + 1
+    changes: list[LotChanged] = []
+    worker = TrendWorker(
+        _model(),
+        _tracker(library_from_model(_model())),
+        lambda u: None,
+        lambda e: pytest.fail(repr(e)),
+        journal,
+        on_lot=changes.append,
+    )
+    items = [LabelledItem(np.asarray(f, dtype=np.float32), d, w, t) for f, d, w, t in grasps]
+    worker.resume(items[: fired[0] + 1], journal.report.last_change)
+    journal.close()
+    assert [c.event.reason for c in changes] == ['detected'] and changes[0].changes == 1
+    back = Journal(tmp_path)
+    mark = back.report.last_change
+    assert back.report.lots == 1 and mark is not None and mark.onset == changes[0].event.onset
+    assert mark.t_s == grasps[fired[0]][3]
+    assert back.count_since_reset == mark.onset  # the next restart resumes the new lot
+    np.testing.assert_allclose(worker.posterior.Z, live_at(grasps[: fired[0] + 1]), atol=1e-9)
+
+
+def live_at(grasps: list[GraspTuple]) -> np.ndarray:
+    """Z of a live tracker fed these grasps."""
+    t = _tracker(library_from_model(_model()))
+    for g in grasps:
+        t.add(*g)
+    return t.posterior.Z
