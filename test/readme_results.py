@@ -151,9 +151,75 @@ def render(report: dict[str, Any], kind: str) -> str:
                 ' '.join(f'{k}={report["tuning"][i][name][k]:g}' for k in keys) for i in splits
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind in LOT_KINDS:
+        rows = _render_lots(report, kind)
     else:
         raise ValueError(f'unknown README table kind {kind}')
     return '\n'.join(rows) + '\n'
+
+
+LOT_WHAT = {
+    'announced': '~/reset_trend called at the change (population prior)',
+    'no_reset': "nobody resets (today's node)",
+    'detect': 'the detector, new lot from the population prior',
+    'detect_library': 'the detector, new lot from the library mixture',
+    'announced_library': 'reset at the change, new lot from the library mixture',
+}
+"""One line per lot-change row, for the README."""
+LOT_KINDS = ('lot_change', 'lot_sensitivity', 'recurrence', 'lot_targets')
+"""README table kinds rendered from docs/results/lots.json."""
+
+
+def _render_lots(report: dict[str, Any], kind: str) -> list[str]:
+    """The README tables of `trendid evaluate-lots`."""
+    if kind == 'lot_change':
+        fa = report['false_alarms']
+        rows = [
+            '| row | what | MAE after first 5 g | x announced | MAE first 5 g | detected '
+            '| within 3 grasps | false alarms / 1000 drift grasps |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, r in report['lot_change'].items():
+            alarms = f'{fa[name]["per_1000"]:.2f}' if name in fa else '-'
+            det = f'{r["detected"]}/{r["pairs"]}' if name.startswith('detect') else '-'
+            w3 = f'{r["within_3"]}/{r["pairs"]}' if name.startswith('detect') else '-'
+            rows.append(
+                f'| `{name}` | {LOT_WHAT[name]} | {r["mae_after_g"]:.3f} | '
+                f'{r["mae_ratio_to_announced"]:.3f} | {r["mae_first_g"]:.3f} | {det} | {w3} | '
+                f'{alarms} |'
+            )
+    elif kind == 'lot_sensitivity':
+        rows = [
+            '| threshold (nats) | false alarms / 1000 | detected within 3 | MAE after first 5 g |',
+            '| --- | --- | --- | --- |',
+        ]
+        for e in report['sensitivity']:
+            rows.append(
+                f'| {e["threshold"]:g} | {e["false_alarms_per_1000"]:.2f} | '
+                f'{e["within_3"]}/{e["pairs"]} | {e["mae_after_g"]:.3f} |'
+            )
+    elif kind == 'recurrence':
+        rows = [
+            '| lots | start | success 1-5 | success 6+ | ratio | MAE 1-5 g | MAE 6+ g | ratio '
+            '| MAE 2-5 g | ratio | from a library lot |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for kind_, pols in report['recurrence'].items():
+            for p, v in pols.items():
+                rows.append(
+                    f'| {kind_} ({v["envs"]}) | `{p}` | {v["success_first"]:.3f} | '
+                    f'{v["success_after"]:.3f} | {v["success_ratio"]:.3f} | '
+                    f'{v["mae_first_g"]:.3f} | {v["mae_after_g"]:.3f} | {v["mae_ratio"]:.3f} | '
+                    f'{v["mae_first_from_2_g"]:.3f} | {v["mae_ratio_from_2"]:.3f} | '
+                    f'{v["library_picked"]}/{v["envs"]} |'
+                )
+    else:
+        rows = ['| target | measured | goal | met |', '| --- | --- | --- | --- |']
+        for name, t in report['targets'].items():
+            goal = ', '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
+            met = 'met' if t['met'] else '**missed**'
+            rows.append(f'| `{name}` | {t["value"]:.3f} | {goal} | {met} |')
+    return rows
 
 
 def load(name: str) -> dict[str, Any]:

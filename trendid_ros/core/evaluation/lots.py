@@ -86,7 +86,7 @@ class LotEvalConfig:
     """Time from the end of a lot to the start of the next, s."""
     skip: int = 5
     """The new lot's first grasps, reported apart (MAE after them is the lot-change score)."""
-    thresholds: tuple[float, ...] = (4.0, 6.0, 8.0, 12.0, 16.0)
+    thresholds: tuple[float, ...] = (4.0, 5.0, 6.0, 8.0, 12.0)
     """Detector thresholds of the sensitivity sweep (detect_library)."""
     smoke: bool = False
     """A smoke run: its figures are not results."""
@@ -308,6 +308,7 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
     after = [s for r in runs for s in r.success[skip:]]
     sf, sa = float(np.mean(first)), float(np.mean(after))
     mf = _mae([e for r in runs for e in r.errors[:skip]])
+    m2 = _mae([e for r in runs for e in r.errors[1:skip]])
     ma = _mae([e for r in runs for e in r.errors[skip:]])
     return {
         'envs': len(runs),
@@ -317,6 +318,8 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
         'mae_first_g': mf,
         'mae_after_g': ma,
         'mae_ratio': mf / ma if ma > 0 else math.nan,
+        'mae_first_from_2_g': m2,
+        'mae_ratio_from_2': m2 / ma if ma > 0 else math.nan,
         'library_picked': sum(r.component != 'population' for r in runs),
     }
 

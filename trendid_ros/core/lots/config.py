@@ -15,9 +15,11 @@ class LotConfig:
 
     detect: bool = True
     """Watch the predictive log-likelihood ratio (`detector`) for lot changes."""
-    threshold: float = 8.0
-    """CUSUM threshold h on sum_i log [p_new(w_i) / p_cur(w_i)] (nats). The node's
-    ``lot_sensitivity`` maps to it; lower = earlier detection and more false alarms."""
+    threshold: float = 6.0
+    """CUSUM threshold h on sum_i log [p_new(w_i) / p_cur(w_i)] (nats); lower = earlier
+    detection and more false alarms (the node's sensitivity maps to it). 6 is the smallest of
+    4, 5, 6, 8 with no false alarm on the development set (`trendid evaluate-lots` protocol on
+    simulator seed 1, 3 splits: 1620 grasps of ordinary drift), never on the reported seed."""
     step_cap: float = 5.0
     """Largest contribution of one grasp to the CUSUM, nats: below ``threshold`` a single
     outlying weight cannot fire it alone (two grasps that agree are needed)."""

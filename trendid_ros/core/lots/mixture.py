@@ -16,13 +16,14 @@ millisecond).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.lots.config import LotConfig
-from trendid_ros.core.lots.library import LotLibrary
+from trendid_ros.core.lots.library import LotRecord
 from trendid_ros.core.model.estimation import LOG_2PI
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
 from trendid_ros.core.model.head import interp_weights
@@ -52,12 +53,11 @@ class Components:
         return readonly(np.linalg.inv(self.covs[c]))
 
     @staticmethod
-    def of(model: GraspModel, library: LotLibrary | None, cfg: LotConfig) -> Components:
-        """Population + the library's records (if ``cfg.library``)."""
+    def of(model: GraspModel, records: Sequence[LotRecord], cfg: LotConfig) -> Components:
+        """Population + one component per record (its start state)."""
         d = model.trend_dim
         eta = max(model.config.trend_loss.eta, 1e-12)
         s0 = np.asarray(model.prior.cov, dtype=np.float64)
-        records = library.records if (library is not None and cfg.library) else ()
         names = (POPULATION, *(r.lot_id for r in records))
         means = np.stack([model.prior.mean, *(r.start_state for r in records)])
         covs = np.stack([s0 / eta, *([cfg.component_scale * s0] * len(records))])

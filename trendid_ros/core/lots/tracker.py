@@ -38,7 +38,12 @@ import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.lots.config import LotConfig
-from trendid_ros.core.lots.library import LotLibrary, LotRecord, model_fingerprint
+from trendid_ros.core.lots.library import (
+    LotLibrary,
+    LotRecord,
+    library_from_model,
+    model_fingerprint,
+)
 from trendid_ros.core.lots.mixture import POPULATION, Components, log_normal, log_sum_exp
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
@@ -123,7 +128,8 @@ class LotTracker:
         self._tracker = TrendTracker(model, tracker)
         self._fingerprint = library.fingerprint if library is not None else ''
         self._trend = model.trend_dim > 0
-        self._components = Components.of(model, library, self.cfg) if self._trend else None
+        self._selects = self.cfg.library and library is not None
+        self._components = Components.of(model, self._records(), self.cfg) if self._trend else None
         self._known = len(library) if library is not None else 0
         keep = max(self.cfg.max_onset, self.cfg.select_grasps, 1)
         self._keep = keep
@@ -215,12 +221,22 @@ class LotTracker:
             prior=self._tracker.posterior,
         )
 
+    def _records(self) -> tuple[LotRecord, ...]:
+        """The mixture's lots: the library's, or without one the training sessions'.
+
+        Without a library (or with ``cfg.library`` off) a new lot starts from the population,
+        but the detector's alternative still weighs these lots.
+        """
+        if self._library is not None:
+            return self._library.records
+        return library_from_model(self.model).records
+
     def _join(self, record: LotRecord) -> None:
         """Add a finished lot to the library and to the mixture."""
         if self._library is None or not self._library.add(record):
             return
-        if self._trend and self.cfg.library:
-            self._components = Components.of(self.model, self._library, self.cfg)
+        if self._trend:
+            self._components = Components.of(self.model, self._records(), self.cfg)
             # the lot that just ended is no candidate for the current one
             self._s.lot_ll = np.concatenate([self._s.lot_ll, np.full(1, -np.inf)])
             self._s.run_ll = np.concatenate([self._s.run_ll, np.full(1, -np.inf)])
@@ -264,7 +280,7 @@ class LotTracker:
                 self._after_update(post)
                 return LotStep(post, event, self.component), ended
         self._count(g, ll)
-        if cfg.library and len(comps) > 1 and s.grasps <= cfg.select_grasps:
+        if self._selects and len(comps) > 1 and s.grasps <= cfg.select_grasps:
             post = self._select(force=False)
         else:
             post = self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
@@ -289,7 +305,7 @@ class LotTracker:
         s, comps = self._s, self._components
         assert comps is not None
         c = 0
-        if self.cfg.library and len(comps) > 1:
+        if self._selects and len(comps) > 1:
             c = int(np.argmax(comps.log_weights + s.lot_ll))
         lot = list(s.recent)[-s.grasps :]
         if not force and c == s.component:
