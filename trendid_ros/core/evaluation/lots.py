@@ -45,7 +45,13 @@ from trendid_ros.core.evaluation.lot_envs import (
 )
 from trendid_ros.core.evaluation.report import Table, machine_info
 from trendid_ros.core.evaluation.splits import Split, make_splits
-from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
+from trendid_ros.core.lots import (
+    LotConfig,
+    LotLibrary,
+    LotRecord,
+    LotTracker,
+    library_from_model,
+)
 from trendid_ros.core.model import GraspModel, train_model
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
@@ -63,8 +69,9 @@ _MODE = {
 }
 DETECTORS = ('detect', 'detect_library')
 """Modes with the detector on (false alarms)."""
-POLICIES = ('population', 'library')
-"""Closed-loop starts of a new lot."""
+POLICIES = ('population', 'library', 'library_local')
+"""Closed-loop starts of a new lot: the population prior, the training library, the training
+library plus one earlier lot of the same kind (factory, material, condition) in this cell."""
 SMOKE_NOTE = 'SMOKE RUN (--quick): checks that the evaluation runs; its figures are not results.'
 
 
@@ -214,7 +221,7 @@ def run_loop(
 ) -> LoopRun:
     """Closed loop on a fresh cell of the environment from its first grasp (M = 0)."""
     ec = cfg.eval
-    lc = replace(cfg.lots, library=policy == 'library')
+    lc = replace(cfg.lots, library=policy != 'population')
     fresh = LotLibrary(library.fingerprint, library.records)
     tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval')
     cell = env.cell(ec.sim)
@@ -231,6 +238,35 @@ def run_loop(
         with contextlib.suppress(TrendDivergedError):  # skipped, as the node does
             tracker.add(feat, float(candidates[k]), w, t_s)
     return LoopRun(success, errors, tracker.component)
+
+
+def earlier_lot(
+    model: GraspModel, cfg: LotEvalConfig, library: LotLibrary, env: Environment
+) -> LotRecord:
+    """The record of an earlier lot of the same kind as ``env`` (another seed).
+
+    Played offline through a LotTracker in this cell and closed: what the cell's library
+    holds when the lot recurs.
+    """
+    earlier = replace(env, name=f'{env.name}_earlier', seed=env.seed + 7919)
+    lot = play_offline(cfg.eval.sim, earlier, model, cfg.grasps)
+    tracker = tracker_for(model, cfg, 'detect_library', library, cfg.lots.threshold)
+    for i in range(len(lot)):
+        _step(tracker, lot, i)
+    record = tracker.close()
+    assert record is not None
+    return record
+
+
+def _library_of(
+    model: GraspModel, cfg: LotEvalConfig, policy: str, library: LotLibrary, env: Environment
+) -> LotLibrary:
+    """The library a closed-loop policy starts with."""
+    if policy != 'library_local':
+        return library
+    out = LotLibrary(library.fingerprint, library.records)
+    out.add(earlier_lot(model, cfg, library, env))
+    return out
 
 
 def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: TextIO) -> SplitLots:
@@ -273,7 +309,10 @@ def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: Te
     result.seconds['sensitivity'] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for policy in POLICIES:
-        result.loops[policy] = [(e, run_loop(model, cfg, policy, library, e)) for e in result.envs]
+        result.loops[policy] = [
+            (e, run_loop(model, cfg, policy, _library_of(model, cfg, policy, library, e), e))
+            for e in result.envs
+        ]
     result.seconds['closed_loop'] = time.perf_counter() - t0
     secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
     print(
@@ -321,6 +360,7 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
         'mae_first_from_2_g': m2,
         'mae_ratio_from_2': m2 / ma if ma > 0 else math.nan,
         'library_picked': sum(r.component != 'population' for r in runs),
+        'local_picked': sum(not r.component.startswith(('population', 'training:')) for r in runs),
     }
 
 
@@ -426,12 +466,10 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
         assert isinstance(f, dict)
         target(f'{m}.false_alarms_per_1000', float(f['per_1000']), '<=', 1.0)
     for kind in ('recurring', 'unseen'):
-        lib = rec[kind]
-        assert isinstance(lib, dict)
-        s = lib['library']
-        assert isinstance(s, dict)
-        target(f'library.{kind}.success_ratio', float(s['success_ratio']), '>=', 0.9)
-        target(f'library.{kind}.mae_ratio', float(s['mae_ratio']), '<=', 1.2)
+        for policy in POLICIES[1:]:
+            v = rec[kind][policy]
+            target(f'{policy}.{kind}.success_ratio', float(v['success_ratio']), '>=', 0.9)
+            target(f'{policy}.{kind}.mae_ratio', float(v['mae_ratio']), '<=', 1.2)
     return out
 
 
