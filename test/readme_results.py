@@ -176,17 +176,18 @@ def _render_lots(report: dict[str, Any], kind: str) -> list[str]:
         fa = report['false_alarms']
         rows = [
             '| row | what | MAE after first 5 g | x announced | MAE first 5 g | detected '
-            '| within 3 grasps | false alarms / 1000 drift grasps |',
-            '| --- | --- | --- | --- | --- | --- | --- | --- |',
+            '| within 3 grasps | costly changes within 3 | false alarms / 1000 drift grasps |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- | --- |',
         ]
         for name, r in report['lot_change'].items():
             alarms = f'{fa[name]["per_1000"]:.2f}' if name in fa else '-'
             det = f'{r["detected"]}/{r["pairs"]}' if name.startswith('detect') else '-'
             w3 = f'{r["within_3"]}/{r["pairs"]}' if name.startswith('detect') else '-'
+            hard = f'{r["costly_within_3"]}/{r["costly_pairs"]}' if 'costly_pairs' in r else '-'
             rows.append(
                 f'| `{name}` | {LOT_WHAT[name]} | {r["mae_after_g"]:.3f} | '
                 f'{r["mae_ratio_to_announced"]:.3f} | {r["mae_first_g"]:.3f} | {det} | {w3} | '
-                f'{alarms} |'
+                f'{hard} | {alarms} |'
             )
     elif kind == 'lot_sensitivity':
         rows = [

@@ -21,3 +21,13 @@ def test_reports_are_real_runs_and_name_their_machine() -> None:
         report = load(name)
         assert report['smoke_run'] == '' and report['splits'] == 5, name
         assert report['machine']['cpu_model'] in README, name
+
+
+def test_lot_tables_are_there_and_the_lot_report_is_a_real_run() -> None:
+    kinds = {(file, kind) for file, kind, _ in MARK.findall(README)}
+    for kind in ('lot_change', 'lot_sensitivity', 'recurrence', 'lot_targets'):
+        assert ('lots.json', kind) in kinds, kind
+    report = load('lots.json')
+    assert report['smoke'] is False and report['config']['splits'] == 5
+    assert report['machine']['cpu_model'] in README
+    assert report['false_alarms']['grasps'] >= 1000

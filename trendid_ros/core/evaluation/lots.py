@@ -67,6 +67,9 @@ _MODE = {
     'detect_library': (False, True, True),
     'announced_library': (True, False, True),
 }
+COSTLY = 1.2
+"""A lot change is *costly* when not resetting makes the new lot's MAE after its first grasps
+at least this many times the announced reset's (the pair's no_reset vs announced rows)."""
 DETECTORS = ('detect', 'detect_library')
 """Modes with the detector on (false alarms)."""
 POLICIES = ('population', 'library', 'library_local')
@@ -379,6 +382,19 @@ def build_report(
         rows[m]['mae_after_g_per_split'] = [
             _pair_summary(s.pairs[m], skip)['mae_after_g'] for s in results
         ]
+    # costly changes: not resetting costs >= COSTLY x the announced reset's MAE (per pair)
+    ann = [r for s in results for r in s.pairs['announced']]
+    nores = [r for s in results for r in s.pairs['no_reset']]
+    costly = [
+        _mae(n.errors[skip:]) >= COSTLY * _mae(a.errors[skip:])
+        for a, n in zip(ann, nores, strict=True)
+    ]
+    for m in DETECTORS:
+        runs = [r for s in results for r in s.pairs[m]]
+        hard = [r for r, c in zip(runs, costly, strict=True) if c]
+        rows[m]['costly_pairs'] = len(hard)
+        rows[m]['costly_within_3'] = sum(r.delay is not None and r.delay <= 3 for r in hard)
+        rows[m]['costly_detected'] = sum(r.delay is not None for r in hard)
     grasps = sum(s.drift['detect'][1] for s in results)
     drift: dict[str, Any] = {'grasps': grasps}
     for m in DETECTORS:
@@ -462,6 +478,8 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
         target(f'{m}.mae_ratio_to_announced', float(row['mae_ratio_to_announced']), '<=', 1.1)
         frac = int(row['within_3']) / max(int(row['pairs']), 1)
         target(f'{m}.detected_within_3_fraction', frac, '>=', 1.0)
+        hard = int(row['costly_within_3']) / max(int(row['costly_pairs']), 1)
+        target(f'{m}.costly_detected_within_3_fraction', hard, '>=', 1.0)
         f = fa[m]
         assert isinstance(f, dict)
         target(f'{m}.false_alarms_per_1000', float(f['per_1000']), '<=', 1.0)
@@ -518,6 +536,13 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
                 f'{r["within_3"]}',
                 f'{r["delay_median"]:.1f}',
             ],
+        )
+    for m in DETECTORS:
+        r = rows[m]
+        print(
+            f'{m}: costly changes (no reset >= {COSTLY:g}x the reset MAE) detected '
+            f'{r["costly_detected"]}/{r["costly_pairs"]}, within 3 grasps {r["costly_within_3"]}',
+            file=out,
         )
     fa = report['false_alarms']
     assert isinstance(fa, dict)

@@ -3,7 +3,8 @@
 Detection (Page's CUSUM on a predictive log-likelihood ratio). Before grasp i updates the
 Trend, its weight is scored under two hypotheses: the current lot goes on (p_cur, the
 tracker's predictive N(mu_i, sigma_i^2)) or a new lot began at the start of the current run
-(p_new, the mixture of `mixture` updated on the run's grasps). With
+(p_new, the mixture of `mixture` updated on the run's grasps: the population and the
+library's lots, or without a library the training sessions'). With
 s_i = min(log p_new(w_i) - log p_cur(w_i), step_cap),
 
     S_i = max(0, S_(i-1) + s_i),   fire when S_i > threshold (h)
@@ -12,11 +13,12 @@ and the run (the grasps since S was last 0, at most ``max_onset``) moves into th
 Why a CUSUM of this ratio rather than a threshold on standardised residuals or BOCPD's full
 run-length posterior: it is BOCPD's two-hypothesis core (continue vs start afresh at the
 mixture prior) with the run length maximised instead of summed, so it costs one score per
-grasp; it is the sequential test with the fastest detection for a given false-alarm rate
-(Lorden); and because the alternative is a new lot drawn from the population and library, a
-residual that no lot explains either (one outlying weight) adds little, while a small residual
-of an over-confident posterior on ordinary drift adds nothing (s < 0). ``step_cap`` keeps one
-grasp from firing it alone. Grasps before ``min_grasps`` of a lot are not scored.
+grasp; for a known alternative the CUSUM detects fastest for a given false-alarm rate
+(Lorden, Moustakides); and because the alternative is a new lot drawn from the population and
+library (broader than the current lot's predictive), a residual of an ordinary size scores
+s < 0, and a residual that no lot explains either (one outlying weight) scores little.
+``step_cap`` keeps one grasp from firing it alone. Grasps before ``min_grasps`` of a lot are
+not scored.
 
 Library (`mixture`): while a lot has at most ``select_grasps`` grasps, after each one the MAP
 component of the population + library mixture becomes the tracker's prior (a refit from it on
