@@ -45,7 +45,13 @@ from trendid_ros.core.evaluation.lot_envs import (
 )
 from trendid_ros.core.evaluation.report import Table, machine_info
 from trendid_ros.core.evaluation.splits import Split, make_splits
-from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
+from trendid_ros.core.lots import (
+    LotConfig,
+    LotLibrary,
+    LotRecord,
+    LotTracker,
+    library_from_model,
+)
 from trendid_ros.core.model import GraspModel, train_model
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
@@ -61,10 +67,14 @@ _MODE = {
     'detect_library': (False, True, True),
     'announced_library': (True, False, True),
 }
+COSTLY = 1.2
+"""A lot change is *costly* when not resetting makes the new lot's MAE after its first grasps
+at least this many times the announced reset's (the pair's no_reset vs announced rows)."""
 DETECTORS = ('detect', 'detect_library')
 """Modes with the detector on (false alarms)."""
-POLICIES = ('population', 'library')
-"""Closed-loop starts of a new lot."""
+POLICIES = ('population', 'library', 'library_local')
+"""Closed-loop starts of a new lot: the population prior, the training library, the training
+library plus one earlier lot of the same kind (factory, material, condition) in this cell."""
 SMOKE_NOTE = 'SMOKE RUN (--quick): checks that the evaluation runs; its figures are not results.'
 
 
@@ -86,7 +96,7 @@ class LotEvalConfig:
     """Time from the end of a lot to the start of the next, s."""
     skip: int = 5
     """The new lot's first grasps, reported apart (MAE after them is the lot-change score)."""
-    thresholds: tuple[float, ...] = (4.0, 6.0, 8.0, 12.0, 16.0)
+    thresholds: tuple[float, ...] = (4.0, 5.0, 6.0, 8.0, 12.0)
     """Detector thresholds of the sensitivity sweep (detect_library)."""
     smoke: bool = False
     """A smoke run: its figures are not results."""
@@ -214,7 +224,7 @@ def run_loop(
 ) -> LoopRun:
     """Closed loop on a fresh cell of the environment from its first grasp (M = 0)."""
     ec = cfg.eval
-    lc = replace(cfg.lots, library=policy == 'library')
+    lc = replace(cfg.lots, library=policy != 'population')
     fresh = LotLibrary(library.fingerprint, library.records)
     tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval')
     cell = env.cell(ec.sim)
@@ -231,6 +241,35 @@ def run_loop(
         with contextlib.suppress(TrendDivergedError):  # skipped, as the node does
             tracker.add(feat, float(candidates[k]), w, t_s)
     return LoopRun(success, errors, tracker.component)
+
+
+def earlier_lot(
+    model: GraspModel, cfg: LotEvalConfig, library: LotLibrary, env: Environment
+) -> LotRecord:
+    """The record of an earlier lot of the same kind as ``env`` (another seed).
+
+    Played offline through a LotTracker in this cell and closed: what the cell's library
+    holds when the lot recurs.
+    """
+    earlier = replace(env, name=f'{env.name}_earlier', seed=env.seed + 7919)
+    lot = play_offline(cfg.eval.sim, earlier, model, cfg.grasps)
+    tracker = tracker_for(model, cfg, 'detect_library', library, cfg.lots.threshold)
+    for i in range(len(lot)):
+        _step(tracker, lot, i)
+    record = tracker.close()
+    assert record is not None
+    return record
+
+
+def _library_of(
+    model: GraspModel, cfg: LotEvalConfig, policy: str, library: LotLibrary, env: Environment
+) -> LotLibrary:
+    """The library a closed-loop policy starts with."""
+    if policy != 'library_local':
+        return library
+    out = LotLibrary(library.fingerprint, library.records)
+    out.add(earlier_lot(model, cfg, library, env))
+    return out
 
 
 def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: TextIO) -> SplitLots:
@@ -273,7 +312,10 @@ def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: Te
     result.seconds['sensitivity'] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for policy in POLICIES:
-        result.loops[policy] = [(e, run_loop(model, cfg, policy, library, e)) for e in result.envs]
+        result.loops[policy] = [
+            (e, run_loop(model, cfg, policy, _library_of(model, cfg, policy, library, e), e))
+            for e in result.envs
+        ]
     result.seconds['closed_loop'] = time.perf_counter() - t0
     secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
     print(
@@ -308,6 +350,7 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
     after = [s for r in runs for s in r.success[skip:]]
     sf, sa = float(np.mean(first)), float(np.mean(after))
     mf = _mae([e for r in runs for e in r.errors[:skip]])
+    m2 = _mae([e for r in runs for e in r.errors[1:skip]])
     ma = _mae([e for r in runs for e in r.errors[skip:]])
     return {
         'envs': len(runs),
@@ -317,7 +360,10 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
         'mae_first_g': mf,
         'mae_after_g': ma,
         'mae_ratio': mf / ma if ma > 0 else math.nan,
+        'mae_first_from_2_g': m2,
+        'mae_ratio_from_2': m2 / ma if ma > 0 else math.nan,
         'library_picked': sum(r.component != 'population' for r in runs),
+        'local_picked': sum(not r.component.startswith(('population', 'training:')) for r in runs),
     }
 
 
@@ -336,6 +382,19 @@ def build_report(
         rows[m]['mae_after_g_per_split'] = [
             _pair_summary(s.pairs[m], skip)['mae_after_g'] for s in results
         ]
+    # costly changes: not resetting costs >= COSTLY x the announced reset's MAE (per pair)
+    ann = [r for s in results for r in s.pairs['announced']]
+    nores = [r for s in results for r in s.pairs['no_reset']]
+    costly = [
+        _mae(n.errors[skip:]) >= COSTLY * _mae(a.errors[skip:])
+        for a, n in zip(ann, nores, strict=True)
+    ]
+    for m in DETECTORS:
+        runs = [r for s in results for r in s.pairs[m]]
+        hard = [r for r, c in zip(runs, costly, strict=True) if c]
+        rows[m]['costly_pairs'] = len(hard)
+        rows[m]['costly_within_3'] = sum(r.delay is not None and r.delay <= 3 for r in hard)
+        rows[m]['costly_detected'] = sum(r.delay is not None for r in hard)
     grasps = sum(s.drift['detect'][1] for s in results)
     drift: dict[str, Any] = {'grasps': grasps}
     for m in DETECTORS:
@@ -419,16 +478,16 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
         target(f'{m}.mae_ratio_to_announced', float(row['mae_ratio_to_announced']), '<=', 1.1)
         frac = int(row['within_3']) / max(int(row['pairs']), 1)
         target(f'{m}.detected_within_3_fraction', frac, '>=', 1.0)
+        hard = int(row['costly_within_3']) / max(int(row['costly_pairs']), 1)
+        target(f'{m}.costly_detected_within_3_fraction', hard, '>=', 1.0)
         f = fa[m]
         assert isinstance(f, dict)
         target(f'{m}.false_alarms_per_1000', float(f['per_1000']), '<=', 1.0)
     for kind in ('recurring', 'unseen'):
-        lib = rec[kind]
-        assert isinstance(lib, dict)
-        s = lib['library']
-        assert isinstance(s, dict)
-        target(f'library.{kind}.success_ratio', float(s['success_ratio']), '>=', 0.9)
-        target(f'library.{kind}.mae_ratio', float(s['mae_ratio']), '<=', 1.2)
+        for policy in POLICIES[1:]:
+            v = rec[kind][policy]
+            target(f'{policy}.{kind}.success_ratio', float(v['success_ratio']), '>=', 0.9)
+            target(f'{policy}.{kind}.mae_ratio', float(v['mae_ratio']), '<=', 1.2)
     return out
 
 
@@ -477,6 +536,13 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
                 f'{r["within_3"]}',
                 f'{r["delay_median"]:.1f}',
             ],
+        )
+    for m in DETECTORS:
+        r = rows[m]
+        print(
+            f'{m}: costly changes (no reset >= {COSTLY:g}x the reset MAE) detected '
+            f'{r["costly_detected"]}/{r["costly_pairs"]}, within 3 grasps {r["costly_within_3"]}',
+            file=out,
         )
     fa = report['false_alarms']
     assert isinstance(fa, dict)

@@ -3,7 +3,8 @@
 Detection (Page's CUSUM on a predictive log-likelihood ratio). Before grasp i updates the
 Trend, its weight is scored under two hypotheses: the current lot goes on (p_cur, the
 tracker's predictive N(mu_i, sigma_i^2)) or a new lot began at the start of the current run
-(p_new, the mixture of `mixture` updated on the run's grasps). With
+(p_new, the mixture of `mixture` updated on the run's grasps: the population and the
+library's lots, or without a library the training sessions'). With
 s_i = min(log p_new(w_i) - log p_cur(w_i), step_cap),
 
     S_i = max(0, S_(i-1) + s_i),   fire when S_i > threshold (h)
@@ -12,11 +13,12 @@ and the run (the grasps since S was last 0, at most ``max_onset``) moves into th
 Why a CUSUM of this ratio rather than a threshold on standardised residuals or BOCPD's full
 run-length posterior: it is BOCPD's two-hypothesis core (continue vs start afresh at the
 mixture prior) with the run length maximised instead of summed, so it costs one score per
-grasp; it is the sequential test with the fastest detection for a given false-alarm rate
-(Lorden); and because the alternative is a new lot drawn from the population and library, a
-residual that no lot explains either (one outlying weight) adds little, while a small residual
-of an over-confident posterior on ordinary drift adds nothing (s < 0). ``step_cap`` keeps one
-grasp from firing it alone. Grasps before ``min_grasps`` of a lot are not scored.
+grasp; for a known alternative the CUSUM detects fastest for a given false-alarm rate
+(Lorden, Moustakides); and because the alternative is a new lot drawn from the population and
+library (broader than the current lot's predictive), a residual of an ordinary size scores
+s < 0, and a residual that no lot explains either (one outlying weight) scores little.
+``step_cap`` keeps one grasp from firing it alone. Grasps before ``min_grasps`` of a lot are
+not scored.
 
 Library (`mixture`): while a lot has at most ``select_grasps`` grasps, after each one the MAP
 component of the population + library mixture becomes the tracker's prior (a refit from it on
@@ -38,7 +40,12 @@ import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.lots.config import LotConfig
-from trendid_ros.core.lots.library import LotLibrary, LotRecord, model_fingerprint
+from trendid_ros.core.lots.library import (
+    LotLibrary,
+    LotRecord,
+    library_from_model,
+    model_fingerprint,
+)
 from trendid_ros.core.lots.mixture import POPULATION, Components, log_normal, log_sum_exp
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
@@ -123,7 +130,8 @@ class LotTracker:
         self._tracker = TrendTracker(model, tracker)
         self._fingerprint = library.fingerprint if library is not None else ''
         self._trend = model.trend_dim > 0
-        self._components = Components.of(model, library, self.cfg) if self._trend else None
+        self._selects = self.cfg.library and library is not None
+        self._components = Components.of(model, self._records(), self.cfg) if self._trend else None
         self._known = len(library) if library is not None else 0
         keep = max(self.cfg.max_onset, self.cfg.select_grasps, 1)
         self._keep = keep
@@ -215,12 +223,22 @@ class LotTracker:
             prior=self._tracker.posterior,
         )
 
+    def _records(self) -> tuple[LotRecord, ...]:
+        """The mixture's lots: the library's, or without one the training sessions'.
+
+        Without a library (or with ``cfg.library`` off) a new lot starts from the population,
+        but the detector's alternative still weighs these lots.
+        """
+        if self._library is not None:
+            return self._library.records
+        return library_from_model(self.model).records
+
     def _join(self, record: LotRecord) -> None:
         """Add a finished lot to the library and to the mixture."""
         if self._library is None or not self._library.add(record):
             return
-        if self._trend and self.cfg.library:
-            self._components = Components.of(self.model, self._library, self.cfg)
+        if self._trend:
+            self._components = Components.of(self.model, self._records(), self.cfg)
             # the lot that just ended is no candidate for the current one
             self._s.lot_ll = np.concatenate([self._s.lot_ll, np.full(1, -np.inf)])
             self._s.run_ll = np.concatenate([self._s.run_ll, np.full(1, -np.inf)])
@@ -264,7 +282,7 @@ class LotTracker:
                 self._after_update(post)
                 return LotStep(post, event, self.component), ended
         self._count(g, ll)
-        if cfg.library and len(comps) > 1 and s.grasps <= cfg.select_grasps:
+        if self._selects and len(comps) > 1 and s.grasps <= cfg.select_grasps:
             post = self._select(force=False)
         else:
             post = self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
@@ -289,7 +307,7 @@ class LotTracker:
         s, comps = self._s, self._components
         assert comps is not None
         c = 0
-        if self.cfg.library and len(comps) > 1:
+        if self._selects and len(comps) > 1:
             c = int(np.argmax(comps.log_weights + s.lot_ll))
         lot = list(s.recent)[-s.grasps :]
         if not force and c == s.component:
