@@ -28,7 +28,7 @@
     # sensitivity (the CUSUM threshold, nats: lower = earlier detection, more false alarms),
     # and the library of past lots (state_dir/lots.json) new lots start from.
     lot_detection: true
-    lot_change_threshold: 8.0
+    lot_change_threshold: 6.0
     lot_library: true
     diagnostics_period_s: 1.0
     autostart: true                # false: a managed node, driven by ~/change_state
