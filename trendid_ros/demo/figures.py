@@ -5,8 +5,8 @@
 - ``lots.png``: the lots. Left: the Trend node's z after every grasp of all environments in
   the order played, the cell's (unannounced) lot switches as dashed lines, the node's
   detections as red triangles. Right: the lot library in the Trend space after the demo
-  (final states: the training sessions' in grey, the lots the node closed as numbered
-  stars) with the node's trajectory.
+  (each lot's start state, the component a new lot may start from: the training sessions'
+  in grey, the lots the node closed as numbered stars) with the node's trajectory.
 - ``adaptation.png``: MAE of grasps M+1..M+B (B = the table's ``shots``) against M, the
   labelled grasps the node had seen, mean +- std over the environments, Trend vs no Trend,
   with the physics oracle's MAE as the floor.
@@ -101,12 +101,12 @@ def lots(runs: Sequence[Run], library: LotLibrary | None, path: Path) -> bool:
     left.legend(fontsize=7, frameon=False)
     if library is not None and d >= 2:
         for rec in library.records:
-            zf = rec.final_state[:d]
+            zf = rec.start_state[:d]
             if rec.source == 'training':
                 right.plot(zf[0], zf[1], 'o', color='lightgrey', ms=5)
         local = [rec for rec in library.records if rec.source == 'local']
         for k, rec in enumerate(local):
-            zf = rec.final_state[:d]
+            zf = rec.start_state[:d]
             right.plot(zf[0], zf[1], '*', color='C3', ms=13)
             right.annotate(f'lot {k + 1} ({rec.grasps} grasps)', zf[:2], fontsize=7)
         right.plot([], [], 'o', color='lightgrey', label='library: training sessions')
@@ -114,7 +114,7 @@ def lots(runs: Sequence[Run], library: LotLibrary | None, path: Path) -> bool:
         right.plot(z[:, 0], z[:, 1], '.-', color='black', lw=0.8, ms=3, label='node z')
         right.set_xlabel('z1')
         right.set_ylabel('z2')
-        right.set_title(f'lot library after the demo ({len(library.records)} lots)')
+        right.set_title(f'lot library after the demo ({len(library.records)} lots): start states')
         right.legend(fontsize=7, frameon=False)
     else:
         right.set_axis_off()
