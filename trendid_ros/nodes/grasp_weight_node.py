@@ -16,8 +16,10 @@ Threads (configured states):
   when messages arrive together the cycle's order wins); a labelled grasp is queued for the
   worker;
 - the Trend worker thread (:class:`engine.TrendWorker`) journals each labelled grasp (write,
-  flush, fsync), counts it, applies it with ``TrendTracker.add``, publishes ``trend/state``
-  and triggers a guard condition, on which the executor thread publishes ``/diagnostics``.
+  flush, fsync), counts it, applies it with ``LotTracker.add`` (with lot-change detection:
+  on a change it saves the lot library, journals the change and publishes
+  ``trend/lot_change``), publishes ``trend/state`` and triggers a guard condition, on which
+  the executor thread publishes ``/diagnostics``.
   ``labelled_grasps_total`` thus only counts grasps that are on disk.
 
 Images are cropped to the region of interest (parameters ``roi_*``, or the newest
