@@ -1,8 +1,10 @@
 """`trendid demo`: the Trend model vs the no-Trend model in closed loop on unseen cells.
 
 Uses the shipped checkpoints (models/, ``make model``) or trains them, starts one
-``grasp_weight_node`` per model and a ``sim_cell`` per environment over DDS on loopback, prints
-a line per grasp, then the table and the paths of the JSON summary and the figures. Every
+``grasp_weight_node`` per model and a ``sim_cell`` per environment over DDS on loopback (the
+environments follow each other unannounced: the Trend node must detect the lot changes), prints
+a line per grasp and per detected lot change, then the table, the lot table and the paths of
+the JSON summary and the figures. Every
 child is stopped on the way out (also on Ctrl-C, SIGTERM or an error).
 """
 
