@@ -23,6 +23,8 @@ from trendid_ros.nodes.lot_resume import GraspTuple, lot_id, resume_lot
 
 CELL = '/grasp_weight_predictor'
 
+pytestmark = pytest.mark.slow  # closed loops on the shipped model, a few seconds
+
 
 @cache
 def _model() -> GraspModel:
