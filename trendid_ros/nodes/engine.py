@@ -259,9 +259,9 @@ class TrendWorker:
     def resume(self, items: list[LabelledItem], mark: LotMark | None) -> None:
         """Rebuild the current lot from the journal (its grasps and the change it began with).
 
-        ``LotTracker.resume`` puts the lot back as the live tracker had it (the onset grasps
-        refitted from the journaled component, the ended lot masked); a change it detects on
-        the way (the node died before journaling it) is journaled and reported now.
+        :func:`lot_resume.resume_lot` puts the lot back as the live tracker had it (the onset
+        grasps refitted from the journaled component, the ended lot masked); a change it
+        detects on the way (the node died before journaling it) is journaled and reported.
         """
         if not items:
             return
