@@ -233,3 +233,21 @@ def test_fingerprint_names_the_checkpoint() -> None:
     b = model_fingerprint(GraspModel.load(REPO / 'models' / 'default.pt'))
     c = model_fingerprint(GraspModel.load(REPO / 'models' / 'no_trend.pt'))
     assert a == b != c and len(a) == 64
+
+
+def test_mixture_holds_the_newest_lots_only() -> None:
+    """max_components bounds the mixture; lots joining it at the cap push the oldest out."""
+    lib = library_from_model(model())
+    cfg = LotConfig(max_components=4)
+    tracker = LotTracker(model(), cfg=cfg, library=lib, cell='c2')
+    chosen = set()
+    for k, key in enumerate([('f1', 'chili', 1), ('f3', 'green_onion', 2), ('f2', 'chili', 0)]):
+        allowed = {POPULATION, *(r.lot_id for r in lib.records[-4:])}
+        new = lot(*key, 91001 + k)
+        for i in range(len(new.times)):
+            step = tracker.add(new.feats[i], new.depths[i], new.weights[i], new.times[i])
+            if tracker.grasps_in_lot <= cfg.select_grasps and step.change is None:
+                assert step.component in allowed, (step.component, allowed)
+                chosen.add(step.component)
+        tracker.new_lot('announced', float(new.times[-1]) + 1.0)
+    assert len(lib) == len(model().sessions) + 3 and chosen

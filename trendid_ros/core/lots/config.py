@@ -33,6 +33,10 @@ class LotConfig:
     select_grasps: int = 3
     """The component is chosen again after each of a new lot's first this many grasps, then
     kept (the tracker goes on from its refit)."""
+    max_components: int = 40
+    """The mixture holds the population and the newest this many library lots (local and fleet
+    lots are added after the training seeds): each grasp scores every component (4 passes of
+    G per component for d = 2), so this bounds the update time."""
     population_weight: float = 0.2
     """Prior weight of the population component; the library's lots share the rest equally."""
     component_scale: float = 0.1
@@ -44,6 +48,8 @@ class LotConfig:
             raise LotConfigError('need threshold, step_cap and component_scale > 0')
         if self.min_grasps < 1 or self.max_onset < 1 or self.select_grasps < 0:
             raise LotConfigError('need min_grasps, max_onset >= 1 and select_grasps >= 0')
+        if self.max_components < 0:
+            raise LotConfigError(f'need max_components >= 0, got {self.max_components}')
         if not 0 < self.population_weight <= 1:
             raise LotConfigError(
                 f'population_weight must be in (0, 1], got {self.population_weight}'

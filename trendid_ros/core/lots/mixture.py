@@ -54,7 +54,11 @@ class Components:
 
     @staticmethod
     def of(model: GraspModel, records: Sequence[LotRecord], cfg: LotConfig) -> Components:
-        """Population + one component per record (its start state)."""
+        """Population + one component per record (its start state), newest ones only.
+
+        At most ``cfg.max_components`` records, the last ones of ``records``.
+        """
+        records = records[max(0, len(records) - cfg.max_components) :]
         d = model.trend_dim
         eta = max(model.config.trend_loss.eta, 1e-12)
         s0 = np.asarray(model.prior.cov, dtype=np.float64)

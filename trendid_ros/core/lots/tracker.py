@@ -31,10 +31,9 @@ Deterministic: the same calls give the same states. One thread updates; any thre
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -47,6 +46,7 @@ from trendid_ros.core.lots.library import (
     model_fingerprint,
 )
 from trendid_ros.core.lots.mixture import POPULATION, Components, log_normal, log_sum_exp
+from trendid_ros.core.model.blas import single_threaded
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
 from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
@@ -101,7 +101,7 @@ class _LotState:
     t_start_s: float = math.nan
     t_end_s: float = math.nan
     start_state: FloatArray | None = None
-    component: int = 0
+    component: str = POPULATION
     lot_ll: FloatArray = field(default_factory=lambda: np.zeros(1))
     cusum: float = 0.0
     run: int = 0
@@ -109,6 +109,14 @@ class _LotState:
     recent: deque[_Grasp] = field(default_factory=deque)
     material: str = ''
     prior: TrendPosterior | None = None
+
+    def copy(self) -> _LotState:
+        """A copy to roll back to.
+
+        Its arrays are replaced, never written, so only the deque is copied (its grasps are
+        never changed either).
+        """
+        return replace(self, recent=deque(self.recent, maxlen=self.recent.maxlen))
 
 
 class LotTracker:
@@ -157,7 +165,7 @@ class LotTracker:
     @property
     def component(self) -> str:
         """The mixture component the current lot started from ('population' or a lot_id)."""
-        return self._components.names[self._s.component] if self._components else POPULATION
+        return self._s.component
 
     @property
     def library(self) -> LotLibrary | None:
@@ -182,9 +190,10 @@ class LotTracker:
             float(t_s),
         )
         saved_tracker = self._tracker.snapshot()
-        saved = copy.deepcopy(self._s)
+        saved = self._s.copy()
         try:
-            step, ended = self._add(g)
+            with single_threaded():  # G over ~100 x 4 inputs: BLAS threads only spin
+                step, ended = self._add(g)
         except Exception:
             self._tracker.restore(saved_tracker)
             self._s = saved
@@ -237,11 +246,16 @@ class LotTracker:
         """Add a finished lot to the library and to the mixture."""
         if self._library is None or not self._library.add(record):
             return
-        if self._trend:
+        if self._components is not None:
+            old = {n: k for k, n in enumerate(self._components.names)}
             self._components = Components.of(self.model, self._records(), self.cfg)
-            # the lot that just ended is no candidate for the current one
-            self._s.lot_ll = np.concatenate([self._s.lot_ll, np.full(1, -np.inf)])
-            self._s.run_ll = np.concatenate([self._s.run_ll, np.full(1, -np.inf)])
+            # a component dropped by max_components is gone; the lot that just ended is no
+            # candidate for the current one (-inf)
+            keep = [old.get(n, -1) for n in self._components.names]
+            s = self._s
+            for name in ('lot_ll', 'run_ll'):
+                arr = getattr(s, name)
+                setattr(s, name, np.array([arr[k] if k >= 0 else -np.inf for k in keep]))
 
     def _add(self, g: _Grasp) -> tuple[LotStep, LotRecord | None]:
         s, cfg, comps = self._s, self.cfg, self._components
@@ -310,10 +324,11 @@ class LotTracker:
         if self._selects and len(comps) > 1:
             c = int(np.argmax(comps.log_weights + s.lot_ll))
         lot = list(s.recent)[-s.grasps :]
-        if not force and c == s.component:
+        name = comps.names[c]
+        if not force and name == s.component:
             g = lot[-1]
             return self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
-        s.component = c
+        s.component = name
         self._tracker.reset(None if c == 0 else (comps.means[c], comps.precision(c)))
         s.prior = self._tracker.posterior
         return self._tracker.add_many(
