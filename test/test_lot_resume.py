@@ -19,7 +19,7 @@ from trendid_ros.demo.models import SHIPPED_TREND
 from trendid_ros.nodes import convert
 from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
 from trendid_ros.nodes.journal import Journal
-from trendid_ros.nodes.lot_resume import GraspTuple, lot_id, resume_lot
+from trendid_ros.nodes.lot_resume import GraspTuple, _component_prior, lot_id, resume_lot
 
 CELL = '/grasp_weight_predictor'
 
@@ -32,8 +32,8 @@ def _model() -> GraspModel:
     return GraspModel.load(SHIPPED_TREND)
 
 
-def _tracker(library: LotLibrary) -> LotTracker:
-    return LotTracker(_model(), TrackerConfig(), LotConfig(), library, CELL)
+def _tracker(library: LotLibrary, cfg: LotConfig | None = None) -> LotTracker:
+    return LotTracker(_model(), TrackerConfig(), cfg or LotConfig(), library, CELL)
 
 
 def _play(t: LotTracker, cell: SimCell, n: int, out: list[GraspTuple]) -> list[int]:
@@ -63,16 +63,22 @@ def _same(a: LotTracker, b: LotTracker) -> None:
 def _restarted(live: LotTracker, path: Path) -> LotTracker:
     assert live.library is not None
     live.library.save(path)  # what the node saved at the change
-    return _tracker(LotLibrary.load(path, live.library.fingerprint))
+    return _tracker(LotLibrary.load(path, live.library.fingerprint), live.cfg)
 
 
-def test_resume_after_a_detection_equals_the_live_tracker(tmp_path: Path) -> None:
-    live = _tracker(library_from_model(_model()))
+@pytest.mark.parametrize('max_components', [LotConfig().max_components, 2])
+def test_resume_after_a_detection_equals_the_live_tracker(
+    tmp_path: Path, max_components: int
+) -> None:
+    """Also with a mixture of the newest 2 lots only: the component chosen at the change may
+    leave the mixture when the ended lot joins it."""
+    cfg = LotConfig(max_components=max_components)
+    live = _tracker(library_from_model(_model()), cfg)
     grasps: list[GraspTuple] = []
     assert _play(live, SimCell(SimConfig(), 'f1', 'green_onion', 90000), 12, grasps) == []
     fired = _play(live, SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01'), 8, grasps)
     assert fired, 'no lot change detected: the scenario needs one'
-    live2 = _tracker(library_from_model(_model()))  # again, to read the change's step
+    live2 = _tracker(library_from_model(_model()), cfg)  # again, to read the change's step
     steps = [live2.add(*g) for g in grasps[: fired[0] + 1]]
     change = steps[-1].change
     assert change is not None and change.ended is not None
@@ -157,3 +163,18 @@ def live_at(grasps: list[GraspTuple]) -> np.ndarray:
     for g in grasps:
         t.add(*g)
     return t.posterior.Z
+
+
+def test_a_component_that_left_the_mixture_is_rebuilt_from_the_library() -> None:
+    library = library_from_model(_model())
+    t = _tracker(library, LotConfig(max_components=1))  # the newest training lot only
+    old = library.records[0].lot_id
+    assert t._components is not None and old not in t._components.names
+    full = _tracker(library)._components  # the mixture that had it
+    assert full is not None
+    c = full.names.index(old)
+    prior = _component_prior(t, old)
+    assert prior is not None
+    np.testing.assert_array_equal(prior[0], full.means[c])
+    np.testing.assert_allclose(prior[1], full.precision(c), rtol=1e-12)
+    assert _component_prior(t, 'population') is None and _component_prior(t, 'gone') is None

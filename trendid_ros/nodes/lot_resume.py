@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from trendid_ros.core.lots import LotStep, LotTracker
+from trendid_ros.core.lots.mixture import POPULATION
 from trendid_ros.core.lots.tracker import _Grasp
 from trendid_ros.core.model.errors import TrendDivergedError
 
@@ -36,6 +37,25 @@ def lot_id(tracker: LotTracker) -> str:
         return core
     s = tracker._s
     return f'{tracker.cell}:{s.t_start_s:.6f}' if s.grasps else ''
+
+
+def _component_prior(t: LotTracker, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(mean, precision) of a library component by lot_id, as the mixture builds it.
+
+    None for the population (or a lot no longer known). Looked up in the library too: the
+    mixture keeps only its newest ``max_components`` lots, and the one chosen at the change
+    may have dropped out since the ended lot joined.
+    """
+    comps = t._components
+    if comps is not None and name in comps.names[1:]:
+        c = comps.names.index(name)
+        return comps.means[c], comps.precision(c)
+    records = t.library.records if t.library is not None else ()
+    for r in records:
+        if r.lot_id == name:
+            s0 = np.asarray(t.model.prior.cov, dtype=np.float64)
+            return np.asarray(r.start_state), np.linalg.inv(t.cfg.component_scale * s0)
+    return None
 
 
 def resume_lot(
@@ -56,10 +76,10 @@ def resume_lot(
     t = tracker
     t._s = s = t._fresh(t._s.material)
     comps = t._components
-    if comps is not None and exclude in comps.names:
-        i = comps.names.index(exclude)
-        s.lot_ll[i] = -math.inf
-        s.run_ll[i] = -math.inf
+    if comps is not None and exclude in comps.names:  # arrays are replaced, never written
+        out = np.array([n == exclude for n in comps.names])
+        s.lot_ll = np.where(out, -math.inf, s.lot_ll)
+        s.run_ll = np.where(out, -math.inf, s.run_ll)
     fired: list[LotStep] = []
     errors: list[Exception] = []
     rest = list(grasps)
@@ -70,9 +90,9 @@ def resume_lot(
         ]
         for m in moved:
             t._count(m, comps.log_likelihoods(t.model, m.feat, m.depth_mm, m.weight_g))
-        c = comps.names.index(component) if component in comps.names else 0
-        s.component = c
-        t._tracker.reset(None if c == 0 else (comps.means[c], comps.precision(c)))
+        start = _component_prior(t, component)
+        s.component = component if start is not None else POPULATION
+        t._tracker.reset(start)
         s.prior = t._tracker.posterior
         post = t._tracker.add_many(
             np.stack([m.feat for m in moved]),
