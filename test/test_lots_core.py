@@ -251,3 +251,57 @@ def test_mixture_holds_the_newest_lots_only() -> None:
                 chosen.add(step.component)
         tracker.new_lot('announced', float(new.times[-1]) + 1.0)
     assert len(lib) == len(model().sessions) + 3 and chosen
+
+
+def _stream(lots: list[Lot]) -> list[tuple[np.ndarray, float, float, float]]:
+    out: list[tuple[np.ndarray, float, float, float]] = []
+    for k, lt in enumerate(lots):
+        if k:
+            lt = lt.after(out[-1][3])
+        out += [(lt.feats[i], lt.depths[i], lt.weights[i], lt.times[i]) for i in range(45)]
+    return out
+
+
+def test_resume_after_a_detection_equals_the_live_tracker() -> None:
+    """A restart rebuilds the lot from its journaled grasps, onset and component."""
+    grasps = _stream([lot('f1', 'chili', 1, 91001), lot('f3', 'green_onion', 2, 91002)])
+    live = LotTracker(model(), library=library_from_model(model()), cell='c3')
+    start = event = None
+    for k, g in enumerate(grasps):
+        step = live.add(*g)
+        if step.change is not None:
+            event, start = step, k - step.change.onset + 1
+            assert live.library is not None
+            saved = LotLibrary(live.library.fingerprint, live.library.records)
+        if start is not None and k == start + 9:
+            break
+    assert event is not None and event.change is not None and start is not None
+    ended = event.change.ended
+    assert ended is not None
+    again = LotTracker(model(), library=saved, cell='c3')
+    step2 = again.resume(
+        grasps[start : start + 10], event.change.onset, event.component, ended.lot_id
+    )
+    assert step2 is not None
+    np.testing.assert_allclose(again.posterior.Z, live.posterior.Z, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(again.posterior.cov, live.posterior.cov, rtol=0, atol=1e-9)
+    assert again.component == live.component and again.lot_id == live.lot_id != ''
+    assert again.cusum == pytest.approx(live.cusum, abs=1e-9)
+    assert again.grasps_in_lot == live.grasps_in_lot == 10
+
+
+def test_a_fleet_record_can_start_the_current_lot() -> None:
+    """add_record: a lot closed elsewhere joins and can be chosen by a fresh lot."""
+    fp = model_fingerprint(model())
+    other = LotTracker(model(), cfg=LotConfig(detect=False), library=LotLibrary(fp), cell='c9')
+    play(other, [lot('f3', 'chili', 3, 92002)])
+    rec = other.close()
+    assert rec is not None
+    fleet = LotRecord.from_json({**rec.to_json(), 'source': 'fleet'})
+    tracker = LotTracker(model(), cfg=LotConfig(detect=False), library=LotLibrary(fp))
+    new = lot('f3', 'chili', 3, 92102, n=3)
+    tracker.add(new.feats[0], new.depths[0], new.weights[0], new.times[0])
+    assert tracker.add_record(fleet) and not tracker.add_record(fleet)
+    for i in (1, 2):
+        step = tracker.add(new.feats[i], new.depths[i], new.weights[i], new.times[i])
+    assert step.component == rec.lot_id

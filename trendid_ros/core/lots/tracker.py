@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -243,19 +244,98 @@ class LotTracker:
         return library_from_model(self.model).records
 
     def _join(self, record: LotRecord) -> None:
-        """Add a finished lot to the library and to the mixture."""
-        if self._library is None or not self._library.add(record):
+        """Add a lot that ended here to the library and the mixture.
+
+        It is no candidate for the current lot: its entries are -inf.
+        """
+        if self._library is not None and self._library.add(record):
+            self._rebuild(score=False)
+
+    def _rebuild(self, score: bool) -> None:
+        """Components again from the records, the lot's and run's sums kept by name.
+
+        A component dropped by max_components is gone; a new one gets -inf (``score``
+        False) or the log-likelihoods of the lot's booked grasps (and of the run's).
+        """
+        if self._components is None:
             return
-        if self._components is not None:
-            old = {n: k for k, n in enumerate(self._components.names)}
-            self._components = Components.of(self.model, self._records(), self.cfg)
-            # a component dropped by max_components is gone; the lot that just ended is no
-            # candidate for the current one (-inf)
-            keep = [old.get(n, -1) for n in self._components.names]
-            s = self._s
-            for name in ('lot_ll', 'run_ll'):
-                arr = getattr(s, name)
-                setattr(s, name, np.array([arr[k] if k >= 0 else -np.inf for k in keep]))
+        old = {n: k for k, n in enumerate(self._components.names)}
+        comps = self._components = Components.of(self.model, self._records(), self.cfg)
+        keep = [old.get(n, -1) for n in comps.names]
+        s = self._s
+        lot_new = np.full(len(comps), -np.inf)
+        run_new = np.full(len(comps), -np.inf)
+        if score:
+            booked = list(s.recent)[max(0, len(s.recent) - s.grasps) :]
+            lls = [
+                comps.log_likelihoods(self.model, g.feat, g.depth_mm, g.weight_g) for g in booked
+            ]
+            lot_new = np.sum(lls, axis=0) if lls else np.zeros(len(comps))
+            run = lls[max(0, len(lls) - s.run) :] if s.run else []
+            run_new = np.sum(run, axis=0) if run else np.zeros(len(comps))
+        s.lot_ll = np.array([s.lot_ll[k] if k >= 0 else lot_new[i] for i, k in enumerate(keep)])
+        s.run_ll = np.array([s.run_ll[k] if k >= 0 else run_new[i] for i, k in enumerate(keep)])
+
+    def add_record(self, record: LotRecord) -> bool:
+        """A lot closed elsewhere (the fleet) joins the library and the mixture.
+
+        False (nothing changes) without a library, if its lot_id is known or its fingerprint
+        differs. The current lot may still select it: its sums are the log-likelihoods of the
+        lot's booked grasps under it (0 before any grasp).
+        """
+        if self._library is None or not self._library.add(record):
+            return False
+        with single_threaded():
+            self._rebuild(score=True)
+        return True
+
+    @property
+    def lot_id(self) -> str:
+        """The lot_id the current lot's record will get ('' before its first grasp)."""
+        return f'{self.cell}:{self._s.t_start_s:.6f}' if self._s.grasps else ''
+
+    def resume(
+        self,
+        grasps: Sequence[tuple[npt.ArrayLike, float, float, float]],
+        onset: int,
+        component: str,
+        exclude: str = '',
+    ) -> LotStep | None:
+        """Rebuild the current lot after a restart as the live tracker had it.
+
+        ``grasps``: (feat, depth_mm, weight_g, t_s) of the current lot, oldest first (the
+        journal). ``onset`` > 0: the lot began with a detection that moved its first
+        ``onset`` grasps in at once, refitted from the component named ``component`` (the
+        journaled choice, not chosen again); 0: an announced start. ``exclude``: the lot
+        that ended at the change (no candidate for this lot, as live). The rest go through
+        `add` (which may detect again); returns the last LotStep, None without grasps. The
+        library given to the constructor is the one saved after the change.
+        """
+        self._s = self._fresh(self._s.material)
+        comps = self._components
+        if comps is not None and exclude in comps.names:
+            k = comps.names.index(exclude)
+            self._s.lot_ll = self._s.lot_ll.copy()
+            self._s.run_ll = self._s.run_ll.copy()
+            self._s.lot_ll[k] = self._s.run_ll[k] = -np.inf
+        items = [
+            _Grasp(np.array(f, dtype=np.float64).reshape(-1), float(a), float(w), float(t))
+            for f, a, w, t in grasps
+        ]
+        step: LotStep | None = None
+        if onset > 0 and comps is not None and items:
+            moved, items = items[:onset], items[onset:]
+            with single_threaded():
+                for g in moved:
+                    self._count(
+                        g, comps.log_likelihoods(self.model, g.feat, g.depth_mm, g.weight_g)
+                    )
+                post = self._refit(component if component in comps.names else POPULATION)
+            self._after_update(post)
+            step = LotStep(post, None, self.component)
+        for g in items:
+            step = self.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
+        return step
 
     def _add(self, g: _Grasp) -> tuple[LotStep, LotRecord | None]:
         s, cfg, comps = self._s, self.cfg, self._components
@@ -323,14 +403,21 @@ class LotTracker:
         c = 0
         if self._selects and len(comps) > 1:
             c = int(np.argmax(comps.log_weights + s.lot_ll))
-        lot = list(s.recent)[-s.grasps :]
         name = comps.names[c]
         if not force and name == s.component:
-            g = lot[-1]
+            g = s.recent[-1]
             return self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
+        return self._refit(name)
+
+    def _refit(self, name: str) -> TrendPosterior:
+        """The tracker refitted on the lot's booked grasps from the component ``name``."""
+        s, comps = self._s, self._components
+        assert comps is not None
+        c = comps.names.index(name)
         s.component = name
         self._tracker.reset(None if c == 0 else (comps.means[c], comps.precision(c)))
         s.prior = self._tracker.posterior
+        lot = list(s.recent)[-s.grasps :]
         return self._tracker.add_many(
             np.stack([g.feat for g in lot]),
             [g.depth_mm for g in lot],
