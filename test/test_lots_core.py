@@ -305,3 +305,16 @@ def test_a_fleet_record_can_start_the_current_lot() -> None:
     for i in (1, 2):
         step = tracker.add(new.feats[i], new.depths[i], new.weights[i], new.times[i])
     assert step.component == rec.lot_id
+
+
+def test_a_lot_after_a_night_starts_anew_on_its_first_grasp() -> None:
+    """A grasp more than max_gap_s after the last one: new lot at once (no extrapolation)."""
+    a, b = lot('f1', 'chili', 1, 91001), lot('f3', 'green_onion', 2, 91002)
+    tracker = LotTracker(model(), library=library_from_model(model()), cell='c4')
+    fired = []
+    for k, lt in enumerate((a, b.after(float(a.times[-1]), gap_s=86400.0))):
+        for i in range(len(lt.times)):
+            step = tracker.add(lt.feats[i], lt.depths[i], lt.weights[i], lt.times[i])
+            if step.change is not None:
+                fired.append((k, i, step.change.onset, step.change.grasps_in_lot))
+    assert fired == [(1, 0, 1, 45)]

@@ -23,6 +23,10 @@ class LotConfig:
     step_cap: float = 5.0
     """Largest contribution of one grasp to the CUSUM, nats: below ``threshold`` a single
     outlying weight cannot fire it alone (two grasps that agree are needed)."""
+    max_gap_s: float = 8 * 3600.0
+    """A grasp more than this after the lot's last one starts a new lot (a detection with
+    onset 1): the constant-velocity Trend must not be extrapolated over a night or a weekend.
+    inf = never."""
     min_grasps: int = 3
     """No detection before the current lot has this many grasps (its Trend is still the
     prior and cannot be told from a new lot's)."""
@@ -46,6 +50,8 @@ class LotConfig:
     def __post_init__(self) -> None:
         if not (self.threshold > 0 and self.step_cap > 0 and self.component_scale > 0):
             raise LotConfigError('need threshold, step_cap and component_scale > 0')
+        if not self.max_gap_s > 0:
+            raise LotConfigError(f'need max_gap_s > 0, got {self.max_gap_s}')
         if self.min_grasps < 1 or self.max_onset < 1 or self.select_grasps < 0:
             raise LotConfigError('need min_grasps, max_onset >= 1 and select_grasps >= 0')
         if self.max_components < 0:

@@ -18,7 +18,8 @@ grasp; for a known alternative the CUSUM detects fastest for a given false-alarm
 library (broader than the current lot's predictive), a residual of an ordinary size scores
 s < 0, and a residual that no lot explains either (one outlying weight) scores little.
 ``step_cap`` keeps one grasp from firing it alone. Grasps before ``min_grasps`` of a lot are
-not scored.
+not scored. A grasp more than ``max_gap_s`` after the lot's last one starts a new lot at
+once (onset 1).
 
 Library (`mixture`): while a lot has at most ``select_grasps`` grasps, after each one the MAP
 component of the population + library mixture becomes the tracker's prior (a refit from it on
@@ -344,8 +345,8 @@ class LotTracker:
             post = self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
             return LotStep(post, None, POPULATION), None
         ll = comps.log_likelihoods(self.model, g.feat, g.depth_mm, g.weight_g)
-        event: LotEvent | None = None
-        ended: LotRecord | None = None
+        if cfg.detect and s.grasps and g.t_s - s.t_end_s > cfg.max_gap_s:
+            return self._detected(g, ll, 1, s.cusum)
         if cfg.detect and s.grasps >= cfg.min_grasps:
             mu, sigma = self._tracker.posterior.predict(self.model, g.feat, [g.depth_mm], g.t_s)
             log_cur = float(log_normal(g.weight_g, mu, sigma)[0])
@@ -359,22 +360,7 @@ class LotTracker:
             else:
                 s.cusum, s.run, s.run_ll = 0.0, 0, np.zeros(len(comps))
             if s.cusum > cfg.threshold:
-                onset = min(s.run, cfg.max_onset, s.grasps)
-                moved = [*list(s.recent)[len(s.recent) - (onset - 1) :], g] if onset > 1 else [g]
-                grasps_before, score = s.grasps, s.cusum
-                ended = self._record(onset - 1)
-                self._s = s = self._fresh(s.material)
-                for m in moved[:-1]:
-                    self._count(
-                        m, comps.log_likelihoods(self.model, m.feat, m.depth_mm, m.weight_g)
-                    )
-                self._count(g, ll)
-                post = self._select(force=True)
-                event = LotEvent(
-                    'detected', score, g.t_s, grasps_before - (onset - 1), ended, onset
-                )
-                self._after_update(post)
-                return LotStep(post, event, self.component), ended
+                return self._detected(g, ll, min(s.run, cfg.max_onset, s.grasps), s.cusum)
         self._count(g, ll)
         if self._selects and len(comps) > 1 and s.grasps <= cfg.select_grasps:
             post = self._select(force=False)
@@ -382,6 +368,24 @@ class LotTracker:
             post = self._tracker.add(g.feat, g.depth_mm, g.weight_g, g.t_s)
         self._after_update(post)
         return LotStep(post, None, self.component), None
+
+    def _detected(
+        self, g: _Grasp, ll: FloatArray, onset: int, score: float
+    ) -> tuple[LotStep, LotRecord | None]:
+        """End the lot before its last ``onset - 1`` grasps; they and g start the new one."""
+        s, comps = self._s, self._components
+        assert comps is not None
+        moved = [*list(s.recent)[len(s.recent) - (onset - 1) :], g] if onset > 1 else [g]
+        grasps_before = s.grasps
+        ended = self._record(onset - 1)
+        self._s = self._fresh(s.material)
+        for m in moved[:-1]:
+            self._count(m, comps.log_likelihoods(self.model, m.feat, m.depth_mm, m.weight_g))
+        self._count(g, ll)
+        post = self._select(force=True)
+        event = LotEvent('detected', score, g.t_s, grasps_before - (onset - 1), ended, onset)
+        self._after_update(post)
+        return LotStep(post, event, self.component), ended
 
     def _push(self, g: _Grasp) -> None:
         s = self._s
