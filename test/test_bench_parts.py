@@ -43,7 +43,12 @@ def test_torch_threads_restores_the_count() -> None:
 
 def _report(**changes: float) -> dict:
     r = {
-        'decision': {'p99_ms': 2.0, 'naive_p99_ms': 100.0},
+        'decision': {
+            'p99_ms': 2.0,
+            'naive_p99_ms': 100.0,
+            'batched_ratio_p99': 1.1,
+            'large_ratio_p99': 1.2,
+        },
         'update': {'p99_ms': 5.0, 'finetune_p99_ms': 400.0},
         'train': {'seconds': 50.0},
         'replay': {
@@ -77,6 +82,8 @@ def test_all_targets_met() -> None:
     ('change', 'name'),
     [
         ({'decision__p99_ms': 3.5}, 'decision p99'),
+        ({'decision__batched_ratio_p99': 1.31}, 'decision p99 / batched p99'),
+        ({'decision__large_ratio_p99': 1.51}, 'decision 640x480 p99 / 64x64 p99'),
         ({'decision__naive_p99_ms': 39.0}, 'decision naive p99 / p99'),  # 19.5x < 20x
         ({'update__p99_ms': 10.5, 'update__finetune_p99_ms': 1000.0}, 'update p99'),
         ({'update__finetune_p99_ms': 245.0}, 'update fine-tune p99 / p99'),  # 49x

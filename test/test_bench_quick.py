@@ -17,8 +17,8 @@ from helpers import run, script
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 KEYS = {
-    'decision': ('p50_ms', 'p99_ms', 'naive_p99_ms'),
-    'update': ('p50_ms', 'p99_ms', 'finetune_p99_ms'),
+    'decision': ('p50_ms', 'p99_ms', 'naive_p99_ms', 'batched_p99_ms', 'batched_large_p99_ms'),
+    'update': ('p50_ms', 'p99_ms', 'finetune_p99_ms', 'gain_p99_ms', 'warm_finetune_p99_ms'),
     'train': ('seconds', 'samples', 'epochs'),
     'replay': ('realtime_factor', 'labelled_grasps_sent', 'labelled_grasps_seen'),
     'node': ('rss_mb',),
@@ -64,6 +64,9 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
     assert d['naive_max_abs_diff_g'] < 1e-3  # the naive paths compute the same prediction
     assert d['p50_ms'] <= d['p99_ms'] and u['p50_ms'] <= u['p99_ms']
     assert u['updates'] == 2 * 45 and u['finetune_updates'] == 45
+    assert u['warm_finetune_updates'] == 2 * (45 - 5)  # every grasp after the M = 5 shots
+    assert d['batched_ratio_p99'] == pytest.approx(d['p99_ms'] / d['batched_p99_ms'])
+    assert d['large_ratio_p99'] == pytest.approx(d['large_p99_ms'] / d['p99_ms'])
     assert 0 <= u['finetune_reached'] <= 1
     assert r['labelled_grasps_sent'] == 45  # one pass over a 45-grasp session
     assert r['labelled_grasps_seen'] == r['labelled_grasps_sent']
@@ -75,7 +78,7 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 8
+    assert len(names) == 10
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as nnf
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from model_data import random_model, small_sessions
@@ -34,6 +35,46 @@ def test_preprocess_of_an_all_invalid_image_is_zero() -> None:
     x, level = preprocess(np.full((16, 16), np.nan, dtype=np.float32), CFG)
     assert x.shape == (1, 2, CFG.input_px, CFG.input_px)
     assert torch.all(x == 0) and float(level[0]) == 0.0
+
+
+def _plain_preprocess(images: np.ndarray, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """The module docstring's formulas, written plainly (one torch op per step)."""
+    d = torch.from_numpy(images)
+    side = min(d.shape[1:])
+    top, left = (d.shape[1] - side) // 2, (d.shape[2] - side) // 2
+    d = d[:, top : top + side, left : left + side]
+    valid = torch.isfinite(d)
+    d = torch.where(valid, d, torch.full_like(d, float('nan')))
+    half, c = max(1, round(cfg.surface_patch * side / 2)), side // 2
+    centre = d[:, c - half : c + half, c - half : c + half].reshape(len(d), -1)
+    med = torch.nanmedian(centre, dim=1).values
+    whole = torch.nanmedian(d.reshape(len(d), -1), dim=1).values
+    med = torch.where(torch.isfinite(med), med, whole)
+    med = torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
+    rel = ((d - med[:, None, None]) / cfg.depth_scale_mm).clamp(-5.0, 5.0)
+    x = torch.stack([torch.where(valid, rel, torch.zeros_like(rel)), valid.float()], dim=1)
+    x = nnf.interpolate(x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True)
+    return x, (med - cfg.level_ref_mm) / cfg.level_scale_mm
+
+
+@pytest.mark.parametrize(('shape', 'tol'), [((4, 64, 64), 0.0), ((4, 480, 640), 1e-5)])
+def test_preprocess_equals_the_plain_formulas_at_camera_sizes(
+    shape: tuple[int, int, int], tol: float
+) -> None:
+    """The in-place, few-pass version (and its matrix resize of large frames) computes the
+    same input: equal at the training size, to float32 rounding at 640 x 480."""
+    rng = np.random.default_rng(3)
+    img = rng.normal(300.0, 15.0, shape).astype(np.float32)
+    img[rng.random(shape) < 0.05] = np.nan
+    img[rng.random(shape) < 0.01] = np.inf
+    img[rng.random(shape) < 0.01] = -np.inf
+    h, w = shape[1] // 2, shape[2] // 2
+    img[1, h - 40 : h + 40, w - 40 : w + 40] = np.nan  # no reading in the centre
+    img[2] = np.nan  # no reading at all
+    x, level = preprocess(img, CFG)
+    x0, level0 = _plain_preprocess(img, CFG)
+    assert torch.equal(level, level0)
+    assert float((x - x0).abs().max()) <= tol
 
 
 @pytest.mark.parametrize('shape', [(3,), (2, 3, 4, 5), (1, 0, 4)])

@@ -6,7 +6,9 @@ training); its figures are not the ones to report.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+
+from trendid_ros.core.evaluation.adapters import FinetuneConfig
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,13 @@ class BenchConfig:
     """Unseen sessions over which the fine-tuning baseline runs (after every labelled grasp)."""
     finetune_max_steps: int = 2000
     """Adam steps at most per update of the fine-tuning baseline."""
+    warm_finetune: FinetuneConfig = field(
+        default_factory=lambda: FinetuneConfig(lr=1e-3, shot_steps=60, update_steps=5)
+    )
+    """The warm-started fine-tuning competitor (`trendid evaluate`'s default `finetune`; its
+    tuning picks 2 or 5 steps per grasp)."""
+    shots: int = 5
+    """M: labelled grasps fitted before the warm-started fine-tune's timed updates."""
     replay_loops: int = 2
     """Passes over the replayed bag (the first one warms the node up; all are timed)."""
 

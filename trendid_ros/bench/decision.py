@@ -7,6 +7,11 @@
   subscriber: no DDS transfer), the pairer;
 - engine (``engine_p99_ms``): `engine.decide` alone (F once, one batched G pass over the 2d
   sigma points x K candidates, the policy);
+- batched floor (``batched_p99_ms``, ``batched_large_p99_ms``): the plain batched pass a
+  practitioner would write, timed in the same run: the same conversion, F once, one G pass
+  (`GraspModel.predict`) over the K depths at the posterior's mean z, the policy; no
+  posterior spread, no numpy head, no node. ``batched_ratio_p99`` = node p99 / its p99;
+  ``large_ratio_p99`` = node p99 on the large image / on the small one;
 - naive (``naive_p99_ms``): the same conversion and policy with one full model pass (F and
   G, `reference.predict_per_candidate`, at the posterior's mean z) per candidate depth;
   ``naive_head_p99_ms``: F once, then one posterior G pass per candidate. Each naive path
@@ -150,6 +155,23 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
                 depths, mu, sigma, params.target_weight_g, params.tolerance_g, params.policy, rng
             )
 
+        def batched(msgs: list[Image], i: int) -> int:
+            image = convert.image_to_mm(msgs[i % len(msgs)])
+            mu, sigma = model.predict(model.features(image[None]), z[None], depths)
+            return choose_depth(
+                depths,
+                mu[0],
+                sigma[0],
+                params.target_weight_g,
+                params.tolerance_g,
+                params.policy,
+                rng,
+            )
+
+        floor = time_calls(lambda i: batched(small, i), cfg.decision_reps, cfg.decision_warmup)
+        floor_large = time_calls(
+            lambda i: batched(large, i), max(cfg.decision_reps // 4, 1), cfg.decision_warmup
+        )
         naive_t = time_calls(naive, cfg.naive_reps, NAIVE_WARMUP)
         naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, NAIVE_WARMUP)
         diff = _max_abs_diff(model, posterior, z, images, depths, t_probe)
@@ -165,6 +187,11 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         'engine_p50_ms': engine.p50,
         'engine_p99_ms': engine.p99,
         'speedup_p99': naive_t.p99 / node_small.p99,
+        'batched_p50_ms': floor.p50,
+        'batched_p99_ms': floor.p99,
+        'batched_large_p99_ms': floor_large.p99,
+        'batched_ratio_p99': node_small.p99 / floor.p99,
+        'large_ratio_p99': node_large.p99 / node_small.p99,
         'large_p50_ms': node_large.p50,
         'large_p99_ms': node_large.p99,
         'image_width': float(small[0].width),

@@ -1,8 +1,12 @@
 """The bench report: INTERFACE.md's keys, the targets, and the printed table.
 
 Targets (issue 6): decision p99 <= 3 ms and >= 20x faster than naive; update p99 <= 10 ms and
->= 50x faster than fine-tuning; training <= 60 s; replay >= 100x real time with every
-labelled grasp seen; node resident memory <= 500 MB.
+>= 50x faster than fine-tuning to the same error; training <= 60 s; replay >= 100x real time
+with every labelled grasp seen; node resident memory <= 500 MB. Issue 11, against competent
+baselines timed in the same run: decision p99 <= 1.3x the plain batched pass's, and a 640 x
+480 frame's <= 1.5x a 64 x 64 one's (end to end, conversion included). The update's ratios to
+the gain filter and to the warm-started fine-tune are reported (``update.gain_ratio_p99``,
+``update.warm_finetune_ratio_p99``), not targets.
 """
 
 from __future__ import annotations
@@ -49,6 +53,16 @@ def _const(x: float) -> Callable[[Report], float]:
 
 TARGETS = (
     Target('decision p99', _key('decision', 'p99_ms'), '<=', _const(3.0), 'ms'),
+    Target(
+        'decision p99 / batched p99', _key('decision', 'batched_ratio_p99'), '<=', _const(1.3), 'x'
+    ),
+    Target(
+        'decision 640x480 p99 / 64x64 p99',
+        _key('decision', 'large_ratio_p99'),
+        '<=',
+        _const(1.5),
+        'x',
+    ),
     Target(
         'decision naive p99 / p99',
         lambda r: r['decision']['naive_p99_ms'] / r['decision']['p99_ms'],

@@ -38,7 +38,7 @@ def run_bench(
     with tempfile.TemporaryDirectory(prefix='trendid_bench_') as tmp:
         work = Path(tmp)
         log('train: the paper-sized data' if not quick else 'train: small data (quick)')
-        trained, report['train'] = bench_train(cfg)
+        trained, base, report['train'] = bench_train(cfg)
         log(f'  {report["train"]["seconds"]:.1f} s')
         model_path = work / 'model.pt'
         trained.save(model_path)
@@ -48,7 +48,7 @@ def run_bench(
         report['decision'] = bench_decision(model_path, sessions, cfg)
         log(f'  p99 {report["decision"]["p99_ms"]:.3f} ms')
         log(f'update: {len(sessions)} sessions x {len(sessions[0])} grasps')
-        report['update'] = bench_update(model, sessions, cfg)
+        report['update'] = bench_update(model, base, sessions, cfg)
         log(f'  p99 {report["update"]["p99_ms"]:.3f} ms')
         if bag is None:
             bag = write_session(sessions[0], work / 'bags')

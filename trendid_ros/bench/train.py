@@ -11,6 +11,7 @@ busy machine by.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 from trendid_ros.bench.config import BenchConfig
@@ -19,8 +20,12 @@ from trendid_ros.core.model import GraspModel, TrainConfig, train_model
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 
-def bench_train(cfg: BenchConfig) -> tuple[GraspModel, dict[str, Any]]:
-    """The trained model and ``train.{seconds, samples, epochs, ...}``."""
+def bench_train(cfg: BenchConfig) -> tuple[GraspModel, GraspModel, dict[str, Any]]:
+    """The trained model, the no-trend base model over its F, ``train.{seconds, ...}``.
+
+    The base model (``trend_dim = 0``, the `finetune` competitor's, as `trendid evaluate`
+    trains it) is trained after the timed training, its time in ``base_seconds``.
+    """
     t0 = time.perf_counter()
     sessions = generate_dataset(SimConfig(sessions_per_material=cfg.train_sessions_per_material))
     data_s = time.perf_counter() - t0
@@ -30,13 +35,22 @@ def bench_train(cfg: BenchConfig) -> tuple[GraspModel, dict[str, Any]]:
         t0, c0 = time.perf_counter(), time.process_time()
         model = train_model(sessions, tc)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return model, {
-        'seconds': seconds,
-        'cpu_seconds': cpu,
-        'samples': float(sum(len(s) for s in sessions)),
-        'epochs': float(tc.stage2_epochs),
-        'stage1_epochs': float(tc.stage1_epochs),
-        'sessions': float(len(sessions)),
-        'threads': float(cfg.train_threads),
-        'data_seconds': data_s,
-    }
+        t0 = time.perf_counter()
+        base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
+        base = train_model(sessions, base_tc, base=model)
+        base_s = time.perf_counter() - t0
+    return (
+        model,
+        base,
+        {
+            'base_seconds': base_s,
+            'seconds': seconds,
+            'cpu_seconds': cpu,
+            'samples': float(sum(len(s) for s in sessions)),
+            'epochs': float(tc.stage2_epochs),
+            'stage1_epochs': float(tc.stage1_epochs),
+            'sessions': float(len(sessions)),
+            'threads': float(cfg.train_threads),
+            'data_seconds': data_s,
+        },
+    )

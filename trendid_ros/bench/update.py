@@ -1,5 +1,5 @@
 # mypy: disable-error-code="no-untyped-call"
-"""Online update after a labelled grasp, beside fine-tuning G on the same grasps to the same error.
+"""Online update after a labelled grasp, beside fine-tuning and a gain filter on the same grasps.
 
 Trend (``update.p50_ms``, ``p99_ms``): `TrendTracker.add` (warm-started, what the node's Trend
 worker calls) timed for every grasp of each unseen 45-grasp session, a fresh tracker per
@@ -15,9 +15,19 @@ until it fits them as well as the Trend update did. Same error: the same in-samp
 
 with z*_i the tracker's MAP states after grasp n, or ``finetune_max_steps`` steps (then the
 time is a lower bound; ``finetune_reached`` is the fraction of updates that got there).
-Every update starts from the trained G: fine-tuning adapts the network itself, while the
-Trend update carries its warm start in 2d numbers per grasp. (The predictive error of a
+Every such update starts from the trained G: fine-tuning adapts the network itself, while
+the Trend update carries its warm start in 2d numbers per grasp. (The predictive error of a
 fine-tuned G' against the Trend's is `trendid evaluate`'s ``methods.finetune``.)
+
+Competitors of the same update, timed on the same sessions:
+
+- gain (``gain_p50_ms``, ``gain_p99_ms``): the `autotune` competitors' whole update,
+  `GainFilter.update` (a 2-state Kalman step), ``gain_ratio_p99`` = Trend p99 / its p99;
+- warm-started fine-tune (``warm_finetune_p99_ms``): the fair `finetune` competitor of
+  `trendid evaluate`, `FinetuneAdapter.learn` on the no-trend base model (one G' per session,
+  kept from grasp to grasp; ``warm_finetune`` Adam steps on all grasps so far), for every
+  grasp after the ``shots`` (whose fit is not timed); ``warm_finetune_ratio_p99`` = its p99 /
+  the Trend's.
 """
 
 from __future__ import annotations
@@ -31,8 +41,9 @@ import torch
 
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.timing import Timing, time_calls, torch_threads
-from trendid_ros.core.evaluation.adapters import FinetuneConfig
+from trendid_ros.core.evaluation.adapters import FeatureCache, FinetuneAdapter, FinetuneConfig
 from trendid_ros.core.model.estimation import TrendPosterior
+from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.model.training import gaussian_nll2
@@ -97,7 +108,44 @@ def _finetune_session(
     return out
 
 
-def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -> dict[str, Any]:
+def gain_times(model: GraspModel, session: Session, feats: FloatArray) -> Timing:
+    """Every `GainFilter.update` over the session (a fresh filter), timed alone.
+
+    Its input, the Trend model's N(mu, sigma^2) at the population z and the executed depth, is
+    what the decision already computed (``trend_autotune``), so it is not timed.
+    """
+    gain = GainFilter(GainConfig(), model.config.time_unit_s)
+    mu, sigma = model.predict(feats, None, session.depths_mm[:, None])
+
+    def call(i: int) -> None:
+        gain.update(
+            float(mu[i, 0]),
+            float(sigma[i, 0]),
+            float(session.weights_g[i]),
+            float(session.times_s[i]),
+        )
+
+    return time_calls(call, len(session))
+
+
+def warm_finetune_times(
+    base: GraspModel, session: Session, cfg: FinetuneConfig, shots: int
+) -> Timing:
+    """The `finetune` competitor's `FinetuneAdapter.learn` for each grasp after the shots.
+
+    One G' per session, warm-started from the grasp before (``update_steps`` Adam steps on
+    every grasp so far); the shots' fit (``shot_steps``) is untimed; F is prefetched.
+    """
+    cache = FeatureCache(base)
+    cache.prefetch(session.images_mm)
+    adapter = FinetuneAdapter(cache, cfg)
+    adapter.learn([session.grasp(i) for i in range(shots)])
+    return time_calls(lambda i: adapter.learn([session.grasp(shots + i)]), len(session) - shots)
+
+
+def bench_update(
+    model: GraspModel, base: GraspModel, sessions: list[Session], cfg: BenchConfig
+) -> dict[str, Any]:
     """``update.{p50_ms, p99_ms, finetune_p99_ms, ...}`` (module docstring)."""
     with torch_threads(cfg.node_threads):
         feats = [np.asarray(model.features(s.images_mm), dtype=np.float64) for s in sessions]
@@ -107,16 +155,19 @@ def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -
             for _ in range(cfg.update_repeats)
             for s, f in zip(sessions, feats, strict=True)
         ]
-        trend = Timing(
-            np.concatenate([p.ms for p in parts]),
-            np.concatenate([p.cpu_ms for p in parts if p.cpu_ms is not None]),
-        )
+        trend = _pooled(parts)
         finetune_to(model, sessions[0], feats[0], 5, 0.0, 5)  # warm-up
         runs = [
             r
             for s, f in zip(sessions[: cfg.finetune_sessions], feats, strict=False)
             for r in _finetune_session(model, s, f, cfg.finetune_max_steps)
         ]
+        gain_times(model, sessions[0], feats[0])  # warm-up
+        gain = _pooled([gain_times(model, s, f) for s, f in zip(sessions, feats, strict=True)])
+        warm_finetune_times(base, sessions[0], cfg.warm_finetune, cfg.shots)  # warm-up
+        warm = _pooled(
+            [warm_finetune_times(base, s, cfg.warm_finetune, cfg.shots) for s in sessions]
+        )
         threads = torch.get_num_threads()
     fine = Timing(np.array([r[0] for r in runs]), np.array([r[1] for r in runs]))
     return {
@@ -129,6 +180,14 @@ def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -
         'finetune_p99_ms': fine.p99,
         'finetune_cpu_p99_ms': fine.cpu(99),
         'speedup_p99': fine.p99 / trend.p99,
+        'gain_p50_ms': gain.p50,
+        'gain_p99_ms': gain.p99,
+        'gain_ratio_p99': trend.p99 / gain.p99,
+        'warm_finetune_p50_ms': warm.p50,
+        'warm_finetune_p99_ms': warm.p99,
+        'warm_finetune_ratio_p99': warm.p99 / trend.p99,
+        'warm_finetune_steps': float(cfg.warm_finetune.update_steps),
+        'warm_finetune_updates': float(warm.n),
         'finetune_steps_p50': float(np.median([r[2] for r in runs])),
         'finetune_steps_max': float(max(r[2] for r in runs)),
         'finetune_reached': float(np.mean([r[3] for r in runs])),
@@ -137,3 +196,11 @@ def bench_update(model: GraspModel, sessions: list[Session], cfg: BenchConfig) -
         'grasps_per_session': float(len(sessions[0])),
         'threads': float(threads),
     }
+
+
+def _pooled(parts: list[Timing]) -> Timing:
+    """The calls of several timings as one."""
+    return Timing(
+        np.concatenate([p.ms for p in parts]),
+        np.concatenate([p.cpu_ms for p in parts if p.cpu_ms is not None]),
+    )

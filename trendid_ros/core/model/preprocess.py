@@ -9,10 +9,13 @@ the gripper is m = median of the valid D in the central patch of side surface_pa
 
 so the insertion depth a reaches the relief x = a / depth_scale_mm. The image is
 centre-cropped to a square, and [x; v] is resized to input_px x input_px (bilinear with
-antialiasing). An image with no valid pixel gives x = 0, v = 0, level = 0.
+antialiasing; from a side >= 4 input_px as the same map's matrix products, `resize_matrix`).
+An image with no valid pixel gives x = 0, v = 0, level = 0.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +29,24 @@ RELIEF_CLIP = 5.0
 """Bound of the relief channel, in depth_scale_mm units."""
 
 
+MATMUL_FACTOR = 4
+"""Images at least this many times the input size are resized by `resize_matrix` products."""
+
+
+@functools.lru_cache(maxsize=8)
+def resize_matrix(n: int, size: int) -> torch.Tensor:
+    """(size, n) weights of the bilinear antialiased 1-D resize n -> size, torch's own.
+
+    The 2-D resize is separable, X' = W X W^T: the same linear map as `interpolate`, as two
+    matrix products (two BLAS calls instead of a filter loop: 2x faster for a 480 px side;
+    sums in another order, so equal to it to float32 rounding, ~1e-6 relative).
+    """
+    # rows k = 0..n-1 of n images 8 px wide (torch's kernel treats a 1 px width apart)
+    rows = torch.eye(n, dtype=torch.float32)[:, None, :, None].expand(n, 1, n, 8)
+    out = nnf.interpolate(rows.contiguous(), size=(size, 8), mode='bilinear', antialias=True)
+    return out[:, 0, :, 0].T.contiguous()
+
+
 def as_image_batch(images_mm: npt.ArrayLike) -> torch.Tensor:
     """(B, H, W) float32 tensor of depth images (a single (H, W) image becomes B = 1)."""
     arr = np.asarray(images_mm, dtype=np.float32)
@@ -37,25 +58,42 @@ def as_image_batch(images_mm: npt.ArrayLike) -> torch.Tensor:
 
 
 def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Network input (B, 2, S, S) and surface level (B,) of depth images (module formulas)."""
+    """Network input (B, 2, S, S) and surface level (B,) of depth images (module formulas).
+
+    Few passes over the pixels (a 640 x 480 frame is 60x a 64 x 64 one): the medians see NaN
+    for invalid pixels in the central patch only (the whole image only where that patch has
+    no valid pixel), and the relief and the mask are computed in place in the network input's
+    buffer (v = 0 (D - m) + 1 is 1 where D is finite and NaN, then 0, where it is not).
+    """
     d = as_image_batch(images_mm)
-    _, h, w = d.shape
+    b, h, w = d.shape
     side = min(h, w)
     top, left = (h - side) // 2, (w - side) // 2
     d = d[:, top : top + side, left : left + side]
-    valid = torch.isfinite(d)
-    d = torch.where(valid, d, torch.full_like(d, float('nan')))
     half = max(1, round(cfg.surface_patch * side / 2))
     c = side // 2
-    centre = d[:, c - half : c + half, c - half : c + half]
-    med = torch.nanmedian(centre.reshape(len(d), -1), dim=1).values
-    whole = torch.nanmedian(d.reshape(len(d), -1), dim=1).values
-    med = torch.where(torch.isfinite(med), med, whole)
+    med = _nan_median(d[:, c - half : c + half, c - half : c + half])
+    empty = ~torch.isfinite(med)
+    if bool(empty.any()):
+        med[empty] = _nan_median(d[empty])
     med = torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
-    rel = ((d - med[:, None, None]) / cfg.depth_scale_mm).clamp(-RELIEF_CLIP, RELIEF_CLIP)
-    rel = torch.where(valid, rel, torch.zeros_like(rel))
-    x = torch.stack([rel, valid.to(rel.dtype)], dim=1)
-    if side != cfg.input_px:
+    x = torch.empty((b, 2, side, side), dtype=torch.float32)
+    rel, v = x[:, 0], x[:, 1]
+    torch.sub(d, med[:, None, None], out=rel)  # finite exactly where d is (|d| << 1e38 mm)
+    torch.mul(rel, 0.0, out=v).add_(1.0).nan_to_num_(nan=0.0)  # 1 where finite, else NaN -> 0
+    rel.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)  # invalid pixels -> 0 (and stay 0)
+    rel.div_(cfg.depth_scale_mm).clamp_(-RELIEF_CLIP, RELIEF_CLIP)
+    if side >= MATMUL_FACTOR * cfg.input_px:
+        w_ = resize_matrix(side, cfg.input_px)
+        x = torch.matmul(w_, torch.matmul(x, w_.T))
+    elif side != cfg.input_px:
         x = nnf.interpolate(x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True)
     level = (med - cfg.level_ref_mm) / cfg.level_scale_mm
     return x, level
+
+
+def _nan_median(d: torch.Tensor) -> torch.Tensor:
+    """(B,) median of the finite values of each image (B, ...), NaN where there is none."""
+    flat = d.reshape(len(d), -1)
+    flat = torch.where(torch.isfinite(flat), flat, torch.full_like(flat, float('nan')))
+    return torch.nanmedian(flat, dim=1).values
