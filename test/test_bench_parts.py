@@ -14,7 +14,7 @@ from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.bench.report import checks, table
-from trendid_ros.bench.timing import Timing, time_calls, torch_threads
+from trendid_ros.bench.timing import Timing, interleaved, time_calls, torch_threads
 
 
 def test_percentiles_are_numpy_linear_ones() -> None:
@@ -30,6 +30,20 @@ def test_time_calls_warms_up_then_times_each_call_once() -> None:
     assert seen == [0, 1, 2, 0, 1, 2, 3, 4, 5, 6]
     assert t.n == 7 and np.all(t.ms >= 0)
     assert t.cpu_ms is not None and len(t.cpu_ms) == 7 and np.all(t.cpu_ms >= 0)
+
+
+def test_interleaved_alternates_blocks_and_times_every_call_once() -> None:
+    seen: list[tuple[str, int]] = []
+    t = interleaved(
+        {
+            'a': (lambda i: seen.append(('a', i)), 4),
+            'b': (lambda i: seen.append(('b', i)), 2),
+        },
+        rounds=2,
+        warmup=1,
+    )
+    assert seen == [('a', 0), ('b', 0), ('a', 0), ('a', 1), ('b', 0), ('a', 2), ('a', 3), ('b', 1)]
+    assert (t['a'].n, t['b'].n) == (4, 2)
 
 
 def test_torch_threads_restores_the_count() -> None:

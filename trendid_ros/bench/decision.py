@@ -11,12 +11,15 @@
   practitioner would write, timed in the same run: the same conversion, F once, one G pass
   (`GraspModel.predict`) over the K depths at the posterior's mean z, the policy; no
   posterior spread, no numpy head, no node. ``batched_ratio_p99`` = node p99 / its p99;
-  ``large_ratio_p99`` = node p99 on the large image / on the small one;
+  ``large_ratio_p99`` = node p99 on the large image / on the small one (``*_cpu_ratio_p99``:
+  the same ratios of the thread's CPU time, which waits for a busy CPU do not inflate);
 - naive (``naive_p99_ms``): the same conversion and policy with one full model pass (F and
   G, `reference.predict_per_candidate`, at the posterior's mean z) per candidate depth;
   ``naive_head_p99_ms``: F once, then one posterior G pass per candidate. Each naive path
   must agree with the batched pass it replaces (``naive_max_abs_diff_g``).
 
+The node (both sizes), batched (both sizes) and engine paths are timed in `ROUNDS`
+alternating blocks, so that a change of the shared machine's load falls on all alike.
 Images: the unseen sessions' simulated images (the size the sim cell publishes), and the same
 images resized to ``large_image`` (640 x 480 by default). Header stamps increase by 1 ms per
 decision after the posterior's last grasp, as the node requires.
@@ -35,7 +38,7 @@ from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import image_messages
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.inprocess import inprocess_node
-from trendid_ros.bench.timing import Timing, time_calls, torch_threads
+from trendid_ros.bench.timing import interleaved, time_calls, torch_threads
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.reference import predict_per_candidate
@@ -49,6 +52,8 @@ STAMP_STEP_S = 1e-3
 """Header stamp increment between two timed decisions, s."""
 NAIVE_WARMUP = 2
 """Untimed naive decisions (each is K model passes already)."""
+ROUNDS = 20
+"""Alternating blocks of the node, batched and engine timings (`interleaved`)."""
 
 
 def head_per_candidate(
@@ -67,23 +72,18 @@ def head_per_candidate(
     return mu, sigma
 
 
-class _Stamped:
-    """Messages cycled with increasing header stamps from ``t0_s``."""
+class _Stamps:
+    """Header stamps increasing by `STAMP_STEP_S` from ``t0_s``, one per message sent."""
 
-    def __init__(self, msgs: list[Image], t0_s: float) -> None:
-        self.msgs, self.t0_s = msgs, t0_s
+    def __init__(self, t0_s: float) -> None:
+        self.t0_s = t0_s
         self.count = 0
 
-    def next(self) -> Image:
-        msg = self.msgs[self.count % len(self.msgs)]
+    def stamp(self, msg: Image) -> Image:
+        """The message with the next stamp."""
         msg.header.stamp = convert.s_to_stamp(self.t0_s + STAMP_STEP_S * self.count)
         self.count += 1
         return msg
-
-    @property
-    def after(self) -> float:
-        """A stamp later than every one sent, s."""
-        return self.t0_s + STAMP_STEP_S * (self.count + 1)
 
 
 def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
@@ -102,22 +102,6 @@ def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
     return posterior
 
 
-def _node_path(node: GraspWeightNode, stamped: _Stamped, reps: int, warmup: int) -> Timing:
-    before = node.stats.decisions
-
-    def call(_: int) -> None:
-        node._on_image(stamped.next())
-
-    timing = time_calls(call, reps, warmup)
-    made = node.stats.decisions - before
-    if made != reps + warmup:
-        raise BenchError(
-            f'the node decided {made} of {reps + warmup} images; rejected: '
-            f'{node._rejections.snapshot()}'
-        )
-    return timing
-
-
 def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) -> dict[str, Any]:
     """``decision.{p50_ms, p99_ms, naive_p99_ms, ...}`` (module docstring)."""
     warm, probe = sessions[0], sessions[-1]
@@ -127,23 +111,16 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         model, params = node.model, node.params
         posterior = _warm_posterior(node, warm)
         t0 = float(warm.times_s[-1]) + 1.0
-        stamped = _Stamped(small, t0)
-        node_small = _node_path(node, stamped, cfg.decision_reps, cfg.decision_warmup)
-        stamped_large = _Stamped(large, stamped.after)
-        node_large = _node_path(
-            node, stamped_large, max(cfg.decision_reps // 4, 1), cfg.decision_warmup
-        )
+        stamps = _Stamps(t0)
         threads = torch.get_num_threads()
         images = [convert.image_to_mm(m) for m in small]
         rng = np.random.default_rng(0)
-        t_probe = stamped_large.after
-        engine = time_calls(
-            lambda i: decide(model, posterior, images[i % len(images)], t_probe, params, rng),
-            cfg.decision_reps,
-            cfg.decision_warmup,
-        )
+        t_probe = t0
         depths = candidate_depths(params)
         z = posterior.state_at(np.array([t_probe]))[0][0, : model.trend_dim]
+
+        def on_image(msgs: list[Image], i: int) -> None:
+            node._on_image(stamps.stamp(msgs[i % len(msgs)]))
 
         def naive(i: int, head_only: bool = False) -> int:
             image = convert.image_to_mm(small[i % len(small)])
@@ -168,10 +145,32 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
                 rng,
             )
 
-        floor = time_calls(lambda i: batched(small, i), cfg.decision_reps, cfg.decision_warmup)
-        floor_large = time_calls(
-            lambda i: batched(large, i), max(cfg.decision_reps // 4, 1), cfg.decision_warmup
+        reps, large_reps = cfg.decision_reps, max(cfg.decision_reps // 4, 1)
+        before = node.stats.decisions
+        t = interleaved(
+            {
+                'node': (lambda i: on_image(small, i), reps),
+                'node_large': (lambda i: on_image(large, i), large_reps),
+                'batched': (lambda i: batched(small, i), reps),
+                'batched_large': (lambda i: batched(large, i), large_reps),
+                'engine': (
+                    lambda i: decide(
+                        model, posterior, images[i % len(images)], t_probe, params, rng
+                    ),
+                    reps,
+                ),
+            },
+            ROUNDS,
+            cfg.decision_warmup,
         )
+        made = node.stats.decisions - before
+        if made != reps + large_reps + 2 * cfg.decision_warmup:
+            raise BenchError(
+                f'the node decided {made} of {reps + large_reps + 2 * cfg.decision_warmup} '
+                f'images; rejected: {node._rejections.snapshot()}'
+            )
+        node_small, node_large, engine = t['node'], t['node_large'], t['engine']
+        floor, floor_large = t['batched'], t['batched_large']
         naive_t = time_calls(naive, cfg.naive_reps, NAIVE_WARMUP)
         naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, NAIVE_WARMUP)
         diff = _max_abs_diff(model, posterior, z, images, depths, t_probe)
@@ -192,6 +191,8 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         'batched_large_p99_ms': floor_large.p99,
         'batched_ratio_p99': node_small.p99 / floor.p99,
         'large_ratio_p99': node_large.p99 / node_small.p99,
+        'batched_cpu_ratio_p99': node_small.cpu(99) / floor.cpu(99),
+        'large_cpu_ratio_p99': node_large.cpu(99) / node_small.cpu(99),
         'large_p50_ms': node_large.p50,
         'large_p99_ms': node_large.p99,
         'image_width': float(small[0].width),

@@ -73,3 +73,35 @@ def torch_threads(n: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def interleaved(
+    calls: dict[str, tuple[Callable[[int], object], int]], rounds: int, warmup: int = 0
+) -> dict[str, Timing]:
+    """Time several ``fn(i)`` (name -> (fn, reps)) in ``rounds`` alternating blocks.
+
+    Each fn gets ``warmup`` untimed calls, then round r times calls
+    ``r * reps // rounds .. (r + 1) * reps // rounds - 1`` of each fn in turn, so a change of
+    the machine's load during the run falls on all of them alike (their ratios stay fair).
+    """
+    for fn, _ in calls.values():
+        for i in range(warmup):
+            fn(i)
+    parts: dict[str, list[Timing]] = {name: [] for name in calls}
+    for r in range(rounds):
+        for name, (fn, reps) in calls.items():
+            lo, hi = r * reps // rounds, (r + 1) * reps // rounds
+            if hi > lo:
+                parts[name].append(time_calls(_shifted(fn, lo), hi - lo))
+    return {
+        name: Timing(
+            np.concatenate([t.ms for t in ts]),
+            np.concatenate([t.cpu_ms for t in ts if t.cpu_ms is not None]),
+        )
+        for name, ts in parts.items()
+    }
+
+
+def _shifted(fn: Callable[[int], object], lo: int) -> Callable[[int], object]:
+    """The call fn(lo + i) for i."""
+    return lambda i: fn(lo + i)
