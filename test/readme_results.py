@@ -66,6 +66,66 @@ def _pm(d: dict[str, float], key: str) -> str:
     return f'{d[key]:.3f} +- {d[key + "_std"]:.3f}'
 
 
+def _seed_pm(d: dict[str, Any], key: str) -> str:
+    return f'{d[key]:.3f} +- {d[key + "_seed_std"]:.3f}'
+
+
+def _met(report: dict[str, Any], name: str) -> str:
+    c = next(c for c in report['checks'] if c['name'] == name)
+    return f'{c["op"]} {c["goal"]:g}{c["unit"] and " " + c["unit"]}: ' + (
+        'met' if c['passed'] else '**missed**'
+    )
+
+
+def _speed(r: dict[str, Any]) -> list[str]:
+    """The README speed table of a bench report: each figure beside its same-run baseline."""
+    d, u, t, p, n = r['decision'], r['update'], r['train'], r['replay'], r['node']
+    size = f'{d["image_width"]:.0f}x{d["image_height"]:.0f}'
+    large = f'{d["large_image_width"]:.0f}x{d["large_image_height"]:.0f}'
+    rows = [
+        '| figure | measured | baseline, same run | ratio | target |',
+        '| --- | --- | --- | --- | --- |',
+        f'| decision, {size} image in -> depth out, K = {d["candidates"]:.0f} '
+        f'| p50 {d["p50_ms"]:.2f} ms, p99 {d["p99_ms"]:.2f} ms '
+        f'| plain batched pass (F once, one G pass) p99 {d["batched_p99_ms"]:.2f} ms '
+        f'| {d["batched_ratio_p99"]:.2f}x (CPU time {d["batched_cpu_ratio_p99"]:.2f}x) '
+        f'| {_met(r, "decision p99 / batched p99")}; {_met(r, "decision p99")} |',
+        f'| decision, {large} frame, conversion included '
+        f'| p50 {d["large_p50_ms"]:.2f} ms, p99 {d["large_p99_ms"]:.2f} ms '
+        f'| the {size} decision p99 {d["p99_ms"]:.2f} ms (batched pass at {large}: '
+        f'{d["batched_large_p99_ms"]:.2f} ms) '
+        f'| {d["large_ratio_p99"]:.2f}x (CPU time {d["large_cpu_ratio_p99"]:.2f}x) '
+        f'| {_met(r, "decision 640x480 p99 / 64x64 p99")} |',
+        f'| decision against one model pass per candidate | | naive p99 '
+        f'{d["naive_p99_ms"]:.1f} ms | {d["naive_p99_ms"] / d["p99_ms"]:.1f}x faster '
+        f'| {_met(r, "decision naive p99 / p99")} |',
+        f'| online Trend update, {u["grasps_per_session"]:.0f}-grasp sessions '
+        f'| p50 {u["p50_ms"]:.2f} ms, p99 {u["p99_ms"]:.2f} ms '
+        f'| gain filter update (`autotune`) p99 {u["gain_p99_ms"]:.3f} ms '
+        f'| Trend {u["gain_ratio_p99"]:.0f}x slower | {_met(r, "update p99")} |',
+        f'| | | warm-started fine-tune (`finetune`, {u["warm_finetune_steps"]:.0f} Adam steps '
+        f'a grasp) p99 {u["warm_finetune_p99_ms"]:.2f} ms '
+        f'| Trend {u["warm_finetune_ratio_p99"]:.2f}x faster | reported |',
+        f'| | | fine-tuning G from scratch to the same in-sample error p99 '
+        f'{u["finetune_p99_ms"]:.0f} ms | Trend {u["speedup_p99"]:.1f}x faster '
+        f'| {_met(r, "update fine-tune p99 / p99")} |',
+        f'| training, {t["samples"]:.0f} grasps, {t["stage1_epochs"]:.0f} + '
+        f'{t["epochs"]:.0f} epochs | {t["seconds"]:.1f} s | | | {_met(r, "train seconds")} |',
+        f'| bag replay through the live node over DDS | {p["realtime_factor"]:.0f}x real time, '
+        f'{p["labelled_grasps_seen"]:.0f} of {p["labelled_grasps_sent"]:.0f} grasps seen '
+        f'| | | {_met(r, "replay real-time factor")} |',
+        f'| node resident memory | {n["rss_mb"]:.0f} MB | | | {_met(r, "node RSS")} |',
+    ]
+    m = r['machine']
+    rows.append(
+        f'| machine | {m["cpu_model"]}, {m["usable_cores"]:.0f} cores, torch '
+        f'{m["torch_version"]}, {d["threads"]:.0f} thread | load average '
+        f'{m["load_average_start"]:.2f} -> {m["load_average_end"]:.2f} | run '
+        f'{m["bench_seconds"]:.0f} s | |'
+    )
+    return rows
+
+
 def render(report: dict[str, Any], kind: str) -> str:
     """The README table of one kind for one report."""
     if kind == 'methods':
@@ -149,6 +209,48 @@ def render(report: dict[str, Any], kind: str) -> str:
         for name, keys in TUNED_KEYS.items():
             cells = [
                 ' '.join(f'{k}={report["tuning"][i][name][k]:g}' for k in keys) for i in splits
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'speed':
+        rows = _speed(report)
+    elif kind == 'seeds':
+        sd = report['seeds']
+        rows = [
+            f'| method | MAE g (mean over {sd["train_seeds"]} seeds) | std over seeds | '
+            'std over splits | NLL | std over seeds | std over splits | NLL per seed |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, m in sd['methods'].items():
+            per = ', '.join(f'{v:.3f}' for v in m['nll_seeds'])
+            cells = [
+                f'{m["mae_g"]:.3f}',
+                f'{m["mae_g_seed_std"]:.3f}',
+                f'{m["mae_g_split_std"]:.3f}',
+                f'{m["nll"]:.3f}',
+                f'{m["nll_seed_std"]:.3f}',
+                f'{m["nll_split_std"]:.3f}',
+                per,
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'shape':
+        sh = report['shape']
+        edges = sh['by_depth']['edges_mm']
+        bins = [f'{a:.0f}-{b:.0f} mm' for a, b in itertools.pairwise(edges)]
+        rows = [
+            '| method | new gripper: MAE g | NLL | coverage90 | known grippers: MAE g | NLL | '
+            + ' | '.join(f'new gripper MAE g, depth {b}' for b in bins)
+            + ' |',
+            '| --- |' + ' --- |' * (5 + len(bins)),
+        ]
+        for name, m in sh['f4'].items():
+            k = sh['known'][name]
+            cells = [
+                _seed_pm(m, 'mae_g'),
+                _seed_pm(m, 'nll'),
+                f'{m["coverage90"]:.3f}',
+                _seed_pm(k, 'mae_g'),
+                _seed_pm(k, 'nll'),
+                *(f'{v:.3f}' for v in sh['by_depth']['f4'][name]),
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
     else:

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from trendid_ros import __version__
 
-SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'replay', 'bench', 'demo')
+SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'spread', 'replay', 'bench', 'demo')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,88 @@
+"""`trendid spread`: the ranking over training seeds, and a shape-shift test, as a JSON report.
+
+Trains the Trend model with several seeds on the evaluation's splits (``seeds``) and scores
+the methods on sessions of a new, in-span gripper (``shape``); `core.evaluation.spread`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from trendid_ros.core.evaluation.report import ReportError, ensure_writable, write_report
+from trendid_ros.core.evaluation.spread import SpreadConfig, run_spread
+from trendid_ros.core.model.errors import ModelError
+
+HELP = (
+    'spread of trend and its strongest competitors over training seeds, and their scores on '
+    'a new in-span gripper (a depth-shape shift); writes a JSON report'
+)
+
+_DEFAULTS = SpreadConfig()
+SECTIONS = ('seeds', 'shape')
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Register the arguments of `trendid spread`."""
+    parser.add_argument('--out', type=Path, required=True, metavar='FILE', help='report (JSON)')
+    parser.add_argument(
+        '--quick', action='store_true', help='smoke run (small data): checks that it runs'
+    )
+    parser.add_argument(
+        '--train-seeds',
+        type=int,
+        metavar='N',
+        help=f'training seeds per split (default {_DEFAULTS.train_seeds})',
+    )
+    parser.add_argument(
+        '--seed-splits',
+        type=int,
+        metavar='N',
+        help=f"the evaluation's first N splits (default {_DEFAULTS.seed_splits})",
+    )
+    parser.add_argument(
+        '--sections',
+        default=','.join(SECTIONS),
+        help='comma-separated sections to run (default %(default)s)',
+    )
+    parser.add_argument('--threads', type=int, default=1, metavar='N', help='torch threads')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `trendid spread`."""
+    sections = [s for s in args.sections.split(',') if s]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown or not sections or args.threads < 1:
+        print(
+            f'trendid spread: sections must be among {SECTIONS} (got {args.sections!r}) '
+            f'and --threads >= 1',
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        cfg = _DEFAULTS.quick() if args.quick else _DEFAULTS
+        cfg = replace(
+            cfg,
+            train_seeds=args.train_seeds or cfg.train_seeds,
+            seed_splits=args.seed_splits or cfg.seed_splits,
+        )
+    except ValueError as e:
+        print(f'trendid spread: {e}', file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads)
+    try:
+        ensure_writable(args.out)
+        report = run_spread(cfg, sys.stdout, sections)
+        write_report(args.out, report)
+    except ReportError as e:
+        print(f'trendid spread: {e}', file=sys.stderr)
+        return 1
+    except ModelError as e:
+        print(f'trendid spread: model failed: {e}', file=sys.stderr)
+        return 1
+    print(f'\nreport: {args.out}')
+    return 0

@@ -1,0 +1,381 @@
+"""`run_spread`: how much the ranking depends on the training seed, and a shape-shift test.
+
+Two experiments on the simulator, cheaper than `trendid evaluate` (only the strongest
+competitors, only their grids):
+
+``seeds``: the same held-out splits as `trendid evaluate` (same dataset, `make_splits`
+seeds); per split the competitors' grids are picked once on its inner split of the training
+sessions (as `tuning` does, inner model seed = split seed + 1000); then the Trend model is
+trained with ``train_seeds`` seeds (split seed + 100 k, k = 0.. : k = 0 is the evaluation's
+own model) and ``trend``, ``trend_autotune`` and ``context_only`` are scored by the
+prequential protocol at M = shots on the split's unseen sessions. Per seed k the scores are
+pooled per split and averaged over splits; the spread is the population std over seeds of
+those averages (``*_seed_std``), beside the std over splits (``*_split_std``, mean over
+seeds) for scale.
+
+``shape``: a new end effector, the midpoint of the training grippers' span in every
+parameter (`shape_gripper`: footprint, capture efficiency eta_f and capacity C_f). The
+capacity sets where the weight saturates with depth, E[w] = rho eta C (1 - exp(-V(a) / C)),
+so the change is a change of the curve's shape over depth, which a gain on the prediction
+cannot express. The models train on the whole default dataset (the three factories'
+grippers); unseen: sessions of another simulator seed with factories f1..f3 and f4 (the new
+gripper) dealt in balanced rounds; ``f4`` scores the new gripper's sessions, ``known`` the
+others of the same draw (the control). Methods: ``trend``, ``trend_autotune``, ``autotune``,
+``context_only``, ``no_trend``; grids picked on an inner split of the training sessions;
+``train_seeds`` training seeds; MAE by executed depth (``by_depth``, as the evaluation's).
+
+Nothing here is tuned on unseen sessions, and the new gripper is fixed by the rule above
+before any run.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TextIO
+
+import numpy as np
+
+from trendid_ros.core.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
+from trendid_ros.core.evaluation.competitors import (
+    ContextConfig,
+    ContextOnlyAdapter,
+    GainAdapter,
+    PopulationTrendAdapter,
+)
+from trendid_ros.core.evaluation.config import EvalConfig
+from trendid_ros.core.evaluation.metrics import Scores
+from trendid_ros.core.evaluation.prequential import MethodFactory, Predictions, run_prequential
+from trendid_ros.core.evaluation.report import JsonValue, machine_info
+from trendid_ros.core.evaluation.splits import make_splits
+from trendid_ros.core.evaluation.tuning import (
+    CONTEXT_GRID,
+    GAIN_GRID,
+    _best,
+    _replayed,
+    inner_split,
+    record,
+)
+from trendid_ros.core.model import GraspModel, TrainConfig, train_model
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
+
+SEED_METHODS = ('trend', 'trend_autotune', 'context_only')
+"""Methods of the seed spread: ours and the two strongest competitors of the evaluation."""
+SHAPE_METHODS = ('trend', 'trend_autotune', 'autotune', 'context_only', 'no_trend')
+"""Methods of the shape-shift test."""
+SEED_STEP = 100
+"""Training seed k of a split is split seed + SEED_STEP k."""
+
+
+@dataclass(frozen=True)
+class SpreadConfig:
+    """Options of `run_spread`."""
+
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """Dataset, splits, shots, training, tracker: the evaluation's (same splits)."""
+    train_seeds: int = 3
+    """Training seeds per split (and of the shape test)."""
+    seed_splits: int = 5
+    """Splits of the seed spread (the evaluation's first ones)."""
+    shape_sim_seed: int = 11
+    """Simulator seed of the shape test's unseen sessions."""
+    shape_sessions_per_material: int = 8
+    """Unseen sessions per material of the shape test (factories dealt in rounds of 4)."""
+    smoke: bool = False
+    """A smoke run (`quick`): its figures are not results."""
+
+    def __post_init__(self) -> None:
+        if self.train_seeds < 1 or not 1 <= self.seed_splits <= self.eval.splits:
+            raise ValueError(
+                f'need train_seeds >= 1 and 1 <= seed_splits <= {self.eval.splits}, got '
+                f'{self.train_seeds}, {self.seed_splits}'
+            )
+        if self.shape_sessions_per_material < 4:
+            raise ValueError('shape_sessions_per_material must be >= 4 (one round of f1..f4)')
+
+    def quick(self) -> SpreadConfig:
+        """Smoke variant: the evaluation's quick data, 2 seeds, 1 split."""
+        ev = self.eval.quick()
+        return replace(
+            self,
+            eval=ev,
+            train_seeds=2,
+            seed_splits=1,
+            shape_sessions_per_material=4,
+            smoke=True,
+        )
+
+
+def shape_gripper(grippers: Sequence[GripperSpec] = GRIPPERS) -> GripperSpec:
+    """The midpoint of the grippers' span in every parameter (module docstring)."""
+
+    def mid(values: Sequence[float]) -> float:
+        return 0.5 * (min(values) + max(values))
+
+    return GripperSpec(
+        length_mm=mid([g.length_mm for g in grippers]),
+        width_mm=mid([g.width_mm for g in grippers]),
+        efficiency=mid([g.efficiency for g in grippers]),
+        capacity_mm3=mid([g.capacity_mm3 for g in grippers]),
+    )
+
+
+@dataclass(frozen=True)
+class _Picked:
+    gain: dict[str, GainConfig]
+    context: ContextConfig
+
+
+def _pick(
+    trend: FeatureCache, base: FeatureCache | None, sessions: Sequence[Session], shots: int
+) -> _Picked:
+    """The gain grids (replayed, as `tuning.pick`) and the context window, by inner NLL."""
+    unit = trend.model.config.time_unit_s
+    bases: dict[str, MethodFactory] = {
+        'trend_autotune': lambda _u: PopulationTrendAdapter(trend),
+    }
+    if base is not None:
+        bases['autotune'] = lambda _u: NoTrendAdapter(base)
+    gains = {}
+    for name, factory in bases.items():
+        rec = {s.name: record(factory, s, shots) for s in sessions}
+        gains[name], _ = _best(GAIN_GRID, _replayed(rec, unit, True), sessions, shots)
+    ctx, _ = _best(
+        CONTEXT_GRID, lambda c: lambda _u: ContextOnlyAdapter(trend, c), sessions, shots
+    )
+    return _Picked(gains, ctx)
+
+
+def _cache(model: GraspModel, sessions: Sequence[Session]) -> FeatureCache:
+    cache = FeatureCache(model)
+    for s in sessions:
+        cache.prefetch(s.images_mm)
+    return cache
+
+
+def _factories(
+    cfg: EvalConfig, trend: FeatureCache, base: FeatureCache | None, picked: _Picked
+) -> dict[str, MethodFactory]:
+    unit = trend.model.config.time_unit_s
+    out: dict[str, MethodFactory] = {
+        'trend': lambda _u: TrendAdapter(trend, cfg.tracker),
+        'trend_autotune': lambda _u: GainAdapter(
+            PopulationTrendAdapter(trend), picked.gain['trend_autotune'], unit
+        ),
+        'context_only': lambda _u: ContextOnlyAdapter(trend, picked.context),
+    }
+    if base is not None:
+        out['autotune'] = lambda _u: GainAdapter(
+            NoTrendAdapter(base), picked.gain['autotune'], unit
+        )
+        out['no_trend'] = lambda _u: NoTrendAdapter(base)
+    return out
+
+
+def _tuned(
+    train: Sequence[Session], tc: TrainConfig, cfg: EvalConfig, seed: int, with_base: bool
+) -> _Picked:
+    """Grids picked on an inner split of the training sessions (inner seed = seed + 1000)."""
+    inner, held = inner_split(len(train), cfg.tune_unseen, seed)
+    itc = replace(tc, seed=seed + 1000)
+    fit = [train[i] for i in inner]
+    held_s = [train[i] for i in held]
+    model = train_model(fit, itc)
+    base = _base(fit, itc, model) if with_base else None
+    return _pick(
+        _cache(model, held_s), None if base is None else _cache(base, held_s), held_s, cfg.shots
+    )
+
+
+def _base(sessions: Sequence[Session], tc: TrainConfig, model: GraspModel) -> GraspModel:
+    """The no-trend base model over the Trend model's frozen F."""
+    return train_model(sessions, replace(tc, model=replace(tc.model, trend_dim=0)), base=model)
+
+
+def _scores(parts: Sequence[Predictions]) -> dict[str, float]:
+    sc: Scores = Predictions.concat(parts).scores()
+    return {'mae_g': sc.mae_g, 'nll': sc.nll, 'coverage90': sc.coverage90}
+
+
+def _by_depth(
+    cfg: SimConfig, sessions: Sequence[Session], parts: Sequence[Predictions], bins: int = 3
+) -> list[float]:
+    edges = np.linspace(cfg.depth_min_mm, cfg.depth_max_mm, bins + 1)
+    depth = np.concatenate([s.depths_mm[p.index] for s, p in zip(sessions, parts, strict=True)])
+    err = np.concatenate([np.abs(p.y - p.mu) for p in parts])
+    k = np.clip(np.searchsorted(edges, depth, side='right') - 1, 0, bins - 1)
+    return [float(err[k == b].mean()) if np.any(k == b) else float('nan') for b in range(bins)]
+
+
+def _summary(per_seed: list[dict[str, dict[str, float]]], methods: Sequence[str]) -> JsonValue:
+    """Per method and metric: mean over seeds, std over seeds, each seed's value."""
+    out: dict[str, JsonValue] = {}
+    for m in methods:
+        row: dict[str, JsonValue] = {}
+        for key in ('mae_g', 'nll', 'coverage90'):
+            v = np.array([s[m][key] for s in per_seed])
+            row[key] = float(v.mean())
+            row[f'{key}_seed_std'] = float(v.std())
+            row[f'{key}_seeds'] = [float(x) for x in v]
+        out[m] = row
+    return out
+
+
+def run_seeds(cfg: SpreadConfig, out: TextIO) -> JsonValue:
+    """The ``seeds`` section (module docstring)."""
+    ev = cfg.eval
+    data = generate_dataset(ev.sim)
+    splits = make_splits(len(data), ev.unseen_per_split, ev.splits, ev.seed)[: cfg.seed_splits]
+    # scores[k][split][method]
+    scores: list[list[dict[str, dict[str, float]]]] = [[] for _ in range(cfg.train_seeds)]
+    for split in splits:
+        t0 = time.perf_counter()
+        train = [data[i] for i in split.train]
+        unseen = [data[i] for i in split.unseen]
+        tc = replace(ev.train, seed=split.seed)
+        picked = _tuned(train, tc, ev, split.seed, with_base=False)
+        for k in range(cfg.train_seeds):
+            model = train_model(train, replace(tc, seed=split.seed + SEED_STEP * k))
+            methods = _factories(ev, _cache(model, unseen), None, picked)
+            row = {
+                name: _scores([run_prequential(f, s, ev.shots) for s in unseen])
+                for name, f in methods.items()
+            }
+            scores[k].append(row)
+            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
+            print(f'  seeds: split {split.index} seed {k}: {cells}', file=out, flush=True)
+        print(f'  seeds: split {split.index} {time.perf_counter() - t0:.0f} s', file=out)
+    per_seed = [
+        {
+            m: {key: float(np.mean([r[m][key] for r in rows])) for key in rows[0][m]}
+            for m in rows[0]
+        }
+        for rows in scores
+    ]
+    summary = _summary(per_seed, SEED_METHODS)
+    assert isinstance(summary, dict)
+    for m in SEED_METHODS:
+        entry = summary[m]
+        assert isinstance(entry, dict)
+        for key in ('mae_g', 'nll'):
+            entry[f'{key}_split_std'] = float(
+                np.mean([np.std([r[m][key] for r in rows]) for rows in scores])
+            )
+    wins = [
+        float(
+            np.mean(
+                [
+                    r['trend']['nll'] < min(r['trend_autotune']['nll'], r['context_only']['nll'])
+                    for r in rows
+                ]
+            )
+        )
+        for rows in scores
+    ]
+    return {
+        'splits': len(splits),
+        'train_seeds': cfg.train_seeds,
+        'seed_offsets': [SEED_STEP * k for k in range(cfg.train_seeds)],
+        'methods': summary,
+        'trend_best_nll_fraction_seeds': wins,
+        'per_split': [
+            {str(s.index): scores[k][i] for i, s in enumerate(splits)}
+            for k in range(cfg.train_seeds)
+        ],
+    }
+
+
+def _shape_unseen(cfg: SpreadConfig, gripper: GripperSpec) -> list[Session]:
+    sim = replace(
+        cfg.eval.sim,
+        seed=cfg.shape_sim_seed,
+        sessions_per_material=cfg.shape_sessions_per_material,
+        grippers=(*GRIPPERS, gripper),
+        n_factories=len(GRIPPERS) + 1,
+    )
+    return generate_dataset(sim)
+
+
+def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
+    """The ``shape`` section (module docstring)."""
+    ev = cfg.eval
+    gripper = shape_gripper()
+    train = generate_dataset(ev.sim)
+    unseen = _shape_unseen(cfg, gripper)
+    new = f'f{len(GRIPPERS) + 1}'
+    groups: dict[str, list[Session]] = {
+        'f4': [s for s in unseen if s.name.startswith(f'{new}_')],
+        'known': [s for s in unseen if not s.name.startswith(f'{new}_')],
+    }
+    seed = ev.seed * 1000 + 500
+    tc = replace(ev.train, seed=seed)
+    picked = _tuned(train, tc, ev, seed, with_base=True)
+    per_seed: dict[str, list[dict[str, dict[str, float]]]] = {g: [] for g in groups}
+    depth: dict[str, dict[str, list[list[float]]]] = {g: {} for g in groups}
+    for k in range(cfg.train_seeds):
+        t0 = time.perf_counter()
+        model = train_model(train, replace(tc, seed=seed + SEED_STEP * k))
+        base = _base(train, replace(tc, seed=seed + SEED_STEP * k), model)
+        for g, sessions in groups.items():
+            methods = _factories(ev, _cache(model, sessions), _cache(base, sessions), picked)
+            row = {}
+            for name, f in methods.items():
+                parts = [run_prequential(f, s, ev.shots) for s in sessions]
+                row[name] = _scores(parts)
+                depth[g].setdefault(name, []).append(_by_depth(ev.sim, sessions, parts))
+            per_seed[g].append(row)
+            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
+            print(f'  shape: {g} seed {k}: {cells}', file=out, flush=True)
+        print(f'  shape: seed {k} {time.perf_counter() - t0:.0f} s', file=out)
+    edges = np.linspace(ev.sim.depth_min_mm, ev.sim.depth_max_mm, 4)
+    return {
+        'gripper': {
+            'length_mm': gripper.length_mm,
+            'width_mm': gripper.width_mm,
+            'efficiency': gripper.efficiency,
+            'capacity_mm3': gripper.capacity_mm3,
+        },
+        'sim_seed': cfg.shape_sim_seed,
+        'sessions': {g: len(s) for g, s in groups.items()},
+        'train_sessions': len(train),
+        'train_seeds': cfg.train_seeds,
+        'picked': {
+            **{n: {'q_v': c.q_v, 'q_g': c.q_g, 'p0': c.p0} for n, c in picked.gain.items()},
+            'context_only': {'window': float(picked.context.window)},
+        },
+        **{g: _summary(per_seed[g], SHAPE_METHODS) for g in groups},
+        'by_depth': {
+            'edges_mm': [float(e) for e in edges],
+            **{
+                g: {m: [float(x) for x in np.nanmean(v, axis=0)] for m, v in d.items()}
+                for g, d in depth.items()
+            },
+        },
+    }
+
+
+SMOKE_NOTE = 'SMOKE RUN (--quick): checks that it runs; its figures are not results'
+"""Stored in a smoke run's report (``smoke_run``)."""
+
+
+def run_spread(
+    cfg: SpreadConfig, out: TextIO, sections: Sequence[str] = ('seeds', 'shape')
+) -> dict[str, JsonValue]:
+    """The report: ``seeds`` and ``shape`` (module docstring), machine, timings."""
+    runs: dict[str, Callable[[SpreadConfig, TextIO], JsonValue]] = {
+        'seeds': run_seeds,
+        'shape': run_shape,
+    }
+    report: dict[str, JsonValue] = {'smoke_run': SMOKE_NOTE if cfg.smoke else ''}
+    report['machine'] = machine_info()
+    timings: dict[str, JsonValue] = {}
+    for name in sections:
+        t0 = time.perf_counter()
+        print(f'{name}:', file=out, flush=True)
+        report[name] = runs[name](cfg, out)
+        timings[f'{name}_s'] = time.perf_counter() - t0
+    report['timings'] = timings
+    return report
