@@ -443,7 +443,7 @@ class GraspWeightNode(LifecycleNode):
         now = time.monotonic()
         try:
             image = self._region(convert.image_to_mm(msg))
-            valid = float(np.isfinite(image).mean())
+            valid = np.count_nonzero(np.isfinite(image)) / image.size  # 4x bool .mean()
             if valid < max(self.params.min_valid_fraction, 1e-12):
                 raise InputRejectedError(
                     'image_invalid',
