@@ -72,9 +72,8 @@ def _seed_pm(d: dict[str, Any], key: str) -> str:
 
 def _met(report: dict[str, Any], name: str) -> str:
     c = next(c for c in report['checks'] if c['name'] == name)
-    return f'{c["op"]} {c["goal"]:g}{c["unit"] and " " + c["unit"]}: ' + (
-        'met' if c['passed'] else '**missed**'
-    )
+    unit = {'': '', 'x': 'x'}.get(c['unit'], f' {c["unit"]}')
+    return f'{c["op"]} {c["goal"]:g}{unit}: ' + ('met' if c['passed'] else '**missed**')
 
 
 def _speed(r: dict[str, Any]) -> list[str]:

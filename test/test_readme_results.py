@@ -21,3 +21,14 @@ def test_reports_are_real_runs_and_name_their_machine() -> None:
         report = load(name)
         assert report['smoke_run'] == '' and report['splits'] == 5, name
         assert report['machine']['cpu_model'] in README, name
+
+
+def test_spread_and_speed_tables_are_real_runs() -> None:
+    tables = {(file, kind) for file, kind, _ in MARK.findall(README)}
+    assert {('spread.json', 'seeds'), ('spread.json', 'shape'), ('bench.json', 'speed')} <= tables
+    spread, bench = load('spread.json'), load('bench.json')
+    assert spread['smoke_run'] == '' and spread['seeds']['train_seeds'] >= 3
+    assert spread['seeds']['splits'] == load('evaluate.json')['splits']
+    assert bench['quick'] is False
+    for report in (spread, bench):
+        assert report['machine']['cpu_model'] in README
