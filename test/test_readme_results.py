@@ -26,8 +26,10 @@ def test_reports_are_real_runs_and_name_their_machine() -> None:
 def test_spread_and_speed_tables_are_real_runs() -> None:
     tables = {(file, kind) for file, kind, _ in MARK.findall(README)}
     assert {('spread.json', 'seeds'), ('spread.json', 'shape'), ('bench.json', 'speed')} <= tables
+    assert ('spread_f4x4.json', 'shape') in tables  # the first, smaller draw, shown beside
     spread, bench = load('spread.json'), load('bench.json')
     assert spread['smoke_run'] == '' and spread['seeds']['train_seeds'] >= 3
+    assert load('spread_f4x4.json')['shape']['sessions'] == {'f4': 4, 'known': 12}
     assert spread['seeds']['splits'] == load('evaluate.json')['splits']
     assert bench['quick'] is False
     for report in (spread, bench):

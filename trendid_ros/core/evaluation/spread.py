@@ -82,8 +82,9 @@ class SpreadConfig:
     """Splits of the seed spread (the evaluation's first ones)."""
     shape_sim_seed: int = 11
     """Simulator seed of the shape test's unseen sessions."""
-    shape_sessions_per_material: int = 8
-    """Unseen sessions per material of the shape test (factories dealt in rounds of 4)."""
+    shape_sessions_per_material: int = 16
+    """Unseen sessions per material of the shape test (factories dealt in rounds of 4: a quarter
+    are the new gripper's)."""
     smoke: bool = False
     """A smoke run (`quick`): its figures are not results."""
 
