@@ -252,6 +252,26 @@ def render(report: dict[str, Any], kind: str) -> str:
                 *(f'{v:.3f}' for v in sh['by_depth']['f4'][name]),
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'shape_draws':
+        draws = report['shape']['draws']
+        names = ('trend', 'context_only', 'trend_autotune', 'autotune')
+        rows = [
+            '| draw (simulator seed) | new-gripper sessions | '
+            + ' | '.join(f'`{n}` MAE g | NLL' for n in names)
+            + ' |',
+            '| --- | --- |' + ' --- | --- |' * len(names),
+        ]
+        for seed, d in draws.items():
+            cells = [f'{d["f4"][n]["mae_g"]:.3f} | {d["f4"][n]["nll"]:.3f}' for n in names]
+            rows.append(f'| {seed} | {d["f4_sessions"]} | ' + ' | '.join(cells) + ' |')
+        mean = [
+            ' | '.join(
+                f'{sum(d["f4"][n][k] for d in draws.values()) / len(draws):.3f}'
+                for k in ('mae_g', 'nll')
+            )
+            for n in names
+        ]
+        rows.append(f'| mean of the {len(draws)} draws | | ' + ' | '.join(mean) + ' |')
     else:
         raise ValueError(f'unknown README table kind {kind}')
     return '\n'.join(rows) + '\n'

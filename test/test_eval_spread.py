@@ -65,3 +65,6 @@ def test_quick_spread_writes_every_interface_key(tmp_path: Path) -> None:
         for name in SHAPE_METHODS:
             assert math.isfinite(shape[group][name]['mae_g']) and shape[group][name]['nll'] > 0
     assert len(shape['by_depth']['f4']['trend']) == 3
+    draws = shape['draws']
+    assert list(draws) == ['11', '12'] and draws['12']['f4_sessions'] == 2
+    assert draws['11']['f4'] == shape['f4']  # the first draw is the main one

@@ -27,6 +27,7 @@ def test_spread_and_speed_tables_are_real_runs() -> None:
     tables = {(file, kind) for file, kind, _ in MARK.findall(README)}
     assert {('spread.json', 'seeds'), ('spread.json', 'shape'), ('bench.json', 'speed')} <= tables
     assert ('spread_f4x4.json', 'shape') in tables  # the first, smaller draw, shown beside
+    assert ('spread.json', 'shape_draws') in tables
     spread, bench = load('spread.json'), load('bench.json')
     assert spread['smoke_run'] == '' and spread['seeds']['train_seeds'] >= 3
     assert load('spread_f4x4.json')['shape']['sessions'] == {'f4': 4, 'known': 12}

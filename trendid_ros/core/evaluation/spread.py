@@ -20,7 +20,9 @@ so the change is a change of the curve's shape over depth, which a gain on the p
 cannot express. The models train on the whole default dataset (the three factories'
 grippers); unseen: sessions of another simulator seed with factories f1..f3 and f4 (the new
 gripper) dealt in balanced rounds; ``f4`` scores the new gripper's sessions, ``known`` the
-others of the same draw (the control). Methods: ``trend``, ``trend_autotune``, ``autotune``,
+others of the same draw (the control); ``draws.<sim seed>.f4``: the new gripper's sessions
+of ``shape_draws`` draws (simulator seeds shape_sim_seed + 0, 1, ..), the same models.
+Methods: ``trend``, ``trend_autotune``, ``autotune``,
 ``context_only``, ``no_trend``; grids picked on an inner split of the training sessions;
 ``train_seeds`` training seeds; MAE by executed depth (``by_depth``, as the evaluation's).
 
@@ -85,6 +87,9 @@ class SpreadConfig:
     shape_sessions_per_material: int = 16
     """Unseen sessions per material of the shape test (factories dealt in rounds of 4: a quarter
     are the new gripper's)."""
+    shape_draws: int = 3
+    """Draws of the shape test's unseen sessions: simulator seeds shape_sim_seed + 0, 1, ..
+    (the first also scores the known grippers and the depth bins)."""
     smoke: bool = False
     """A smoke run (`quick`): its figures are not results."""
 
@@ -94,6 +99,8 @@ class SpreadConfig:
                 f'need train_seeds >= 1 and 1 <= seed_splits <= {self.eval.splits}, got '
                 f'{self.train_seeds}, {self.seed_splits}'
             )
+        if self.shape_draws < 1:
+            raise ValueError(f'shape_draws must be >= 1, got {self.shape_draws}')
         if self.shape_sessions_per_material < 4:
             raise ValueError('shape_sessions_per_material must be >= 4 (one round of f1..f4)')
 
@@ -106,6 +113,7 @@ class SpreadConfig:
             train_seeds=2,
             seed_splits=1,
             shape_sessions_per_material=4,
+            shape_draws=2,
             smoke=True,
         )
 
@@ -289,10 +297,10 @@ def run_seeds(cfg: SpreadConfig, out: TextIO) -> JsonValue:
     }
 
 
-def _shape_unseen(cfg: SpreadConfig, gripper: GripperSpec) -> list[Session]:
+def _shape_unseen(cfg: SpreadConfig, gripper: GripperSpec, draw: int = 0) -> list[Session]:
     sim = replace(
         cfg.eval.sim,
-        seed=cfg.shape_sim_seed,
+        seed=cfg.shape_sim_seed + draw,
         sessions_per_material=cfg.shape_sessions_per_material,
         grippers=(*GRIPPERS, gripper),
         n_factories=len(GRIPPERS) + 1,
@@ -314,7 +322,14 @@ def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
     seed = ev.seed * 1000 + 500
     tc = replace(ev.train, seed=seed)
     picked = _tuned(train, tc, ev, seed, with_base=True)
+    extra = {
+        cfg.shape_sim_seed + i: [
+            s for s in _shape_unseen(cfg, gripper, i) if s.name.startswith(f'{new}_')
+        ]
+        for i in range(1, cfg.shape_draws)
+    }
     per_seed: dict[str, list[dict[str, dict[str, float]]]] = {g: [] for g in groups}
+    draws = {cfg.shape_sim_seed: per_seed['f4'], **{k: [] for k in extra}}
     depth: dict[str, dict[str, list[list[float]]]] = {g: {} for g in groups}
     for k in range(cfg.train_seeds):
         t0 = time.perf_counter()
@@ -330,6 +345,17 @@ def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
             per_seed[g].append(row)
             cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
             print(f'  shape: {g} seed {k}: {cells}', file=out, flush=True)
+        for sim_seed, sessions in extra.items():
+            methods = _factories(ev, _cache(model, sessions), _cache(base, sessions), picked)
+            draws[sim_seed].append(
+                {
+                    name: _scores([run_prequential(f, s, ev.shots) for s in sessions])
+                    for name, f in methods.items()
+                }
+            )
+            row = draws[sim_seed][-1]
+            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
+            print(f'  shape: f4 of draw {sim_seed} seed {k}: {cells}', file=out, flush=True)
         print(f'  shape: seed {k} {time.perf_counter() - t0:.0f} s', file=out)
     edges = np.linspace(ev.sim.depth_min_mm, ev.sim.depth_max_mm, 4)
     return {
@@ -348,6 +374,13 @@ def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
             'context_only': {'window': float(picked.context.window)},
         },
         **{g: _summary(per_seed[g], SHAPE_METHODS) for g in groups},
+        'draws': {
+            str(k): {
+                'f4_sessions': len(extra.get(k, groups['f4'])),
+                'f4': _summary(v, SHAPE_METHODS),
+            }
+            for k, v in draws.items()
+        },
         'by_depth': {
             'edges_mm': [float(e) for e in edges],
             **{
