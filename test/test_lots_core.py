@@ -318,3 +318,22 @@ def test_a_lot_after_a_night_starts_anew_on_its_first_grasp() -> None:
             if step.change is not None:
                 fired.append((k, i, step.change.onset, step.change.grasps_in_lot))
     assert fired == [(1, 0, 1, 45)]
+
+
+@pytest.mark.parametrize(
+    'field, value',
+    [
+        ('threshold', 0.0),
+        ('step_cap', -1.0),
+        ('min_grasps', 0),
+        ('max_gap_s', 0.0),
+        ('population_weight', 1.5),
+        ('max_components', -1),
+        ('component_scale', 0.0),
+    ],
+)
+def test_bad_lot_options_are_refused_by_name(field: str, value: float) -> None:
+    from trendid_ros.core.lots import LotConfigError
+
+    with pytest.raises(LotConfigError, match=field.split('_')[0]):
+        LotConfig(**{field: value})  # type: ignore[arg-type]

@@ -310,7 +310,9 @@ class LotTracker:
         journaled choice, not chosen again); 0: an announced start. ``exclude``: the lot
         that ended at the change (no candidate for this lot, as live). The rest go through
         `add` (which may detect again); returns the last LotStep, None without grasps. The
-        library given to the constructor is the one saved after the change.
+        library given to the constructor is the one saved after the change. Not atomic: a
+        grasp whose `add` diverges raises TrendDivergedError with the grasps before it
+        applied (skip it and resume the rest with `add`, as live).
         """
         self._s = self._fresh(self._s.material)
         comps = self._components
