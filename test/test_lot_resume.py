@@ -1,8 +1,10 @@
-"""A restarted node's current lot equals the live one: `resume_lot` against a LotTracker that
-lived through the change (shipped model, simulated lots, the library through its file)."""
+"""A restarted node's current lot equals the live one: `TrendWorker.resume` (the node's refit,
+through `LotTracker.resume`) against a LotTracker that lived through the change (shipped
+model, simulated lots, the library through its file)."""
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
 from pathlib import Path
 
@@ -18,10 +20,12 @@ from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
 from trendid_ros.nodes import convert
 from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
-from trendid_ros.nodes.journal import Journal
-from trendid_ros.nodes.lot_resume import GraspTuple, _component_prior, lot_id, resume_lot
+from trendid_ros.nodes.journal import Journal, LotMark
 
 CELL = '/grasp_weight_predictor'
+
+GraspTuple = tuple[np.ndarray, float, float, float]
+"""(features, depth_mm, weight_g, t_s) of one labelled grasp."""
 
 pytestmark = pytest.mark.slow  # closed loops on the shipped model, a few seconds
 
@@ -56,8 +60,19 @@ def _play(t: LotTracker, cell: SimCell, n: int, out: list[GraspTuple]) -> list[i
 def _same(a: LotTracker, b: LotTracker) -> None:
     np.testing.assert_allclose(a.posterior.Z, b.posterior.Z, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.posterior.cov, b.posterior.cov, rtol=0, atol=1e-9)
-    assert (a.component, a.grasps_in_lot, lot_id(a)) == (b.component, b.grasps_in_lot, lot_id(b))
+    assert (a.component, a.grasps_in_lot, a.lot_id) == (b.component, b.grasps_in_lot, b.lot_id)
     assert a.cusum == pytest.approx(b.cusum, abs=1e-9)
+
+
+def _resume(t: LotTracker, lot: list[GraspTuple], mark: LotMark) -> list[LotChanged]:
+    """The node's refit of the current lot into t; the changes it detected on the way."""
+    changes: list[LotChanged] = []
+    worker = TrendWorker(
+        _model(), t, lambda u: None, lambda e: pytest.fail(repr(e)), on_lot=changes.append
+    )
+    items = [LabelledItem(np.asarray(f, dtype=np.float32), d, w, ts) for f, d, w, ts in lot]
+    worker.resume(items, mark)
+    return changes
 
 
 def _restarted(live: LotTracker, path: Path) -> LotTracker:
@@ -85,7 +100,8 @@ def test_resume_after_a_detection_equals_the_live_tracker(
     component = live2.component
     restarted = _restarted(live, tmp_path / 'lots.json')
     lot = grasps[fired[0] + 1 - change.onset :]
-    assert resume_lot(restarted, lot, change.onset, component, change.ended.lot_id) == ([], [])
+    mark = LotMark('detected', onset=change.onset, ended_lot=change.ended.lot_id)
+    assert _resume(restarted, lot, dataclasses.replace(mark, component=component)) == []
     _same(restarted, live)
     more: list[GraspTuple] = []  # and they go on alike
     cell = SimCell(SimConfig(), 'f2', 'chili', 90001, date='2026-04-01')
@@ -102,13 +118,13 @@ def test_resume_after_an_announced_change_equals_the_live_tracker(tmp_path: Path
     live = _tracker(library_from_model(_model()))
     grasps: list[GraspTuple] = []
     _play(live, SimCell(SimConfig(), 'f1', 'green_onion', 90000), 6, grasps)
-    ended = lot_id(live)
+    ended = live.lot_id
     event = live.new_lot('announced', 1e10)
     assert event.ended is not None and event.ended.lot_id == ended
     lot: list[GraspTuple] = []
     _play(live, SimCell(SimConfig(), 'f3', 'chili', 90002, date='2026-04-01'), 5, lot)
     restarted = _restarted(live, tmp_path / 'lots.json')
-    assert resume_lot(restarted, lot, 0, '', ended) == ([], [])
+    assert _resume(restarted, lot, LotMark('announced', ended_lot=ended)) == []
     _same(restarted, live)
 
 
@@ -166,15 +182,19 @@ def live_at(grasps: list[GraspTuple]) -> np.ndarray:
 
 
 def test_a_component_that_left_the_mixture_is_rebuilt_from_the_library() -> None:
+    """The component a detection chose, no longer among the mixture's newest lots, starts
+    the resumed lot from the library as it did from the mixture."""
     library = library_from_model(_model())
-    t = _tracker(library, LotConfig(max_components=1))  # the newest training lot only
     old = library.records[0].lot_id
-    assert t._components is not None and old not in t._components.names
-    full = _tracker(library)._components  # the mixture that had it
-    assert full is not None
-    c = full.names.index(old)
-    prior = _component_prior(t, old)
-    assert prior is not None
-    np.testing.assert_array_equal(prior[0], full.means[c])
-    np.testing.assert_allclose(prior[1], full.precision(c), rtol=1e-12)
-    assert _component_prior(t, 'population') is None and _component_prior(t, 'gone') is None
+    full = _tracker(library)  # the mixture that had it
+    cut = _tracker(library, LotConfig(max_components=1))  # the newest training lot only
+    assert full._components is not None and cut._components is not None
+    assert old not in cut._components.names and old in full._components.names
+    lot: list[GraspTuple] = []
+    _play(_tracker(library), SimCell(SimConfig(), 'f2', 'chili', 90001), 3, lot)
+    full.resume(lot[:2], 2, old)
+    cut.resume(lot[:2], 2, old)
+    assert full.component == cut.component == old
+    np.testing.assert_allclose(cut.posterior.Z, full.posterior.Z, rtol=0, atol=1e-9)
+    cut.resume(lot[:2], 2, 'gone')
+    assert cut.component == 'population'

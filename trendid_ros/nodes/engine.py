@@ -41,10 +41,10 @@ import numpy.typing as npt
 
 from trendid_ros.core.lots import LotEvent, LotTracker
 from trendid_ros.core.model import GraspModel, TrendPosterior
+from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
 from trendid_ros.nodes.journal import Journal, JournalError, LotMark
-from trendid_ros.nodes.lot_resume import lot_id, resume_lot
 from trendid_ros.nodes.params import NodeParams
 
 FeatArray = npt.NDArray[np.float32]
@@ -259,27 +259,34 @@ class TrendWorker:
     def resume(self, items: list[LabelledItem], mark: LotMark | None) -> None:
         """Rebuild the current lot from the journal (its grasps and the change it began with).
 
-        :func:`lot_resume.resume_lot` puts the lot back as the live tracker had it (the onset
-        grasps refitted from the journaled component, the ended lot masked); a change it
-        detects on the way (the node died before journaling it) is journaled and reported.
+        `LotTracker.resume` puts the lot's start back as the live tracker had it (the onset
+        grasps refitted from the journaled component, the ended lot masked); the rest go
+        through `LotTracker.add` as they did live: an update that diverges is skipped (it was
+        rolled back live too), and a change detected on the way (the node died before
+        journaling it) is journaled and reported.
         """
         if not items:
             return
-        onset = mark.onset if mark is not None and mark.reason == 'detected' else 0
-        fired, errors = resume_lot(
-            self._tracker,
-            [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in items],
+        detected = mark is not None and mark.reason == 'detected'
+        onset = min(mark.onset, len(items)) if mark is not None and detected else 0
+        grasps = [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in items]
+        t = self._tracker
+        t.resume(
+            grasps[:onset],
             onset,
             mark.component if mark is not None else '',
             mark.ended_lot if mark is not None else '',
         )
-        for e in errors:
-            self._on_error(e)
-        self.posterior = self._tracker.posterior
-        self.component = self._tracker.component
-        for step in fired:
-            assert step.change is not None
-            self._changed(step.change, step.posterior)
+        for g in grasps[onset:]:
+            try:
+                step = t.add(*g)
+            except TrendDivergedError as e:
+                self._on_error(e)
+                continue
+            if step.change is not None:
+                self._changed(step.change, step.posterior)
+        self.posterior = t.posterior
+        self.component = t.component
 
     def new_lot_now(self, t_s: float) -> None:
         """An announced lot change, in the caller's thread (the worker runs this)."""
@@ -357,7 +364,7 @@ class TrendWorker:
             if journal is not None and isinstance(item, _Reset):
                 t = self._tracker
                 mark = LotMark('announced', item.t_s, grasps_in_lot=t.grasps_in_lot)
-                journal.append_reset(dataclasses.replace(mark, ended_lot=lot_id(t)))
+                journal.append_reset(dataclasses.replace(mark, ended_lot=t.lot_id))
             elif (
                 journal is not None
                 and isinstance(item, LabelledItem)

@@ -333,7 +333,7 @@ class LotTracker:
                     self._count(
                         g, comps.log_likelihoods(self.model, g.feat, g.depth_mm, g.weight_g)
                     )
-                post = self._refit(component if component in comps.names else POPULATION)
+                post = self._refit(component)
             self._after_update(post)
             step = LotStep(post, None, self.component)
         for g in items:
@@ -417,11 +417,10 @@ class LotTracker:
 
     def _refit(self, name: str) -> TrendPosterior:
         """The tracker refitted on the lot's booked grasps from the component ``name``."""
-        s, comps = self._s, self._components
-        assert comps is not None
-        c = comps.names.index(name)
-        s.component = name
-        self._tracker.reset(None if c == 0 else (comps.means[c], comps.precision(c)))
+        s = self._s
+        prior = self._start_prior(name)
+        s.component = name if prior is not None else POPULATION
+        self._tracker.reset(prior)
         s.prior = self._tracker.posterior
         lot = list(s.recent)[-s.grasps :]
         return self._tracker.add_many(
@@ -430,6 +429,25 @@ class LotTracker:
             [g.weight_g for g in lot],
             [g.t_s for g in lot],
         )
+
+    def _start_prior(self, name: str) -> tuple[FloatArray, FloatArray] | None:
+        """(mean, precision) of Z_0 of the library component ``name``; None: the population.
+
+        Found in the mixture, else in the library: a resumed lot's component may have left
+        the mixture (its newest ``max_components`` lots) when the ended lot joined it; the
+        library builds it the same way (start state, ``component_scale`` S_0).
+        """
+        comps = self._components
+        assert comps is not None
+        if name in comps.names[1:]:
+            c = comps.names.index(name)
+            return comps.means[c], comps.precision(c)
+        for r in self.library.records if self.library is not None else ():
+            if r.lot_id == name:
+                s0 = np.asarray(self.model.prior.cov, dtype=np.float64)
+                prec = np.linalg.inv(self.cfg.component_scale * s0)
+                return np.asarray(r.start_state), readonly(prec)
+        return None
 
     def _after_update(self, post: TrendPosterior) -> None:
         s = self._s
