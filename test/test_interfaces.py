@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotRecord, TrendState
 
 from trendid_ros.bagio.layout import (
     GRASP_PREDICTION_TYPE,
     INTERFACES_PACKAGE,
     LOT_CHANGE_TYPE,
+    LOT_RECORD_TYPE,
     TREND_STATE_TYPE,
     TYPESTORE,
     interface_msg_dir,
@@ -52,11 +53,25 @@ FIELDS: dict[str, dict[str, Any]] = {
         'score': 12.5,
         'grasps_in_lot': 37,
     },
+    LOT_RECORD_TYPE: {
+        'format_version': LotRecord.FORMAT_VERSION,
+        'lot_id': 'cell2:1767000100.250000',
+        'material': 'rice',
+        'cell': 'cell2',
+        'model_fingerprint': 'ab' * 32,
+        't_start_s': 1_767_000_100.25,
+        't_end_s': 1_767_000_123.456789012,
+        'grasps': 23,
+        'start_state': RNG.normal(size=4),
+        'final_state': RNG.normal(size=4),
+        'final_covariance': np.eye(4).ravel() * 0.2,
+    },
 }
 RCLPY = {
     GRASP_PREDICTION_TYPE: GraspPrediction,
     TREND_STATE_TYPE: TrendState,
     LOT_CHANGE_TYPE: LotChange,
+    LOT_RECORD_TYPE: LotRecord,
 }
 
 

@@ -9,6 +9,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GraspPrediction.msg"
   "msg/TrendState.msg"
   "msg/LotChange.msg"
+  "msg/LotRecord.msg"
   DEPENDENCIES std_msgs
 )
 

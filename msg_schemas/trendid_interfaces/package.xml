@@ -3,7 +3,7 @@
 <package format="3">
   <name>trendid_interfaces</name>
   <version>0.1.0</version>
-  <description>Messages of trendid_ros: the stamped grasp prediction, the Trend state with its covariance and the lot-change event, in SI units.</description>
+  <description>Messages of trendid_ros: the stamped grasp prediction, the Trend state with its covariance, the lot-change event and the fleet lot record, in SI units.</description>
   <maintainer email="trendid@example.com">trendid_ros developers</maintainer>
   <license>Apache-2.0</license>
 

@@ -66,6 +66,7 @@ WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
 GRASP_PREDICTION_TYPE = 'trendid_interfaces/msg/GraspPrediction'
 TREND_STATE_TYPE = 'trendid_interfaces/msg/TrendState'
 LOT_CHANGE_TYPE = 'trendid_interfaces/msg/LotChange'
+LOT_RECORD_TYPE = 'trendid_interfaces/msg/LotRecord'
 
 STANDARD_GRAVITY = 9.80665
 """g in m/s^2: grams = 1000 * force_z_N / g."""

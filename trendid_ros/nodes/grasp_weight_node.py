@@ -35,6 +35,7 @@ import re
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -132,8 +133,12 @@ class GraspWeightNode(LifecycleNode):
     stats: NodeStats
     """Counters of ``/diagnostics`` (configured states only)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(
+        self, model_loader: Callable[[str], GraspModel] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(topics.NODE_NAME, **kwargs)
+        self._load_model = model_loader or _load_model
+        """model_path -> model at configure (fleet_host passes one shared copy for its cells)."""
         torch.set_num_threads(1)
         self._rejections = Rejections(self.get_logger().warning)
         self.autostart = bool(self._declare('autostart', NodeParams.autostart))
@@ -243,7 +248,7 @@ class GraspWeightNode(LifecycleNode):
 
     def _configure(self) -> None:
         model_path = str(self._param('model_path', NodeParams.model_path))
-        self.model = _load_model(model_path)
+        self.model = self._load_model(model_path)
         cfg = self.model.config
         self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
         self._model_region_mm = float(cfg.region_mm)

@@ -1,0 +1,209 @@
+# mypy: disable-error-code="no-untyped-call"
+"""``fleet_host``: several cells' ``grasp_weight_predictor`` nodes in one process, one model.
+
+    python -m trendid_ros.nodes.fleet_host --ros-args -p model_path:=model.pt \\
+        -p cells:="['cell1', 'cell2', 'cell3']" -p state_root:=/var/lib/trendid
+
+Each cell K is a :class:`GraspWeightNode` in namespace ``/K`` (its topics ``/K/depth/...``,
+services ``/K/grasp_weight_predictor/...``, its own Trend, journal in ``state_root/K`` and
+lifecycle), exactly as a separate ``grasp_weight_node`` process with ``namespace:=K`` would
+be. All cells share one :class:`SharedModels` copy of the weights (the model is immutable
+after loading: eval mode, no gradients, read-only arrays, so concurrent forwards are safe).
+A ``MultiThreadedExecutor`` runs the cells side by side; each node keeps its own mutually
+exclusive default callback group, so one cell's callbacks never run concurrently with each
+other (the node's single-threaded assumptions hold) while different cells' do.
+
+Parameters of the host node ``fleet_host`` (root namespace): ``cells`` (names, each a valid
+ROS namespace token), ``model_path``, ``state_root`` ('' = no journals), ``threads``
+(executor threads; 0 = one per cell plus one, at most the CPU count plus one). Any other
+parameter reaches the cells through the usual ROS global arguments (``-p name:=value`` for
+all, or a ``--params-file`` with ``/cellK/grasp_weight_predictor:`` keys for one).
+Exit 1 if a cell cannot start.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from rclpy.utilities import ok, try_shutdown
+
+from trendid_ros import rosenv
+from trendid_ros.core.model import GraspModel
+from trendid_ros.nodes.grasp_weight_node import (
+    FINAL_SPIN_S,
+    GraspWeightNode,
+    NodeStartError,
+    _load_model,
+)
+
+HOST_NAME = 'fleet_host'
+"""Node name of the host's own (parameter-holding) node."""
+
+_CELL = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
+
+
+class SharedModels:
+    """``model_path -> GraspModel``, loaded once per resolved path (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._models: dict[str, GraspModel] = {}
+
+    def __call__(self, path: str) -> GraspModel:
+        """The model of ``path``, loaded on first use (NodeStartError as the node's)."""
+        key = str(Path(path).resolve()) if path else path
+        with self._lock:
+            model = self._models.get(key)
+            if model is None:
+                model = self._models[key] = _load_model(path)
+            return model
+
+    @property
+    def loaded(self) -> int:
+        """Distinct models in memory."""
+        with self._lock:
+            return len(self._models)
+
+
+def check_cells(cells: list[str]) -> list[str]:
+    """The cell names, or NodeStartError naming the bad or repeated one."""
+    if not cells:
+        raise NodeStartError('parameter cells is empty: name at least one cell, e.g. [cell1]')
+    for c in cells:
+        if not _CELL.fullmatch(c):
+            raise NodeStartError(
+                f'parameter cells: {c!r} is not a ROS namespace token (letter, then letters, '
+                'digits, _)'
+            )
+    dup = sorted({c for c in cells if cells.count(c) > 1})
+    if dup:
+        raise NodeStartError(f'parameter cells: {", ".join(dup)} named more than once')
+    return list(cells)
+
+
+def make_cells(
+    cells: list[str],
+    model_path: str,
+    state_root: str,
+    models: SharedModels,
+    **node_kwargs: object,
+) -> list[GraspWeightNode]:
+    """One configured and active node per cell (in namespace ``/cell``), one model for all."""
+    nodes: list[GraspWeightNode] = []
+    try:
+        for cell in check_cells(cells):
+            overrides = [Parameter('model_path', value=model_path)]
+            if state_root:
+                overrides.append(Parameter('state_dir', value=str(Path(state_root) / cell)))
+            node = GraspWeightNode(
+                model_loader=models,
+                namespace=cell,
+                parameter_overrides=overrides,
+                **node_kwargs,  # type: ignore[arg-type]
+            )
+            nodes.append(node)
+            if node.autostart:
+                try:
+                    node.configure_and_activate()
+                except NodeStartError as e:
+                    raise NodeStartError(f'cell {cell}: {e}') from e
+    except BaseException:
+        close_cells(nodes)
+        raise
+    return nodes
+
+
+def close_cells(nodes: list[GraspWeightNode]) -> None:
+    """Stop every cell's worker, close its journal, destroy it."""
+    for node in reversed(nodes):
+        node.close()
+        node.destroy_node()
+    nodes.clear()
+
+
+def default_threads(cells: int) -> int:
+    """One executor thread per cell plus one, at most the CPU count plus one."""
+    return min(cells, os.cpu_count() or 1) + 1
+
+
+def _all_finished(nodes: list[GraspWeightNode]) -> Future:
+    """Done once every cell went through its shutdown transition."""
+    done = Future()
+    left = {id(n) for n in nodes}
+    lock = threading.Lock()
+
+    def finished(node: GraspWeightNode) -> None:
+        with lock:
+            left.discard(id(node))
+            if not left and not done.done():
+                done.set_result(True)
+
+    for n in nodes:
+        n.finished.add_done_callback(lambda _, n=n: finished(n))
+    return done
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: spin every cell until SIGINT/SIGTERM or all took the shutdown transition."""
+    host: Node | None = None
+    nodes: list[GraspWeightNode] = []
+    code = 0
+    rosenv.use_fastdds_profile()
+    try:
+        rclpy.init(args=args)
+        host = Node(HOST_NAME)
+        try:
+            cells = list(host.declare_parameter('cells', Parameter.Type.STRING_ARRAY).value or [])
+        except InvalidParameterTypeException as e:
+            raise NodeStartError(
+                f'parameter cells must be a list of names, e.g. cells:=[cell1,cell2] ({e})'
+            ) from e
+        model_path = str(host.declare_parameter('model_path', '').value)
+        state_root = str(host.declare_parameter('state_root', '').value)
+        threads = int(host.declare_parameter('threads', 0).value)
+        models = SharedModels()
+        t0 = time.perf_counter()
+        nodes = make_cells(cells, model_path, state_root, models)
+        threads = threads or default_threads(len(nodes))
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(host)
+        for n in nodes:
+            executor.add_node(n)
+        host.get_logger().info(
+            f'serving cells {", ".join(cells)} with {models.loaded} model copy '
+            f'({model_path}), {threads} executor threads, started in '
+            f'{time.perf_counter() - t0:.2f} s'
+        )
+        executor.spin_until_future_complete(_all_finished(nodes))
+        deadline = time.monotonic() + FINAL_SPIN_S
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=deadline - time.monotonic())
+    except NodeStartError as e:
+        rclpy.logging.get_logger(HOST_NAME).fatal(f'cannot start: {e}')
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if ok():
+            raise
+    finally:
+        close_cells(nodes)
+        if host is not None:
+            host.destroy_node()
+        try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
