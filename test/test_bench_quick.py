@@ -22,6 +22,7 @@ KEYS = {
     'train': ('seconds', 'samples', 'epochs'),
     'replay': ('realtime_factor', 'labelled_grasps_sent', 'labelled_grasps_seen'),
     'node': ('rss_mb',),
+    'fleet': ('rss_ratio', 'p99_ratio'),
     'machine': ('cores', 'threads'),
 }
 
@@ -70,12 +71,15 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
     assert report['train']['samples'] == 4 * 45
     assert report['node']['peak_rss_mb'] >= report['node']['rss_mb']
     assert report['quick'] is True
+    f = report['fleet']
+    assert (f['one']['cells'], f['many']['cells']) == (1, 3)
+    assert f['many']['pooled_answered'] >= 3 * f['many']['answered'] * 0.8  # every cell answers
 
 
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 8
+    assert len(names) == 10
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line

@@ -44,6 +44,12 @@ class BenchConfig:
     """Adam steps at most per update of the fine-tuning baseline."""
     replay_loops: int = 2
     """Passes over the replayed bag (the first one warms the node up; all are timed)."""
+    fleet_cells: int = 8
+    """Cells of the many-cell ``fleet_host`` run (bench/fleet.py; the baseline has 1)."""
+    fleet_rate_hz: float = 2.0
+    """Grasp cycles per second of each cell in the fleet runs."""
+    fleet_seconds: float = 60.0
+    """Drive of each fleet run, s (after every cell answered its first image)."""
 
     def __post_init__(self) -> None:
         counts = (
@@ -59,10 +65,12 @@ class BenchConfig:
             self.finetune_max_steps,
             self.replay_loops,
         )
-        if min(counts) < 1 or self.decision_warmup < 0:
+        if min(counts) < 1 or self.decision_warmup < 0 or self.fleet_cells < 1:
             raise ValueError('bench sizes and repetitions must be >= 1 (warm-up >= 0)')
         if self.finetune_sessions > 2 * self.test_sessions_per_material:
             raise ValueError('finetune_sessions exceeds the unseen sessions')
+        if not (self.fleet_rate_hz > 0 and self.fleet_seconds > 0):
+            raise ValueError('fleet_rate_hz and fleet_seconds must be > 0')
         if min(self.large_image) < 8:
             raise ValueError(f'large_image {self.large_image} is too small')
 
@@ -80,4 +88,6 @@ class BenchConfig:
             finetune_sessions=1,
             finetune_max_steps=200,
             replay_loops=1,
+            fleet_cells=3,
+            fleet_seconds=5.0,
         )

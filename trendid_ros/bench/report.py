@@ -2,7 +2,8 @@
 
 Targets (issue 6): decision p99 <= 3 ms and >= 20x faster than naive; update p99 <= 10 ms and
 >= 50x faster than fine-tuning; training <= 60 s; replay >= 100x real time with every
-labelled grasp seen; node resident memory <= 500 MB.
+labelled grasp seen; node resident memory <= 500 MB. Issue 14: N cells in one fleet_host use
+<= 1.5x the memory of one, and one cell's decision p99 among them <= 2x its p99 alone.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ TARGETS = (
         '',
     ),
     Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
+    Target('fleet RSS N cells / 1 cell', _key('fleet', 'rss_ratio'), '<=', _const(1.5), 'x'),
+    Target('fleet cell p99 among N / alone', _key('fleet', 'p99_ratio'), '<=', _const(2.0), 'x'),
 )
 """The targets, in table order."""
 

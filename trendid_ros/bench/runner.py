@@ -2,8 +2,9 @@
 
 Order: machine facts; training (its model serves the rest, saved and loaded as the node
 loads it); decision latency; online update; bag replay through the live node and the node's
-memory; the checks against the targets. The replayed bag is ``bag``, or one unseen simulated
-45-grasp session written with the cell's timing.
+memory; several cells in one ``fleet_host`` (memory, one cell's latency); the checks against
+the targets. The replayed bag is ``bag``, or one unseen simulated 45-grasp session written
+with the cell's timing.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from trendid_ros.bagio import write_session
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import unseen_sessions
 from trendid_ros.bench.decision import bench_decision
+from trendid_ros.bench.fleet import bench_fleet
 from trendid_ros.bench.machine import machine_facts
 from trendid_ros.bench.replay import bench_replay
 from trendid_ros.bench.report import Report, checks
@@ -55,6 +57,9 @@ def run_bench(
         log(f'replay: {bag} x {cfg.replay_loops} through a live grasp_weight_node')
         report['replay'], report['node'] = bench_replay(model_path, bag, cfg, work)
         log(f'  x{report["replay"]["realtime_factor"]:.1f} real time')
+        log(f'fleet: 1, then {cfg.fleet_cells} cells in one fleet_host, {cfg.fleet_rate_hz:g} Hz')
+        report['fleet'] = bench_fleet(model_path, sessions, cfg, work)
+        log(f'  RSS x{report["fleet"]["rss_ratio"]:.2f}, p99 x{report["fleet"]["p99_ratio"]:.2f}')
     report['machine']['load_average_end'] = load_average()
     report['machine']['bench_seconds'] = time.perf_counter() - start
     report['checks'] = checks(report)

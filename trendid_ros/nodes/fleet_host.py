@@ -1,8 +1,8 @@
 # mypy: disable-error-code="no-untyped-call"
 """``fleet_host``: several cells' ``grasp_weight_predictor`` nodes in one process, one model.
 
-    python -m trendid_ros.nodes.fleet_host --ros-args -p model_path:=model.pt \\
-        -p cells:="['cell1', 'cell2', 'cell3']" -p state_root:=/var/lib/trendid
+    python -m trendid_ros.nodes.fleet_host --ros-args -p model_path:=model.pt
+        -p cells:='[cell1, cell2, cell3]' -p state_root:=/var/lib/trendid    (one line)
 
 Each cell K is a :class:`GraspWeightNode` in namespace ``/K`` (its topics ``/K/depth/...``,
 services ``/K/grasp_weight_predictor/...``, its own Trend, journal in ``state_root/K`` and
@@ -110,7 +110,7 @@ def make_cells(
                 model_loader=models,
                 namespace=cell,
                 parameter_overrides=overrides,
-                **node_kwargs,  # type: ignore[arg-type]
+                **node_kwargs,
             )
             nodes.append(node)
             if node.autostart:
