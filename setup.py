@@ -69,6 +69,7 @@ setup(
             'trendid = trendid_ros.cli.main:main',
             'grasp_weight_node = trendid_ros.nodes.grasp_weight_node:main',
             'sim_cell = trendid_ros.nodes.sim_cell:main',
+            'fleet_host = trendid_ros.nodes.fleet_host:main',
         ],
     },
 )

@@ -92,6 +92,12 @@ def check_cells(cells: list[str]) -> list[str]:
     return list(cells)
 
 
+def parse_cells(text: str) -> list[str]:
+    """Cell names from ``'cell1,cell2'`` or ``'[cell1, cell2]'`` (launch argument), checked."""
+    inner = text.strip().removeprefix('[').removesuffix(']')
+    return check_cells([c.strip().strip('\'"') for c in inner.split(',') if c.strip()])
+
+
 def make_cells(
     cells: list[str],
     model_path: str,
