@@ -127,6 +127,8 @@ class NodeStats:
     """Score of the last lot change (0 when announced)."""
     last_lot_time_s: float = math.nan
     """When the last lot change took effect (image stamp, or the node's clock for a reset)."""
+    fleet: Callable[[], dict[str, str]] = field(default=lambda: {})
+    """The fleet link's counters (``fleet_lots_*``, fleet.py); empty: lots not shared."""
     component: str = ''
     """Where the current lot started: a library lot_id or population."""
     library: str = 'off'
@@ -229,6 +231,7 @@ def status_array(
         'rejected_total': str(total_rejected),
         'rejected_last_period': str(sum(recent.values())),
     }
+    values.update(stats.fleet())
     values.update({f'rejected.{k}': str(v) for k, v in sorted(rejected.items())})
     s.values = [KeyValue(key=k, value=v) for k, v in values.items()]
     arr = DiagnosticArray()

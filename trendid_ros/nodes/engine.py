@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from trendid_ros.core.lots import LotEvent, LotTracker
+from trendid_ros.core.lots import LotEvent, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrendPosterior
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
@@ -147,6 +147,36 @@ class LotChanged:
 class _Reset:
     t_s: float
     """When the reset was asked (node clock), s."""
+
+
+@dataclass(frozen=True)
+class _Learn:
+    """A lot another cell closed (fleet), for the library (``done(added)`` on the worker)."""
+
+    record: LotRecord
+    done: Callable[[bool], None]
+
+
+def add_record(tracker: LotTracker, record: LotRecord) -> bool:
+    """``tracker.add_record(record)``: a lot closed elsewhere joins library and mixture.
+
+    Until the core has it (LOTS_API_CHANGES.md): the tracker's own join, which masks the new
+    component for the current lot, unmasked when that lot has no grasp yet (exact then: every
+    component's lot log-likelihood is 0 before the first grasp).
+    """
+    add = getattr(tracker, 'add_record', None)
+    if add is not None:
+        return bool(add(record))
+    library = tracker.library
+    if library is None or record.lot_id in {r.lot_id for r in library.records}:
+        return False
+    if record.model_fingerprint != library.fingerprint:
+        return False
+    tracker._join(record)
+    s = tracker._s
+    if s.grasps == 0 and len(s.lot_ll):
+        s.lot_ll[-1] = s.run_ll[-1] = 0.0
+    return True
 
 
 _STOP = object()
@@ -316,6 +346,23 @@ class TrendWorker:
             self._fifo.append(_Reset(t_s))
             self._cv.notify_all()
 
+    def learn(self, record: LotRecord, done: Callable[[bool], None]) -> None:
+        """Queue a lot another cell closed (fleet.py).
+
+        It is added on the worker thread (the library saved when it is new), then
+        ``done(added)`` runs there.
+        """
+        self._put(_Learn(record, done))
+
+    def _learn_now(self, item: _Learn) -> None:
+        added = add_record(self._tracker, item.record)
+        if added and self._save_library is not None:
+            try:
+                self._save_library()
+            except Exception as e:  # the cell goes on; diagnostics report the fault
+                self._on_error(e)
+        item.done(added)
+
     def pending(self) -> int:
         """Queued items not yet applied."""
         with self._cv:
@@ -402,6 +449,8 @@ class TrendWorker:
                     self.new_lot_now(item.t_s)
                 elif isinstance(item, LabelledItem) and not self._reset_queued():
                     self._on_update(self.apply(item))
+                elif isinstance(item, _Learn):
+                    self._learn_now(item)
             except Exception as e:  # an update must never end the worker
                 self._on_error(e)
             finally:

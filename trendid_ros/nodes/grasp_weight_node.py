@@ -76,6 +76,7 @@ from trendid_ros.nodes.engine import (
     Update,
     decide,
 )
+from trendid_ros.nodes.fleet import FleetLink
 from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import (
@@ -318,6 +319,7 @@ class GraspWeightNode(LifecycleNode):
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
         self._worker = self._lot_worker(params)
+        self._fleet = self._fleet_link(params)
         self.stats.pending = self._worker.pending
         self.params = params
         self._configured = True
@@ -382,11 +384,31 @@ class GraspWeightNode(LifecycleNode):
             s.lot_changes_detected + s.lot_changes_announced,
         )
 
+    def _fleet_link(self, p: NodeParams) -> FleetLink | None:
+        """Share closed lots on ``fleet_topic`` (fleet.py); None: no topic, library or Trend."""
+        store = self._store
+        if not p.fleet_topic or store is None or self.model.trend_dim == 0:
+            return None
+        link = FleetLink(
+            self,
+            store.library.fingerprint,
+            2 * self.model.trend_dim,
+            self._worker.learn,
+            self._rejections.reject,
+            p.fleet_topic,
+        )
+        link.offer(store.library.records)  # for late joiners: what this cell knows
+        self.stats.fleet = link.counts
+        return link
+
     def _release(self) -> None:
         """Undo :meth:`_configure`, as far as it got (idempotent)."""
         worker = self.__dict__.pop('_worker', None)
         if worker is not None:
             worker.stop()  # journals what is queued; no callback runs after this
+        fleet = self.__dict__.pop('_fleet', None)
+        if fleet is not None:  # after the worker: no relay runs any more
+            fleet.close()
         journal = self.__dict__.pop('_journal', None)
         if journal is not None:
             journal.close()
@@ -704,6 +726,9 @@ class GraspWeightNode(LifecycleNode):
             self._pub_lot.publish(msg)
         else:
             self._unpublished.append(msg)
+        fleet = self.__dict__.get('_fleet')
+        if fleet is not None and e.ended is not None:  # share the closed lot (fleet.py)
+            fleet.publish(e.ended)
 
     def _save_library(self) -> None:
         store = self._store

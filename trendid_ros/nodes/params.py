@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +27,9 @@ RANGE_MARGIN = 0.05
 
 THRESHOLD_RANGE = (0.1, 1000.0)
 """Accepted range of ``lot_change_threshold`` (its descriptor)."""
+
+_TOPIC = re.compile(r'(/[A-Za-z][A-Za-z0-9_]*)+')
+"""An absolute ROS topic name without substitutions."""
 
 SCALE_MSG_TYPES = ('float64', 'wrench')
 RELIABILITIES = ('best_effort', 'reliable')
@@ -204,6 +208,16 @@ class NodeParams:
             read_only=True,
         ),
     )
+    fleet_topic: str = field(
+        default='/fleet/lots',
+        metadata=_spec(
+            'Absolute topic on which the cells of a plant share closed lots '
+            '(trendid_interfaces/LotRecord; needs lot_library and a Trend model): every lot '
+            'this cell closes is published, every valid lot heard of the same model joins the '
+            "library. '' : not shared.",
+            read_only=True,
+        ),
+    )
     diagnostics_period_s: float = field(
         default=1.0,
         metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
@@ -283,6 +297,10 @@ def problems(
                         f'{name} = {v} is outside the model trained depth range '
                         f'[{lo:g}, {hi:g}] mm (+- {margin:.3g} mm)'
                     )
+    if p.fleet_topic and not _TOPIC.fullmatch(p.fleet_topic):
+        out['fleet_topic'] = (
+            f"fleet_topic = {p.fleet_topic!r} is not an absolute topic name ('/fleet/lots') or ''"
+        )
     scale = ('roi_width', 'roi_height', 'roi_mm_per_px', 'roi_scale_tolerance')
     if p.roi_width and p.roi_height and not set(scale) & set(out):
         why = scale_problem(
