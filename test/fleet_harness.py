@@ -21,6 +21,7 @@ from node_harness import WAIT_S, tiny_model, wait_until
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import Trigger
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.spinner import background_spinner
@@ -125,6 +126,16 @@ class FleetClient(Node):
             with self._lock:
                 return self.depths[cell][-1]
         raise AssertionError(f'{cell}: no decision after 3 tries')
+
+    def reset(self, cell: str) -> Trigger.Response:
+        """Call ``/cell/grasp_weight_predictor/reset_trend`` (an announced lot change)."""
+        client = self.create_client(Trigger, f'/{cell}/{topics.NODE_NAME}/reset_trend')
+        assert client.wait_for_service(timeout_sec=WAIT_S), f'{cell}: no reset service'
+        done = threading.Event()
+        future = client.call_async(Trigger.Request())
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(WAIT_S), f'{cell}: reset did not answer'
+        return future.result()
 
     def grasp(self, cell: str, depth_mm: float, grams: float) -> None:
         self.pub_exec[cell].publish(Float64(data=depth_mm))

@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
 from trendid_ros import rosenv
-from trendid_ros.core.lots import LotConfig, LotTracker
+from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
@@ -393,13 +393,23 @@ class GraspWeightNode(LifecycleNode):
             self,
             store.library.fingerprint,
             2 * self.model.trend_dim,
-            self._worker.learn,
+            self._learn_lot,
             self._rejections.reject,
             p.fleet_topic,
         )
         link.offer(store.library.records)  # for late joiners: what this cell knows
         self.stats.fleet = link.counts
         return link
+
+    def _learn_lot(self, record: LotRecord, done: Callable[[bool], None]) -> None:
+        """A lot heard on the fleet topic, for the worker; the library count follows."""
+
+        def learned(added: bool) -> None:
+            if added and self._store is not None:
+                self.stats.library_lots = len(self._store.library)
+            done(added)
+
+        self._worker.learn(record, learned)
 
     def _release(self) -> None:
         """Undo :meth:`_configure`, as far as it got (idempotent)."""
