@@ -66,6 +66,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='wall seconds between a weight and the next image (default %(default)s)',
     )
     parser.add_argument(
+        '--cells',
+        type=int,
+        metavar='N',
+        help='instead: the fleet demo, N simulated cells, the last meeting the lots the others '
+        'closed, against a cell that heard nothing (trendid_ros/demo/fleet.py)',
+    )
+    parser.add_argument(
         '--seed',
         type=int,
         default=_CFG.seed,
@@ -81,6 +88,8 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid demo`."""
+    if args.cells is not None:
+        return _fleet(args)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         cfg = DemoConfig(
@@ -101,4 +110,21 @@ def run(args: argparse.Namespace) -> int:
     for role, path in result.files.items():
         print(f'{role}: {path}')
     print(f'demo done in {result.seconds:.0f} s; no process left running')
+    return 0
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    """`trendid demo --cells N` (the fleet demo)."""
+    from trendid_ros.demo.fleet import run_fleet_demo
+
+    if args.cells < 2:
+        print(f'trendid demo: --cells needs at least 2, got {args.cells}', file=sys.stderr)
+        return 2
+    result = run_fleet_demo(args.cells, args.out, print)
+    print()
+    print(result.table)
+    print()
+    for role, path in result.files.items():
+        print(f'{role}: {path}')
+    print(f'fleet demo done in {result.seconds:.0f} s')
     return 0

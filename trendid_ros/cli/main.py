@@ -13,7 +13,16 @@ from collections.abc import Sequence
 
 from trendid_ros import __version__
 
-SUBCOMMANDS = ('simulate', 'train', 'evaluate', 'evaluate-lots', 'replay', 'bench', 'demo')
+SUBCOMMANDS = (
+    'simulate',
+    'train',
+    'evaluate',
+    'evaluate-lots',
+    'evaluate-fleet',
+    'replay',
+    'bench',
+    'demo',
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
