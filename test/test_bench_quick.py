@@ -72,7 +72,7 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
     assert report['node']['peak_rss_mb'] >= report['node']['rss_mb']
     assert report['quick'] is True
     f = report['fleet']
-    assert (f['one']['cells'], f['many']['cells']) == (1, 3)
+    assert (f['one']['cells'], f['many']['cells'], f['many_multi']['cells']) == (1, 3, 3)
     assert f['many']['pooled_answered'] >= 3 * f['many']['answered'] * 0.8  # every cell answers
 
 

@@ -18,15 +18,20 @@ CELLS = ['cell1', 'cell2', 'cell3']
 
 
 @pytest.mark.ros
-def test_cells_answer_on_their_own_topics_with_their_own_trend(tmp_path: Path) -> None:
+@pytest.mark.parametrize('executor', ['per_cell', 'multi'])
+def test_cells_answer_on_their_own_topics_with_their_own_trend(
+    tmp_path: Path, executor: str
+) -> None:
     images, times = sim_images(4)
+    extra = ['-p', 'diagnostics_period_s:=0.2', '-p', f'executor:={executor}']
     with (
-        start_host(tmp_path, CELLS, ['-p', 'diagnostics_period_s:=0.2']) as host,
+        start_host(tmp_path, CELLS, extra) as host,
         fleet_client(CELLS) as client,
         log_on_failure(host),
     ):
         client.wait_ready()
         assert 'with 1 model copy' in host.log_text()
+        assert f'executor {executor}' in host.log_text()
         for i, cell in enumerate(CELLS):
             client.decide(cell, images[i], times[i])
         assert all(len(client.depths[c]) == 1 for c in CELLS)  # no cell answered another's
@@ -47,6 +52,13 @@ def test_a_bad_cell_list_is_refused_with_the_reason(tmp_path: Path) -> None:
     with start_host(tmp_path, ['cell1', '9lives']) as host:
         assert host.wait(WAIT_S) == 1
         assert "'9lives' is not a ROS namespace token" in host.log_text()
+
+
+@pytest.mark.ros
+def test_an_unknown_executor_is_refused(tmp_path: Path) -> None:
+    with start_host(tmp_path, ['cell1'], ['-p', 'executor:=fastest']) as host:
+        assert host.wait(WAIT_S) == 1
+        assert "parameter executor 'fastest' is not one of" in host.log_text()
 
 
 def test_cell_names_parse_and_check() -> None:

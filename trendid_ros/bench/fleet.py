@@ -20,14 +20,19 @@ independent cells would. Figures per run:
   ``node_p99_median_ms``: the median over the cells of theirs; ``pooled_p99_ms``: the round
   trip with every cell pooled.
 
-``fleet.rss_ratio`` = rss(N cells) / rss(1 cell), target <= 1.5; ``fleet.p99_ratio`` =
-p99(cell1 among N) / p99(cell1 alone), target <= 2.
+- ``host_cores``: CPU time of the host during the drive / the drive's wall time (cores busy).
+
+Both runs use the host's default executor (``per_cell``: a SingleThreadedExecutor per cell on
+a thread of its own); a third run, ``many_multi``, serves the N cells from one
+MultiThreadedExecutor for comparison. ``fleet.rss_ratio`` = rss(N cells) / rss(1 cell),
+target <= 1.5; ``fleet.p99_ratio`` = p99(cell1 among N) / p99(cell1 alone), target <= 2.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import os
 import random
 import sys
 import threading
@@ -65,7 +70,7 @@ def cell_names(n: int) -> list[str]:
     return [f'cell{i}' for i in range(1, n + 1)]
 
 
-def host_command(model_path: Path, cells: list[str]) -> list[str]:
+def host_command(model_path: Path, cells: list[str], executor: str = 'per_cell') -> list[str]:
     """``python -m trendid_ros.nodes.fleet_host --ros-args ...`` for these cells."""
     return [
         sys.executable,
@@ -76,6 +81,8 @@ def host_command(model_path: Path, cells: list[str]) -> list[str]:
         f'model_path:={model_path}',
         '-p',
         f'cells:=[{",".join(cells)}]',
+        '-p',
+        f'executor:={executor}',
     ]
 
 
@@ -213,14 +220,25 @@ def _drive(driver: _Driver, rate_hz: float, seconds: float, seed: int) -> None:
         heapq.heappush(heap, (due + period, name))
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/PID/stat)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def run_fleet(
-    model_path: Path, cells: list[str], sessions: list[Session], cfg: BenchConfig, log_dir: Path
+    model_path: Path,
+    cells: list[str],
+    sessions: list[Session],
+    cfg: BenchConfig,
+    log_dir: Path,
+    executor: str = 'per_cell',
 ) -> dict[str, float]:
     """One host with ``cells`` driven at ``cfg.fleet_rate_hz`` (module docstring)."""
     env = process.child_env()
-    log = log_dir / f'fleet_host_{len(cells)}.log'
+    log = log_dir / f'fleet_host_{len(cells)}_{executor}.log'
     with (
-        process.RosProcess(host_command(model_path, cells), log, env=env) as host,
+        process.RosProcess(host_command(model_path, cells, executor), log, env=env) as host,
         background_spinner() as spinner,
     ):
         node = Node('fleet_bench_driver', context=spinner.context)
@@ -230,7 +248,9 @@ def run_fleet(
         _warm_up(driver, host)
         first = cells[0]
         before = int(driver.wait_status(first, 1, DIAG_TIMEOUT_S).get('decisions', '0'))
+        cpu0, t0 = _cpu_s(host.pid), time.monotonic()
         _drive(driver, cfg.fleet_rate_hz, cfg.fleet_seconds, cfg.test_seed)
+        cores = (_cpu_s(host.pid) - cpu0) / (time.monotonic() - t0)
         time.sleep(1.0 / cfg.fleet_rate_hz)  # the last answers
         answered_first = len(driver.cells[first].round_trips_ms)
         st = driver.wait_status(first, before + answered_first, DIAG_TIMEOUT_S)
@@ -252,6 +272,7 @@ def run_fleet(
         'node_p99_median_ms': float(np.median(p99s)),
         'pooled_p99_ms': float(np.percentile(pooled, 99)),
         'pooled_answered': float(len(pooled)),
+        'host_cores': cores,
     }
 
 
@@ -261,6 +282,7 @@ def bench_fleet(
     """``fleet.{rss_ratio, p99_ratio, one, many}`` (module docstring)."""
     one = run_fleet(model_path, cell_names(1), sessions, cfg, log_dir)
     many = run_fleet(model_path, cell_names(cfg.fleet_cells), sessions, cfg, log_dir)
+    multi = run_fleet(model_path, cell_names(cfg.fleet_cells), sessions, cfg, log_dir, 'multi')
     return {
         'cells': float(cfg.fleet_cells),
         'rate_hz': cfg.fleet_rate_hz,
@@ -268,6 +290,8 @@ def bench_fleet(
         'rss_ratio': many['rss_mb'] / one['rss_mb'],
         'p99_ratio': many['p99_ms'] / one['p99_ms'],
         'node_p99_ratio': many['node_p99_ms'] / one['node_p99_ms'],
+        'multi_p99_ratio': multi['p99_ms'] / one['p99_ms'],
         'one': one,
         'many': many,
+        'many_multi': multi,
     }

@@ -9,13 +9,16 @@ services ``/K/grasp_weight_predictor/...``, its own Trend, journal in ``state_ro
 lifecycle), exactly as a separate ``grasp_weight_node`` process with ``namespace:=K`` would
 be. All cells share one :class:`SharedModels` copy of the weights (the model is immutable
 after loading: eval mode, no gradients, read-only arrays, so concurrent forwards are safe).
-A ``MultiThreadedExecutor`` runs the cells side by side; each node keeps its own mutually
-exclusive default callback group, so one cell's callbacks never run concurrently with each
-other (the node's single-threaded assumptions hold) while different cells' do.
+The cells run side by side, each on a thread of its own (``executor`` ``per_cell``, default: a
+SingleThreadedExecutor per cell, :class:`CellSpinners`) or on one ``MultiThreadedExecutor``
+(``multi``; each node keeps its own mutually exclusive default callback group), so one
+cell's callbacks never run concurrently with each other (the node's single-threaded
+assumptions hold) while different cells' do.
 
 Parameters of the host node ``fleet_host`` (root namespace): ``cells`` (names, each a valid
-ROS namespace token), ``model_path``, ``state_root`` ('' = no journals), ``threads``
-(executor threads; 0 = one per cell plus one, at most the CPU count plus one). Any other
+ROS namespace token), ``model_path``, ``state_root`` ('' = no journals), ``executor``
+(``per_cell`` or ``multi``), ``threads`` (threads of ``multi``; 0 = one per cell plus one, at
+most the CPU count plus one). Any other
 parameter reaches the cells through the usual ROS global arguments (``-p name:=value`` for
 all, or a ``--params-file`` with ``/cellK/grasp_weight_predictor:`` keys for one).
 Exit 1 if a cell cannot start.
@@ -32,7 +35,12 @@ from pathlib import Path
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -49,6 +57,10 @@ from trendid_ros.nodes.grasp_weight_node import (
 
 HOST_NAME = 'fleet_host'
 """Node name of the host's own (parameter-holding) node."""
+
+EXECUTORS = ('per_cell', 'multi')
+"""``per_cell``: a SingleThreadedExecutor per cell on its own thread (default);
+``multi``: one MultiThreadedExecutor over every cell (``threads`` threads)."""
 
 _CELL = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 
@@ -143,6 +155,47 @@ def default_threads(cells: int) -> int:
     return min(cells, os.cpu_count() or 1) + 1
 
 
+class CellSpinners:
+    """A SingleThreadedExecutor per cell, each spun on a thread of its own.
+
+    Each thread waits on its own cell's entities only (rclpy builds the wait set in Python
+    on every spin, so one executor over every cell's entities costs in proportion to all of
+    them per event). Stopping joins every thread before anything is destroyed
+    (spinner.py says why).
+    """
+
+    def __init__(self, nodes: list[GraspWeightNode], period_s: float = 0.1) -> None:
+        self._stop = threading.Event()
+        self._period_s = period_s
+        self._executors = []
+        self._threads = []
+        for n in nodes:
+            ex = SingleThreadedExecutor()
+            ex.add_node(n)
+            t = threading.Thread(target=self._spin, args=(ex,), name=f'spin-{n.get_namespace()}')
+            self._executors.append(ex)
+            self._threads.append(t)
+            t.start()
+
+    def _spin(self, executor: SingleThreadedExecutor) -> None:
+        try:
+            while not self._stop.is_set() and ok():
+                executor.spin_once(timeout_sec=self._period_s)
+        except ExternalShutdownException:
+            pass
+        except Exception:
+            if ok():
+                raise
+
+    def stop(self) -> None:
+        """Stop and join every thread, then shut the executors down."""
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+        for ex in self._executors:
+            ex.shutdown()
+
+
 def _all_finished(nodes: list[GraspWeightNode]) -> Future:
     """Done once every cell went through its shutdown transition."""
     done = Future()
@@ -164,6 +217,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point: spin every cell until SIGINT/SIGTERM or all took the shutdown transition."""
     host: Node | None = None
     nodes: list[GraspWeightNode] = []
+    spinners: CellSpinners | None = None
     code = 0
     rosenv.use_fastdds_profile()
     try:
@@ -181,14 +235,22 @@ def main(args: list[str] | None = None) -> int:
         models = SharedModels()
         t0 = time.perf_counter()
         nodes = make_cells(cells, model_path, state_root, models)
-        threads = threads or default_threads(len(nodes))
-        executor = MultiThreadedExecutor(num_threads=threads)
+        mode = str(host.declare_parameter('executor', EXECUTORS[0]).value)
+        if mode not in EXECUTORS:
+            raise NodeStartError(f'parameter executor {mode!r} is not one of {EXECUTORS}')
+        if mode == 'multi':
+            threads = threads or default_threads(len(nodes))
+            executor: Executor = MultiThreadedExecutor(num_threads=threads)
+            for n in nodes:
+                executor.add_node(n)
+        else:
+            executor = SingleThreadedExecutor()
+            spinners = CellSpinners(nodes)
+            threads = len(nodes) + 1
         executor.add_node(host)
-        for n in nodes:
-            executor.add_node(n)
         host.get_logger().info(
             f'serving cells {", ".join(cells)} with {models.loaded} model copy '
-            f'({model_path}), {threads} executor threads, started in '
+            f'({model_path}), executor {mode} ({threads} threads), started in '
             f'{time.perf_counter() - t0:.2f} s'
         )
         executor.spin_until_future_complete(_all_finished(nodes))
@@ -204,6 +266,8 @@ def main(args: list[str] | None = None) -> int:
         if ok():
             raise
     finally:
+        if spinners is not None:
+            spinners.stop()  # joined before any node is destroyed
         close_cells(nodes)
         if host is not None:
             host.destroy_node()
