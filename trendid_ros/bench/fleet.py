@@ -70,7 +70,9 @@ def cell_names(n: int) -> list[str]:
     return [f'cell{i}' for i in range(1, n + 1)]
 
 
-def host_command(model_path: Path, cells: list[str], executor: str = 'per_cell') -> list[str]:
+def host_command(
+    model_path: Path, cells: list[str], executor: str = 'per_cell', extra: tuple[str, ...] = ()
+) -> list[str]:
     """``python -m trendid_ros.nodes.fleet_host --ros-args ...`` for these cells."""
     return [
         sys.executable,
@@ -83,6 +85,7 @@ def host_command(model_path: Path, cells: list[str], executor: str = 'per_cell')
         f'cells:=[{",".join(cells)}]',
         '-p',
         f'executor:={executor}',
+        *extra,
     ]
 
 
@@ -233,12 +236,13 @@ def run_fleet(
     cfg: BenchConfig,
     log_dir: Path,
     executor: str = 'per_cell',
+    extra: tuple[str, ...] = (),
 ) -> dict[str, float]:
     """One host with ``cells`` driven at ``cfg.fleet_rate_hz`` (module docstring)."""
     env = process.child_env()
     log = log_dir / f'fleet_host_{len(cells)}_{executor}.log'
     with (
-        process.RosProcess(host_command(model_path, cells, executor), log, env=env) as host,
+        process.RosProcess(host_command(model_path, cells, executor, extra), log, env=env) as host,
         background_spinner() as spinner,
     ):
         node = Node('fleet_bench_driver', context=spinner.context)
@@ -273,6 +277,10 @@ def run_fleet(
         'pooled_p99_ms': float(np.percentile(pooled, 99)),
         'pooled_answered': float(len(pooled)),
         'host_cores': cores,
+        'lot_changes': float(
+            int(st.get('lot_changes_detected', '0')) + int(st.get('lot_changes_announced', '0'))
+        ),
+        'library_lots': float(int(st.get('lot_library_lots', '0'))),
     }
 
 
