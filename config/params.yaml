@@ -24,6 +24,8 @@
     roi_mm_per_px: 0.0             # camera mm per pixel at the tray; 0: scale not checked
     roi_scale_tolerance: 0.2       # region size in mm vs the model's trained region
     seed: 0
+    fleet_topic: /fleet/lots       # the plant's shared closed lots ('' : not shared)
+    fleet_min_grasps: 10           # shorter lots are not shared
     diagnostics_period_s: 1.0
     autostart: true                # false: a managed node, driven by ~/change_state
 

@@ -6,6 +6,7 @@ import json
 import math
 import os
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ def _cell(log_dir: Path, name: str) -> object:
     state = log_dir / name
     return start_node(
         log_dir,
-        {'state_dir': str(state), 'diagnostics_period_s': 0.2},
+        {'state_dir': str(state), 'diagnostics_period_s': 0.2, 'fleet_min_grasps': 3},
         ['-r', f'__ns:=/{name}'],
     )
 
@@ -103,6 +104,37 @@ def test_a_state_of_another_dimension_is_refused() -> None:
 
 def _library(state_dir: Path) -> dict:
     return json.loads((state_dir / LIBRARY_NAME).read_text())
+
+
+def test_a_lot_shorter_than_fleet_min_grasps_is_neither_sent_nor_added(tmp_path: Path) -> None:
+    """cell1 closes a 2-grasp lot (min 3): cell2 hears nothing; a short record sent by hand
+    is counted as short and not added."""
+    images, times = sim_images(2)
+    fp = model_fingerprint(GraspModel.load(tiny_model()))
+    with fleet_client(['cell1', 'cell2']) as client, background_spinner() as spinner:
+        a, b = _cell(tmp_path, 'cell1'), _cell(tmp_path, 'cell2')
+        with a, b, log_on_failure(a, b):
+            client.wait_ready()
+            for i in range(2):
+                depth = client.decide('cell1', images[i], times[i])
+                client.grasp('cell1', depth, 6.0)
+            wait_until(lambda: client.counter('cell1', 'grasps_in_lot') == 2, WAIT_S, 'grasps')
+            assert client.reset('cell1').success
+            wait_until(
+                lambda: client.counter('cell1', 'lot_changes_announced') == 1, WAIT_S, 'change'
+            )
+            sender = Node('short_sender', context=spinner.context)
+            spinner.add(sender)
+            spinner.start()
+            pub = sender.create_publisher(LotRecordMsg, FLEET_TOPIC, FLEET_QOS)
+            wait_until(lambda: pub.get_subscription_count() >= 2, WAIT_S, 'the cells')
+            short = replace(_record(fp, lot_id='short:1'), grasps=2)
+            pub.publish(record_to_msg(short, convert.s_to_stamp(1.0)))
+            for c in ('cell1', 'cell2'):
+                wait_until(lambda c=c: client.counter(c, 'fleet_lots_short') == 1, WAIT_S, c)
+                assert client.counter(c, 'fleet_lots_added') == 0
+            assert client.counter('cell1', 'fleet_lots_published') == 0
+            assert client.counter('cell2', 'fleet_lots_heard') == 1  # only the hand-sent one
 
 
 def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path: Path) -> None:

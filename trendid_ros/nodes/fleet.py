@@ -13,6 +13,9 @@ through :func:`record_from_msg` on the executor thread (nothing else is touched 
   beyond ``MAX_ABS``): refused, counted as ``fleet_malformed``, with the reason logged;
 - another model's fingerprint: ignored (``fleet_lots_other_model``): its states mean nothing
   in this model's Trend space;
+- shorter than ``fleet_min_grasps`` weighed grasps: ignored (``fleet_lots_short``; such
+  lots are not sent either: mostly the detector's false alarms, and each shared lot grows
+  every cell's library and the per-grasp cost of its mixture);
 - else handed to the Trend worker (``learn``), which adds it to the library on its own
   thread (the tracker is single-threaded); a new lot (``fleet_lots_added``) is saved with the
   library and relayed once on the topic (so it outlives its sender: a kill -9 of the cell
@@ -160,20 +163,27 @@ class FleetLink:
         learn: Learn,
         reject: Callable[[str, str], None],
         topic: str = FLEET_TOPIC,
+        min_grasps: int = 1,
     ) -> None:
-        """Publish and listen on ``topic`` for ``node``; ``reject(reason, detail)`` counts."""
+        """Publish and listen on ``topic`` for ``node``; ``reject(reason, detail)`` counts.
+
+        Lots of fewer than ``min_grasps`` weighed grasps are neither sent nor added.
+        """
+        self._min_grasps = min_grasps
         self._node = node
         self._fingerprint = fingerprint
         self._state_dim = state_dim
         self._learn = learn
         self._reject = reject
         self._lock = threading.Lock()
-        self._counts = dict.fromkeys(('heard', 'added', 'known', 'other_model', 'published'), 0)
+        self._counts = dict.fromkeys(
+            ('heard', 'added', 'known', 'other_model', 'short', 'published'), 0
+        )
         self._pub = node.create_publisher(LotRecordMsg, topic, FLEET_QOS)
         self._sub = node.create_subscription(LotRecordMsg, topic, self._on_msg, FLEET_QOS)
 
     def counts(self) -> dict[str, str]:
-        """``/diagnostics`` values: ``fleet_lots_<heard|added|known|other_model|published>``."""
+        """``/diagnostics``: ``fleet_lots_<heard|added|known|other_model|short|published>``."""
         with self._lock:
             return {f'fleet_lots_{k}': str(v) for k, v in self._counts.items()}
 
@@ -182,7 +192,9 @@ class FleetLink:
             self._counts[key] += 1
 
     def publish(self, record: LotRecord) -> None:
-        """Send one record (any thread)."""
+        """Send one record (any thread), unless it is shorter than ``min_grasps``."""
+        if record.grasps < self._min_grasps:
+            return
         self._pub.publish(record_to_msg(record, self._node.get_clock().now().to_msg()))
         self._count('published')
 
@@ -201,6 +213,9 @@ class FleetLink:
             return
         if record.model_fingerprint != self._fingerprint:
             self._count('other_model')
+            return
+        if record.grasps < self._min_grasps:
+            self._count('short')
             return
         self._learn(record, lambda added: self._learned(record, added))
 

@@ -396,6 +396,7 @@ class GraspWeightNode(LifecycleNode):
             self._learn_lot,
             self._rejections.reject,
             p.fleet_topic,
+            p.fleet_min_grasps,
         )
         link.offer(store.library.records)  # for late joiners: what this cell knows
         self.stats.fleet = link.counts

@@ -218,6 +218,17 @@ class NodeParams:
             read_only=True,
         ),
     )
+    fleet_min_grasps: int = field(
+        default=10,
+        metadata=_spec(
+            'Shortest lot shared on fleet_topic, weighed grasps: shorter lots (mostly false '
+            'alarms of the detector, little Trend information) are neither published nor '
+            'added when heard (counted as fleet_lots_short).',
+            1,
+            100000,
+            read_only=True,
+        ),
+    )
     diagnostics_period_s: float = field(
         default=1.0,
         metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
