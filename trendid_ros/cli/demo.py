@@ -120,9 +120,7 @@ def _fleet(args: argparse.Namespace) -> int:
     if args.cells < 2:
         print(f'trendid demo: --cells needs at least 2, got {args.cells}', file=sys.stderr)
         return 2
-    result = run_fleet_demo(args.cells, args.out, print)
-    print()
-    print(result.table)
+    result = run_fleet_demo(args.cells, args.out, print)  # prints the table on the way
     print()
     for role, path in result.files.items():
         print(f'{role}: {path}')
