@@ -18,12 +18,25 @@ CELLS = ['cell1', 'cell2', 'cell3']
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.parametrize('executor', ['per_cell', 'multi'])
 def test_cells_answer_on_their_own_topics_with_their_own_trend(
     tmp_path: Path, executor: str
 ) -> None:
-    images, times = sim_images(4)
-    extra = ['-p', 'diagnostics_period_s:=0.2', '-p', f'executor:={executor}']
+    """Each cell answers on its own topics, learns alone, journals in state_root/<cell>, and
+    a lot one cell closes reaches the others in the same process over /fleet/lots."""
+    images, times = sim_images(6)
+    state = tmp_path / 'state'
+    extra = [
+        '-p',
+        'diagnostics_period_s:=0.2',
+        '-p',
+        f'executor:={executor}',
+        '-p',
+        f'state_root:={state}',
+        '-p',
+        'fleet_min_grasps:=3',
+    ]
     with (
         start_host(tmp_path, CELLS, extra) as host,
         fleet_client(CELLS) as client,
@@ -36,14 +49,22 @@ def test_cells_answer_on_their_own_topics_with_their_own_trend(
             client.decide(cell, images[i], times[i])
         assert all(len(client.depths[c]) == 1 for c in CELLS)  # no cell answered another's
         start = {c: client.trends[c][-1].copy() for c in CELLS}
-        depth = client.decide('cell2', images[3], times[3])
-        client.grasp('cell2', depth, 7.5)
-        wait_until(lambda: client.counter('cell2', 'labelled_grasps_total') == 1, WAIT_S, 'grasp')
-        wait_until(lambda: len(client.trends['cell2']) > 1, WAIT_S, "cell2's Trend update")
+        for k in range(3):
+            depth = client.decide('cell2', images[3 + k], times[3 + k])
+            client.grasp('cell2', depth, 7.5 + 0.1 * k)
+        wait_until(lambda: client.counter('cell2', 'labelled_grasps_total') == 3, WAIT_S, 'grasps')
+        wait_until(lambda: len(client.trends['cell2']) > 3, WAIT_S, "cell2's Trend updates")
         assert not np.allclose(client.trends['cell2'][-1], start['cell2'])
         for cell in ('cell1', 'cell3'):  # their Trend never moved
             assert client.counter(cell, 'labelled_grasps_total') == 0
             assert all(np.array_equal(t, start[cell]) for t in client.trends[cell])
+        journals = {c: (state / c / 'journal.jsonl').read_text() for c in CELLS}
+        assert journals['cell2'].count('\n') >= 3 > journals['cell1'].count('\n')
+        assert client.reset('cell2').success  # closes cell2's 3-grasp lot: shared in-process
+        for cell in ('cell1', 'cell3'):
+            wait_until(
+                lambda cell=cell: client.counter(cell, 'fleet_lots_added') == 1, WAIT_S, cell
+            )
         assert host.stop() == 0
 
 

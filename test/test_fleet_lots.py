@@ -106,6 +106,7 @@ def _library(state_dir: Path) -> dict:
     return json.loads((state_dir / LIBRARY_NAME).read_text())
 
 
+@pytest.mark.slow
 def test_a_lot_shorter_than_fleet_min_grasps_is_neither_sent_nor_added(tmp_path: Path) -> None:
     """cell1 closes a 2-grasp lot (min 3): cell2 hears nothing; a short record sent by hand
     is counted as short and not added."""
@@ -137,6 +138,7 @@ def test_a_lot_shorter_than_fleet_min_grasps_is_neither_sent_nor_added(tmp_path:
             assert client.counter('cell2', 'fleet_lots_heard') == 1  # only the hand-sent one
 
 
+@pytest.mark.slow
 def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path: Path) -> None:
     """cell1 closes a lot; cell2 hears it; cell1 dies by SIGKILL; cell3 starts later and gets
     the lot anyway (cell2's transient-local relay) and adds it to its library on disk."""
@@ -181,6 +183,7 @@ def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path
     assert got['final_state'] == sent['final_state']  # exact: float64 on the wire
 
 
+@pytest.mark.slow
 def test_malformed_and_foreign_records_never_change_a_cell(tmp_path: Path) -> None:
     """Bad records are refused and counted; another model's are ignored; nothing changes:
     no library entry (in memory or on disk), no Trend message."""
