@@ -24,6 +24,12 @@
     roi_mm_per_px: 0.0             # camera mm per pixel at the tray; 0: scale not checked
     roi_scale_tolerance: 0.2       # region size in mm vs the model's trained region
     seed: 0
+    # Lots (docs/INTERFACE.md, Lots): detection of unannounced material lot changes, its
+    # sensitivity (the CUSUM threshold, nats: lower = earlier detection, more false alarms),
+    # and the library of past lots (state_dir/lots.json) new lots start from.
+    lot_detection: true
+    lot_change_threshold: 6.0
+    lot_library: true
     fleet_topic: /fleet/lots       # the plant's shared closed lots ('' : not shared)
     fleet_min_grasps: 10           # shorter lots are not shared
     diagnostics_period_s: 1.0
@@ -36,6 +42,7 @@
     seed: 1000
     condition: -1
     date: ''
+    start_s: 0.0
     grasps: 45
     period_s: 0.0
     decision_timeout_s: 2.0

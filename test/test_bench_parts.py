@@ -14,7 +14,7 @@ from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.bench.report import checks, table
-from trendid_ros.bench.timing import Timing, time_calls, torch_threads
+from trendid_ros.bench.timing import Timing, interleaved, time_calls, torch_threads
 
 
 def test_percentiles_are_numpy_linear_ones() -> None:
@@ -32,6 +32,20 @@ def test_time_calls_warms_up_then_times_each_call_once() -> None:
     assert t.cpu_ms is not None and len(t.cpu_ms) == 7 and np.all(t.cpu_ms >= 0)
 
 
+def test_interleaved_alternates_blocks_and_times_every_call_once() -> None:
+    seen: list[tuple[str, int]] = []
+    t = interleaved(
+        {
+            'a': (lambda i: seen.append(('a', i)), 4),
+            'b': (lambda i: seen.append(('b', i)), 2),
+        },
+        rounds=2,
+        warmup=1,
+    )
+    assert seen == [('a', 0), ('b', 0), ('a', 0), ('a', 1), ('b', 0), ('a', 2), ('a', 3), ('b', 1)]
+    assert (t['a'].n, t['b'].n) == (4, 2)
+
+
 def test_torch_threads_restores_the_count() -> None:
     import torch
 
@@ -43,7 +57,12 @@ def test_torch_threads_restores_the_count() -> None:
 
 def _report(**changes: float) -> dict:
     r = {
-        'decision': {'p99_ms': 2.0, 'naive_p99_ms': 100.0},
+        'decision': {
+            'p99_ms': 2.0,
+            'naive_p99_ms': 100.0,
+            'batched_ratio_p99': 1.1,
+            'large_ratio_p99': 1.2,
+        },
         'update': {'p99_ms': 5.0, 'finetune_p99_ms': 400.0},
         'train': {'seconds': 50.0},
         'replay': {
@@ -77,6 +96,8 @@ def test_all_targets_met() -> None:
     ('change', 'name'),
     [
         ({'decision__p99_ms': 3.5}, 'decision p99'),
+        ({'decision__batched_ratio_p99': 1.31}, 'decision p99 / batched p99'),
+        ({'decision__large_ratio_p99': 1.51}, 'decision 640x480 p99 / 64x64 p99'),
         ({'decision__naive_p99_ms': 39.0}, 'decision naive p99 / p99'),  # 19.5x < 20x
         ({'update__p99_ms': 10.5, 'update__finetune_p99_ms': 1000.0}, 'update p99'),
         ({'update__finetune_p99_ms': 245.0}, 'update fine-tune p99 / p99'),  # 49x

@@ -21,3 +21,27 @@ def test_reports_are_real_runs_and_name_their_machine() -> None:
         report = load(name)
         assert report['smoke_run'] == '' and report['splits'] == 5, name
         assert report['machine']['cpu_model'] in README, name
+
+
+def test_spread_and_speed_tables_are_real_runs() -> None:
+    tables = {(file, kind) for file, kind, _ in MARK.findall(README)}
+    assert {('spread.json', 'seeds'), ('spread.json', 'shape'), ('bench.json', 'speed')} <= tables
+    assert ('spread_f4x4.json', 'shape') in tables  # the first, smaller draw, shown beside
+    assert ('spread.json', 'shape_draws') in tables
+    spread, bench = load('spread.json'), load('bench.json')
+    assert spread['smoke_run'] == '' and spread['seeds']['train_seeds'] >= 3
+    assert load('spread_f4x4.json')['shape']['sessions'] == {'f4': 4, 'known': 12}
+    assert spread['seeds']['splits'] == load('evaluate.json')['splits']
+    assert bench['quick'] is False
+    for report in (spread, bench):
+        assert report['machine']['cpu_model'] in README
+
+
+def test_lot_tables_are_there_and_the_lot_report_is_a_real_run() -> None:
+    kinds = {(file, kind) for file, kind, _ in MARK.findall(README)}
+    for kind in ('lot_change', 'lot_sensitivity', 'recurrence', 'lot_targets'):
+        assert ('lots.json', kind) in kinds, kind
+    report = load('lots.json')
+    assert report['smoke'] is False and report['config']['splits'] == 5
+    assert report['machine']['cpu_model'] in README
+    assert report['false_alarms']['grasps'] >= 1000

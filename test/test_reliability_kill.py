@@ -21,8 +21,9 @@ Checked at every restart, on a copy of the journal as the killed node left it: e
 acknowledged grasp is there, every record is a published grasp with exactly its image,
 executed depth, weight and stamp, in order, none twice; and the restarted node's
 ``trend/state`` equals a from-scratch Trend fit of the test's own on those records
-(``TrendTracker`` fed in journal order, as a fresh process would; tolerance 1e-9, both sides
-use one torch thread and the same float32 features).
+(the node's ``LotTracker``: lot detection on, the seeded library; fed in journal order, as a
+fresh process would; tolerance 1e-9, both sides use one torch thread and the same float32
+features).
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ from node_harness import BAGS, WAIT_S, CellClient, cell_client, start_node, tiny
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
-from trendid_ros.core.model import GraspModel, TrendTracker
+from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
+from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.session import Grasp, Session
 from trendid_ros.nodes import convert, process
 from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
@@ -67,6 +69,13 @@ def _replayed_session() -> Session:
         np.concatenate([p.depths_mm for p in parts]),
         np.concatenate([p.weights_g for p in parts]),
         np.concatenate([p.times_s for p in parts]),
+    )
+
+
+def _tracker(model: GraspModel) -> LotTracker:
+    """What the node runs with its default parameters."""
+    return LotTracker(
+        model, TrackerConfig(), LotConfig(), library_from_model(model), '/grasp_weight_predictor'
     )
 
 
@@ -108,15 +117,15 @@ class Scale:
         return idx
 
 
-def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int]:
+def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int, int]:
     """The journal as the dead node left it (read on a copy: the next node must cut any tear)."""
     scratch.mkdir()
     if (state / JOURNAL_NAME).exists():
         shutil.copy(state / JOURNAL_NAME, scratch / JOURNAL_NAME)
     j = Journal(scratch)
-    grasps = j.since_reset
+    grasps = list(j.iter_grasps())  # every lot's
     j.close()
-    return grasps, j.report.torn_bytes
+    return grasps, j.report.torn_bytes, j.count_since_reset
 
 
 def _alive(node: process.RosProcess) -> bool:
@@ -187,12 +196,12 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
     rng = np.random.default_rng(20260307)
     state = tmp_path / 'state'
     params = {'state_dir': str(state), 'diagnostics_period_s': 0.2}
-    reference = TrendTracker(model)
+    reference = _tracker(model)
     fed = 0
     killed_in_startup = torn_restarts = 0
     t_start = time.monotonic()
     for life in range(KILLS + 1):
-        grasps, torn = _journal_copy(state, tmp_path / f'journal_after_{life}')
+        grasps, torn, in_lot = _journal_copy(state, tmp_path / f'journal_after_{life}')
         scale.check_journal(grasps)
         torn_restarts += torn > 0
         for g in grasps[fed:]:
@@ -212,11 +221,11 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             if _ready(c, node):
                 z = reference.posterior.Z
                 np.testing.assert_allclose(c.trends[-1].ravel(), z, rtol=0, atol=1e-9)
-                assert c.counter('labelled_grasps_resumed') == len(grasps)
+                assert c.counter('labelled_grasps_resumed') == in_lot  # the current lot's
                 if timer is None and not last:
                     timer = threading.Timer(rng.uniform(0.05, 1.0), kill)
                     timer.start()
-                _cycles(c, node, scale, len(grasps), rng)
+                _cycles(c, node, scale, in_lot, rng)
             else:
                 killed_in_startup += 1
             if last:
@@ -231,10 +240,10 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
                 assert node.wait(10.0) == -signal.SIGKILL
     elapsed = time.monotonic() - t_start
 
-    final, _ = _journal_copy(state, tmp_path / 'journal_final')
+    final, _, _ = _journal_copy(state, tmp_path / 'journal_final')
     idx = scale.check_journal(final)
     assert len(scale.acked) >= len(scale.session) - KILLS  # at most one in flight per kill
-    fresh = TrendTracker(model)  # the live end state equals a from-scratch fit on the journal
+    fresh = _tracker(model)  # the live end state equals a from-scratch fit on the journal
     for g in final:
         fresh.add(model.features(g.image_mm[None])[0], g.depth_mm, g.weight_g, g.t_s)
     np.testing.assert_allclose(final_state, fresh.posterior.Z, rtol=0, atol=1e-9)

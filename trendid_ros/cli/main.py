@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     'evaluate',
     'evaluate-lots',
     'evaluate-fleet',
+    'spread',
     'replay',
     'bench',
     'demo',
