@@ -159,28 +159,6 @@ class _Learn:
     done: Callable[[bool], None]
 
 
-def add_record(tracker: LotTracker, record: LotRecord) -> bool:
-    """``tracker.add_record(record)``: a lot closed elsewhere joins library and mixture.
-
-    Until the core has it (LOTS_API_CHANGES.md): the tracker's own join, which masks the new
-    component for the current lot, unmasked when that lot has no grasp yet (exact then: every
-    component's lot log-likelihood is 0 before the first grasp).
-    """
-    add = getattr(tracker, 'add_record', None)
-    if add is not None:
-        return bool(add(record))
-    library = tracker.library
-    if library is None or record.lot_id in {r.lot_id for r in library.records}:
-        return False
-    if record.model_fingerprint != library.fingerprint:
-        return False
-    tracker._join(record)
-    s = tracker._s
-    if s.grasps == 0 and len(s.lot_ll):
-        s.lot_ll[-1] = s.run_ll[-1] = 0.0
-    return True
-
-
 _STOP = object()
 
 
@@ -353,7 +331,7 @@ class TrendWorker:
         self._put(_Learn(record, done))
 
     def _learn_now(self, item: _Learn) -> None:
-        added = add_record(self._tracker, item.record)
+        added = self._tracker.add_record(item.record)
         if added and self._save_library is not None:
             try:
                 self._save_library()
