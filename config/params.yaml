@@ -30,6 +30,8 @@
     lot_detection: true
     lot_change_threshold: 6.0
     lot_library: true
+    fleet_topic: /fleet/lots       # the plant's shared closed lots ('' : not shared)
+    fleet_min_grasps: 10           # shorter lots are not shared
     diagnostics_period_s: 1.0
     autostart: true                # false: a managed node, driven by ~/change_state
 

@@ -6,7 +6,9 @@ with every labelled grasp seen; node resident memory <= 500 MB. Issue 11, agains
 baselines timed in the same run: decision p99 <= 1.3x the plain batched pass's, and a 640 x
 480 frame's <= 1.5x a 64 x 64 one's (end to end, conversion included). The update's ratios to
 the gain filter and to the warm-started fine-tune are reported (``update.gain_ratio_p99``,
-``update.warm_finetune_ratio_p99``), not targets.
+``update.warm_finetune_ratio_p99``), not targets. Issue 14: N cells in one
+fleet_host use <= 1.5x the memory of one, and one cell's decision p99 among them <= 2x its
+p99 alone.
 """
 
 from __future__ import annotations
@@ -88,6 +90,8 @@ TARGETS = (
         '',
     ),
     Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
+    Target('fleet RSS N cells / 1 cell', _key('fleet', 'rss_ratio'), '<=', _const(1.5), 'x'),
+    Target('fleet cell p99 among N / alone', _key('fleet', 'p99_ratio'), '<=', _const(2.0), 'x'),
 )
 """The targets, in table order."""
 

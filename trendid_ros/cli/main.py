@@ -18,6 +18,7 @@ SUBCOMMANDS = (
     'train',
     'evaluate',
     'evaluate-lots',
+    'evaluate-fleet',
     'spread',
     'replay',
     'bench',

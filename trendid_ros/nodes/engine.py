@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from trendid_ros.core.lots import LotEvent, LotTracker
+from trendid_ros.core.lots import LotEvent, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrendPosterior
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
@@ -149,6 +149,14 @@ class LotChanged:
 class _Reset:
     t_s: float
     """When the reset was asked (node clock), s."""
+
+
+@dataclass(frozen=True)
+class _Learn:
+    """A lot another cell closed (fleet), for the library (``done(added)`` on the worker)."""
+
+    record: LotRecord
+    done: Callable[[bool], None]
 
 
 _STOP = object()
@@ -321,6 +329,23 @@ class TrendWorker:
             self._fifo.append(_Reset(t_s))
             self._cv.notify_all()
 
+    def learn(self, record: LotRecord, done: Callable[[bool], None]) -> None:
+        """Queue a lot another cell closed (fleet.py).
+
+        It is added on the worker thread (the library saved when it is new), then
+        ``done(added)`` runs there.
+        """
+        self._put(_Learn(record, done))
+
+    def _learn_now(self, item: _Learn) -> None:
+        added = self._tracker.add_record(item.record)
+        if added and self._save_library is not None:
+            try:
+                self._save_library()
+            except Exception as e:  # the cell goes on; diagnostics report the fault
+                self._on_error(e)
+        item.done(added)
+
     def pending(self) -> int:
         """Queued items not yet applied."""
         with self._cv:
@@ -405,6 +430,8 @@ class TrendWorker:
                     self.new_lot_now(item.t_s)
                 elif isinstance(item, LabelledItem) and not self._reset_queued():
                     self._on_update(self.apply(item))
+                elif isinstance(item, _Learn):
+                    self._learn_now(item)
             except Exception as e:  # an update must never end the worker
                 self._on_error(e)
             finally:

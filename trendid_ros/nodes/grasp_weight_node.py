@@ -37,6 +37,7 @@ import re
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,7 +61,7 @@ from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
 from trendid_ros import rosenv
-from trendid_ros.core.lots import LotConfig, LotTracker
+from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
 from trendid_ros.core.model import CheckpointError, GraspModel, TrackerConfig
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
@@ -77,6 +78,7 @@ from trendid_ros.nodes.engine import (
     Update,
     decide,
 )
+from trendid_ros.nodes.fleet import FleetLink
 from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import (
@@ -143,8 +145,12 @@ class GraspWeightNode(LifecycleNode):
     stats: NodeStats
     """Counters of ``/diagnostics`` (configured states only)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(
+        self, model_loader: Callable[[str], GraspModel] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(topics.NODE_NAME, **kwargs)
+        self._load_model = model_loader or _load_model
+        """model_path -> model at configure (fleet_host passes one shared copy for its cells)."""
         torch.set_num_threads(1)
         self._rejections = Rejections(self.get_logger().warning)
         self.autostart = bool(self._declare('autostart', NodeParams.autostart))
@@ -257,7 +263,7 @@ class GraspWeightNode(LifecycleNode):
 
     def _configure(self) -> None:
         model_path = str(self._param('model_path', NodeParams.model_path))
-        self.model = _load_model(model_path)
+        self.model = self._load_model(model_path)
         cfg = self.model.config
         self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
         self._model_region_mm = float(cfg.region_mm)
@@ -315,6 +321,7 @@ class GraspWeightNode(LifecycleNode):
             DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS
         )
         self._worker = self._lot_worker(params)
+        self._fleet = self._fleet_link(params)
         self.stats.pending = self._worker.pending
         self.params = params
         self._configured = True
@@ -379,11 +386,42 @@ class GraspWeightNode(LifecycleNode):
             s.lot_changes_detected + s.lot_changes_announced,
         )
 
+    def _fleet_link(self, p: NodeParams) -> FleetLink | None:
+        """Share closed lots on ``fleet_topic`` (fleet.py); None: no topic, library or Trend."""
+        store = self._store
+        if not p.fleet_topic or store is None or self.model.trend_dim == 0:
+            return None
+        link = FleetLink(
+            self,
+            store.library.fingerprint,
+            2 * self.model.trend_dim,
+            self._learn_lot,
+            self._rejections.reject,
+            p.fleet_topic,
+            p.fleet_min_grasps,
+        )
+        link.offer(store.library.records)  # for late joiners: what this cell knows
+        self.stats.fleet = link.counts
+        return link
+
+    def _learn_lot(self, record: LotRecord, done: Callable[[bool], None]) -> None:
+        """A lot heard on the fleet topic, for the worker; the library count follows."""
+
+        def learned(added: bool) -> None:
+            if added and self._store is not None:
+                self.stats.library_lots = len(self._store.library)
+            done(added)
+
+        self._worker.learn(record, learned)
+
     def _release(self) -> None:
         """Undo :meth:`_configure`, as far as it got (idempotent)."""
         worker = self.__dict__.pop('_worker', None)
         if worker is not None:
             worker.stop()  # journals what is queued; no callback runs after this
+        fleet = self.__dict__.pop('_fleet', None)
+        if fleet is not None:  # after the worker: no relay runs any more
+            fleet.close()
         journal = self.__dict__.pop('_journal', None)
         if journal is not None:
             journal.close()
@@ -701,6 +739,9 @@ class GraspWeightNode(LifecycleNode):
             self._pub_lot.publish(msg)
         else:
             self._unpublished.append(msg)
+        fleet = self.__dict__.get('_fleet')
+        if fleet is not None and e.ended is not None:  # share the closed lot (fleet.py)
+            fleet.publish(e.ended)
 
     def _save_library(self) -> None:
         store = self._store
