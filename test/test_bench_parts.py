@@ -71,6 +71,7 @@ def _report(**changes: float) -> dict:
             'labelled_grasps_seen': 45.0,
         },
         'node': {'rss_mb': 300.0},
+        'fleet': {'rss_ratio': 1.1, 'p99_ratio': 1.2},
         'machine': {
             'cpu_model': 'cpu',
             'cores': 2.0,
@@ -106,6 +107,8 @@ def test_all_targets_met() -> None:
         ({'replay__labelled_grasps_seen': 44.0}, 'replay labelled grasps seen'),
         ({'node__rss_mb': 501.0}, 'node RSS'),
         ({'train__seconds': float('nan')}, 'train seconds'),  # not measured: a miss
+        ({'fleet__rss_ratio': 1.6}, 'fleet RSS N cells / 1 cell'),
+        ({'fleet__p99_ratio': 2.1}, 'fleet cell p99 among N / alone'),
     ],
 )
 def test_a_missed_target_is_the_only_miss(change: dict, name: str) -> None:

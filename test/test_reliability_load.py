@@ -153,10 +153,11 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     rss_second = [m for t, m in rss if mid <= t <= last_send]
     late = [r for r, _ in soak if r > last_send + 0.3]
     journal = Journal(state)
+    grasps_journaled = list(journal.iter_grasps())  # all lots: a detection may split them
     # A grasp sent late (a busy machine) may pair with a probe's decision: its absurd image is
     # then journaled like any other and its diverging Trend update rolled back, never applied.
     on_probe = sum(
-        any(np.all(g.image_mm == mm) for mm in PROBES.values()) for g in journal.since_reset
+        any(np.all(g.image_mm == mm) for mm in PROBES.values()) for g in grasps_journaled
     )
     assert rolled_back <= on_probe
     figures = {
@@ -187,4 +188,4 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     # A machine that keeps up answers every frame (with the shipped profile an idle one does);
     # a busy one answers fewer, dropping the older frames, never queueing them (late above).
     assert len(soak) <= len(frames)
-    assert [g.weight_g for g in journal.since_reset] == [session.weights_g[i] for i in grasps]
+    assert [g.weight_g for g in grasps_journaled] == [session.weights_g[i] for i in grasps]
