@@ -2,11 +2,10 @@
 
 A camera peer process (test/peers/reliability_load_peer.py) publishes on a fixed schedule;
 the test process is the robot and the scale. Latency is measured from the publisher side on
-probe frames whose predictions are unmistakable (flat images at 65535 mm and 10000 mm, ~4000 g
-and ~570 g against under 50 g for real images; the premise is checked before the soak): a
-decision classified as probe X received at r answered the last probe X sent at least 5 ms
-before r (same-kind probes are 100 ms apart). Asserted, with generous bounds (the figures
-themselves go to docs/RELIABILITY.md):
+the probe frames (flat images at 65535 mm and 10000 mm, sent 0.3-0.7 s into each second,
+away from the grasps): a decision answered the frame whose stamp its ``grasp/prediction``
+carries (every frame's stamp is distinct), latency = its arrival - that frame's sending.
+Asserted, with generous bounds (the figures themselves go to docs/RELIABILITY.md):
 
 - latency stays flat: p99 of the second half <= 2 x p99 of the first half + 25 ms;
 - resident memory stays flat: median RSS of the second half <= first half + 50 MB;
@@ -30,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from node_harness import WAIT_S, cell_client, start_node, wait_until
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
+from trendid_interfaces.msg import GraspPrediction
 
 from trendid_ros.bagio.reader import read_session
 from trendid_ros.nodes import process, topics
@@ -43,8 +43,6 @@ SOAK_S = 45.0
 PEER = Path(__file__).parent / 'peers' / 'reliability_load_peer.py'
 BAG = Path(__file__).resolve().parents[1] / 'bags' / 'f3_chili_2026-03-03'
 PROBES = {'A': 65535.0, 'B': 10000.0}
-MIN_PROCESSING_S = 0.005
-"""No decision on a 640x480 image takes less than this (attribution of probe answers)."""
 
 
 def _rss_mb(pid: int) -> float:
@@ -65,7 +63,7 @@ def _p(values: list[float], q: float) -> float:
 def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     session = read_session(BAG).session
     state = tmp_path / 'state'
-    received: list[tuple[float, float]] = []  # (monotonic receive time, mean of mean_g)
+    received: list[tuple[float, tuple[int, int]]] = []  # (monotonic arrival, image stamp)
     rss: list[tuple[float, float]] = []
     node_ms: list[float] = []
     with (
@@ -73,27 +71,14 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         cell_client() as c,
     ):
         c.create_subscription(
-            Float64MultiArray,
-            topics.PREDICTION,
-            lambda m: received.append((time.monotonic(), float(np.mean(m.data[1::3])))),
+            GraspPrediction,
+            topics.GRASP_PREDICTION,
+            lambda m: received.append(
+                (time.monotonic(), (m.header.stamp.sec, m.header.stamp.nanosec))
+            ),
             topics.EVENT_QOS,
         )
         c.wait_ready()
-
-        # The premise of the probe attribution, on this model.
-        calib = {}
-        for name, mm in {'normal': None, **PROBES}.items():
-            img = session.images_mm[0] if mm is None else np.full((480, 640), mm, np.float32)
-            n = len(c.predictions)
-            for _ in range(50):  # best effort: a lone 614 kB image is often lost on loopback
-                c.pub_image.publish(c.image(img, time.time()))
-                if len(c.predictions) > n or time.sleep(0.1) or len(c.predictions) > n:
-                    break
-            wait_until(lambda n=n: len(c.predictions) > n, WAIT_S, f'a decision on {name}')
-            calib[name] = float(c.predictions[-1][:, 1].mean())
-        assert calib['normal'] * 3 < calib['B'] and calib['B'] * 3 < calib['A'], calib
-        cut_ab = (calib['A'] * calib['B']) ** 0.5
-        cut_nb = (calib['normal'] * calib['B']) ** 0.5
 
         out = tmp_path / 'frames.json'
         peer = process.RosProcess(
@@ -108,7 +93,8 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
             while not done.wait(0.5):
                 rss.append((time.monotonic(), _rss_mb(node.pid)))
                 ms = c.diag.get('last_decision_ms', 'nan')
-                node_ms.append(float(ms))
+                if ms != 'nan':  # before the first decision
+                    node_ms.append(float(ms))
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
@@ -135,17 +121,12 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         assert node.stop() == 0
 
     frames = json.loads(out.read_text())['frames']
-    sends = {kind: [f[2] for f in frames if f[1] == kind] for kind in PROBES}
+    by_stamp = {(f[3], f[4]): (f[1], f[2]) for f in frames}
+    assert len(by_stamp) == len(frames), 'two frames with one stamp'
+    probes_sent = sum(f[1] in PROBES for f in frames)
     last_send = frames[-1][2]
-    soak = [(r, m) for r, m in received if r >= t0]
-    latencies: list[tuple[float, float]] = []  # (send time, latency)
-    for r, m in soak:
-        kind = 'A' if m > cut_ab else 'B' if m > cut_nb else None
-        if kind is None:
-            continue
-        k = np.searchsorted(sends[kind], r - MIN_PROCESSING_S) - 1
-        assert k >= 0
-        latencies.append((sends[kind][k], r - sends[kind][k]))
+    soak = [(r, by_stamp[stamp]) for r, stamp in received if stamp in by_stamp]
+    latencies = [(sent, r - sent) for r, (kind, sent) in soak if kind in PROBES]
     mid = t0 + SOAK_S / 2
     first = [1e3 * lat for s, lat in latencies if s < mid]
     second = [1e3 * lat for s, lat in latencies if s >= mid]
@@ -165,7 +146,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         'seconds': last_send - frames[0][2],
         'images_sent': len(frames),
         'decisions': len(soak),
-        'probes_sent': sum(len(v) for v in sends.values()),
+        'probes_sent': probes_sent,
         'probes_answered': len(latencies),
         'latency_ms_first_half': {'p50': _p(first, 50), 'p99': _p(first, 99), 'n': len(first)},
         'latency_ms_second_half': {'p50': _p(second, 50), 'p99': _p(second, 99), 'n': len(second)},

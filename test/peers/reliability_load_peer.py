@@ -4,10 +4,11 @@ Usage: ``reliability_load_peer.py RATE_HZ SECONDS OUT_JSON``. Once the node's su
 matches, the peer fixes t0 (time.monotonic, printed as ``T0 <value>``) and sends frame k at
 t0 + k / RATE_HZ, stamped with the wall-clock time of sending. Frames 0.3-0.7 s into every
 second (away from the grasps the test makes at whole seconds) are, every
-third frame, one of two probes (flat images at 65535 mm and 10000 mm) whose predictions are
-far from any real image's, so the test can tell which frame a decision answered; every other
-frame is one of eight real depth images (a new one each second, as the scene changes after a
-grasp). It writes ``{"t0": ..., "rate_hz": ..., "frames": [[k, kind, t_send], ...]}``.
+third frame, one of two probes (flat images at 65535 mm and 10000 mm: absurd input); every
+other frame is one of eight real depth images (a new one each second, as the scene changes
+after a grasp). Every frame's stamp is distinct, so the test tells which frame a decision
+answered by the stamp of its ``grasp/prediction``. It writes
+``{"t0": ..., "rate_hz": ..., "frames": [[k, kind, t_send, sec, nanosec], ...]}``.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ def main() -> int:
         msg.header.stamp = convert.s_to_stamp(time.time())
         t_send = time.monotonic()
         pub.publish(msg)
-        sent.append([k, kind, t_send])
+        sent.append([k, kind, t_send, msg.header.stamp.sec, msg.header.stamp.nanosec])
     out.write_text(json.dumps({'t0': t0, 'rate_hz': rate, 'frames': sent}))
     node.destroy_node()
     rclpy.shutdown()
