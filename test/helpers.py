@@ -1,7 +1,8 @@
-"""Shared test helpers: run the project's own console scripts as users do."""
+"""Shared test helpers: run the project's own console scripts as users do; read launch files."""
 
 from __future__ import annotations
 
+import ast
 import os
 import subprocess
 import sys
@@ -24,3 +25,12 @@ def run(args: list[str], timeout: float = 300, **kw: object) -> subprocess.Compl
     return subprocess.run(  # type: ignore[call-overload, no-any-return]
         args, capture_output=True, text=True, timeout=timeout, env=dict(os.environ), **kw
     )
+
+
+def calls(tree: ast.AST, name: str) -> list[ast.Call]:
+    """Every call of the plain name ``name`` in a parsed file (e.g. a launch file's Node)."""
+    return [
+        n
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == name
+    ]

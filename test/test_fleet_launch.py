@@ -7,15 +7,9 @@ import py_compile
 
 from node_harness import REPO
 
+from helpers import calls
+
 LAUNCH = REPO / 'launch' / 'fleet.launch.py'
-
-
-def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
-    return [
-        n
-        for n in ast.walk(tree)
-        if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == name
-    ]
 
 
 def test_fleet_launch_compiles_and_names_installed_executables() -> None:
@@ -34,21 +28,21 @@ def test_every_argument_is_declared_and_used() -> None:
     tree = ast.parse(LAUNCH.read_text())
     declared = {
         c.args[0].value
-        for c in _calls(tree, 'DeclareLaunchArgument')
+        for c in calls(tree, 'DeclareLaunchArgument')
         if isinstance(c.args[0], ast.Constant)
     }
     assert {'model_path', 'cells', 'params_file', 'state_root', 'one_process', 'sim'} == declared
     used = {
         c.args[0].value
-        for c in _calls(tree, 'LaunchConfiguration')
+        for c in calls(tree, 'LaunchConfiguration')
         if isinstance(c.args[0], ast.Constant)
     }
     assert declared == used
-    for node in _calls(tree, 'Node'):
+    for node in calls(tree, 'Node'):
         keywords = {k.arg for k in node.keywords}
         assert {'parameters', 'package', 'executable', 'name'} <= keywords
     # Cells are namespaced: every per-cell node takes namespace=cell.
-    per_cell = [n for n in _calls(tree, 'Node') if any(k.arg == 'namespace' for k in n.keywords)]
+    per_cell = [n for n in calls(tree, 'Node') if any(k.arg == 'namespace' for k in n.keywords)]
     assert len(per_cell) == 2
 
 

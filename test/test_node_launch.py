@@ -8,15 +8,9 @@ import xml.etree.ElementTree as ET
 
 from node_harness import REPO
 
+from helpers import calls
+
 LAUNCH = REPO / 'launch' / 'cell.launch.py'
-
-
-def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
-    return [
-        n
-        for n in ast.walk(tree)
-        if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == name
-    ]
 
 
 def test_launch_file_compiles_and_names_the_package_executables() -> None:
@@ -35,7 +29,7 @@ def test_launch_arguments_reach_the_nodes() -> None:
     tree = ast.parse(LAUNCH.read_text())
     declared = {
         c.args[0].value
-        for c in _calls(tree, 'DeclareLaunchArgument')
+        for c in calls(tree, 'DeclareLaunchArgument')
         if isinstance(c.args[0], ast.Constant)
     }
     assert {
@@ -49,11 +43,11 @@ def test_launch_arguments_reach_the_nodes() -> None:
     } <= declared
     used = {
         c.args[0].value
-        for c in _calls(tree, 'LaunchConfiguration')
+        for c in calls(tree, 'LaunchConfiguration')
         if isinstance(c.args[0], ast.Constant)
     }
     assert declared == used  # every argument is used, none is undeclared
-    nodes = _calls(tree, 'Node')
+    nodes = calls(tree, 'Node')
     assert len(nodes) == 2
     for node in nodes:
         keywords = {k.arg for k in node.keywords}
