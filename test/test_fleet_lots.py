@@ -71,7 +71,7 @@ def test_record_round_trips_through_the_message_exactly() -> None:
 @pytest.mark.parametrize(
     ('change', 'reason', 'why'),
     [
-        ({'format_version': 2}, UNKNOWN_VERSION, 'format_version 2'),
+        ({'format_version': 1}, UNKNOWN_VERSION, 'format_version 1'),
         ({'lot_id': ''}, MALFORMED, 'empty lot_id'),
         ({'model_fingerprint': ''}, MALFORMED, 'empty model_fingerprint'),
         ({'cell': 'x' * 300}, MALFORMED, 'longer than'),

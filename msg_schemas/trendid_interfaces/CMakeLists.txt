@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TrendState.msg"
   "msg/LotChange.msg"
   "msg/LotRecord.msg"
+  "msg/LotStart.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -4,7 +4,7 @@
 # cell's cold start when that lot (material) comes back.
 
 # The layout of this message; a receiver refuses any other version.
-uint32 FORMAT_VERSION=1
+uint32 FORMAT_VERSION=2
 
 # stamp: when the record was published (the sender's clock); frame_id: empty.
 std_msgs/Header header
@@ -15,6 +15,9 @@ uint32 format_version
 string lot_id
 # Material name; empty when unknown.
 string material
+# The supplier's lot or batch code (LotStart.batch of the lot); empty when unknown. A cell
+# told the same batch starts from this record before its first grasp.
+string batch
 # The cell that closed the lot (its node namespace, without the leading slash).
 string cell
 # Hex digest of the model's weights and configuration: a receiver with another model ignores
