@@ -1,21 +1,27 @@
-"""The fleet evaluation and `trendid demo --cells N` (smoke size: it runs, its parts agree)."""
+"""The fleet evaluation (`trendid evaluate-fleet`) at smoke size: it runs, its parts agree."""
 
 from __future__ import annotations
 
-from pathlib import Path
+import io
+from dataclasses import replace
 
 import pytest
 
-from helpers import run, script
-from trendid_ros.core.evaluation.fleet import KINDS, POLICIES
-from trendid_ros.demo.fleet import run_fleet_demo
+from trendid_ros.core.evaluation.fleet import (
+    KINDS,
+    POLICIES,
+    FleetEvalConfig,
+    run_fleet_evaluation,
+    table,
+)
 
 
 @pytest.mark.slow
-def test_fleet_demo_runs_three_cells_and_writes_its_figure(tmp_path: Path) -> None:
-    lines: list[str] = []
-    result = run_fleet_demo(3, tmp_path, lines.append, quick=True)
-    report = result.report
+def test_fleet_evaluation_closes_every_lot_and_scores_each_policy() -> None:
+    cfg = FleetEvalConfig().quick()
+    cfg = replace(cfg, lots=replace(cfg.lots, eval=replace(cfg.lots.eval, splits=1)))
+    printed = io.StringIO()
+    report = run_fleet_evaluation(cfg, printed)
     assert report['config']['senders'] == 2 and report['smoke'] is True
     lots = sum(report['rows'][k]['fleet']['lots'] for k in KINDS)
     assert report['records_closed'] == lots  # every lot a sender met was closed and shared
@@ -25,11 +31,6 @@ def test_fleet_demo_runs_three_cells_and_writes_its_figure(tmp_path: Path) -> No
             assert 0.0 <= r['success_first'] <= 1.0 and r['mae_first_g'] >= 0.0
             assert r['lots'] == report['rows'][k]['fleet']['lots']
         assert report['rows'][k]['alone']['fleet_picked'] == 0  # heard nothing, picks none
-    assert result.files['figure'].read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
-    assert 'novel      fleet' in result.table and 'MAE 1-5 ratio' in result.table
-    assert any('closed by 2 senders' in line for line in lines)
-
-
-def test_demo_refuses_fewer_than_two_cells(tmp_path: Path) -> None:
-    r = run([script('trendid'), 'demo', '--cells', '1', '--out', str(tmp_path)], timeout=60)
-    assert r.returncode == 2 and '--cells needs at least 2' in r.stderr
+    text = table(report)
+    assert 'novel      fleet' in text and 'MAE 1-5 ratio' in text
+    assert 'closed by 2 senders' in printed.getvalue() and text in printed.getvalue()

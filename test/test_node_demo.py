@@ -3,7 +3,6 @@ process left behind."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import re
 import signal
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 from node_harness import BIN
 
+from helpers import alive, note_children, run_watching
 from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.sim import SimConfig
@@ -37,47 +37,13 @@ LINE = re.compile(
 )
 
 
-def _children_of(pid: int) -> list[int]:
-    out = []
-    for entry in Path('/proc').iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / 'stat').read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(')', 1)[1].split()[1]) == pid:
-                out.append(int(entry.name))
-    return out
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
-    except OSError:
-        return ''
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return 'zombie' not in Path(f'/proc/{pid}/status').read_text().lower()
-    except OSError:
-        return False
-
-
 def _run_demo(out_dir: Path) -> tuple[str, str, dict[int, str]]:
     """Run the demo; its stdout, stderr and every child (pid: command line) seen meanwhile."""
     cmd = [str(BIN / 'trendid'), 'demo', '--environments', str(ENVS), '--grasps', str(GRASPS)]
     cmd += ['--period', str(PERIOD_S), '--out', str(out_dir)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    children: dict[int, str] = {}
-    while p.poll() is None:
-        for pid in _children_of(p.pid):  # read again: until its exec, a child shows our command
-            children[pid] = _cmdline(pid) or children.get(pid, '')
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(0.1)
-    out, err = p.communicate()
+    code, out, err, children = run_watching(cmd)
     logs = '\n'.join(f'--- {f.name}:\n{f.read_text()[-3000:]}' for f in out_dir.glob('*.log'))
-    assert p.returncode == 0, out + err + logs
+    assert code == 0, out + err + logs
     return out, err, children
 
 
@@ -115,7 +81,7 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
     nodes = [c for c in children.values() if 'trendid_ros.nodes.grasp_weight_node' in c]
     cells = [c for c in children.values() if 'trendid_ros.nodes.sim_cell' in c]
     assert len(nodes) == 2 and len(cells) == 2 * ENVS, children
-    left = {pid: c for pid, c in children.items() if _alive(pid)}
+    left = {pid: c for pid, c in children.items() if alive(pid)}
     assert left == {}, f'left behind: {left}'
 
     # the shipped models, no training
@@ -198,12 +164,11 @@ def test_ctrl_c_mid_environment_stops_every_child(tmp_path: Path) -> None:
     deadline = time.monotonic() + 120.0
     while not any(line.startswith('    grasp  3/') for line in lines):  # mid-environment
         assert p.poll() is None and time.monotonic() < deadline, ''.join(lines)
-        for pid in _children_of(p.pid):
-            children[pid] = _cmdline(pid) or children.get(pid, '')
+        note_children(p.pid, children)
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     assert p.wait(30.0) == 130
     reader.join(5.0)
     assert len(children) == 3, children  # two nodes and the first cell
-    assert {pid: c for pid, c in children.items() if _alive(pid)} == {}
+    assert {pid: c for pid, c in children.items() if alive(pid)} == {}
     assert not any(line.startswith('    grasp 45/') for line in lines)

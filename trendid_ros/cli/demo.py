@@ -17,11 +17,13 @@ from pathlib import Path
 from types import FrameType
 
 from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
+from trendid_ros.demo.fleet import FLEET_LOTS, MIN_GRASPS, FleetDemoConfig, run_fleet_demo
 from trendid_ros.demo.run import run_demo
 
 HELP = 'closed-loop demo: Trend vs no-Trend node and the simulated cell over DDS on loopback'
 
 _CFG = DemoConfig()
+_FLEET = FleetDemoConfig()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -49,16 +51,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--environments',
         type=int,
-        default=_CFG.environments,
         metavar='N',
-        help=f'unseen environments, 1..{len(ENVIRONMENTS)} (default %(default)s)',
+        help=f'unseen environments, 1..{len(ENVIRONMENTS)} (default {_CFG.environments}); '
+        f'with --cells: lots, 1..{len(FLEET_LOTS)} (default {_FLEET.lots})',
     )
     parser.add_argument(
         '--grasps',
         type=int,
-        default=_CFG.grasps,
         metavar='N',
-        help='grasps per environment and model (default %(default)s)',
+        help=f'grasps per environment and model (default {_CFG.grasps}); with --cells: per '
+        f'lot and cell, >= {MIN_GRASPS} (default {_FLEET.grasps})',
     )
     parser.add_argument(
         '--period',
@@ -71,15 +73,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--cells',
         type=int,
         metavar='N',
-        help='instead: the fleet demo, N simulated cells, the last meeting the lots the others '
-        'closed, against a cell that heard nothing (trendid_ros/demo/fleet.py)',
+        help='instead: the fleet demo over DDS, N simulated cells, the last meeting the lots '
+        'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet.py)',
     )
     parser.add_argument(
         '--seed',
         type=int,
-        default=_CFG.seed,
         metavar='N',
-        help='seed of the first environment; the k-th uses N + k (default %(default)s)',
+        help=f'seed of the first environment; the k-th uses N + k (default {_CFG.seed}; with '
+        f'--cells: of the first lot, default {_FLEET.seed})',
     )
 
 
@@ -95,10 +97,10 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         cfg = DemoConfig(
-            environments=args.environments,
-            grasps=args.grasps,
+            environments=_CFG.environments if args.environments is None else args.environments,
+            grasps=_CFG.grasps if args.grasps is None else args.grasps,
             period_s=args.period,
-            seed=args.seed,
+            seed=_CFG.seed if args.seed is None else args.seed,
         )
         result = run_demo(cfg, args.out, print, args.model, args.no_trend_model)
     except DemoError as e:
@@ -116,15 +118,29 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _fleet(args: argparse.Namespace) -> int:
-    """`trendid demo --cells N` (the fleet demo)."""
-    from trendid_ros.demo.fleet import run_fleet_demo
-
+    """`trendid demo --cells N` (the fleet demo over DDS)."""
     if args.cells < 2:
         print(f'trendid demo: --cells needs at least 2, got {args.cells}', file=sys.stderr)
         return 2
-    result = run_fleet_demo(args.cells, args.out, print)  # prints the table on the way
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        cfg = FleetDemoConfig(
+            cells=args.cells,
+            seed=_FLEET.seed if args.seed is None else args.seed,
+            lots=_FLEET.lots if args.environments is None else args.environments,
+            grasps=_FLEET.grasps if args.grasps is None else args.grasps,
+            period_s=args.period,
+        )
+        result = run_fleet_demo(cfg, args.out, print, args.model)
+    except DemoError as e:
+        print(f'trendid demo: {e}', file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print()
+    print(result.table)
     print()
     for role, path in result.files.items():
         print(f'{role}: {path}')
-    print(f'fleet demo done in {result.seconds:.0f} s')
+    print(f'fleet demo done in {result.seconds:.0f} s; no process left running')
     return 0

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -29,6 +28,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
 
+from trendid_ros.demo.children import finish_sim_cells, start_sim_cell, wait_for
 from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
 from trendid_ros.demo.replay import first_mismatch, replay, stamps
 from trendid_ros.demo.results import LotNote, Run
@@ -112,18 +112,6 @@ class _Station:
     """The current environment's records."""
     trend: TrendLog | None
     """Every ``trend/state`` (the Trend model only)."""
-
-
-def _wait_for(ready: Callable[[], bool], timeout_s: float, node: process.RosProcess) -> bool:
-    """Poll ``ready`` until true (True) or timeout (False); DemoError if the node exits."""
-    deadline = time.monotonic() + timeout_s
-    while not ready():
-        if node.poll() is not None:
-            raise DemoError(f'grasp_weight_node exited:\n{node.log_text()[-2000:]}')
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 class DemoLoop:
@@ -212,12 +200,12 @@ class DemoLoop:
         """Every environment on every station, in order; one `Run` each."""
         cfg = self.cfg
         for st in self._stations:
-            if not _wait_for(st.monitor.hears_node, cfg.start_timeout_s, st.node):
+            if not wait_for(st.monitor.hears_node, cfg.start_timeout_s, [st.node]):
                 raise DemoError(
                     f'the {LABELS[st.method]} node was not discovered within '
                     f'{cfg.start_timeout_s:g} s (log: {st.node.log_path})'
                 )
-            if st.trend is not None and not _wait_for(partial(st.trend.has, 1), 10.0, st.node):
+            if st.trend is not None and not wait_for(partial(st.trend.has, 1), 10.0, [st.node]):
                 raise DemoError(f'no {topics.TREND} from the Trend node (log: {st.node.log_path})')
         runs = []
         envs = cfg.envs()
@@ -237,38 +225,26 @@ class DemoLoop:
         st.tally.records = []
         start = st.trend.count() if st.trend is not None else 0
         self.log(f'  {LABELS[st.method]} model ({self._models[st.method]}):')
-        cell = process.RosProcess.module(
-            process.SIM_CELL_MODULE,
-            {
-                'factory': env.factory,
-                'material': env.material,
-                'seed': env.seed,
-                'start_s': env.start_s,
-                'condition': env.condition,
-                'grasps': cfg.grasps,
-                'period_s': float(cfg.period_s),
-                'image_px': cfg.sim.image_px,
-                'min_subscribers': 2,  # the node and our monitor
-            },
+        cell = start_sim_cell(
+            env,
+            cfg.sim,
+            cfg.grasps,
+            cfg.period_s,
+            st.namespace,
             self.out / f'sim_cell_{k + 1}_{st.method}.log',
-            remaps={'__ns': st.namespace},
-            env=self._env,
+            self._env,
         )
         self._children.append(cell)
         limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + 2.0)
-        if not _wait_for(lambda: cell.poll() is not None, limit, st.node):
-            raise DemoError(f'sim_cell did not finish within {limit:g} s (log: {cell.log_path})')
-        code = cell.stop()
-        if code != 0:
-            raise DemoError(f'sim_cell exited with code {code}:\n{cell.log_text()[-2000:]}')
+        finish_sim_cells([cell], limit, [st.node])
         settle = cfg.settle_timeout_s
-        _wait_for(lambda: len(st.tally.records) >= cfg.grasps, settle, st.node)
+        wait_for(lambda: len(st.tally.records) >= cfg.grasps, settle, [st.node])
         records = list(st.tally.records)
         if len(records) < cfg.grasps:
             self.log(f'  warning: {len(records)} of {cfg.grasps} grasps seen on the topics')
         log = st.trend
         if log is not None:
-            _wait_for(partial(log.has, start + len(records)), settle, st.node)
+            wait_for(partial(log.has, start + len(records)), settle, [st.node])
         run = self._to_run(env, st.method, records, log.since(start) if log else None)
         if log is None:
             return run

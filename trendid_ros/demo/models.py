@@ -119,6 +119,25 @@ def _first_usable(
     return None
 
 
+def trend_model(
+    out: Path,
+    log: Callable[[str], None],
+    trend_path: Path | None = None,
+    data: _Sessions | None = None,
+) -> tuple[Path, GraspModel]:
+    """The given, shipped, cached or freshly trained Trend checkpoint, and the model."""
+    if trend_path is not None:
+        trend, why = _try_load(trend_path, trend=True)
+        if trend is None:
+            raise DemoError(f'--model {trend_path}: {why}')
+        return trend_path, trend
+    found = _first_usable((SHIPPED_TREND, out / 'trend_model.pt'), True, log)
+    if found is not None:
+        return found
+    trend_path = out / 'trend_model.pt'
+    return trend_path, _train(trend_path, data or _Sessions(), None, log)
+
+
 def demo_models(
     out: Path,
     log: Callable[[str], None],
@@ -127,17 +146,7 @@ def demo_models(
 ) -> DemoModels:
     """Given, shipped, cached or freshly trained checkpoints (module docstring)."""
     data = _Sessions()
-    if trend_path is not None:
-        trend, why = _try_load(trend_path, trend=True)
-        if trend is None:
-            raise DemoError(f'--model {trend_path}: {why}')
-    else:
-        found = _first_usable((SHIPPED_TREND, out / 'trend_model.pt'), True, log)
-        if found is None:
-            trend_path = out / 'trend_model.pt'
-            trend = _train(trend_path, data, None, log)
-        else:
-            trend_path, trend = found
+    trend_path, trend = trend_model(out, log, trend_path, data)
     if no_trend_path is not None:
         base, why = _try_load(no_trend_path, trend=False)
         if base is None:

@@ -25,6 +25,7 @@ from trendid_ros import rosenv
 
 NODE_MODULE = 'trendid_ros.nodes.grasp_weight_node'
 SIM_CELL_MODULE = 'trendid_ros.nodes.sim_cell'
+FLEET_HOST_MODULE = 'trendid_ros.nodes.fleet_host'
 
 ParamValue = str | int | float | bool
 

@@ -1,0 +1,117 @@
+# mypy: disable-error-code="no-untyped-call"
+"""What the fleet demo hears and says over DDS: lot announcements, lot changes, the fleet.
+
+One rclpy node in the demo's process (root namespace, absolute names) that, for each cell
+``K``: publishes the lot announcements (``trendid_interfaces/LotStart`` on ``/K/lot/start``),
+keeps every ``/K/trend/lot_change``; and, for the plant: keeps every ``LotRecord`` heard on
+``/fleet/lots`` (the cells' own QoS, transient local: none is missed) and each cell's newest
+``/diagnostics`` values. Thread-safe reads; it never touches a cell's state otherwise.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from functools import partial
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+from trendid_interfaces.msg import LotChange, LotRecord, LotStart
+
+from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes.fleet import FLEET_QOS, FLEET_TOPIC
+
+LOT_START = 'lot/start'
+"""The cell's input of announced lots (relative to its namespace)."""
+
+
+@dataclass(frozen=True)
+class Heard:
+    """A record as it went over ``/fleet/lots``."""
+
+    lot_id: str
+    cell: str
+    """The closing node's fully qualified name."""
+    batch: str
+    material: str
+    grasps: int
+
+
+class FleetWatch(Node):
+    """The demo's ears and voice on the plant (module docstring)."""
+
+    def __init__(self, cells: list[str], **kw: Any) -> None:
+        """``kw``: of `rclpy.node.Node` (context)."""
+        super().__init__('trendid_demo_fleet_watch', **kw)
+        self._lock = threading.Lock()
+        self._changes: dict[str, list[LotChange]] = {c: [] for c in cells}
+        self._heard: dict[str, Heard] = {}
+        self._diag: dict[str, dict[str, str]] = {}
+        self._starts = {
+            c: self.create_publisher(LotStart, f'/{c}/{LOT_START}', topics.LOT_QOS) for c in cells
+        }
+        self._resets = {
+            c: self.create_client(Trigger, f'/{c}/{topics.NODE_NAME}/reset_trend') for c in cells
+        }
+        for c in cells:
+            self.create_subscription(
+                LotChange,
+                f'/{c}/{topics.LOT_CHANGE}',
+                partial(self._add_change, c),
+                topics.LOT_QOS,
+            )
+        self.create_subscription(LotRecord, FLEET_TOPIC, self._on_record, FLEET_QOS)
+        self.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS
+        )
+
+    def _add_change(self, cell: str, msg: LotChange) -> None:
+        with self._lock:
+            self._changes[cell].append(msg)
+
+    def _on_record(self, msg: LotRecord) -> None:
+        h = Heard(msg.lot_id, msg.cell, msg.batch, msg.material, int(msg.grasps))
+        with self._lock:
+            self._heard.setdefault(h.lot_id, h)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        with self._lock:
+            for s in msg.status:
+                self._diag[s.hardware_id] = {kv.key: kv.value for kv in s.values}
+
+    def announce(self, cell: str, material: str, batch: str, stamp_s: float) -> None:
+        """Publish a LotStart to ``cell`` (once its node listens: see ``listened``)."""
+        msg = LotStart(material=material, batch=batch)
+        msg.header.stamp = convert.s_to_stamp(stamp_s)
+        self._starts[cell].publish(msg)
+
+    def reset(self, cell: str, timeout_s: float) -> bool:
+        """Call the cell's ``~/reset_trend`` (an announced lot without its facts); answered."""
+        client = self._resets[cell]
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            return False
+        done = threading.Event()
+        future = client.call_async(Trigger.Request())
+        future.add_done_callback(lambda _: done.set())
+        return done.wait(timeout_s) and bool(future.result().success)
+
+    def listened(self, cell: str) -> bool:
+        """True once the cell's node subscribes to its ``lot/start``."""
+        return self._starts[cell].get_subscription_count() > 0
+
+    def changes(self, cell: str) -> list[LotChange]:
+        """Every lot change the cell published so far, in order."""
+        with self._lock:
+            return list(self._changes[cell])
+
+    def heard(self) -> dict[str, Heard]:
+        """Every record heard on the fleet topic, by lot_id."""
+        with self._lock:
+            return dict(self._heard)
+
+    def diagnostics(self, cell: str) -> dict[str, str]:
+        """The cell's newest ``/diagnostics`` values (empty before the first)."""
+        with self._lock:
+            return dict(self._diag.get(f'/{cell}/{topics.NODE_NAME}', {}))
