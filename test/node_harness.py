@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.diagnostics import status_of, values_of
@@ -112,6 +112,7 @@ class CellClient(Node):
         self.pub_weight = self.create_publisher(
             WrenchStamped if wrench else Float64, topics.WEIGHT, topics.EVENT_QOS
         )
+        self.pub_lot_start = self.create_publisher(LotStart, topics.LOT_START, topics.EVENT_QOS)
         self.create_subscription(
             Float64MultiArray,
             topics.PREDICTION,
@@ -235,6 +236,14 @@ class CellClient(Node):
 
     def reset(self) -> Trigger.Response:
         return self._call(self.reset_client, Trigger.Request())
+
+    def lot_start(self, batch: str, material: str = '') -> LotChange:
+        """Announce a lot on ``lot/start``; the LotChange it caused."""
+        n = len(self.lot_changes)
+        wait_until(lambda: self.pub_lot_start.get_subscription_count() > 0, WAIT_S, 'lot/start')
+        self.pub_lot_start.publish(LotStart(material=material, batch=batch))
+        wait_until(lambda: len(self.lot_changes) > n, WAIT_S, 'the LotChange of lot/start')
+        return self.lot_changes[n]
 
     def set_params(self, **values: Any) -> list[Any]:
         req = SetParameters.Request()

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from trendid_interfaces.msg import GraspPrediction, LotChange, LotRecord, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotRecord, LotStart, TrendState
 
 from trendid_ros.bagio.layout import (
     GRASP_PREDICTION_TYPE,
     INTERFACES_PACKAGE,
     LOT_CHANGE_TYPE,
     LOT_RECORD_TYPE,
+    LOT_START_TYPE,
     TREND_STATE_TYPE,
     TYPESTORE,
     interface_msg_dir,
@@ -61,6 +62,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         'format_version': LotRecord.FORMAT_VERSION,
         'lot_id': 'cell2:1767000100.250000',
         'material': 'rice',
+        'batch': 'R-2026-12-16-A',
         'cell': 'cell2',
         'model_fingerprint': 'ab' * 32,
         't_start_s': 1_767_000_100.25,
@@ -70,12 +72,14 @@ FIELDS: dict[str, dict[str, Any]] = {
         'final_state': RNG.normal(size=4),
         'final_covariance': np.eye(4).ravel() * 0.2,
     },
+    LOT_START_TYPE: {'material': 'green_onion', 'batch': 'GO-2026-12-16-A'},
 }
 RCLPY = {
     GRASP_PREDICTION_TYPE: GraspPrediction,
     TREND_STATE_TYPE: TrendState,
     LOT_CHANGE_TYPE: LotChange,
     LOT_RECORD_TYPE: LotRecord,
+    LOT_START_TYPE: LotStart,
 }
 
 

@@ -17,7 +17,14 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
 from trendid_interfaces.msg import LotChange
 
-from trendid_ros.core.lots import LIBRARY_NAME, LotConfig, LotLibrary, model_fingerprint
+from trendid_ros.core.lots import (
+    LIBRARY_NAME,
+    LotConfig,
+    LotLibrary,
+    LotTracker,
+    library_from_model,
+    model_fingerprint,
+)
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
@@ -146,3 +153,45 @@ def test_a_damaged_library_file_is_set_aside_and_the_node_runs_on_the_seed(
     assert saved
     library = LotLibrary.load(state / LIBRARY_NAME, model_fingerprint(model))
     assert len(library.records) == len(model.sessions) + 1
+
+
+def test_a_lot_announced_with_a_known_batch_starts_from_its_record_and_resumes(
+    tmp_path: Path,
+) -> None:
+    """``lot/start`` with the batch of a library lot: the Trend starts at that lot's start
+    state before any grasp (trend/state), also after a kill -9; an unknown batch starts from
+    the population. The library lot was closed offline by a cell told batch B9."""
+    model = GraspModel.load(SHIPPED_TREND)
+    library = library_from_model(model)
+    sender = LotTracker(model, cfg=LotConfig(detect=False), library=library, cell='cell1')
+    sender.new_lot(material='chili', batch='B9')
+    cell = _cell('f3', 'chili', 90002, '2026-05-01')
+    for _ in range(12):
+        image_mm, t_s = cell.observe()
+        depth = 0.5 * (SimConfig().depth_min_mm + SimConfig().depth_max_mm)
+        sender.add(model.features(image_mm[None])[0], depth, cell.grasp(depth), t_s)
+    record = sender.close()
+    assert record is not None and record.batch == 'B9' and record.material == 'chili'
+    state = tmp_path / 'state'
+    state.mkdir()
+    library.save(state / LIBRARY_NAME)
+    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
+    params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
+    start = np.asarray(record.start_state).reshape(2, -1)
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()
+        m = c.lot_start('B9', 'chili')
+        assert m.reason == LotChange.REASON_ANNOUNCED and m.component == record.lot_id
+        wait_until(lambda: c.diag.get('lot_component') == record.lot_id, WAIT_S, 'diagnostics')
+        np.testing.assert_allclose(c.trends[-1], start, rtol=0, atol=1e-9)
+        node.popen.send_signal(signal.SIGKILL)
+        assert node.wait(10.0) == -signal.SIGKILL
+    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+        c.wait_ready()  # the journaled announcement puts the batch's start back
+        np.testing.assert_allclose(c.trends[-1], start, rtol=0, atol=1e-9)
+        wait_until(lambda: c.diag.get('lot_component') == record.lot_id, WAIT_S, 'diagnostics')
+        m = c.lot_start('B10')
+        assert m.component == 'population'
+        prior = np.asarray(model.prior.mean).reshape(2, -1)
+        wait_until(lambda: np.allclose(c.trends[-1], prior, atol=1e-9), WAIT_S, 'the prior')
+        assert node.stop() == 0

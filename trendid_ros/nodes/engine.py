@@ -148,7 +148,11 @@ class LotChanged:
 @dataclass(frozen=True)
 class _Reset:
     t_s: float
-    """When the reset was asked (node clock), s."""
+    """When the reset was asked (node clock, or the announcement's stamp), s."""
+    material: str = ''
+    """The new lot's material ('' = unchanged)."""
+    batch: str = ''
+    """The new lot's batch code ('' = none)."""
 
 
 @dataclass(frozen=True)
@@ -273,6 +277,10 @@ class TrendWorker:
         rolled back live too), and a change detected on the way (the node died before
         journaling it) is journaled and reported.
         """
+        if mark is not None and mark.reason == 'announced' and (mark.batch or mark.material):
+            self._tracker.new_lot('announced', mark.t_s, mark.material or None, mark.batch)
+            self.posterior = self._tracker.posterior
+            self.component = self._tracker.component
         if not items:
             return
         detected = mark is not None and mark.reason == 'detected'
@@ -296,9 +304,13 @@ class TrendWorker:
         self.posterior = t.posterior
         self.component = t.component
 
-    def new_lot_now(self, t_s: float) -> None:
-        """An announced lot change, in the caller's thread (the worker runs this)."""
-        event = self._tracker.new_lot('announced', t_s)
+    def new_lot_now(self, t_s: float, material: str = '', batch: str = '') -> None:
+        """An announced lot change, in the caller's thread (the worker runs this).
+
+        ``material`` '' keeps the current one; ``batch``: the new lot's batch code (it starts
+        from a library lot of that batch, `LotTracker.new_lot`).
+        """
+        event = self._tracker.new_lot('announced', t_s, material or None, batch)
         self.posterior = self._tracker.posterior
         self.component = self._tracker.component
         self._changed(event, self.posterior)
@@ -317,16 +329,18 @@ class TrendWorker:
         """Queue a labelled grasp (returns at once)."""
         self._put(item)
 
-    def reset(self, t_s: float) -> None:
+    def reset(self, t_s: float, material: str = '', batch: str = '') -> None:
         """Back to the prior for every decision from now on; the lot change itself is queued.
 
         The grasps queued before it are journaled, then discarded with the tracker's state.
-        ``t_s``: when it was asked (the node's clock), s.
+        ``t_s``: when it was asked (the node's clock), s. ``material``, ``batch``: the new
+        lot's facts (`new_lot_now`); decisions use the batch's start once the worker has
+        taken the change (the population prior until then).
         """
         with self._cv:
             self._resets_queued += 1
             self.posterior = self._prior
-            self._fifo.append(_Reset(t_s))
+            self._fifo.append(_Reset(t_s, material, batch))
             self._cv.notify_all()
 
     def learn(self, record: LotRecord, done: Callable[[bool], None]) -> None:
@@ -388,7 +402,13 @@ class TrendWorker:
         try:
             if journal is not None and isinstance(item, _Reset):
                 t = self._tracker
-                mark = LotMark('announced', item.t_s, grasps_in_lot=t.grasps_in_lot)
+                mark = LotMark(
+                    'announced',
+                    item.t_s,
+                    grasps_in_lot=t.grasps_in_lot,
+                    material=item.material,
+                    batch=item.batch,
+                )
                 journal.append_reset(dataclasses.replace(mark, ended_lot=t.lot_id))
             elif (
                 journal is not None
@@ -427,7 +447,7 @@ class TrendWorker:
                 if isinstance(item, _Reset):
                     with self._cv:
                         self._resets_queued -= 1
-                    self.new_lot_now(item.t_s)
+                    self.new_lot_now(item.t_s, item.material, item.batch)
                 elif isinstance(item, LabelledItem) and not self._reset_queued():
                     self._on_update(self.apply(item))
                 elif isinstance(item, _Learn):

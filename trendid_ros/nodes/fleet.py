@@ -54,7 +54,7 @@ FLEET_QOS = QoSProfile(
 MAX_ABS = 1e6
 """Largest magnitude of a state or covariance entry a record may hold."""
 MAX_ID = 256
-"""Longest lot_id, cell or material, characters."""
+"""Longest lot_id, cell, material or batch code, characters."""
 
 UNKNOWN_VERSION = 'fleet_unknown_version'
 MALFORMED = 'fleet_malformed'
@@ -75,6 +75,7 @@ def record_to_msg(r: LotRecord, stamp: Time) -> LotRecordMsg:
         format_version=LotRecordMsg.FORMAT_VERSION,
         lot_id=r.lot_id,
         material=r.material,
+        batch=r.batch,
         cell=r.cell,
         model_fingerprint=r.model_fingerprint,
         t_start_s=float(r.t_start_s),
@@ -102,7 +103,7 @@ def record_from_msg(msg: LotRecordMsg, state_dim: int | None = None) -> LotRecor
     for name in ('lot_id', 'cell', 'model_fingerprint'):
         if not getattr(msg, name):
             raise FleetRefusedError(MALFORMED, f'{who}: empty {name}')
-    for name in ('lot_id', 'cell', 'material'):
+    for name in ('lot_id', 'cell', 'material', 'batch'):
         if len(getattr(msg, name)) > MAX_ID:
             raise FleetRefusedError(MALFORMED, f'{who}: {name} longer than {MAX_ID} characters')
     k = len(msg.start_state)
@@ -131,6 +132,7 @@ def record_from_msg(msg: LotRecordMsg, state_dim: int | None = None) -> LotRecor
     blob = {
         'lot_id': msg.lot_id,
         'material': msg.material,
+        'batch': msg.batch,
         'cell': msg.cell,
         't_start_s': float(msg.t_start_s),
         't_end_s': float(msg.t_end_s),

@@ -58,7 +58,7 @@ from rclpy.utilities import ok, try_shutdown
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray, Header
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
 from trendid_ros import rosenv
 from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
@@ -78,7 +78,7 @@ from trendid_ros.nodes.engine import (
     Update,
     decide,
 )
-from trendid_ros.nodes.fleet import FleetLink
+from trendid_ros.nodes.fleet import MAX_ID, FleetLink
 from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import (
@@ -213,6 +213,9 @@ class GraspWeightNode(LifecycleNode):
             self.create_subscription(RegionOfInterest, topics.ROI, self._on_roi, topics.EVENT_QOS),
             self.create_subscription(
                 Image, topics.IMAGE, self._on_image, topics.image_qos(reliable)
+            ),
+            self.create_subscription(
+                LotStart, topics.LOT_START, self._on_lot_start, topics.EVENT_QOS
             ),
             self.create_service(Trigger, topics.RESET_TREND, self._on_reset),
         ]
@@ -673,11 +676,31 @@ class GraspWeightNode(LifecycleNode):
             )
         )
 
-    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_lot_start(self, msg: LotStart) -> None:
+        """An announced lot change with its facts: as ``~/reset_trend``, plus the batch start."""
+        for name in ('material', 'batch'):
+            if len(getattr(msg, name)) > MAX_ID:
+                self._rejections.reject(
+                    'lot_start_malformed', f'{name} longer than {MAX_ID} characters'
+                )
+                return
+        stamp = convert.stamp_to_s(msg.header.stamp)
+        t_s = stamp if stamp > 0 else self.get_clock().now().nanoseconds * 1e-9
+        self._new_lot(t_s, msg.material, msg.batch)
+        self.get_logger().info(
+            f'lot start announced: batch {msg.batch or "(none)"}, material '
+            f'{msg.material or "(unchanged)"} (an announced lot change, published on '
+            f'{topics.LOT_CHANGE})'
+        )
+
+    def _new_lot(self, t_s: float, material: str = '', batch: str = '') -> None:
         self._pairer = GraspPairer()
         self._last_stamp = -math.inf
-        self._worker.reset(self.get_clock().now().nanoseconds * 1e-9)
+        self._worker.reset(t_s, material, batch)
         self.stats.resets += 1
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._new_lot(self.get_clock().now().nanoseconds * 1e-9)
         response.success = True
         response.message = (
             'Trend state reset for a new environment (an announced lot change, published on '

@@ -102,6 +102,10 @@ class LotMark:
     """lot_id of the lot that ended (empty: none recorded)."""
     component: str = ''
     """Where the new lot started: a library lot_id or ``population`` (empty: unknown)."""
+    material: str = ''
+    """The announced lot's material (``lot/start``; empty: not announced, unchanged)."""
+    batch: str = ''
+    """The announced lot's batch code (``lot/start``; empty: none)."""
 
     def body(self) -> dict[str, Any]:
         """The journal record of this change."""
@@ -121,6 +125,8 @@ class LotMark:
             grasps_in_lot=int(body.get('grasps_in_lot', 0)),
             ended_lot=str(body.get('ended_lot', '')),
             component=str(body.get('component', '')),
+            material=str(body.get('material', '')),
+            batch=str(body.get('batch', '')),
         )
 
 

@@ -33,6 +33,8 @@ TREND_STAMPED = 'trend/stamped'
 """Out: ``trendid_interfaces/msg/TrendState``: the same state, stamped, with its covariance."""
 LOT_CHANGE = 'trend/lot_change'
 """Out: ``trendid_interfaces/msg/LotChange``: a new material lot (detected or announced)."""
+LOT_START = 'lot/start'
+"""In: ``trendid_interfaces/msg/LotStart``: an announced lot change with its material and batch."""
 DIAGNOSTICS = '/diagnostics'
 """Out: ``diagnostic_msgs/msg/DiagnosticArray``."""
 RESET_TREND = '~/reset_trend'

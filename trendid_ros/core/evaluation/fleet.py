@@ -2,17 +2,21 @@
 
 Per split (the lot evaluation's splits, seeds, training and held-out environments,
 `lot_envs.split_environments`: unseen, recurring and novel lots): ``senders`` cells meet the
-environments first (environment i goes to sender i mod senders), each in closed loop from its
+environments first (environment i goes to sender i mod senders), each announced with its
+batch code (the environment's name: the code on the crate) and played in closed loop from its
 first grasp (`LotTracker` with the training library, the node's policy) for ``grasps``
 grasps, and close the lot: its `LotRecord` is what ``/fleet/lots`` carries. The receiving
 cell then meets every environment again (a new cell seed: another cell, the same material
 condition), in closed loop from its first grasp, as ``run_loop`` of the lot evaluation plays
 it, with one of the libraries (`POLICIES`):
 
-- ``fleet``: the training library plus every record the senders closed (a cell that heard
-  the fleet);
-- ``alone``: the training library only (a cell that heard nothing: issue 13's node, the
-  strongest simple thing without sharing);
+- ``fleet``: the training library plus every record the senders closed, the lot announced
+  with its batch code (a cell that heard the fleet; the node after ``lot/start``);
+- ``fleet_no_batch``: the same library, the lot not announced (``~/reset_trend``): the
+  weights alone pick among the lots;
+- ``alone``: the training library only, the lot announced with its batch code (a cell that
+  heard nothing: no record has the code, so issue 13's node; the strongest simple thing
+  without sharing);
 - ``population``: no library (the population prior).
 
 Scores over each lot's first ``first`` grasps and after them: success (|w - target| <= tol)
@@ -45,8 +49,8 @@ from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import generate_dataset
 
-POLICIES = ('fleet', 'alone', 'population')
-"""The receiving cell's library: heard the fleet, heard nothing, none."""
+POLICIES = ('fleet', 'fleet_no_batch', 'alone', 'population')
+"""The receiving cell's library and announcement (module docstring)."""
 KINDS = ('novel', 'recurring', 'unseen')
 """Kinds of lot (module docstring)."""
 MAE_RATIO_TARGET = 0.8
@@ -93,7 +97,9 @@ def close_lot(
     """
     ec = cfg.eval
     fresh = LotLibrary(library.fingerprint, library.records)
-    tracker = LotTracker(model, ec.tracker, cfg.lots, fresh, cell=cell, material=env.material)
+    tracker = LotTracker(
+        model, ec.tracker, cfg.lots, fresh, cell=cell, material=env.material, batch=env.name
+    )
     sim = env.cell(ec.sim)
     candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
     for _ in range(cfg.grasps):
@@ -136,10 +142,18 @@ def run_split(
     t0 = time.perf_counter()
     loops: dict[str, list[LoopRun]] = {}
     for policy in POLICIES:
-        library = heard if policy == 'fleet' else seeds
+        library = heard if policy.startswith('fleet') else seeds
         mode = 'population' if policy == 'population' else 'library'
         loops[policy] = [
-            run_loop(model, lc, mode, library, receiver_env(e, split.seed)) for e in envs
+            run_loop(
+                model,
+                lc,
+                mode,
+                library,
+                receiver_env(e, split.seed),
+                '' if policy == 'fleet_no_batch' else e.name,
+            )
+            for e in envs
         ]
     seconds['receiver'] = time.perf_counter() - t0
     secs = '  '.join(f'{k} {v:.1f}' for k, v in seconds.items())
@@ -234,13 +248,13 @@ def table(report: dict[str, Any]) -> str:
     """The rows as text: per kind of lot, each policy's first-grasp and later scores."""
     first = report['config']['first']
     lines = [
-        f'{"lots":<10} {"receiver":<11} {"n":>3} {"success 1-" + str(first):>12} '
+        f'{"lots":<10} {"receiver":<15} {"n":>3} {"success 1-" + str(first):>12} '
         f'{"MAE 1-" + str(first) + " g":>10} {"success after":>14} {"MAE after g":>12}'
     ]
     for k, by_policy in report['rows'].items():
         for p, r in by_policy.items():
             lines.append(
-                f'{k:<10} {p:<11} {r["lots"]:>3.0f} {r["success_first"]:>12.2f} '
+                f'{k:<10} {p:<15} {r["lots"]:>3.0f} {r["success_first"]:>12.2f} '
                 f'{r["mae_first_g"]:>10.3f} {r["success_after"]:>14.2f} {r["mae_after_g"]:>12.3f}'
             )
     t = report['targets']

@@ -220,13 +220,21 @@ def run_alone(
 
 
 def run_loop(
-    model: GraspModel, cfg: LotEvalConfig, policy: str, library: LotLibrary, env: Environment
+    model: GraspModel,
+    cfg: LotEvalConfig,
+    policy: str,
+    library: LotLibrary,
+    env: Environment,
+    batch: str = '',
 ) -> LoopRun:
-    """Closed loop on a fresh cell of the environment from its first grasp (M = 0)."""
+    """Closed loop on a fresh cell of the environment from its first grasp (M = 0).
+
+    ``batch``: the lot is announced with this batch code (`LotTracker.new_lot`).
+    """
     ec = cfg.eval
     lc = replace(cfg.lots, library=policy != 'population')
     fresh = LotLibrary(library.fingerprint, library.records)
-    tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval')
+    tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval', batch=batch)
     cell = env.cell(ec.sim)
     candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
     success, errors = [], []

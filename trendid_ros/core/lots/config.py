@@ -43,6 +43,13 @@ class LotConfig:
     G per component for d = 2), so this bounds the update time."""
     population_weight: float = 0.2
     """Prior weight of the population component; the library's lots share the rest equally."""
+    batch_weight: float = 0.5
+    """Prior weight that the library lots with the new lot's batch code share (when it was
+    announced with one); the population and the other lots keep the rest in their
+    proportions. Above ``population_weight`` x (1 - batch_weight), so a lot announced with a
+    batch that one record has starts from that record before its first grasp. Set on
+    principle (the announcement is strong evidence, the weights may still overrule it), not
+    tuned."""
     component_scale: float = 0.1
     """Covariance of a library component: this times the population covariance S_0 of the
     training sessions' start states (a lot's spread around the lot it repeats)."""
@@ -56,6 +63,8 @@ class LotConfig:
             raise LotConfigError('need min_grasps, max_onset >= 1 and select_grasps >= 0')
         if self.max_components < 0:
             raise LotConfigError(f'need max_components >= 0, got {self.max_components}')
+        if not 0 <= self.batch_weight < 1:
+            raise LotConfigError(f'batch_weight must be in [0, 1), got {self.batch_weight}')
         if not 0 < self.population_weight <= 1:
             raise LotConfigError(
                 f'population_weight must be in (0, 1], got {self.population_weight}'

@@ -1,10 +1,11 @@
 """The library of past lots: `LotRecord`, `LotLibrary` (crash-safe JSON file), seeds.
 
-A lot's record holds its facts (material, cell, first/last stamp, grasps) and its Trend states
-(smoothed start state, final state and covariance). The library belongs to one model: every
-record carries the `model_fingerprint` (SHA-256 over the config, weights, normalisation, prior
-and training trajectories) of the checkpoint whose Trend space it lives in, and records of
-another fingerprint are dropped on load. File layout (``lots.json`` in the node's state_dir):
+A lot's record holds its facts (material, batch code, cell, first/last stamp, grasps) and its
+Trend states (smoothed start state, final state and covariance). The library belongs to one
+model: every record carries the `model_fingerprint` (SHA-256 over the config, weights,
+normalisation, prior and training trajectories) of the checkpoint whose Trend space it lives
+in, and records of another fingerprint are dropped on load. File layout (``lots.json`` in the
+node's state_dir; a record's ``batch`` may be absent, as in files written before batch codes):
 
     {"format": "trendid_lots", "version": 1, "fingerprint": "<hex>", "records": [<record>...]}
 
@@ -89,6 +90,9 @@ class LotRecord:
     """`model_fingerprint` of the model whose Trend space the states are in."""
     source: str
     """'training' | 'local' | 'fleet'."""
+    batch: str = ''
+    """The supplier's lot or batch code the lot was announced with ('' when unknown): a
+    lot announced with the same code starts from this record."""
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-able dict (floats round-trip exactly)."""
@@ -104,6 +108,7 @@ class LotRecord:
             'final_cov': [[float(x) for x in row] for row in self.final_cov],
             'model_fingerprint': self.model_fingerprint,
             'source': self.source,
+            'batch': self.batch,
         }
 
     @classmethod
@@ -146,6 +151,7 @@ class LotRecord:
             final_cov=array('final_cov', (k, k)),
             model_fingerprint=field('model_fingerprint', str),
             source=field('source', str),
+            batch=field('batch', str) if 'batch' in d else '',  # files before batch codes
         )
         if rec.source not in SOURCES:
             raise LotLibraryError(f'{at}lot {lot_id!r}: source must be one of {SOURCES}')

@@ -47,6 +47,21 @@ class Components:
     """(C + 1,) log prior weights (sum of weights 1)."""
     offsets: FloatArray
     """(C + 1, 2d, d) sigma-point offsets +- sqrt(d) columns of C_z^(1/2)."""
+    batches: tuple[str, ...] = ()
+    """The records' batch codes, '' for the population (aligned with ``names``)."""
+
+    def announced(self, batch: str, weight: float) -> FloatArray:
+        """(C + 1,) log prior weights of a lot announced with ``batch``.
+
+        The components of that batch share ``weight``; the rest keep 1 - weight in their
+        proportions. Unchanged when ``batch`` is '' or no component has it.
+        """
+        match = np.array([b == batch for b in self.batches]) if batch else np.zeros(0, bool)
+        if not match.any() or weight <= 0:
+            return self.log_weights
+        w = np.exp(self.log_weights)
+        out = np.where(match, weight / match.sum(), (1.0 - weight) * w / w[~match].sum())
+        return readonly(np.log(out))
 
     def precision(self, c: int) -> FloatArray:
         """(2d, 2d) precision of component c."""
@@ -73,8 +88,9 @@ class Components:
         lam, vec = np.linalg.eigh(covs[:, :d, :d])
         root = vec * np.sqrt(np.maximum(lam, 0.0) * d)[:, None, :]
         offsets = np.concatenate([root, -root], axis=2).transpose(0, 2, 1)
+        batches = ('', *(r.batch for r in records))
         return Components(
-            names, readonly(means), readonly(covs), readonly(logw), readonly(offsets)
+            names, readonly(means), readonly(covs), readonly(logw), readonly(offsets), batches
         )
 
     def __len__(self) -> int:

@@ -24,6 +24,9 @@ once (onset 1).
 Library (`mixture`): while a lot has at most ``select_grasps`` grasps, after each one the MAP
 component of the population + library mixture becomes the tracker's prior (a refit from it on
 the lot's grasps when it changes); then the tracker goes on as a plain `TrendTracker`. A lot
+announced with a batch code (`new_lot`) that library lots carry weighs them ``batch_weight``
+in all (`Components.announced`) and starts from the MAP one before its first grasp: a lot
+another cell closed (the fleet) is known from the first grasp on. A lot
 that ends (detected, announced, `close`) becomes a `LotRecord` and joins the library.
 
 Deterministic: the same calls give the same states. One thread updates; any thread may read
@@ -110,6 +113,7 @@ class _LotState:
     run_ll: FloatArray = field(default_factory=lambda: np.zeros(1))
     recent: deque[_Grasp] = field(default_factory=deque)
     material: str = ''
+    batch: str = ''
     prior: TrendPosterior | None = None
 
     def copy(self) -> _LotState:
@@ -132,6 +136,7 @@ class LotTracker:
         library: LotLibrary | None = None,
         cell: str = '',
         material: str = '',
+        batch: str = '',
     ) -> None:
         self.model = model
         self.cfg = cfg or LotConfig()
@@ -145,7 +150,7 @@ class LotTracker:
         self._known = len(library) if library is not None else 0
         keep = max(self.cfg.max_onset, self.cfg.select_grasps, 1)
         self._keep = keep
-        self._s = self._fresh(material)
+        self._s = self._fresh(material, batch)
 
     # -- read side ---------------------------------------------------------------------
     @property
@@ -204,15 +209,29 @@ class LotTracker:
             self._join(ended)
         return step
 
+    @property
+    def batch(self) -> str:
+        """The batch code the current lot was announced with ('' when unknown)."""
+        return self._s.batch
+
     def new_lot(
-        self, reason: str = 'announced', t_s: float = math.nan, material: str | None = None
+        self,
+        reason: str = 'announced',
+        t_s: float = math.nan,
+        material: str | None = None,
+        batch: str = '',
     ) -> LotEvent:
-        """Close the current lot into the library (if it had grasps), start from the prior."""
+        """Close the current lot into the library (if it had grasps), start the next one.
+
+        ``material`` None keeps the current one. ``batch``: the new lot's batch code; a
+        library lot of that batch (the newest, if several) is its prior before its first
+        grasp (`Components.announced`), else the population prior.
+        """
         if reason not in REASONS:
             raise ValueError(f'lot change reason must be one of {REASONS}, got {reason!r}')
         grasps = self._s.grasps
         record = self._record(0)
-        self._s = self._fresh(self._s.material if material is None else material)
+        self._s = self._fresh(self._s.material if material is None else material, batch)
         if record is not None:
             self._join(record)
         return LotEvent(reason, 0.0, float(t_s), grasps, record, 0)
@@ -222,17 +241,44 @@ class LotTracker:
         return self.new_lot('announced').ended
 
     # -- internals ---------------------------------------------------------------------
-    def _fresh(self, material: str) -> _LotState:
-        """A new lot's state; the tracker back to the population prior."""
+    def _fresh(self, material: str, batch: str = '') -> _LotState:
+        """A new lot's state; the tracker at its start prior (`_start`)."""
         self._tracker.reset()
         n = len(self._components) if self._components else 1
-        return _LotState(
+        self._s = _LotState(
             lot_ll=np.zeros(n),
             run_ll=np.zeros(n),
             recent=deque(maxlen=self._keep),
             material=material,
+            batch=batch,
             prior=self._tracker.posterior,
         )
+        self._start()
+        return self._s
+
+    def _start(self) -> None:
+        """Before a lot's first grasp: the MAP component of its prior weights as its prior.
+
+        The population unless the lot was announced with a batch the library holds.
+        """
+        comps = self._components
+        if comps is None or not self._selects or self._s.grasps or not self._s.batch:
+            return
+        if self._s.batch not in comps.batches:
+            return
+        name = comps.names[self._map()]
+        if name != self._s.component:
+            self._refit(name)
+
+    def _log_weights(self) -> FloatArray:
+        """The current lot's log prior weights over the components (its batch code)."""
+        assert self._components is not None
+        return self._components.announced(self._s.batch, self.cfg.batch_weight)
+
+    def _map(self) -> int:
+        """Index of the MAP component of the lot's booked grasps (the newest among ties)."""
+        score = self._log_weights() + self._s.lot_ll
+        return len(score) - 1 - int(np.argmax(score[::-1]))
 
     def _records(self) -> tuple[LotRecord, ...]:
         """The mixture's lots: the library's, or without one the training sessions'.
@@ -288,6 +334,8 @@ class LotTracker:
             return False
         with single_threaded():
             self._rebuild(score=True)
+            if self._s.batch and record.batch == self._s.batch:
+                self._start()  # heard after the announcement, before the first grasp
         return True
 
     @property
@@ -314,7 +362,7 @@ class LotTracker:
         grasp whose `add` diverges raises TrendDivergedError with the grasps before it
         applied (skip it and resume the rest with `add`, as live).
         """
-        self._s = self._fresh(self._s.material)
+        self._s = self._fresh(self._s.material, self._s.batch)
         comps = self._components
         if comps is not None and exclude in comps.names:
             k = comps.names.index(exclude)
@@ -406,9 +454,7 @@ class LotTracker:
         """Refit the tracker on the lot's grasps from the MAP component (if it changed)."""
         s, comps = self._s, self._components
         assert comps is not None
-        c = 0
-        if self._selects and len(comps) > 1:
-            c = int(np.argmax(comps.log_weights + s.lot_ll))
+        c = self._map() if self._selects and len(comps) > 1 else 0
         name = comps.names[c]
         if not force and name == s.component:
             g = s.recent[-1]
@@ -422,6 +468,8 @@ class LotTracker:
         s.component = name if prior is not None else POPULATION
         self._tracker.reset(prior)
         s.prior = self._tracker.posterior
+        if not s.grasps:
+            return s.prior
         lot = list(s.recent)[-s.grasps :]
         return self._tracker.add_many(
             np.stack([g.feat for g in lot]),
@@ -476,6 +524,7 @@ class LotTracker:
         return LotRecord(
             lot_id=f'{self.cell}:{s.t_start_s:.6f}',
             material=s.material,
+            batch=s.batch,
             cell=self.cell,
             t_start_s=s.t_start_s,
             t_end_s=t_end,
