@@ -271,10 +271,11 @@ class FleetDemo:
         return self._watch
 
     def announce(self, cell: str, material: str, batch: str, stamp_s: float) -> LotChange:
-        """Announce a new lot to ``cell``; the ``LotChange`` it caused.
+        """Announce a new lot to ``cell`` (``LotStart`` on its ``lot/start``); its ``LotChange``.
 
         First waits until the cell's node has applied every grasp it weighed (so that the
-        lot closes whole).
+        lot closes whole) and listens on ``lot/start``. ``stamp_s``: when the lot starts
+        (its first image's stamp; 0: the node's clock on receipt).
         """
         c = self._cells[cell]
 
@@ -286,9 +287,9 @@ class FleetDemo:
             )
 
         self._wait(caught_up, f'{cell} to apply its {c.grasps} grasps')
+        self._wait(partial(self.watch.listened, cell), f'{cell} to subscribe to lot/start')
         n = len(self.watch.changes(cell))
-        if not self.watch.reset(cell, self.cfg.event_timeout_s):  # TODO: lot/start
-            raise DemoError(f'{cell}: ~/reset_trend did not answer')
+        self.watch.announce(cell, material, batch, stamp_s)
         self._wait(lambda: len(self.watch.changes(cell)) > n, f'the lot change of {cell}')
         return self.watch.changes(cell)[n]
 
@@ -477,7 +478,7 @@ def run_fleet_demo(
         'target_g': cfg.sim.target_weight_g,
         'tolerance_g': cfg.sim.tolerance_g,
         'model': str(model_path),
-        'announcement': 'reset_trend',
+        'announcement': 'lot/start',
     }
     seconds = time.monotonic() - t0
     report = fleet_report.build(config, lots, records, machine_info(), seconds)

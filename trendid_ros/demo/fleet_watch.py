@@ -17,14 +17,10 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from std_srvs.srv import Trigger
 from trendid_interfaces.msg import LotChange, LotRecord, LotStart
 
 from trendid_ros.nodes import convert, topics
 from trendid_ros.nodes.fleet import FLEET_QOS, FLEET_TOPIC
-
-LOT_START = 'lot/start'
-"""The cell's input of announced lots (relative to its namespace)."""
 
 
 @dataclass(frozen=True)
@@ -50,10 +46,8 @@ class FleetWatch(Node):
         self._heard: dict[str, Heard] = {}
         self._diag: dict[str, dict[str, str]] = {}
         self._starts = {
-            c: self.create_publisher(LotStart, f'/{c}/{LOT_START}', topics.LOT_QOS) for c in cells
-        }
-        self._resets = {
-            c: self.create_client(Trigger, f'/{c}/{topics.NODE_NAME}/reset_trend') for c in cells
+            c: self.create_publisher(LotStart, f'/{c}/{topics.LOT_START}', topics.LOT_QOS)
+            for c in cells
         }
         for c in cells:
             self.create_subscription(
@@ -86,16 +80,6 @@ class FleetWatch(Node):
         msg = LotStart(material=material, batch=batch)
         msg.header.stamp = convert.s_to_stamp(stamp_s)
         self._starts[cell].publish(msg)
-
-    def reset(self, cell: str, timeout_s: float) -> bool:
-        """Call the cell's ``~/reset_trend`` (an announced lot without its facts); answered."""
-        client = self._resets[cell]
-        if not client.wait_for_service(timeout_sec=timeout_s):
-            return False
-        done = threading.Event()
-        future = client.call_async(Trigger.Request())
-        future.add_done_callback(lambda _: done.set())
-        return done.wait(timeout_s) and bool(future.result().success)
 
     def listened(self, cell: str) -> bool:
         """True once the cell's node subscribes to its ``lot/start``."""
