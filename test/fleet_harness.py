@@ -22,6 +22,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
+from trendid_interfaces.msg import LotStart
 
 from trendid_ros.nodes import convert, process, topics
 from trendid_ros.nodes.spinner import background_spinner
@@ -67,6 +68,10 @@ class FleetClient(Node):
             c: self.create_publisher(Float64, f'/{c}/{topics.WEIGHT}', topics.EVENT_QOS)
             for c in cells
         }
+        self.pub_lot_start = {
+            c: self.create_publisher(LotStart, f'/{c}/{topics.LOT_START}', topics.EVENT_QOS)
+            for c in cells
+        }
         for c in cells:
             self.create_subscription(
                 Float64,
@@ -94,9 +99,12 @@ class FleetClient(Node):
                 self.diag[s.hardware_id] = {kv.key: kv.value for kv in s.values}
 
     def counter(self, cell: str, key: str) -> int:
+        return int(self.status(cell, key) or '-1')
+
+    def status(self, cell: str, key: str) -> str:
+        """The newest ``/diagnostics`` value of ``key`` for ``cell`` ('' before any)."""
         with self._lock:
-            values = self.diag.get(f'/{cell}/{topics.NODE_NAME}', {})
-            return int(values.get(key, '-1'))
+            return self.diag.get(f'/{cell}/{topics.NODE_NAME}', {}).get(key, '')
 
     def wait_ready(self, timeout_s: float = WAIT_S) -> None:
         wait_until(
@@ -136,6 +144,12 @@ class FleetClient(Node):
         future.add_done_callback(lambda _: done.set())
         assert done.wait(WAIT_S), f'{cell}: reset did not answer'
         return future.result()
+
+    def lot_start(self, cell: str, batch: str) -> None:
+        """Announce a lot with ``batch`` on ``/cell/lot/start`` (once the cell listens)."""
+        pub = self.pub_lot_start[cell]
+        wait_until(lambda: pub.get_subscription_count() > 0, WAIT_S, f'{cell} lot/start')
+        pub.publish(LotStart(batch=batch))
 
     def grasp(self, cell: str, depth_mm: float, grams: float) -> None:
         self.pub_exec[cell].publish(Float64(data=depth_mm))

@@ -212,6 +212,8 @@ def render(report: dict[str, Any], kind: str) -> str:
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
     elif kind in LOT_KINDS:
         rows = _render_lots(report, kind)
+    elif kind == 'fleet':
+        rows = _render_fleet(report)
     elif kind == 'speed':
         rows = _speed(report)
     elif kind == 'seeds':
@@ -341,6 +343,35 @@ def _render_lots(report: dict[str, Any], kind: str) -> list[str]:
             goal = ', '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
             met = 'met' if t['met'] else '**missed**'
             rows.append(f'| `{name}` | {t["value"]:.3f} | {goal} | {met} |')
+    return rows
+
+
+FLEET_WHAT = {
+    'fleet': 'heard the fleet, lot announced with its batch code (`lot/start`)',
+    'fleet_no_batch': 'heard the fleet, lot not announced (`~/reset_trend`)',
+    'alone': 'heard nothing (training library), batch code announced',
+    'population': 'no library (population prior)',
+}
+"""One line per receiving-cell policy of `trendid evaluate-fleet`."""
+
+
+def _render_fleet(report: dict[str, Any]) -> list[str]:
+    """The README table of `trendid evaluate-fleet`: per kind of lot and receiver."""
+    n = report['config']['first']
+    rows = [
+        f'| lots | receiving cell | success 1-{n} | MAE 1-{n} g | MAE grasp 1 g | success '
+        f"{n + 1}+ | MAE {n + 1}+ g | started from a sender's lot |",
+        '| --- | --- | --- | --- | --- | --- | --- | --- |',
+    ]
+    for kind, pols in report['rows'].items():
+        for p, v in pols.items():
+            first = report['per_grasp'][kind][p]['mae_g'][0]
+            rows.append(
+                f'| {kind} ({v["lots"]:.0f}) | `{p}`: {FLEET_WHAT[p]} | '
+                f'{v["success_first"]:.3f} | {v["mae_first_g"]:.3f} | {first:.3f} | '
+                f'{v["success_after"]:.3f} | {v["mae_after_g"]:.3f} | '
+                f'{v["fleet_picked"]:.0f}/{v["lots"]:.0f} |'
+            )
     return rows
 
 

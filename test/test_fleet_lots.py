@@ -48,6 +48,7 @@ def _record(fingerprint: str, d: int = 2, lot_id: str = 'cellX:1.000000') -> Lot
     return LotRecord(
         lot_id=lot_id,
         material='rice',
+        batch='R-7',
         cell='/cellX/grasp_weight_predictor',
         t_start_s=1.0,
         t_end_s=9.5,
@@ -75,6 +76,7 @@ def test_record_round_trips_through_the_message_exactly() -> None:
         ({'lot_id': ''}, MALFORMED, 'empty lot_id'),
         ({'model_fingerprint': ''}, MALFORMED, 'empty model_fingerprint'),
         ({'cell': 'x' * 300}, MALFORMED, 'longer than'),
+        ({'batch': 'x' * 300}, MALFORMED, 'batch longer than'),
         ({'start_state': [0.0, 1.0, 2.0]}, MALFORMED, 'state lengths'),
         ({'final_covariance': [1.0] * 4}, MALFORMED, 'state lengths'),
         ({'grasps': 0}, MALFORMED, 'no grasps'),
@@ -140,8 +142,9 @@ def test_a_lot_shorter_than_fleet_min_grasps_is_neither_sent_nor_added(tmp_path:
 
 @pytest.mark.slow
 def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path: Path) -> None:
-    """cell1 closes a lot; cell2 hears it; cell1 dies by SIGKILL; cell3 starts later and gets
-    the lot anyway (cell2's transient-local relay) and adds it to its library on disk."""
+    """cell1 closes a lot announced with batch B1; cell2 hears it; cell1 dies by SIGKILL;
+    cell3 starts later and gets the lot anyway (cell2's transient-local relay), adds it to its
+    library on disk, and a lot it is told is B1 starts from it before any grasp."""
     images, times = sim_images(3)
     with fleet_client(['cell1', 'cell2', 'cell3']) as client:
         a, b = _cell(tmp_path, 'cell1'), _cell(tmp_path, 'cell2')
@@ -150,6 +153,8 @@ def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path
             client.wait_ready()
             seeds = client.counter('cell2', 'lot_library_lots')
             assert seeds > 0  # the training sessions
+            client.lot_start('cell1', 'B1')
+            wait_until(lambda: client.counter('cell1', 'lot_changes_announced') == 1, WAIT_S, 'B1')
             for i in range(3):
                 depth = client.decide('cell1', images[i], times[i])
                 client.grasp('cell1', depth, 6.0 + 0.2 * i)
@@ -175,11 +180,22 @@ def test_a_closed_lot_reaches_a_late_joiner_after_its_sender_was_killed(tmp_path
                     WAIT_S,
                     "cell3's library on disk",
                 )
+                lot_id = _library(tmp_path / 'cell3')['records'][-1]['lot_id']
+                client.lot_start('cell3', 'B1')
+                wait_until(
+                    lambda: client.status('cell3', 'lot_component') == lot_id, WAIT_S, 'B1 start'
+                )
+                start = _library(tmp_path / 'cell3')['records'][-1]['start_state']
+                wait_until(
+                    lambda: np.allclose(client.trends['cell3'][-1].ravel(), start, atol=1e-9),
+                    WAIT_S,
+                    "cell3's Trend at the B1 lot's start",
+                )
     got = _library(tmp_path / 'cell3')['records'][-1]
     sent = _library(tmp_path / 'cell2')['records'][-1]
     assert got['source'] == sent['source'] == 'fleet'
     assert got['cell'] == '/cell1/grasp_weight_predictor'
-    assert got['grasps'] == 3 and got['lot_id'] == sent['lot_id']
+    assert got['grasps'] == 3 and got['lot_id'] == sent['lot_id'] and got['batch'] == 'B1'
     assert got['final_state'] == sent['final_state']  # exact: float64 on the wire
 
 

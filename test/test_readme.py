@@ -90,6 +90,7 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
         topics.PREDICTION,
         topics.GRASP_PREDICTION,
         topics.TREND,
+        topics.LOT_START,
     }
     if verb == 'run':
         assert command[2] == 'trendid_ros' and command[3] in ENTRY_POINTS
@@ -103,6 +104,9 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
             assert f"DeclareLaunchArgument('{arg.partition(':=')[0]}'" in launch, arg
     elif verb == 'topic':
         assert command[3].lstrip('/') in node_topics
+        if command[2] == 'pub':  # the type it names is the one the node subscribes with
+            assert command[3].lstrip('/') == topics.LOT_START
+            assert command[4] == 'trendid_interfaces/msg/LotStart'
     elif verb == 'service':
         assert command[3] == topics.RESET_TREND_SERVICE
         assert command[4] == 'std_srvs/srv/Trigger'

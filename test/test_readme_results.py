@@ -43,5 +43,9 @@ def test_lot_tables_are_there_and_the_lot_report_is_a_real_run() -> None:
         assert ('lots.json', kind) in kinds, kind
     report = load('lots.json')
     assert report['smoke'] is False and report['config']['splits'] == 5
+    assert ('fleet_eval.json', 'fleet') in kinds
+    fleet = load('fleet_eval.json')
+    assert fleet['smoke'] is False and fleet['config']['splits'] == 5
+    assert fleet['machine']['cpu_model'] in README
     assert report['machine']['cpu_model'] in README
     assert report['false_alarms']['grasps'] >= 1000
