@@ -13,12 +13,19 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
 from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
-from trendid_ros.demo.fleet import FLEET_LOTS, MIN_GRASPS, FleetDemoConfig, run_fleet_demo
-from trendid_ros.demo.run import run_demo
+from trendid_ros.demo.fleet import (
+    FLEET_LOTS,
+    MIN_GRASPS,
+    FleetDemoConfig,
+    FleetDemoResult,
+    run_fleet_demo,
+)
+from trendid_ros.demo.run import DemoOutcome, run_demo
 
 HELP = 'closed-loop demo: Trend vs no-Trend node and the simulated cell over DDS on loopback'
 
@@ -94,27 +101,17 @@ def run(args: argparse.Namespace) -> int:
     """Run `trendid demo`."""
     if args.cells is not None:
         return _fleet(args)
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
+
+    def demo() -> DemoOutcome:
         cfg = DemoConfig(
             environments=_CFG.environments if args.environments is None else args.environments,
             grasps=_CFG.grasps if args.grasps is None else args.grasps,
             period_s=args.period,
             seed=_CFG.seed if args.seed is None else args.seed,
         )
-        result = run_demo(cfg, args.out, print, args.model, args.no_trend_model)
-    except DemoError as e:
-        print(f'trendid demo: {e}', file=sys.stderr)
-        return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    print()
-    print(result.table)
-    print()
-    for role, path in result.files.items():
-        print(f'{role}: {path}')
-    print(f'demo done in {result.seconds:.0f} s; no process left running')
-    return 0
+        return run_demo(cfg, args.out, print, args.model, args.no_trend_model)
+
+    return _guarded(demo, 'demo')
 
 
 def _fleet(args: argparse.Namespace) -> int:
@@ -122,8 +119,8 @@ def _fleet(args: argparse.Namespace) -> int:
     if args.cells < 2:
         print(f'trendid demo: --cells needs at least 2, got {args.cells}', file=sys.stderr)
         return 2
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
+
+    def demo() -> FleetDemoResult:
         cfg = FleetDemoConfig(
             cells=args.cells,
             seed=_FLEET.seed if args.seed is None else args.seed,
@@ -131,7 +128,16 @@ def _fleet(args: argparse.Namespace) -> int:
             grasps=_FLEET.grasps if args.grasps is None else args.grasps,
             period_s=args.period,
         )
-        result = run_fleet_demo(cfg, args.out, print, args.model)
+        return run_fleet_demo(cfg, args.out, print, args.model)
+
+    return _guarded(demo, 'fleet demo')
+
+
+def _guarded(demo: Callable[[], DemoOutcome | FleetDemoResult], what: str) -> int:
+    """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (1 on DemoError)."""
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        result = demo()
     except DemoError as e:
         print(f'trendid demo: {e}', file=sys.stderr)
         return 1
@@ -142,5 +148,5 @@ def _fleet(args: argparse.Namespace) -> int:
     print()
     for role, path in result.files.items():
         print(f'{role}: {path}')
-    print(f'fleet demo done in {result.seconds:.0f} s; no process left running')
+    print(f'{what} done in {result.seconds:.0f} s; no process left running')
     return 0

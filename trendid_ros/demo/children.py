@@ -10,10 +10,42 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Self
 
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import DemoError, Environment
 from trendid_ros.nodes import process
+from trendid_ros.nodes.spinner import BackgroundSpinner
+
+
+class ChildOwner:
+    """Owns the listeners of this process (``_spin``) and the children it starts.
+
+    A context manager: entering runs the subclass's ``_start``; leaving (also when ``_start``
+    failed) stops listening, then every child, the last started first.
+    """
+
+    def __init__(self) -> None:
+        self._env = process.child_env()  # isolates this process too, before rclpy starts
+        self._children: list[process.RosProcess] = []
+        self._spin: BackgroundSpinner | None = None
+
+    def _start(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        try:
+            self._start()
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._spin is not None:
+            self._spin.close()
+        for child in reversed(self._children):
+            child.stop()
 
 
 def wait_for(

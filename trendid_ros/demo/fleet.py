@@ -38,7 +38,7 @@ from trendid_interfaces.msg import LotChange
 from trendid_ros.core.evaluation.report import machine_info
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import fleet_report
-from trendid_ros.demo.children import finish_sim_cells, start_sim_cell, wait_for
+from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
 from trendid_ros.demo.config import CHANGEOVER_S, UNSEEN_SEED, DemoConfig, DemoError, Environment
 from trendid_ros.demo.fleet_watch import FleetWatch
 from trendid_ros.demo.models import trend_model
@@ -172,37 +172,20 @@ class _Cell:
         return self.monitor.count() >= n
 
 
-class FleetDemo:
+class FleetDemo(ChildOwner):
     """Runs both phases over DDS (module docstring); use as a context manager."""
 
     def __init__(
         self, cfg: FleetDemoConfig, model: Path, out: Path, log: Callable[[str], None] = print
     ) -> None:
+        super().__init__()
         self.cfg = cfg
         self.out = out
         self.log = log
         self._model = model
-        self._env = process.child_env()  # isolates this process too, before rclpy starts
-        self._children: list[process.RosProcess] = []
-        self._spin: BackgroundSpinner | None = None
         self._cells: dict[str, _Cell] = {}
         self._host: process.RosProcess | None = None
         self._watch: FleetWatch | None = None
-
-    def __enter__(self) -> FleetDemo:
-        try:
-            self._start()
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop listening, then stop every child, the last started first."""
-        if self._spin is not None:
-            self._spin.close()
-        for child in reversed(self._children):
-            child.stop()
 
     @property
     def names(self) -> list[str]:

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
 
-from trendid_ros.demo.children import finish_sim_cells, start_sim_cell, wait_for
+from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
 from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
 from trendid_ros.demo.replay import first_mismatch, replay, stamps
 from trendid_ros.demo.results import LotNote, Run
@@ -114,7 +114,7 @@ class _Station:
     """Every ``trend/state`` (the Trend model only)."""
 
 
-class DemoLoop:
+class DemoLoop(ChildOwner):
     """Runs the environments on every station (module docstring); use as a context manager."""
 
     def __init__(
@@ -125,22 +125,12 @@ class DemoLoop:
         log: Callable[[str], None] = print,
     ) -> None:
         """One station per (method, checkpoint) of ``models``; child logs go to ``out``."""
+        super().__init__()
         self.cfg = cfg
         self.out = out
         self.log = log
         self._models = models
-        self._env = process.child_env()  # isolates this process too, before rclpy starts
-        self._children: list[process.RosProcess] = []
-        self._spin: BackgroundSpinner | None = None
         self._stations: list[_Station] = []
-
-    def __enter__(self) -> DemoLoop:
-        try:
-            self._start()
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
 
     def _start(self) -> None:
         """Start every node (at once, so they load in parallel) and this process's listeners."""
@@ -173,13 +163,6 @@ class DemoLoop:
                     spin.add(listener)
             self._stations.append(_Station(method, ns, node, monitor, tally, trend))
         spin.start()
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop listening, then stop every child, the last started first."""
-        if self._spin is not None:
-            self._spin.close()
-        for child in reversed(self._children):
-            child.stop()
 
     def _printer(self, tally: _Tally) -> Callable[[CycleRecord], None]:
         target, tol = self.cfg.sim.target_weight_g, self.cfg.sim.tolerance_g
