@@ -77,7 +77,7 @@ class FleetClient(Node):
                 Float64,
                 f'/{c}/{topics.INSERTION_DEPTH}',
                 lambda m, c=c: self._add(self.depths[c], m.data),
-                topics.EVENT_QOS,
+                topics.EVENT_LISTENER_QOS,
             )
             self.create_subscription(
                 Float64MultiArray,

@@ -117,13 +117,13 @@ class CellClient(Node):
             Float64MultiArray,
             topics.PREDICTION,
             lambda m: self._add(self.predictions, convert.prediction_from_msg(m)),
-            topics.EVENT_QOS,
+            topics.EVENT_LISTENER_QOS,
         )
         self.create_subscription(
             GraspPrediction,
             topics.GRASP_PREDICTION,
             lambda m: self._add(self.grasp_predictions, m),
-            topics.EVENT_QOS,
+            topics.EVENT_LISTENER_QOS,
         )
         self.create_subscription(
             TrendState,
@@ -135,7 +135,7 @@ class CellClient(Node):
             Float64,
             topics.INSERTION_DEPTH,
             lambda m: self._add(self.depths, m.data),
-            topics.EVENT_QOS,
+            topics.EVENT_LISTENER_QOS,
         )
         self.create_subscription(
             Float64MultiArray,

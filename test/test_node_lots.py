@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
-from trendid_interfaces.msg import LotChange
+from trendid_interfaces.msg import LotChange, LotStart
 
 from trendid_ros.core.lots import (
     LIBRARY_NAME,
@@ -190,8 +190,12 @@ def test_a_lot_announced_with_a_known_batch_starts_from_its_record_and_resumes(
         c.wait_ready()  # the journaled announcement puts the batch's start back
         np.testing.assert_allclose(c.trends[-1], start, rtol=0, atol=1e-9)
         wait_until(lambda: c.diag.get('lot_component') == record.lot_id, WAIT_S, 'diagnostics')
+        c.pub_lot_start.publish(LotStart(batch='x' * 300))  # refused, counted, nothing changes
+        key = 'rejected.lot_start_malformed'
+        wait_until(lambda: c.counter(key) == 1, WAIT_S, 'the refusal')
+        assert c.lot_changes == [] and c.diag.get('lot_component') == record.lot_id
         m = c.lot_start('B10')
-        assert m.component == 'population'
+        assert m.component == 'population' and len(c.lot_changes) == 1
         prior = np.asarray(model.prior.mean).reshape(2, -1)
         wait_until(lambda: np.allclose(c.trends[-1], prior, atol=1e-9), WAIT_S, 'the prior')
         assert node.stop() == 0

@@ -76,7 +76,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
             lambda m: received.append(
                 (time.monotonic(), (m.header.stamp.sec, m.header.stamp.nanosec))
             ),
-            topics.EVENT_QOS,
+            topics.EVENT_LISTENER_QOS,
         )
         c.wait_ready()
 

@@ -134,7 +134,7 @@ class _Driver:
                 Float64,
                 f'/{name}/{topics.INSERTION_DEPTH}',
                 self._depth_callback(c),
-                topics.EVENT_QOS,
+                topics.EVENT_LISTENER_QOS,
             )
         node.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS

@@ -71,10 +71,10 @@ class CellMonitor(Node):
         self._subs = [
             self.create_subscription(msg_type, topic, self._appender(target), qos)
             for msg_type, topic, qos, target in (
-                (Float64MultiArray, topics.PREDICTION, topics.EVENT_QOS, self._rows),
-                (Float64, topics.INSERTION_DEPTH, topics.EVENT_QOS, self._chosen),
-                (Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS, self._exec),
-                (Float64, topics.WEIGHT, topics.EVENT_QOS, self._weights),
+                (Float64MultiArray, topics.PREDICTION, topics.EVENT_LISTENER_QOS, self._rows),
+                (Float64, topics.INSERTION_DEPTH, topics.EVENT_LISTENER_QOS, self._chosen),
+                (Float64, topics.EXECUTED_DEPTH, topics.EVENT_LISTENER_QOS, self._exec),
+                (Float64, topics.WEIGHT, topics.EVENT_LISTENER_QOS, self._weights),
             )
         ]
         self.create_subscription(

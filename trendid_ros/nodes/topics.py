@@ -80,6 +80,16 @@ TREND_LISTENER_QOS = QoSProfile(
 """How this project's listeners take ``trend/state`` (matches TREND_QOS): a reader's history
 deeper than one, so updates that arrive together on a busy machine are each counted."""
 
+EVENT_LISTENER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""How this project's listeners (monitor, demo, tests) take the node's event topics (matches
+EVENT_QOS): a reader's history deeper than the writer's 10, so a burst that a starved
+listener takes late is still seen whole."""
+
 LOT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
