@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from trendid_ros.core.sim import SimCell, SimConfig
 
@@ -33,6 +34,14 @@ LABELS = {'trend': 'Trend', 'no_trend': 'no Trend'}
 
 class DemoError(RuntimeError):
     """The demo cannot go on (a child exited, a timeout, an unusable model); says why."""
+
+
+def make_out_dir(out: Path) -> None:
+    """Create the demo's output directory (DemoError naming it if that fails)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DemoError(f'cannot create {out}: {e.strerror}') from e
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,14 @@ from trendid_ros.core.evaluation.report import machine_info
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import fleet_report
 from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
-from trendid_ros.demo.config import CHANGEOVER_S, UNSEEN_SEED, DemoConfig, DemoError, Environment
+from trendid_ros.demo.config import (
+    CHANGEOVER_S,
+    UNSEEN_SEED,
+    DemoConfig,
+    DemoError,
+    Environment,
+    make_out_dir,
+)
 from trendid_ros.demo.fleet_watch import FleetWatch
 from trendid_ros.demo.models import trend_model
 from trendid_ros.demo.replay import first_mismatch, replay
@@ -437,10 +444,7 @@ def run_fleet_demo(
 ) -> FleetDemoResult:
     """Run the demo into ``out``; write the JSON summary and the figure (DemoError: why not)."""
     t0 = time.monotonic()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise DemoError(f'cannot create {out}: {e.strerror}') from e
+    make_out_dir(out)
     model_path, _ = trend_model(out, log, model)
     log(
         f'fleet demo over DDS: {", ".join(cfg.senders)} close {cfg.lots} lots, {cfg.receiver} '

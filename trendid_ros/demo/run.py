@@ -10,7 +10,7 @@ from pathlib import Path
 from trendid_ros.core.evaluation.report import ReportError
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError, model_fingerprint
 from trendid_ros.demo import figures
-from trendid_ros.demo.config import DemoConfig, DemoError
+from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
 from trendid_ros.demo.loop import DemoLoop
 from trendid_ros.demo.models import demo_models
 from trendid_ros.demo.results import Run, lot_table, summary, table, write_summary
@@ -39,10 +39,7 @@ def run_demo(
 ) -> DemoOutcome:
     """Run the demo into ``out`` (DemoError with the reason if it cannot)."""
     t0 = time.monotonic()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise DemoError(f'cannot create {out}: {e.strerror}') from e
+    make_out_dir(out)
     models = demo_models(out, log, model, no_trend_model)
     paths = {'trend': models.trend_path, 'no_trend': models.no_trend_path}
     log(

@@ -150,7 +150,8 @@ class LotTracker:
         self._known = len(library) if library is not None else 0
         keep = max(self.cfg.max_onset, self.cfg.select_grasps, 1)
         self._keep = keep
-        self._s = self._fresh(material, batch)
+        self._s: _LotState
+        self._fresh(material, batch)
 
     # -- read side ---------------------------------------------------------------------
     @property
@@ -231,7 +232,7 @@ class LotTracker:
             raise ValueError(f'lot change reason must be one of {REASONS}, got {reason!r}')
         grasps = self._s.grasps
         record = self._record(0)
-        self._s = self._fresh(self._s.material if material is None else material, batch)
+        self._fresh(self._s.material if material is None else material, batch)
         if record is not None:
             self._join(record)
         return LotEvent(reason, 0.0, float(t_s), grasps, record, 0)
@@ -241,8 +242,8 @@ class LotTracker:
         return self.new_lot('announced').ended
 
     # -- internals ---------------------------------------------------------------------
-    def _fresh(self, material: str, batch: str = '') -> _LotState:
-        """A new lot's state; the tracker at its start prior (`_start`)."""
+    def _fresh(self, material: str, batch: str = '') -> None:
+        """A new lot's state as ``_s``; the tracker at its start prior (`_start`)."""
         self._tracker.reset()
         n = len(self._components) if self._components else 1
         self._s = _LotState(
@@ -254,7 +255,6 @@ class LotTracker:
             prior=self._tracker.posterior,
         )
         self._start()
-        return self._s
 
     def _start(self) -> None:
         """Before a lot's first grasp: the MAP component of its prior weights as its prior.
@@ -362,7 +362,7 @@ class LotTracker:
         grasp whose `add` diverges raises TrendDivergedError with the grasps before it
         applied (skip it and resume the rest with `add`, as live).
         """
-        self._s = self._fresh(self._s.material, self._s.batch)
+        self._fresh(self._s.material, self._s.batch)
         comps = self._components
         if comps is not None and exclude in comps.names:
             k = comps.names.index(exclude)
@@ -428,7 +428,7 @@ class LotTracker:
         moved = [*list(s.recent)[len(s.recent) - (onset - 1) :], g] if onset > 1 else [g]
         grasps_before = s.grasps
         ended = self._record(onset - 1)
-        self._s = self._fresh(s.material)
+        self._fresh(s.material)
         for m in moved[:-1]:
             self._count(m, comps.log_likelihoods(self.model, m.feat, m.depth_mm, m.weight_g))
         self._count(g, ll)
