@@ -24,7 +24,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import LotStart
 
-from trendid_ros.nodes import convert, process, topics
+from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.spinner import background_spinner
 
 
@@ -82,7 +82,7 @@ class FleetClient(Node):
             self.create_subscription(
                 Float64MultiArray,
                 f'/{c}/{topics.TREND}',
-                lambda m, c=c: self._add(self.trends[c], convert.trend_from_msg(m)),
+                lambda m, c=c: self._add(self.trends[c], ros_messages.trend_from_msg(m)),
                 topics.TREND_LISTENER_QOS,
             )
         self.create_subscription(
@@ -121,8 +121,8 @@ class FleetClient(Node):
 
     def decide(self, cell: str, image_mm: np.ndarray, t_s: float) -> float:
         """Publish the image to ``cell`` (again if lost) until it answers; the depth."""
-        msg = convert.mm_to_image(image_mm, '16UC1')
-        msg.header.stamp = convert.s_to_stamp(t_s)
+        msg = ros_messages.mm_to_image(image_mm, '16UC1')
+        msg.header.stamp = ros_messages.s_to_stamp(t_s)
         for _ in range(3):
             with self._lock:
                 n = len(self.depths[cell])

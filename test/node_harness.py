@@ -32,7 +32,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
-from trendid_ros.nodes import convert, process, topics
+from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.diagnostics import status_of, values_of
 from trendid_ros.nodes.spinner import background_spinner
 
@@ -116,7 +116,7 @@ class CellClient(Node):
         self.create_subscription(
             Float64MultiArray,
             topics.PREDICTION,
-            lambda m: self._add(self.predictions, convert.prediction_from_msg(m)),
+            lambda m: self._add(self.predictions, ros_messages.prediction_from_msg(m)),
             topics.EVENT_LISTENER_QOS,
         )
         self.create_subscription(
@@ -140,7 +140,7 @@ class CellClient(Node):
         self.create_subscription(
             Float64MultiArray,
             topics.TREND,
-            lambda m: self._add(self.trends, convert.trend_from_msg(m)),
+            lambda m: self._add(self.trends, ros_messages.trend_from_msg(m)),
             topics.TREND_LISTENER_QOS,
         )
         self.create_subscription(
@@ -186,8 +186,8 @@ class CellClient(Node):
         )
 
     def image(self, image_mm: np.ndarray, t_s: float, encoding: str = '16UC1') -> Image:
-        msg = convert.mm_to_image(image_mm, encoding)
-        msg.header.stamp = convert.s_to_stamp(t_s)
+        msg = ros_messages.mm_to_image(image_mm, encoding)
+        msg.header.stamp = ros_messages.s_to_stamp(t_s)
         return msg
 
     def decide(self, msg: Image, timeout_s: float = 10.0) -> tuple[np.ndarray, float]:
@@ -222,7 +222,7 @@ class CellClient(Node):
 
     def weigh(self, grams: float) -> None:
         if self.pub_weight.msg_type is WrenchStamped:
-            self.pub_weight.publish(convert.g_to_wrench(grams))
+            self.pub_weight.publish(ros_messages.g_to_wrench(grams))
         else:
             self.pub_weight.publish(Float64(data=grams))
 

@@ -21,7 +21,7 @@ from trendid_ros.bagio import (
     read_session,
     write_session,
 )
-from trendid_ros.bagio.convert import image_mm
+from trendid_ros.bagio.bag_messages import image_mm
 from trendid_ros.bagio.layout import TYPESTORE
 from trendid_ros.core.session import Session
 

@@ -10,8 +10,8 @@ import pytest
 
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
-from trendid_ros.demo.replay import first_mismatch, replay
 from trendid_ros.demo.results import LotNote, Run, Scores, lot_table, table
+from trendid_ros.demo.sim_check import first_mismatch, replay
 
 ENV_A = Environment('f1', 'green_onion', 1)
 ENV_B = Environment('f2', 'chili', 2)

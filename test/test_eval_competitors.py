@@ -7,14 +7,14 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from trendid_ros.core.evaluation.competitors import GainAdapter, RlsAffineAdapter, RlsConfig
-from trendid_ros.core.evaluation.experiment import plant_metrics
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import Query
-from trendid_ros.core.evaluation.tuning import inner_split
+from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model.errors import ModelConfigError
 from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.session import Grasp
+from trendid_ros.evaluation.competitors import GainAdapter, RlsAffineAdapter, RlsConfig
+from trendid_ros.evaluation.experiment import plant_metrics
+from trendid_ros.evaluation.prequential import Query
+from trendid_ros.evaluation.tuning import inner_split
 
 IMAGE = np.zeros((4, 4), dtype=np.float32)
 

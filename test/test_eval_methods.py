@@ -9,7 +9,15 @@ import pytest
 import torch
 from test_eval_protocol import label_leaks
 
-from trendid_ros.core.evaluation.adapters import (
+from trendid_ros.core.model.estimation import EstimatorConfig
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.model.grasp_model import GraspModel
+from trendid_ros.core.model.joint import TrendGainConfig
+from trendid_ros.core.model.training import TrainConfig, train_model
+from trendid_ros.core.model.trend_tracker import TrackerConfig
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import SimConfig, generate_dataset
+from trendid_ros.evaluation.adapters import (
     FeatureCache,
     FinetuneAdapter,
     FinetuneConfig,
@@ -18,7 +26,7 @@ from trendid_ros.core.evaluation.adapters import (
     TrendAdapter,
     TrendGainAdapter,
 )
-from trendid_ros.core.evaluation.competitors import (
+from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
@@ -26,21 +34,13 @@ from trendid_ros.core.evaluation.competitors import (
     RlsAffineAdapter,
     RlsConfig,
 )
-from trendid_ros.core.evaluation.prequential import (
+from trendid_ros.evaluation.prequential import (
     MethodFactory,
     frozen,
     run_hindsight,
     run_prequential,
 )
-from trendid_ros.core.evaluation.tuning import ReplayAdapter, record
-from trendid_ros.core.model.estimation import EstimatorConfig
-from trendid_ros.core.model.gain import GainConfig
-from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.joint import TrendGainConfig
-from trendid_ros.core.model.tracker import TrackerConfig
-from trendid_ros.core.model.training import TrainConfig, train_model
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import SimConfig, generate_dataset
+from trendid_ros.evaluation.tuning import ReplayAdapter, record
 
 SIM = SimConfig(seed=3, sessions_per_material=3, grasps_per_session=14)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trendid_ros.core.evaluation.metrics import (
+from trendid_ros.core.metrics import (
     Scores,
     coverage,
     gaussian_nll,
@@ -18,8 +18,8 @@ from trendid_ros.core.evaluation.metrics import (
     mae,
     mean_std,
 )
-from trendid_ros.core.evaluation.report import plain, write_report
-from trendid_ros.core.evaluation.splits import make_splits
+from trendid_ros.evaluation.report import plain, write_report
+from trendid_ros.evaluation.splits import make_splits
 
 Y = np.array([1.0, 2.0, 4.0])
 MU = np.array([1.5, 2.0, 1.0])

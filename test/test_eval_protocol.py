@@ -7,14 +7,16 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from trendid_ros.core.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
-from trendid_ros.core.evaluation.closed_loop import (
+from trendid_ros.core.metrics import FloatArray
+from trendid_ros.core.session import Grasp, Session
+from trendid_ros.core.sim import SimConfig, generate_dataset, noise_std_g, session_cell
+from trendid_ros.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
+from trendid_ros.evaluation.closed_loop import (
     FixedDepthPolicy,
     PredictivePolicy,
     run_closed_loop,
 )
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import (
+from trendid_ros.evaluation.prequential import (
     MethodFactory,
     Predictions,
     Query,
@@ -22,8 +24,6 @@ from trendid_ros.core.evaluation.prequential import (
     run_hindsight,
     run_prequential,
 )
-from trendid_ros.core.session import Grasp, Session
-from trendid_ros.core.sim import SimConfig, generate_dataset, noise_std_g, session_cell
 
 CFG = SimConfig(seed=5, sessions_per_material=2, grasps_per_session=30)
 

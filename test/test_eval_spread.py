@@ -9,14 +9,14 @@ from pathlib import Path
 import pytest
 
 from helpers import run, script
-from trendid_ros.core.evaluation.spread import (
+from trendid_ros.core.sim import GRIPPERS
+from trendid_ros.evaluation.spread import (
     SEED_METHODS,
     SHAPE_METHODS,
     SpreadConfig,
     _shape_unseen,
     shape_gripper,
 )
-from trendid_ros.core.sim import GRIPPERS
 
 
 def test_new_gripper_is_the_midpoint_of_the_training_span() -> None:

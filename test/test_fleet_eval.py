@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from trendid_ros.core.evaluation.fleet import (
+from trendid_ros.evaluation.fleet_cold_start import (
     KINDS,
     POLICIES,
     FleetEvalConfig,

@@ -18,8 +18,8 @@ from trendid_interfaces.msg import LotRecord as LotRecordMsg
 
 from trendid_ros.core.lots import LIBRARY_NAME, LotRecord, model_fingerprint
 from trendid_ros.core.model import GraspModel
-from trendid_ros.nodes import convert
-from trendid_ros.nodes.fleet import (
+from trendid_ros.nodes import ros_messages
+from trendid_ros.nodes.fleet_link import (
     FLEET_QOS,
     FLEET_TOPIC,
     MALFORMED,
@@ -63,7 +63,7 @@ def _record(fingerprint: str, d: int = 2, lot_id: str = 'cellX:1.000000') -> Lot
 
 def test_record_round_trips_through_the_message_exactly() -> None:
     r = _record('ab' * 32)
-    msg = record_to_msg(r, convert.s_to_stamp(5.0))
+    msg = record_to_msg(r, ros_messages.s_to_stamp(5.0))
     assert msg.format_version == LotRecordMsg.FORMAT_VERSION
     back = record_from_msg(msg, 4)
     assert back.to_json() == r.to_json()
@@ -90,7 +90,7 @@ def test_record_round_trips_through_the_message_exactly() -> None:
 def test_malformed_or_unknown_records_are_refused_with_the_reason(
     change: dict, reason: str, why: str
 ) -> None:
-    msg = record_to_msg(_record('ab' * 32), convert.s_to_stamp(5.0))
+    msg = record_to_msg(_record('ab' * 32), ros_messages.s_to_stamp(5.0))
     for k, v in change.items():
         setattr(msg, k, v)
     with pytest.raises(FleetRefusedError, match=why) as e:
@@ -99,7 +99,7 @@ def test_malformed_or_unknown_records_are_refused_with_the_reason(
 
 
 def test_a_state_of_another_dimension_is_refused() -> None:
-    msg = record_to_msg(_record('ab' * 32, d=3), convert.s_to_stamp(5.0))
+    msg = record_to_msg(_record('ab' * 32, d=3), ros_messages.s_to_stamp(5.0))
     with pytest.raises(FleetRefusedError, match='6 state values, the model has 4'):
         record_from_msg(msg, 4)
 
@@ -132,7 +132,7 @@ def test_a_lot_shorter_than_fleet_min_grasps_is_neither_sent_nor_added(tmp_path:
             pub = sender.create_publisher(LotRecordMsg, FLEET_TOPIC, FLEET_QOS)
             wait_until(lambda: pub.get_subscription_count() >= 2, WAIT_S, 'the cells')
             short = replace(_record(fp, lot_id='short:1'), grasps=2)
-            pub.publish(record_to_msg(short, convert.s_to_stamp(1.0)))
+            pub.publish(record_to_msg(short, ros_messages.s_to_stamp(1.0)))
             for c in ('cell1', 'cell2'):
                 wait_until(lambda c=c: client.counter(c, 'fleet_lots_short') == 1, WAIT_S, c)
                 assert client.counter(c, 'fleet_lots_added') == 0
@@ -211,11 +211,11 @@ def test_malformed_and_foreign_records_never_change_a_cell(tmp_path: Path) -> No
         {'final_covariance': (-np.eye(4)).ravel().tolist()},
         {'start_state': [1.0]},
     ):
-        msg = record_to_msg(_record(fp, lot_id=f'bad:{len(bad)}'), convert.s_to_stamp(1.0))
+        msg = record_to_msg(_record(fp, lot_id=f'bad:{len(bad)}'), ros_messages.s_to_stamp(1.0))
         for k, v in change.items():
             setattr(msg, k, v)
         bad.append(msg)
-    foreign = record_to_msg(_record('cd' * 32, lot_id='other:1'), convert.s_to_stamp(1.0))
+    foreign = record_to_msg(_record('cd' * 32, lot_id='other:1'), ros_messages.s_to_stamp(1.0))
     cells = ['cell1', 'cell2', 'cell3']
     nodes = [_cell(tmp_path, c) for c in cells]
     with (

@@ -18,7 +18,7 @@ from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Grasp
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
 from trendid_ros.nodes.journal import Journal, LotMark
 
@@ -47,7 +47,7 @@ def _play(t: LotTracker, cell: SimCell, n: int, out: list[GraspTuple]) -> list[i
     fired = []
     for _ in range(n):
         image, t_s = cell.observe()
-        feat = model.features(convert.image_to_mm(convert.mm_to_image(image))[None])[0]
+        feat = model.features(ros_messages.image_to_mm(ros_messages.mm_to_image(image))[None])[0]
         mu, sd = t.posterior.predict(model, feat, depths, t_s)
         k = choose_depth(depths, mu, sd, 6.0, 0.75, 'max_in_tolerance', np.random.default_rng(0))
         g = (feat, float(depths[k]), cell.grasp(float(depths[k])), t_s)
@@ -146,7 +146,7 @@ def test_a_change_the_dead_node_did_not_journal_is_detected_and_journaled_by_the
         image, _ = cell.observe()
         cell.grasp(depth)
         journal.append_grasp(
-            Grasp(convert.image_to_mm(convert.mm_to_image(image)), depth, weight, t_s)
+            Grasp(ros_messages.image_to_mm(ros_messages.mm_to_image(image)), depth, weight, t_s)
         )
     journal.close()
 

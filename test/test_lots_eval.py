@@ -7,9 +7,9 @@ import math
 from pathlib import Path
 
 from helpers import run, script
-from trendid_ros.core.evaluation.lot_envs import novel_condition
-from trendid_ros.core.evaluation.lots import DETECTORS, MODES, POLICIES
 from trendid_ros.core.sim import SimConfig
+from trendid_ros.evaluation.lot_changes import DETECTORS, MODES, POLICIES
+from trendid_ros.evaluation.lot_envs import novel_condition
 
 
 def test_quick_run_writes_the_report_and_tables(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
 from trendid_ros.demo.models import SHIPPED_NO_TREND, SHIPPED_TREND
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.topics import NODE_NAME
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -64,7 +64,7 @@ def _offline(
         weights, means, fired = [], [], []
         for k, depth in enumerate(r['grasps']['depth_mm']):
             image_mm, t_s = cell.observe()
-            image = convert.image_to_mm(convert.mm_to_image(image_mm, '16UC1'))
+            image = ros_messages.image_to_mm(ros_messages.mm_to_image(image_mm, '16UC1'))
             feat = model.features(image[None])[0]
             means.append(tracker.posterior.predict(model, feat, np.array([depth]), t_s)[0][0])
             weights.append(cell.grasp(float(depth)))

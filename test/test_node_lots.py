@@ -28,7 +28,7 @@ from trendid_ros.core.lots import (
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_store import DAMAGED_SUFFIX
 
@@ -56,11 +56,11 @@ def _grasp(c: CellClient, cell: SimCell) -> float:
     _, depth = c.decide(c.image(image_mm, t_s))
     c.weigh(cell.grasp(depth))
     wait_until(lambda: len(c.trends) > n, WAIT_S, 'the Trend update')
-    return convert.stamp_to_s(convert.s_to_stamp(t_s))
+    return ros_messages.stamp_to_s(ros_messages.s_to_stamp(t_s))
 
 
 def _stamp(m: LotChange) -> float:
-    return convert.stamp_to_s(m.header.stamp)
+    return ros_messages.stamp_to_s(m.header.stamp)
 
 
 def test_an_unannounced_lot_change_is_detected_published_and_survives_kill_9(

@@ -19,8 +19,8 @@ from ruamel.yaml import YAML
 from std_msgs.msg import Float64MultiArray
 
 from trendid_ros.bagio import read_session
-from trendid_ros.nodes import convert
-from trendid_ros.nodes.replayer import ReplayConfig, run_replay
+from trendid_ros.nodes import ros_messages
+from trendid_ros.nodes.bag_replayer import ReplayConfig, run_replay
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -73,7 +73,7 @@ def test_trendid_replay_cli_records_and_reports(tmp_path: Path) -> None:
     assert counts['/grasp/weight_prediction'] == n == counts['/grasp/insertion_depth']
     assert counts['/trend/state'] >= n  # one per update (plus the start state)
     preds = [
-        convert.prediction_from_msg(deserialize_message(raw, Float64MultiArray))
+        ros_messages.prediction_from_msg(deserialize_message(raw, Float64MultiArray))
         for c, _, raw in reader.messages()
         if c.topic == '/grasp/weight_prediction'
     ]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from node_harness import BAGS, WAIT_S, cell_client, start_node, wait_until
 
+from trendid_ros.nodes.bag_replayer import ReplayConfig, run_replay
 from trendid_ros.nodes.journal import Journal
-from trendid_ros.nodes.replayer import ReplayConfig, run_replay
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

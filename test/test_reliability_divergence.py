@@ -28,7 +28,7 @@ from trendid_ros.core.lots import LotConfig, LotTracker
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Session
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.engine import LabelledItem, TrendWorker, Update
 
 BAG = Path(__file__).resolve().parents[1] / 'bags' / 'f2_green_onion_2026-03-02'
@@ -44,8 +44,8 @@ def setup() -> tuple[GraspModel, Session, np.ndarray]:
 
 def _absurd_image_feat(model: GraspModel) -> np.ndarray:
     """Features of the 32FC1 image of 3e35 m everywhere, as the node converts it."""
-    msg = convert.mm_to_image(np.full((48, 48), 3e38, np.float32), '32FC1')
-    image = convert.image_to_mm(msg)
+    msg = ros_messages.mm_to_image(np.full((48, 48), 3e38, np.float32), '32FC1')
+    image = ros_messages.image_to_mm(msg)
     assert np.isfinite(image).all()  # a valid image for the node
     return model.features(image[None])[0]
 

@@ -1,6 +1,6 @@
 """Property-based fuzzing of the two pure boundaries of the node: message -> array, and pairing.
 
-Message -> array (``nodes.convert.image_to_mm``): any ``sensor_msgs/Image`` a peer can send
+Message -> array (``nodes.ros_messages.image_to_mm``): any ``sensor_msgs/Image`` a peer can send
 (arbitrary encodings, step and size lies, gigantic dimensions, either byte order, any bytes)
 either becomes exactly the REP-118 reading an independent per-pixel decoder computes, or is
 refused with :class:`InputRejectedError` and one of the node's diagnostics reasons; nothing
@@ -31,8 +31,8 @@ from sensor_msgs.msg import Image
 
 from trendid_ros.core.model import GraspModel, TrendTracker
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, Reject, Rejection
-from trendid_ros.nodes import convert
-from trendid_ros.nodes.convert import InputRejectedError
+from trendid_ros.nodes import ros_messages
+from trendid_ros.nodes.ros_messages import InputRejectedError
 
 IMAGE_REASONS = {'image_encoding', 'image_empty', 'image_size'}
 """Every reason ``image_to_mm`` may give (each a ``rejected.<reason>`` diagnostics key)."""
@@ -73,7 +73,7 @@ def image_messages(draw: st.DrawFn) -> Image:
     bad_names = ['rgb8', 'mono8', '8UC1', '16SC1', '32FC3', '64FC1', '', '16uc1', '32FC1 ']
     encoding = _often(
         draw,
-        draw(st.sampled_from(convert.ENCODINGS)),
+        draw(st.sampled_from(ros_messages.ENCODINGS)),
         st.sampled_from(bad_names) | st.text(max_size=10),
     )
     h = _often(draw, draw(st.integers(1, 7)), st.just(0) | st.sampled_from(HUGE))
@@ -93,12 +93,12 @@ def image_messages(draw: st.DrawFn) -> Image:
 @given(image_messages())
 def test_any_image_message_is_read_exactly_or_refused_by_reason(msg: Image) -> None:
     try:
-        mm = convert.image_to_mm(msg)
+        mm = ros_messages.image_to_mm(msg)
     except InputRejectedError as e:
         assert e.reason in IMAGE_REASONS
         assert str(e).startswith(e.reason) and e.detail
         return
-    assert msg.encoding in convert.ENCODINGS
+    assert msg.encoding in ros_messages.ENCODINGS
     assert mm.dtype == np.float32 and mm.shape == (msg.height, msg.width)
     np.testing.assert_array_equal(mm, _reference_mm(msg))  # NaN where the reference has NaN
     valid = mm[np.isfinite(mm)]
@@ -109,7 +109,7 @@ def test_any_image_message_is_read_exactly_or_refused_by_reason(msg: Image) -> N
 
 @settings(max_examples=200, deadline=None)
 @given(
-    st.sampled_from(convert.ENCODINGS),
+    st.sampled_from(ros_messages.ENCODINGS),
     st.sampled_from(HUGE) | st.integers(1, 4),
     st.sampled_from(HUGE),
     st.booleans(),
@@ -126,7 +126,7 @@ def test_gigantic_claimed_dimensions_are_refused_without_allocating(
     msg.data = bytes(nbytes)
     tracemalloc.start()
     try:
-        convert.image_to_mm(msg)
+        ros_messages.image_to_mm(msg)
         raise AssertionError('accepted a gigantic image that its data cannot hold')
     except InputRejectedError as e:
         assert e.reason == 'image_size'
@@ -149,7 +149,7 @@ def test_32fc1_both_byte_orders_agree(h: int, w: int, values: list[float]) -> No
     for big in (False, True):
         msg = Image(height=h, width=w, encoding='32FC1', step=4 * w, is_bigendian=int(big))
         msg.data = arr.astype('>f4' if big else '<f4').tobytes()
-        reads.append(convert.image_to_mm(msg))
+        reads.append(ros_messages.image_to_mm(msg))
     np.testing.assert_array_equal(reads[0], reads[1])
     with np.errstate(invalid='ignore', over='ignore'):
         bad = ~np.isfinite(arr) | (arr <= 0) | ~np.isfinite(arr * np.float32(1000))

@@ -46,7 +46,7 @@ from trendid_ros.bagio.reader import read_session
 from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.session import Grasp, Session
-from trendid_ros.nodes import convert, process
+from trendid_ros.nodes import process, ros_messages
 from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -80,7 +80,7 @@ def _tracker(model: GraspModel) -> LotTracker:
 
 
 def _wire_stamp(t_s: float) -> float:
-    return convert.stamp_to_s(convert.s_to_stamp(t_s))
+    return ros_messages.stamp_to_s(ros_messages.s_to_stamp(t_s))
 
 
 @dataclass
@@ -109,7 +109,7 @@ class Scale:
         assert idx == sorted(idx), 'journal out of order'
         s = self.session
         for g, i in zip(grasps, idx, strict=True):
-            sent = convert.image_to_mm(convert.mm_to_image(s.images_mm[i]))
+            sent = ros_messages.image_to_mm(ros_messages.mm_to_image(s.images_mm[i]))
             assert np.array_equal(g.image_mm, sent, equal_nan=True), f'image of grasp {i}'
             assert (g.depth_mm, g.weight_g) == (s.depths_mm[i], s.weights_g[i]), i
         lost = self.acked - set(idx)

@@ -40,7 +40,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
 from trendid_ros.core.session import Grasp
-from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -83,7 +83,7 @@ def _raw32(values: float) -> Callable[[CellClient, float], None]:
     def send(c: CellClient, t: float) -> None:
         msg = Image(height=40, width=40, encoding='32FC1', step=160)
         msg.data = np.full((40, 40), values, '<f4').tobytes()
-        msg.header.stamp = convert.s_to_stamp(t)
+        msg.header.stamp = ros_messages.s_to_stamp(t)
         c.pub_image.publish(msg)
 
     return send
@@ -93,7 +93,7 @@ def _big_endian(c: CellClient, t: float) -> None:
     arr = (340 + np.random.default_rng(1).normal(0, 3, (48, 64))).astype('>u2')
     msg = Image(height=48, width=64, encoding='16UC1', step=128, is_bigendian=1)
     msg.data = arr.tobytes()
-    msg.header.stamp = convert.s_to_stamp(t)
+    msg.header.stamp = ros_messages.s_to_stamp(t)
     c.pub_image.publish(msg)
 
 
@@ -120,7 +120,7 @@ def _wrench_on_float_topic(c: CellClient, t: float) -> None:
         other = rclpy.create_node('wrong_type_scale', context=context)
         pub = other.create_publisher(WrenchStamped, topics.WEIGHT, QoSProfile(depth=10))
         for _ in range(5):
-            pub.publish(convert.g_to_wrench(7.0))
+            pub.publish(ros_messages.g_to_wrench(7.0))
             time.sleep(0.05)
         other.destroy_node()
     finally:

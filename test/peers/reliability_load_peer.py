@@ -23,7 +23,7 @@ import rclpy
 from sensor_msgs.msg import Image
 
 from trendid_ros.bagio.reader import read_session
-from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes import ros_messages, topics
 
 BAG = Path(__file__).resolve().parents[2] / 'bags' / 'f3_chili_2026-03-03'
 PROBES = {'A': 65535.0, 'B': 10000.0}
@@ -47,9 +47,9 @@ def frames() -> dict[str, Image]:
         small = session.images_mm[i]
         ys = np.arange(480) * small.shape[0] // 480
         xs = np.arange(640) * small.shape[1] // 640
-        out[f'normal{i}'] = convert.mm_to_image(small[ys][:, xs])
+        out[f'normal{i}'] = ros_messages.mm_to_image(small[ys][:, xs])
     for name, mm in PROBES.items():
-        out[name] = convert.mm_to_image(np.full((480, 640), mm, np.float32))
+        out[name] = ros_messages.mm_to_image(np.full((480, 640), mm, np.float32))
     return out
 
 
@@ -71,7 +71,7 @@ def main() -> int:
         time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
         kind = kind_of(k, rate)
         msg = msgs[kind if kind != 'normal' else f'normal{(k // rate) % 8}']
-        msg.header.stamp = convert.s_to_stamp(time.time())
+        msg.header.stamp = ros_messages.s_to_stamp(time.time())
         t_send = time.monotonic()
         pub.publish(msg)
         sent.append([k, kind, t_send, msg.header.stamp.sec, msg.header.stamp.nanosec])

@@ -22,7 +22,7 @@ from rosbags.rosbag2.errors import ReaderError
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
 
-from trendid_ros.bagio.convert import image_mm, msgtype_of, ns_to_seconds, stamp_ns, weight_g
+from trendid_ros.bagio.bag_messages import image_mm, msgtype_of, ns_to_seconds, stamp_ns, weight_g
 from trendid_ros.bagio.errors import (
     BagDamagedError,
     BagError,

@@ -19,7 +19,7 @@ from typing import Any
 
 from rosbags.rosbag2.errors import WriterError
 
-from trendid_ros.bagio.convert import (
+from trendid_ros.bagio.bag_messages import (
     float64_msg,
     image_msg,
     msgtype_of,

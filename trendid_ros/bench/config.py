@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from trendid_ros.core.evaluation.adapters import FinetuneConfig
+from trendid_ros.evaluation.adapters import FinetuneConfig
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class BenchConfig:
     replay_loops: int = 2
     """Passes over the replayed bag (the first one warms the node up; all are timed)."""
     fleet_cells: int = 8
-    """Cells of the many-cell ``fleet_host`` run (bench/fleet.py; the baseline has 1)."""
+    """Cells of the many-cell ``fleet_host`` run (bench/fleet_host_load.py; the baseline has 1)."""
     fleet_rate_hz: float = 2.0
     """Grasp cycles per second of each cell in the fleet runs."""
     fleet_seconds: float = 60.0

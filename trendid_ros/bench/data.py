@@ -9,7 +9,7 @@ from sensor_msgs.msg import Image
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.core.session import ImageArray, Session
 from trendid_ros.core.sim import SimConfig, generate_dataset
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 
 
 def unseen_sessions(cfg: BenchConfig) -> list[Session]:
@@ -29,4 +29,4 @@ def resized(image_mm: ImageArray, shape: tuple[int, int] | None) -> ImageArray:
 
 def image_messages(session: Session, shape: tuple[int, int] | None = None) -> list[Image]:
     """``16UC1`` image messages of a session's images (header stamps are the caller's)."""
-    return [convert.mm_to_image(resized(im, shape), '16UC1') for im in session.images_mm]
+    return [ros_messages.mm_to_image(resized(im, shape), '16UC1') for im in session.images_mm]

@@ -44,7 +44,7 @@ from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.reference import predict_per_candidate
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, ImageArray, Session
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.engine import LabelledItem, candidate_depths, decide
 from trendid_ros.nodes.grasp_weight_node import GraspWeightNode
 
@@ -81,7 +81,7 @@ class _Stamps:
 
     def stamp(self, msg: Image) -> Image:
         """The message with the next stamp."""
-        msg.header.stamp = convert.s_to_stamp(self.t0_s + STAMP_STEP_S * self.count)
+        msg.header.stamp = ros_messages.s_to_stamp(self.t0_s + STAMP_STEP_S * self.count)
         self.count += 1
         return msg
 
@@ -113,7 +113,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         t0 = float(warm.times_s[-1]) + 1.0
         stamps = _Stamps(t0)
         threads = torch.get_num_threads()
-        images = [convert.image_to_mm(m) for m in small]
+        images = [ros_messages.image_to_mm(m) for m in small]
         rng = np.random.default_rng(0)
         t_probe = t0
         depths = candidate_depths(params)
@@ -123,7 +123,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             node._on_image(stamps.stamp(msgs[i % len(msgs)]))
 
         def naive(i: int, head_only: bool = False) -> int:
-            image = convert.image_to_mm(small[i % len(small)])
+            image = ros_messages.image_to_mm(small[i % len(small)])
             if head_only:
                 mu, sigma = head_per_candidate(model, posterior, image, depths, t_probe)
             else:
@@ -133,7 +133,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             )
 
         def batched(msgs: list[Image], i: int) -> int:
-            image = convert.image_to_mm(msgs[i % len(msgs)])
+            image = ros_messages.image_to_mm(msgs[i % len(msgs)])
             mu, sigma = model.predict(model.features(image[None]), z[None], depths)
             return choose_depth(
                 depths,

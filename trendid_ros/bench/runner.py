@@ -18,9 +18,9 @@ from trendid_ros.bagio import write_session
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import unseen_sessions
 from trendid_ros.bench.decision import bench_decision
-from trendid_ros.bench.fleet import bench_fleet
+from trendid_ros.bench.fleet_host_load import bench_fleet
 from trendid_ros.bench.machine import machine_facts
-from trendid_ros.bench.replay import bench_replay
+from trendid_ros.bench.replay_speed import bench_replay
 from trendid_ros.bench.report import Report, checks
 from trendid_ros.bench.train import bench_train
 from trendid_ros.bench.update import bench_update

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import FrameType
 
 from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
-from trendid_ros.demo.fleet import (
+from trendid_ros.demo.fleet_show import (
     FLEET_LOTS,
     MIN_GRASPS,
     FleetDemoConfig,
@@ -81,7 +81,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         metavar='N',
         help='instead: the fleet demo over DDS, N simulated cells, the last meeting the lots '
-        'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet.py)',
+        'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet_show.py)',
     )
     parser.add_argument(
         '--seed',

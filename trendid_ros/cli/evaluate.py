@@ -13,11 +13,11 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.core.evaluation.config import EvalConfig, EvalConfigError
-from trendid_ros.core.evaluation.report import ReportError, ensure_writable, write_report
-from trendid_ros.core.evaluation.run import run_evaluation
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
+from trendid_ros.evaluation.config import EvalConfig, EvalConfigError
+from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
+from trendid_ros.evaluation.run import run_evaluation
 
 HELP = (
     'evaluate trend and the baselines on simulated sessions (prequential MAE/NLL/coverage, '

@@ -15,11 +15,11 @@ from pathlib import Path
 import torch
 
 from trendid_ros.cli.evaluate_lots import _Tee
-from trendid_ros.core.evaluation.config import EvalConfigError
-from trendid_ros.core.evaluation.fleet import FleetEvalConfig, run_fleet_evaluation
-from trendid_ros.core.evaluation.report import ReportError, ensure_writable, write_report
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
+from trendid_ros.evaluation.config import EvalConfigError
+from trendid_ros.evaluation.fleet_cold_start import FleetEvalConfig, run_fleet_evaluation
+from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
 
 HELP = (
     'evaluate the cold start of a cell that heard the lots other cells closed (/fleet/lots) '

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.core.evaluation.config import EvalConfigError
-from trendid_ros.core.evaluation.lots import LotEvalConfig, run_lot_evaluation
-from trendid_ros.core.evaluation.report import ReportError, ensure_writable, write_report
 from trendid_ros.core.lots import LotConfigError
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
+from trendid_ros.evaluation.config import EvalConfigError
+from trendid_ros.evaluation.lot_changes import LotEvalConfig, run_lot_evaluation
+from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
 
 HELP = (
     'evaluate lot-change detection and the library of past lots on back-to-back held-out '

@@ -11,7 +11,7 @@ from pathlib import Path
 from trendid_ros.bagio import BagError
 from trendid_ros.cli import bag_topics
 from trendid_ros.nodes import process
-from trendid_ros.nodes.replayer import (
+from trendid_ros.nodes.bag_replayer import (
     ReplayConfig,
     ReplayError,
     ReplayReport,

@@ -1,7 +1,7 @@
 """`trendid spread`: the ranking over training seeds, and a shape-shift test, as a JSON report.
 
 Trains the Trend model with several seeds on the evaluation's splits (``seeds``) and scores
-the methods on sessions of a new, in-span gripper (``shape``); `core.evaluation.spread`.
+the methods on sessions of a new, in-span gripper (``shape``); `evaluation.spread`.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.core.evaluation.report import ReportError, ensure_writable, write_report
-from trendid_ros.core.evaluation.spread import SpreadConfig, run_spread
 from trendid_ros.core.model.errors import ModelError
+from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
+from trendid_ros.evaluation.spread import SpreadConfig, run_spread
 
 HELP = (
     'spread of trend and its strongest competitors over training seeds, and their scores on '

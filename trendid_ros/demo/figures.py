@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from trendid_ros.core.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
-from trendid_ros.core.evaluation.report import ReportError
 from trendid_ros.core.lots import LotLibrary
 from trendid_ros.core.model import GraspModel
 from trendid_ros.demo.config import LABELS, METHODS
 from trendid_ros.demo.results import Run
+from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
+from trendid_ros.evaluation.report import ReportError
 
 
 def trend_space(model: GraspModel, runs: Sequence[Run], path: Path) -> bool:

@@ -19,8 +19,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from trendid_interfaces.msg import LotChange, LotRecord, LotStart
 
-from trendid_ros.nodes import convert, topics
-from trendid_ros.nodes.fleet import FLEET_QOS, FLEET_TOPIC
+from trendid_ros.nodes import ros_messages, topics
+from trendid_ros.nodes.fleet_link import FLEET_QOS, FLEET_TOPIC
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ class FleetWatch(Node):
     def announce(self, cell: str, material: str, batch: str, stamp_s: float) -> None:
         """Publish a LotStart to ``cell`` (once its node listens: see ``listened``)."""
         msg = LotStart(material=material, batch=batch)
-        msg.header.stamp = convert.s_to_stamp(stamp_s)
+        msg.header.stamp = ros_messages.s_to_stamp(stamp_s)
         self._starts[cell].publish(msg)
 
     def listened(self, cell: str) -> bool:

@@ -30,9 +30,9 @@ from trendid_interfaces.msg import LotChange
 
 from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
 from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
-from trendid_ros.demo.replay import first_mismatch, replay, stamps
 from trendid_ros.demo.results import LotNote, Run
-from trendid_ros.nodes import convert, process, topics
+from trendid_ros.demo.sim_check import first_mismatch, replay, stamps
+from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
 
@@ -62,13 +62,13 @@ class TrendLog(Node):
         index = {float(t): k for k, t in enumerate(stamps_s)}
         notes = []
         for m in msgs:
-            k = index.get(convert.stamp_to_s(m.header.stamp))
+            k = index.get(ros_messages.stamp_to_s(m.header.stamp))
             if k is not None:
                 notes.append(LotNote(k + 1, m.reason, m.score, m.onset, m.ended_lot, m.component))
         return tuple(notes)
 
     def _on_trend(self, msg: Float64MultiArray) -> None:
-        z = convert.trend_from_msg(msg)[0].copy()
+        z = ros_messages.trend_from_msg(msg)[0].copy()
         with self._lock:
             self._z.append(z)
 

@@ -7,13 +7,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from trendid_ros.core.evaluation.report import ReportError
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError, model_fingerprint
 from trendid_ros.demo import figures
 from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
 from trendid_ros.demo.loop import DemoLoop
 from trendid_ros.demo.models import demo_models
 from trendid_ros.demo.results import Run, lot_table, summary, table, write_summary
+from trendid_ros.evaluation.report import ReportError
 
 
 @dataclass(frozen=True)

@@ -67,8 +67,7 @@ from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.pairing import GraspPairer, Rejection
 from trendid_ros.core.roi import Roi, RoiError, crop, scale_problem
 from trendid_ros.core.session import ImageArray
-from trendid_ros.nodes import convert, topics
-from trendid_ros.nodes.convert import InputRejectedError
+from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, since, status_array
 from trendid_ros.nodes.engine import (
     Decision,
@@ -78,7 +77,7 @@ from trendid_ros.nodes.engine import (
     Update,
     decide,
 )
-from trendid_ros.nodes.fleet import MAX_ID, FleetLink
+from trendid_ros.nodes.fleet_link import MAX_ID, FleetLink
 from trendid_ros.nodes.journal import Journal, JournalError
 from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import (
@@ -89,6 +88,7 @@ from trendid_ros.nodes.params import (
     descriptor,
     problems,
 )
+from trendid_ros.nodes.ros_messages import InputRejectedError
 
 
 class NodeStartError(RuntimeError):
@@ -550,7 +550,7 @@ class GraspWeightNode(LifecycleNode):
         t0 = time.perf_counter()
         now = time.monotonic()
         try:
-            image = self._region(convert.image_to_mm(msg))
+            image = self._region(ros_messages.image_to_mm(msg))
             valid = np.count_nonzero(np.isfinite(image)) / image.size  # 4x bool .mean()
             if valid < max(self.params.min_valid_fraction, 1e-12):
                 raise InputRejectedError(
@@ -558,7 +558,7 @@ class GraspWeightNode(LifecycleNode):
                     f'{valid:.1%} valid pixels (min_valid_fraction '
                     f'{self.params.min_valid_fraction:g})',
                 )
-            stamp = convert.stamp_to_s(msg.header.stamp)
+            stamp = ros_messages.stamp_to_s(msg.header.stamp)
             if stamp < self._last_stamp:
                 raise InputRejectedError(
                     'image_time_backwards',
@@ -620,11 +620,13 @@ class GraspWeightNode(LifecycleNode):
     def _publish_decision(self, d: Decision, header: Header) -> None:
         p = self.params
         self._pub_grasp_prediction.publish(
-            convert.grasp_prediction_to_msg(
+            ros_messages.grasp_prediction_to_msg(
                 header, d.depths_mm, d.mu_g, d.sigma_g, d.index, p.target_weight_g, p.tolerance_g
             )
         )
-        self._pub_prediction.publish(convert.prediction_to_msg(d.depths_mm, d.mu_g, d.sigma_g))
+        self._pub_prediction.publish(
+            ros_messages.prediction_to_msg(d.depths_mm, d.mu_g, d.sigma_g)
+        )
         self._pub_depth.publish(Float64(data=d.depth_mm))
 
     def _on_executed_depth(self, msg: Float64) -> None:
@@ -644,7 +646,9 @@ class GraspWeightNode(LifecycleNode):
             )
 
     def _on_weight(self, msg: Float64 | WrenchStamped) -> None:
-        grams = convert.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else float(msg.data)
+        grams = (
+            ros_messages.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else float(msg.data)
+        )
         reason = None
         if not math.isfinite(grams):
             reason = 'weight_not_finite'
@@ -684,7 +688,7 @@ class GraspWeightNode(LifecycleNode):
                     'lot_start_malformed', f'{name} longer than {MAX_ID} characters'
                 )
                 return
-        stamp = convert.stamp_to_s(msg.header.stamp)
+        stamp = ros_messages.stamp_to_s(msg.header.stamp)
         t_s = stamp if stamp > 0 else self.get_clock().now().nanoseconds * 1e-9
         self._new_lot(t_s, msg.material, msg.batch)
         self.get_logger().info(
@@ -756,7 +760,9 @@ class GraspWeightNode(LifecycleNode):
             lot_changes=int(c.changes),
         )
         msg.header.stamp = (
-            convert.s_to_stamp(e.t_s) if math.isfinite(e.t_s) else self.get_clock().now().to_msg()
+            ros_messages.s_to_stamp(e.t_s)
+            if math.isfinite(e.t_s)
+            else self.get_clock().now().to_msg()
         )
         if self.stats.lifecycle_state == 'active':
             self._pub_lot.publish(msg)
@@ -810,15 +816,15 @@ class GraspWeightNode(LifecycleNode):
         post = self._worker.posterior
         z = np.asarray(post.Z, dtype=np.float64)
         d = len(z) // 2
-        self._pub_trend.publish(convert.trend_to_msg(z[:d], z[d:]))
+        self._pub_trend.publish(ros_messages.trend_to_msg(z[:d], z[d:]))
         # Stamped with the newest grasp's image stamp, or the node's clock before any grasp.
         stamp = (
-            convert.s_to_stamp(float(post.times_s[-1]))
+            ros_messages.s_to_stamp(float(post.times_s[-1]))
             if post.n_grasps
             else self.get_clock().now().to_msg()
         )
         self._pub_trend_stamped.publish(
-            convert.trend_state_to_msg(
+            ros_messages.trend_state_to_msg(
                 Header(stamp=stamp), post.Z, post.cov, post.n_grasps, self._worker.since_reset
             )
         )

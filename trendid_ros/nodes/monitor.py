@@ -19,8 +19,8 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray
 
-from trendid_ros.nodes import convert, topics
-from trendid_ros.nodes.replayer import interpolate_prediction
+from trendid_ros.nodes import ros_messages, topics
+from trendid_ros.nodes.bag_replayer import interpolate_prediction
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ class CellMonitor(Node):
     def _appender(self, target: list[Any]) -> Callable[[Any], None]:
         def on_msg(msg: Any) -> None:
             if isinstance(msg, Float64MultiArray):
-                value: Any = convert.prediction_from_msg(msg)
+                value: Any = ros_messages.prediction_from_msg(msg)
             else:
                 value = float(msg.data)
             with self._lock:
@@ -97,7 +97,7 @@ class CellMonitor(Node):
 
     def _on_trend(self, msg: Float64MultiArray) -> None:
         with self._lock:
-            self._trend = tuple(convert.trend_from_msg(msg).ravel())
+            self._trend = tuple(ros_messages.trend_from_msg(msg).ravel())
 
     def _emit(self) -> None:
         out = []

@@ -35,7 +35,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros import rosenv
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
-from trendid_ros.nodes import convert, topics
+from trendid_ros.nodes import ros_messages, topics
 
 PARAMETERS: dict[str, tuple[Any, str]] = {
     'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3.'),
@@ -163,8 +163,8 @@ class SimCellNode(Node):
 
     def _observe(self) -> None:
         image_mm, t_s = self.cell.observe()
-        msg = convert.mm_to_image(image_mm, self.p['image_encoding'])
-        msg.header.stamp = convert.s_to_stamp(t_s)
+        msg = ros_messages.mm_to_image(image_mm, self.p['image_encoding'])
+        msg.header.stamp = ros_messages.s_to_stamp(t_s)
         msg.header.frame_id = 'depth_camera'
         self._image = msg
         self._send_image()
@@ -190,7 +190,7 @@ class SimCellNode(Node):
         if self.p['wait_for_trend']:
             self._trends_at_weight, self._weighed_at = self._trends, time.monotonic()
         if self.p['scale_msg_type'] == 'wrench':
-            w = convert.g_to_wrench(weight)
+            w = ros_messages.g_to_wrench(weight)
             w.header.stamp = stamp
             w.header.frame_id = 'scale'
             self._pub_weight.publish(w)

@@ -13,8 +13,8 @@ from trendid_ros.core.lots.library import (
     library_from_model,
     model_fingerprint,
 )
+from trendid_ros.core.lots.lot_tracker import LotEvent, LotStep, LotTracker
 from trendid_ros.core.lots.mixture import POPULATION
-from trendid_ros.core.lots.tracker import LotEvent, LotStep, LotTracker
 
 __all__ = [
     'LIBRARY_NAME',

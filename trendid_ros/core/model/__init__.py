@@ -23,8 +23,8 @@ from trendid_ros.core.model.estimation import (
 )
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior
 from trendid_ros.core.model.reference import predict_per_candidate
-from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.model.training import TrainConfig, train_model
+from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 
 __all__ = [
     'CheckpointError',

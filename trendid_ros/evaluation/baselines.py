@@ -13,9 +13,9 @@ from typing import Protocol
 
 import numpy as np
 
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import Query, Unlabelled
+from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.session import Grasp, Session
+from trendid_ros.evaluation.prequential import Query, Unlabelled
 
 NoiseStd = Callable[[FloatArray], FloatArray]
 """Expected weight (g) -> true noise std (g) of the simulator."""

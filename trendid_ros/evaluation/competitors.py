@@ -23,12 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trendid_ros.core.evaluation.adapters import FeatureCache
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import Adapter, Query
+from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model import EstimatorConfig, TrendPosterior, empty_posterior, fit_trend
 from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.session import Grasp
+from trendid_ros.evaluation.adapters import FeatureCache
+from trendid_ros.evaluation.prequential import Adapter, Query
 
 
 class PopulationTrendAdapter:

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from sensor_msgs.msg import Image
 
-from trendid_ros.nodes import convert
-from trendid_ros.nodes.convert import InputRejectedError
+from trendid_ros.nodes import ros_messages
+from trendid_ros.nodes.ros_messages import InputRejectedError
 
 shapes = st.tuples(st.integers(1, 12), st.integers(1, 12))
 
@@ -34,7 +34,7 @@ def _raw_image(arr: np.ndarray, encoding: str, pad: int, big: bool) -> Image:
     big=st.booleans(),
 )
 def test_16uc1_is_mm_with_zero_invalid(arr: np.ndarray, pad: int, big: bool) -> None:
-    mm = convert.image_to_mm(_raw_image(arr, '16UC1', pad, big))
+    mm = ros_messages.image_to_mm(_raw_image(arr, '16UC1', pad, big))
     assert mm.dtype == np.float32 and mm.shape == arr.shape
     np.testing.assert_array_equal(np.isnan(mm), arr == 0)
     np.testing.assert_array_equal(mm[arr != 0], arr[arr != 0].astype(np.float32))
@@ -47,7 +47,7 @@ def test_16uc1_is_mm_with_zero_invalid(arr: np.ndarray, pad: int, big: bool) -> 
     big=st.booleans(),
 )
 def test_32fc1_is_metres_with_nonfinite_invalid(arr: np.ndarray, pad: int, big: bool) -> None:
-    mm = convert.image_to_mm(_raw_image(arr, '32FC1', pad, big))
+    mm = ros_messages.image_to_mm(_raw_image(arr, '32FC1', pad, big))
     with np.errstate(invalid='ignore', over='ignore'):
         valid = np.isfinite(arr) & (arr > 0)
         expect = arr * np.float32(1000.0)
@@ -65,10 +65,10 @@ def test_32fc1_is_metres_with_nonfinite_invalid(arr: np.ndarray, pad: int, big: 
     ),
 )
 def test_round_trip_through_both_encodings(arr: np.ndarray) -> None:
-    back16 = convert.image_to_mm(convert.mm_to_image(arr, '16UC1'))
+    back16 = ros_messages.image_to_mm(ros_messages.mm_to_image(arr, '16UC1'))
     np.testing.assert_array_equal(np.isnan(back16), np.isnan(arr))
     assert np.nanmax(np.abs(back16 - arr), initial=0.0) <= 0.5
-    back32 = convert.image_to_mm(convert.mm_to_image(arr, '32FC1'))
+    back32 = ros_messages.image_to_mm(ros_messages.mm_to_image(arr, '32FC1'))
     np.testing.assert_array_equal(np.isnan(back32), np.isnan(arr))
     np.testing.assert_allclose(back32, arr, rtol=1e-6)
 
@@ -87,37 +87,39 @@ def test_round_trip_through_both_encodings(arr: np.ndarray) -> None:
     ],
 )
 def test_unreadable_images_are_rejected_by_reason(change: dict, reason: str) -> None:
-    msg = convert.mm_to_image(np.full((4, 4), 500.0, np.float32))
+    msg = ros_messages.mm_to_image(np.full((4, 4), 500.0, np.float32))
     for k, v in change.items():
         setattr(msg, k, v)
     with pytest.raises(InputRejectedError) as e:
-        convert.image_to_mm(msg)
+        ros_messages.image_to_mm(msg)
     assert e.value.reason == reason
 
 
 def test_prediction_and_trend_layouts_round_trip() -> None:
     d = np.linspace(10, 50, 7)
-    msg = convert.prediction_to_msg(d, d * 0.2, d * 0 + 0.5)
+    msg = ros_messages.prediction_to_msg(d, d * 0.2, d * 0 + 0.5)
     assert [x.label for x in msg.layout.dim] == ['candidate', 'depth_mm,mean_g,std_g']
     assert [x.size for x in msg.layout.dim] == [7, 3]
-    rows = convert.prediction_from_msg(msg)
+    rows = ros_messages.prediction_from_msg(msg)
     np.testing.assert_array_equal(rows, np.stack([d, d * 0.2, d * 0 + 0.5], 1))
-    t = convert.trend_to_msg(np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]))
+    t = ros_messages.trend_to_msg(np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]))
     assert [x.label for x in t.layout.dim] == ['z,z_dot', 'dim']
     assert [x.size for x in t.layout.dim] == [2, 3]
     assert list(t.data) == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
-    np.testing.assert_array_equal(convert.trend_from_msg(t), [[1, 2, 3], [4, 5, 6]])
+    np.testing.assert_array_equal(ros_messages.trend_from_msg(t), [[1, 2, 3], [4, 5, 6]])
     with pytest.raises(ValueError, match='labels'):
-        convert.trend_from_msg(msg)
+        ros_messages.trend_from_msg(msg)
 
 
 @given(st.floats(0.0, 1e5), st.floats(0.0, 4e9))
 def test_wrench_grams_and_stamps(grams: float, t_s: float) -> None:
-    assert convert.wrench_to_g(convert.g_to_wrench(grams)) == pytest.approx(grams, rel=1e-12)
-    assert convert.stamp_to_s(convert.s_to_stamp(t_s)) == pytest.approx(t_s, abs=1e-6)
+    assert ros_messages.wrench_to_g(ros_messages.g_to_wrench(grams)) == pytest.approx(
+        grams, rel=1e-12
+    )
+    assert ros_messages.stamp_to_s(ros_messages.s_to_stamp(t_s)) == pytest.approx(t_s, abs=1e-6)
 
 
 def test_newton_is_about_102_grams() -> None:
-    w = convert.g_to_wrench(0.0)
+    w = ros_messages.g_to_wrench(0.0)
     w.wrench.force.z = 1.0
-    assert convert.wrench_to_g(w) == pytest.approx(101.97, abs=0.01)
+    assert ros_messages.wrench_to_g(w) == pytest.approx(101.97, abs=0.01)

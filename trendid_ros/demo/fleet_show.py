@@ -35,7 +35,6 @@ from typing import Any
 import numpy as np
 from trendid_interfaces.msg import LotChange
 
-from trendid_ros.core.evaluation.report import machine_info
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import fleet_report
 from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
@@ -49,7 +48,8 @@ from trendid_ros.demo.config import (
 )
 from trendid_ros.demo.fleet_watch import FleetWatch
 from trendid_ros.demo.models import trend_model
-from trendid_ros.demo.replay import first_mismatch, replay
+from trendid_ros.demo.sim_check import first_mismatch, replay
+from trendid_ros.evaluation.report import machine_info
 from trendid_ros.nodes import process
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner

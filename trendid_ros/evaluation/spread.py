@@ -39,19 +39,23 @@ from typing import TextIO
 
 import numpy as np
 
-from trendid_ros.core.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
-from trendid_ros.core.evaluation.competitors import (
+from trendid_ros.core.metrics import Scores
+from trendid_ros.core.model import GraspModel, TrainConfig, train_model
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
+from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
+from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
     PopulationTrendAdapter,
 )
-from trendid_ros.core.evaluation.config import EvalConfig
-from trendid_ros.core.evaluation.metrics import Scores
-from trendid_ros.core.evaluation.prequential import MethodFactory, Predictions, run_prequential
-from trendid_ros.core.evaluation.report import JsonValue, machine_info
-from trendid_ros.core.evaluation.splits import make_splits
-from trendid_ros.core.evaluation.tuning import (
+from trendid_ros.evaluation.config import EvalConfig
+from trendid_ros.evaluation.prequential import MethodFactory, Predictions, run_prequential
+from trendid_ros.evaluation.report import JsonValue, machine_info
+from trendid_ros.evaluation.splits import make_splits
+from trendid_ros.evaluation.tuning import (
     CONTEXT_GRID,
     GAIN_GRID,
     _best,
@@ -59,10 +63,6 @@ from trendid_ros.core.evaluation.tuning import (
     inner_split,
     record,
 )
-from trendid_ros.core.model import GraspModel, TrainConfig, train_model
-from trendid_ros.core.model.gain import GainConfig
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
 
 SEED_METHODS = ('trend', 'trend_autotune', 'context_only')
 """Methods of the seed spread: ours and the two strongest competitors of the evaluation."""

@@ -54,7 +54,7 @@ from trendid_ros.core.lots.mixture import POPULATION, Components, log_normal, lo
 from trendid_ros.core.model.blas import single_threaded
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
-from trendid_ros.core.model.tracker import TrackerConfig, TrendTracker
+from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.session import FloatArray
 
 REASONS = ('detected', 'announced')

@@ -19,8 +19,8 @@ from typing import TextIO
 import numpy as np
 import torch
 
-from trendid_ros.core.evaluation.metrics import mean_std
 from trendid_ros.core.machine import cpu_model, load_average
+from trendid_ros.core.metrics import mean_std
 
 JsonValue = object
 """A value of the report tree: dict, list, str, bool, None or a number."""

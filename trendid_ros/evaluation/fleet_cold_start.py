@@ -38,16 +38,16 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from trendid_ros.core.evaluation.lot_envs import Environment, split_environments
-from trendid_ros.core.evaluation.lots import LoopRun, LotEvalConfig, run_loop
-from trendid_ros.core.evaluation.report import machine_info
-from trendid_ros.core.evaluation.splits import Split, make_splits
 from trendid_ros.core.lots import LotLibrary, LotRecord, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, train_model
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import generate_dataset
+from trendid_ros.evaluation.lot_changes import LoopRun, LotEvalConfig, run_loop
+from trendid_ros.evaluation.lot_envs import Environment, split_environments
+from trendid_ros.evaluation.report import machine_info
+from trendid_ros.evaluation.splits import Split, make_splits
 
 POLICIES = ('fleet', 'fleet_no_batch', 'alone', 'population')
 """The receiving cell's library and announcement (module docstring)."""

@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from trendid_ros.core.evaluation.metrics import FloatArray, Scores
+from trendid_ros.core.metrics import FloatArray, Scores
 from trendid_ros.core.session import Grasp, ImageArray, Session
 
 

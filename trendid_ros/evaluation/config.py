@@ -10,9 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-from trendid_ros.core.evaluation.adapters import FinetuneConfig
 from trendid_ros.core.model import TrackerConfig, TrainConfig, TrendLossConfig
 from trendid_ros.core.sim import SimConfig
+from trendid_ros.evaluation.adapters import FinetuneConfig
 
 
 class EvalConfigError(ValueError):

@@ -35,16 +35,6 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from trendid_ros.core.evaluation.config import EvalConfig
-from trendid_ros.core.evaluation.lot_envs import (
-    Environment,
-    LotData,
-    pair_up,
-    play_offline,
-    split_environments,
-)
-from trendid_ros.core.evaluation.report import Table, machine_info
-from trendid_ros.core.evaluation.splits import Split, make_splits
 from trendid_ros.core.lots import (
     LotConfig,
     LotLibrary,
@@ -57,6 +47,16 @@ from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import generate_dataset
+from trendid_ros.evaluation.config import EvalConfig
+from trendid_ros.evaluation.lot_envs import (
+    Environment,
+    LotData,
+    pair_up,
+    play_offline,
+    split_environments,
+)
+from trendid_ros.evaluation.report import Table, machine_info
+from trendid_ros.evaluation.splits import Split, make_splits
 
 MODES = ('announced', 'no_reset', 'detect', 'detect_library', 'announced_library')
 """Lot-change rows: (announce at the change, detect, library)."""

@@ -14,9 +14,9 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import Adapter, Query
+from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.session import Grasp, ImageArray
+from trendid_ros.evaluation.prequential import Adapter, Query
 
 
 class Cell(Protocol):

@@ -23,7 +23,12 @@ from typing import TypeVar
 
 import numpy as np
 
-from trendid_ros.core.evaluation.adapters import (
+from trendid_ros.core.metrics import FloatArray
+from trendid_ros.core.model import TrackerConfig
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.model.joint import TrendGainConfig
+from trendid_ros.core.session import Grasp, Session
+from trendid_ros.evaluation.adapters import (
     FeatureCache,
     FinetuneAdapter,
     FinetuneConfig,
@@ -31,7 +36,7 @@ from trendid_ros.core.evaluation.adapters import (
     TrendAdapter,
     TrendGainAdapter,
 )
-from trendid_ros.core.evaluation.competitors import (
+from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
@@ -39,8 +44,7 @@ from trendid_ros.core.evaluation.competitors import (
     RlsAffineAdapter,
     RlsConfig,
 )
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import (
+from trendid_ros.evaluation.prequential import (
     Adapter,
     MethodFactory,
     Predictions,
@@ -48,10 +52,6 @@ from trendid_ros.core.evaluation.prequential import (
     Unlabelled,
     run_prequential,
 )
-from trendid_ros.core.model import TrackerConfig
-from trendid_ros.core.model.gain import GainConfig
-from trendid_ros.core.model.joint import TrendGainConfig
-from trendid_ros.core.session import Grasp, Session
 
 GAIN_GRID = tuple(
     GainConfig(q_v=qv, q_g=qg, p0=p0)

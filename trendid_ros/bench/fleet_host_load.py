@@ -53,7 +53,7 @@ from trendid_ros.bench.data import image_messages
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.core.session import Session
-from trendid_ros.nodes import convert, process, topics
+from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.spinner import background_spinner
 
 FLEET_HOST_MODULE = 'trendid_ros.nodes.fleet_host'
@@ -144,7 +144,7 @@ class _Driver:
         i = c.sent % len(c.msgs)
         msg = c.msgs[i]
         now = time.time()
-        msg.header.stamp = convert.s_to_stamp(now)
+        msg.header.stamp = ros_messages.s_to_stamp(now)
         with self.lock:
             c.pending_t, c.pending_i = time.perf_counter(), i
         c.sent += 1

@@ -6,9 +6,9 @@ its grasp was predicted), `adapters` and `baselines` the methods, `closed_loop` 
 harness, `metrics` the scores, `figures` and `report` the outputs.
 """
 
-from trendid_ros.core.evaluation.config import ABLATIONS, EvalConfig, EvalConfigError
-from trendid_ros.core.evaluation.metrics import Scores, coverage, gaussian_nll, mae
-from trendid_ros.core.evaluation.prequential import (
+from trendid_ros.core.metrics import Scores, coverage, gaussian_nll, mae
+from trendid_ros.evaluation.config import ABLATIONS, EvalConfig, EvalConfigError
+from trendid_ros.evaluation.prequential import (
     Adapter,
     Predictions,
     Query,
@@ -16,8 +16,8 @@ from trendid_ros.core.evaluation.prequential import (
     run_hindsight,
     run_prequential,
 )
-from trendid_ros.core.evaluation.report import ReportError, write_report
-from trendid_ros.core.evaluation.run import build_report, run_evaluation
+from trendid_ros.evaluation.report import ReportError, write_report
+from trendid_ros.evaluation.run import build_report, run_evaluation
 
 __all__ = [
     'ABLATIONS',

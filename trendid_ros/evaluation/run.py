@@ -35,9 +35,12 @@ from typing import TextIO, cast
 
 import numpy as np
 
-from trendid_ros.core.evaluation.closed_loop import Chooser
-from trendid_ros.core.evaluation.config import EvalConfig
-from trendid_ros.core.evaluation.experiment import (
+from trendid_ros.core.metrics import FloatArray, Scores, mean_std
+from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
+from trendid_ros.evaluation.closed_loop import Chooser
+from trendid_ros.evaluation.config import EvalConfig
+from trendid_ros.evaluation.experiment import (
     COMPETITORS,
     DEPTH_BINS,
     METHODS,
@@ -48,12 +51,9 @@ from trendid_ros.core.evaluation.experiment import (
     print_split,
     print_summary,
 )
-from trendid_ros.core.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
-from trendid_ros.core.evaluation.metrics import FloatArray, Scores, mean_std
-from trendid_ros.core.evaluation.report import JsonValue, machine_info, plain
-from trendid_ros.core.evaluation.splits import make_splits
-from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
+from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
+from trendid_ros.evaluation.report import JsonValue, machine_info, plain
+from trendid_ros.evaluation.splits import make_splits
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""

@@ -34,31 +34,7 @@ from typing import TextIO
 
 import numpy as np
 
-from trendid_ros.core.evaluation.adapters import (
-    FeatureCache,
-    FinetuneAdapter,
-    HindsightAdapter,
-    NoTrendAdapter,
-    TrendAdapter,
-    TrendGainAdapter,
-)
-from trendid_ros.core.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
-from trendid_ros.core.evaluation.closed_loop import (
-    Chooser,
-    ClosedLoopRun,
-    FixedDepthPolicy,
-    Policy,
-    PredictivePolicy,
-    run_closed_loop,
-)
-from trendid_ros.core.evaluation.competitors import (
-    ContextOnlyAdapter,
-    GainAdapter,
-    PopulationTrendAdapter,
-    RlsAffineAdapter,
-)
-from trendid_ros.core.evaluation.config import ABLATIONS, EvalConfig
-from trendid_ros.core.evaluation.metrics import (
+from trendid_ros.core.metrics import (
     FloatArray,
     Scores,
     apply_affine,
@@ -66,7 +42,35 @@ from trendid_ros.core.evaluation.metrics import (
     linear_r2,
     r2_of,
 )
-from trendid_ros.core.evaluation.prequential import (
+from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
+from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.session import Session
+from trendid_ros.core.sim import noise_std_g, session_cell
+from trendid_ros.evaluation.adapters import (
+    FeatureCache,
+    FinetuneAdapter,
+    HindsightAdapter,
+    NoTrendAdapter,
+    TrendAdapter,
+    TrendGainAdapter,
+)
+from trendid_ros.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
+from trendid_ros.evaluation.closed_loop import (
+    Chooser,
+    ClosedLoopRun,
+    FixedDepthPolicy,
+    Policy,
+    PredictivePolicy,
+    run_closed_loop,
+)
+from trendid_ros.evaluation.competitors import (
+    ContextOnlyAdapter,
+    GainAdapter,
+    PopulationTrendAdapter,
+    RlsAffineAdapter,
+)
+from trendid_ros.evaluation.config import ABLATIONS, EvalConfig
+from trendid_ros.evaluation.prequential import (
     Adapter,
     MethodFactory,
     Predictions,
@@ -75,13 +79,9 @@ from trendid_ros.core.evaluation.prequential import (
     run_hindsight,
     run_prequential,
 )
-from trendid_ros.core.evaluation.report import Table, format_pm
-from trendid_ros.core.evaluation.splits import Split
-from trendid_ros.core.evaluation.tuning import Picked, inner_split, pick
-from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
-from trendid_ros.core.model.gain import GainConfig
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import noise_std_g, session_cell
+from trendid_ros.evaluation.report import Table, format_pm
+from trendid_ros.evaluation.splits import Split
+from trendid_ros.evaluation.tuning import Picked, inner_split, pick
 
 PREQUENTIAL_METHODS = (
     'trend',

@@ -13,7 +13,7 @@ import numpy as np
 from trendid_ros.core.session import FloatArray
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
-from trendid_ros.nodes import convert
+from trendid_ros.nodes import ros_messages
 
 WEIGHT_ATOL_G = 1e-9
 """Largest difference between a published and a replayed weight that counts as equal, g."""
@@ -35,7 +35,9 @@ def replay(
 def stamps(env: Environment, sim: SimConfig, n: int) -> FloatArray:
     """(n,) image stamps of the environment's first n grasps, as sent on the wire, s."""
     cell = env.cell(sim)
-    return np.array([convert.stamp_to_s(convert.s_to_stamp(cell.observe()[1])) for _ in range(n)])
+    return np.array(
+        [ros_messages.stamp_to_s(ros_messages.s_to_stamp(cell.observe()[1])) for _ in range(n)]
+    )
 
 
 def first_mismatch(published_g: FloatArray, replayed_g: FloatArray) -> int | None:

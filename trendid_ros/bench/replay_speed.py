@@ -21,7 +21,7 @@ from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.nodes import process
-from trendid_ros.nodes.replayer import ReplayConfig, ReplayError, run_replay
+from trendid_ros.nodes.bag_replayer import ReplayConfig, ReplayError, run_replay
 
 
 def bench_replay(

@@ -16,7 +16,7 @@ read from the bag as they are played.
 
 Metrics, for each labelled grasp sent (a weight after a decided image): the node's
 prediction at the executed depth, linearly interpolated between its K candidates, against the
-recorded weight: MAE, Gaussian NLL and 90% coverage (:mod:`trendid_ros.core.evaluation.metrics`).
+recorded weight: MAE, Gaussian NLL and 90% coverage (:mod:`trendid_ros.core.metrics`).
 Grasps seen = the increase of the node's ``labelled_grasps_total`` in ``/diagnostics``.
 """
 
@@ -44,12 +44,12 @@ from std_srvs.srv import Trigger
 
 from trendid_ros import rosenv
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
-from trendid_ros.bagio.convert import msgtype_of
+from trendid_ros.bagio.bag_messages import msgtype_of
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH_TYPE, TopicConfig
 from trendid_ros.bagio.reader import open_bag
-from trendid_ros.core.evaluation.metrics import Scores
-from trendid_ros.nodes import convert, topics
+from trendid_ros.core.metrics import Scores
+from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.bag_qos import offered_qos
 from trendid_ros.nodes.diagnostics import values_of
 from trendid_ros.nodes.spinner import background_spinner
@@ -357,7 +357,7 @@ class Replayer(Node):
         return on_raw
 
     def _on_prediction(self, msg: Float64MultiArray) -> None:
-        self._predictions.append(convert.prediction_from_msg(msg))
+        self._predictions.append(ros_messages.prediction_from_msg(msg))
 
     def _on_depth(self, msg: Float64) -> None:
         self._depths.append(float(msg.data))
@@ -507,7 +507,7 @@ class Replayer(Node):
                 msg.header.stamp = _shift(msg.header.stamp, shift_ns)
             if m.kind == 'image':
                 report.images_sent += 1
-                stamp = convert.stamp_to_s(msg.header.stamp)
+                stamp = ros_messages.stamp_to_s(msg.header.stamp)
                 executed = math.nan
                 decision = self._decide(msg, report)
                 if decision is None:
@@ -524,7 +524,9 @@ class Replayer(Node):
                 rows, chosen = decision
                 depth = executed if math.isfinite(executed) else chosen
                 mean, std = interpolate_prediction(rows, depth)
-                grams = convert.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else msg.data
+                grams = (
+                    ros_messages.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else msg.data
+                )
                 record = GraspRecord(bag.name, stamp, depth, float(grams), mean, std, chosen)
                 report.grasps.append(record)
                 if self._on_grasp is not None:

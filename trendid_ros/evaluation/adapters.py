@@ -27,8 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.prequential import Query
+from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model import (
     EstimatorConfig,
     GraspModel,
@@ -40,6 +39,7 @@ from trendid_ros.core.model import (
 from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
 from trendid_ros.core.model.joint import TrendGainConfig, TrendGainFilter
 from trendid_ros.core.session import Grasp, ImageArray
+from trendid_ros.evaluation.prequential import Query
 
 
 class FeatureCache:

@@ -23,8 +23,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from trendid_ros.core.evaluation.metrics import FloatArray
-from trendid_ros.core.evaluation.report import ReportError
+from trendid_ros.core.metrics import FloatArray
+from trendid_ros.evaluation.report import ReportError
 
 Trajectory = tuple[str, FloatArray]
 """A named (N, d) Trend trajectory."""
