@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from trendid_ros.core.calibration import CellCalibration
+
 LATENT_NAMES = ('moisture', 'packing', 'particle_mm')
 """Names of the latent dimensions, in order."""
 LATENT_LOW = (0.0, 0.2, 2.0)
@@ -240,6 +242,19 @@ class SimConfig:
         if factory not in self.factories:
             raise SimConfigError(f'unknown factory {factory!r}; known: {self.factories}')
         return self.grippers[self.factories.index(factory)]
+
+    def calibration(self, factory: str) -> CellCalibration:
+        """The cell calibration of a factory: its camera scale, floor, gripper footprint."""
+        g = self.gripper(factory)
+        return CellCalibration(
+            mm_per_px=self.mm_per_px,
+            floor_mm=self.camera_height_mm,
+            footprint_length_mm=g.length_mm,
+            footprint_width_mm=g.width_mm,
+            footprint_angle_deg=0.0,
+            surface_patch_mm=2.0 * self.surface_ref_mm,
+            surface_ref='mean',
+        )
 
     def material(self, name: str) -> MaterialSpec:
         """The spec of a material by name."""
