@@ -103,7 +103,7 @@ def footprint_volumes(
     j = np.searchsorted(h, plane, side='right')
     area = cal.mm_per_px**2
     scale = n_foot / h.size
-    volume: FloatArray = area * scale * (suffix[j] - plane * (h.size - j))
+    volume = np.asarray(area * scale * (suffix[j] - plane * (h.size - j)), dtype=np.float64)
     cut: FloatArray = area * n_foot * np.maximum(a - s, 0.0)
     return FootprintVolumes(volume_mm3=volume, floor_cut_mm3=cut, surface_mm=s)
 
