@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.calibration import CellCalibration
+
 FloatArray = npt.NDArray[np.float64]
 ImageArray = npt.NDArray[np.float32]
 
@@ -50,6 +52,8 @@ class Session:
     """(N, L) true latent environment state per grasp; simulated sessions only."""
     expected_g: FloatArray | None = None
     """(N,) physically expected weight at the executed depth; simulated sessions only."""
+    calibration: CellCalibration | None = None
+    """The cell's camera scale, floor, footprint and depth reference (None: not recorded)."""
 
     def __post_init__(self) -> None:
         n = len(self.depths_mm)

@@ -150,6 +150,7 @@ def run_session(cfg: SimConfig, plan: SessionPlan) -> Session:
         facts={**plan.facts(), 'mm_per_px': repr(cfg.mm_per_px)},
         latent=latent,
         expected_g=expected,
+        calibration=cfg.calibration(plan.factory),
     )
 
 
