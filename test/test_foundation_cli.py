@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from helpers import run, script
+from trendid_ros.cli.errors import CliError, failed, refused
 from trendid_ros.cli.main import SUBCOMMANDS
 
 
@@ -32,3 +33,42 @@ def test_no_subcommand_is_a_usage_error() -> None:
     result = run([script('trendid')])
     assert result.returncode == 2
     assert 'COMMAND' in result.stderr
+
+
+OUT = ['--out', '/nonexistent/never-written.json']
+"""Refused before anything is written."""
+
+
+@pytest.mark.parametrize(
+    ('argv', 'message'),
+    [
+        (['evaluate', *OUT, '--threads', '0'], 'trendid evaluate: --threads must be >= 1, got 0'),
+        (
+            ['evaluate-lots', *OUT, '--threads', '0'],
+            'trendid evaluate-lots: --threads must be >= 1',
+        ),
+        (['spread', *OUT, '--sections', 'bogus'], 'trendid spread: sections must be among'),
+        (
+            ['bench', *OUT, '--bag', '/nonexistent.mcap'],
+            'trendid bench: --bag /nonexistent.mcap: no',
+        ),
+        (['demo', '--cells', '1'], 'trendid demo: --cells needs at least 2, got 1'),
+    ],
+)
+def test_a_refusal_is_one_line_and_exit_2(argv: list[str], message: str) -> None:
+    # One guard in cli/main.py words every subcommand's refusal the same way.
+    result = run([script('trendid'), *argv])
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
+    assert result.stderr.startswith(message), result.stderr
+
+
+def test_the_guard_converts_domain_errors() -> None:
+    with pytest.raises(CliError) as refusal, refused(ValueError):
+        raise ValueError('bad option')
+    assert (refusal.value.code, str(refusal.value)) == (2, 'bad option')
+    with pytest.raises(CliError) as failure, failed(OSError, prefix='model failed: '):
+        raise OSError('disk')
+    assert (failure.value.code, str(failure.value)) == (1, 'model failed: disk')
+    with pytest.raises(KeyError), failed(OSError):
+        raise KeyError('not converted')

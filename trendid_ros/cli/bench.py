@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from trendid_ros.cli.errors import failed, usage
+
 HELP = (
     'benchmark decision latency (K candidates, vs naive), the online Trend update (vs '
     'fine-tuning), training time, bag replay through the live node, and node memory'
@@ -41,13 +43,9 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = BenchConfig().quick() if args.quick else BenchConfig()
     if args.bag is not None and not args.bag.exists():
-        print(f'trendid bench: --bag {args.bag}: no such bag', file=sys.stderr)
-        return 2
-    try:
+        raise usage(f'--bag {args.bag}: no such bag')
+    with failed(BenchError):
         report = run_bench(cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr))
-    except BenchError as e:
-        print(f'trendid bench: {e}', file=sys.stderr)
-        return 1
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + '\n')
     print(table(report))

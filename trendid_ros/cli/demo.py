@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
+from trendid_ros.cli.errors import failed, usage
 from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
 from trendid_ros.demo.fleet_show import (
     FLEET_LOTS,
@@ -117,8 +117,7 @@ def run(args: argparse.Namespace) -> int:
 def _fleet(args: argparse.Namespace) -> int:
     """`trendid demo --cells N` (the fleet demo over DDS)."""
     if args.cells < 2:
-        print(f'trendid demo: --cells needs at least 2, got {args.cells}', file=sys.stderr)
-        return 2
+        raise usage(f'--cells needs at least 2, got {args.cells}')
 
     def demo() -> FleetDemoResult:
         cfg = FleetDemoConfig(
@@ -134,13 +133,11 @@ def _fleet(args: argparse.Namespace) -> int:
 
 
 def _guarded(demo: Callable[[], DemoOutcome | FleetDemoResult], what: str) -> int:
-    """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (1 on DemoError)."""
+    """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (a DemoError fails)."""
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        result = demo()
-    except DemoError as e:
-        print(f'trendid demo: {e}', file=sys.stderr)
-        return 1
+        with failed(DemoError):
+            result = demo()
     finally:
         signal.signal(signal.SIGTERM, previous)
     print()

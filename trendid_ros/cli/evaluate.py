@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from trendid_ros.cli.errors import failed, refused, usage
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
 from trendid_ros.evaluation.config import EvalConfig, EvalConfigError
@@ -90,27 +91,17 @@ def config_from(args: argparse.Namespace) -> EvalConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate`."""
-    try:
+    with refused(EvalConfigError, SimConfigError):
         cfg = config_from(args)
-    except (EvalConfigError, SimConfigError) as e:
-        print(f'trendid evaluate: {e}', file=sys.stderr)
-        return 2
     if args.threads < 1:
-        print(f'trendid evaluate: --threads must be >= 1, got {args.threads}', file=sys.stderr)
-        return 2
+        raise usage(f'--threads must be >= 1, got {args.threads}')
     torch.set_num_threads(args.threads)
     out: Path = args.out
     figures = args.figures or out.with_name(f'{out.stem}_figures')
-    try:
+    with failed(ReportError), failed(ModelError, prefix='model failed: '):
         ensure_writable(out)
         ensure_writable(figures / 'adaptation.png')
         report = run_evaluation(cfg, sys.stdout, figures, progress=args.progress)
         write_report(out, report)
-    except ReportError as e:
-        print(f'trendid evaluate: {e}', file=sys.stderr)
-        return 1
-    except ModelError as e:
-        print(f'trendid evaluate: model failed: {e}', file=sys.stderr)
-        return 1
     print(f'\nreport: {out}\nfigures: {figures}')
     return 0

@@ -8,12 +8,12 @@ report (keys in INTERFACE.md "Reports"). Splits, seeds, training and held-out lo
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
+from trendid_ros.cli.errors import failed, refused
 from trendid_ros.cli.evaluate_lots import _Tee
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
@@ -65,22 +65,16 @@ def config_from(args: argparse.Namespace) -> FleetEvalConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate-fleet`."""
-    try:
+    with refused(EvalConfigError, SimConfigError):
         cfg = config_from(args)
-    except (EvalConfigError, SimConfigError) as e:
-        print(f'trendid evaluate-fleet: {e}', file=sys.stderr)
-        return 2
     torch.set_num_threads(max(args.threads, 1))
     out: Path = args.out
     text = out.with_suffix('.txt')
     tee = _Tee()
-    try:
+    with failed(ReportError, OSError, ModelError):
         ensure_writable(out)
         report = run_fleet_evaluation(cfg, tee)
         write_report(out, report)
         text.write_text(tee.getvalue())
-    except (ReportError, OSError, ModelError) as e:
-        print(f'trendid evaluate-fleet: {e}', file=sys.stderr)
-        return 1
     print(f'\nreport: {out}\ntable: {text}')
     return 0

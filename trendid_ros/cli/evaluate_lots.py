@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from trendid_ros.cli.errors import CliError, failed, refused, usage
 from trendid_ros.core.lots import LotConfigError
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.core.sim import SimConfigError
@@ -92,34 +93,22 @@ def config_from(args: argparse.Namespace) -> LotEvalConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate-lots`."""
-    try:
+    with refused(EvalConfigError, SimConfigError, LotConfigError):
         cfg = config_from(args)
-    except (EvalConfigError, SimConfigError, LotConfigError) as e:
-        print(f'trendid evaluate-lots: {e}', file=sys.stderr)
-        return 2
     if args.threads < 1:
-        print(
-            f'trendid evaluate-lots: --threads must be >= 1, got {args.threads}', file=sys.stderr
-        )
-        return 2
+        raise usage(f'--threads must be >= 1, got {args.threads}')
     torch.set_num_threads(args.threads)
     out: Path = args.out
     text = out.with_suffix('.txt')
     tee = _Tee()
-    try:
+    with failed(ReportError), failed(ModelError, prefix='model failed: '):
         ensure_writable(out)
         ensure_writable(text)
         report = run_lot_evaluation(cfg, tee)
         write_report(out, report)
-        text.write_text(tee.getvalue())
-    except ReportError as e:
-        print(f'trendid evaluate-lots: {e}', file=sys.stderr)
-        return 1
-    except OSError as e:
-        print(f'trendid evaluate-lots: cannot write {text}: {e.strerror}', file=sys.stderr)
-        return 1
-    except ModelError as e:
-        print(f'trendid evaluate-lots: model failed: {e}', file=sys.stderr)
-        return 1
+        try:
+            text.write_text(tee.getvalue())
+        except OSError as e:
+            raise CliError(f'cannot write {text}: {e.strerror}') from e
     print(f'\nreport: {out}\ntables: {text}')
     return 0

@@ -1,7 +1,8 @@
 """The ``trendid`` command line: a thin layer that parses arguments and calls the library.
 
 Each subcommand lives in its own module of this package (``evaluate-lots``: ``evaluate_lots``)
-with ``HELP``, ``configure(parser)`` and ``run(args) -> int``.
+with ``HELP``, ``configure(parser)`` and ``run(args) -> int``; a subcommand refuses or fails
+by raising `errors.CliError`, printed here once as ``trendid COMMAND: message``.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from trendid_ros import __version__
+from trendid_ros.cli.errors import CliError
 
 SUBCOMMANDS = (
     'simulate',
@@ -50,6 +52,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args._run(args))
     except KeyboardInterrupt:
         return 130
+    except CliError as e:
+        print(f'trendid {args.command}: {e}', file=sys.stderr)
+        return e.code
 
 
 if __name__ == '__main__':

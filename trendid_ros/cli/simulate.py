@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
 from trendid_ros.bagio import BagError, write_session
+from trendid_ros.cli.errors import CliError, failed, refused
 from trendid_ros.core.sim import MATERIALS, SimConfig, SimConfigError, run_session, session_plans
 
 HELP = 'simulate cell sessions of the synthetic SCARA cell and write one bag per session'
@@ -67,7 +67,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid simulate`: plan, simulate and write each session with a progress bar."""
-    try:
+    with refused(SimConfigError):
         cfg = SimConfig(
             seed=args.seed,
             n_factories=args.factories,
@@ -76,19 +76,12 @@ def run(args: argparse.Namespace) -> int:
             grasps_per_session=args.grasps,
             image_px=args.image_size,
         )
-    except SimConfigError as err:
-        print(f'trendid simulate: {err}', file=sys.stderr)
-        return 2
     plans = session_plans(cfg)
     existing = [str(args.out / p.name) for p in plans if (args.out / p.name).exists()]
     if existing:
-        print(f'trendid simulate: bags exist already: {", ".join(existing)}', file=sys.stderr)
-        return 1
-    try:
+        raise CliError(f'bags exist already: {", ".join(existing)}')
+    with failed(BagError):
         for plan in tqdm(plans, desc='simulate', unit='session'):
             write_session(run_session(cfg, plan), args.out)
-    except BagError as err:
-        print(f'trendid simulate: {err}', file=sys.stderr)
-        return 1
     print(f'wrote {len(plans)} bags of {cfg.grasps_per_session} grasps to {args.out}')
     return 0

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from trendid_ros.cli.errors import failed, refused, usage
 from trendid_ros.core.model.errors import ModelError
 from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
 from trendid_ros.evaluation.spread import SpreadConfig, run_spread
@@ -57,32 +58,20 @@ def run(args: argparse.Namespace) -> int:
     sections = [s for s in args.sections.split(',') if s]
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown or not sections or args.threads < 1:
-        print(
-            f'trendid spread: sections must be among {SECTIONS} (got {args.sections!r}) '
-            f'and --threads >= 1',
-            file=sys.stderr,
+        raise usage(
+            f'sections must be among {SECTIONS} (got {args.sections!r}) and --threads >= 1'
         )
-        return 2
-    try:
+    with refused(ValueError):
         cfg = _DEFAULTS.quick() if args.quick else _DEFAULTS
         cfg = replace(
             cfg,
             train_seeds=args.train_seeds or cfg.train_seeds,
             seed_splits=args.seed_splits or cfg.seed_splits,
         )
-    except ValueError as e:
-        print(f'trendid spread: {e}', file=sys.stderr)
-        return 2
     torch.set_num_threads(args.threads)
-    try:
+    with failed(ReportError), failed(ModelError, prefix='model failed: '):
         ensure_writable(args.out)
         report = run_spread(cfg, sys.stdout, sections)
         write_report(args.out, report)
-    except ReportError as e:
-        print(f'trendid spread: {e}', file=sys.stderr)
-        return 1
-    except ModelError as e:
-        print(f'trendid spread: model failed: {e}', file=sys.stderr)
-        return 1
     print(f'\nreport: {args.out}')
     return 0
