@@ -1,8 +1,10 @@
-"""The README's result tables rendered from the committed reports in docs/results/.
+"""The result tables of docs/RESULTS.md and the README's summary, rendered from docs/results/.
 
-A table in the README is preceded by ``<!-- table: FILE KIND -->``; `render` gives the text the
-table must have for that report (`test_readme_results` holds them equal). To refresh the
-README after a new run: ``python test/readme_results.py`` prints every table.
+A table in docs/RESULTS.md is preceded by ``<!-- table: FILE KIND -->``; `render` gives the
+text the table must have for that report. The README's summary table follows
+``<!-- summary -->``; `summary` renders it from every report at once. `test_readme_results`
+holds both equal to what these give. After a new run, ``python test/readme_results.py
+FILE:KIND ...`` prints those tables, ``python test/readme_results.py summary`` the summary.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'docs' / 'results'
 MARK = re.compile(r'<!-- table: (\S+) (\w+) -->\n((?:\|.*\n)+)')
+SUMMARY_MARK = re.compile(r'<!-- summary -->\n((?:\|.*\n)+)')
 
 WHAT = {
     'trend': "ours, the paper's form (the node runs it): LM tracker, trained state space",
@@ -35,7 +38,7 @@ WHAT = {
     'hindsight_trend': 'floor: Trend fitted on the whole unseen session',
     'physics_oracle': 'floor: true latent state and noise',
 }
-"""One line per method, for the README tables."""
+"""One line per method, for the result tables."""
 TUNED_KEYS = {
     'trend_tuned': ('noise_scale',),
     'trend_ekf': ('noise_scale',),
@@ -47,7 +50,7 @@ TUNED_KEYS = {
     'rls_affine': ('forgetting', 'p0_offset_g'),
     'context_only': ('window',),
 }
-"""The picked hyperparameters the README shows per method (the report has them all)."""
+"""The picked hyperparameters RESULTS.md shows per method (the report has them all)."""
 BY_DEPTH = (
     'trend',
     'trend_ekf_gain',
@@ -57,9 +60,9 @@ BY_DEPTH = (
     'rls_affine',
     'no_trend',
 )
-"""The methods the README's MAE-by-depth table shows."""
+"""The methods RESULTS.md's MAE-by-depth table shows."""
 TARGETS_OF = ('trend_vs_', 'trend_ekf_gain_vs_')
-"""The methods whose competitor targets the README lists (the report has every variant's)."""
+"""The methods whose competitor targets RESULTS.md lists (the report has every variant's)."""
 
 
 def _pm(d: dict[str, float], key: str) -> str:
@@ -77,7 +80,7 @@ def _met(report: dict[str, Any], name: str) -> str:
 
 
 def _speed(r: dict[str, Any]) -> list[str]:
-    """The README speed table of a bench report: each figure beside its same-run baseline."""
+    """The speed table of a bench report: each figure beside its same-run baseline."""
     d, u, t, p, n = r['decision'], r['update'], r['train'], r['replay'], r['node']
     size = f'{d["image_width"]:.0f}x{d["image_height"]:.0f}'
     large = f'{d["large_image_width"]:.0f}x{d["large_image_height"]:.0f}'
@@ -126,7 +129,7 @@ def _speed(r: dict[str, Any]) -> list[str]:
 
 
 def render(report: dict[str, Any], kind: str) -> str:
-    """The README table of one kind for one report."""
+    """The RESULTS.md table of one kind for one report."""
     if kind == 'methods':
         rows = ['| method | what | MAE g | NLL | coverage90 |', '| --- | --- | --- | --- | --- |']
         for name, m in report['methods'].items():
@@ -216,6 +219,8 @@ def render(report: dict[str, Any], kind: str) -> str:
         rows = _render_fleet(report)
     elif kind == 'speed':
         rows = _speed(report)
+    elif kind == 'fleet_host':
+        rows = _fleet_host(report)
     elif kind == 'seeds':
         sd = report['seeds']
         rows = [
@@ -277,7 +282,7 @@ def render(report: dict[str, Any], kind: str) -> str:
         ]
         rows.append(f'| mean of the {len(draws)} draws | | ' + ' | '.join(mean) + ' |')
     else:
-        raise ValueError(f'unknown README table kind {kind}')
+        raise ValueError(f'unknown result table kind {kind}')
     return '\n'.join(rows) + '\n'
 
 
@@ -288,13 +293,13 @@ LOT_WHAT = {
     'detect_library': 'the detector, new lot from the library mixture',
     'announced_library': 'reset at the change, new lot from the library mixture',
 }
-"""One line per lot-change row, for the README."""
+"""One line per lot-change row, for RESULTS.md."""
 LOT_KINDS = ('lot_change', 'lot_sensitivity', 'recurrence', 'lot_targets')
-"""README table kinds rendered from docs/results/lots.json."""
+"""Table kinds rendered from docs/results/lots.json."""
 
 
 def _render_lots(report: dict[str, Any], kind: str) -> list[str]:
-    """The README tables of `trendid evaluate-lots`."""
+    """The tables of `trendid evaluate-lots`."""
     if kind == 'lot_change':
         fa = report['false_alarms']
         rows = [
@@ -356,7 +361,7 @@ FLEET_WHAT = {
 
 
 def _render_fleet(report: dict[str, Any]) -> list[str]:
-    """The README table of `trendid evaluate-fleet`: per kind of lot and receiver."""
+    """The table of `trendid evaluate-fleet`: per kind of lot and receiver."""
     n = report['config']['first']
     rows = [
         f'| lots | receiving cell | success 1-{n} | MAE 1-{n} g | MAE grasp 1 g | success '
@@ -375,6 +380,189 @@ def _render_fleet(report: dict[str, Any]) -> list[str]:
     return rows
 
 
+def _fleet_host(r: dict[str, Any]) -> list[str]:
+    """One ``fleet_host`` serving 1, then N cells: memory and a cell's decision latency."""
+    f = r['fleet']
+    one, many = f['one'], f['many']
+    return [
+        f'| figure | 1 cell | {many["cells"]:.0f} cells | ratio | target |',
+        '| --- | --- | --- | --- | --- |',
+        f'| host resident memory (one copy of the model) | {one["rss_mb"]:.0f} MB '
+        f'| {many["rss_mb"]:.0f} MB | {f["rss_ratio"]:.2f}x '
+        f'| {_met(r, "fleet RSS N cells / 1 cell")} |',
+        f'| cell1 decision p99, image out -> depth back | {one["p99_ms"]:.1f} ms '
+        f'| {many["p99_ms"]:.1f} ms | {f["p99_ratio"]:.2f}x '
+        f'| {_met(r, "fleet cell p99 among N / alone")} |',
+        f'| cell1 decision p99 in its own callback (`/diagnostics`) | {one["node_p99_ms"]:.1f} ms '
+        f'| {many["node_p99_ms"]:.1f} ms | {f["node_p99_ratio"]:.2f}x | |',
+        f'| host CPU, cores busy | {one["host_cores"]:.2f} | {many["host_cores"]:.2f} | | |',
+    ]
+
+
+DOC = 'docs/RESULTS.md'
+"""Where the README's summary links to: the full tables and what they show."""
+SHAPE_GOAL = 0.9
+"""The shape-shift test is held to the competitors' MAE target: at most 0.9x the best."""
+
+
+def _goal(t: dict[str, Any]) -> str:
+    """The goal of a report's target entry, as ``<= 0.6`` or ``in [0.85, 0.95]``."""
+    for key, op in (
+        ('at_most', '<='),
+        ('at_least', '>='),
+        ('below', '<'),
+        ('<=', '<='),
+        ('>=', '>='),
+    ):
+        if key in t:
+            return f'{op} {t[key]:g}'
+    lo, hi = t['within']
+    return f'in [{lo:g}, {hi:g}]'
+
+
+def _status(met: list[bool]) -> str:
+    return (
+        ' / '.join('met' if m else '**missed**' for m in met)
+        if len(set(met)) > 1
+        else ('met' if met[0] else '**missed**')
+    )
+
+
+def _targets(reports: list[dict[str, Any]], name: str, fmt: str = '{:.3f}') -> str:
+    """One target over the reports (seed 0 / seed 1): its values, goal and whether met."""
+    ts = [r['targets'][name] for r in reports]
+    values = ' / '.join(fmt.format(t['value']) for t in ts)
+    return f'{values} ({_goal(ts[0])}: {_status([t["met"] for t in ts])})'
+
+
+def _goal_met(reports: list[dict[str, Any]], name: str) -> str:
+    """One target over the reports, without its values: ``<= 1.1: met``."""
+    ts = [r['targets'][name] for r in reports]
+    return f'{_goal(ts[0])}: {_status([t["met"] for t in ts])}'
+
+
+def _best_competitor(report: dict[str, Any]) -> str:
+    """The competitor with the lowest MAE (the `mae_over_best` target's best)."""
+    names = [n for n in report['methods'] if WHAT[n].startswith('competitor:')]
+    return min(names, key=lambda n: report['methods'][n]['mae_g'])
+
+
+def summary() -> str:
+    """The README's summary table: the headline figure of every report, with its target."""
+    ev = [load('evaluate.json'), load('evaluate_seed1.json')]
+    lots, fleet, spread = load('lots.json'), load('fleet_eval.json'), load('spread.json')
+    bench, host, delivery = load('bench.json'), load('bench_fleet.json'), load('delivery.json')
+
+    def both(section: str, name: str, key: str) -> str:
+        """One figure of both seeds' reports: ``0.719 / 0.766``."""
+        return ' / '.join(f'{r[section][name][key]:.3f}' for r in ev)
+
+    best = {_best_competitor(r) for r in ev}
+    assert len(best) == 1, best  # the text below names one competitor for both seeds
+    (b,) = best
+    won = {r['targets']['trend_vs_competitors.success_minus_best']['best'] for r in ev}
+    assert len(won) == 1, won
+    (w,) = won
+    hindsight = ' / '.join(
+        f'{r["methods"]["hindsight_trend"]["mae_g"] / r["methods"][b]["mae_g"]:.2f}' for r in ev
+    )
+    draws = spread['shape']['draws'].values()
+    shape = {
+        n: sum(d['f4'][n]['mae_g'] for d in draws) / len(draws)
+        for n in ('trend', 'context_only', 'trend_autotune')
+    }
+    shape_ratio = shape['trend'] / min(shape['context_only'], shape['trend_autotune'])
+    shape_met = 'met' if shape_ratio <= SHAPE_GOAL else '**missed**'
+    lc, lt, fa = lots['lot_change'], lots['targets'], lots['false_alarms']
+    novel, ft = fleet['rows']['novel'], fleet['targets']
+    d = bench['decision']
+    machines = {
+        (r['machine']['cpu_model'], int(r['machine']['cores']))
+        for r in (*ev, lots, fleet, spread, bench, host)
+    }
+    assert len(machines) == 1, machines  # one machine for every report
+    ((cpu, cores),) = machines
+    rows = [
+        '| result (details: docs/RESULTS.md) | measured | target |',
+        '| --- | --- | --- |',
+        f'| [Prediction]({DOC}#accuracy-against-the-competitors), 5 unseen-session splits, '
+        f'simulator seed 0 / 1 | `trend` MAE {both("methods", "trend", "mae_g")} g, '
+        f'coverage90 {both("methods", "trend", "coverage90")}; the no-Trend '
+        f'model {both("methods", "no_trend", "mae_g")} g '
+        f'| MAE / no-Trend {_targets(ev, "trend_mae_over_no_trend")}; coverage90 '
+        f'{_goal_met(ev, "trend_coverage90")} |',
+        f'| [Against the best competitor]({DOC}#targets-and-why-they-are-missed) '
+        f'| `{b}` MAE {both("methods", b, "mae_g")} g; `hindsight_trend` '
+        f'(fitted on the whole session) is {hindsight}x it: F and G are the ceiling '
+        f'| MAE / best {_targets(ev, "trend_vs_competitors.mae_over_best")}; NLL - best '
+        f'{_targets(ev, "trend_vs_competitors.nll_minus_best", "{:+.3f}")}: a tie, not a win |',
+        f'| [Closed loop]({DOC}#closed-loop), 6 +- 0.75 g '
+        f'| success `trend` {both("closed_loop", "trend", "success_rate")}, '
+        f'no-Trend {both("closed_loop", "no_trend", "success_rate")}, '
+        f'`{w}` {both("closed_loop", w, "success_rate")} '
+        f'| over no-Trend {_targets(ev, "closed_loop_trend_minus_no_trend", "{:+.3f}")}; over '
+        f'the best {_targets(ev, "trend_vs_competitors.success_minus_best", "{:+.3f}")} |',
+        f'| [Shape shift]({DOC}#spread-over-training-seeds-and-a-shape-shift), a new gripper, '
+        f'{len(draws)} draws | MAE `trend` {shape["trend"]:.3f} g, `context_only` '
+        f'{shape["context_only"]:.3f}, `trend_autotune` {shape["trend_autotune"]:.3f} '
+        f'| {shape_ratio:.3f}x the best (<= {SHAPE_GOAL:g}: {shape_met}): a small edge, '
+        'not robust |',
+        f'| [Lot changes]({DOC}#lot-changes-and-recurring-lots), {lc["detect"]["pairs"]} '
+        f"unannounced | MAE after the new lot's first 5 grasps "
+        f"{lc['detect']['mae_ratio_to_announced']:.3f}x an announced reset's (nobody resets: "
+        f'{lc["no_reset"]["mae_ratio_to_announced"]:.3f}x); {lc["detect"]["within_3"]}/'
+        f'{lc["detect"]["pairs"]} found within 3 grasps; {fa["detect"]["per_1000"]:.2f} false '
+        'alarms / 1000 drift grasps '
+        f'| {_goal_met([lots], "detect.mae_ratio_to_announced")}; within 3, all '
+        f'({_goal_met([lots], "detect.detected_within_3_fraction")}): changes 1 to 3 sigma off '
+        f'add up slowly; {_goal_met([lots], "detect.false_alarms_per_1000")} |',
+        f'| [Recurring lots]({DOC}#lot-changes-and-recurring-lots), from the library '
+        '| first 5 grasps against after: success ratio '
+        f'{lt["library.recurring.success_ratio"]["value"]:.3f}, MAE ratio '
+        f'{lt["library.recurring.mae_ratio"]["value"]:.3f} '
+        f'| success {_goal_met([lots], "library.recurring.success_ratio")}; MAE '
+        f'{_goal_met([lots], "library.recurring.mae_ratio")}: the first grasp has only the '
+        'prior |',
+        f'| [Fleet cold start]({DOC}#cold-start-on-lots-another-cell-closed), novel lots '
+        f'| first 5 grasps, heard the fleet (batch announced) / alone: MAE '
+        f'{novel["fleet"]["mae_first_g"]:.3f} / {novel["alone"]["mae_first_g"]:.3f} g, success '
+        f'{novel["fleet"]["success_first"]:.3f} / {novel["alone"]["success_first"]:.3f} '
+        f'| MAE {ft["mae_first_ratio"]:.3f}x (<= {ft["mae_first_ratio_target"]:g}: '
+        f'{"met" if ft["mae_first_ratio_met"] else "**missed**"}); success '
+        f'{ft["success_first_gain"]:+.3f} (>= {ft["success_first_gain_target"]:g}: '
+        f'{"met" if ft["success_first_gain_met"] else "**missed**"}) |',
+        f'| [Decision]({DOC}#speed), {d["image_width"]:.0f}x{d["image_height"]:.0f}, '
+        f'K = {d["candidates"]:.0f} | p99 {d["p99_ms"]:.2f} ms; {d["batched_ratio_p99"]:.2f}x a '
+        f'plain batched pass; a {d["large_image_width"]:.0f}x{d["large_image_height"]:.0f} '
+        f'frame {d["large_ratio_p99"]:.2f}x; {d["naive_p99_ms"] / d["p99_ms"]:.1f}x faster than '
+        f'a pass per candidate | {_met(bench, "decision p99")}; '
+        f'{_met(bench, "decision p99 / batched p99")}; '
+        f'{_met(bench, "decision 640x480 p99 / 64x64 p99")}; '
+        f'{_met(bench, "decision naive p99 / p99")} (wall-clock tails under load) |',
+        f'| [Trend update, training, replay]({DOC}#speed) '
+        f'| update p99 {bench["update"]["p99_ms"]:.2f} ms, {bench["update"]["speedup_p99"]:.1f}x '
+        f'faster than fine-tuning G from scratch; training {bench["train"]["seconds"]:.1f} s; '
+        f'replay {bench["replay"]["realtime_factor"]:.0f}x real time; node '
+        f'{bench["node"]["rss_mb"]:.0f} MB | {_met(bench, "update p99")}; '
+        f'{_met(bench, "update fine-tune p99 / p99")}; {_met(bench, "train seconds")}; '
+        f'{_met(bench, "replay real-time factor")}; {_met(bench, "node RSS")} |',
+        f'| [A plant]({DOC}#a-plant-several-cells-in-one-process-shared-lots), '
+        f'{host["fleet"]["cells"]:.0f} cells in one `fleet_host` | memory '
+        f"{host['fleet']['rss_ratio']:.2f}x one cell's; cell1 decision p99 "
+        f'{host["fleet"]["p99_ratio"]:.2f}x | {_met(host, "fleet RSS N cells / 1 cell")}; '
+        f'{_met(host, "fleet cell p99 among N / alone")} |',
+        f'| [Lone 640 x 480 images]({DOC}#dds-on-this-machine), best effort '
+        f'| {delivery["with_profile"]["received"]} of {delivery["with_profile"]["sent"]} with '
+        f'the shipped Fast DDS profile, {delivery["without_profile"]["received"]} of '
+        f'{delivery["without_profile"]["sent"]} with stock Fast DDS | the profile is the '
+        'default |',
+        f'| [Machine]({DOC}#machine-and-reports) | {cores}-core `{cpu}`, no GPU, torch '
+        f'{ev[0]["machine"]["torch_version"]} on {ev[0]["machine"]["torch_threads"]} thread, '
+        'shared with other jobs | |',
+    ]
+    return '\n'.join(rows) + '\n'
+
+
 def load(name: str) -> dict[str, Any]:
     """A committed report of docs/results."""
     out: dict[str, Any] = json.loads((RESULTS / name).read_text())
@@ -382,6 +570,11 @@ def load(name: str) -> dict[str, Any]:
 
 
 if __name__ == '__main__':
-    for file, kind in (a.split(':') for a in sys.argv[1:]):
+    for arg in sys.argv[1:]:
+        if arg == 'summary':
+            print('<!-- summary -->')
+            print(summary())
+            continue
+        file, kind = arg.split(':')
         print(f'<!-- table: {file} {kind} -->')
         print(render(load(file), kind))

@@ -1,7 +1,8 @@
-"""Every command the README shows is exercised: `trendid` lines run verbatim, ROS lines checked.
+"""The README is the integrator's, in order, and every command it shows is exercised.
 
-`ros2` itself is not installable here, so its lines are checked against what they name: the
-package's executables, launch file, parameters, topics and service.
+`trendid` lines run verbatim; `ros2` itself is not installable here, so its lines are checked
+against what they name: the package's executables, launch files and their arguments,
+parameters (the node's and `fleet_host`'s), topics and service.
 """
 
 from __future__ import annotations
@@ -21,7 +22,27 @@ from trendid_ros.nodes import topics
 from trendid_ros.nodes.params import FIELDS
 
 README = (REPO / 'README.md').read_text()
-ENTRY_POINTS = ('trendid', 'grasp_weight_node', 'sim_cell')
+ENTRY_POINTS = ('trendid', 'grasp_weight_node', 'sim_cell', 'fleet_host')
+SECTIONS = (
+    'Quick start',
+    'Install',
+    'Topics',
+    'The grasp cycle',
+    'Lots',
+    'Record, train, replay',
+    'DDS across machines',
+    'Results',
+    'Package layout',
+)
+"""The README's sections, in the order a cell integrator needs them (issue 21)."""
+MAX_LINES = 450
+HOST_PARAMS = frozenset(
+    re.findall(
+        r"declare_parameter\(\s*'(\w+)'",
+        (REPO / 'trendid_ros' / 'nodes' / 'fleet_host.py').read_text(),
+    )
+)
+"""The parameters `fleet_host` declares on its own node (the cells' reach them too)."""
 
 
 def _commands() -> list[list[str]]:
@@ -36,6 +57,13 @@ def _commands() -> list[list[str]]:
 COMMANDS = _commands()
 TRENDID = [c for c in COMMANDS if c[0] == 'trendid']
 ROS2 = [c for c in COMMANDS if c[0] == 'ros2']
+
+
+def test_readme_is_short_and_in_the_integrators_order() -> None:
+    assert len(README.splitlines()) <= MAX_LINES
+    assert tuple(re.findall(r'^## (.+)$', README, flags=re.M)) == SECTIONS
+    quick = README[README.index('## Quick start') : README.index('## Install')]
+    assert '```bash\nmake demo\nmake test\n```' in quick  # the quick start, and CI's command
 
 
 def test_every_command_is_known() -> None:
@@ -95,7 +123,8 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
     if verb == 'run':
         assert command[2] == 'trendid_ros' and command[3] in ENTRY_POINTS
         params, remaps = _ros_args(command)
-        assert set(params) <= set(FIELDS), set(params) - set(FIELDS)
+        known = set(FIELDS) | (HOST_PARAMS if command[3] == 'fleet_host' else set())
+        assert set(params) <= known, set(params) - known
         assert set(remaps) <= node_topics
     elif verb == 'launch':
         assert command[2] == 'trendid_ros' and (REPO / 'launch' / command[3]).is_file()
@@ -118,7 +147,12 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
 
 
 def test_model_path_in_readme_exists() -> None:
+    checked = 0
     for command in ROS2:
         params, _ = _ros_args(command)
+        if command[1] == 'launch':
+            params = dict(a.partition(':=')[::2] for a in command[4:])
         if 'model_path' in params:
             assert (REPO / params['model_path']).is_file(), params['model_path']
+            checked += 1
+    assert checked >= 4, checked
