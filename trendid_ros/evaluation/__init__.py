@@ -3,7 +3,7 @@
 `run.run_evaluation(EvalConfig(), out)` runs the whole experiment of `trendid evaluate`
 (`experiment` per split); `prequential` holds the protocol (a label is only ever seen after
 its grasp was predicted), `adapters` and `baselines` the methods, `closed_loop` the cell
-harness, `metrics` the scores, `figures` and `report` the outputs.
+harness, `figures` and `report` the outputs; the scores are the core's (`core.metrics`).
 """
 
 from trendid_ros.core.metrics import Scores, coverage, gaussian_nll, mae

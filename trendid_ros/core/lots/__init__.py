@@ -1,7 +1,7 @@
 """Lots (ROS-free): lot-change detection and a library of past lots for the Trend tracker.
 
 `config` (`LotConfig`), `library` (`LotRecord`, `LotLibrary`, `model_fingerprint`,
-`library_from_model`), `mixture` (the population + library prior), `tracker` (`LotTracker`).
+`library_from_model`), `mixture` (the population + library prior), `lot_tracker` (`LotTracker`).
 """
 
 from trendid_ros.core.lots.config import LotConfig, LotConfigError
