@@ -21,6 +21,7 @@ SUBCOMMANDS = (
     'evaluate-fleet',
     'spread',
     'replay',
+    'report',
     'bench',
     'demo',
 )
