@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     'evaluate-fleet',
     'spread',
     'replay',
+    'report',
     'bench',
     'demo',
 )

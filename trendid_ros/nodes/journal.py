@@ -136,7 +136,7 @@ def _encode(body: dict[str, Any]) -> bytes:
     return b'%08x %s\n' % (zlib.crc32(data), data)
 
 
-def _decode(line: bytes) -> dict[str, Any] | None:
+def decode_record(line: bytes) -> dict[str, Any] | None:
     """The record of one complete line (without its newline), None if damaged."""
     if len(line) < 10 or line[8:9] != b' ':
         return None
@@ -191,7 +191,7 @@ def _record_of(line: bytes) -> Grasp | LotMark | str | None:
     None if the line is damaged (bad CRC or JSON). ``'unknown'``: an intact record this version
     cannot use (another kind, e.g. written by a newer node); it is kept in the file, never cut.
     """
-    body = _decode(line)
+    body = decode_record(line)
     if body is None:
         return None
     if body.get('kind') in ('reset', 'lot'):
