@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from worker_reports_log import ReportsLog
 
 from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
@@ -66,13 +67,11 @@ def _same(a: LotTracker, b: LotTracker) -> None:
 
 def _resume(t: LotTracker, lot: list[GraspTuple], mark: LotMark) -> list[LotChanged]:
     """The node's refit of the current lot into t; the changes it detected on the way."""
-    changes: list[LotChanged] = []
-    worker = TrendWorker(
-        _model(), t, lambda u: None, lambda e: pytest.fail(repr(e)), on_lot=changes.append
-    )
+    reports = ReportsLog(strict=True)
+    worker = TrendWorker(t, reports)
     items = [LabelledItem(np.asarray(f, dtype=np.float32), d, w, ts) for f, d, w, ts in lot]
     worker.resume(items, mark)
-    return changes
+    return reports.changes
 
 
 def _restarted(live: LotTracker, path: Path) -> LotTracker:
@@ -152,15 +151,9 @@ def test_a_change_the_dead_node_did_not_journal_is_detected_and_journaled_by_the
 
     journal = Journal(tmp_path)
     assert journal.report.lots == 0 and journal.count_since_reset == fired[0] + 1
-    changes: list[LotChanged] = []
-    worker = TrendWorker(
-        _model(),
-        _tracker(library_from_model(_model())),
-        lambda u: None,
-        lambda e: pytest.fail(repr(e)),
-        journal,
-        on_lot=changes.append,
-    )
+    reports = ReportsLog(strict=True)
+    worker = TrendWorker(_tracker(library_from_model(_model())), reports, journal)
+    changes = reports.changes
     items = [LabelledItem(np.asarray(f, dtype=np.float32), d, w, t) for f, d, w, t in grasps]
     worker.resume(items[: fired[0] + 1], journal.report.last_change)
     journal.close()

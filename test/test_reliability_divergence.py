@@ -22,6 +22,7 @@ import pytest
 import torch
 from node_harness import WAIT_S, cell_client, start_node, tiny_model, wait_until
 from std_msgs.msg import Float64
+from worker_reports_log import ReportsLog
 
 from trendid_ros.bagio.reader import read_session
 from trendid_ros.core.lots import LotConfig, LotTracker
@@ -29,7 +30,7 @@ from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Session
 from trendid_ros.nodes import ros_messages
-from trendid_ros.nodes.engine import LabelledItem, TrendWorker, Update
+from trendid_ros.nodes.engine import LabelledItem, TrendWorker
 
 BAG = Path(__file__).resolve().parents[1] / 'bags' / 'f2_green_onion_2026-03-02'
 
@@ -97,10 +98,10 @@ def test_ordinary_session_never_trips_the_divergence_check(setup) -> None:
 
 def test_worker_reports_the_rollback_and_keeps_its_last_good_state(setup) -> None:
     model, s, f = setup
-    updates: list[Update | None] = []
-    errors: list[Exception] = []
+    reports = ReportsLog()
+    updates, errors = reports.updates, reports.errors
     tracker = LotTracker(model, TrackerConfig(), LotConfig(library=False))
-    worker = TrendWorker(model, tracker, updates.append, errors.append)
+    worker = TrendWorker(tracker, reports)
     reference = TrendTracker(model)
     worker.start()
     try:

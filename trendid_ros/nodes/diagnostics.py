@@ -22,12 +22,17 @@ from __future__ import annotations
 import math
 import threading
 import time
+import traceback
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+if TYPE_CHECKING:  # the model code loads torch; the status needs only the config's type
+    from trendid_ros.core.model import ModelConfig
 
 DECISION_WINDOW = 1000
 """Decisions over which the latency percentiles of ``/diagnostics`` are taken."""
@@ -69,6 +74,10 @@ class Rejections:
             more = self._suppressed.pop(reason, 0)
         extra = f' (+{more} more since the last report)' if more else ''
         self._log(f'rejected input [{reason}]: {detail}{extra}')
+
+    def internal(self, where: str, e: Exception) -> None:
+        """Count an ``internal_error``: ``where`` failed with ``e`` (logged with its traceback)."""
+        self.reject('internal_error', f'{where} failed: {e!r}\n{traceback.format_exc(limit=4)}')
 
     def snapshot(self) -> dict[str, int]:
         """A copy of the counts."""
@@ -139,6 +148,15 @@ class NodeStats:
     """Why the library file could not be used at start (empty: it could)."""
     library_failing: bool = False
     """The last lot library save failed."""
+
+
+def model_info(cfg: ModelConfig) -> str:
+    """:attr:`NodeStats.model_info` of a model: Trend dim, depth range, input, region size."""
+    region = f'{cfg.region_mm:g} mm' if cfg.region_mm else 'size unknown'
+    return (
+        f'trend_dim {cfg.trend_dim}, depths {cfg.depth_min_mm:g}-{cfg.depth_max_mm:g} mm, '
+        f'input {cfg.input_px} px, region {region}'
+    )
 
 
 def _fmt(v: float, spec: str = '.6g') -> str:

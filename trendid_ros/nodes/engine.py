@@ -6,24 +6,26 @@ K candidate depths a_k evenly spaced in [depth_min_mm, depth_max_mm],
 policy's choice k* (``max_in_tolerance``: argmax_k P(|w - target| <= tol); ``explore``:
 uniform).
 
-Trend worker (its own thread): takes labelled grasps in order from an unbounded FIFO (one per
-grasp cycle, so it holds only the backlog). For each it first appends the grasp to the
+Trend worker (its own thread): takes labelled grasps in order from an unbounded FIFO (one
+per grasp cycle, so it holds only the backlog). For each it first appends the grasp to the
 journal (write, flush, fsync: on disk before anything acts on it, and off the decision
 thread, where a 640x480 record's compression and fsync would hold decisions up for tens of
 ms), then scores it against the posterior it had before (the online NLL), applies
 ``LotTracker.add`` and swaps the new immutable posterior in with one reference assignment,
 which the next decision reads. When the tracker's detector fires (a lot change), the worker
-saves the lot library (the ended lot joined it), journals a ``lot`` record (after the grasp
-that fired it) and reports the change (``on_lot``). A reset (an announced lot change) goes
-through the same FIFO (its journal record too), so it is journaled in order with the grasps,
-but decisions see the new lot's prior at once: ``reset`` swaps the prior posterior in before
-it returns, and grasps queued before it are journaled without being applied (the reset
-discards them anyway, as a journal refit does); the worker then runs ``LotTracker.new_lot``,
-saves the library and reports the change. Stopping journals what is still queued, without
-updating, and closes the current lot into the library (``LotTracker.close``). A journal refit
-at start calls the same :meth:`TrendWorker.apply` in the caller's thread, so a restarted node
-reaches the same state; a change detected during the refit (the node died between the grasp
-and its ``lot`` record) is journaled and reported then.
+reports that the library changed (the ended lot joined it; the node saves it), journals a
+``lot`` record (after the grasp that fired it) and reports the change. Everything the worker
+tells its owner goes through one :class:`WorkerReports` object. A reset (an announced lot
+change) goes through the same FIFO (its journal record too), so it is journaled in order
+with the grasps, but decisions see the new lot's prior at once: ``reset`` swaps the prior
+posterior in before it returns, and grasps queued before it are journaled without being
+applied (the reset discards them anyway, as a journal refit does); the worker then runs
+``LotTracker.new_lot`` and reports the library and the change. Stopping journals what is
+still queued, without updating, and closes the current lot into the library
+(``LotTracker.close``, reported). A journal refit at start (:meth:`TrendWorker.resume`)
+runs the same ``LotTracker.add`` in the caller's thread, so a restarted node reaches the same
+state; a change detected during the refit (the node died between the grasp and its ``lot``
+record) is journaled and reported then.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -166,39 +169,45 @@ class _Learn:
 _STOP = object()
 
 
+class WorkerReports(Protocol):
+    """What a :class:`TrendWorker` tells its owner (one object, five reports).
+
+    On the worker thread, or on the caller's in :meth:`TrendWorker.apply` and
+    :meth:`TrendWorker.resume` (the refit).
+    """
+
+    def labelled(self) -> None:
+        """A grasp was journaled (or taken, without a journal), before its update."""
+
+    def updated(self, update: Update | None) -> None:
+        """An update was applied; None: an announced lot change (a reset) was."""
+
+    def lot_changed(self, change: LotChanged) -> None:
+        """A lot change, reported before that change's :meth:`updated`."""
+
+    def library_changed(self) -> None:
+        """A lot joined the tracker's library (one ended, or was heard): time to save it."""
+
+    def failed(self, error: Exception) -> None:
+        """A journal write, a library save or an update raised; the worker goes on."""
+
+
 class TrendWorker:
     """Applies labelled grasps to a LotTracker on a thread of its own (module docstring)."""
 
     def __init__(
-        self,
-        model: GraspModel,
-        tracker: LotTracker,
-        on_update: Callable[[Update | None], None],
-        on_error: Callable[[Exception], None],
-        journal: Journal | None = None,
-        on_labelled: Callable[[], None] | None = None,
-        on_lot: Callable[[LotChanged], None] | None = None,
-        save_library: Callable[[], None] | None = None,
-        changes: int = 0,
+        self, tracker: LotTracker, reports: WorkerReports, journal: Journal | None = None
     ) -> None:
-        """Worker for ``model``; callbacks run on the worker thread.
+        """Worker for ``tracker`` (and its model), reporting to ``reports``.
 
-        ``on_labelled`` after each grasp is journaled (or taken, without a journal), before
-        its update; ``on_update`` after each update (None after a reset); ``on_lot`` on a
-        lot change (before that change's ``on_update``); ``on_error`` when a journal write,
-        a library save or an update raised (the worker goes on with the next item);
-        ``save_library`` writes the tracker's library (None: not saved); ``changes``: lot
-        changes before this worker (from the journal).
+        ``journal``: where grasps and lot changes are appended (None: not journaled); the lot
+        changes it holds count in :attr:`changes`.
         """
-        self._model = model
+        self._model = tracker.model
         self._tracker = tracker
-        self._on_update = on_update
-        self._on_error = on_error
+        self._reports = reports
         self._journal = journal
-        self._on_labelled = on_labelled
-        self._on_lot = on_lot
-        self._save_library = save_library
-        self.changes = changes
+        self.changes = journal.report.lots + journal.report.resets if journal is not None else 0
         """Lot changes so far, the journal's included."""
         self._stopping = False
         self._busy = False
@@ -215,7 +224,7 @@ class TrendWorker:
         """Where the current lot started (replaced whole)."""
 
     def apply(self, item: LabelledItem) -> Update:
-        """One update, in the caller's thread (the worker and the journal refit use this)."""
+        """One update, in the caller's thread (the worker's, or the benchmark's)."""
         before = self.posterior
         mu, sigma = before.predict(self._model, item.feat, np.array([item.depth_mm]), item.t_s)
         nll = gaussian_nll(item.weight_g, float(mu[0]), float(sigma[0]))
@@ -232,13 +241,9 @@ class TrendWorker:
         return update
 
     def _changed(self, event: LotEvent, post: TrendPosterior) -> None:
-        """After a lot change: save the library, journal a detected one, report it."""
+        """After a lot change: report the library, journal a detected one, report it."""
         self.changes += 1
-        if self._save_library is not None:
-            try:
-                self._save_library()
-            except Exception as e:  # the cell goes on; diagnostics report the fault
-                self._on_error(e)
+        self._library_changed()
         if event.reason == 'detected' and self._journal is not None:
             start = math.nan  # the stamp of the new lot's first grasp
             if 0 < event.onset <= post.n_grasps:
@@ -256,17 +261,22 @@ class TrendWorker:
             try:
                 self._journal.append_reset(mark)
             except JournalError as e:
-                self._on_error(e)
-        if self._on_lot is not None:
-            library = self._tracker.library
-            self._on_lot(
-                LotChanged(
-                    event,
-                    self._tracker.component,
-                    self.changes,
-                    len(library.records) if library is not None else 0,
-                )
+                self._reports.failed(e)
+        library = self._tracker.library
+        self._reports.lot_changed(
+            LotChanged(
+                event,
+                self._tracker.component,
+                self.changes,
+                len(library.records) if library is not None else 0,
             )
+        )
+
+    def _library_changed(self) -> None:
+        try:
+            self._reports.library_changed()
+        except Exception as e:  # the cell goes on; diagnostics report the fault
+            self._reports.failed(e)
 
     def resume(self, items: list[LabelledItem], mark: LotMark | None) -> None:
         """Rebuild the current lot from the journal (its grasps and the change it began with).
@@ -297,7 +307,7 @@ class TrendWorker:
             try:
                 step = t.add(*g)
             except TrendDivergedError as e:
-                self._on_error(e)
+                self._reports.failed(e)
                 continue
             if step.change is not None:
                 self._changed(step.change, step.posterior)
@@ -314,7 +324,7 @@ class TrendWorker:
         self.posterior = self._tracker.posterior
         self.component = self._tracker.component
         self._changed(event, self.posterior)
-        self._on_update(None)
+        self._reports.updated(None)
 
     @property
     def since_reset(self) -> int:
@@ -353,11 +363,8 @@ class TrendWorker:
 
     def _learn_now(self, item: _Learn) -> None:
         added = self._tracker.add_record(item.record)
-        if added and self._save_library is not None:
-            try:
-                self._save_library()
-            except Exception as e:  # the cell goes on; diagnostics report the fault
-                self._on_error(e)
+        if added:
+            self._library_changed()
         item.done(added)
 
     def pending(self) -> int:
@@ -380,10 +387,12 @@ class TrendWorker:
         if self._thread.is_alive():
             return
         try:
-            if self._tracker.close() is not None and self._save_library is not None:
-                self._save_library()
+            closed = self._tracker.close()
         except Exception as e:
-            self._on_error(e)
+            self._reports.failed(e)
+            return
+        if closed is not None:
+            self._library_changed()
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Block until the FIFO is empty and no update runs; False on timeout."""
@@ -418,9 +427,9 @@ class TrendWorker:
                 grasp = Grasp(item.image_mm, item.depth_mm, item.weight_g, item.t_s)
                 journal.append_grasp(grasp, item.decided_depth_mm)
         except JournalError as e:
-            self._on_error(e)  # the cell goes on; diagnostics report the fault
-        if isinstance(item, LabelledItem) and self._on_labelled is not None:
-            self._on_labelled()
+            self._reports.failed(e)  # the cell goes on; diagnostics report the fault
+        if isinstance(item, LabelledItem):
+            self._reports.labelled()
 
     def _reset_queued(self) -> bool:
         with self._cv:
@@ -449,11 +458,11 @@ class TrendWorker:
                         self._resets_queued -= 1
                     self.new_lot_now(item.t_s, item.material, item.batch)
                 elif isinstance(item, LabelledItem) and not self._reset_queued():
-                    self._on_update(self.apply(item))
+                    self._reports.updated(self.apply(item))
                 elif isinstance(item, _Learn):
                     self._learn_now(item)
             except Exception as e:  # an update must never end the worker
-                self._on_error(e)
+                self._reports.failed(e)
             finally:
                 with self._cv:
                     self._busy = False

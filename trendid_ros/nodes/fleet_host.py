@@ -31,9 +31,9 @@ import re
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
-import rclpy
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import (
     Executor,
@@ -44,16 +44,12 @@ from rclpy.executors import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
-from rclpy.utilities import ok, try_shutdown
+from rclpy.utilities import ok
 
-from trendid_ros import rosenv
 from trendid_ros.core.model import GraspModel
-from trendid_ros.nodes.grasp_weight_node import (
-    FINAL_SPIN_S,
-    GraspWeightNode,
-    NodeStartError,
-    _load_model,
-)
+from trendid_ros.nodes.grasp_weight_node import GraspWeightNode
+from trendid_ros.nodes.node_start import NodeStartError, load_model
+from trendid_ros.nodes.spinner import spin_main
 
 HOST_NAME = 'fleet_host'
 """Node name of the host's own (parameter-holding) node."""
@@ -78,7 +74,7 @@ class SharedModels:
         with self._lock:
             model = self._models.get(key)
             if model is None:
-                model = self._models[key] = _load_model(path)
+                model = self._models[key] = load_model(path)
             return model
 
     @property
@@ -213,66 +209,47 @@ def _all_finished(nodes: list[GraspWeightNode]) -> Future:
     return done
 
 
+def _serve(owned: ExitStack) -> tuple[Executor, Future]:
+    """The host node and its cells (torn down on the way out), spun until all are finalized."""
+    host = Node(HOST_NAME)
+    owned.callback(host.destroy_node)
+    try:
+        cells = list(host.declare_parameter('cells', Parameter.Type.STRING_ARRAY).value or [])
+    except InvalidParameterTypeException as e:
+        raise NodeStartError(
+            f'parameter cells must be a list of names, e.g. cells:=[cell1,cell2] ({e})'
+        ) from e
+    model_path = str(host.declare_parameter('model_path', '').value)
+    state_root = str(host.declare_parameter('state_root', '').value)
+    threads = int(host.declare_parameter('threads', 0).value)
+    models = SharedModels()
+    t0 = time.perf_counter()
+    nodes = make_cells(cells, model_path, state_root, models)
+    owned.callback(close_cells, nodes)
+    mode = str(host.declare_parameter('executor', EXECUTORS[0]).value)
+    if mode not in EXECUTORS:
+        raise NodeStartError(f'parameter executor {mode!r} is not one of {EXECUTORS}')
+    if mode == 'multi':
+        threads = threads or default_threads(len(nodes))
+        executor: Executor = MultiThreadedExecutor(num_threads=threads)
+        for n in nodes:
+            executor.add_node(n)
+    else:
+        executor = SingleThreadedExecutor()
+        owned.callback(CellSpinners(nodes).stop)  # joined before any node is destroyed
+        threads = len(nodes) + 1
+    executor.add_node(host)
+    host.get_logger().info(
+        f'serving cells {", ".join(cells)} with {models.loaded} model copy '
+        f'({model_path}), executor {mode} ({threads} threads), started in '
+        f'{time.perf_counter() - t0:.2f} s'
+    )
+    return executor, _all_finished(nodes)
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point: spin every cell until SIGINT/SIGTERM or all took the shutdown transition."""
-    host: Node | None = None
-    nodes: list[GraspWeightNode] = []
-    spinners: CellSpinners | None = None
-    code = 0
-    rosenv.use_fastdds_profile()
-    try:
-        rclpy.init(args=args)
-        host = Node(HOST_NAME)
-        try:
-            cells = list(host.declare_parameter('cells', Parameter.Type.STRING_ARRAY).value or [])
-        except InvalidParameterTypeException as e:
-            raise NodeStartError(
-                f'parameter cells must be a list of names, e.g. cells:=[cell1,cell2] ({e})'
-            ) from e
-        model_path = str(host.declare_parameter('model_path', '').value)
-        state_root = str(host.declare_parameter('state_root', '').value)
-        threads = int(host.declare_parameter('threads', 0).value)
-        models = SharedModels()
-        t0 = time.perf_counter()
-        nodes = make_cells(cells, model_path, state_root, models)
-        mode = str(host.declare_parameter('executor', EXECUTORS[0]).value)
-        if mode not in EXECUTORS:
-            raise NodeStartError(f'parameter executor {mode!r} is not one of {EXECUTORS}')
-        if mode == 'multi':
-            threads = threads or default_threads(len(nodes))
-            executor: Executor = MultiThreadedExecutor(num_threads=threads)
-            for n in nodes:
-                executor.add_node(n)
-        else:
-            executor = SingleThreadedExecutor()
-            spinners = CellSpinners(nodes)
-            threads = len(nodes) + 1
-        executor.add_node(host)
-        host.get_logger().info(
-            f'serving cells {", ".join(cells)} with {models.loaded} model copy '
-            f'({model_path}), executor {mode} ({threads} threads), started in '
-            f'{time.perf_counter() - t0:.2f} s'
-        )
-        executor.spin_until_future_complete(_all_finished(nodes))
-        deadline = time.monotonic() + FINAL_SPIN_S
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=deadline - time.monotonic())
-    except NodeStartError as e:
-        rclpy.logging.get_logger(HOST_NAME).fatal(f'cannot start: {e}')
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if ok():
-            raise
-    finally:
-        if spinners is not None:
-            spinners.stop()  # joined before any node is destroyed
-        close_cells(nodes)
-        if host is not None:
-            host.destroy_node()
-        try_shutdown()
-    return code
+    return spin_main(args, HOST_NAME, _serve, NodeStartError)
 
 
 if __name__ == '__main__':

@@ -2,10 +2,11 @@
 
 Every field of :class:`NodeParams` is a ROS parameter of the same name, declared with a
 ``ParameterDescriptor`` built from the field's metadata (description, range or choices,
-read-only). :func:`problems` is the single check used at start and at run time: the
-descriptor ranges, the choices, ``depth_min_mm < depth_max_mm``, the model's trained depth
-range and the scale of a sized region of interest against the model's trained region
-(:mod:`trendid_ros.core.roi`). ROS-free except :func:`descriptor`.
+read-only; :mod:`trendid_ros.nodes.ros_params` builds it). :func:`problems` is the single
+check used at start and at run time: the descriptor ranges, the choices,
+``depth_min_mm < depth_max_mm``, the model's trained depth range and the scale of a sized
+region of interest against the model's trained region (:mod:`trendid_ros.core.roi`).
+ROS-free.
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
-
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from trendid_ros.core.lots import LotConfig
 from trendid_ros.core.policy import POLICIES
@@ -246,25 +245,6 @@ class NodeParams:
 
 FIELDS = {f.name: f for f in dataclasses.fields(NodeParams)}
 """Field of each parameter name."""
-
-
-def descriptor(name: str) -> ParameterDescriptor:
-    """The ROS parameter descriptor of one field: description, range, read-only."""
-    meta = FIELDS[name].metadata
-    d = ParameterDescriptor(name=name, read_only=meta['read_only'])
-    d.description = meta['description']
-    if meta['choices']:
-        d.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
-    kind = FIELDS[name].type
-    if meta['low'] is not None and kind == 'float':
-        d.floating_point_range = [
-            FloatingPointRange(from_value=float(meta['low']), to_value=float(meta['high']))
-        ]
-    elif meta['low'] is not None and kind == 'int':
-        d.integer_range = [
-            IntegerRange(from_value=int(meta['low']), to_value=int(meta['high']), step=1)
-        ]
-    return d
 
 
 ROI_FIELDS = ('roi_x', 'roi_y', 'roi_width', 'roi_height')

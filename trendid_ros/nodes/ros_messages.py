@@ -15,21 +15,29 @@ Arrays on the wire (``std_msgs/Float64MultiArray``, labels as INTERFACE.md says)
 ``grasp/weight_prediction`` is K x 3 rows of (depth_mm, mean_g, std_g); ``trend/state`` is
 2 x d: z then z-dot. Weights from a ``WrenchStamped`` scale: grams = 1000 * force.z / g0.
 ``grasp/prediction`` (``trendid_interfaces/msg/GraspPrediction``) carries the same decision in
-SI units: m = mm / 1000, kg = g / 1000.
+SI units: m = mm / 1000, kg = g / 1000. ``trend/lot_change`` (``LotChange``) is the worker's
+:class:`~trendid_ros.nodes.engine.LotChanged`, stamped with the change's time.
 """
 
 from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
-from trendid_interfaces.msg import GraspPrediction, TrendState
+from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
+from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
 from trendid_ros.core.policy import in_tolerance_probability
 from trendid_ros.core.session import ImageArray
+
+if TYPE_CHECKING:  # the model code loads torch; messages need only its types
+    from trendid_ros.core.model import TrendPosterior
+    from trendid_ros.nodes.engine import Decision, LotChanged
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -185,6 +193,17 @@ def grasp_prediction_to_msg(
     )
 
 
+def decision_msgs(
+    d: Decision, header: Header, target_g: float, tol_g: float
+) -> tuple[GraspPrediction, Float64MultiArray, Float64]:
+    """A decision: ``grasp/prediction``, ``grasp/weight_prediction``, ``grasp/insertion_depth``."""
+    return (
+        grasp_prediction_to_msg(header, d.depths_mm, d.mu_g, d.sigma_g, d.index, target_g, tol_g),
+        prediction_to_msg(d.depths_mm, d.mu_g, d.sigma_g),
+        Float64(data=d.depth_mm),
+    )
+
+
 def prediction_from_msg(msg: Float64MultiArray) -> FloatArray:
     """(K, 3) rows (depth_mm, mean_g, std_g) of a ``grasp/weight_prediction`` message."""
     rows = _matrix_of(msg, PREDICTION_LABELS, 'grasp/weight_prediction')
@@ -214,12 +233,44 @@ def trend_state_to_msg(
     )
 
 
+def trend_msgs(
+    post: TrendPosterior, in_lot: int, now: Time
+) -> tuple[Float64MultiArray, TrendState]:
+    """A posterior as ``trend/state`` and ``trend/stamped`` (``in_lot``: grasps in the lot).
+
+    Stamped with the newest grasp's image stamp, or ``now`` before any grasp.
+    """
+    z = np.asarray(post.Z, dtype=np.float64)
+    d = len(z) // 2
+    stamp = s_to_stamp(float(post.times_s[-1])) if post.n_grasps else now
+    return (
+        trend_to_msg(z[:d], z[d:]),
+        trend_state_to_msg(Header(stamp=stamp), post.Z, post.cov, post.n_grasps, in_lot),
+    )
+
+
 def trend_from_msg(msg: Float64MultiArray) -> FloatArray:
     """(2, d) rows z, z-dot of a ``trend/state`` message."""
     rows = _matrix_of(msg, TREND_LABELS, 'trend/state')
     if rows.shape[0] != 2:
         raise ValueError(f'trend/state: {rows.shape[0]} rows, expected 2 (z, z_dot)')
     return rows
+
+
+def lot_change_to_msg(change: LotChanged, now: Time) -> LotChange:
+    """``trend/lot_change``, stamped with the change's time (``now`` if it has none)."""
+    e = change.event
+    msg = LotChange(
+        reason=e.reason,
+        score=float(e.score),
+        grasps_in_lot=int(e.grasps_in_lot),
+        onset=int(e.onset),
+        ended_lot=e.ended.lot_id if e.ended is not None else '',
+        component=change.component,
+        lot_changes=int(change.changes),
+    )
+    msg.header.stamp = s_to_stamp(e.t_s) if math.isfinite(e.t_s) else now
+    return msg
 
 
 def wrench_to_g(msg: WrenchStamped) -> float:

@@ -1,25 +1,71 @@
 # mypy: disable-error-code="no-untyped-call"
-"""An rclpy Context with a SingleThreadedExecutor spun on a background thread, torn down safely.
+"""Spinning rclpy: the node executables' ``main`` tail, and a background spinner.
 
-The thread loops ``spin_once(timeout_sec=period_s)`` until told to stop. Teardown joins the
-thread *before* anything is destroyed: the executor's own ``shutdown`` in Jazzy destroys its
-guard condition without waiting for a spin in progress, and a node destroyed while another
-thread is inside ``rcl_wait`` on it crashes the process (seen as a segfault in
-``destroy_node`` on a loaded machine).
+:func:`spin_main` is what every node executable's ``main`` shares: the Fast DDS profile,
+``rclpy.init``, the caller's start (its nodes and executor), spinning until a future is done
+(the shutdown transition) and ``FINAL_SPIN_S`` more, then the teardown; SIGINT/SIGTERM is a
+clean stop, a refused start exits 1.
+
+:class:`BackgroundSpinner`: an rclpy Context with a SingleThreadedExecutor spun on a
+background thread, torn down safely. The thread loops ``spin_once(timeout_sec=period_s)``
+until told to stop. Teardown joins the thread *before* anything is destroyed: the executor's
+own ``shutdown`` in Jazzy destroys its guard condition without waiting for a spin in
+progress, and a node destroyed while another thread is inside ``rcl_wait`` on it crashes the
+process (seen as a segfault in ``destroy_node`` on a loaded machine).
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
+import time
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import try_shutdown
+from rclpy.task import Future
+from rclpy.utilities import ok, try_shutdown
+
+from trendid_ros import rosenv
+
+FINAL_SPIN_S = 0.5
+"""After the shutdown transition, spin this long so its answer reaches the caller, s."""
+
+Start = Callable[[ExitStack], tuple[Executor, Future]]
+"""``start(owned) -> (executor, done)``: make the nodes (registering each one's teardown on
+``owned``, run in reverse before rclpy shuts down) and the executor that spins them until
+``done``."""
+
+
+def spin_main(args: list[str] | None, name: str, start: Start, refused: type[Exception]) -> int:
+    """Run a node executable (module docstring) with ``args``; its exit code.
+
+    ``refused``: the start error (logged as fatal ``cannot start: ...`` under ``name``: 1).
+    """
+    rosenv.use_fastdds_profile()  # before rclpy: loopback UDP, big SHM segments
+    with ExitStack() as owned:
+        owned.callback(try_shutdown)
+        try:
+            rclpy.init(args=args)
+            executor, done = start(owned)
+            executor.spin_until_future_complete(done)
+            deadline = time.monotonic() + FINAL_SPIN_S
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=deadline - time.monotonic())
+        except refused as e:
+            rclpy.logging.get_logger(name).fatal(f'cannot start: {e}')
+            return 1
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception:
+            if ok():
+                raise
+            # SIGINT/SIGTERM shut the context down while the executor was building its wait
+            # set (rclpy raises RCLError 'context is not valid' then): a clean stop all the same.
+    return 0
 
 
 class BackgroundSpinner:

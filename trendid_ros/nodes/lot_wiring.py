@@ -1,0 +1,144 @@
+# mypy: disable-error-code="no-untyped-call"
+"""A configured node's lots: the library, the LotTracker and its Trend worker, the fleet link.
+
+:class:`LotWiring` is made at configure, in this order: the library (``lot_library``:
+``state_dir/lots.json`` through :class:`LotStore`; else none), the :class:`LotTracker` with
+the lot parameters, the :class:`TrendWorker` over it reporting to one :class:`NodeReports`
+(with the journal), and the fleet link (``fleet_topic``, given a library and a Trend model:
+every lot this cell closes is published, every lot heard is learned on the worker thread,
+then counted in ``library_lots``). :meth:`LotWiring.refit` puts the journal's current lot
+back; :meth:`LotWiring.close` (cleanup) stops the worker (it journals what is queued and
+closes the lot into the library), then the link.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+from rclpy.node import Node
+
+from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
+from trendid_ros.core.model import GraspModel, TrackerConfig
+from trendid_ros.nodes.diagnostics import NodeStats, Rejections
+from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
+from trendid_ros.nodes.fleet_link import FleetLink
+from trendid_ros.nodes.journal import Journal
+from trendid_ros.nodes.lot_store import LotStore
+from trendid_ros.nodes.params import NodeParams
+from trendid_ros.nodes.worker_reports import NodeReports
+
+
+class LotWiring:
+    """The lot side of one configured node (module docstring)."""
+
+    def __init__(
+        self,
+        node: Node,
+        model: GraspModel,
+        p: NodeParams,
+        journal: Journal | None,
+        stats: NodeStats,
+        rejections: Rejections,
+        on_trend: Callable[[], None],
+        on_lot: Callable[[LotChanged], None],
+    ) -> None:
+        """Wire the lots of ``node`` (``on_trend``, ``on_lot``: :class:`NodeReports`)."""
+        self._model = model
+        self._stats = s = stats
+        self._logger = node.get_logger()
+        cell = node.get_fully_qualified_name()
+        self.store: LotStore | None = None
+        """The lot library and its file (None: ``lot_library`` false)."""
+        if p.lot_library:
+            start = journal.lot_start_s if journal is not None else math.nan
+            self.store = LotStore.open(p.state_dir, model, cell, start)
+            if self.store.problem:
+                self._logger.error(self.store.problem)
+                s.library_problem = self.store.problem
+            s.library = self.store.source
+            s.library_lots = len(self.store.library.records)
+        cfg = LotConfig(
+            detect=p.lot_detection, threshold=p.lot_change_threshold, library=p.lot_library
+        )
+        library = self.store.library if self.store is not None else None
+        tracker = LotTracker(model, TrackerConfig(), cfg, library, cell=cell)
+        s.lot_detection = 'on' if p.lot_detection else 'off'
+        s.component = tracker.component
+        if journal is not None:
+            s.lot_changes_detected = journal.report.lots
+            s.lot_changes_announced = journal.report.resets
+        self.reports = NodeReports(
+            s, rejections, self._logger, node.get_clock(), self.store, on_trend, on_lot
+        )
+        """What the worker reports to."""
+        self.worker = TrendWorker(tracker, self.reports, journal)
+        """The Trend worker (started by the node once configured)."""
+        s.pending = self.worker.pending
+        self.fleet: FleetLink | None = None
+        """The fleet link (None: no ``fleet_topic``, no library or no Trend)."""
+        if p.fleet_topic and self.store is not None and model.trend_dim > 0:
+            self.fleet = FleetLink(
+                node,
+                self.store.library.fingerprint,
+                2 * model.trend_dim,
+                self._learn,
+                rejections.reject,
+                p.fleet_topic,
+                p.fleet_min_grasps,
+            )
+            self.fleet.offer(self.store.library.records)  # for late joiners: what it knows
+            s.fleet = self.fleet.counts
+            self.reports.fleet = self.fleet
+
+    def _learn(self, record: LotRecord, done: Callable[[bool], None]) -> None:
+        """A lot heard on the fleet topic, for the worker; the library count follows."""
+
+        def learned(added: bool) -> None:
+            if added and self.store is not None:
+                self._stats.library_lots = len(self.store.library)
+            done(added)
+
+        self.worker.learn(record, learned)
+
+    def refit(self, journal: Journal) -> float:
+        """The Trend state from the journal: the current lot's grasps (TrendWorker.resume).
+
+        Returns the newest image stamp of those grasps, s (-inf: none).
+        """
+        t0 = time.perf_counter()
+        newest = -math.inf
+        items = []
+        for g in journal.iter_since_reset():  # one image in memory at a time
+            newest = max(newest, g.t_s)
+            feat = self._model.features(g.image_mm[None])[0]
+            items.append(LabelledItem(feat, g.depth_mm, g.weight_g, g.t_s))
+        self.worker.resume(items, journal.report.last_change)
+        s = self._stats
+        s.window = self.worker.posterior.n_grasps
+        s.grasps_in_lot = self.worker.since_reset
+        s.component = self.worker.component
+        n = journal.count_since_reset
+        s.resumed = s.labelled_total = n
+        r = journal.report
+        store = self.store
+        self._logger.info(
+            f'journal {r.path}: {r.grasps} labelled grasps, {r.lots} detected lot changes, '
+            f'{r.resets} resets; Trend state refitted on the {n} grasps of the current lot in '
+            f'{time.perf_counter() - t0:.2f} s'
+            + (
+                f'; lot library {store.path or "(in memory)"}: {store.source}, '
+                f'{len(store.library.records)} lots'
+                + (f' ({store.dropped} copy of the resumed lot left out)' if store.dropped else '')
+                if store is not None
+                else '; lot library off'
+            )
+        )
+        return newest
+
+    def close(self) -> None:
+        """Stop the worker (it journals what is queued, closes the lot), then the link."""
+        self.worker.stop()
+        if self.fleet is not None:
+            self.fleet.close()
