@@ -23,8 +23,7 @@ from typing import Any
 import numpy as np
 
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError
-from trendid_ros.nodes.journal import JOURNAL_NAME, LotMark
-from trendid_ros.nodes.journal import decode_record
+from trendid_ros.nodes.journal import JOURNAL_NAME, LotMark, decode_record
 from trendid_ros.shift_report.data import (
     LotStart,
     ReportSourceError,
