@@ -75,8 +75,9 @@ DOCS = (
     'bags/README.md',
 )
 """The hand-written documents (docs/results/ holds generated reports, not checked here)."""
-PACKAGES = ('core', 'bagio', 'nodes', 'evaluation', 'bench', 'demo', 'cli', 'dds')
 PACKAGE = REPO / 'trendid_ros'
+PACKAGES = tuple(sorted(p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name[0] != '_'))
+"""Every folder of the package (the layers, and ``dds`` for the profile), from the tree."""
 
 
 def _slug(heading: str) -> str:
