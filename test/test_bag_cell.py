@@ -117,6 +117,7 @@ def test_messy_cell_session(tmp_path: Path) -> None:
     r = read_session(path, topics=TOPICS)
     s = r.session
     assert s.name == 'cell_2026-03-10' and s.facts == {} and s.latent is None
+    assert s.calibration is None  # a bag without the key (older bags) still loads
     np.testing.assert_array_equal(s.times_s, [t0, t0 + 11, t0 + 14, t0 + 40])
     np.testing.assert_array_equal(s.depths_mm, [21.0, 30.0, 15.5, 44.0])
     np.testing.assert_allclose(s.weights_g, [12.0, 25.0, 8.0, 20.0], rtol=1e-12)

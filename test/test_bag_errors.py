@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from trendid_ros.bagio import (
@@ -23,6 +24,7 @@ from trendid_ros.bagio import (
 )
 from trendid_ros.bagio.bag_messages import image_mm
 from trendid_ros.bagio.layout import TYPESTORE
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import Session
 
 
@@ -174,6 +176,36 @@ def test_reserved_fact_keys_are_refused(tmp_path: Path) -> None:
     s.facts['latent'] = 'x'
     with pytest.raises(ValueError, match=r"reserved keys \['latent'\]"):
         write_session(s, tmp_path)
+
+
+@pytest.mark.parametrize(
+    ('value', 'message'),
+    [
+        ('{"mm_per_px": 1.0', 'is not JSON'),
+        ('[1.0, 2.0]', 'must be a JSON object, got list'),
+        ('{"mm_per_px": -1.0}', 'mm_per_px must be > 0'),
+        (
+            '{"mm_per_px": 1.0, "focal_px": 500.0}',
+            r"unknown calibration field\(s\) \['focal_px'\]",
+        ),
+        ('{"surface_ref": "mode"}', 'surface_ref must be one of'),
+    ],
+    ids=['truncated', 'list', 'negative', 'unknown', 'bad_ref'],
+)
+def test_malformed_calibration_names_the_bag_and_key(
+    tmp_path: Path, value: str, message: str
+) -> None:
+    s = small_session()
+    s.calibration = CellCalibration(floor_mm=420.0)
+    bag = write_session(s, tmp_path)
+    assert read_session(bag).session.calibration == s.calibration
+    meta = bag / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    doc['rosbag2_bagfile_information']['custom_data']['calibration'] = value
+    meta.write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagMessageError, match=message) as info:
+        read_session(bag)
+    assert f"{bag}: custom_data 'calibration'" in str(info.value)
 
 
 def test_bare_mcap_file_reads_without_facts(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from rosbags.rosbag2 import Reader
 
 from trendid_ros.bagio import CellTiming, TopicConfig, read_session, write_session
 from trendid_ros.bagio.layout import STANDARD_GRAVITY, TYPESTORE
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import Session
 
 N, H, W = 12, 9, 7
@@ -35,6 +36,15 @@ def hand_session(seed: int = 0, n: int = N) -> Session:
         facts={'factory': 'f2', 'material': 'chili', 'date': '2026-03-02'},
         latent=rng.normal(size=(n, 3)),
         expected_g=rng.uniform(0.0, 40.0, n),
+        calibration=CellCalibration(
+            mm_per_px=float(rng.uniform(0.2, 2.0)),
+            floor_mm=float(rng.uniform(300.0, 900.0)),
+            footprint_length_mm=31.7,
+            footprint_width_mm=0.1 + 1 / 3,
+            footprint_angle_deg=-17.25,
+            surface_patch_mm=4.5,
+            surface_ref='median',
+        ),
     )
 
 
@@ -62,6 +72,7 @@ def test_session_round_trip(tmp_path: Path, topics: TopicConfig) -> None:
     assert not r.rejections and r.unpaired_stamps_s == []
     assert r.message_counts == {topics.image: N, topics.executed_depth: N, topics.weight: N}
     assert got.name == s.name and got.facts == s.facts
+    assert got.calibration == s.calibration  # every float exactly (JSON keeps repr digits)
     np.testing.assert_array_equal(got.times_s, s.times_s)  # exact through integer ns
     np.testing.assert_array_equal(got.depths_mm, s.depths_mm)
     np.testing.assert_array_equal(got.latent, s.latent)
@@ -134,6 +145,8 @@ def test_custom_data_holds_facts_and_truth(tmp_path: Path) -> None:
     assert custom['session'] == s.name
     assert np.array_equal(np.array(json.loads(custom['latent'])), s.latent)
     assert np.array_equal(np.array(json.loads(custom['expected_g'])), s.expected_g)
+    assert s.calibration is not None
+    assert json.loads(custom['calibration']) == s.calibration.to_dict()
 
 
 def test_mcap_library_reads_the_bag(tmp_path: Path) -> None:

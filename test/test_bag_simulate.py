@@ -45,6 +45,7 @@ def test_simulate_writes_the_simulated_sessions(tmp_path: Path) -> None:
         got = r.session
         assert r.report.paired == 6 and not r.rejections
         assert got.facts == want.facts
+        assert got.calibration == want.calibration == cfg.calibration(want.facts['factory'])
         np.testing.assert_array_equal(got.images_mm, want.images_mm)  # the sim quantises to mm
         for name in ('depths_mm', 'weights_g', 'times_s', 'latent', 'expected_g'):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)

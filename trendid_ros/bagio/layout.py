@@ -75,8 +75,9 @@ STANDARD_GRAVITY = 9.80665
 ScaleMsgType = Literal['float64', 'wrench']
 ImageEncoding = Literal['16UC1', '32FC1']
 
-RESERVED_KEYS = ('session', 'latent', 'expected_g')
-"""``custom_data`` keys the writer owns; every other key is a session fact."""
+RESERVED_KEYS = ('session', 'latent', 'expected_g', 'calibration')
+"""``custom_data`` keys the writer owns; every other key is a session fact (``calibration``:
+the cell calibration, JSON of `CellCalibration.to_dict`)."""
 
 
 @dataclass(frozen=True)

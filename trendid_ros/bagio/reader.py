@@ -39,6 +39,7 @@ from trendid_ros.bagio.layout import (
     WRENCH_TYPE,
     TopicConfig,
 )
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, PairingReport, Rejection
 from trendid_ros.core.session import FloatArray, ImageArray, Session
 
@@ -112,6 +113,23 @@ def _truth(custom: dict[str, str], key: str, n: int, path: Path) -> FloatArray |
     if len(values) != n:
         raise BagMessageError(f'{path}: custom_data {key!r} has {len(values)} rows, {n} images')
     return values
+
+
+def _calibration(custom: dict[str, str], path: Path) -> CellCalibration | None:
+    """The ``calibration`` key's cell calibration; None if the bag has none (older bags)."""
+    if 'calibration' not in custom:
+        return None
+    where = f"{path}: custom_data 'calibration'"
+    try:
+        raw = json.loads(custom['calibration'])
+    except ValueError as err:
+        raise BagMessageError(f'{where} is not JSON: {err}') from err
+    if not isinstance(raw, dict):
+        raise BagMessageError(f'{where} must be a JSON object, got {type(raw).__name__}')
+    try:
+        return CellCalibration.from_dict(raw, where=where)
+    except CalibrationError as err:
+        raise BagMessageError(str(err)) from err
 
 
 _FORMAT_PROBLEMS = (
@@ -290,6 +308,7 @@ def _session(
     refs = [g.ref for g in grasps]
     latent = _truth(custom, 'latent', n_images, path)
     expected = _truth(custom, 'expected_g', n_images, path)
+    calibration = _calibration(custom, path)
     try:
         return Session(
             name=custom.get('session', path.name.removesuffix('.mcap')),
@@ -302,6 +321,7 @@ def _session(
             facts={k: v for k, v in custom.items() if k not in RESERVED_KEYS},
             latent=latent[refs] if latent is not None else None,
             expected_g=expected[refs] if expected is not None else None,
+            calibration=calibration,
         )
     except ValueError as err:
         raise BagError(f'{path}: {err}') from err

@@ -6,8 +6,10 @@ Per grasp i with time t_i (the image stamp), in cycle order (:class:`CellTiming`
     executed depth  logged at t_i + executed_delay_s
     weight          logged at t_i + weight_delay_s   (< t_{i+1} is required)
 
-``custom_data`` holds every session fact under its own key, plus ``session`` (the name) and,
-for simulated sessions, ``latent`` ((N, L) list) and ``expected_g`` ((N,) list) as JSON.
+``custom_data`` holds every session fact under its own key, plus ``session`` (the name),
+``calibration`` (the cell calibration, a JSON object of `CellCalibration.to_dict`, when the
+session has one) and, for simulated sessions, ``latent`` ((N, L) list) and ``expected_g``
+((N,) list) as JSON.
 The bytes depend only on the session and the configs (rosbags stamps no wall-clock time).
 """
 
@@ -42,12 +44,14 @@ from trendid_ros.core.session import Session
 
 
 def custom_data(session: Session) -> dict[str, str]:
-    """The bag's ``custom_data``: facts, name, and the simulator's truth as JSON."""
+    """The bag's ``custom_data``: facts, name, calibration and the simulator's truth as JSON."""
     clash = sorted(set(session.facts) & set(RESERVED_KEYS))
     if clash:
         raise ValueError(f'session {session.name}: facts may not use reserved keys {clash}')
     data = dict(sorted(session.facts.items()))
     data['session'] = session.name
+    if session.calibration is not None:
+        data['calibration'] = json.dumps(session.calibration.to_dict(), sort_keys=True)
     if session.latent is not None:
         data['latent'] = json.dumps(session.latent.tolist())
     if session.expected_g is not None:
