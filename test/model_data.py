@@ -7,6 +7,7 @@ from functools import lru_cache
 import numpy as np
 import torch
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, TrendPrior, train_model
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import WeightHead
@@ -25,11 +26,16 @@ def small_sessions() -> tuple[Session, ...]:
     return tuple(generate_dataset(SMALL_SIM))
 
 
-def random_model(cfg: ModelConfig | None = None, seed: int = 0) -> GraspModel:
-    """An untrained model with random weights (architecture tests)."""
+def random_model(
+    cfg: ModelConfig | None = None,
+    seed: int = 0,
+    calibrations: tuple[CellCalibration, ...] = (SMALL_SIM.calibration('f1'),),
+) -> GraspModel:
+    """An untrained model with random weights (architecture tests), by default with the
+    calibration of the small dataset's factory f1 as its training one."""
     cfg = cfg or ModelConfig()
     torch.manual_seed(seed)
-    head = WeightHead(cfg, cfg.feature_dim + 1 + cfg.trend_dim)
+    head = WeightHead(cfg, cfg.feature_size + cfg.trend_dim)
     with torch.no_grad():
         for p in head.parameters():
             p.add_(0.3 * torch.randn_like(p))
@@ -37,8 +43,16 @@ def random_model(cfg: ModelConfig | None = None, seed: int = 0) -> GraspModel:
     prior = TrendPrior(
         np.zeros(k), np.diag(np.r_[np.ones(cfg.trend_dim), np.full(cfg.trend_dim, 1e-4)])
     )
-    df = cfg.feature_dim + 1
-    return GraspModel(cfg, FeatureCNN(cfg), head, torch.zeros(df), torch.ones(df), prior)
+    df = cfg.feature_size
+    return GraspModel(
+        cfg,
+        FeatureCNN(cfg),
+        head,
+        torch.zeros(df),
+        torch.ones(df),
+        prior,
+        calibrations=calibrations,
+    )
 
 
 @lru_cache(maxsize=1)

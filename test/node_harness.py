@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,12 @@ def tiny_model() -> Path:
     sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: threads only contend with the other test workers
+    # inputs cnn: the node has no cell calibration parameters yet, and a volume model trained
+    # on several factories has no default calibration (GraspModel.calibration)
+    tc = TrainConfig().quick()
+    tc = replace(tc, model=replace(tc.model, inputs='cnn'))
     try:
-        train_model(sessions, TrainConfig().quick()).save(path)
+        train_model(sessions, tc).save(path)
     finally:
         torch.set_num_threads(threads)
     return path

@@ -42,7 +42,8 @@ from trendid_ros.evaluation.prequential import (
 )
 from trendid_ros.evaluation.tuning import ReplayAdapter, record
 
-SIM = SimConfig(seed=3, sessions_per_material=3, grasps_per_session=14)
+SIM = SimConfig(seed=3, sessions_per_material=3, grasps_per_session=14, n_factories=1)
+"""One factory: the models' training calibration is every session's (features need none)."""
 
 
 @pytest.fixture(scope='module')

@@ -62,6 +62,13 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
         'no_zeta',
         'no_z_noise',
     }
+    assert set(report['inputs']) == {'cnn', 'volume', 'both'}
+    for name, row in report['inputs'].items():
+        for key in ('mae_g', 'nll', 'coverage90', 'hindsight_mae_g', 'hindsight_nll'):
+            assert _finite(row[key]) and _finite(row[f'{key}_std']), (name, key)
+        assert row['splits'] == 1 and row['train_s'] > 0, name
+    assert report['inputs']['both']['mae_g'] == report['methods']['trend']['mae_g']  # the same
+    assert 'model inputs' in result.stdout and 'in:volume' in result.stdout
     assert set(report['latent_r2']['train']) == {'moisture', 'packing', 'particle_mm'}
     assert report['machine']['cores'] >= 1 and report['timings']['total_s'] > 0
     # the oracle knows the truth: it must beat every learnt method

@@ -24,7 +24,9 @@ def _in_sample_nll(model: GraspModel, sessions: tuple[Session, ...]) -> float:
     out = []
     for s, trained in zip(sessions, model.sessions, strict=True):
         mu, sigma = model.predict(
-            model.features(s.images_mm), trained.states[:, : model.trend_dim], s.depths_mm[:, None]
+            model.features(s.images_mm, s.calibration),
+            trained.states[:, : model.trend_dim],
+            s.depths_mm[:, None],
         )
         r = (s.weights_g - mu[:, 0]) / sigma[:, 0]
         out.append(0.5 * r * r + np.log(sigma[:, 0]) + 0.5 * np.log(2 * np.pi))
@@ -43,7 +45,7 @@ def test_training_reduces_the_nll() -> None:
 
 def _prequential(model: GraspModel, s: Session, shots: int) -> tuple[np.ndarray, np.ndarray]:
     """Absolute errors of the Trend (few-shot, then online) and of z = None on grasps >= shots."""
-    f = model.features(s.images_mm)
+    f = model.features(s.images_mm, s.calibration)
     tracker = TrendTracker(model)
     tracker.add_many(f[:shots], s.depths_mm[:shots], s.weights_g[:shots], s.times_s[:shots])
     trend = []
@@ -73,14 +75,16 @@ def test_adaptation_never_changes_training_predictions() -> None:
         out = []
         for s, trained in zip(train, model.sessions, strict=True):
             mu, sigma = model.predict(
-                model.features(s.images_mm), trained.states[:, :2], s.depths_mm[:, None]
+                model.features(s.images_mm, s.calibration),
+                trained.states[:, :2],
+                s.depths_mm[:, None],
             )
             out += [mu, sigma]
         return out
 
     before = predictions()
     for s in small_sessions()[TRAIN_SESSIONS:]:
-        f = model.features(s.images_mm)
+        f = model.features(s.images_mm, s.calibration)
         tracker = TrendTracker(model)
         for i in range(len(s)):
             tracker.add(f[i], s.depths_mm[i], s.weights_g[i], s.times_s[i])
@@ -98,8 +102,8 @@ def test_no_trend_model_over_the_same_features() -> None:
     flat = train_model(train, cfg, base=model)
     assert flat.trend_dim == 0
     s = small_sessions()[-1]
-    f = flat.features(s.images_mm[:3])
-    assert np.array_equal(f, model.features(s.images_mm[:3]))  # the same frozen F
+    f = flat.features(s.images_mm[:3], s.calibration)
+    assert np.array_equal(f, model.features(s.images_mm[:3], s.calibration))  # the same F
     tracker = TrendTracker(flat)
     post = tracker.add(f[0], 30.0, 5.0, 0.0)
     mu, sigma = post.predict(flat, f[1], [20.0, 40.0], 30.0)

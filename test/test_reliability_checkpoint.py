@@ -146,7 +146,20 @@ DAMAGE = {
     'config unknown field': (_set('config', 'magic', value=1), 'magic'),
     'config wrong type': (_set('config', 'hidden', value='64'), 'hidden'),
     'sessions not a list': (_set('sessions', value={'a': 1}), 'sessions'),
-    'format version 2': (_set('version', value=2), 'version 2'),
+    'calibrations missing': (_drop('calibrations'), 'calibrations'),
+    'calibration unknown field': (
+        _set('calibrations', value=[{'mm_per_px': 1.0, 'focal_px': 3.0}]),
+        'calibrations[0]: unknown calibration field',
+    ),
+    'calibration out of range': (
+        _set('calibrations', value=[{'floor_mm': -1.0}]),
+        'floor_mm must be > 0',
+    ),
+    'session calibration index out of range': (
+        _set('sessions', 0, 'calibration', value=99),
+        'sessions[0].calibration must be -1 or an index',
+    ),
+    'format version 3': (_set('version', value=3), 'version 3'),
     'format version as text': (_set('version', value='1'), 'version'),
     'another format': (_set('format', value='some_other_model'), 'not a trendid_ros'),
     'no format key': (_drop('format'), 'not a trendid_ros'),

@@ -88,7 +88,7 @@ class _Stamps:
 
 def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
     """Feed one session's labelled grasps to the node's Trend worker (in this thread)."""
-    feats = node.model.features(session.images_mm)
+    feats = node.model.features(session.images_mm, session.calibration)
     for i in range(len(session)):
         node._worker.apply(
             LabelledItem(

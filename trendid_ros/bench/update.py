@@ -137,7 +137,7 @@ def warm_finetune_times(
     every grasp so far); the shots' fit (``shot_steps``) is untimed; F is prefetched.
     """
     cache = FeatureCache(base)
-    cache.prefetch(session.images_mm)
+    cache.prefetch(session.images_mm, session.calibration)
     adapter = FinetuneAdapter(cache, cfg)
     adapter.learn([session.grasp(i) for i in range(shots)])
     return time_calls(lambda i: adapter.learn([session.grasp(shots + i)]), len(session) - shots)
@@ -148,7 +148,10 @@ def bench_update(
 ) -> dict[str, Any]:
     """``update.{p50_ms, p99_ms, finetune_p99_ms, ...}`` (module docstring)."""
     with torch_threads(cfg.node_threads):
-        feats = [np.asarray(model.features(s.images_mm), dtype=np.float64) for s in sessions]
+        feats = [
+            np.asarray(model.features(s.images_mm, s.calibration), dtype=np.float64)
+            for s in sessions
+        ]
         trend_times(model, sessions[0], feats[0])  # warm-up
         parts = [
             trend_times(model, s, f)

@@ -12,6 +12,7 @@ import torch
 from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.cli import bag_topics
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
+from trendid_ros.core.model.config import MODEL_INPUTS
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
@@ -57,6 +58,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=_TRAIN.model.trend_dim,
         metavar='D',
         help='dimension of the Trend ID (0: no Trend; default %(default)s)',
+    )
+    parser.add_argument(
+        '--inputs',
+        choices=MODEL_INPUTS,
+        default=_TRAIN.model.inputs,
+        help='what the model sees of an image: both (CNN features and footprint volumes, which '
+        "need each session's cell calibration, as bags from `trendid simulate` carry), volume, "
+        'or cnn (the CNN only; for bags without a calibration) (default %(default)s)',
     )
     parser.add_argument(
         '--stage1-epochs',
@@ -156,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
             state_mm_per_px(sessions, args.mm_per_px)
         cfg = replace(
             _TRAIN,
-            model=replace(_TRAIN.model, trend_dim=args.trend_dim),
+            model=replace(_TRAIN.model, trend_dim=args.trend_dim, inputs=args.inputs),
             seed=args.train_seed,
             stage1_epochs=args.stage1_epochs,
             stage2_epochs=args.stage2_epochs,

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model import (
     EstimatorConfig,
@@ -46,13 +47,27 @@ class FeatureCache:
     """Features f = F(image) under one model's frozen F, computed once per distinct image.
 
     Images are keyed by a digest of their bytes, so a session's images can be computed in
-    one batch up front (`prefetch`: inputs only, never labels) and looked up later.
+    one batch up front (`prefetch`: inputs only, never labels, with the session's cell
+    calibration) and looked up later. An image's features are those of the calibration in
+    force when it was first seen: the one given to `prefetch`, else the cache's
+    ``calibration`` (an image belongs to one cell).
     """
 
-    def __init__(self, model: GraspModel) -> None:
+    def __init__(
+        self,
+        model: GraspModel,
+        calibration: CellCalibration | None = None,
+        _memo: dict[bytes, FloatArray] | None = None,
+    ) -> None:
         self.model = model
         """The model whose F computes the features."""
-        self._memo: dict[bytes, FloatArray] = {}
+        self.calibration = calibration
+        """Cell calibration of images not prefetched (None: the model's training one)."""
+        self._memo: dict[bytes, FloatArray] = {} if _memo is None else _memo
+
+    def at(self, calibration: CellCalibration | None) -> FeatureCache:
+        """The same cache (shared memo) computing new images with another calibration."""
+        return FeatureCache(self.model, calibration, self._memo)
 
     @staticmethod
     def _key(image: ImageArray) -> bytes:
@@ -61,12 +76,16 @@ class FeatureCache:
         h.update(a.tobytes())
         return h.digest()
 
-    def prefetch(self, images_mm: ImageArray) -> None:
-        """Compute the features of (N, H, W) images not seen yet, in one batch."""
+    def prefetch(self, images_mm: ImageArray, calibration: CellCalibration | None = None) -> None:
+        """Compute the features of (N, H, W) images not seen yet, in one batch.
+
+        ``calibration``: theirs (None: the cache's ``calibration``).
+        """
         keys = [self._key(im) for im in images_mm]
         todo = [i for i, k in enumerate(keys) if k not in self._memo]
         if todo:
-            feats = self.model.features(images_mm[todo])
+            cal = self.calibration if calibration is None else calibration
+            feats = self.model.features(images_mm[todo], cal)
             for i, f in zip(todo, feats, strict=True):
                 self._memo[keys[i]] = np.asarray(f, dtype=np.float64)
 

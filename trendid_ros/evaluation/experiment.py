@@ -10,9 +10,10 @@ Pooled over the split's unseen sessions, each method gets one (MAE, NLL, coverag
 the report gives their mean and std over splits. The few-shot curve scores each method
 adapted on the first M shots only (then frozen) on the common grasps i >= max sweep, so that
 curves over M compare like with like. At M = shots also: the ablation models
-(``trend`` protocol), forgetting, the closed loop on the unseen environments (every adaptive
-method as a policy, with the plant metrics `plant_metrics`), the MAE per executed-depth bin,
-and R^2 of the true latent state explained by z.
+(``trend`` protocol), the model-inputs ablation (a Trend model per `ModelConfig.inputs`,
+online ``trend`` and hindsight), forgetting, the closed loop on the unseen environments
+(every adaptive method as a policy, with the plant metrics `plant_metrics`), the MAE per
+executed-depth bin, and R^2 of the true latent state explained by z.
 
 Latent R^2 (the simulator knows the true latent state x): an affine map x ~ z W + b is fitted
 on the training trajectories (R^2 there); applied to the unseen sessions' online estimates it
@@ -122,6 +123,11 @@ class SplitResult:
     """few_shot[M][method]: adapted on M shots then frozen, scored on grasps i >= max sweep."""
     ablation: dict[str, Scores] = field(default_factory=dict)
     """Prequential scores at M = shots of each ablation model."""
+    inputs: dict[str, dict[str, Scores]] = field(default_factory=dict)
+    """inputs[model inputs]['online' | 'hindsight']: the Trend model with those inputs at
+    M = shots, online (``trend``) and in hindsight (``hindsight_trend``)."""
+    inputs_train_s: dict[str, float] = field(default_factory=dict)
+    """Training seconds of each model-inputs row's Trend model."""
     trend_max_abs_change_g: float = float('nan')
     """Max |change| of the Trend model's training predictions after adaptation, g."""
     finetune_train_mae_change_g: float = float('nan')
@@ -165,7 +171,8 @@ def _train_predictions(model: GraspModel, sessions: Sequence[Session]) -> Predic
     parts = []
     for s in sessions:
         z = trained[s.name].states[:, :d]
-        mu, sigma = model.predict(model.features(s.images_mm), z, s.depths_mm[:, None])
+        f = model.features(s.images_mm, s.calibration)
+        mu, sigma = model.predict(f, z, s.depths_mm[:, None])
         parts.append(Predictions(np.arange(len(s)), s.weights_g, mu[:, 0], sigma[:, 0]))
     return Predictions.concat(parts)
 
@@ -230,6 +237,8 @@ class SplitRunner:
                 self.result.ablation[name] = Predictions.concat(parts).scores()
                 self.result.rejected[f'ablation.{name}'] = sum(a.rejected for a in adapters)
                 self._timed('prequential_ablations', t0)
+            for name in cfg.inputs_ablation:
+                self._inputs_row(name, tc, model, trend_f)
         t0 = time.perf_counter()
         self._closed_loop(trend_f, base_f)
         self._timed('closed_loop', t0)
@@ -239,6 +248,37 @@ class SplitRunner:
         self.result.train_fit['trend'] = before.scores()
         self._latent(model)
         return self.result
+
+    def _inputs_row(
+        self, inputs: str, tc: TrainConfig, model: GraspModel, features: FeatureCache
+    ) -> None:
+        """The model-inputs ablation's row: online trend and hindsight of a model with inputs."""
+        cfg = self.cfg
+        if inputs == tc.model.inputs:
+            self.result.inputs_train_s[inputs] = self.result.seconds['train_trend']
+        else:
+            t0 = time.perf_counter()
+            itc = replace(tc, model=replace(tc.model, inputs=inputs))
+            model = train_model(self.train, itc, progress=self.progress)
+            self.result.inputs_train_s[inputs] = time.perf_counter() - t0
+            self._timed('train_inputs', t0, f' ({inputs})')
+            features = self._features(model)
+        t0 = time.perf_counter()
+        adapters = [TrendAdapter(features, cfg.tracker) for _ in self.unseen]
+        online = [
+            run_prequential(_given(a), s, cfg.shots)
+            for s, a in zip(self.unseen, adapters, strict=True)
+        ]
+        hindsight = [
+            run_hindsight(lambda _u: HindsightAdapter(features, EstimatorConfig()), s, cfg.shots)
+            for s in self.unseen
+        ]
+        self.result.inputs[inputs] = {
+            'online': Predictions.concat(online).scores(),
+            'hindsight': Predictions.concat(hindsight).scores(),
+        }
+        self.result.rejected[f'inputs.{inputs}'] = sum(a.rejected for a in adapters)
+        self._timed('prequential_inputs', t0)
 
     def _tune(self, tc: TrainConfig) -> Picked:
         """Train on an inner split of the training sessions, pick every competitor's grid."""
@@ -253,14 +293,14 @@ class SplitRunner:
         caches = FeatureCache(model), FeatureCache(base)
         for s in sessions:
             for c in caches:
-                c.prefetch(s.images_mm)
+                c.prefetch(s.images_mm, s.calibration)
         return pick(*caches, sessions, cfg.shots, cfg.tracker)
 
     def _features(self, model: GraspModel) -> FeatureCache:
         """A feature cache of the model, filled with the unseen sessions' images."""
         cache = FeatureCache(model)
         for s in self.unseen:
-            cache.prefetch(s.images_mm)
+            cache.prefetch(s.images_mm, s.calibration)
         return cache
 
     def _prequential(self, model: FeatureCache, base: FeatureCache) -> None:
@@ -350,7 +390,7 @@ class SplitRunner:
         return factories, trends, finetunes
 
     def _finetune_forgetting(self, base: GraspModel, adapters: Sequence[FinetuneAdapter]) -> None:
-        feats = [base.features(s.images_mm) for s in self.train]
+        feats = [base.features(s.images_mm, s.calibration) for s in self.train]
         y = np.concatenate([s.weights_g for s in self.train])
         preds = [
             base.predict(f, None, s.depths_mm[:, None])
@@ -378,8 +418,9 @@ class SplitRunner:
         fixed = best_fixed_depth(self.train, candidates, cfg.target, cfg.tolerance)
         self.result.fixed_depth_mm = float(candidates[fixed])
         runs: dict[str, list[ClosedLoopRun]] = {p: [] for p in POLICIES}
-        for index in self.split.unseen:
-            factories = self._factories(model, base)[0]
+        for index, session in zip(self.split.unseen, self.unseen, strict=True):
+            cal = session.calibration  # the environment's cell: its calibration
+            factories = self._factories(model.at(cal), base.at(cal))[0]
             unlabelled = _closed_loop_inputs(index)
             for name in POLICIES:
                 cell = session_cell(cfg.sim, index)
@@ -483,6 +524,7 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
     rows = [*result.scores[shots].items(), *((f'abl:{k}', v) for k, v in result.ablation.items())]
     for name, sc in rows:
         table.row(name, [f'{sc.mae_g:.3f}', f'{sc.nll:.3f}', f'{sc.coverage90:.3f}'])
+    print_inputs({k: [v] for k, v in result.inputs.items()}, result.inputs_train_s, out)
     cl = '  '.join(f'{k} {v:.3f}' for k, v in result.closed_loop.items())
     print(f'closed-loop success: {cl}', file=out)
     print(
@@ -495,6 +537,39 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
         print(f'diverged Trend updates skipped: {rej}', file=out)
     secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
     print(f'seconds: {secs}', file=out, flush=True)
+
+
+def print_inputs(
+    rows: dict[str, list[dict[str, Scores]]], train_s: dict[str, float], out: TextIO
+) -> None:
+    """The model-inputs ablation: online trend and hindsight per model input.
+
+    Mean +- std over splits where there are several.
+    """
+    if not rows:
+        return
+    table = Table(
+        'model inputs (the Trend model seeing cnn: F(x), volume: V(a_k), both), M = shots',
+        ('online MAE g', 'online NLL', 'cover90', 'hindsight MAE g', 'train s'),
+        out,
+        width=22,
+    )
+
+    def cell(values: list[float]) -> str:
+        return format_pm(values) if len(values) > 1 else f'{values[0]:.3f}'
+
+    for name, got in rows.items():
+        on, hs = [g['online'] for g in got], [g['hindsight'] for g in got]
+        table.row(
+            f'in:{name}',
+            [
+                cell([x.mae_g for x in on]),
+                cell([x.nll for x in on]),
+                cell([x.coverage90 for x in on]),
+                cell([x.mae_g for x in hs]),
+                f'{train_s[name]:.1f}',
+            ],
+        )
 
 
 def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> None:
@@ -526,6 +601,14 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
                 format_pm([x.coverage90 for x in sc]),
             ],
         )
+    rows = {
+        name: [r.inputs[name] for r in results if name in r.inputs] for name in results[0].inputs
+    }
+    train_s = {
+        name: float(np.mean([r.inputs_train_s[name] for r in results if name in r.inputs]))
+        for name in rows
+    }
+    print_inputs(rows, train_s, out)
     cl = Table(
         'closed loop (grasps after the shots; plant: cv = std/mean, give-away = mean g above '
         'target, under-fill = fraction below target - tol)',

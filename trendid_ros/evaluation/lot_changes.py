@@ -238,9 +238,10 @@ def run_loop(
     cell = env.cell(ec.sim)
     candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
     success, errors = [], []
+    cal = ec.sim.calibration(env.factory)
     for _ in range(cfg.grasps):
         image, t_s = cell.observe()
-        feat = np.asarray(model.features(image[None])[0], dtype=np.float64)
+        feat = np.asarray(model.features(image[None], cal)[0], dtype=np.float64)
         mu, sigma = tracker.posterior.predict(model, feat, candidates, t_s)
         k = choose_depth(candidates, mu, sigma, ec.target, ec.tolerance, 'max_in_tolerance')
         w = float(cell.grasp(float(candidates[k])))

@@ -157,7 +157,7 @@ def play_offline(cfg: SimConfig, env: Environment, model: GraspModel, n: int) ->
     for j in range(n):
         images[j], times[j] = cell.observe()
         weights[j] = cell.grasp(float(depths[j]))
-    feats = np.asarray(model.features(images), dtype=np.float64)
+    feats = np.asarray(model.features(images, cfg.calibration(env.factory)), dtype=np.float64)
     return LotData(env, feats, depths, weights, times)
 
 

@@ -13,6 +13,10 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
   ``few_shot.<M>.<method>...``: adapted on M shots then frozen, scored on grasps i >=
   ``few_shot.scored_from_grasp`` (= max sweep) so that every M scores the same grasps;
 - ``ablation.<name>.{mae_g, nll, coverage90}`` (over the first ``ablation_splits`` splits);
+- ``inputs.<cnn|volume|both>.{mae_g, nll, coverage90, hindsight_mae_g, hindsight_nll,
+  hindsight_coverage90}`` (each with ``_std``) and ``train_s``, ``splits``,
+  ``rejected_updates``: the Trend model per model input (`ModelConfig.inputs`), online
+  (``trend``) and in hindsight at M = shots, over the first ``ablation_splits`` splits;
 - ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
   factor (`experiment` docstring);
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
@@ -135,6 +139,18 @@ def build_report(
                 'splits': len(got),
                 'rejected_updates': sum(r.rejected[f'ablation.{name}'] for r in got),
             }
+    inputs: dict[str, JsonValue] = {}
+    for name in cfg.inputs_ablation:
+        got = [r for r in results if name in r.inputs]
+        if got:
+            hindsight = _scores([r.inputs[name]['hindsight'] for r in got])
+            inputs[name] = {
+                **_scores([r.inputs[name]['online'] for r in got]),
+                **{f'hindsight_{k}': v for k, v in hindsight.items()},
+                'train_s': mean_std([r.inputs_train_s[name] for r in got])[0],
+                'splits': len(got),
+                'rejected_updates': sum(r.rejected[f'inputs.{name}'] for r in got),
+            }
     methods['trend']['rejected_updates'] = sum(r.rejected['trend'] for r in results)
     rates = {name: mean_std([r.closed_loop[name] for r in results]) for name in POLICIES}
     closed: dict[str, dict[str, float]] = {
@@ -195,6 +211,7 @@ def build_report(
         'sweep': sweep,
         'few_shot': few_shot,
         'ablation': ablation,
+        'inputs': inputs,
         'train_fit': {
             name: _scores([r.train_fit[name] for r in results]) for name in ('trend', 'no_trend')
         },

@@ -161,7 +161,7 @@ def _pick(
 def _cache(model: GraspModel, sessions: Sequence[Session]) -> FeatureCache:
     cache = FeatureCache(model)
     for s in sessions:
-        cache.prefetch(s.images_mm)
+        cache.prefetch(s.images_mm, s.calibration)
     return cache
 
 

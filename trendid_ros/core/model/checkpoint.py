@@ -5,7 +5,12 @@ A checkpoint is a dict of plain values and tensors (nothing else is unpickled):
     format 'trendid_ros.grasp_model', version, package_version,
     config (ModelConfig.to_dict), extractor / head (state dicts),
     feature_mean, feature_std (Df,), prior_mean (2d,), prior_cov (2d, 2d),
-    sessions: [{name, times_s (n,), states (n, 2d)}] (trained Trend trajectories), info.
+    calibrations: [CellCalibration.to_dict] (the training sessions' distinct calibrations),
+    sessions: [{name, times_s (n,), states (n, 2d), calibration (index into calibrations,
+    -1: none)}] (trained Trend trajectories), info.
+
+Version 1 (before footprint volumes) has no calibrations and no ``inputs`` in its config: it
+loads as a model with inputs ``cnn``, which it is.
 
 Anything else (a missing, truncated or foreign file, a pickle with code in it, wrong shapes,
 non-finite numbers) raises `CheckpointError` naming the file and the problem.
@@ -22,6 +27,7 @@ from typing import Any
 import torch
 
 from trendid_ros import __version__
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model.config import ModelConfig
 from trendid_ros.core.model.errors import CheckpointError, ModelConfigError
 from trendid_ros.core.model.extractor import FeatureCNN
@@ -30,8 +36,10 @@ from trendid_ros.core.model.head import WeightHead
 
 FORMAT = 'trendid_ros.grasp_model'
 """Value of the ``format`` key."""
-VERSION = 1
-"""Checkpoint layout version this code reads and writes."""
+VERSION = 2
+"""Checkpoint layout version this code writes."""
+READS = (1, 2)
+"""Checkpoint layout versions this code reads (module docstring)."""
 
 
 def save_checkpoint(model: GraspModel, path: str | Path) -> None:
@@ -48,11 +56,13 @@ def save_checkpoint(model: GraspModel, path: str | Path) -> None:
         'feature_std': model.feature_std,
         'prior_mean': torch.from_numpy(model.prior.mean.copy()),
         'prior_cov': torch.from_numpy(model.prior.cov.copy()),
+        'calibrations': [c.to_dict() for c in model.calibrations],
         'sessions': [
             {
                 'name': s.name,
                 'times_s': torch.from_numpy(s.times_s.copy()),
                 'states': torch.from_numpy(s.states.copy()),
+                'calibration': _calibration_index(model, s),
             }
             for s in model.sessions
         ],
@@ -65,6 +75,17 @@ def save_checkpoint(model: GraspModel, path: str | Path) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _calibration_index(model: GraspModel, session: TrainedTrend) -> int:
+    """Position of the session's calibration in the model's (-1: none)."""
+    if session.calibration is None:
+        return -1
+    if session.calibration not in model.calibrations:
+        raise CheckpointError(
+            f"session {session.name}: its calibration is not among the model's calibrations"
+        )
+    return model.calibrations.index(session.calibration)
 
 
 def load_checkpoint(path: str | Path) -> GraspModel:
@@ -119,15 +140,19 @@ def _tensor(blob: dict[str, Any], key: str, shape: tuple[int, ...]) -> torch.Ten
 def _from_blob(blob: object) -> GraspModel:
     if not isinstance(blob, dict) or blob.get('format') != FORMAT:
         raise CheckpointError(f'not a trendid_ros grasp model (no format {FORMAT!r})')
-    if blob.get('version') != VERSION:
+    version = blob.get('version')
+    if isinstance(version, bool) or version not in READS:
         raise CheckpointError(
-            f'checkpoint version {blob.get("version")!r}, this trendid_ros reads {VERSION}'
+            f'checkpoint version {version!r}, this trendid_ros reads {list(READS)}'
         )
+    raw_cfg = blob.get('config')
+    if version == 1 and isinstance(raw_cfg, dict):
+        raw_cfg = {**raw_cfg, 'inputs': 'cnn'}  # before volumes: the CNN's features only
     try:
-        cfg = ModelConfig.from_dict(blob.get('config'))
+        cfg = ModelConfig.from_dict(raw_cfg)
     except (ModelConfigError, TypeError) as exc:
         raise CheckpointError(f'bad model config: {exc}') from exc
-    df, d = cfg.feature_dim + 1, cfg.trend_dim
+    df, d = cfg.feature_size, cfg.trend_dim
     extractor, head = FeatureCNN(cfg), WeightHead(cfg, df + d)
     for name, module in (('extractor', extractor), ('head', head)):
         state = blob.get(name)
@@ -152,6 +177,7 @@ def _from_blob(blob: object) -> GraspModel:
         isinstance(k, str) and isinstance(v, float | int) for k, v in info.items()
     ):
         raise CheckpointError('info must map names to numbers')
+    calibrations = _calibrations(blob.get('calibrations', [] if version == 1 else None))
     return GraspModel(
         cfg,
         extractor,
@@ -159,12 +185,26 @@ def _from_blob(blob: object) -> GraspModel:
         _tensor(blob, 'feature_mean', (df,)),
         std,
         prior,
-        _sessions(blob.get('sessions'), d),
+        _sessions(blob.get('sessions'), d, calibrations),
         {k: float(v) for k, v in info.items()},
+        calibrations,
     )
 
 
-def _sessions(raw: object, d: int) -> tuple[TrainedTrend, ...]:
+def _calibrations(raw: object) -> tuple[CellCalibration, ...]:
+    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
+        raise CheckpointError('calibrations must be a list of calibration dicts')
+    try:
+        return tuple(
+            CellCalibration.from_dict(c, where=f'calibrations[{k}]') for k, c in enumerate(raw)
+        )
+    except CalibrationError as exc:
+        raise CheckpointError(str(exc)) from exc
+
+
+def _sessions(
+    raw: object, d: int, calibrations: tuple[CellCalibration, ...]
+) -> tuple[TrainedTrend, ...]:
     if not isinstance(raw, list):
         raise CheckpointError('sessions must be a list')
     out = []
@@ -175,11 +215,18 @@ def _sessions(raw: object, d: int) -> tuple[TrainedTrend, ...]:
         n = len(times) if isinstance(times, torch.Tensor) and times.ndim == 1 else -1
         if n < 1:
             raise CheckpointError(f'sessions[{k}].times_s must be a 1-D tensor')
+        cal = item.get('calibration', -1)
+        if isinstance(cal, bool) or not isinstance(cal, int) or not -1 <= cal < len(calibrations):
+            raise CheckpointError(
+                f'sessions[{k}].calibration must be -1 or an index into the '
+                f'{len(calibrations)} calibrations, got {cal!r}'
+            )
         out.append(
             TrainedTrend(
                 item['name'],
                 readonly(_tensor(item, 'times_s', (n,)).numpy()),
                 readonly(_tensor(item, 'states', (n, 2 * d)).numpy()),
+                calibrations[cal] if cal >= 0 else None,
             )
         )
     return tuple(out)

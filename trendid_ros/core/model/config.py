@@ -2,7 +2,17 @@
 
 Units inside the model: weights are divided by ``weight_scale_g`` and times by
 ``time_unit_s`` (by default the median interval between two grasps of the training data, so a
-"step" is one typical grasp cycle); depths stay in mm.
+"step" is one typical grasp cycle); depths stay in mm; footprint volumes are divided by
+``volume_scale_mm3``.
+
+The raw feature vector of an image, by ``inputs`` (K = ``knots``, a_k the head's knot depths):
+
+    cnn:    [F(x); level]                                    feature_dim + 1 values
+    volume: [level; V(a_k) / s_V; V_cut(a_k) / s_V]          1 + 2 K values
+    both:   [F(x); level; V(a_k) / s_V; V_cut(a_k) / s_V]    feature_dim + 1 + 2 K values
+
+(V, V_cut: `trendid_ros.core.volume`, from the native-resolution image and the cell
+calibration; s_V = ``volume_scale_mm3``).
 """
 
 from __future__ import annotations
@@ -12,6 +22,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trendid_ros.core.model.errors import ModelConfigError
+
+MODEL_INPUTS = ('both', 'volume', 'cnn')
+"""What G sees of an image besides z (module docstring): the CNN's features and the footprint
+volumes, the volumes alone, or the CNN's features alone (the model before volumes)."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +87,14 @@ class TrendLossConfig:
 class ModelConfig:
     """Architecture, input normalisation and output ranges of F and G."""
 
+    inputs: str = 'both'
+    """What G sees of an image (`MODEL_INPUTS`, module docstring): ``both`` (CNN features and
+    footprint volumes), ``volume`` (volumes and the surface level, no CNN: F is kept untrained
+    so that every checkpoint has the same layout), ``cnn`` (CNN features and level only; what
+    a checkpoint from before this field is)."""
+    volume_scale_mm3: float = 30000.0
+    """Volume unit s_V, mm^3 (set at training to the training images' mean V at the deepest
+    knot, so that the volume features are ~0..1 before the feature normalisation)."""
     input_px: int = 32
     """Side of the square network input; images are centre-cropped square and resized to it."""
     region_mm: float = 0.0
@@ -93,7 +115,8 @@ class ModelConfig:
     bottleneck: int = 8
     """Channels of the 1x1 conv before the flatten of F (fewer weights to overfit)."""
     feature_dim: int = 16
-    """Dimension Df of the feature vector f (the CNN's output; plus one surface-level value)."""
+    """Dimension of the CNN's output F(x) (the feature vector f adds the surface level and, with
+    volumes, 2 K values: `feature_size`)."""
     trend_dim: int = 2
     """Dimension d of the Trend ID z (0: no Trend input, the no-trend baseline)."""
     hidden: int = 64
@@ -119,6 +142,8 @@ class ModelConfig:
     """Loss weights and scales of the Trend state-space."""
 
     def __post_init__(self) -> None:
+        if self.inputs not in MODEL_INPUTS:
+            raise ModelConfigError(f'inputs must be one of {MODEL_INPUTS}, got {self.inputs!r}')
         if self.input_px < 8 or self.input_px % 8:
             raise ModelConfigError(f'input_px must be a multiple of 8 >= 8, got {self.input_px}')
         if len(self.channels) < 2 or min(self.channels) < 1:
@@ -139,12 +164,29 @@ class ModelConfig:
             'weight_scale_g',
             'time_unit_s',
             'sigma_scale',
+            'volume_scale_mm3',
         )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ModelConfigError(f'{name} must be > 0')
         if not self.region_mm >= 0:
             raise ModelConfigError(f'region_mm must be >= 0 (0: unknown), got {self.region_mm}')
+
+    @property
+    def uses_cnn(self) -> bool:
+        """Whether f holds the CNN's features F(x)."""
+        return self.inputs != 'volume'
+
+    @property
+    def uses_volume(self) -> bool:
+        """Whether f holds the footprint volumes (and so needs a cell calibration)."""
+        return self.inputs != 'cnn'
+
+    @property
+    def feature_size(self) -> int:
+        """Df: length of the feature vector f (module docstring)."""
+        cnn = self.feature_dim if self.uses_cnn else 0
+        return cnn + 1 + (2 * self.knots if self.uses_volume else 0)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of numbers, strings and lists (what a checkpoint stores)."""
@@ -179,7 +221,11 @@ def _typed(cls: type, raw: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, value in raw.items():
         default = getattr(cls(), name)
-        if isinstance(default, tuple):
+        if isinstance(default, str):
+            if not isinstance(value, str):
+                raise ModelConfigError(f'{cls.__name__}.{name} must be a string, got {value!r}')
+            out[name] = value
+        elif isinstance(default, tuple):
             if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
                 raise ModelConfigError(f'{cls.__name__}.{name} must hold ints')
             out[name] = tuple(int(v) for v in value)

@@ -6,7 +6,8 @@
     head:   conv1x1(c_last -> bottleneck) -> ReLU6 -> flatten (keeps where the relief is
             relative to the centred gripper footprint) -> linear -> f_cnn (feature_dim)
 
-The full feature vector is f = [f_cnn; level] (`preprocess`), feature_dim + 1 values.
+The feature vector f starts with f_cnn (`inputs`: then the surface level of `preprocess` and,
+with volumes, the footprint volumes).
 """
 
 from __future__ import annotations

@@ -1,11 +1,14 @@
 """`GraspModel`: the frozen F and G with everything a checkpoint describes.
 
-    f         = ([F(x); level] - feature_mean) / feature_std    (B, Df), Df = feature_dim + 1
+    f         = (raw - feature_mean) / feature_std               (B, Df)
+    raw       = [F(x); level; V(a_k) / s_V; V_cut(a_k) / s_V]    parts by config.inputs
     mu, sigma = weight_scale_g * G([f; z])(a)                     grams, for every depth a
 
-With ``z = None`` a Trend model predicts at the population mean z of its training sessions'
-start states (no Trend information). The modules are in eval mode with requires_grad False:
-nothing a caller does through this class changes a parameter.
+(`inputs`; Df = `ModelConfig.feature_size`). The volumes need the cell calibration of the
+images: `features` takes it, or uses the training one (`GraspModel.calibration`). With
+``z = None`` a Trend model predicts at the population mean z of its training sessions' start
+states (no Trend information). The modules are in eval mode with requires_grad False: nothing
+a caller does through this class changes a parameter.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model.config import ModelConfig
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import HeadArrays, WeightHead
 from trendid_ros.core.model.inference import inference_copy
-from trendid_ros.core.model.preprocess import preprocess
+from trendid_ros.core.model.inputs import assemble, volume_features
+from trendid_ros.core.model.preprocess import as_image_batch, preprocess
 from trendid_ros.core.session import FloatArray
 
 FEATURE_BATCH = 256
@@ -46,6 +51,8 @@ class TrainedTrend:
     """(n,) grasp times, s."""
     states: FloatArray
     """(n, 2d) Trend states Z_i = [z_i; zdot_i] at the grasps."""
+    calibration: CellCalibration | None = None
+    """The session's cell calibration (None: the session had none)."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,7 @@ class GraspModel:
         prior: TrendPrior,
         sessions: tuple[TrainedTrend, ...] = (),
         info: dict[str, float] | None = None,
+        calibrations: tuple[CellCalibration, ...] = (),
     ) -> None:
         self.config = config
         """Self-described configuration: input size, Trend dimension, depth range, units."""
@@ -92,25 +100,61 @@ class GraspModel:
         """Trained Trend trajectory of every training session."""
         self.info = dict(info or {})
         """Training facts: seconds, samples, epochs (numbers only)."""
+        self.calibrations = tuple(calibrations)
+        """The distinct cell calibrations of the training sessions, in order of first use."""
 
     @property
     def feature_dim(self) -> int:
-        """Df: length of a feature vector (the CNN's features plus the surface level)."""
-        return self.config.feature_dim + 1
+        """Df: length of a feature vector (`ModelConfig.feature_size`)."""
+        return self.config.feature_size
+
+    @property
+    def calibration(self) -> CellCalibration | None:
+        """The training calibration if every training session shared one, else None."""
+        return self.calibrations[0] if len(self.calibrations) == 1 else None
+
+    def calibration_for(self, calibration: CellCalibration | None) -> CellCalibration | None:
+        """The calibration `features` uses: the given one, else the training one.
+
+        None for a model that sees no volumes; ModelInputError if it does and there is none.
+        """
+        if not self.config.uses_volume:
+            return None
+        if calibration is not None:
+            return calibration
+        if self.calibration is None:
+            raise ModelInputError(
+                f'this model (inputs {self.config.inputs!r}) sees footprint volumes and was '
+                f'trained on {len(self.calibrations)} cell calibrations, so it has no default: '
+                'a cell calibration is required (features(images, calibration))'
+            )
+        return self.calibration
 
     @property
     def trend_dim(self) -> int:
         """d: dimension of the Trend ID (0 for a no-trend model)."""
         return self.config.trend_dim
 
-    def features(self, images_mm: npt.ArrayLike) -> npt.NDArray[np.float32]:
-        """(B, Df) normalised features of depth images (B, H, W) mm (NaN = invalid)."""
+    def features(
+        self, images_mm: npt.ArrayLike, calibration: CellCalibration | None = None
+    ) -> npt.NDArray[np.float32]:
+        """(B, Df) normalised features of depth images (B, H, W) mm (NaN = invalid).
+
+        ``calibration``: the images' cell calibration (None: the training one,
+        `calibration_for`; a model with inputs ``cnn`` ignores it). ModelInputError, with the
+        reason, for an image the volumes cannot be computed from.
+        """
+        cfg = self.config
+        cal = self.calibration_for(calibration)
         parts = []
         with torch.no_grad():
-            x, level = preprocess(images_mm, self.config)
+            images = as_image_batch(images_mm)
+            x, level = preprocess(images, cfg)
+            vol = volume_features(images.numpy(), cal, cfg) if cal is not None else None
             for start in range(0, len(x), FEATURE_BATCH):
                 sl = slice(start, start + FEATURE_BATCH)
-                raw = torch.cat([self.extractor_fast(x[sl]), level[sl, None]], dim=1)
+                cnn = self.extractor_fast(x[sl]) if cfg.uses_cnn else None
+                raw = assemble(cfg, cnn, level[sl], None if vol is None else vol[sl])
                 parts.append((raw - self.feature_mean) / self.feature_std)
         return torch.cat(parts).numpy() if parts else np.zeros((0, self.feature_dim), np.float32)
 

@@ -3,7 +3,10 @@
 Units are set from the data: weight_scale_g = mean weight, time_unit_s = median interval
 between consecutive grasps, depth range = executed depths' range, level_ref_mm = median
 surface distance, region_mm = image side x the sessions' ``mm_per_px`` fact (unset when a
-session lacks it or they disagree), all stored in the checkpoint's ModelConfig. A fraction
+session lacks it or they disagree), volume_scale_mm3 = mean V at the deepest knot, all stored
+in the checkpoint's ModelConfig. A model that sees footprint volumes (``inputs`` both or
+volume) computes them per session with that session's cell calibration (`Session.calibration`,
+required); the checkpoint keeps the calibrations. A fraction
 val_frac of each session's grasps is held out of every loss (validation): it picks the epoch
 of each stage (early stopping) and calibrates sigma.
 
@@ -11,10 +14,12 @@ Stage 1 (F and a head G_1): every session s gets one free static Trend ID e_s, s
 encode which session an image came from to explain the session's weight level; minimise
 
     (1/N) sum_i (y_i - mu_i)^2 / sigma_i^2 + log(2 pi sigma_i^2),
-    [mu_i, sigma_i] = G_1([F(x_i); e_s + n])
+    [mu_i, sigma_i] = G_1([raw_i; e_s + n]),  raw_i = [F(x_i); level_i; v_i] (`inputs`)
 
-with n ~ N(0, z_noise_std^2) and random horizontal/vertical flips of the image (the footprint
-is centred and symmetric). F is then frozen, its features cached and normalised.
+with n ~ N(0, z_noise_std^2) and random horizontal/vertical flips of the CNN's image (the
+footprint is centred and symmetric; the volumes v_i are those of the image as taken). With
+inputs ``volume`` there is no F: only G_1 and the e_s train. F is then frozen, its features
+cached and normalised (the volume entries' std floored: `inputs.VOLUME_STD_FLOOR`).
 
 Stage 2 (F frozen; G and the Trend states): G starts from G_1 (the normalisation folded into
 its first layer), each session from Z_0 = [e_s; 0], eps = 0. Minimise, over all sessions at
@@ -48,11 +53,18 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model.config import ModelConfig
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior, readonly
 from trendid_ros.core.model.head import WeightHead, interp_weights
+from trendid_ros.core.model.inputs import (
+    assemble,
+    feature_std_floor,
+    raw_volumes,
+    volume_scale,
+)
 from trendid_ros.core.model.preprocess import preprocess
 from trendid_ros.core.model.trend import prior_terms, rollout, time_steps, whitening
 from trendid_ros.core.session import Session
@@ -129,6 +141,8 @@ class _Data:
     """(T, 2, S, S) network inputs of all T grasps."""
     level: torch.Tensor
     """(T,) surface level of all grasps."""
+    vol: torch.Tensor | None
+    """(T, 2K) volume features [V; V_cut] / s_V of all grasps (None: the model sees none)."""
     sid: torch.Tensor
     """(T,) session index of every grasp."""
     slot: torch.Tensor
@@ -145,12 +159,18 @@ class _Data:
     """(S, N) True where a grasp is held out for validation."""
 
 
-def _check_sessions(sessions: Sequence[Session]) -> None:
+def _check_sessions(sessions: Sequence[Session], cfg: ModelConfig) -> None:
     if not sessions:
         raise ModelInputError('no training sessions')
     for s in sessions:
         if len(s) < 1:
             raise ModelInputError(f'session {s.name} has no grasps')
+        if cfg.uses_volume and s.calibration is None:
+            raise ModelInputError(
+                f'session {s.name} has no cell calibration: a model with inputs '
+                f"{cfg.inputs!r} computes footprint volumes with each session's calibration "
+                "(record it in the bag's custom_data 'calibration', or train inputs 'cnn')"
+            )
         for name in ('depths_mm', 'weights_g', 'times_s'):
             if not np.all(np.isfinite(getattr(s, name))):
                 raise ModelInputError(f'session {s.name}: {name} has non-finite values')
@@ -194,8 +214,31 @@ def _region_mm(sessions: Sequence[Session], default: float) -> float:
     return side if math.isfinite(side) and side > 0 else default
 
 
+def _volumes(sessions: Sequence[Session], cfg: ModelConfig) -> list[np.ndarray] | None:
+    """(N_s, 2K) raw volumes mm^3 per session, each with its own calibration (None: unused)."""
+    if not cfg.uses_volume:
+        return None
+    out = []
+    for s in sessions:
+        assert s.calibration is not None  # _check_sessions
+        try:
+            out.append(raw_volumes(s.images_mm, s.calibration, cfg))
+        except ModelInputError as err:
+            raise ModelInputError(f'session {s.name}: {err}') from err
+    return out
+
+
+def _distinct(sessions: Sequence[Session]) -> tuple[CellCalibration, ...]:
+    """The sessions' distinct calibrations, in order of first use."""
+    return tuple(dict.fromkeys(s.calibration for s in sessions if s.calibration is not None))
+
+
 def _tensors(
-    sessions: Sequence[Session], cfg: ModelConfig, val_frac: float, gen: torch.Generator
+    sessions: Sequence[Session],
+    cfg: ModelConfig,
+    volumes: list[np.ndarray] | None,
+    val_frac: float,
+    gen: torch.Generator,
 ) -> _Data:
     n = max(len(s) for s in sessions)
     shape = (len(sessions), n)
@@ -218,9 +261,37 @@ def _tensors(
         mask[k, :m] = True
         held = round(val_frac * m) if m > 2 else 0
         val[k, torch.randperm(m, generator=gen)[:held]] = True
+    vol = None
+    if volumes is not None:
+        vol = torch.from_numpy(np.concatenate(volumes) / cfg.volume_scale_mm3).float()
     return _Data(
-        torch.cat(xs), torch.cat(levels), torch.cat(sid), torch.cat(slot), depth, y, tau, mask, val
+        torch.cat(xs),
+        torch.cat(levels),
+        vol,
+        torch.cat(sid),
+        torch.cat(slot),
+        depth,
+        y,
+        tau,
+        mask,
+        val,
     )
+
+
+def _raw(
+    data: _Data,
+    cfg: ModelConfig,
+    idx: torch.Tensor,
+    extractor: FeatureCNN,
+    flip: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Raw features of the grasps idx (`inputs.assemble`); flip: augment the CNN's images."""
+    cnn = None
+    if cfg.uses_cnn:
+        x = data.x[idx]
+        cnn = extractor(_flip(x, flip) if flip is not None else x)
+    vol = data.vol[idx] if data.vol is not None else None
+    return assemble(cfg, cnn, data.level[idx], vol)
 
 
 def gaussian_nll2(y: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -243,9 +314,10 @@ def _stage1(
     """F, G_1, the static session Trend IDs e_s (S, d) and the epoch kept (best validation)."""
     d = cfg.trend_dim
     extractor = FeatureCNN(cfg)
-    head = WeightHead(cfg, cfg.feature_dim + 1 + d)
+    head = WeightHead(cfg, cfg.feature_size + d)
     emb = nn.Parameter(tc.z_noise_std * torch.randn(len(data.y), d, generator=gen))
-    params: list[torch.Tensor] = [*extractor.parameters(), *head.parameters()]
+    cnn_params = list(extractor.parameters()) if cfg.uses_cnn else []
+    params: list[torch.Tensor] = [*cnn_params, *head.parameters()]
     groups: list[dict[str, Any]] = [{'params': params}, {'params': [emb], 'weight_decay': 0.0}]
     opt = torch.optim.AdamW(groups, lr=tc.stage1_lr, weight_decay=tc.weight_decay)
     y_all = data.y[data.sid, data.slot]
@@ -260,7 +332,7 @@ def _stage1(
             idx = order[start : start + tc.stage1_batch]
             if len(idx) < 2:
                 continue
-            f = torch.cat([extractor(_flip(data.x[idx], gen)), data.level[idx, None]], dim=1)
+            f = _raw(data, cfg, idx, extractor, gen)
             z = emb[data.sid[idx]]
             z = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
             mu, sigma = head(torch.cat([f, z], dim=1), a_all[idx, None])
@@ -272,7 +344,7 @@ def _stage1(
         if len(val_idx):
             extractor.eval()
             with torch.no_grad():
-                f = torch.cat([extractor(data.x[val_idx]), data.level[val_idx, None]], dim=1)
+                f = _raw(data, cfg, val_idx, extractor)
                 z = emb[data.sid[val_idx]]
                 mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
                 val = float(gaussian_nll2(y_all[val_idx, None], mu, sigma).mean())
@@ -305,10 +377,13 @@ def _cosine(
     )
 
 
-def _raw_features(extractor: FeatureCNN, data: _Data) -> torch.Tensor:
+def _raw_features(extractor: FeatureCNN, data: _Data, cfg: ModelConfig) -> torch.Tensor:
+    """(T, Df) raw features of every grasp under the frozen F."""
     with torch.no_grad():
-        parts = [extractor(data.x[k : k + 256]) for k in range(0, len(data.x), 256)]
-    return torch.cat([torch.cat(parts), data.level[:, None]], dim=1)
+        idx = torch.arange(len(data.x))
+        return torch.cat(
+            [_raw(data, cfg, idx[k : k + 256], extractor) for k in range(0, len(idx), 256)]
+        )
 
 
 def _fold(head: WeightHead, mean: torch.Tensor, std: torch.Tensor) -> WeightHead:
@@ -434,18 +509,22 @@ def train_model(
     no-trend model, ``trend_dim = 0``, over the same features); G then starts fresh.
     """
     tc = tc or TrainConfig()
-    _check_sessions(sessions)
+    _check_sessions(sessions, base.config if base is not None else tc.model)
     start = time.perf_counter()
     gen = torch.Generator().manual_seed(tc.seed)
     torch.manual_seed(tc.seed)
     if base is None:
         cfg = _units(sessions, tc.model)
+        volumes = _volumes(sessions, cfg)
+        if volumes is not None:
+            cfg = replace(cfg, volume_scale_mm3=volume_scale(np.concatenate(volumes), cfg.knots))
     else:
         cfg = replace(
             tc.model,
             **{k: getattr(base.config, k) for k in _BASE_FIELDS},
         )
-    data = _tensors(sessions, cfg, tc.val_frac, gen)
+        volumes = _volumes(sessions, cfg)
+    data = _tensors(sessions, cfg, volumes, tc.val_frac, gen)
     d = cfg.trend_dim
     epochs1 = 0
     with tqdm(
@@ -456,24 +535,26 @@ def train_model(
     ) as bar:
         if base is None:
             extractor, head1, emb, epochs1 = _stage1(data, cfg, tc, gen, bar)
-            raw = _raw_features(extractor, data)
-            mean, std = raw.mean(0), raw.std(0).clamp_min(1e-4)
+            raw = _raw_features(extractor, data, cfg)
+            mean, std = raw.mean(0), torch.maximum(raw.std(0), feature_std_floor(cfg))
             head = _fold(head1, mean, std)
         else:
             extractor = copy.deepcopy(base.extractor)
             mean, std = base.feature_mean, base.feature_std
-            raw = _raw_features(extractor, data)
-            head = WeightHead(cfg, cfg.feature_dim + 1 + d)
+            raw = _raw_features(extractor, data, cfg)
+            head = WeightHead(cfg, cfg.feature_size + d)
             emb = tc.z_noise_std * torch.randn(len(sessions), d, generator=gen)
         feats = (raw - mean) / std
         head.train()
         z, v, facts = _stage2(feats, data, head, emb, cfg, tc, gen, bar)
     cfg = replace(cfg, sigma_scale=facts['sigma_scale'])
-    calibrated = WeightHead(cfg, cfg.feature_dim + 1 + d)
+    calibrated = WeightHead(cfg, cfg.feature_size + d)
     calibrated.load_state_dict(head.state_dict())
     states = torch.cat([z, v], dim=-1)
     trained = tuple(
-        TrainedTrend(s.name, readonly(s.times_s), readonly(states[k, : len(s)].numpy()))
+        TrainedTrend(
+            s.name, readonly(s.times_s), readonly(states[k, : len(s)].numpy()), s.calibration
+        )
         for k, s in enumerate(sessions)
     )
     info = {
@@ -493,10 +574,14 @@ def train_model(
         _population_prior(states[:, 0], tc.prior_ridge),
         trained,
         info,
+        _distinct(sessions),
     )
 
 
 _BASE_FIELDS = (
+    'inputs',
+    'volume_scale_mm3',
+    'knots',
     'input_px',
     'region_mm',
     'depth_scale_mm',
