@@ -15,6 +15,7 @@ from trendid_ros.core.model.checkpoint import save_checkpoint
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.inputs import knot_depths, raw_volumes
 from trendid_ros.core.volume import footprint_volumes_batch
+from trendid_ros.evaluation.adapters import FeatureCache
 from trendid_ros.nodes.engine import decide
 from trendid_ros.nodes.params import NodeParams
 
@@ -195,3 +196,22 @@ def test_volumes_predict_held_out_grasps_better_than_the_cnn() -> None:
             _online_errors(train_model(small_sessions()[:TRAIN_SESSIONS], tc)).mean()
         )
     assert errs['volume'] <= 0.7 * errs['cnn'], errs
+
+
+def test_feature_cache_computes_each_image_with_its_cells_calibration() -> None:
+    a, b = small_sessions()[:2]
+    assert a.calibration != b.calibration
+    model = _untrained('both', (a, b))
+    cache = FeatureCache(model)
+    cache.prefetch(a.images_mm, a.calibration)
+    tol = {'rtol': 1e-4, 'atol': 1e-4}  # batch sizes take other conv kernels (float32 ulps)
+    np.testing.assert_allclose(
+        cache(list(a.images_mm[:3])), model.features(a.images_mm[:3], a.calibration), **tol
+    )
+    with pytest.raises(ModelInputError, match='a cell calibration is required'):
+        cache.one(b.images_mm[0])  # not prefetched, and the cache has no calibration
+    at_b = cache.at(b.calibration)
+    np.testing.assert_allclose(
+        at_b.one(b.images_mm[0]), model.features(b.images_mm[:1], b.calibration)[0], **tol
+    )
+    assert np.array_equal(cache.one(b.images_mm[0]), at_b.one(b.images_mm[0]))  # shared memo

@@ -3,10 +3,10 @@
 Times `train_model` (what ``trendid train`` runs) with the default `TrainConfig` except
 ``val_frac = 0``: no held-out grasps and no early stopping, so the workload is fixed at every
 grasp for ``stage1_epochs`` stage-1 epochs and ``stage2_epochs`` (1000) full-batch stage-2
-epochs, whatever the data. ``train_threads`` torch threads; data generation is not timed. The sessions are of one
-factory (f1), so that the model has one training calibration, which the node uses until it
-takes the cell's calibration as parameters (a model trained on several factories' volumes has
-no default and the node would refuse every image).
+epochs, whatever the data. ``train_threads`` torch threads; data generation is not timed.
+The sessions are of one factory (f1), so that the model has one training calibration, which
+the node uses until it takes the cell's calibration as parameters (a model trained on
+several factories' volumes has no default and the node would refuse every image).
 ``cpu_seconds``: CPU time of this process (all threads) meanwhile, to read ``seconds`` on a
 busy machine by.
 """

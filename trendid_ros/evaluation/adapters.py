@@ -53,21 +53,18 @@ class FeatureCache:
     ``calibration`` (an image belongs to one cell).
     """
 
-    def __init__(
-        self,
-        model: GraspModel,
-        calibration: CellCalibration | None = None,
-        _memo: dict[bytes, FloatArray] | None = None,
-    ) -> None:
+    def __init__(self, model: GraspModel, calibration: CellCalibration | None = None) -> None:
         self.model = model
         """The model whose F computes the features."""
         self.calibration = calibration
         """Cell calibration of images not prefetched (None: the model's training one)."""
-        self._memo: dict[bytes, FloatArray] = {} if _memo is None else _memo
+        self._memo: dict[bytes, FloatArray] = {}
 
     def at(self, calibration: CellCalibration | None) -> FeatureCache:
         """The same cache (shared memo) computing new images with another calibration."""
-        return FeatureCache(self.model, calibration, self._memo)
+        view = copy.copy(self)
+        view.calibration = calibration
+        return view
 
     @staticmethod
     def _key(image: ImageArray) -> bytes:

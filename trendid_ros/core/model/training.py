@@ -67,7 +67,7 @@ from trendid_ros.core.model.inputs import (
 )
 from trendid_ros.core.model.preprocess import preprocess
 from trendid_ros.core.model.trend import prior_terms, rollout, time_steps, whitening
-from trendid_ros.core.session import Session
+from trendid_ros.core.session import FloatArray, Session
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -214,7 +214,7 @@ def _region_mm(sessions: Sequence[Session], default: float) -> float:
     return side if math.isfinite(side) and side > 0 else default
 
 
-def _volumes(sessions: Sequence[Session], cfg: ModelConfig) -> list[np.ndarray] | None:
+def _volumes(sessions: Sequence[Session], cfg: ModelConfig) -> list[FloatArray] | None:
     """(N_s, 2K) raw volumes mm^3 per session, each with its own calibration (None: unused)."""
     if not cfg.uses_volume:
         return None
@@ -236,7 +236,7 @@ def _distinct(sessions: Sequence[Session]) -> tuple[CellCalibration, ...]:
 def _tensors(
     sessions: Sequence[Session],
     cfg: ModelConfig,
-    volumes: list[np.ndarray] | None,
+    volumes: list[FloatArray] | None,
     val_frac: float,
     gen: torch.Generator,
 ) -> _Data:
