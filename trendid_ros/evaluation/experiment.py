@@ -35,6 +35,7 @@ from typing import TextIO
 
 import numpy as np
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.metrics import (
     FloatArray,
     Scores,
@@ -421,7 +422,7 @@ class SplitRunner:
         for index, session in zip(self.split.unseen, self.unseen, strict=True):
             cal = session.calibration  # the environment's cell: its calibration
             factories = self._factories(model.at(cal), base.at(cal))[0]
-            unlabelled = _closed_loop_inputs(index)
+            unlabelled = _closed_loop_inputs(index, cal)
             for name in POLICIES:
                 cell = session_cell(cfg.sim, index)
                 policy: Policy
@@ -490,11 +491,18 @@ def plant_metrics(weights_g: FloatArray, target_g: float, tol_g: float) -> dict[
     }
 
 
-def _closed_loop_inputs(index: int) -> Unlabelled:
-    """What a method knows of a closed-loop environment before it starts: nothing but a name."""
+def _closed_loop_inputs(index: int, calibration: CellCalibration | None) -> Unlabelled:
+    """What a method knows of a closed-loop environment before it starts: name, calibration."""
     empty = np.zeros(0)
     return Unlabelled(
-        f'closed_loop_{index}', {}, np.zeros((0, 1, 1), np.float32), empty, empty, None, None
+        f'closed_loop_{index}',
+        {},
+        np.zeros((0, 1, 1), np.float32),
+        empty,
+        empty,
+        None,
+        None,
+        calibration,
     )
 
 
