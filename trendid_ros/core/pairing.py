@@ -6,14 +6,22 @@ reports the weight (time ``t_w``). A weight pairs with the most recent decision 
 or before its anchor time::
 
     anchor = t_e   if an executed depth arrived since the previous weight (the latest one)
+             t_o   otherwise, for a load cell stream's settled step (its onset, when the
+                   reading left the previous level: :mod:`trendid_ros.core.scale`)
              t_w   otherwise
     decision = argmax { t_d : t_d <= anchor }
+
+The same rule holds for a camera streaming at any rate (many decisions per cycle) and for one
+frame per cycle: with a streaming camera the executed depth (or the step's onset) marks which
+of the cycle's decisions the grasp used.
 
 The labelled grasp carries the executed depth when there is one (it always comes after its
 decision), else the decided depth, and the time of the decision's image (its header stamp).
 A decision is consumed once; a second weight for it is a duplicate. Decisions older than the
 newest one at or before every possible future anchor can never pair: they are unpaired images,
 handed back by :meth:`GraspPairer.drain_unpaired` so a caller can free what it keeps for them.
+While a stream's step is in motion, :meth:`GraspPairer.hold` keeps the decisions since its
+onset (the step's anchor is in the past when it settles).
 
 Events must come in arrival order with non-decreasing times; anything that cannot be paired is
 rejected with a :class:`Reject` reason and counted, never dropped silently. The logic is pure
@@ -107,6 +115,7 @@ class GraspPairer(Generic[RefT]):
         self._last_t = -math.inf
         self._last_stamp = -math.inf
         self._unpaired: list[RefT] = []
+        self._hold = math.inf
         self.report = PairingReport()
         """Running counts; read at any time."""
 
@@ -143,15 +152,31 @@ class GraspPairer(Generic[RefT]):
             return self._reject(Reject.EXECUTED_SUPERSEDED, superseded[0])
         return None
 
-    def on_weight(self, t_s: float, weight_g: float) -> PairResult[RefT]:
-        """The scale reports a weight: pair it with its decision, or say why not."""
+    def hold(self, onset_s: float | None) -> None:
+        """Keep the decisions a weight measured since onset_s may pair with; None: none.
+
+        A stream's step in motion (:mod:`trendid_ros.core.scale_feed`): its anchor is its onset,
+        in the past when it settles. Cleared by the next weight.
+        """
+        self._hold = math.inf if onset_s is None or not math.isfinite(onset_s) else onset_s
+
+    def on_weight(
+        self, t_s: float, weight_g: float, onset_s: float | None = None
+    ) -> PairResult[RefT]:
+        """The scale reports a weight: pair it with its decision, or say why not.
+
+        ``onset_s``: when the weight began to come (a stream step's onset, <= t_s), the anchor
+        when no executed depth came (module docstring); None: t_s.
+        """
         if not (math.isfinite(t_s) and math.isfinite(weight_g)):
             return self._reject(Reject.NOT_FINITE, t_s)
         if t_s < self._last_t:
             return self._reject(Reject.TIME_BACKWARDS, t_s)
         self._last_t = t_s
+        self._hold = math.inf
         executed, self._executed = self._executed, None
-        anchor = executed[0] if executed is not None else t_s
+        late = t_s if onset_s is None or not math.isfinite(onset_s) else min(onset_s, t_s)
+        anchor = executed[0] if executed is not None else late
         decision = self._latest_at_or_before(anchor)
         result: PairResult[RefT]
         if decision is None:
@@ -185,6 +210,7 @@ class GraspPairer(Generic[RefT]):
             if not d.consumed:
                 self._unpair(d.ref)
         self._executed = None
+        self._hold = math.inf
         return self.drain_unpaired()
 
     def _add_decision(
@@ -205,8 +231,9 @@ class GraspPairer(Generic[RefT]):
         return None
 
     def _prune(self) -> None:
-        """Forget decisions that no future anchor (>= the pending executed time) can select."""
+        """Forget decisions no future anchor (>= pending executed time, held onset) selects."""
         floor = self._executed[0] if self._executed is not None else self._last_t
+        floor = min(floor, self._hold)
         while len(self._decisions) >= 2 and self._decisions[1].t_s <= floor:
             d = self._decisions.popleft()
             if not d.consumed:
