@@ -46,7 +46,11 @@ def test_train_reads_a_cell_bag_by_its_topic_names(tmp_path: Path) -> None:
     out = tmp_path / 'model.pt'
     plain = _run('train', '--bags', str(bag.parent), '--out', str(out), '--quick', '--no-progress')
     assert plain.returncode == 1
-    assert f'topic /depth/image_raw is missing (topics in the bag: [{CELL.image!r}' in plain.stderr
+    assert (  # every missing topic at once; the bag skipped, nothing left to train on
+        'topics /depth/image_raw, /grasp/executed_depth, /scale/weight are missing (topics in '
+        f'the bag: {sorted([CELL.image, CELL.executed_depth, CELL.weight])})'
+    ) in plain.stderr
+    assert 'none of its 1 bags can be used' in plain.stderr
     no_scale = _run('train', '--bags', str(bag.parent), '--out', str(out), *OPTIONS[:-2])
     assert no_scale.returncode == 1
     assert (
@@ -69,7 +73,7 @@ def test_replay_plays_a_cell_bag_into_the_node(tmp_path: Path) -> None:
     assert wrong.returncode == 2
     assert (
         f'{bag}: topic {CELL.weight} carries geometry_msgs/msg/WrenchStamped, expected '
-        'std_msgs/msg/Float64 (scale type wrench?)'
+        'std_msgs/msg/Float64 (a WrenchStamped scale? scale type wrench)'
     ) in wrong.stderr
     report = tmp_path / 'report.json'
     done = _run(

@@ -63,6 +63,7 @@ TYPESTORE = _typestore_with_interfaces()
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 FLOAT64_TYPE = 'std_msgs/msg/Float64'
 WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
+ROI_TYPE = 'sensor_msgs/msg/RegionOfInterest'
 GRASP_PREDICTION_TYPE = 'trendid_interfaces/msg/GraspPrediction'
 TREND_STATE_TYPE = 'trendid_interfaces/msg/TrendState'
 LOT_CHANGE_TYPE = 'trendid_interfaces/msg/LotChange'
@@ -88,7 +89,8 @@ class TopicConfig:
     executed_depth: str = '/grasp/executed_depth'
     """Executed insertion depth, mm, ``std_msgs/msg/Float64``."""
     weight: str = '/scale/weight'
-    """Grasped weight: ``std_msgs/msg/Float64`` grams, or ``WrenchStamped`` (see below)."""
+    """Grasped weight: ``std_msgs/msg/Float64`` grams, or ``WrenchStamped`` (see below); one
+    message per grasp, or a load cell's continuous reading (scale mode ``stream``)."""
     scale_msg_type: ScaleMsgType = 'float64'
     """``float64`` (grams) or ``wrench`` (``geometry_msgs/msg/WrenchStamped``, force.z in N)."""
     image_encoding: ImageEncoding = '16UC1'
@@ -98,6 +100,9 @@ class TopicConfig:
     """``header.frame_id`` of written images."""
     scale_frame_id: str = 'scale'
     """``header.frame_id`` of written ``WrenchStamped`` weights."""
+    roi: str = '/depth/roi'
+    """Optional: ``sensor_msgs/msg/RegionOfInterest`` of the images, as the node takes it on
+    ``depth/roi`` (the reader crops each image to the newest one before it)."""
 
 
 @dataclass(frozen=True)

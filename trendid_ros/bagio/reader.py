@@ -1,10 +1,15 @@
 """Read a cell session bag into a :class:`Session`, pairing messages by the grasp-cycle rule.
 
-Messages are taken in log-time order (the recorder's reception order). Each image is the
-decision of its cycle (:meth:`GraspPairer.on_image`, time = log time, grasp time = header
-stamp); executed depths and weights at their log times. Whatever does not pair is reported in
-:class:`ReadResult`, never dropped silently. Works for any bag of this layout, simulated or
-recorded from a cell (topic names and scale message type from :class:`TopicConfig`).
+Messages are taken in log-time order (the recorder's reception order). Each image, cropped to
+the region of interest (the newest ``depth/roi`` message recorded before it, else the
+``roi`` argument: :mod:`trendid_ros.core.roi`, as the node crops), is a decision (:meth:`
+GraspPairer.on_image`, time = log time, grasp time = header stamp), so a camera streaming at
+any rate pairs as the node pairs it; executed depths at their log times; the scale's messages
+go through :class:`~trendid_ros.core.scale_feed.ScaleFeed` (``per_grasp``: each is a weight;
+``stream``: samples whose settled steps are the weights, at the header stamp of a
+WrenchStamped, else the log time). Whatever does not pair is reported in :class:`ReadResult`,
+never dropped silently. Works for any bag of this layout, simulated or recorded from a cell
+(topic names and scale message type from :class:`TopicConfig`).
 """
 
 from __future__ import annotations
@@ -35,11 +40,21 @@ from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
     IMAGE_TYPE,
     RESERVED_KEYS,
+    ROI_TYPE,
     TYPESTORE,
     WRENCH_TYPE,
     TopicConfig,
 )
-from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, PairingReport, Rejection
+from trendid_ros.core.pairing import (
+    GraspPairer,
+    LabelledGrasp,
+    PairingReport,
+    Reject,
+    Rejection,
+)
+from trendid_ros.core.roi import Roi, RoiError, crop
+from trendid_ros.core.scale import ScaleMode, ScaleReport, SettleConfig
+from trendid_ros.core.scale_feed import ScaleFeed
 from trendid_ros.core.session import FloatArray, ImageArray, Session
 
 _DAMAGE = (
@@ -69,27 +84,55 @@ class ReadResult:
     """Header stamps of the images that no weight paired with."""
     message_counts: dict[str, int] = field(default_factory=dict)
     """Messages read per topic."""
+    scale: ScaleReport | None = None
+    """Stream mode: the samples and settled steps by kind (None: a per-grasp scale)."""
+    overlapped_steps: int = 0
+    """Stream mode: grasp steps refused because a second grasp came before one settled."""
 
     def summary(self) -> str:
-        """One line: grasps paired, images unpaired, rejections by reason."""
+        """One line: grasps paired, images unpaired, rejections by reason (and scale steps)."""
         reasons = ', '.join(f'{r.value} {n}' for r, n in self.report.rejected.items() if n)
-        return (
+        line = (
             f'{self.session.name}: {self.report.paired} labelled grasps, '
             f'{self.report.unpaired_images} unpaired images, '
             f'rejected: {reasons or "none"}'
         )
+        duplicates = self.report.rejected[Reject.DUPLICATE]
+        if self.scale is None and duplicates > max(10, 2 * self.report.paired):
+            line += (
+                ' (more weights than grasps: a scale streaming its reading? --scale-mode stream)'
+            )
+        if self.scale is not None:
+            steps = ', '.join(f'{k.value} {n}' for k, n in self.scale.events.items() if n)
+            overlapped = f', overlapped {self.overlapped_steps}' if self.overlapped_steps else ''
+            line += f'; scale stream: {self.scale.samples} samples, steps: {steps}{overlapped}'
+        return line
 
 
-def _connections(reader: Reader, path: Path, topic: str, msgtype: str) -> list[Connection]:
-    conns = [c for c in reader.connections if c.topic == topic]
-    if not conns:
+def topic_problems(reader: Reader, wanted: dict[str, str], optional: set[str]) -> list[str]:
+    """Every problem of a bag's topics at once: each wanted (topic: type) missing or mistyped.
+
+    Topics in ``optional`` may be missing, not mistyped.
+    """
+    missing = []
+    problems = []
+    for topic, msgtype in wanted.items():
+        types = sorted({c.msgtype for c in reader.connections if c.topic == topic})
+        if not types:
+            if topic not in optional:
+                missing.append(topic)
+            continue
+        wrong = [t for t in types if t != msgtype]
+        if wrong:
+            hint = _HINTS.get((msgtype, wrong[0]), '')
+            problems.append(f'topic {topic} carries {wrong[0]}, expected {msgtype}{hint}')
+    if missing:
         present = sorted({c.topic for c in reader.connections})
-        raise BagTopicError(f'{path}: topic {topic} is missing (topics in the bag: {present})')
-    wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
-    if wrong:
-        hint = _HINTS.get((msgtype, wrong[0]), '')
-        raise BagTopicError(f'{path}: topic {topic} carries {wrong[0]}, expected {msgtype}{hint}')
-    return conns
+        names = (
+            f'topic {missing[0]} is' if len(missing) == 1 else f'topics {", ".join(missing)} are'
+        )
+        problems.insert(0, f'{names} missing (topics in the bag: {present})')
+    return problems
 
 
 _HINTS = {
@@ -176,34 +219,59 @@ def _damaged(path: Path, err: BaseException) -> BagDamagedError:
     )
 
 
-def read_session(path: Path | str, *, topics: TopicConfig = TopicConfig()) -> ReadResult:  # noqa: B008
-    """Read the bag at ``path`` (a rosbag2 directory, or a bare .mcap file)."""
+@dataclass(frozen=True)
+class ReadConfig:
+    """How to read a bag besides its topics: the region of interest and the scale's form."""
+
+    roi: Roi = field(default_factory=Roi)
+    """Crop of every image until the bag's ``depth/roi`` topic says otherwise (the node's
+    ``roi_*`` parameters); the default is the whole frame."""
+    scale_mode: ScaleMode = 'per_grasp'
+    """``per_grasp`` (a message per grasp) or ``stream`` (a continuous reading)."""
+    settle: SettleConfig = field(default_factory=SettleConfig)
+    """The settle rule of a stream (the node's ``scale_settle_*`` parameters)."""
+
+
+def read_session(
+    path: Path | str,
+    *,
+    topics: TopicConfig = TopicConfig(),  # noqa: B008 (frozen, immutable default)
+    config: ReadConfig = ReadConfig(),
+) -> ReadResult:
+    """Read the bag at ``path`` (a rosbag2 directory, or a bare .mcap or .db3 file)."""
     path = Path(path)
     reader = open_bag(path)
     try:
-        return _read(reader, path, topics)
+        return _read(reader, path, topics, config)
     finally:
         reader.close()
 
 
-def _read(reader: Reader, path: Path, topics: TopicConfig) -> ReadResult:
-    kinds: dict[int, str] = {}
-    for kind, topic, msgtype in (
-        ('image', topics.image, IMAGE_TYPE),
-        ('executed', topics.executed_depth, FLOAT64_TYPE),
-        ('weight', topics.weight, msgtype_of(topics.scale_msg_type)),
-    ):
-        for conn in _connections(reader, path, topic, msgtype):
-            kinds[conn.id] = kind
+def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -> ReadResult:
+    by_topic = {
+        topics.image: ('image', IMAGE_TYPE),
+        topics.executed_depth: ('executed', FLOAT64_TYPE),
+        topics.weight: ('weight', msgtype_of(topics.scale_msg_type)),
+        topics.roi: ('roi', ROI_TYPE),
+    }
+    problems = topic_problems(
+        reader, {t: m for t, (_, m) in by_topic.items()}, optional={topics.roi}
+    )
+    if problems:
+        raise BagTopicError(f'{path}: {"; ".join(problems)}')
+    kinds = {c.id: by_topic[c.topic][0] for c in reader.connections if c.topic in by_topic}
     wanted = [c for c in reader.connections if c.id in kinds]
     pairer: GraspPairer[int] = GraspPairer()
+    feed = ScaleFeed(config.scale_mode, config.settle)
+    roi = config.roi
+    overlapped = 0
     images: dict[int, ImageArray] = {}  # only those that may still pair, and the paired
     stamps: list[float] = []
     shape: tuple[int, ...] | None = None
     grasps: list[LabelledGrasp[int]] = []
     rejections: list[tuple[str, Rejection]] = []
     unpaired: list[int] = []
-    counts = dict.fromkeys((topics.image, topics.executed_depth, topics.weight), 0)
+    counts = {c.topic: 0 for c in wanted}
     try:
         for conn, t_ns, raw in reader.messages(connections=wanted):
             kind = kinds[conn.id]
@@ -211,8 +279,11 @@ def _read(reader: Reader, path: Path, topics: TopicConfig) -> ReadResult:
             t_s = ns_to_seconds(t_ns)
             msg = _deserialize(raw, conn, counts[conn.topic], path)
             out: Any
+            if kind == 'roi':
+                roi = Roi(int(msg.x_offset), int(msg.y_offset), int(msg.width), int(msg.height))
+                continue
             if kind == 'image':
-                image = _image(msg, conn, counts[conn.topic], path, shape)
+                image = _image(msg, conn, counts[conn.topic], path, shape, roi)
                 shape = image.shape
                 images[len(stamps)] = image
                 stamps.append(ns_to_seconds(stamp_ns(msg.header)))
@@ -220,7 +291,14 @@ def _read(reader: Reader, path: Path, topics: TopicConfig) -> ReadResult:
             elif kind == 'executed':
                 out = pairer.on_executed_depth(t_s, float(msg.data))
             else:
-                out = pairer.on_weight(t_s, weight_g(msg, topics.scale_msg_type))
+                sample_ns = stamp_ns(msg.header) if hasattr(msg, 'header') else 0
+                fed = feed.on_scale(
+                    pairer,
+                    t_s,
+                    weight_g(msg, topics.scale_msg_type),
+                    ns_to_seconds(sample_ns) if sample_ns else None,
+                )
+                out, overlapped = fed.paired, overlapped + fed.overlapped
             if isinstance(out, Rejection):
                 rejections.append((conn.topic, out))
             elif out is not None:
@@ -238,6 +316,8 @@ def _read(reader: Reader, path: Path, topics: TopicConfig) -> ReadResult:
         rejections=rejections,
         unpaired_stamps_s=[stamps[i] for i in unpaired],
         message_counts=counts,
+        scale=feed.detector.report if feed.detector is not None else None,
+        overlapped_steps=overlapped,
     )
 
 
@@ -264,11 +344,11 @@ def _deserialize(raw: bytes, conn: Connection, index: int, path: Path) -> Any:
 
 
 def _image(
-    msg: Any, conn: Connection, index: int, path: Path, shape: tuple[int, ...] | None
+    msg: Any, conn: Connection, index: int, path: Path, shape: tuple[int, ...] | None, roi: Roi
 ) -> ImageArray:
     try:
-        image = image_mm(msg)
-    except BagMessageError as err:
+        image = crop(image_mm(msg), roi)
+    except (BagMessageError, RoiError) as err:
         raise BagMessageError(f'{path}: image {index} on {conn.topic}: {err}') from err
     if shape is not None and image.shape != shape:
         raise BagMessageError(
@@ -292,7 +372,7 @@ def _session(
     expected = _truth(custom, 'expected_g', n_images, path)
     try:
         return Session(
-            name=custom.get('session', path.name.removesuffix('.mcap')),
+            name=custom.get('session', path.name.removesuffix('.mcap').removesuffix('.db3')),
             images_mm=np.stack([images[i] for i in refs])
             if refs
             else np.zeros((0, *(shape or (0, 0))), np.float32),

@@ -10,7 +10,7 @@ _DEFAULT = TopicConfig()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    """``--image-topic``, ``--executed-depth-topic``, ``--weight-topic``, ``--scale-type``."""
+    """The topic options: image, executed depth, weight, scale type, region of interest."""
     group = parser.add_argument_group(
         'bag topics', 'names and types as the bags were recorded (a cell may use its own)'
     )
@@ -30,7 +30,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--weight-topic',
         default=_DEFAULT.weight,
         metavar='TOPIC',
-        help='grasped weight (default %(default)s)',
+        help='the scale: a weight per grasp, or a stream (--scale-mode) (default %(default)s)',
     )
     group.add_argument(
         '--scale-type',
@@ -38,6 +38,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=_DEFAULT.scale_msg_type,
         help='weight message: float64 (std_msgs/msg/Float64, grams) or wrench '
         '(geometry_msgs/msg/WrenchStamped, force.z in N) (default %(default)s)',
+    )
+    group.add_argument(
+        '--roi-topic',
+        default=_DEFAULT.roi,
+        metavar='TOPIC',
+        help='optional region of interest of the images, sensor_msgs/msg/RegionOfInterest '
+        '(default %(default)s)',
     )
 
 
@@ -48,4 +55,5 @@ def topic_config(args: argparse.Namespace) -> TopicConfig:
         executed_depth=args.executed_depth_topic,
         weight=args.weight_topic,
         scale_msg_type=args.scale_type,
+        roi=args.roi_topic,
     )

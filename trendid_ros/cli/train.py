@@ -10,9 +10,12 @@ from pathlib import Path
 import torch
 
 from trendid_ros.bagio import BagError, TopicConfig, read_session
-from trendid_ros.cli import bag_topics
+from trendid_ros.bagio.reader import ReadConfig
+from trendid_ros.cli import bag_topics, scale_options
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.errors import ModelInputError
+from trendid_ros.core.roi import Roi
+from trendid_ros.core.scale import SettleConfigError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
 
@@ -26,7 +29,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid train`."""
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument(
-        '--bags', type=Path, metavar='DIR', help='train on every session bag under DIR'
+        '--bags',
+        type=Path,
+        metavar='DIR',
+        help='train on every session bag under DIR: rosbag2 directories (MCAP or sqlite3) and '
+        'loose .mcap and .db3 files; a bag that cannot be used is reported and skipped',
     )
     src.add_argument(
         '--sim', action='store_true', help='train on freshly simulated sessions (--seed, ...)'
@@ -90,6 +97,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(the checkpoint records image side x it as the model's region_mm, which the node "
         'checks a camera region against; simulated sessions state it)',
     )
+    parser.add_argument(
+        '--strict',
+        action='store_true',
+        help='--bags: fail on the first bag that cannot be used instead of skipping it',
+    )
+    parser.add_argument(
+        '--roi',
+        type=scale_options.parse_roi,
+        default=Roi(),
+        metavar='X,Y,W,H',
+        help="crop every image to this region, pixels, as the node's roi_* parameters do (0 "
+        'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
+        '(default: the whole frame)',
+    )
     parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
     parser.add_argument(
         '--threads',
@@ -102,27 +123,54 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     bag_topics.configure(parser)
+    scale_options.configure(parser)
 
 
 def _bag_paths(root: Path) -> list[Path]:
-    """Every rosbag2 directory (with metadata.yaml) and loose .mcap file under root, sorted."""
+    """Every rosbag2 directory (with metadata.yaml) and loose .mcap/.db3 file under root."""
     dirs = sorted({p.parent for p in root.rglob('metadata.yaml')})
-    loose = [p for p in sorted(root.rglob('*.mcap')) if not any(d in p.parents for d in dirs)]
+    files = sorted([*root.rglob('*.mcap'), *root.rglob('*.db3')])
+    loose = [p for p in files if not any(d in p.parents for d in dirs)]
     return dirs + loose
 
 
-def _read_bags(root: Path, topics: TopicConfig) -> list[Session]:
+def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool) -> list[Session]:
+    """The sessions of every usable bag under root; the others reported and skipped.
+
+    A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
+    grasp. ``strict``: the first unusable bag is an error instead. A summary line ends it.
+    """
     if not root.is_dir():
         raise BagError(f'{root}: no such directory')
     paths = _bag_paths(root)
     if not paths:
-        raise BagError(f'{root}: no rosbag2 bags under it')
+        raise BagError(
+            f'{root}: no rosbag2 bags under it (directories with metadata.yaml, '
+            '.mcap or .db3 files)'
+        )
     sessions = []
+    skipped: list[str] = []
     for path in paths:
-        result = read_session(path, topics=topics)
-        print(result.summary(), file=sys.stderr)
-        if len(result.session):
-            sessions.append(result.session)
+        try:
+            result = read_session(path, topics=topics, config=config)
+            print(result.summary(), file=sys.stderr)
+            if not len(result.session):
+                raise BagError(f'{path}: no labelled grasp ({result.summary()})')
+        except BagError as err:
+            if strict:
+                raise
+            print(f'skipped: {err}', file=sys.stderr)
+            skipped.append(str(err))
+            continue
+        sessions.append(result.session)
+    grasps = sum(len(s) for s in sessions)
+    print(
+        f'{root}: {len(sessions)} of {len(paths)} bags used ({grasps} labelled grasps), '
+        f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
+        file=sys.stderr,
+    )
+    if not sessions:
+        raise BagError(f'{root}: none of its {len(paths)} bags can be used (above)')
     return sessions
 
 
@@ -151,7 +199,12 @@ def run(args: argparse.Namespace) -> int:
             )
             sessions = generate_dataset(sim)
         else:
-            sessions = _read_bags(args.bags, bag_topics.topic_config(args))
+            config = ReadConfig(
+                roi=args.roi,
+                scale_mode=args.scale_mode,
+                settle=scale_options.settle_config(args),
+            )
+            sessions = _read_bags(args.bags, bag_topics.topic_config(args), config, args.strict)
         if args.mm_per_px is not None:
             state_mm_per_px(sessions, args.mm_per_px)
         cfg = replace(
@@ -166,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         base = GraspModel.load(args.base) if args.base is not None else None
         model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
         model.save(args.out)
-    except (BagError, ModelError, SimConfigError, OSError) as err:
+    except (BagError, ModelError, SimConfigError, SettleConfigError, OSError) as err:
         print(f'trendid train: {err}', file=sys.stderr)
         return 1
     info = model.info
@@ -177,8 +230,10 @@ def run(args: argparse.Namespace) -> int:
             '(pass --mm-per-px)',
             file=sys.stderr,
         )
+    region = f', region {model.config.region_mm:g} mm' if model.config.region_mm else ''
     print(
         f'trained on {int(info["samples"])} grasps of {len(sessions)} sessions in '
-        f'{info["seconds"]:.1f} s; wrote {args.out}'
+        f'{info["seconds"]:.1f} s ({sessions[0].images_mm.shape[2]} x '
+        f'{sessions[0].images_mm.shape[1]} px images{region}); wrote {args.out}'
     )
     return 0
