@@ -8,10 +8,15 @@ import sys
 import tempfile
 from pathlib import Path
 
+from tqdm import tqdm
+
 from trendid_ros.bagio import BagError
-from trendid_ros.cli import bag_topics
+from trendid_ros.cli import bag_topics, scale_options
 from trendid_ros.nodes import process
 from trendid_ros.nodes.bag_replayer import (
+    GraspRecord,
+    ImageRejection,
+    NodeExitedError,
     ReplayConfig,
     ReplayError,
     ReplayReport,
@@ -21,7 +26,7 @@ from trendid_ros.nodes.bag_replayer import (
 
 HELP = (
     'play session bags into grasp_weight_node with their recorded timing and report its '
-    'online metrics (MAE, NLL, coverage of the prediction made before each weight)'
+    "online metrics (MAE, NLL, coverage of the prediction made for each grasp's image)"
 )
 
 LOOP_FOREVER = 10**9
@@ -78,9 +83,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='S',
         help='seconds to wait for the node to appear (default %(default)s)',
     )
+    parser.add_argument(
+        '--max-rejected',
+        type=int,
+        default=ReplayConfig.max_rejected_in_a_row,
+        metavar='N',
+        help='stop after N images in a row that the node rejected (0: never; default %(default)s)',
+    )
     parser.add_argument('--out', type=Path, metavar='FILE', help='write the report as JSON')
     parser.add_argument('--quiet', action='store_true', help='no line per grasp')
+    parser.add_argument(
+        '--no-progress', action='store_true', help='no progress bar (recorded seconds played)'
+    )
     bag_topics.configure(parser)
+    scale_options.configure(parser)
 
 
 def _param(text: str) -> tuple[str, process.ParamValue]:
@@ -101,47 +117,112 @@ def _param(text: str) -> tuple[str, process.ParamValue]:
 
 def _summary(report: ReplayReport) -> str:
     r = report.as_dict()
+    rejected = ', '.join(f'{k} x{n}' for k, n in r['rejected_reasons'].items())
+    unpaired = ', '.join(f'{k} x{n}' for k, n in r['weights_unpaired'].items())
     return (
         f'labelled grasps sent {r["labelled_grasps_sent"]}, seen by the node '
         f'{r["labelled_grasps_seen"]} (Trend updates {r["trend_updates_seen"]}); images '
-        f'{r["images_sent"]}, undecided {r["images_undecided"]}\n'
-        f'online prediction before each weight: MAE {r["mae_g"]:.3f} g, NLL {r["nll"]:.3f}, '
-        f'coverage90 {r["coverage90"]:.3f}\n'
+        f'{r["images_sent"]}, undecided {r["images_undecided"]}, rejected by the node '
+        f'{r["images_rejected"]}{f" ({rejected})" if rejected else ""}; scale messages '
+        f'{r["scale_samples"]}, labelling no grasp: {unpaired or "none"}\n'
+        f"online prediction of each grasp's image: MAE {r['mae_g']:.3f} g, NLL "
+        f'{r["nll"]:.3f}, coverage90 {r["coverage90"]:.3f}\n'
         f'{r["bag_seconds"]:.1f} s of recording in {r["wall_seconds"]:.2f} s '
         f'(x{r["realtime_factor"]:.1f}); image -> decision p50 {r["round_trip_ms_p50"]:.1f} ms'
     )
 
 
+def _node_params(args: argparse.Namespace) -> dict[str, process.ParamValue]:
+    """Parameters of the node --model starts: the bags' scale form, then --param."""
+    params: dict[str, process.ParamValue] = {
+        'model_path': str(args.model.resolve()),
+        'scale_msg_type': args.scale_type,
+    }
+    if args.scale_mode == 'stream':
+        params.update(
+            scale_mode='stream',
+            scale_settle_tolerance_g=float(args.settle_tolerance),
+            scale_settle_s=float(args.settle_time),
+            scale_min_step_g=float(args.min_step),
+        )
+    if args.state_dir is not None:
+        params['state_dir'] = str(args.state_dir.resolve())
+    params.update(dict(_param(p) for p in args.param))
+    params['model_path'] = str(args.model.resolve())
+    return params
+
+
+def _progress_bar(total_s: float, disable: bool) -> tqdm[None]:
+    """Recorded seconds played of total_s (no total when looping until Ctrl-C), on stderr."""
+    return tqdm(
+        total=round(total_s, 1) if total_s < LOOP_FOREVER else None,
+        desc='replay',
+        unit='s',
+        file=sys.stderr,
+        disable=disable,
+        mininterval=1.0,
+        bar_format='{desc}: {n:.0f}/{total_fmt} s of recording [{elapsed}<{remaining}] {postfix}',
+    )
+
+
+def _close(bars: list[tqdm[None]]) -> None:
+    for bar in bars:
+        bar.close()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `trendid replay`."""
-    cfg = ReplayConfig(
-        rate=max(args.rate, 0.0),
-        loops=LOOP_FOREVER if args.loop else args.loops,
-        reset_between_bags=not args.no_reset,
-        discovery_timeout_s=args.wait,
-        bag_topics=bag_topics.topic_config(args),
-    )
     node = None
+    bars: list[tqdm[None]] = []  # made at the first message played
     try:
-        params = dict(_param(p) for p in args.param)
+        cfg = ReplayConfig(
+            rate=max(args.rate, 0.0),
+            loops=LOOP_FOREVER if args.loop else args.loops,
+            reset_between_bags=not args.no_reset,
+            discovery_timeout_s=args.wait,
+            max_rejected_in_a_row=max(args.max_rejected, 0),
+            bag_topics=bag_topics.topic_config(args),
+            scale_mode=args.scale_mode,
+            settle=scale_options.settle_config(args),
+        )
         if args.model is not None:
-            params['model_path'] = str(args.model.resolve())
-            params.setdefault('scale_msg_type', args.scale_type)  # what the bags carry
-            if args.state_dir is not None:
-                params['state_dir'] = str(args.state_dir.resolve())
             log = Path(tempfile.mkdtemp(prefix='trendid_replay_')) / 'grasp_weight_node.log'
-            node = process.RosProcess.module(process.NODE_MODULE, params, log)
+            node = process.RosProcess.module(process.NODE_MODULE, _node_params(args), log)
             print(f'started grasp_weight_node (pid {node.pid}, log {log})', file=sys.stderr)
 
-        def live(i: int, g: object) -> None:
+        def live(i: int, g: GraspRecord) -> None:
             if not args.quiet:
-                print(grasp_line(i, g), flush=True)  # type: ignore[arg-type]
+                tqdm.write(grasp_line(i, g), file=sys.stdout)
 
-        report = run_replay(args.bags, cfg, args.record, live)
-    except (BagError, ValueError) as e:
+        def refused(r: ImageRejection) -> None:
+            tqdm.write(r.line(), file=sys.stderr)
+
+        def progress(r: ReplayReport) -> None:
+            if not bars:
+                bars.append(_progress_bar(r.bag_seconds_total, args.no_progress))
+            bars[0].set_postfix_str(f'{len(r.grasps)} grasps', refresh=False)
+            bars[0].update(r.bag_seconds + r.partial_bag_s - bars[0].n)
+
+        exited = node.exit_reason if node is not None else None
+        report = run_replay(
+            args.bags,
+            cfg,
+            args.record,
+            live,
+            node_exited=exited,
+            on_rejected=refused,
+            on_progress=progress,
+        )
+    except (BagError, ValueError) as e:  # SettleConfigError too
+        _close(bars)
         print(f'trendid replay: {e}', file=sys.stderr)
         return 2
+    except NodeExitedError as e:
+        _close(bars)
+        print(f'trendid replay: {e}', file=sys.stderr)
+        return 1
     except ReplayError as e:
+        _close(bars)
         print(f'trendid replay: {e}', file=sys.stderr)
         if node is not None and node.poll() is not None:
             print(
@@ -149,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
             )
         return 1
     finally:
+        _close(bars)
         if node is not None:
             node.stop()
     print(_summary(report))

@@ -3,21 +3,33 @@
 
 Messages go out in the bag's log-time order with the recorded timing: message j is sent at
 wall time start + (t_j - t_0) / rate (as fast as possible for rate 0), like ``ros2 bag
-play``. The grasp cycle's order is kept whatever the rate: after each image the replayer
-waits for the node's decision (``grasp/weight_prediction`` and ``grasp/insertion_depth``)
-before it sends that cycle's executed depth and weight, and publishes the image again if no
-decision came within ``decision_timeout_s``; after a labelled grasp's weight it waits for the
-node's Trend update (its ``trend/state``, or a rollback counted in its ``/diagnostics``; at
-most ``update_timeout_s``) before the next image, as a cell's grasp cycle does, so every
+play``; when the replay falls behind (it waited for the node), the rest of the schedule moves
+later, so the recorded gaps between messages are never squeezed. The grasp cycle's order is
+kept whatever the rate: after each image the replayer waits for the node's decision
+(``grasp/weight_prediction`` and ``grasp/insertion_depth``) or for its ``/diagnostics`` to
+count the image as rejected, before it sends the next message, and publishes the image again
+if neither came within ``decision_timeout_s``; after a labelled grasp's weight it waits for
+the node's Trend update (its ``trend/state``, or a rollback counted in its ``/diagnostics``;
+at most ``update_timeout_s``) before the next message, as a cell's grasp cycle does, so every
 decision is made with the Trend of all the grasps before it, whatever the load on the
 machine. With ``loops`` > 1 every later pass over a bag shifts its header stamps by its span
 plus one mean gap between messages, so time never goes backwards for the node. Messages are
 read from the bag as they are played.
 
-Metrics, for each labelled grasp sent (a weight after a decided image): the node's
-prediction at the executed depth, linearly interpolated between its K candidates, against the
-recorded weight: MAE, Gaussian NLL and 90% coverage (:mod:`trendid_ros.core.metrics`).
-Grasps seen = the increase of the node's ``labelled_grasps_total`` in ``/diagnostics``.
+Which prediction a grasp is scored with: the replayer pairs what it sends by the node's own
+rule (:class:`~trendid_ros.core.pairing.GraspPairer` fed in send order, the scale's messages
+through :class:`~trendid_ros.core.scale_feed.ScaleFeed` in ``scale_mode``), so a grasp is
+scored with the decision the node made for the image that grasp pairs with, the one the node
+journals, for a camera streaming at any rate as for one frame per cycle. Metrics, for each
+labelled grasp: that prediction at the executed depth (the node's chosen depth when the bag
+has none), linearly interpolated between its K candidates, against the recorded weight: MAE,
+Gaussian NLL and 90% coverage (:mod:`trendid_ros.core.metrics`). Grasps seen = the increase
+of the node's ``labelled_grasps_total`` in ``/diagnostics``.
+
+Never silent: an image the node rejects is reported with the node's reason (``/diagnostics``
+``rejected.<reason>``, and ``last_rejection`` where the node publishes it); more than
+``max_rejected_in_a_row`` rejected images in a row end the replay with that reason; a node
+that exits (the process the replay started, or the node's publishers leaving) ends it at once.
 """
 
 from __future__ import annotations
@@ -38,7 +50,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -46,15 +58,30 @@ from trendid_ros import rosenv
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
 from trendid_ros.bagio.bag_messages import msgtype_of
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
-from trendid_ros.bagio.layout import FLOAT64_TYPE, IMAGE_TYPE, TYPESTORE, WRENCH_TYPE, TopicConfig
-from trendid_ros.bagio.reader import open_bag
+from trendid_ros.bagio.layout import (
+    FLOAT64_TYPE,
+    IMAGE_TYPE,
+    ROI_TYPE,
+    TYPESTORE,
+    WRENCH_TYPE,
+    TopicConfig,
+)
+from trendid_ros.bagio.reader import open_bag, topic_problems
 from trendid_ros.core.metrics import Scores
+from trendid_ros.core.pairing import GraspPairer, LabelledGrasp, Reject
+from trendid_ros.core.scale import ScaleMode, SettleConfig
+from trendid_ros.core.scale_feed import ScaleFeed
 from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.bag_qos import offered_qos
 from trendid_ros.nodes.diagnostics import values_of
 from trendid_ros.nodes.spinner import background_spinner
 
-_TYPES: dict[str, Any] = {IMAGE_TYPE: Image, FLOAT64_TYPE: Float64, WRENCH_TYPE: WrenchStamped}
+_TYPES: dict[str, Any] = {
+    IMAGE_TYPE: Image,
+    FLOAT64_TYPE: Float64,
+    WRENCH_TYPE: WrenchStamped,
+    ROI_TYPE: RegionOfInterest,
+}
 
 RECORDED = (
     (topics.PREDICTION, Float64MultiArray, 'std_msgs/msg/Float64MultiArray', topics.EVENT_QOS),
@@ -74,9 +101,21 @@ RECORDED = (
 )
 """What ``--record`` records of the node's output: topic, type, type name, QoS."""
 
+LATE_S = 0.005
+"""Falling behind the schedule by more than this moves the rest of it later, s."""
+
+_DECIDED_REJECTIONS = frozenset(
+    f'rejected.image_{r.value}' for r in Reject if r is not Reject.TIME_BACKWARDS
+)
+"""Image rejections the node counts after it decided (its pairer's): not a refused image."""
+
 
 class ReplayError(RuntimeError):
     """The replay cannot go on (no node, no answer); the message says what is missing."""
+
+
+class NodeExitedError(ReplayError):
+    """The node went away during the replay; the message says how."""
 
 
 @dataclass(frozen=True)
@@ -88,12 +127,15 @@ class ReplayConfig:
     loops: int = 1
     """Passes over the bags (each pass plays every bag)."""
     decision_timeout_s: float = 5.0
-    """Publish an image again when no decision came within this, s."""
+    """Publish an image again when neither a decision nor a rejection came within this, s."""
     update_timeout_s: float = 30.0
     """Longest wait for the node's Trend update (or its rollback, as its diagnostics report
     it) after a labelled grasp's weight, s."""
     image_retries: int = 3
     """Publishes of one image before it counts as undecided."""
+    max_rejected_in_a_row: int = 20
+    """End the replay (ReplayError with the node's reason) after this many images in a row
+    that the node rejected; 0: never."""
     discovery_timeout_s: float = 30.0
     """How long to wait for the node's topics to match, s."""
     settle_timeout_s: float = 20.0
@@ -105,26 +147,31 @@ class ReplayConfig:
     """Topics the replay publishes to: the node's (remap the node when a cell renames them)."""
     bag_topics: TopicConfig | None = None
     """Topic names and scale type as recorded in the bags; None: the same as ``topics``."""
+    scale_mode: ScaleMode = 'per_grasp'
+    """How the bags' scale publishes (the node's ``scale_mode``): a message per grasp, or a
+    stream whose settled steps are the weights."""
+    settle: SettleConfig = field(default_factory=SettleConfig)
+    """The settle rule of a stream: the node's (``scale_settle_*`` parameters)."""
 
 
 @dataclass
 class GraspRecord:
-    """One labelled grasp sent, with what the node predicted before its weight."""
+    """One labelled grasp sent, with the prediction the node made for its image."""
 
     bag: str
     """Bag name."""
     stamp_s: float
-    """Image header stamp as sent, s."""
+    """Header stamp of the image the grasp pairs with, as sent, s."""
     depth_mm: float
     """Executed depth sent (the node's own depth when the bag has none), mm."""
     weight_g: float
-    """Recorded weight, g."""
+    """Recorded weight (stream: the settled step), g."""
     mean_g: float
-    """Predicted mean at depth_mm (NaN: no decision), g."""
+    """Predicted mean at depth_mm, g."""
     std_g: float
     """Predicted std at depth_mm, g."""
     decided_mm: float
-    """Depth the node chose, mm."""
+    """Depth the node chose for that image, mm."""
 
 
 @dataclass
@@ -136,9 +183,18 @@ class ReplayReport:
     images_sent: int = 0
     """Images sent (not counting repeats)."""
     images_undecided: int = 0
-    """Images the node did not answer after every retry."""
+    """Images the node neither answered nor rejected after every retry."""
+    images_rejected: int = 0
+    """Images the node rejected (its ``/diagnostics`` counted them)."""
+    rejected_reasons: dict[str, int] = field(default_factory=dict)
+    """The node's reasons for the rejected images (``image_roi_scale``, ...), counts."""
     image_repeats: int = 0
     """Images published again after a decision timeout."""
+    weights_unpaired: dict[str, int] = field(default_factory=dict)
+    """Scale messages that labelled no grasp, by reason (a pairing reason, or ``step_*`` of a
+    stream's steps that are no grasp), as the node counts them."""
+    scale_samples: int = 0
+    """Scale messages sent."""
     labelled_grasps_seen: int = 0
     """Labelled grasps the node reported (diagnostics) during the replay."""
     trend_updates_seen: int = 0
@@ -155,10 +211,12 @@ class ReplayReport:
     """True if a KeyboardInterrupt ended the replay early."""
     partial_bag_s: float = 0.0
     """Recorded time played of the bag pass in progress, s."""
+    bag_seconds_total: float = 0.0
+    """Recorded duration the replay will play (every pass), s (inf: until interrupted)."""
 
     @property
     def labelled_grasps_sent(self) -> int:
-        """Weights sent after a decided image."""
+        """Labelled grasps sent: weights the pairing rule gives a decided image."""
         return len(self.grasps)
 
     def scores(self) -> Scores | None:
@@ -179,7 +237,11 @@ class ReplayReport:
             'trend_updates_seen': self.trend_updates_seen,
             'images_sent': self.images_sent,
             'images_undecided': self.images_undecided,
+            'images_rejected': self.images_rejected,
+            'rejected_reasons': dict(sorted(self.rejected_reasons.items())),
             'image_repeats': self.image_repeats,
+            'scale_samples': self.scale_samples,
+            'weights_unpaired': dict(sorted(self.weights_unpaired.items())),
             'bag_seconds': self.bag_seconds,
             'wall_seconds': self.wall_seconds,
             'realtime_factor': self.bag_seconds / self.wall_seconds if self.wall_seconds else 0.0,
@@ -190,11 +252,31 @@ class ReplayReport:
 
 
 @dataclass(frozen=True)
+class ImageRejection:
+    """An image the node refused, as its ``/diagnostics`` reported it."""
+
+    index: int
+    """Images sent so far in this replay (1 = the first)."""
+    stamp_s: float
+    """Its header stamp as sent, s."""
+    reasons: dict[str, int]
+    """The rejection counts it added (``image_roi_scale``: 1, ...)."""
+    detail: str
+    """The node's ``last_rejection`` (``reason: detail``; empty where it publishes none)."""
+
+    def line(self) -> str:
+        """One line for the terminal."""
+        why = ', '.join(self.reasons)
+        more = f' ({self.detail})' if self.detail else ''
+        return f'image {self.index} (stamp {self.stamp_s:.3f} s) rejected by the node: {why}{more}'
+
+
+@dataclass(frozen=True)
 class BagMessage:
     """One message of a bag, deserialized for rclpy."""
 
     kind: str
-    """``image``, ``executed`` or ``weight``."""
+    """``image``, ``executed``, ``weight`` or ``roi``."""
     t_ns: int
     """Log time, ns."""
     msg: Any
@@ -205,37 +287,35 @@ class BagSource:
     """One session bag to replay: checked when made, its messages streamed on each pass."""
 
     def __init__(self, path: Path, tc: TopicConfig) -> None:
-        """Open the bag and check its cycle topics (BagError subclasses name the problem)."""
+        """Open the bag and check its cycle topics (BagError subclasses name the problems)."""
         self.path = Path(path)
-        self.name = self.path.name.removesuffix('.mcap')
+        self.name = self.path.name.removesuffix('.mcap').removesuffix('.db3')
         """Bag name."""
-        self._kinds = {tc.image: 'image', tc.executed_depth: 'executed', tc.weight: 'weight'}
+        self._kinds = {
+            tc.image: 'image',
+            tc.executed_depth: 'executed',
+            tc.weight: 'weight',
+            tc.roi: 'roi',
+        }
         reader = self._open()
         try:
-            present = {c.topic: c.msgtype for c in reader.connections if c.topic in self._kinds}
-            in_bag = sorted({c.topic for c in reader.connections})
+            problems = topic_problems(
+                reader,
+                {
+                    tc.image: IMAGE_TYPE,
+                    tc.weight: msgtype_of(tc.scale_msg_type),
+                    tc.executed_depth: FLOAT64_TYPE,
+                    tc.roi: ROI_TYPE,
+                },
+                optional={tc.executed_depth, tc.roi},
+            )
+            self.duration_s = reader.duration / 1e9 if reader.message_count else 0.0
+            """Recorded span, s."""
         finally:
             reader.close()
-        for topic in (tc.image, tc.weight):
-            if topic not in present:
-                raise BagTopicError(
-                    f'{self.path}: topic {topic} is missing (topics in the bag: {in_bag})'
-                )
-        expected = {
-            tc.image: IMAGE_TYPE,
-            tc.executed_depth: FLOAT64_TYPE,
-            tc.weight: msgtype_of(tc.scale_msg_type),
-        }
-        for topic, msgtype in present.items():
-            if msgtype != expected[topic]:
-                hint = ''
-                if topic == tc.weight and msgtype in (FLOAT64_TYPE, WRENCH_TYPE):
-                    hint = f' (scale type {"wrench" if msgtype == WRENCH_TYPE else "float64"}?)'
-                raise BagTopicError(
-                    f'{self.path}: topic {topic} carries {msgtype}, expected '
-                    f'{expected[topic]}{hint}'
-                )
-        self.weight_type = present[tc.weight]
+        if problems:
+            raise BagTopicError(f'{self.path}: {"; ".join(problems)}')
+        self.weight_type = msgtype_of(tc.scale_msg_type)
         """Message type name on the weight topic."""
 
     def _open(self) -> Reader:
@@ -289,6 +369,36 @@ class _Recorder:
             self._writer.close()
 
 
+@dataclass(frozen=True)
+class _Decided:
+    """The node's decision for one image."""
+
+    rows: np.ndarray
+    """(K, 3) depth_mm, mean_g, std_g."""
+    chosen_mm: float
+    """Its chosen depth, mm."""
+    stamp_s: float
+    """The image's header stamp, s."""
+
+
+@dataclass
+class _Cycle:
+    """The replay's copy of the node's pairing state (reset with the node's Trend)."""
+
+    feed: ScaleFeed
+    pairer: GraspPairer[_Decided] = field(default_factory=GraspPairer)
+    clock_s: float = -math.inf
+
+    def tick(self, t_s: float) -> float:
+        """The pairer's clock for a message played at t_s: strictly increasing, send order."""
+        self.clock_s = max(t_s, self.clock_s + 1e-6)
+        return self.clock_s
+
+
+Progress = Callable[['ReplayReport'], None]
+"""Called after each message with the report so far (``bag_seconds + partial_bag_s``)."""
+
+
 class Replayer(Node):
     """Publishes bag messages into the cell topics and listens to the node's answers."""
 
@@ -298,12 +408,15 @@ class Replayer(Node):
         weight_type: str = FLOAT64_TYPE,
         record: Path | None = None,
         node_name: str = topics.NODE_NAME,
+        node_exited: Callable[[], str | None] | None = None,
         **kwargs: Any,
     ) -> None:
+        """``node_exited``: says how the node's process ended (None while it runs)."""
         super().__init__('trendid_replay', **kwargs)
         self.cfg = cfg
         tc = cfg.topics
         self._node_name = node_name
+        self._node_exited = node_exited
         self._recorder = (
             _Recorder(record, lambda topic: offered_qos(self, topic))
             if record is not None
@@ -314,14 +427,17 @@ class Replayer(Node):
         self._depths: list[float] = []
         self._diag: dict[str, str] | None = None
         self._trend_count = 0
+        self._matched = False
         self._weight_type = weight_type
         self._pub_image = self.create_publisher(Image, tc.image, topics.PUBLISHER_IMAGE_QOS)
         self._pub_exec = self.create_publisher(Float64, tc.executed_depth, topics.EVENT_QOS)
         self._pub_weight = self.create_publisher(_TYPES[weight_type], tc.weight, topics.EVENT_QOS)
+        self._pub_roi = self.create_publisher(RegionOfInterest, topics.ROI, topics.EVENT_QOS)
         self._sent_types = {
             'image': (tc.image, IMAGE_TYPE, self._pub_image),
             'executed': (tc.executed_depth, FLOAT64_TYPE, self._pub_exec),
             'weight': (tc.weight, weight_type, self._pub_weight),
+            'roi': (topics.ROI, ROI_TYPE, self._pub_roi),
         }
         handlers: dict[str, Callable[[Any], None]] = {
             topics.PREDICTION: self._on_prediction,
@@ -340,6 +456,10 @@ class Replayer(Node):
             )
         self._reset = self.create_client(Trigger, f'/{node_name}/reset_trend')
         self._on_grasp: Callable[[int, GraspRecord], None] | None = None
+        self._on_rejected: Callable[[ImageRejection], None] | None = None
+        self._on_progress: Progress | None = None
+        self._lag_s = 0.0
+        self._rejected_run = 0
 
     def _raw_handler(
         self, topic: str, msg_type: Any, type_name: str, handle: Callable[[Any], None]
@@ -370,10 +490,27 @@ class Replayer(Node):
         if values is not None:
             self._diag = values
 
+    def _gone(self) -> str | None:
+        """How the node went away (None: it is there)."""
+        if self._node_exited is not None:
+            why = self._node_exited()
+            if why is not None:
+                return why
+        if self._matched and self._subs[topics.INSERTION_DEPTH].get_publisher_count() == 0:
+            return (
+                f'the node ({self._node_name}) went away: nothing publishes '
+                f'{topics.INSERTION_DEPTH} any more'
+            )
+        return None
+
     def _wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait for ``ready`` (False after timeout_s); NodeExitedError if the node goes."""
         deadline = time.monotonic() + timeout_s
         with self._cv:
             while not ready():
+                why = self._gone()
+                if why is not None:
+                    raise NodeExitedError(why)
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
@@ -398,6 +535,7 @@ class Replayer(Node):
                 f'within {self.cfg.discovery_timeout_s:g} s: start one (grasp_weight_node '
                 '--ros-args -p model_path:=...) or pass --model to let replay start it'
             )
+        self._matched = True
 
     def _rolled_back(self) -> int:
         """Updates the node rolled back (they publish no trend/state), per its diagnostics."""
@@ -406,6 +544,15 @@ class Replayer(Node):
     def _counter(self, key: str) -> int:
         with self._cv:
             return int((self._diag or {}).get(key, '0'))
+
+    def _image_rejections(self) -> dict[str, int]:
+        """The node's counts of refused images, by ``rejected.image_*`` key (under the lock)."""
+        d = self._diag or {}
+        return {
+            k: int(v)
+            for k, v in d.items()
+            if k.startswith('rejected.image_') and k not in _DECIDED_REJECTIONS
+        }
 
     def _send(self, kind: str, msg: Any) -> None:
         topic, type_name, pub = self._sent_types[kind]
@@ -423,8 +570,11 @@ class Replayer(Node):
         if not done.wait(self.cfg.decision_timeout_s):
             raise ReplayError(f'/{self._node_name}/reset_trend did not answer')
 
-    def _decide(self, msg: Image, report: ReplayReport) -> tuple[np.ndarray, float] | None:
-        """Send an image until the node answers; its (K, 3) prediction and chosen depth."""
+    def _decide(self, msg: Image, report: ReplayReport) -> _Decided | None:
+        """Send an image until the node answers or refuses it; its decision (None if none)."""
+        stamp = ros_messages.stamp_to_s(msg.header.stamp)
+        with self._cv:
+            refused0 = self._image_rejections()
         for attempt in range(self.cfg.image_retries):
             with self._cv:
                 n_pred, n_depth = len(self._predictions), len(self._depths)
@@ -433,39 +583,77 @@ class Replayer(Node):
             if attempt:
                 report.image_repeats += 1
 
-            def answered(n_pred: int = n_pred, n_depth: int = n_depth) -> bool:
+            def decided(n_pred: int = n_pred, n_depth: int = n_depth) -> bool:
                 return len(self._predictions) > n_pred and len(self._depths) > n_depth
 
-            if self._wait(answered, self.cfg.decision_timeout_s):
-                report.round_trip_ms.append(1e3 * (time.perf_counter() - t0))
-                with self._cv:
-                    return self._predictions[-1], self._depths[-1]
+            def answered() -> bool:
+                return decided() or self._image_rejections() != refused0
+
+            if not self._wait(answered, self.cfg.decision_timeout_s):
+                continue
+            with self._cv:
+                if decided():
+                    report.round_trip_ms.append(1e3 * (time.perf_counter() - t0))
+                    self._rejected_run = 0
+                    return _Decided(self._predictions[-1], self._depths[-1], stamp)
+                refused = {
+                    k.removeprefix('rejected.'): n - refused0.get(k, 0)
+                    for k, n in self._image_rejections().items()
+                    if n > refused0.get(k, 0)
+                }
+                detail = (self._diag or {}).get('last_rejection', '')
+            self._refused(ImageRejection(report.images_sent, stamp, refused, detail), report)
+            return None
+        report.images_undecided += 1
         return None
+
+    def _refused(self, r: ImageRejection, report: ReplayReport) -> None:
+        report.images_rejected += 1
+        for reason, n in r.reasons.items():
+            report.rejected_reasons[reason] = report.rejected_reasons.get(reason, 0) + n
+        if self._on_rejected is not None:
+            self._on_rejected(r)
+        self._rejected_run += 1
+        limit = self.cfg.max_rejected_in_a_row
+        if limit and self._rejected_run >= limit:
+            raise ReplayError(
+                f'the node rejected {self._rejected_run} images in a row, the last one: '
+                f'{", ".join(r.reasons)}{f" ({r.detail})" if r.detail else ""}; fix the '
+                "node's parameters (e.g. the region of interest) or the recording"
+            )
 
     def play(
         self,
         bags: list[BagSource],
         on_grasp: Callable[[int, GraspRecord], None] | None = None,
+        on_rejected: Callable[[ImageRejection], None] | None = None,
+        on_progress: Progress | None = None,
     ) -> ReplayReport:
         """Play every bag ``loops`` times (module docstring); the report.
 
-        ``on_grasp(i, record)`` runs after each labelled grasp is sent. A KeyboardInterrupt
+        ``on_grasp(i, record)`` runs after each labelled grasp is sent, ``on_rejected`` for
+        each image the node refused, ``on_progress`` after each message. A KeyboardInterrupt
         ends the playing early; the report then covers what was sent.
         """
         report = ReplayReport()
-        self._on_grasp = on_grasp
+        report.bag_seconds_total = sum(b.duration_s for b in bags) * self.cfg.loops
+        self._on_grasp, self._on_rejected, self._on_progress = on_grasp, on_rejected, on_progress
         self.wait_for_predictor()
         seen0 = self._counter('labelled_grasps_total')
         updates0 = self._counter('trend_updates')
         trend0 = self._trend_count
         wall0 = time.monotonic()
+        self._lag_s = 0.0
+        self._rejected_run = 0
+        cycle = _Cycle(ScaleFeed(self.cfg.scale_mode, self.cfg.settle))
         shifts = [0] * len(bags)  # header stamp shift of each bag's next pass, ns
         try:
             for _ in range(self.cfg.loops):
                 for i, bag in enumerate(bags):
                     if report.images_sent and self.cfg.reset_between_bags:
                         self.reset_trend()  # each pass over a bag starts its environment anew
-                    span_ns, count = self._play_bag(bag, shifts[i], wall0, report)
+                        cycle = _Cycle(ScaleFeed(self.cfg.scale_mode, self.cfg.settle))
+                    span_ns, count = self._play_bag(bag, shifts[i], wall0, report, cycle)
                     report.bag_seconds += span_ns / 1e9
                     shifts[i] += span_ns + span_ns // max(count - 1, 1)
         except KeyboardInterrupt:
@@ -486,59 +674,83 @@ class Replayer(Node):
         report.trend_messages = self._trend_count - trend0
         return report
 
+    def _keep_schedule(self, wall0: float, played_s: float) -> None:
+        """Sleep until a message played_s into the replay is due (module docstring)."""
+        if self.cfg.rate <= 0:
+            return
+        due = wall0 + self._lag_s + played_s / self.cfg.rate
+        now = time.monotonic()
+        if due > now:  # a wait that ends at once if the node goes away
+            self._wait(lambda: time.monotonic() >= due, due - now)
+        elif now - due > LATE_S:
+            self._lag_s += now - due  # behind: keep the recorded gaps from here on
+
     def _play_bag(
-        self, bag: BagSource, shift_ns: int, wall0: float, report: ReplayReport
+        self, bag: BagSource, shift_ns: int, wall0: float, report: ReplayReport, cycle: _Cycle
     ) -> tuple[int, int]:
         """One pass over a bag; its span (first to last message, ns) and message count."""
         t0: int | None = None
         t_last = count = 0
-        decision: tuple[np.ndarray, float] | None = None
-        executed = math.nan
-        stamp = math.nan
         for m in bag.messages():
             t0 = m.t_ns if t0 is None else t0
             t_last, count = m.t_ns, count + 1
             report.partial_bag_s = (m.t_ns - t0) / 1e9
-            if self.cfg.rate > 0:
-                due = wall0 + (report.bag_seconds + report.partial_bag_s) / self.cfg.rate
-                time.sleep(max(0.0, due - time.monotonic()))
+            played = report.bag_seconds + report.partial_bag_s
+            self._keep_schedule(wall0, played)
             msg = m.msg
             if shift_ns and hasattr(msg, 'header'):
                 msg.header.stamp = _shift(msg.header.stamp, shift_ns)
+            clock = cycle.tick(played)
             if m.kind == 'image':
                 report.images_sent += 1
-                stamp = ros_messages.stamp_to_s(msg.header.stamp)
-                executed = math.nan
-                decision = self._decide(msg, report)
-                if decision is None:
-                    report.images_undecided += 1
+                decided = self._decide(msg, report)
+                if decided is not None:
+                    cycle.pairer.on_decision(clock, decided.chosen_mm, decided, decided.stamp_s)
             elif m.kind == 'executed':
-                executed = float(msg.data)
                 self._send('executed', msg)
+                cycle.pairer.on_executed_depth(clock, float(msg.data))
+            elif m.kind == 'roi':
+                self._send('roi', msg)
             else:
-                with self._cv:
-                    updates, rolled_back = self._trend_count, self._rolled_back()
-                self._send('weight', msg)
-                if decision is None:
-                    continue  # no decision to pair with: not a labelled grasp for the node
-                rows, chosen = decision
-                depth = executed if math.isfinite(executed) else chosen
-                mean, std = interpolate_prediction(rows, depth)
-                grams = (
-                    ros_messages.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else msg.data
-                )
-                record = GraspRecord(bag.name, stamp, depth, float(grams), mean, std, chosen)
-                report.grasps.append(record)
-                if self._on_grasp is not None:
-                    self._on_grasp(len(report.grasps), record)
-                decision = None
-
-                def updated(n: int = updates, r: int = rolled_back) -> bool:
-                    return self._trend_count > n or self._rolled_back() > r
-
-                self._wait(updated, self.cfg.update_timeout_s)
+                self._weigh(bag, msg, clock, cycle, report)
+            cycle.pairer.drain_unpaired()
+            if self._on_progress is not None:
+                self._on_progress(report)
         report.partial_bag_s = 0.0
         return (t_last - t0 if t0 is not None else 0), count
+
+    def _weigh(
+        self, bag: BagSource, msg: Any, clock: float, cycle: _Cycle, report: ReplayReport
+    ) -> None:
+        """Send one scale message; score and wait for the update if it labels a grasp."""
+        with self._cv:
+            updates, rolled_back = self._trend_count, self._rolled_back()
+        self._send('weight', msg)
+        report.scale_samples += 1
+        if isinstance(msg, WrenchStamped):
+            grams = ros_messages.wrench_to_g(msg)
+            stamp = ros_messages.stamp_to_s(msg.header.stamp)
+            sample_t = stamp if stamp > 0 else None
+        else:
+            grams, sample_t = float(msg.data), None
+        out = cycle.feed.on_scale(cycle.pairer, clock, grams, sample_t)
+        if out.reason is not None:
+            report.weights_unpaired[out.reason] = report.weights_unpaired.get(out.reason, 0) + 1
+        g = out.paired
+        if not isinstance(g, LabelledGrasp):
+            return
+        mean, std = interpolate_prediction(g.ref.rows, g.depth_mm)
+        record = GraspRecord(
+            bag.name, g.ref.stamp_s, g.depth_mm, g.weight_g, mean, std, g.ref.chosen_mm
+        )
+        report.grasps.append(record)
+        if self._on_grasp is not None:
+            self._on_grasp(len(report.grasps), record)
+
+        def updated(n: int = updates, r: int = rolled_back) -> bool:
+            return self._trend_count > n or self._rolled_back() > r
+
+        self._wait(updated, self.cfg.update_timeout_s)
 
     def close(self) -> None:
         """Finish the recording, if any."""
@@ -560,27 +772,51 @@ def grasp_line(i: int, g: GraspRecord) -> str:
     )
 
 
-def run_replay(
-    paths: list[Path],
-    cfg: ReplayConfig,
-    record: Path | None = None,
-    on_grasp: Callable[[int, GraspRecord], None] | None = None,
-) -> ReplayReport:
-    """Check the bags, start rclpy, play them into the running node, shut rclpy down.
+def check_bags(paths: list[Path], cfg: ReplayConfig) -> list[BagSource]:
+    """The bags, checked (BagError names every problem); ValueError for a replay they refuse.
 
-    rclpy is initialised without its signal handlers, so a Ctrl-C ends the playing (the
-    report covers what was sent) instead of tearing the context down mid-way.
+    A stream of Float64 readings has no stamps: the node times it by arrival, so the
+    recorded timing must be kept (rate 1).
     """
     bags = [BagSource(Path(p), cfg.bag_topics or cfg.topics) for p in paths]
     weight_types = {b.weight_type for b in bags}
     if len(weight_types) > 1:
         raise BagTopicError(f'the bags mix weight types {sorted(weight_types)}')
+    if cfg.scale_mode == 'stream' and FLOAT64_TYPE in weight_types and cfg.rate != 1.0:
+        raise ValueError(
+            f'--rate {cfg.rate:g} with a Float64 scale stream: its samples carry no stamp, so '
+            'the node times them by arrival and the settle time would be squeezed; replay it at '
+            '--rate 1 (or record the scale as WrenchStamped)'
+        )
+    return bags
+
+
+def run_replay(
+    paths: list[Path],
+    cfg: ReplayConfig,
+    record: Path | None = None,
+    on_grasp: Callable[[int, GraspRecord], None] | None = None,
+    *,
+    node_exited: Callable[[], str | None] | None = None,
+    on_rejected: Callable[[ImageRejection], None] | None = None,
+    on_progress: Progress | None = None,
+) -> ReplayReport:
+    """Check the bags, start rclpy, play them into the running node, shut rclpy down.
+
+    rclpy is initialised without its signal handlers, so a Ctrl-C ends the playing (the
+    report covers what was sent) instead of tearing the context down mid-way.
+    ``node_exited``: how the node's process ended, None while it runs (a node the caller
+    started); the callbacks as :meth:`Replayer.play`.
+    """
+    bags = check_bags(paths, cfg)
     rosenv.use_fastdds_profile()  # before rclpy, also when playing into a node already running
     with background_spinner() as spinner:
-        node = Replayer(cfg, weight_types.pop(), record, context=spinner.context)
+        node = Replayer(
+            cfg, bags[0].weight_type, record, node_exited=node_exited, context=spinner.context
+        )
         spinner.add(node)
         spinner.start()
         try:
-            return node.play(bags, on_grasp)
+            return node.play(bags, on_grasp, on_rejected, on_progress)
         finally:
             node.close()

@@ -44,6 +44,9 @@ LAG_WARN = 10
 THROTTLE_S = 5.0
 """Shortest interval between two log lines of one rejection reason, seconds."""
 
+LAST_REJECTION_CHARS = 500
+"""Longest ``last_rejection`` value in ``/diagnostics``, characters."""
+
 
 class Rejections:
     """Counts of rejected inputs by reason, with per-reason throttled logging."""
@@ -56,12 +59,15 @@ class Rejections:
         """Rejections so far by reason."""
         self._last_log: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
+        self.last = ''
+        """``reason: detail`` of the newest rejection (empty: none yet), never throttled."""
 
     def reject(self, reason: str, detail: str) -> None:
         """Count one rejection and log it unless this reason was logged within the throttle."""
         now = time.monotonic()
         with self._lock:
             self.counts[reason] = self.counts.get(reason, 0) + 1
+            self.last = f'{reason}: {detail}'[:LAST_REJECTION_CHARS]
             if now - self._last_log.get(reason, -math.inf) < self._throttle_s:
                 self._suppressed[reason] = self._suppressed.get(reason, 0) + 1
                 return
@@ -156,10 +162,13 @@ def status_array(
     rejected: dict[str, int],
     recent: dict[str, int],
     stamp: object,
+    last_rejection: str = '',
 ) -> DiagnosticArray:
     """The DiagnosticArray of one status ``<node>: grasp weight prediction`` (module doc).
 
-    ``rejected``: counts since start by reason; ``recent``: those of the last period.
+    ``rejected``: counts since start by reason; ``recent``: those of the last period;
+    ``last_rejection``: :attr:`Rejections.last` (what ``trendid replay`` prints for an image
+    the node refused).
     """
     total_rejected = sum(rejected.values())
     lat = np.array(stats.decision_ms)
@@ -230,6 +239,7 @@ def status_array(
         'decision_ms_p99': _fmt(float(np.percentile(lat, 99)) if len(lat) else math.nan),
         'rejected_total': str(total_rejected),
         'rejected_last_period': str(sum(recent.values())),
+        'last_rejection': last_rejection,
     }
     values.update(stats.fleet())
     values.update({f'rejected.{k}': str(v) for k, v in sorted(rejected.items())})

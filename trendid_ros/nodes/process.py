@@ -29,6 +29,9 @@ FLEET_HOST_MODULE = 'trendid_ros.nodes.fleet_host'
 
 ParamValue = str | int | float | bool
 
+EXIT_LOG_CHARS = 2000
+"""How much of a child's log :meth:`RosProcess.exit_reason` quotes, characters."""
+
 
 def ros_args(
     params: Mapping[str, ParamValue], remaps: Mapping[str, str] | None = None
@@ -125,6 +128,16 @@ class RosProcess:
             return self.popen.wait(timeout_s)
         except subprocess.TimeoutExpired:
             return None
+
+    def exit_reason(self) -> str | None:
+        """None while it runs; else its exit code and the end of its log (what it said)."""
+        code = self.popen.poll()
+        if code is None:
+            return None
+        tail = self.log_text().strip()[-EXIT_LOG_CHARS:]
+        module = self.command[2] if self.command[1:2] == ['-m'] else ''
+        name = module.rsplit('.', 1)[-1] if module else Path(self.command[0]).name
+        return f'{name} exited with code {code}; its log ({self.log_path}) ends:\n{tail}'
 
     def log_text(self) -> str:
         """Everything the child wrote so far."""
