@@ -51,3 +51,12 @@
     scale_msg_type: float64
     publish_executed_depth: true
     min_subscribers: 1
+    # The scale: per_grasp (a weight per grasp) or stream (a simulated load cell streaming its
+    # reading; each grasp lands scale_place_s after it and rings down, the next image comes
+    # scale_cycle_s after the landing at the earliest; scale_empty_every N empties the bin).
+    scale_mode: per_grasp
+    scale_rate_hz: 100.0
+    scale_noise_g: 0.03
+    scale_place_s: 0.3
+    scale_cycle_s: 1.5
+    scale_empty_every: 0

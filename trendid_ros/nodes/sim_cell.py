@@ -13,6 +13,16 @@ grasps before it however loaded the machine is. An image with no answer within
 cycles (0: never) the node waits up to 1 s for its last weight to be acknowledged (the reader
 acknowledges on the writer's next heartbeat, so this often times out although the weight was
 delivered at once) and exits 0.
+
+``scale_mode`` ``stream``: the scale is a simulated load cell
+(:class:`~trendid_ros.core.sim.load_cell.LoadCell`: second-order ring-down, noise, vibration,
+drift) publishing its reading on ``scale/weight`` every 1 / ``scale_rate_hz`` s of wall time
+from the start (a WrenchStamped stamped with the sample's time on the node's clock); the
+grasped food lands on it ``scale_place_s`` after the grasp, and the next image comes no
+sooner than ``scale_cycle_s`` after the landing (and, with ``wait_for_trend``, after the
+node's update, which follows its settle rule). ``scale_empty_every`` N: the bin is emptied
+(a negative step) ``scale_cycle_s`` after every N-th landing. The run ends ``scale_cycle_s``
+after the last landing.
 """
 
 from __future__ import annotations
@@ -35,7 +45,10 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros import rosenv
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
+from trendid_ros.core.sim.load_cell import LoadCell, LoadCellConfig
 from trendid_ros.nodes import ros_messages, topics
+
+_LOAD_CELL = LoadCellConfig()
 
 PARAMETERS: dict[str, tuple[Any, str]] = {
     'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3.'),
@@ -60,6 +73,24 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'image_px': (64, 'Side of the simulated depth image, pixels.'),
     'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
     'publish_executed_depth': (True, 'Publish grasp/executed_depth before each weight.'),
+    'scale_mode': (
+        'per_grasp',
+        'scale/weight: per_grasp (one message per grasp, its weight) or stream (a simulated '
+        "load cell's reading at scale_rate_hz, each grasp a step that rings down and settles).",
+    ),
+    'scale_rate_hz': (_LOAD_CELL.rate_hz, 'stream: samples per second.'),
+    'scale_noise_g': (_LOAD_CELL.noise_g, 'stream: white noise of each sample, g (std).'),
+    'scale_place_s': (0.3, 'stream: wall seconds from the grasp to the food landing.'),
+    'scale_cycle_s': (
+        1.5,
+        'stream: shortest wall time from a landing to the next image, s (the scale rings '
+        'down meanwhile).',
+    ),
+    'scale_empty_every': (
+        0,
+        'stream: empty the bin scale_cycle_s after every N-th landing (a negative step); '
+        '0: never.',
+    ),
     'min_subscribers': (
         1,
         'Start once this many subscribers listen on scale/weight and grasp/executed_depth '
@@ -84,6 +115,8 @@ class SimCellNode(Node):
             raise SimConfigError(f'image_encoding {p["image_encoding"]!r}: 16UC1 or 32FC1')
         if p['scale_msg_type'] not in ('float64', 'wrench'):
             raise SimConfigError(f'scale_msg_type {p["scale_msg_type"]!r}: float64 or wrench')
+        if p['scale_mode'] not in ('per_grasp', 'stream'):
+            raise SimConfigError(f'scale_mode {p["scale_mode"]!r}: per_grasp or stream')
         self.cfg = SimConfig(image_px=int(p['image_px']))
         self.cell = SimCell(
             self.cfg,
@@ -116,6 +149,19 @@ class SimCellNode(Node):
         self._next_at = 0.0
         self._retries = 0
         self._weighed_at = 0.0
+        self._scale: LoadCell | None = None
+        """The load cell (stream mode); its clock: wall seconds since the start."""
+        self._t0 = time.monotonic()
+        self._stamp0_ns = self.get_clock().now().nanoseconds
+        self._landings = 0
+        self._finish_at = math.inf
+        if p['scale_mode'] == 'stream':
+            self._scale = LoadCell(
+                LoadCellConfig(
+                    rate_hz=float(p['scale_rate_hz']), noise_g=float(p['scale_noise_g'])
+                ),
+                seed=int(p['seed']),
+            )
         self.create_timer(0.01, self._tick)
         self.get_logger().info(
             f'cell {p["factory"]} {p["material"]} seed {p["seed"]} condition '
@@ -137,6 +183,13 @@ class SimCellNode(Node):
         if self.finished:
             return
         now = time.monotonic()
+        if self._scale is not None:
+            self._stream(now)
+            if now >= self._finish_at:
+                self._finish()
+                return
+        if self.p['grasps'] and self.done >= self.p['grasps']:
+            return  # stream: the last step is settling
         if self._image is None:
             if now >= self._next_at and self._updated(now) and self._ready():
                 if not self.done and not self._retries:
@@ -174,6 +227,45 @@ class SimCellNode(Node):
         self._sent_at = time.monotonic()
         self._pub_image.publish(self._image)
 
+    def _stream(self, now: float) -> None:
+        """Publish the load cell's samples due by now (module docstring)."""
+        assert self._scale is not None
+        times, grams = self._scale.read_until(now - self._t0)
+        for t, g in zip(times, grams, strict=True):
+            if self.p['scale_msg_type'] == 'wrench':
+                w = ros_messages.g_to_wrench(float(g))
+                w.header.stamp = ros_messages.s_to_stamp(self._stamp0_ns / 1e9 + float(t))
+                w.header.frame_id = 'scale'
+                self._pub_weight.publish(w)
+            else:
+                self._pub_weight.publish(Float64(data=float(g)))
+
+    def _land(self, weight: float) -> None:
+        """Stream mode: the grasped food lands on the load cell; when the next image may come."""
+        assert self._scale is not None
+        place, cycle = float(self.p['scale_place_s']), float(self.p['scale_cycle_s'])
+        land = time.monotonic() + place
+        self._scale.place(land - self._t0, weight)
+        self._landings += 1
+        wait = cycle
+        every = int(self.p['scale_empty_every'])
+        if every and self._landings % every == 0:
+            self._scale.place(land + cycle - self._t0, -self._scale.content_g())
+            wait += cycle
+        self._weighed_at = land
+        self._next_at = land + wait + self.p['period_s']
+        if self.p['grasps'] and self.done + 1 >= self.p['grasps']:
+            self._finish_at = land + wait
+
+    def _finish(self) -> None:
+        self.finished = True
+        t0 = time.monotonic()
+        acked = self._pub_weight.wait_for_all_acked(Duration(seconds=1.0))
+        self.get_logger().info(
+            f'{self.done} grasps done (last messages acknowledged: {acked}, '
+            f'{time.monotonic() - t0:.2f} s)'
+        )
+
     def _on_depth(self, msg: Float64) -> None:
         if self._image is None or self.finished:
             return  # an answer to an image already grasped (a repeat): nothing to do
@@ -189,6 +281,10 @@ class SimCellNode(Node):
             self._pub_exec.publish(Float64(data=depth))
         if self.p['wait_for_trend']:
             self._trends_at_weight, self._weighed_at = self._trends, time.monotonic()
+        if self._scale is not None:
+            self._land(weight)
+            self.done += 1
+            return
         if self.p['scale_msg_type'] == 'wrench':
             w = ros_messages.g_to_wrench(weight)
             w.header.stamp = stamp
@@ -199,13 +295,7 @@ class SimCellNode(Node):
         self.done += 1
         self._next_at = time.monotonic() + self.p['period_s']
         if self.p['grasps'] and self.done >= self.p['grasps']:
-            self.finished = True
-            t0 = time.monotonic()
-            acked = self._pub_weight.wait_for_all_acked(Duration(seconds=1.0))
-            self.get_logger().info(
-                f'{self.done} grasps done (last messages acknowledged: {acked}, '
-                f'{time.monotonic() - t0:.2f} s)'
-            )
+            self._finish()
 
 
 def _describe(doc: str) -> ParameterDescriptor:
