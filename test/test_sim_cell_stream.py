@@ -47,7 +47,7 @@ class _Robot(Node):
             WrenchStamped if wrench else Float64,
             topics.WEIGHT,
             self._on_weight,
-            topics.EVENT_LISTENER_QOS,
+            topics.SCALE_STREAM_QOS,
         )
 
     def _on_image(self, _msg: Image) -> None:

@@ -431,7 +431,8 @@ class Replayer(Node):
         self._weight_type = weight_type
         self._pub_image = self.create_publisher(Image, tc.image, topics.PUBLISHER_IMAGE_QOS)
         self._pub_exec = self.create_publisher(Float64, tc.executed_depth, topics.EVENT_QOS)
-        self._pub_weight = self.create_publisher(_TYPES[weight_type], tc.weight, topics.EVENT_QOS)
+        weight_qos = topics.SCALE_STREAM_QOS if cfg.scale_mode == 'stream' else topics.EVENT_QOS
+        self._pub_weight = self.create_publisher(_TYPES[weight_type], tc.weight, weight_qos)
         self._pub_roi = self.create_publisher(RegionOfInterest, topics.ROI, topics.EVENT_QOS)
         self._sent_types = {
             'image': (tc.image, IMAGE_TYPE, self._pub_image),

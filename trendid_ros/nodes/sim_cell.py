@@ -131,7 +131,8 @@ class SimCellNode(Node):
         self._pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self._pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
         weight_type = WrenchStamped if p['scale_msg_type'] == 'wrench' else Float64
-        self._pub_weight = self.create_publisher(weight_type, topics.WEIGHT, topics.EVENT_QOS)
+        weight_qos = topics.SCALE_STREAM_QOS if p['scale_mode'] == 'stream' else topics.EVENT_QOS
+        self._pub_weight = self.create_publisher(weight_type, topics.WEIGHT, weight_qos)
         self._sub_depth = self.create_subscription(
             Float64, topics.INSERTION_DEPTH, self._on_depth, topics.EVENT_QOS
         )

@@ -100,6 +100,16 @@ LOT_QOS = QoSProfile(
 sync) gets this process's last 10 changes; a volatile reader matches too. The durable record
 is the journal (a restarted node does not publish the changes of its previous life again)."""
 
+SCALE_STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""A load cell's stream on ``scale/weight`` (scale_mode ``stream``): reliable, keep last 1000
+(a second at 1000 Hz), for its publishers (sim_cell, replay) and the node's subscription, so a
+busy moment drops no sample; it matches EVENT_QOS either way."""
+
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 """Default QoS: reliable, keep last 10, volatile."""
 
