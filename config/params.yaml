@@ -12,6 +12,12 @@
     policy: max_in_tolerance       # or explore (random depths, for collecting data)
     state_dir: ''                  # a directory: the journal survives restarts
     scale_msg_type: float64        # or wrench (geometry_msgs/WrenchStamped, force.z in N)
+    # The scale: per_grasp (a weight per grasp) or stream (a load cell's continuous reading;
+    # each grasp's weight is the settled step: docs/INTERFACE.md, The scale).
+    scale_mode: per_grasp
+    scale_settle_tolerance_g: 0.5
+    scale_settle_s: 0.3
+    scale_min_step_g: 1.0
     image_reliability: best_effort # or reliable
     max_weight_g: 1000.0
     min_valid_fraction: 0.05

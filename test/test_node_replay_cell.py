@@ -4,6 +4,7 @@ the node refuses, a node that exits. Bags written by the rosbags writer (test/ce
 from __future__ import annotations
 
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -195,3 +196,43 @@ def test_a_float64_stream_is_replayed_only_at_its_recorded_rate(tmp_path: Path) 
     done = _replay_cli(str(bag), '--rate', '0', '--scale-mode', 'stream', *TOPIC_OPTIONS)
     assert done.returncode == 2
     assert '--rate 0 with a Float64 scale stream' in done.stderr and '--rate 1' in done.stderr
+
+
+def test_a_load_cell_stream_labels_each_grasp_once_in_the_node(tmp_path: Path) -> None:
+    """A 5 Hz camera and a stamped load cell streaming its reading (WrenchStamped, the
+    simulated load cell of core/sim/load_cell.py: ring-down, noise, vibration, drift): the
+    node in ``scale_mode`` stream labels each grasp once with its settled step, and the tare
+    readings between grasps label nothing (the replayer's own ScaleFeed sends the same)."""
+    session = held_out(8)
+    bag = tmp_path / 'stream'
+    write_cell_bag(bag, session, CellBag(camera_hz=CAMERA_HZ, scale='stream', wrench=True))
+    state = tmp_path / 'state'
+    out = tmp_path / 'r.json'
+    done = _replay_cli(
+        str(bag),
+        '--rate',
+        '0',
+        '--quiet',
+        '--scale-mode',
+        'stream',
+        '--scale-type',
+        'wrench',
+        '--model',
+        str(tiny_model()),
+        '--state-dir',
+        str(state),
+        '--out',
+        str(out),
+        *TOPIC_OPTIONS,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads(out.read_text())
+    assert report['labelled_grasps_sent'] == 8 == report['labelled_grasps_seen'], report
+    assert report['weights_unpaired'] == {}, report
+    journal = Journal(state)
+    try:
+        journaled = list(journal.iter_since_reset())
+    finally:
+        journal.close()
+    # The settled step is the grasp's mass within the detector's stated 0.3 g.
+    np.testing.assert_allclose([g.weight_g for g in journaled], session.weights_g, atol=0.3)

@@ -78,8 +78,7 @@ class GraspWeightNode(LifecycleNode):
         self, model_loader: Callable[[str], GraspModel] | None = None, **kwargs: Any
     ) -> None:
         super().__init__(topics.NODE_NAME, **kwargs)
-        self._load_model = model_loader or load_model
-        """model_path -> model at configure (fleet_host passes one shared copy for its cells)."""
+        self._load_model = model_loader or load_model  # fleet_host: one shared copy for all
         torch.set_num_threads(1)
         self._rejections = Rejections(self.get_logger().warning)
         self.autostart = bool(declare(self, 'autostart', NodeParams.autostart))
@@ -132,11 +131,11 @@ class GraspWeightNode(LifecycleNode):
         """Subscribe, offer the reset service, enable the publishers."""
         super().on_activate(state)  # the lifecycle publishers
         # Creation order = processing order of messages that are ready together.
-        weight_type = WrenchStamped if self.params.scale_msg_type == 'wrench' else Float64
-        reliable = self.params.image_reliability == 'reliable'
-        sub, event = self._subscribe, topics.EVENT_QOS
+        p, sub, event = self.params, self._subscribe, topics.EVENT_QOS
+        weight_type = WrenchStamped if p.scale_msg_type == 'wrench' else Float64
+        reliable = p.image_reliability == 'reliable'
         sub(Float64, topics.EXECUTED_DEPTH, self._on_executed_depth, event)
-        sub(weight_type, topics.WEIGHT, self._on_weight, event)
+        sub(weight_type, topics.WEIGHT, self._on_weight, topics.scale_qos(p.scale_mode))
         sub(RegionOfInterest, topics.ROI, self._on_roi, event)
         sub(Image, topics.IMAGE, self._on_image, topics.image_qos(reliable))
         sub(LotStart, topics.LOT_START, self._on_lot_start, event)
@@ -206,7 +205,7 @@ class GraspWeightNode(LifecycleNode):
         self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
-        self._cycle = GraspCycle(self._rejections.reject)
+        self._cycle = GraspCycle.of(params, self._rejections.reject)
         self._period_start: dict[str, int] = {}
         """Rejection counts at the last periodic status."""
         owned = self._until_cleanup
@@ -336,12 +335,13 @@ class GraspWeightNode(LifecycleNode):
         self._cycle.executed(time.monotonic(), depth)
 
     def _on_weight(self, msg: Float64 | WrenchStamped) -> None:
+        p = self.params
         try:
-            grams = input_checks.weight_of(msg, self.params.max_weight_g)
+            grams, stamp = input_checks.scale_reading(msg, p.max_weight_g, p.scale_mode)
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
-        item = self._cycle.weighed(time.monotonic(), grams)
+        item = self._cycle.weighed(time.monotonic(), grams, stamp, p.max_weight_g)
         if item is None:
             return
         if self._worker.pending() == 0:  # idle until now: a stall counts from here
@@ -375,7 +375,7 @@ class GraspWeightNode(LifecycleNode):
         return response
 
     def _new_lot(self, t_s: float, material: str = '', batch: str = '') -> None:
-        self._cycle = GraspCycle(self._rejections.reject)
+        self._cycle = GraspCycle.of(self.params, self._rejections.reject)
         self._worker.reset(t_s, material, batch)
         self.stats.resets += 1
 
@@ -412,6 +412,7 @@ class GraspWeightNode(LifecycleNode):
                 rejected,
                 since(rejected, self._period_start),
                 self.get_clock().now().to_msg(),
+                last_rejection=self._rejections.last,
             )
         )
         if periodic:

@@ -71,12 +71,18 @@ def executed_depth_of(msg: Float64, model_range_mm: tuple[float, float]) -> floa
     return depth
 
 
-def weight_of(msg: Float64 | WrenchStamped, max_weight_g: float) -> float:
-    """A weight, g (a ``WrenchStamped``'s force converted), in 0..max_weight_g."""
+def weight_of(msg: Float64 | WrenchStamped, max_weight_g: float, stream: bool = False) -> float:
+    """A weight, g (a ``WrenchStamped``'s force converted), in 0..max_weight_g.
+
+    ``stream``: a load cell's reading, which may sit below 0 (a tared scale drifts) or carry
+    the bin's content: only a non-finite value is refused here (the settle rule judges it).
+    """
     grams = ros_messages.wrench_to_g(msg) if isinstance(msg, WrenchStamped) else float(msg.data)
     reason = None
     if not math.isfinite(grams):
         reason = 'weight_not_finite'
+    elif stream:
+        return grams
     elif grams < 0:
         reason = 'weight_negative'
     elif grams > max_weight_g:
@@ -84,6 +90,22 @@ def weight_of(msg: Float64 | WrenchStamped, max_weight_g: float) -> float:
     if reason is not None:
         raise InputRejectedError(reason, f'{grams} g (valid: 0..max_weight_g {max_weight_g:g})')
     return grams
+
+
+def scale_reading(
+    msg: Float64 | WrenchStamped, max_weight_g: float, scale_mode: str
+) -> tuple[float, float | None]:
+    """(grams, own stamp s or None) of a scale message (`weight_of`; stamp: stream only).
+
+    A stream sample's own time is a WrenchStamped's header stamp (None: a Float64, or an
+    unset stamp: the sample is timed by its arrival).
+    """
+    stream = scale_mode == 'stream'
+    grams = weight_of(msg, max_weight_g, stream)
+    if not stream or not isinstance(msg, WrenchStamped):
+        return grams, None
+    t = ros_messages.stamp_to_s(msg.header.stamp)
+    return grams, t if t > 0 else None
 
 
 def roi_of(msg: RegionOfInterest, kept: Roi, p: NodeParams, model_region_mm: float) -> Roi:

@@ -20,6 +20,7 @@ from typing import Any
 from trendid_ros.core.lots import LotConfig
 from trendid_ros.core.policy import POLICIES
 from trendid_ros.core.roi import Roi, scale_problem
+from trendid_ros.core.scale import SettleConfig, SettleConfigError
 
 RANGE_MARGIN = 0.05
 """Candidate depths may exceed the model's trained depth range by this fraction of its span."""
@@ -31,6 +32,7 @@ _TOPIC = re.compile(r'(/[A-Za-z][A-Za-z0-9_]*)+')
 """An absolute ROS topic name without substitutions."""
 
 SCALE_MSG_TYPES = ('float64', 'wrench')
+SCALE_MODES = ('per_grasp', 'stream')
 RELIABILITIES = ('best_effort', 'reliable')
 
 
@@ -112,6 +114,43 @@ class NodeParams:
             'Message type on scale/weight: float64 (std_msgs/Float64, grams) or wrench '
             '(geometry_msgs/WrenchStamped, force.z in N).',
             choices=SCALE_MSG_TYPES,
+            read_only=True,
+        ),
+    )
+    scale_mode: str = field(
+        default='per_grasp',
+        metadata=_spec(
+            'What scale/weight carries: per_grasp (one weight per grasp) or stream (a load '
+            "cell's continuous reading; each grasp's weight is its settled step).",
+            choices=SCALE_MODES,
+            read_only=True,
+        ),
+    )
+    scale_settle_tolerance_g: float = field(
+        default=SettleConfig.tolerance_g,
+        metadata=_spec(
+            'Stream mode: the band the reading must stay within to be settled, grams.',
+            0.001,
+            1e4,
+            read_only=True,
+        ),
+    )
+    scale_settle_s: float = field(
+        default=SettleConfig.settle_s,
+        metadata=_spec(
+            'Stream mode: how long the reading must stay within the band, seconds.',
+            0.01,
+            60.0,
+            read_only=True,
+        ),
+    )
+    scale_min_step_g: float = field(
+        default=SettleConfig.min_step_g,
+        metadata=_spec(
+            'Stream mode: the smallest settled change that is a grasp (negative: material '
+            'removed), grams; must exceed scale_settle_tolerance_g.',
+            0.001,
+            1e4,
             read_only=True,
         ),
     )
@@ -251,6 +290,15 @@ ROI_FIELDS = ('roi_x', 'roi_y', 'roi_width', 'roi_height')
 """The parameters of the region of interest (a change of any replaces a topic's region)."""
 
 
+def settle_config(p: NodeParams) -> SettleConfig:
+    """The stream mode's settle rule from the parameters (SettleConfigError if refused)."""
+    return SettleConfig(
+        tolerance_g=p.scale_settle_tolerance_g,
+        settle_s=p.scale_settle_s,
+        min_step_g=p.scale_min_step_g,
+    )
+
+
 def problems(
     p: NodeParams,
     model_range_mm: tuple[float, float] | None = None,
@@ -288,6 +336,11 @@ def problems(
                         f'{name} = {v} is outside the model trained depth range '
                         f'[{lo:g}, {hi:g}] mm (+- {margin:.3g} mm)'
                     )
+    if 'scale_settle_tolerance_g' not in out and 'scale_min_step_g' not in out:
+        try:
+            settle_config(p)
+        except SettleConfigError as e:
+            out['scale_min_step_g'] = str(e)
     if p.fleet_topic and not _TOPIC.fullmatch(p.fleet_topic):
         out['fleet_topic'] = (
             f"fleet_topic = {p.fleet_topic!r} is not an absolute topic name ('/fleet/lots') or ''"

@@ -116,3 +116,8 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10)
 PUBLISHER_IMAGE_QOS = image_qos(reliable=True)
 """What image sources here (sim_cell, replay) offer: reliable keep last 1 matches both a
 best-effort and a reliable subscriber."""
+
+
+def scale_qos(scale_mode: str) -> QoSProfile:
+    """QoS of the ``scale/weight`` subscription: `SCALE_STREAM_QOS` for a stream, else events."""
+    return SCALE_STREAM_QOS if scale_mode == 'stream' else EVENT_QOS
