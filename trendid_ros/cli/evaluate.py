@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from trendid_ros.core.model.errors import ModelError
-from trendid_ros.core.sim import SimConfigError
+from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfigError
 from trendid_ros.evaluation.config import EvalConfig, EvalConfigError
 from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
 from trendid_ros.evaluation.run import run_evaluation
@@ -63,6 +63,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='seed of the simulated dataset (default %(default)s)',
     )
     parser.add_argument(
+        '--physics-variant',
+        choices=PHYSICS_VARIANTS,
+        default=_DEFAULTS.sim.physics_variant,
+        help='grasp physics of the simulated dataset and closed-loop cells (default '
+        '%(default)s; the others are cells the calibration does not describe exactly)',
+    )
+    parser.add_argument(
         '--threads',
         type=int,
         default=1,
@@ -75,7 +82,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def config_from(args: argparse.Namespace) -> EvalConfig:
     """The evaluation config the arguments describe."""
-    cfg = replace(_DEFAULTS, seed=args.seed, sim=replace(_DEFAULTS.sim, seed=args.sim_seed))
+    sim = replace(_DEFAULTS.sim, seed=args.sim_seed, physics_variant=args.physics_variant)
+    cfg = replace(_DEFAULTS, seed=args.seed, sim=sim)
     if args.quick:
         cfg = cfg.quick()
     return replace(

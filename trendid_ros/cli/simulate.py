@@ -9,7 +9,14 @@ from pathlib import Path
 from tqdm import tqdm
 
 from trendid_ros.bagio import BagError, write_session
-from trendid_ros.core.sim import MATERIALS, SimConfig, SimConfigError, run_session, session_plans
+from trendid_ros.core.sim import (
+    MATERIALS,
+    PHYSICS_VARIANTS,
+    SimConfig,
+    SimConfigError,
+    run_session,
+    session_plans,
+)
 
 HELP = 'simulate cell sessions of the synthetic SCARA cell and write one bag per session'
 
@@ -63,6 +70,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='PX',
         help='side of the square depth image, pixels (default %(default)s)',
     )
+    parser.add_argument(
+        '--physics-variant',
+        choices=PHYSICS_VARIANTS,
+        default=_DEFAULTS.physics_variant,
+        help='grasp physics (default %(default)s; the others are cells the calibration does '
+        'not describe exactly: rounded jaws, compaction, depth from the highest point)',
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
             sessions_per_material=args.sessions,
             grasps_per_session=args.grasps,
             image_px=args.image_size,
+            physics_variant=args.physics_variant,
         )
     except SimConfigError as err:
         print(f'trendid simulate: {err}', file=sys.stderr)

@@ -22,6 +22,7 @@ from trendid_ros.core.sim.camera import depth_image
 from trendid_ros.core.sim.config import Condition, SimConfig
 from trendid_ros.core.sim.latent import LatentDrift
 from trendid_ros.core.sim.physics import (
+    captured_volume,
     footprint_mask,
     grasp_law,
     noise_std_g,
@@ -127,7 +128,7 @@ class SimCell:
         """
         d = np.atleast_1d(np.asarray(depths_mm, dtype=np.float64))
         x = self.latent() if latent is None else np.asarray(latent, dtype=np.float64)
-        v = visible_volume(self._height, self._mask, d, self.cfg)
+        v = captured_volume(visible_volume(self._height, self._mask, d, self.cfg), self.cfg)
         return grasp_law(x, self._spec, self._gripper).expected_g(v)
 
     def noise_std(self, depths_mm: npt.ArrayLike) -> FloatArray:
@@ -143,7 +144,7 @@ class SimCell:
         law = grasp_law(self.latent(), self._spec, self._gripper)
         d = np.array([depth_mm], dtype=np.float64)
         volume = float(visible_volume(self._height, self._mask, d, self.cfg)[0])
-        mu = float(law.expected_g(np.array([volume]))[0])
+        mu = float(law.expected_g(captured_volume(np.array([volume]), self.cfg))[0])
         std = float(noise_std_g(np.array([mu]), self.cfg)[0])
         weight = max(0.0, mu + std * float(self._rng_w.standard_normal()))
         if volume > 0:

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 from trendid_ros.core.calibration import CellCalibration
 
+PHYSICS_VARIANTS = ('base', 'round_jaws', 'compaction', 'surface_max')
+"""Grasp physics of `SimConfig.physics_variant` (formulas in `physics`)."""
 LATENT_NAMES = ('moisture', 'packing', 'particle_mm')
 """Names of the latent dimensions, in order."""
 LATENT_LOW = (0.0, 0.2, 2.0)
@@ -198,8 +200,16 @@ class SimConfig:
     """Recommended closed-loop tolerance, g."""
     grippers: tuple[GripperSpec, ...] = field(default=GRIPPERS)
     """Gripper of each factory, f1 first."""
+    physics_variant: str = 'base'
+    """Grasp physics (`PHYSICS_VARIANTS`, formulas in `physics`): ``base``; ``round_jaws``
+    (elliptical footprint), ``compaction`` (sub-linear captured volume) or ``surface_max``
+    (depth from the patch's highest point): cells the calibration does not describe exactly."""
 
     def __post_init__(self) -> None:
+        if self.physics_variant not in PHYSICS_VARIANTS:
+            raise SimConfigError(
+                f'unknown physics variant {self.physics_variant!r}; known: {PHYSICS_VARIANTS}'
+            )
         if not 1 <= self.n_factories <= len(self.grippers):
             raise SimConfigError(
                 f'n_factories must be 1..{len(self.grippers)}, got {self.n_factories}'

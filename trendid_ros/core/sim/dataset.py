@@ -125,6 +125,11 @@ def cell_from_facts(cfg: SimConfig, facts: dict[str, str]) -> SimCell:
         raise ValueError(f'session facts lack {e.args[0]!r}: not a simulated session?') from e
 
 
+def variant_facts(cfg: SimConfig) -> dict[str, str]:
+    """``{'physics_variant': name}`` for a physics variant, {} for ``base`` (facts unchanged)."""
+    return {} if cfg.physics_variant == 'base' else {'physics_variant': cfg.physics_variant}
+
+
 def run_session(cfg: SimConfig, plan: SessionPlan) -> Session:
     """Run one planned session with the uniform exploration policy."""
     cell = plan.cell(cfg)
@@ -147,7 +152,7 @@ def run_session(cfg: SimConfig, plan: SessionPlan) -> Session:
         depths_mm=depths,
         weights_g=weights,
         times_s=times,
-        facts={**plan.facts(), 'mm_per_px': repr(cfg.mm_per_px)},
+        facts={**plan.facts(), 'mm_per_px': repr(cfg.mm_per_px), **variant_facts(cfg)},
         latent=latent,
         expected_g=expected,
         calibration=cfg.calibration(plan.factory),

@@ -26,6 +26,22 @@ with sigma_0 = ``noise_floor_g`` and k = ``noise_rel`` (E[w] is the mean before 
 0, which matters only below ~0.5 g). The fraction min(1, w / (rho V)) of the material above
 the plane leaves the tray; the rest falls back. With the defaults E[w] is typically 1-8 g
 at 10-15 mm and 5.5-17 g at 45-50 mm (5-95 % of the dataset's grasps).
+
+Physics variants (`SimConfig.physics_variant`): cells that differ from what the cell
+calibration (`SimConfig.calibration`: a length x width rectangle, depth from the patch mean)
+says, so that a volume feature computed from that calibration is an approximation, as on a
+real cell. Everything else is as above; ``base`` is the model above, bit for bit.
+
+- ``round_jaws``: the jaws are rounded, their footprint the ellipse inscribed in the
+  rectangle, F = {(x, y): (2x / L)^2 + (2y / W)^2 <= 1} (pi / 4 of its area); material is
+  taken (and removed) only there;
+- ``compaction``: the closing jaws compact the material, so the volume the grasp law sees
+  grows sub-linearly with the visible one, V_eff = V_c (V / V_c)^kappa with kappa =
+  `COMPACTION_EXPONENT` (0.8) and V_c = `COMPACTION_REF_MM3` (10 cm^3, mid-range of the
+  dataset's volumes): E[w] = rho eta C (1 - exp(-V_eff / C));
+- ``surface_max``: the robot references its depth from the highest point of the centre patch,
+  s = max_{x in patch} H(x), instead of its mean (the tip plane sits higher by the patch's
+  relief, which varies with the texture from grasp to grasp).
 """
 
 from __future__ import annotations
@@ -68,22 +84,52 @@ def grasp_law(latent: FloatArray, material: MaterialSpec, gripper: GripperSpec) 
     )
 
 
+COMPACTION_EXPONENT = 0.8
+"""kappa of the ``compaction`` variant."""
+COMPACTION_REF_MM3 = 1.0e4
+"""V_c of the ``compaction`` variant, mm^3."""
+
+
 def footprint_mask(cfg: SimConfig, gripper: GripperSpec) -> npt.NDArray[np.bool_]:
-    """(image_px, image_px) mask of the gripper footprint, centred in the image."""
+    """(image_px, image_px) mask of the gripper footprint, centred in the image.
+
+    A length x width rectangle; the inscribed ellipse for ``round_jaws`` (module docstring).
+    """
     n = cfg.image_px
     ax = (np.arange(n) - (n - 1) / 2.0) * cfg.mm_per_px
+    out: npt.NDArray[np.bool_]
+    if cfg.physics_variant == 'round_jaws':
+        u = (2.0 * ax / gripper.length_mm)[None, :]
+        v = (2.0 * ax / gripper.width_mm)[:, None]
+        out = u * u + v * v <= 1.0
+        return out
     inside_y = np.abs(ax)[:, None] <= gripper.width_mm / 2.0
     inside_x = np.abs(ax)[None, :] <= gripper.length_mm / 2.0
-    out: npt.NDArray[np.bool_] = inside_y & inside_x
+    out = inside_y & inside_x
     return out
 
 
 def surface_ref_mm(height_mm: FloatArray, cfg: SimConfig) -> float:
-    """Surface reference s: mean height over the central patch of half-side surface_ref_mm."""
+    """Surface reference s: mean height over the central patch of half-side surface_ref_mm.
+
+    The patch's highest point for ``surface_max`` (module docstring).
+    """
     n = height_mm.shape[0]
     half = max(1, round(cfg.surface_ref_mm / cfg.mm_per_px))
     c = n // 2
-    return float(height_mm[c - half : c + half, c - half : c + half].mean())
+    patch = height_mm[c - half : c + half, c - half : c + half]
+    if cfg.physics_variant == 'surface_max':
+        return float(patch.max())
+    return float(patch.mean())
+
+
+def captured_volume(volume_mm3: FloatArray, cfg: SimConfig) -> FloatArray:
+    """The volume the grasp law sees: V, or V_eff of the ``compaction`` variant, mm^3."""
+    if cfg.physics_variant != 'compaction':
+        return volume_mm3
+    v = np.maximum(np.asarray(volume_mm3, dtype=np.float64), 0.0)
+    out: FloatArray = COMPACTION_REF_MM3 * (v / COMPACTION_REF_MM3) ** COMPACTION_EXPONENT
+    return out
 
 
 def visible_volume(
