@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,11 +11,14 @@ import torch
 from model_data import random_model
 
 from trendid_ros.core.model import (
+    BoundsConfig,
     EstimatorConfig,
     GraspModel,
     ModelConfigError,
     ModelInputError,
     TrackerConfig,
+    TrendBounds,
+    TrendPosterior,
     TrendTracker,
     fit_trend,
 )
@@ -228,3 +232,72 @@ def test_noise_scale_widens_the_process_priors_and_one_is_the_trained_form() -> 
     assert np.trace(posts[1].cov) > np.trace(posts[0].cov)
     with pytest.raises(ModelConfigError, match='noise_scale'):
         TrackerConfig(noise_scale=0.0)
+
+
+def _posterior(states: np.ndarray, covs: np.ndarray) -> TrendPosterior:
+    n = len(states)
+    return TrendPosterior(
+        times_s=np.arange(n, dtype=np.float64),
+        states=states,
+        covs=covs,
+        prior_mean=np.zeros(4),
+        prior_cov=np.eye(4),
+        process_noise_rate=0.0,
+        time_unit_s=30.0,
+        loss=0.0,
+        iterations=0,
+    )
+
+
+def test_trained_range_by_its_formulas() -> None:
+    """Trained z in [0, 1] x [0, 0.5] (u = 1), m = 3, H = 10, h = 1, c = 1 (bounds docstring);
+    prior diag(0.2, 0.1, 1e-4, 1e-4): its z variance 1 time unit ahead 0.2 + 1e-4."""
+    cfg = BoundsConfig(cov_factor=1.0)
+    bounds = TrendBounds(np.zeros(2), np.array([1.0, 0.5]), 1.0, 0.2 + 1e-4, cfg)
+    cov = np.diag([0.1, 0.1, 1e-4, 1e-4])[None]
+
+    def state(z0: float, v0: float = 0.0) -> TrendPosterior:
+        return _posterior(np.array([[z0, 0.2, v0, 0.0]]), cov)
+
+    assert bounds.excess(state(3.9)).mean_spans == pytest.approx(2.9)
+    assert bounds.violation(state(3.9)) is None
+    assert 'z[0]' in (bounds.violation(state(4.1)) or '')
+    assert bounds.violation(state(-3.05)) is not None  # below lo - m u = -3
+    assert bounds.violation(state(0.5, 0.349)) is None  # z + 10 zdot = 3.99
+    assert 'velocity' in (bounds.violation(state(0.5, 0.36)) or '')  # 4.1
+    # lambda_max of the z block 1 time unit ahead: 0.1 + v vs the prior's 0.2 + 1e-4
+    for v, inside in ((0.1, True), (0.11, False)):
+        wide = _posterior(np.array([[0.5, 0.2, 0.0, 0.0]]), np.diag([0.1, 0.1, v, 1e-4])[None])
+        assert bounds.excess(wide).var_ratio == pytest.approx((0.1 + v) / (0.2 + 1e-4))
+        assert (bounds.violation(wide) is None) == inside
+    default = replace(bounds, cfg=BoundsConfig())  # c = 25: a z sd 5x the prior's passes
+    assert default.violation(_posterior(np.zeros((1, 4)), np.diag([4.9, 0.1, 0, 0])[None])) is None
+    assert default.violation(_posterior(np.zeros((1, 4)), np.diag([5.1, 0.1, 0, 0])[None]))
+    assert bounds.violation(_posterior(np.zeros((0, 4)), np.zeros((0, 4, 4)))) is None
+    free = TrendBounds.of(random_model(seed=4), BoundsConfig())  # no trained trajectories
+    assert free.low is None and free.violation(state(100.0)) is None
+    with pytest.raises(ModelConfigError, match='trend bounds'):
+        BoundsConfig(cov_factor=0.0)
+    with pytest.raises(ModelConfigError, match='trend bounds'):
+        BoundsConfig(margin=-1.0)
+
+
+def test_a_posterior_no_wider_than_its_prior_passes_the_covariance_bound() -> None:
+    """One grasp barely informs a random model: the posterior is the prior, and passes."""
+    model = random_model(seed=4)
+    t = _truth(model, 3, 11)
+    for scale in (1.0, 8.0):
+        tracker = TrendTracker(model, TrackerConfig(noise_scale=scale))
+        tracker.add(t['feats'][0], t['depths'][0], t['weights'][0], t['times'][0])
+        assert tracker.rollbacks == {'out_of_range': 0, 'diverged': 0, 'failed': 0}
+        assert tracker.bounds is not None
+        assert tracker.bounds.excess(tracker.posterior).var_ratio <= 1.0 + 1e-6
+
+
+@pytest.mark.parametrize('d', [1, 2, 3])
+def test_largest_eigenvalue_in_closed_form(d: int) -> None:
+    from trendid_ros.core.model.bounds import _lambda_max
+
+    a = np.random.default_rng(d).normal(size=(50, d, d))
+    m = a @ a.transpose(0, 2, 1)
+    np.testing.assert_allclose(_lambda_max(m), np.linalg.eigvalsh(m)[:, -1], rtol=1e-10)

@@ -4,7 +4,11 @@ Two faults that pass every input check: a weight of 999 g (max_weight_g is 1000)
 whose grasps weigh about 10 g, and a labelled grasp on a finite but absurd image (32FC1 at
 3e35 m, features of order 1e37). Without a rollback the first sends the Trend to z ~ 5 and
 predictions to 9x the truth for the rest of the window, the second sends z to 1e34 and every
-prediction to 0 until a reset. Core level: the tracker raises TrendDivergedError and is left
+prediction to 0 until a reset. A third fault passes the loss check: a posterior that leaves
+the range the model was trained on (an environment 10x denser than any: z chases it 5
+trained spans beyond the range; an estimator with no curvature on the newest velocity:
+z sd ~ 10^3 and predictions of 10^4 g); the tracker refuses it as a rollback too. Core
+level: the tracker raises TrendDivergedError and is left
 bit for bit as before, so every later update equals that of a tracker that never saw the
 fault. Engine level: the worker reports it and goes on. Live: the node counts it in
 /diagnostics, keeps answering, and a kill -9 restart refits to the same state.
@@ -25,9 +29,20 @@ from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
 from trendid_ros.core.lots import LotConfig, LotTracker
-from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
+from trendid_ros.core.model import (
+    BoundsConfig,
+    GraspModel,
+    TrackerConfig,
+    TrainConfig,
+    TrendOutOfRangeError,
+    TrendTracker,
+    fit_trend,
+    train_model,
+)
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Session
+from trendid_ros.core.sim import SimConfig, generate_dataset
+from trendid_ros.evaluation.config import ABLATIONS
 from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.engine import LabelledItem, TrendWorker, Update
 
@@ -183,3 +198,75 @@ def test_rollback_is_safe_while_another_thread_reads_the_posterior(setup) -> Non
         reader.join()
     assert tracker.posterior.n_grasps == 8
     assert seen == sorted(seen) and max(seen) <= 8
+
+
+def test_an_impossible_environment_is_refused_and_predictions_stay_in_range(setup) -> None:
+    """From grasp 10 the cell weighs 10x what the simulator made (no trained material is that
+    dense): the updates that would carry z beyond the trained range's margin are rolled back
+    and counted, every posterior the tracker shows stays within it, and so do its
+    predictions; unbounded, the same tracker sends z 5 trained spans beyond the range."""
+    model, s, f = setup
+    heavy = np.where(np.arange(len(s)) >= 10, 10.0, 1.0) * s.weights_g
+    bounded, free = TrendTracker(model), TrendTracker(model, TrackerConfig(bounds=None))
+    bounds = bounded.bounds
+    assert bounds is not None and bounds.low is not None
+    margin = bounds.cfg.margin
+    refused = 0
+    for i in range(len(s)):
+        free.add(f[i], s.depths_mm[i], heavy[i], s.times_s[i])
+        before = bounded.posterior
+        try:
+            bounded.add(f[i], s.depths_mm[i], heavy[i], s.times_s[i])
+        except TrendOutOfRangeError as e:
+            assert 'left the trained range' in str(e) and 'rolled back' in str(e)
+            assert isinstance(e, TrendDivergedError)  # what the node counts as a rollback
+            assert bounded.posterior is before
+            refused += 1
+        assert bounds.excess(bounded.posterior).mean_spans <= margin
+    assert refused >= 15  # of the 35 heavy grasps
+    assert bounded.rollbacks == {'out_of_range': refused, 'diverged': 0, 'failed': 0}
+    assert bounded.posterior.n_grasps == len(s) - refused
+    assert bounds.excess(free.posterior).mean_spans > margin + 1.0  # the fault is real
+    depths = np.linspace(10.0, 50.0, 5)
+    t_next = s.times_s[-1] + 30.0
+    mu, sigma = bounded.posterior.predict(model, f[-1], depths, t_next)
+    mu_free, _ = free.posterior.predict(model, f[-1], depths, t_next)
+    assert np.isfinite(mu).all() and np.all(sigma > 0)
+    assert mu.max() < 0.5 * mu_free.max()
+
+
+@pytest.fixture(scope='module')
+def no_beta() -> tuple[GraspModel, Session]:
+    """The ``no_beta`` ablation model, trained quickly, and an unseen simulated session."""
+    torch.set_num_threads(1)
+    data = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
+    return train_model(data[:3], ABLATIONS['no_beta'](TrainConfig().quick())), data[3]
+
+
+def test_an_estimator_without_curvature_is_refused_not_predicted_from(no_beta) -> None:
+    """With beta = 0 nothing bounds the newest velocity: its Laplace variance is ~1/ridge and
+    predictions from it are thousands of grams off. Bounded, the tracker refuses those
+    posteriors (counted) and predicts from the population prior: errors of grams."""
+    model, s = no_beta
+    f = model.features(s.images_mm)
+    errors: dict[bool, list[float]] = {True: [], False: []}
+    trackers = {True: TrendTracker(model), False: TrendTracker(model, TrackerConfig(bounds=None))}
+    for bounded, tracker in trackers.items():
+        for i in range(len(s)):
+            if i:
+                mu, _ = tracker.posterior.predict(model, f[i], [s.depths_mm[i]], s.times_s[i])
+                errors[bounded].append(abs(float(mu[0]) - s.weights_g[i]))
+            try:
+                tracker.add(f[i], s.depths_mm[i], s.weights_g[i], s.times_s[i])
+            except TrendOutOfRangeError as e:
+                assert 'z variance' in str(e)
+    bounded = trackers[True]
+    refused = bounded.rollbacks['out_of_range']
+    assert refused >= 15 and bounded.posterior.n_grasps == len(s) - refused
+    assert trackers[False].rollbacks['out_of_range'] == 0
+    assert np.mean(errors[False]) > 100.0  # the issue's 10^4 g rows, in miniature
+    assert np.mean(errors[True]) < 2 * s.weights_g.std() + 1.0
+    with pytest.raises(TrendOutOfRangeError, match='z variance'):
+        fit_trend(model, f, s.depths_mm, s.weights_g, s.times_s, bounds=BoundsConfig())
+    post = fit_trend(model, f, s.depths_mm, s.weights_g, s.times_s)  # unbounded: returned
+    assert np.sqrt(post.cov[2:, 2:].max()) > 100.0

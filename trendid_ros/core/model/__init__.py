@@ -7,6 +7,7 @@ trajectories; `estimation` and `tracker` estimate a new session's Trend with F a
 `checkpoint` stores everything in a weights-only file.
 """
 
+from trendid_ros.core.model.bounds import BoundsConfig, TrendBounds, TrendOutOfRangeError
 from trendid_ros.core.model.checkpoint import load_checkpoint, save_checkpoint
 from trendid_ros.core.model.config import ModelConfig, TrendLossConfig
 from trendid_ros.core.model.errors import (
@@ -27,6 +28,7 @@ from trendid_ros.core.model.training import TrainConfig, train_model
 from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 
 __all__ = [
+    'BoundsConfig',
     'CheckpointError',
     'EstimatorConfig',
     'GraspModel',
@@ -37,7 +39,9 @@ __all__ = [
     'TrackerConfig',
     'TrainConfig',
     'TrainedTrend',
+    'TrendBounds',
     'TrendLossConfig',
+    'TrendOutOfRangeError',
     'TrendPosterior',
     'TrendPrior',
     'TrendTracker',

@@ -44,8 +44,9 @@ import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.model.blas import single_threaded
+from trendid_ros.core.model.bounds import BoundsConfig, TrendBounds
 from trendid_ros.core.model.config import TrendLossConfig
-from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
+from trendid_ros.core.model.errors import ModelConfigError, ModelInputError, TrendDivergedError
 from trendid_ros.core.model.grasp_model import GraspModel, readonly
 from trendid_ros.core.model.head import interp_weights
 from trendid_ros.core.session import FloatArray
@@ -543,8 +544,13 @@ def fit_trend(
     weights_g: npt.ArrayLike,
     times_s: npt.ArrayLike,
     cfg: EstimatorConfig | None = None,
+    bounds: BoundsConfig | None = None,
 ) -> TrendPosterior:
-    """Few-shot: MAP Z_0 and eps_1..n-1 of a new session from n labelled grasps (+ Laplace)."""
+    """Few-shot: MAP Z_0 and eps_1..n-1 of a new session from n labelled grasps (+ Laplace).
+
+    With ``bounds``, a fit whose posterior leaves the trained range (`bounds`) or is not
+    finite raises `TrendOutOfRangeError` / `TrendDivergedError` instead of being returned.
+    """
     cfg = cfg or EstimatorConfig()
     data = Labelled.of(model, feats, depths_mm, weights_g, times_s)
     if model.trend_dim == 0 or len(data) == 0:
@@ -553,7 +559,12 @@ def fit_trend(
     mean, prec = population_prior(model)
     with single_threaded():
         problem = TrendProblem(model, data, mean, prec, cfg.static)
-        return problem.fit(problem.initial(), cfg)[1]
+        post = problem.fit(problem.initial(), cfg)[1]
+    if bounds is not None:
+        if not (np.isfinite(post.states).all() and np.isfinite(post.covs).all()):
+            raise TrendDivergedError('Trend fit diverged: non-finite posterior')
+        TrendBounds.of(model, bounds).check(post)
+    return post
 
 
 def _no_trend(post: TrendPosterior, data: Labelled) -> TrendPosterior:

@@ -7,19 +7,22 @@ stays frozen). When the window is full the oldest grasp leaves it and the Laplac
 N(Z_1, C_1) of the new first state becomes the window's prior (a fixed-lag smoother), so
 nothing learnt is thrown away and the cost per update stays bounded. Each update returns an
 immutable `TrendPosterior`. An update that diverges (a non-finite posterior, or L rising by
-more than ``max_loss_jump``, e.g. a residual of over 100 sigma) or raises is rolled back: the
-tracker is exactly as before it, and `TrendDivergedError` (or the error) is raised. Not
+more than ``max_loss_jump``, e.g. a residual of over 100 sigma), whose posterior leaves the
+trained range (`bounds`: `TrendOutOfRangeError`, a `TrendDivergedError`) or that raises is
+rolled back: the tracker is exactly as before it, the error is raised and counted in
+`rollbacks`; a refused posterior is never visible, so no prediction comes from it. Not
 thread-safe itself: one thread updates, any thread may use the snapshots.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from trendid_ros.core.model.blas import single_threaded
+from trendid_ros.core.model.bounds import BoundsConfig, TrendBounds, TrendOutOfRangeError
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError, TrendDivergedError
 from trendid_ros.core.model.estimation import (
     EstimatorConfig,
@@ -55,6 +58,8 @@ class TrackerConfig:
     max_loss_jump: float = 1e4
     """An update raising L by more than this diverged and is rolled back (normal grasps add
     under 10; a weight 100 predicted sigma off adds about 1e4)."""
+    bounds: BoundsConfig | None = field(default_factory=BoundsConfig)
+    """The trained range an update's posterior must stay in (`bounds`; None: unchecked)."""
 
     def __post_init__(self) -> None:
         if self.window < 2 or self.max_iters < 1 or self.batch_iters < 1:
@@ -86,7 +91,15 @@ class TrendTracker:
 
     def __init__(self, model: GraspModel, cfg: TrackerConfig | None = None) -> None:
         self.model = model
-        self.cfg = cfg or TrackerConfig()
+        self.cfg = cfg = cfg or TrackerConfig()
+        self.bounds = (
+            TrendBounds.of(model, cfg.bounds)
+            if cfg.bounds is not None and model.trend_dim
+            else None
+        )
+        """The trained range of the model (None: unchecked)."""
+        self.rollbacks = {'out_of_range': 0, 'diverged': 0, 'failed': 0}
+        """Updates rolled back since construction, by cause (`reset` keeps the counts)."""
         self.reset()
 
     def reset(self, prior: tuple[FloatArray, FloatArray] | None = None) -> None:
@@ -167,8 +180,18 @@ class TrendTracker:
         try:
             post = self._add_many(feats, depths_mm, weights_g, times_s, iters)
             _check_update(saved.posterior, post, self.cfg.max_loss_jump)
-        except Exception:
+            if self.bounds is not None and post is not saved.posterior:
+                self.bounds.check(post, 'Trend update', 'rolled back')
+        except Exception as e:
             self.restore(saved)
+            kind = (
+                'out_of_range'
+                if isinstance(e, TrendOutOfRangeError)
+                else 'diverged'
+                if isinstance(e, TrendDivergedError)
+                else 'failed'
+            )
+            self.rollbacks[kind] += 1
             raise
         self._posterior = post  # only a checked posterior is ever visible to other threads
         return post
