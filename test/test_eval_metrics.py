@@ -116,3 +116,33 @@ def test_report_is_strict_json_of_plain_floats(tmp_path: Path) -> None:
     assert json.loads(out.read_text()) == {'a': 1.5, 'b': [2, None], 'c': {'d': True}}
     with pytest.raises(TypeError, match='not JSON'):
         plain({'x': object()})
+
+
+def test_refused_fits_are_counted_flagged_and_printed() -> None:
+    """Two splits: 3 + 0 of 90 + 90 grasps refused for one ablation, none for trend."""
+    import io
+
+    from trendid_ros.evaluation.experiment import SplitResult, diverged_cell, print_split
+    from trendid_ros.evaluation.run import refusals
+    from trendid_ros.evaluation.splits import Split
+
+    results = []
+    for index, refused in enumerate((3, 0)):
+        r = SplitResult(Split(index, (0,), (1, 2), index))
+        r.rejected = {'trend': 0, 'ablation.no_beta': refused}
+        r.labelled = {'trend': 90, 'ablation.no_beta': 90}
+        r.scores = {5: {'trend': Scores(0.7, 1.2, 0.9)}}
+        r.ablation = {'no_beta': Scores(1.0, 1.5, 0.9)}
+        results.append(r)
+    assert refusals(results, 'ablation.no_beta') == {
+        'rejected_updates': 3,
+        'refused_fraction': 3 / 180,
+        'diverged': True,
+    }
+    assert refusals(results, 'trend')['diverged'] is False
+    assert diverged_cell(results, 'abl:no_beta') == '3/180'
+    assert diverged_cell(results, 'trend') == ''
+    out = io.StringIO()
+    print_split(results[0], 5, out)
+    row = next(line for line in out.getvalue().splitlines() if line.startswith('abl:no_beta'))
+    assert row.split()[-1] == '3/90' and 'diverged:' in out.getvalue()

@@ -12,7 +12,16 @@ from helpers import run, script
 from trendid_ros.cli.main import main
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
-COMPETITORS = ('no_trend', 'finetune', 'autotune', 'trend_autotune', 'rls_affine', 'context_only')
+COMPETITORS = (
+    'no_trend',
+    'finetune',
+    'autotune',
+    'trend_autotune',
+    'rls_affine',
+    'context_only',
+    'volume_density',
+    'volume_density_sat',
+)
 METHODS = (*OURS, 'static_trend', *COMPETITORS, 'hindsight_trend', 'physics_oracle')
 POLICIES = (*OURS, *COMPETITORS, 'fixed_depth', 'physics_oracle')
 TUNED = (*OURS[1:], *COMPETITORS[1:])
@@ -45,6 +54,16 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
         assert 0.0 <= closed['underfill_rate'] <= 1.0, policy
     for name in TUNED:  # every tuned method says what was picked on the training sessions
         assert _finite(report['tuning']['0'][name]['inner_nll']), name
+    for name in ('volume_density', 'volume_density_sat'):  # and its population density
+        assert report['tuning']['0'][name]['prior_rho_g_cm3'] > 0, name
+    assert _finite(report['tuning']['0']['volume_density_sat']['capacity_cm3'])
+    for row in (
+        *(report['methods'][m] for m in ('trend', 'context_only', 'hindsight_trend')),
+        *report['ablation'].values(),
+    ):  # refused Trend fits are counted and flagged, never hidden
+        assert row['diverged'] == (row['rejected_updates'] > 0)
+        assert 0.0 <= row['refused_fraction'] <= 1.0
+    assert 'diverged' in result.stdout  # the tables' column
     assert report['smoke_run'].startswith('SMOKE RUN') and 'SMOKE RUN' in result.stdout
     for name in OURS:
         assert f'{name}_vs_competitors.mae_over_best' in report['targets'], name
@@ -64,9 +83,12 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
     }
     assert set(report['latent_r2']['train']) == {'moisture', 'packing', 'particle_mm'}
     assert report['machine']['cores'] >= 1 and report['timings']['total_s'] > 0
-    # the oracle knows the truth: it must beat every learnt method
+    # the oracle knows the truth: it must beat every learnt method; volume x density computes
+    # the base cell's own volume, so over the smoke run's 40 grasps it is within their noise
     oracle = report['methods']['physics_oracle']['mae_g']
-    assert all(oracle < report['methods'][m]['mae_g'] for m in METHODS[:-1])
+    volume = ('volume_density', 'volume_density_sat')
+    assert all(oracle < report['methods'][m]['mae_g'] for m in METHODS[:-1] if m not in volume)
+    assert all(oracle < 1.2 * report['methods'][m]['mae_g'] for m in volume)
     for figure in report['figures'].values():
         assert Path(figure).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert set(report['figures']) == {'trend_space', 'adaptation'}

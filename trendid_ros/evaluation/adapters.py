@@ -15,6 +15,10 @@
   filtered by an iterated EKF that carries the covariance (`model.joint`);
 - ``hindsight_trend``: `fit_trend` on the whole session; grasp i is predicted from the
   smoothed state Z_i (use with `run_hindsight`).
+
+Every Trend fit is held to the model's trained range (`model.bounds`): an update or fit whose
+posterior leaves it is refused (the tracker rolls back, a batch fit keeps what it had) and
+counted in the adapter's ``rejected``, so no prediction comes from such a posterior.
 """
 
 from __future__ import annotations
@@ -29,17 +33,22 @@ import torch
 
 from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model import (
+    BoundsConfig,
     EstimatorConfig,
     GraspModel,
     TrackerConfig,
     TrendPosterior,
     TrendTracker,
+    empty_posterior,
     fit_trend,
 )
 from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
 from trendid_ros.core.model.joint import TrendGainConfig, TrendGainFilter
 from trendid_ros.core.session import Grasp, ImageArray
 from trendid_ros.evaluation.prequential import Query
+
+DEFAULT_BOUNDS = BoundsConfig()
+"""The trained range every batch Trend fit of the evaluation is held to."""
 
 
 class FeatureCache:
@@ -238,23 +247,36 @@ class FinetuneAdapter:
 class HindsightAdapter:
     """Trend fitted on the whole session; grasp i predicted from its smoothed state Z_i."""
 
-    def __init__(self, features: FeatureCache, cfg: EstimatorConfig) -> None:
+    def __init__(
+        self,
+        features: FeatureCache,
+        cfg: EstimatorConfig,
+        bounds: BoundsConfig | None = DEFAULT_BOUNDS,
+    ) -> None:
         self._features = features
         self._model = features.model
         self._cfg = cfg
+        self._bounds = bounds
         self.posterior: TrendPosterior | None = None
         """The fit on all grasps (after `learn`)."""
+        self.rejected = 0
+        """Grasps of a fit refused for leaving the trained range (predicted from the prior)."""
 
     def learn(self, grasps: Sequence[Grasp]) -> None:
         """Fit Z_0 and every eps_i on all the session's grasps at once."""
-        self.posterior = fit_trend(
-            self._model,
-            self._features([g.image_mm for g in grasps]),
-            [g.depth_mm for g in grasps],
-            [g.weight_g for g in grasps],
-            [g.t_s for g in grasps],
-            self._cfg,
-        )
+        try:
+            self.posterior = fit_trend(
+                self._model,
+                self._features([g.image_mm for g in grasps]),
+                [g.depth_mm for g in grasps],
+                [g.weight_g for g in grasps],
+                [g.t_s for g in grasps],
+                self._cfg,
+                self._bounds,
+            )
+        except TrendDivergedError:
+            self.rejected += len(grasps)
+            self.posterior = empty_posterior(self._model, self._cfg.static)
 
     def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
         """N(mu, sigma^2) from the smoothed state at the query's time."""

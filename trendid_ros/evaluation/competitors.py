@@ -13,7 +13,9 @@
   where P is the whitened RLS matrix times sigma^2;
 - ``context_only`` (CAVIA-like): one static z fitted (MAP under the population prior of z,
   `fit_trend` with ``static``) on the last ``window`` labelled grasps, refitted from scratch
-  after each grasp: no dynamics, no memory beyond the window.
+  after each grasp: no dynamics, no memory beyond the window; a refit that leaves the
+  trained range (`model.bounds`) is refused (the previous fit stays, counted in ``rejected``);
+- ``volume_density`` / ``volume_density_sat``: the plant's volume x density (`volume_density`).
 """
 
 from __future__ import annotations
@@ -24,7 +26,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from trendid_ros.core.metrics import FloatArray
-from trendid_ros.core.model import EstimatorConfig, TrendPosterior, empty_posterior, fit_trend
+from trendid_ros.core.model import (
+    BoundsConfig,
+    EstimatorConfig,
+    TrendPosterior,
+    empty_posterior,
+    fit_trend,
+)
+from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.session import Grasp
 from trendid_ros.evaluation.adapters import FeatureCache
@@ -177,6 +186,9 @@ class ContextOnlyAdapter:
         self._cfg = cfg
         self._grasps: list[Grasp] = []
         self._post: TrendPosterior = empty_posterior(self._model, static=True)
+        self.rejected = 0
+        """Labelled grasps whose refit was refused (left the trained range; the previous fit
+        stayed)."""
 
     def predict(self, query: Query) -> tuple[FloatArray, FloatArray]:
         """N(mu, sigma^2) from the window's static posterior (Laplace sigma points)."""
@@ -189,11 +201,15 @@ class ContextOnlyAdapter:
             return
         self._grasps = [*self._grasps, *grasps][-self._cfg.window :]
         w = self._grasps
-        self._post = fit_trend(
-            self._model,
-            self._features([g.image_mm for g in w]),
-            [g.depth_mm for g in w],
-            [g.weight_g for g in w],
-            [g.t_s for g in w],
-            EstimatorConfig(max_iters=self._cfg.max_iters, static=True),
-        )
+        try:
+            self._post = fit_trend(
+                self._model,
+                self._features([g.image_mm for g in w]),
+                [g.depth_mm for g in w],
+                [g.weight_g for g in w],
+                [g.t_s for g in w],
+                EstimatorConfig(max_iters=self._cfg.max_iters, static=True),
+                BoundsConfig(),
+            )
+        except TrendDivergedError:
+            self.rejected += len(grasps)

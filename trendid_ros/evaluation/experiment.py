@@ -4,8 +4,11 @@ Per split (its own training seed): train the Trend model and, over its frozen F,
 base model (trend_dim = 0); pick the competitors' (and our variants') hyperparameters on an
 inner split of the training sessions (`tuning`); then on each unseen session, for every M of
 the sweep, run the prequential protocol (`prequential`) for every method of
-`PREQUENTIAL_METHODS` (ours: `adapters`; the competitors: `competitors`), and score
-``hindsight_trend`` and ``physics_oracle`` on the same grasps (i >= M).
+`PREQUENTIAL_METHODS` (ours: `adapters`; the competitors: `competitors` and
+`volume_density`, whose population density is fitted on the split's training sessions), and
+score ``hindsight_trend`` and ``physics_oracle`` on the same grasps (i >= M). A Trend update
+or fit that diverges or leaves the trained range is refused and counted (``rejected``: the
+tables' ``diverged`` column), so no row prints the 10^5 g of a blown-up posterior.
 Pooled over the split's unseen sessions, each method gets one (MAE, NLL, coverage90) per split;
 the report gives their mean and std over splits. The few-shot curve scores each method
 adapted on the first M shots only (then frozen) on the common grasps i >= max sweep, so that
@@ -30,10 +33,11 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import TextIO
+from typing import Protocol, TextIO
 
 import numpy as np
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.metrics import (
     FloatArray,
     Scores,
@@ -82,6 +86,13 @@ from trendid_ros.evaluation.prequential import (
 from trendid_ros.evaluation.report import Table, format_pm
 from trendid_ros.evaluation.splits import Split
 from trendid_ros.evaluation.tuning import Picked, inner_split, pick
+from trendid_ros.evaluation.volume_density import (
+    METHOD_SHAPES,
+    DensityConfig,
+    DensityPrior,
+    VolumeDensityAdapter,
+    fit_density_prior,
+)
 
 PREQUENTIAL_METHODS = (
     'trend',
@@ -96,9 +107,20 @@ PREQUENTIAL_METHODS = (
     'trend_autotune',
     'rls_affine',
     'context_only',
+    'volume_density',
+    'volume_density_sat',
 )
 """Methods scored by the prequential protocol."""
-COMPETITORS = ('no_trend', 'finetune', 'autotune', 'trend_autotune', 'rls_affine', 'context_only')
+COMPETITORS = (
+    'no_trend',
+    'finetune',
+    'autotune',
+    'trend_autotune',
+    'rls_affine',
+    'context_only',
+    'volume_density',
+    'volume_density_sat',
+)
 """The methods a practitioner would use instead of the Trend (the targets compare with these)."""
 METHODS = (*PREQUENTIAL_METHODS, 'hindsight_trend', 'physics_oracle')
 """Every method of the report, in table order."""
@@ -138,6 +160,9 @@ class SplitResult:
     """Prequential MAE at M = shots per method in each depth bin (`DEPTH_BINS`), g."""
     picked: Picked = field(default_factory=Picked)
     """Hyperparameters of the competitors picked on the inner split of the training sessions."""
+    density_priors: dict[str, DensityPrior] = field(default_factory=dict)
+    """Population density (and capacity) per volume x density method, from the split's
+    training sessions."""
     fixed_depth_mm: float = float('nan')
     """The fixed_depth policy's depth, mm."""
     latent_r2_train: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -153,9 +178,19 @@ class SplitResult:
     unseen_trajectories: list[tuple[str, FloatArray]] = field(default_factory=list)
     """(name, (n, d) z) of those estimates."""
     rejected: dict[str, int] = field(default_factory=dict)
-    """Labelled grasps whose Trend update diverged and was skipped: trend, ablation.<name>."""
+    """Labelled grasps whose Trend update or fit diverged or left the trained range and was
+    refused (rolled back), at M = shots: trend, context_only, hindsight_trend,
+    ablation.<name>."""
+    labelled: dict[str, int] = field(default_factory=dict)
+    """Labelled grasps offered to each method of `rejected` (the fraction's denominator)."""
     seconds: dict[str, float] = field(default_factory=dict)
     """Wall time per phase, s."""
+
+
+class Refusing(Protocol):
+    """An adapter that counts the labelled grasps whose Trend fit it refused."""
+
+    rejected: int
 
 
 def _train_predictions(model: GraspModel, sessions: Sequence[Session]) -> Predictions:
@@ -211,6 +246,9 @@ class SplitRunner:
         before = _train_predictions(model, self.train)
         t0 = time.perf_counter()
         self.result.picked = self._tune(tc)
+        self.result.density_priors = {
+            name: fit_density_prior(self.train, shape) for name, shape in METHOD_SHAPES.items()
+        }
         self._timed('tune_competitors', t0)
         t0 = time.perf_counter()
         trend_f, base_f = self._features(model), self._features(base)
@@ -228,7 +266,7 @@ class SplitRunner:
                     for s, a in zip(self.unseen, adapters, strict=True)
                 ]
                 self.result.ablation[name] = Predictions.concat(parts).scores()
-                self.result.rejected[f'ablation.{name}'] = sum(a.rejected for a in adapters)
+                self._refused(f'ablation.{name}', adapters)
                 self._timed('prequential_ablations', t0)
         t0 = time.perf_counter()
         self._closed_loop(trend_f, base_f)
@@ -254,7 +292,7 @@ class SplitRunner:
         for s in sessions:
             for c in caches:
                 c.prefetch(s.images_mm)
-        return pick(*caches, sessions, cfg.shots, cfg.tracker)
+        return pick(*caches, sessions, cfg.shots, cfg.tracker, train)
 
     def _features(self, model: GraspModel) -> FeatureCache:
         """A feature cache of the model, filled with the unseen sessions' images."""
@@ -265,10 +303,11 @@ class SplitRunner:
 
     def _prequential(self, model: FeatureCache, base: FeatureCache) -> None:
         cfg = self.cfg
+        fits = [HindsightAdapter(model, EstimatorConfig()) for _ in self.unseen]
         hindsight = [
-            run_hindsight(lambda _u: HindsightAdapter(model, EstimatorConfig()), s, 0)
-            for s in self.unseen
+            run_hindsight(_given(a), s, 0) for a, s in zip(fits, self.unseen, strict=True)
         ]
+        self._refused('hindsight_trend', fits)
         oracle = [
             run_prequential(lambda u: SessionOracle(u, self._noise), s, 0) for s in self.unseen
         ]
@@ -276,7 +315,7 @@ class SplitRunner:
         for m in cfg.sweep:
             scores: dict[str, Scores] = {}
             few: dict[str, Scores] = {}
-            online, trends, finetunes = self._factories(model, base)
+            online, trends, finetunes, contexts = self._factories(model, base)
             for name, factory in online.items():
                 parts = [run_prequential(factory, s, m) for s in self.unseen]
                 scores[name] = Predictions.concat(parts).scores()
@@ -293,8 +332,14 @@ class SplitRunner:
             self.result.few_shot[m] = few
             if m == cfg.shots:
                 self._finetune_forgetting(base.model, finetunes)
-                self.result.rejected['trend'] = sum(a.rejected for a in trends)
+                self._refused('trend', trends)
+                self._refused('context_only', contexts)
                 self.result.unseen_histories = [a.history for a in trends]
+
+    def _refused(self, name: str, adapters: Sequence[Refusing]) -> None:
+        """Record the refused grasps of one method's adapters (one per unseen session)."""
+        self.result.rejected[name] = sum(a.rejected for a in adapters)
+        self.result.labelled[name] = sum(len(s) for s in self.unseen)
 
     def _by_depth(self, parts: Sequence[Predictions]) -> list[float]:
         """MAE (g) in each of `DEPTH_BINS` equal bins of the depth range (NaN: no grasp)."""
@@ -312,14 +357,20 @@ class SplitRunner:
 
     def _factories(
         self, model: FeatureCache, base: FeatureCache
-    ) -> tuple[dict[str, MethodFactory], list[TrendAdapter], list[FinetuneAdapter]]:
-        """The prequential methods, and lists that collect the trend/finetune adapters built."""
+    ) -> tuple[
+        dict[str, MethodFactory],
+        list[TrendAdapter],
+        list[FinetuneAdapter],
+        list[ContextOnlyAdapter],
+    ]:
+        """The prequential methods, and lists collecting the trend/finetune/context adapters."""
         cfg, picked = self.cfg, self.result.picked
         static_cfg = replace(cfg.tracker, static=True)
         tuned = replace(cfg.tracker, noise_scale=picked.noise_scale)
         unit = model.model.config.time_unit_s
         trends: list[TrendAdapter] = []
         finetunes: list[FinetuneAdapter] = []
+        contexts: list[ContextOnlyAdapter] = []
 
         def trend(_inputs: Unlabelled) -> Adapter:
             trends.append(TrendAdapter(model, cfg.tracker))
@@ -329,9 +380,18 @@ class SplitRunner:
             finetunes.append(FinetuneAdapter(base, picked.finetune))
             return finetunes[-1]
 
+        def context(_inputs: Unlabelled) -> Adapter:
+            contexts.append(ContextOnlyAdapter(model, picked.context))
+            return contexts[-1]
+
         def gain(name: str, make: MethodFactory, learn_shots: bool = True) -> MethodFactory:
             g = picked.gain.get(name, GainConfig())
             return lambda u: GainAdapter(make(u), g, unit, learn_shots)
+
+        def density(name: str) -> MethodFactory:
+            prior = self.result.density_priors[name]
+            dc = picked.density.get(name, DensityConfig())
+            return lambda u: VolumeDensityAdapter.for_inputs(u, prior, dc, unit)
 
         factories: dict[str, MethodFactory] = {
             'trend': trend,
@@ -345,9 +405,11 @@ class SplitRunner:
             'autotune': gain('autotune', lambda _u: NoTrendAdapter(base)),
             'trend_autotune': gain('trend_autotune', lambda _u: PopulationTrendAdapter(model)),
             'rls_affine': lambda _u: RlsAffineAdapter(NoTrendAdapter(base), picked.rls),
-            'context_only': lambda _u: ContextOnlyAdapter(model, picked.context),
+            'context_only': context,
+            'volume_density': density('volume_density'),
+            'volume_density_sat': density('volume_density_sat'),
         }
-        return factories, trends, finetunes
+        return factories, trends, finetunes, contexts
 
     def _finetune_forgetting(self, base: GraspModel, adapters: Sequence[FinetuneAdapter]) -> None:
         feats = [base.features(s.images_mm) for s in self.train]
@@ -378,9 +440,9 @@ class SplitRunner:
         fixed = best_fixed_depth(self.train, candidates, cfg.target, cfg.tolerance)
         self.result.fixed_depth_mm = float(candidates[fixed])
         runs: dict[str, list[ClosedLoopRun]] = {p: [] for p in POLICIES}
-        for index in self.split.unseen:
+        for index, session in zip(self.split.unseen, self.unseen, strict=True):
             factories = self._factories(model, base)[0]
-            unlabelled = _closed_loop_inputs(index)
+            unlabelled = _closed_loop_inputs(index, session.calibration)
             for name in POLICIES:
                 cell = session_cell(cfg.sim, index)
                 policy: Policy
@@ -449,11 +511,21 @@ def plant_metrics(weights_g: FloatArray, target_g: float, tol_g: float) -> dict[
     }
 
 
-def _closed_loop_inputs(index: int) -> Unlabelled:
-    """What a method knows of a closed-loop environment before it starts: nothing but a name."""
+def _closed_loop_inputs(index: int, calibration: CellCalibration | None) -> Unlabelled:
+    """What a method knows of a closed-loop environment before it starts: name, calibration.
+
+    The calibration (camera scale, floor, footprint) is what the cell's parameters say.
+    """
     empty = np.zeros(0)
     return Unlabelled(
-        f'closed_loop_{index}', {}, np.zeros((0, 1, 1), np.float32), empty, empty, None, None
+        f'closed_loop_{index}',
+        {},
+        np.zeros((0, 1, 1), np.float32),
+        empty,
+        empty,
+        None,
+        None,
+        calibration,
     )
 
 
@@ -471,18 +543,48 @@ def _after(parts: Sequence[Predictions], shots: int) -> Predictions:
     return Predictions.concat(kept)
 
 
+DIVERGED_NOTE = (
+    'diverged: labelled grasps whose Trend update or fit was refused (it diverged or left the '
+    'trained range; the method predicted from its last good posterior) / grasps offered'
+)
+"""What the tables' ``diverged`` column counts."""
+
+
+def refusal_key(row: str) -> str:
+    """The `SplitResult.rejected` key of a table row (``abl:<name>`` -> ``ablation.<name>``)."""
+    return f'ablation.{row[4:]}' if row.startswith('abl:') else row
+
+
+def diverged_cell(results: Sequence[SplitResult], row: str) -> str:
+    """``refused/offered`` over the splits that ran the row, '' when nothing was refused."""
+    key = refusal_key(row)
+    refused = sum(r.rejected.get(key, 0) for r in results)
+    offered = sum(r.labelled.get(key, 0) for r in results)
+    return f'{refused}/{offered}' if refused else ''
+
+
 def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
     """One split's rows: the methods at M = shots, ablations, closed loop, forgetting."""
     s = result.split
     table = Table(
         f'split {s.index} (unseen sessions {list(s.unseen)}, seed {s.seed}), M = {shots}',
-        ('MAE g', 'NLL', 'cover90'),
+        ('MAE g', 'NLL', 'cover90', 'diverged'),
         out,
         width=12,
     )
     rows = [*result.scores[shots].items(), *((f'abl:{k}', v) for k, v in result.ablation.items())]
     for name, sc in rows:
-        table.row(name, [f'{sc.mae_g:.3f}', f'{sc.nll:.3f}', f'{sc.coverage90:.3f}'])
+        table.row(
+            name,
+            [
+                f'{sc.mae_g:.3f}',
+                f'{sc.nll:.3f}',
+                f'{sc.coverage90:.3f}',
+                diverged_cell([result], name),
+            ],
+        )
+    if any(result.rejected.values()):
+        print(DIVERGED_NOTE, file=out)
     cl = '  '.join(f'{k} {v:.3f}' for k, v in result.closed_loop.items())
     print(f'closed-loop success: {cl}', file=out)
     print(
@@ -490,9 +592,6 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
         f'finetune train MAE change {result.finetune_train_mae_change_g:+.3f} g',
         file=out,
     )
-    if any(result.rejected.values()):
-        rej = '  '.join(f'{k} {v}' for k, v in result.rejected.items() if v)
-        print(f'diverged Trend updates skipped: {rej}', file=out)
     secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
     print(f'seconds: {secs}', file=out, flush=True)
 
@@ -501,7 +600,7 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
     """Mean +- std over splits of every method, ablation and closed-loop policy."""
     table = Table(
         f'summary over {len(results)} split(s), M = {shots} (mean +- std over splits)',
-        ('MAE g', 'NLL', 'cover90'),
+        ('MAE g', 'NLL', 'cover90', 'diverged'),
         out,
         width=22,
     )
@@ -513,19 +612,24 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
                 format_pm([x.mae_g for x in sc]),
                 format_pm([x.nll for x in sc]),
                 format_pm([x.coverage90 for x in sc]),
+                diverged_cell(results, name),
             ],
         )
     names = [k for k in results[0].ablation]
     for name in names:
-        sc = [r.ablation[name] for r in results if name in r.ablation]
+        got = [r for r in results if name in r.ablation]
+        sc = [r.ablation[name] for r in got]
         table.row(
             f'abl:{name}',
             [
                 format_pm([x.mae_g for x in sc]),
                 format_pm([x.nll for x in sc]),
                 format_pm([x.coverage90 for x in sc]),
+                diverged_cell(got, f'abl:{name}'),
             ],
         )
+    if any(any(r.rejected.values()) for r in results):
+        print(DIVERGED_NOTE, file=out)
     cl = Table(
         'closed loop (grasps after the shots; plant: cv = std/mean, give-away = mean g above '
         'target, under-fill = fraction below target - tol)',

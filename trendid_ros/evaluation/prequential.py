@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.metrics import FloatArray, Scores
 from trendid_ros.core.session import Grasp, ImageArray, Session
 
@@ -68,6 +69,8 @@ class Unlabelled:
     """(N, L) true latent state (simulated sessions; the physics oracle's input)."""
     expected_g: FloatArray | None
     """(N,) physically expected weight at the executed depth (the physics oracle's mean)."""
+    calibration: CellCalibration | None = None
+    """The cell's calibration (camera scale, floor, footprint): what a real cell knows."""
 
     @staticmethod
     def of(session: Session) -> Unlabelled:
@@ -80,6 +83,7 @@ class Unlabelled:
             session.times_s,
             session.latent,
             session.expected_g,
+            session.calibration,
         )
 
     def query(self, i: int) -> Query:

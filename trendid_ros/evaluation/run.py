@@ -3,16 +3,20 @@
 Report keys (the interface contract, then extensions; numbers are plain floats):
 
 - ``methods.<name>.{mae_g, nll, coverage90}`` at M = ``shots``, mean over ``splits`` splits,
-  with ``*_std`` (population std over splits) beside each;
+  with ``*_std`` (population std over splits) beside each; for the methods of `REFUSING`
+  also ``{rejected_updates, refused_fraction, diverged}`` (`refusals`);
 - ``forgetting.{trend_max_abs_change_g, finetune_train_mae_change_g}``;
 - ``closed_loop.<policy>.success_rate`` (+ ``success_rate_std``, ``mae_to_target_g`` and
   the plant metrics ``cv``, ``giveaway_g``, ``underfill_rate``, means over splits);
 - ``tuning.<split>.<method>``: the hyperparameters picked on the inner split of the training
-  sessions (and their inner NLL);
+  sessions (and their inner NLL); for the volume x density methods also their population
+  prior from the split's training sessions (`DensityPrior.describe`);
 - ``sweep.<M>.<method>.{mae_g, nll, coverage90}`` (prequential after M shots);
   ``few_shot.<M>.<method>...``: adapted on M shots then frozen, scored on grasps i >=
   ``few_shot.scored_from_grasp`` (= max sweep) so that every M scores the same grasps;
-- ``ablation.<name>.{mae_g, nll, coverage90}`` (over the first ``ablation_splits`` splits);
+- ``ablation.<name>.{mae_g, nll, coverage90, splits, rejected_updates, refused_fraction,
+  diverged}`` (over the first ``ablation_splits`` splits; ``diverged``: some Trend update of
+  the row was refused, so its figures are those of the posteriors kept, not of the fit);
 - ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
   factor (`experiment` docstring);
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
@@ -64,6 +68,7 @@ CURVE = (
     'finetune',
     'autotune',
     'context_only',
+    'volume_density',
 )
 """Methods drawn in the adaptation curves."""
 FLOORS = ('hindsight_trend', 'physics_oracle')
@@ -133,9 +138,10 @@ def build_report(
             ablation[name] = {
                 **_scores([r.ablation[name] for r in got]),
                 'splits': len(got),
-                'rejected_updates': sum(r.rejected[f'ablation.{name}'] for r in got),
+                **refusals(got, f'ablation.{name}'),
             }
-    methods['trend']['rejected_updates'] = sum(r.rejected['trend'] for r in results)
+    for name in REFUSING:
+        methods[name].update(refusals(results, name))
     rates = {name: mean_std([r.closed_loop[name] for r in results]) for name in POLICIES}
     closed: dict[str, dict[str, float]] = {
         name: {
@@ -206,7 +212,7 @@ def build_report(
         'targets': targets,
         'by_depth': by_depth(cfg, results),
         'smoke_run': SMOKE_NOTE if cfg.smoke else '',
-        'tuning': {str(r.split.index): r.picked.describe() for r in results},
+        'tuning': {str(r.split.index): tuning_report(r) for r in results},
         'split_sessions': [
             {'unseen': [int(i) for i in r.split.unseen], 'seed': r.split.seed} for r in results
         ],
@@ -214,6 +220,29 @@ def build_report(
         'timings': timings,
         'config': plain(dataclasses.asdict(cfg)),
         'figures': figures or {},
+    }
+
+
+def tuning_report(result: SplitResult) -> dict[str, dict[str, float]]:
+    """The split's picked hyperparameters, with each density method's population prior."""
+    out = result.picked.describe()
+    for name, prior in result.density_priors.items():
+        out.setdefault(name, {}).update(prior.describe())
+    return out
+
+
+REFUSING = ('trend', 'context_only', 'hindsight_trend')
+"""Methods whose Trend fits may be refused (`SplitResult.rejected`)."""
+
+
+def refusals(results: Sequence[SplitResult], key: str) -> dict[str, float]:
+    """``rejected_updates``, ``refused_fraction`` and the flag ``diverged`` (any refused)."""
+    refused = sum(r.rejected.get(key, 0) for r in results)
+    offered = sum(r.labelled.get(key, 0) for r in results)
+    return {
+        'rejected_updates': refused,
+        'refused_fraction': refused / offered if offered else 0.0,
+        'diverged': refused > 0,
     }
 
 
@@ -318,7 +347,8 @@ def run_evaluation(
         f'trendid evaluate: {len(data)} sessions x {cfg.sim.grasps_per_session} grasps, '
         f'{len(splits)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
         f'M = {cfg.shots}, sweep {list(cfg.sweep)}, closed loop target '
-        f'{cfg.target:g} +- {cfg.tolerance:g} g ({time.perf_counter() - start:.1f} s)',
+        f'{cfg.target:g} +- {cfg.tolerance:g} g, physics {cfg.sim.physics_variant} '
+        f'({time.perf_counter() - start:.1f} s)',
         file=out,
         flush=True,
     )

@@ -10,6 +10,10 @@ Our variants ``trend_tuned`` (the tracker's process-noise scale), ``trend_ekf`` 
 ``trend_ekf_gain`` (the joint filter's noise) are picked the same way; the paper's ``trend``
 keeps the trained state space, nothing picked.
 
+``volume_density`` and ``volume_density_sat`` (the filter's random-walk rate and the scale
+noise) run with the population density (and capacity) of the inner training sessions, the
+sessions the inner models train on (`volume_density.fit_density_prior`).
+
 Gain methods are replayed: their base adapter learns nothing from the gain, so its pre-learn
 prediction of every grasp is recorded once (`record`) and the gain filter of each grid value
 runs over the recording (`ReplayAdapter`), exactly what `GainAdapter` sees live.
@@ -52,6 +56,13 @@ from trendid_ros.evaluation.prequential import (
     Unlabelled,
     run_prequential,
 )
+from trendid_ros.evaluation.volume_density import (
+    METHOD_SHAPES,
+    DensityConfig,
+    DensityPrior,
+    VolumeDensityAdapter,
+    fit_density_prior,
+)
 
 GAIN_GRID = tuple(
     GainConfig(q_v=qv, q_g=qg, p0=p0)
@@ -75,6 +86,13 @@ FINETUNE_GRID = tuple(
     for wd in (0.0, 1e-2)
 )
 """Fine-tuning learning rate x steps per grasp x L2 pull to G (12 values)."""
+DENSITY_GRID = tuple(
+    DensityConfig(q=q, noise_abs_g=r0, noise_rel=r1)
+    for q in (0.0, 1e-4, 1e-3, 1e-2)
+    for r0 in (0.2, 0.5)
+    for r1 in (0.05, 0.1, 0.2)
+)
+"""volume_density(_sat): density random-walk rate x scale noise at 0 g x its growth (24)."""
 NOISE_SCALE_GRID = (0.5, 1.0, 2.0, 4.0, 8.0)
 """``trend_tuned``: the tracker's process-noise scale (`TrackerConfig.noise_scale`)."""
 EKF_GRID = tuple(TrendGainConfig(noise_scale=s, q_l=0.0, p0_l=0.0) for s in NOISE_SCALE_GRID)
@@ -104,6 +122,8 @@ class Picked:
     """trend_tuned: the tracker's process-noise scale."""
     joint: dict[str, TrendGainConfig] = field(default_factory=dict)
     """The joint filter per method (trend_ekf, trend_ekf_gain)."""
+    density: dict[str, DensityConfig] = field(default_factory=dict)
+    """The density filter per method (volume_density, volume_density_sat)."""
     inner_nll: dict[str, float] = field(default_factory=dict)
     """Pooled inner-split NLL of the picked value per method."""
 
@@ -118,6 +138,8 @@ class Picked:
         out['trend_tuned'] = {'noise_scale': self.noise_scale}
         for name, jc in self.joint.items():
             out[name] = {k: float(v) for k, v in asdict(jc).items()}
+        for name, dc in self.density.items():
+            out[name] = {k: float(v) for k, v in asdict(dc).items()}
         for name, nll in self.inner_nll.items():
             out.setdefault(name, {})['inner_nll'] = nll
         return out
@@ -184,14 +206,28 @@ def _replayed(
     return make
 
 
+def _density(prior: DensityPrior, unit: float) -> Callable[[DensityConfig], MethodFactory]:
+    """Density config -> factory of `VolumeDensityAdapter` with this population prior."""
+
+    def make(c: DensityConfig) -> MethodFactory:
+        return lambda u: VolumeDensityAdapter.for_inputs(u, prior, c, unit)
+
+    return make
+
+
 def pick(
     trend: FeatureCache,
     base: FeatureCache,
     sessions: Sequence[Session],
     shots: int,
     tracker: TrackerConfig,
+    train: Sequence[Session] = (),
 ) -> Picked:
-    """Pick every grid on the held-out inner sessions (module docstring)."""
+    """Pick every grid on the held-out inner sessions (module docstring).
+
+    ``train``: the inner training sessions (the volume x density population prior); without
+    them the density methods are not tuned (their defaults are used).
+    """
     unit = trend.model.config.time_unit_s
     bases: dict[str, tuple[MethodFactory, bool]] = {
         'autotune': (lambda _u: NoTrendAdapter(base), True),
@@ -225,7 +261,12 @@ def pick(
         joint[name], nll[name] = _best(
             grid, lambda c: lambda _u: TrendGainAdapter(trend, c), sessions, shots
         )
-    return Picked(gains, rls, ctx, ft, scale, joint, nll)
+    density: dict[str, DensityConfig] = {}
+    if len(train) >= 2:
+        for name, shape in METHOD_SHAPES.items():
+            by_config = _density(fit_density_prior(train, shape), unit)
+            density[name], nll[name] = _best(DENSITY_GRID, by_config, sessions, shots)
+    return Picked(gains, rls, ctx, ft, scale, joint, density, nll)
 
 
 def inner_split(n_train: int, held_out: int, seed: int) -> tuple[list[int], list[int]]:
