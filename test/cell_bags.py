@@ -205,3 +205,13 @@ def region(cfg: CellBag, session: Session) -> Roi:
     """The region of interest of the cell's frames (where the session's images sit)."""
     h, w = session.images_mm.shape[1:]
     return Roi(cfg.region_at[0], cfg.region_at[1], w, h)
+
+
+def calibration_file(folder: Path, factory: str = 'f1') -> Path:
+    """The simulated factory's cell calibration as the YAML file an integrator writes."""
+    from trendid_ros.core.sim import SimConfig
+
+    cal = SimConfig().calibration(factory)
+    path = folder / f'calibration_{factory}.yaml'
+    path.write_text(''.join(f'{k}: {v!r}\n' for k, v in cal.to_dict().items()))
+    return path

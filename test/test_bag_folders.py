@@ -7,7 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from cell_bags import CELL, CellBag, write_cell_bag
+from cell_bags import CELL, CellBag, calibration_file, write_cell_bag
 from node_harness import BIN
 from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -66,7 +66,9 @@ def test_a_folder_of_real_bags_trains_on_the_usable_ones_and_names_the_others(
 ) -> None:
     bags = _folder(tmp_path)
     out = tmp_path / 'model.pt'
-    done = _train('--bags', str(bags), '--out', str(out))
+    done = _train(
+        '--bags', str(bags), '--out', str(out), '--calibration', str(calibration_file(tmp_path))
+    )
     assert done.returncode == 0, done.stderr
     err = done.stderr
     for name in ('a_mcap', 'b_sqlite3', 'd_loose'):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cell_bags import CELL, FLOOR_MM, CellBag, region, write_cell_bag
+from cell_bags import CELL, FLOOR_MM, CellBag, calibration_file, region, write_cell_bag
 from node_harness import BIN, cell_client, log_on_failure, start_node
 
 from trendid_ros.bagio import BagMessageError, read_session
@@ -84,8 +84,8 @@ def test_a_model_trained_on_the_crop_runs_in_the_node_with_that_crop(tmp_path: P
             str(bags),
             '--roi',
             '40,30,64,64',
-            '--mm-per-px',
-            '1',
+            '--calibration',
+            str(calibration_file(tmp_path)),
             '--out',
             str(out),
             '--quick',

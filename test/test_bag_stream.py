@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cell_bags import CELL, CellBag, paired_stamp, write_cell_bag
+from cell_bags import CELL, CellBag, calibration_file, paired_stamp, write_cell_bag
 from node_harness import BIN
 
 from trendid_ros.bagio import read_session
@@ -88,6 +88,7 @@ def test_train_takes_a_stream_bag_with_scale_mode_stream(tmp_path: Path) -> None
     write_cell_bag(bags / 'stream', _session(8), CellBag(camera_hz=5.0, scale='stream'))
     cmd = [str(BIN / 'trendid'), 'train', '--bags', str(bags), '--out', str(tmp_path / 'm.pt')]
     cmd += ['--quick', '--no-progress', '--scale-mode', 'stream']
+    cmd += ['--calibration', str(calibration_file(tmp_path))]
     cmd += ['--image-topic', CELL.image, '--executed-depth-topic', CELL.executed_depth]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stderr

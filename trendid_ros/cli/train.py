@@ -12,6 +12,8 @@ import torch
 from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.bagio.reader import ReadConfig
 from trendid_ros.cli import bag_topics, scale_options
+from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.config import MODEL_INPUTS
 from trendid_ros.core.model.errors import ModelInputError
@@ -107,6 +109,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         'checks a camera region against; simulated sessions state it)',
     )
     parser.add_argument(
+        '--calibration',
+        type=Path,
+        metavar='FILE',
+        help='the cell calibration (YAML or JSON: camera mm per pixel, floor distance, gripper '
+        'footprint, depth reference; docs/INTERFACE.md) of bags that record none; a bag that '
+        'records one keeps its own. A volume model (--inputs both or volume) needs one per '
+        'session; its mm_per_px also serves as --mm-per-px',
+    )
+    parser.add_argument(
         '--strict',
         action='store_true',
         help='--bags: fail on the first bag that cannot be used instead of skipping it',
@@ -183,6 +194,14 @@ def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool
     return sessions
 
 
+def give_calibration(sessions: list[Session], cal: CellCalibration) -> int:
+    """Give ``cal`` to every session that records no calibration; how many got it."""
+    missing = [s for s in sessions if s.calibration is None]
+    for s in missing:
+        s.calibration = cal
+    return len(missing)
+
+
 def state_mm_per_px(sessions: list[Session], mm_per_px: float) -> None:
     """Give every session without an ``mm_per_px`` fact this one; ModelInputError on a clash."""
     if not mm_per_px > 0:
@@ -214,8 +233,18 @@ def run(args: argparse.Namespace) -> int:
                 settle=scale_options.settle_config(args),
             )
             sessions = _read_bags(args.bags, bag_topics.topic_config(args), config, args.strict)
-        if args.mm_per_px is not None:
-            state_mm_per_px(sessions, args.mm_per_px)
+        if args.calibration is not None:
+            calibrated = give_calibration(sessions, load_calibration(args.calibration))
+            print(
+                f'trendid train: {calibrated} of {len(sessions)} sessions calibrated by '
+                f'{args.calibration}',
+                file=sys.stderr,
+            )
+        mm_per_px = args.mm_per_px
+        if mm_per_px is None and args.calibration is not None:
+            mm_per_px = load_calibration(args.calibration).mm_per_px
+        if mm_per_px is not None:
+            state_mm_per_px(sessions, mm_per_px)
         cfg = replace(
             _TRAIN,
             model=replace(_TRAIN.model, trend_dim=args.trend_dim, inputs=args.inputs),
@@ -228,7 +257,14 @@ def run(args: argparse.Namespace) -> int:
         base = GraspModel.load(args.base) if args.base is not None else None
         model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
         model.save(args.out)
-    except (BagError, ModelError, SimConfigError, SettleConfigError, OSError) as err:
+    except (
+        BagError,
+        ModelError,
+        SimConfigError,
+        SettleConfigError,
+        CalibrationError,
+        OSError,
+    ) as err:
         print(f'trendid train: {err}', file=sys.stderr)
         return 1
     info = model.info

@@ -169,7 +169,8 @@ def _check_sessions(sessions: Sequence[Session], cfg: ModelConfig) -> None:
             raise ModelInputError(
                 f'session {s.name} has no cell calibration: a model with inputs '
                 f"{cfg.inputs!r} computes footprint volumes with each session's calibration "
-                "(record it in the bag's custom_data 'calibration', or train inputs 'cnn')"
+                "(record it in the bag's custom_data 'calibration', give a calibration file: "
+                "`trendid train --calibration FILE`, or train inputs 'cnn')"
             )
         for name in ('depths_mm', 'weights_g', 'times_s'):
             if not np.all(np.isfinite(getattr(s, name))):
