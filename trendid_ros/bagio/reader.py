@@ -339,6 +339,28 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
     )
 
 
+def read_images(path: Path, topic: str, roi: Roi = Roi()) -> list[ImageArray]:  # noqa: B008
+    """Every depth image on ``topic`` of the bag at ``path``, cropped to ``roi`` (mm, NaN).
+
+    BagTopicError names the bag's topics when ``topic`` is not an image topic of it.
+    """
+    reader = open_bag(path)
+    try:
+        problems = topic_problems(reader, {topic: IMAGE_TYPE}, optional=set())
+        if problems:
+            raise BagTopicError(f'{path}: {"; ".join(problems)}')
+        conns = [c for c in reader.connections if c.topic == topic]
+        images = []
+        for index, (conn, _t, raw) in enumerate(reader.messages(connections=conns)):
+            msg = _deserialize(raw, conn, index, path)
+            images.append(_image(msg, conn, index, path, None, roi))
+        return images
+    except _DAMAGE as err:
+        raise _damaged(path, err) from err
+    finally:
+        reader.close()
+
+
 def _check_complete(path: Path, conns: list[Connection], counts: dict[str, int]) -> None:
     """Fewer messages than the bag's index declares: damaged chunks that were skipped."""
     declared: dict[str, int] = {}

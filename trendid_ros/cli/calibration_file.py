@@ -15,7 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
 
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
 
@@ -23,10 +24,10 @@ from trendid_ros.core.calibration import CalibrationError, CellCalibration
 def load_calibration(path: Path) -> CellCalibration:
     """The calibration a file states; CalibrationError naming the file on any problem."""
     try:
-        data = yaml.safe_load(path.read_text())  # JSON is YAML too
+        data = YAML(typ='safe', pure=True).load(path.read_text())  # JSON is YAML too
     except OSError as e:
         raise CalibrationError(f'{path}: cannot read the calibration file: {e.strerror}') from e
-    except yaml.YAMLError as e:
+    except YAMLError as e:
         raise CalibrationError(f'{path}: not a YAML or JSON file: {e}') from e
     if not isinstance(data, dict):
         raise CalibrationError(f'{path}: a calibration file holds a mapping of fields')

@@ -18,6 +18,7 @@ from trendid_ros.cli.errors import CliError
 SUBCOMMANDS = (
     'simulate',
     'train',
+    'calibrate-floor',
     'evaluate',
     'evaluate-lots',
     'evaluate-fleet',

@@ -13,8 +13,12 @@ the node takes it as parameters.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, fields
 from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 SURFACE_REFS = ('mean', 'median')
 """Ways the robot's depth reference reads the centre patch."""
@@ -96,3 +100,33 @@ class CellCalibration:
             return cls(**d)
         except (TypeError, CalibrationError) as e:
             raise CalibrationError(f'{where}: {e}') from e
+
+
+@dataclass(frozen=True)
+class FloorEstimate:
+    """The tray floor's distance from the camera, measured on empty-tray frames."""
+
+    floor_mm: float
+    """Median over frames of each frame's median valid depth, mm."""
+    spread_mm: float
+    """Interquartile range of the per-frame medians, mm (a tilted or dirty tray shows here)."""
+    frames: int
+    """Frames with at least one valid pixel."""
+
+
+def floor_distance(frames: Iterable[npt.ArrayLike]) -> FloorEstimate:
+    """`FloorEstimate` of empty-tray depth frames (mm from the camera, NaN invalid).
+
+    floor = median_f(median of the valid pixels of frame f), robust to a few frames with a
+    hand or a piece in view; CalibrationError if no frame has a valid pixel.
+    """
+    medians = []
+    for frame in frames:
+        d = np.asarray(frame, dtype=np.float64)
+        d = d[np.isfinite(d) & (d > 0)]
+        if d.size:
+            medians.append(float(np.median(d)))
+    if not medians:
+        raise CalibrationError('no empty-tray frame with a valid depth pixel')
+    q1, q2, q3 = np.percentile(medians, [25, 50, 75])
+    return FloorEstimate(float(q2), float(q3 - q1), len(medians))
