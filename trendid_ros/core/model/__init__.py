@@ -3,7 +3,8 @@
 F (`extractor`) maps the depth image of the grasp region (`preprocess`) to features f; G
 (`head`) maps [f; z] to N(mu(a), sigma(a)^2) for every insertion depth a at once; the Trend
 state-space (`trend`) drives z. `training` learns F, G and the training sessions' Trend
-trajectories; `estimation` and `trend_tracker` estimate a new session's Trend with F and G frozen;
+trajectories (with inputs ``auto``, after `selection` picked the inputs on held-out training
+sessions); `estimation` and `trend_tracker` estimate a new session's Trend with F and G frozen;
 `checkpoint` stores everything in a weights-only file.
 """
 

@@ -7,10 +7,14 @@ A checkpoint is a dict of plain values and tensors (nothing else is unpickled):
     feature_mean, feature_std (Df,), prior_mean (2d,), prior_cov (2d, 2d),
     calibrations: [CellCalibration.to_dict] (the training sessions' distinct calibrations),
     sessions: [{name, times_s (n,), states (n, 2d), calibration (index into calibrations,
-    -1: none)}] (trained Trend trajectories), info.
+    -1: none)}] (trained Trend trajectories), info,
+    selection: None, or how training picked the inputs (`selection.ModelSelection.to_dict`:
+    rule, chosen, held_out, inner_sessions, shots, seconds, candidates [{inputs,
+    cnn_noise_std, held_out_nll, held_out_mae_g, held_out_coverage90, val_nll2, rejected}]).
 
 Version 1 (before footprint volumes) has no calibrations and no ``inputs`` in its config: it
-loads as a model with inputs ``cnn``, which it is.
+loads as a model with inputs ``cnn``, which it is. A checkpoint without ``selection`` (older
+version 2 files, or inputs given at training) loads with ``selection`` None.
 
 Anything else (a missing, truncated or foreign file, a pickle with code in it, wrong shapes,
 non-finite numbers) raises `CheckpointError` naming the file and the problem.
@@ -28,11 +32,12 @@ import torch
 
 from trendid_ros import __version__
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
-from trendid_ros.core.model.config import ModelConfig
+from trendid_ros.core.model.config import MODEL_INPUTS, ModelConfig
 from trendid_ros.core.model.errors import CheckpointError, ModelConfigError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior, readonly
 from trendid_ros.core.model.head import WeightHead
+from trendid_ros.core.model.selection import ModelSelection
 
 FORMAT = 'trendid_ros.grasp_model'
 """Value of the ``format`` key."""
@@ -67,6 +72,7 @@ def save_checkpoint(model: GraspModel, path: str | Path) -> None:
             for s in model.sessions
         ],
         'info': {k: float(v) for k, v in model.info.items()},
+        'selection': None if model.selection is None else model.selection.to_dict(),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f'.{path.name}.tmp{os.getpid()}')
@@ -152,6 +158,8 @@ def _from_blob(blob: object) -> GraspModel:
         cfg = ModelConfig.from_dict(raw_cfg)
     except (ModelConfigError, TypeError) as exc:
         raise CheckpointError(f'bad model config: {exc}') from exc
+    if cfg.inputs not in MODEL_INPUTS:
+        raise CheckpointError(f'config inputs {cfg.inputs!r}: a model has one of {MODEL_INPUTS}')
     df, d = cfg.feature_size, cfg.trend_dim
     extractor, head = FeatureCNN(cfg), WeightHead(cfg, df + d)
     for name, module in (('extractor', extractor), ('head', head)):
@@ -178,6 +186,7 @@ def _from_blob(blob: object) -> GraspModel:
     ):
         raise CheckpointError('info must map names to numbers')
     calibrations = _calibrations(blob.get('calibrations', [] if version == 1 else None))
+    selection = _selection(blob.get('selection'), cfg)
     return GraspModel(
         cfg,
         extractor,
@@ -188,7 +197,22 @@ def _from_blob(blob: object) -> GraspModel:
         _sessions(blob.get('sessions'), d, calibrations),
         {k: float(v) for k, v in info.items()},
         calibrations,
+        selection,
     )
+
+
+def _selection(raw: object, cfg: ModelConfig) -> ModelSelection | None:
+    if raw is None:
+        return None
+    try:
+        selection = ModelSelection.from_dict(raw)
+    except ModelConfigError as exc:
+        raise CheckpointError(str(exc)) from exc
+    if selection.picked.inputs != cfg.inputs:
+        raise CheckpointError(
+            f'selection chose inputs {selection.picked.inputs!r}, the config has {cfg.inputs!r}'
+        )
+    return selection
 
 
 def _calibrations(raw: object) -> tuple[CellCalibration, ...]:

@@ -26,6 +26,11 @@ from trendid_ros.core.model.errors import ModelConfigError
 MODEL_INPUTS = ('both', 'volume', 'cnn')
 """What G sees of an image besides z (module docstring): the CNN's features and the footprint
 volumes, the volumes alone, or the CNN's features alone (the model before volumes)."""
+AUTO_INPUTS = 'auto'
+"""``ModelConfig.inputs`` of a training request that lets training pick the inputs on the
+training sessions (`selection`); a trained model's config never holds it."""
+INPUT_CHOICES = (AUTO_INPUTS, *MODEL_INPUTS)
+"""Every accepted value of ``ModelConfig.inputs``."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +96,10 @@ class ModelConfig:
     """What G sees of an image (`MODEL_INPUTS`, module docstring): ``both`` (CNN features and
     footprint volumes), ``volume`` (volumes and the surface level, no CNN: F is kept untrained
     so that every checkpoint has the same layout), ``cnn`` (CNN features and level only; what
-    a checkpoint from before this field is)."""
+    a checkpoint from before this field is). ``auto`` (`AUTO_INPUTS`) is a training request,
+    the default of `TrainConfig.model`: training picks one of the others on held-out training
+    sessions (`selection`); a model (and so a checkpoint) always has one of the three, and
+    the properties below refuse ``auto``."""
     volume_scale_mm3: float = 30000.0
     """Volume unit s_V, mm^3 (set at training to the training images' mean V at the deepest
     knot, so that the volume features are ~0..1 before the feature normalisation)."""
@@ -142,8 +150,8 @@ class ModelConfig:
     """Loss weights and scales of the Trend state-space."""
 
     def __post_init__(self) -> None:
-        if self.inputs not in MODEL_INPUTS:
-            raise ModelConfigError(f'inputs must be one of {MODEL_INPUTS}, got {self.inputs!r}')
+        if self.inputs not in INPUT_CHOICES:
+            raise ModelConfigError(f'inputs must be one of {INPUT_CHOICES}, got {self.inputs!r}')
         if self.input_px < 8 or self.input_px % 8:
             raise ModelConfigError(f'input_px must be a multiple of 8 >= 8, got {self.input_px}')
         if len(self.channels) < 2 or min(self.channels) < 1:
@@ -175,12 +183,22 @@ class ModelConfig:
     @property
     def uses_cnn(self) -> bool:
         """Whether f holds the CNN's features F(x)."""
-        return self.inputs != 'volume'
+        return self._concrete() != 'volume'
 
     @property
     def uses_volume(self) -> bool:
         """Whether f holds the footprint volumes (and so needs a cell calibration)."""
-        return self.inputs != 'cnn'
+        return self._concrete() != 'cnn'
+
+    def _concrete(self) -> str:
+        """``inputs``; ModelConfigError for the training request ``auto``."""
+        if self.inputs == AUTO_INPUTS:
+            raise ModelConfigError(
+                "inputs 'auto' is a training request (train_model picks the inputs on held-out "
+                'training sessions), not a model layout: a model has inputs '
+                f'{" | ".join(MODEL_INPUTS)}'
+            )
+        return self.inputs
 
     @property
     def feature_size(self) -> int:

@@ -28,6 +28,7 @@ from trendid_ros.core.model.head import HeadArrays, WeightHead
 from trendid_ros.core.model.inference import inference_copy
 from trendid_ros.core.model.inputs import assemble, volume_features
 from trendid_ros.core.model.preprocess import as_image_batch, preprocess
+from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import FloatArray
 
 FEATURE_BATCH = 256
@@ -79,6 +80,7 @@ class GraspModel:
         sessions: tuple[TrainedTrend, ...] = (),
         info: dict[str, float] | None = None,
         calibrations: tuple[CellCalibration, ...] = (),
+        selection: ModelSelection | None = None,
     ) -> None:
         self.config = config
         """Self-described configuration: input size, Trend dimension, depth range, units."""
@@ -102,6 +104,9 @@ class GraspModel:
         """Training facts: seconds, samples, epochs (numbers only)."""
         self.calibrations = tuple(calibrations)
         """The distinct cell calibrations of the training sessions, in order of first use."""
+        self.selection = selection
+        """How training picked the inputs (inputs ``auto``: `selection`); None: they were
+        given."""
 
     @property
     def feature_dim(self) -> int:

@@ -28,11 +28,17 @@ once (padded; no loop over grasps),
     (alpha L_obs + beta L_eps + gamma L_v + zeta L_p) / N_fit
 
 (terms in config.TrendLossConfig, L_obs over the non-held-out grasps) with Gaussian noise
-N(0, z_noise_std^2) on z and N(0, feature_noise_std^2) on f in L_obs; the z noise fixes the
-scale of the Trend space (otherwise G could grow its z-weights while every prior shrinks z).
+N(0, z_noise_std^2) on z, N(0, feature_noise_std^2) on f and N(0, cnn_noise_std^2) more on
+f's CNN entries F(x) in L_obs; the z noise fixes the scale of the Trend space (otherwise G
+could grow its z-weights while every prior shrinks z).
 The Trend states are optimised in whitened units (trend.whitening: zdot_0 = s_v w_0, eps_i =
 s_e sqrt(dt_i) w_i) so that one learning rate suits them all. AdamW with cosine-decayed
 learning rates, full batch.
+
+Inputs ``auto`` (`TrainConfig`'s default): the inputs and ``cnn_noise_std`` are picked on
+held-out training sessions first (`selection`, `select_inputs`), then the pick trains as
+above on all sessions. `stage1` / `stage2` are the two halves of `train_model`, so that
+candidates differing only in stage 2 share one stage 1 (bit-identical to training each).
 
 Calibration: sigma_scale c = sqrt(mean r^2) of the held-out grasps' standardised residuals
 r = (y - mu) / sigma at their trained Trend states (sigma is otherwise fitted to the grasps it
@@ -54,7 +60,7 @@ from torch import nn
 from tqdm import tqdm
 
 from trendid_ros.core.calibration import CellCalibration
-from trendid_ros.core.model.config import ModelConfig
+from trendid_ros.core.model.config import AUTO_INPUTS, ModelConfig
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior, readonly
@@ -66,6 +72,7 @@ from trendid_ros.core.model.inputs import (
     volume_scale,
 )
 from trendid_ros.core.model.preprocess import preprocess
+from trendid_ros.core.model.selection import SelectionConfig
 from trendid_ros.core.model.trend import prior_terms, rollout, time_steps, whitening
 from trendid_ros.core.session import FloatArray, Session
 
@@ -76,8 +83,10 @@ LOG_2PI = float(np.log(2.0 * np.pi))
 class TrainConfig:
     """Options of `train_model`."""
 
-    model: ModelConfig = field(default_factory=ModelConfig)
-    """Architecture and loss weights (unit and range fields are set from the data)."""
+    model: ModelConfig = field(default_factory=lambda: ModelConfig(inputs=AUTO_INPUTS))
+    """Architecture and loss weights (unit and range fields are set from the data). Its
+    ``inputs`` default here is ``auto``: the inputs are picked on held-out training sessions
+    (`selection`); give ``both``, ``volume`` or ``cnn`` to train that layout alone."""
     seed: int = 0
     """Seed of the initialisation, the z noise and the augmentation."""
     stage1_epochs: int = 40
@@ -100,6 +109,13 @@ class TrainConfig:
     """Std of the Gaussian noise added to z in the training losses, Trend units."""
     feature_noise_std: float = 0.0
     """Std of the Gaussian noise added to the normalised features in stage 2 (regulariser)."""
+    cnn_noise_std: float = 0.0
+    """Std of more Gaussian noise on the normalised CNN entries F(x) of f in stage 2 (inputs
+    ``both`` or ``cnn``): keeps G from leaning on CNN features where the volumes explain the
+    weight. Inputs ``auto`` pick it from `SelectionConfig.cnn_noise`."""
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    """How inputs ``auto`` pick the inputs (and ``cnn_noise_std``) on held-out training
+    sessions (`selection`); unused for other inputs."""
     prior_ridge: float = 0.05
     """Relative ridge added to the population covariance of Z_0: cov + ridge diag(cov)."""
     val_frac: float = 0.2
@@ -119,7 +135,7 @@ class TrainConfig:
             raise ModelConfigError('stage1_batch must be >= 1')
         if min(self.stage1_lr, self.head_lr, self.trend_lr) <= 0:
             raise ModelConfigError('learning rates must be > 0')
-        if min(self.z_noise_std, self.feature_noise_std) < 0:
+        if min(self.z_noise_std, self.feature_noise_std, self.cnn_noise_std) < 0:
             raise ModelConfigError('noise stds must be >= 0')
         if not 0 < self.final_lr_frac <= 1 or self.prior_ridge < 0 or self.weight_decay < 0:
             raise ModelConfigError('need 0 < final_lr_frac <= 1, prior_ridge, weight_decay >= 0')
@@ -131,6 +147,17 @@ class TrainConfig:
     def quick(self) -> TrainConfig:
         """A fast variant for tests and smoke runs (few epochs)."""
         return replace(self, stage1_epochs=min(self.stage1_epochs, 4), stage2_epochs=150)
+
+    def trained_as(self, model: GraspModel) -> TrainConfig:
+        """The config with the inputs and ``cnn_noise_std`` that ``model`` was trained with.
+
+        So no selection: e.g. an evaluation's ablation models, trained as its main model.
+        """
+        return replace(
+            self,
+            model=replace(self.model, inputs=model.config.inputs),
+            cnn_noise_std=model.info.get('cnn_noise_std', self.cnn_noise_std),
+        )
 
 
 @dataclass
@@ -435,6 +462,8 @@ def _stage2(
     fit = data.mask & ~data.val
     total = float(fit.sum())
     has_val = bool(data.val.any())
+    cnn_noise = tc.cnn_noise_std if cfg.uses_cnn else 0.0
+    k_cnn = cfg.feature_dim  # F(x) comes first in f (inputs.assemble)
 
     def forward(noisy: bool) -> tuple[torch.Tensor, ...]:
         z, v = rollout(torch.cat([z0, s_v * v0_w], dim=1), eps_scale * eps_w, dt)
@@ -442,6 +471,9 @@ def _stage2(
         if noisy:
             zn = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
             fn = f + tc.feature_noise_std * torch.randn(f.shape, generator=gen)
+            if cnn_noise > 0:
+                extra = cnn_noise * torch.randn(f[..., :k_cnn].shape, generator=gen)
+                fn = torch.cat([fn[..., :k_cnn] + extra, fn[..., k_cnn:]], dim=-1)
         mu, sigma = head.at(torch.cat([fn, zn], dim=-1).reshape(-1, f.shape[-1] + d), interp)
         r = ((y - mu) / sigma).reshape(n_sess, n)
         return z, v, gaussian_nll2(y, mu, sigma).reshape(n_sess, n), r
@@ -496,6 +528,32 @@ def _population_prior(states0: torch.Tensor, ridge: float) -> TrendPrior:
     return TrendPrior(readonly(s.mean(axis=0)), readonly(cov))
 
 
+@dataclass
+class Stage1:
+    """What stage 1 leaves for stage 2: candidates that differ only in stage 2 share it."""
+
+    cfg: ModelConfig
+    """The model config with its units set from the data."""
+    data: _Data
+    """The sessions as tensors (with the validation grasps drawn)."""
+    extractor: FeatureCNN
+    """F (trained, or the base model's)."""
+    head: WeightHead
+    """G's start: G_1 with the normalisation folded in, or a fresh G over a base model."""
+    emb: torch.Tensor
+    """(S, d) start Trend IDs of the sessions."""
+    mean: torch.Tensor
+    """(Df,) feature normalisation mean."""
+    std: torch.Tensor
+    """(Df,) feature normalisation std."""
+    feats: torch.Tensor
+    """(T, Df) normalised features of every grasp."""
+    epochs: int
+    """Stage-1 epoch kept (0 over a base model)."""
+    gen_state: torch.Tensor
+    """State of the training generator after stage 1 (stage 2 starts from it)."""
+
+
 def train_model(
     sessions: Sequence[Session],
     tc: TrainConfig | None = None,
@@ -506,11 +564,34 @@ def train_model(
     """Train F (stage 1) and G with the sessions' Trend trajectories (stage 2).
 
     ``base``: reuse its frozen F, units and feature normalisation and skip stage 1 (e.g. a
-    no-trend model, ``trend_dim = 0``, over the same features); G then starts fresh.
+    no-trend model, ``trend_dim = 0``, over the same features); G then starts fresh. Inputs
+    ``auto`` without a base: pick the inputs on held-out training sessions, then train the
+    pick on all sessions (`selection.select_and_train`); with a base, G is trained as the
+    base's was (its inputs and its ``cnn_noise_std``).
     """
     tc = tc or TrainConfig()
-    _check_sessions(sessions, base.config if base is not None else tc.model)
+    if tc.model.inputs == AUTO_INPUTS:
+        if base is None:
+            from trendid_ros.core.model.select_inputs import select_and_train
+
+            return select_and_train(sessions, tc, progress=progress)
+        tc = replace(tc, cnn_noise_std=base.info.get('cnn_noise_std', tc.cnn_noise_std))
     start = time.perf_counter()
+    first = stage1(sessions, tc, base=base, progress=progress)
+    model = stage2(sessions, tc, first, progress=progress)
+    model.info['seconds'] = time.perf_counter() - start
+    return model
+
+
+def stage1(
+    sessions: Sequence[Session],
+    tc: TrainConfig,
+    *,
+    base: GraspModel | None = None,
+    progress: bool = False,
+) -> Stage1:
+    """Units, tensors and stage 1 of `train_model` (over a base: its F, no training)."""
+    _check_sessions(sessions, base.config if base is not None else tc.model)
     gen = torch.Generator().manual_seed(tc.seed)
     torch.manual_seed(tc.seed)
     if base is None:
@@ -528,10 +609,10 @@ def train_model(
     d = cfg.trend_dim
     epochs1 = 0
     with tqdm(
-        total=(0 if base else tc.stage1_epochs) + tc.stage2_epochs,
-        desc='train',
+        total=0 if base else tc.stage1_epochs,
+        desc='train stage 1',
         unit='epoch',
-        disable=not progress,
+        disable=not progress or base is not None,
     ) as bar:
         if base is None:
             extractor, head1, emb, epochs1 = _stage1(data, cfg, tc, gen, bar)
@@ -544,9 +625,24 @@ def train_model(
             raw = _raw_features(extractor, data, cfg)
             head = WeightHead(cfg, cfg.feature_size + d)
             emb = tc.z_noise_std * torch.randn(len(sessions), d, generator=gen)
-        feats = (raw - mean) / std
-        head.train()
-        z, v, facts = _stage2(feats, data, head, emb, cfg, tc, gen, bar)
+    feats = (raw - mean) / std
+    return Stage1(cfg, data, extractor, head, emb, mean, std, feats, epochs1, gen.get_state())
+
+
+def stage2(
+    sessions: Sequence[Session], tc: TrainConfig, first: Stage1, *, progress: bool = False
+) -> GraspModel:
+    """Stage 2 of `train_model` from a stage 1 (left unchanged: it can start several)."""
+    start = time.perf_counter()
+    cfg, d = first.cfg, first.cfg.trend_dim
+    gen = torch.Generator()
+    gen.set_state(first.gen_state)
+    head = copy.deepcopy(first.head)
+    head.train()
+    with tqdm(
+        total=tc.stage2_epochs, desc='train stage 2', unit='epoch', disable=not progress
+    ) as bar:
+        z, v, facts = _stage2(first.feats, first.data, head, first.emb, cfg, tc, gen, bar)
     cfg = replace(cfg, sigma_scale=facts['sigma_scale'])
     calibrated = WeightHead(cfg, cfg.feature_size + d)
     calibrated.load_state_dict(head.state_dict())
@@ -561,16 +657,17 @@ def train_model(
         'seconds': time.perf_counter() - start,
         'samples': float(sum(len(s) for s in sessions)),
         'sessions': float(len(sessions)),
-        'stage1_best_epoch': float(epochs1),
+        'stage1_best_epoch': float(first.epochs),
         'stage2_epochs': float(tc.stage2_epochs),
+        'cnn_noise_std': tc.cnn_noise_std if cfg.uses_cnn else 0.0,
         **facts,
     }
     return GraspModel(
         cfg,
-        extractor,
+        copy.deepcopy(first.extractor),
         calibrated,
-        mean,
-        std,
+        first.mean,
+        first.std,
         _population_prior(states[:, 0], tc.prior_ridge),
         trained,
         info,
