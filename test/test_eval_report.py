@@ -62,13 +62,22 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
         'no_zeta',
         'no_z_noise',
     }
-    assert set(report['inputs']) == {'cnn', 'volume', 'both'}
+    assert set(report['inputs']) == {'auto', 'cnn', 'volume', 'both'}
     for name, row in report['inputs'].items():
         for key in ('mae_g', 'nll', 'coverage90', 'hindsight_mae_g', 'hindsight_nll'):
             assert _finite(row[key]) and _finite(row[f'{key}_std']), (name, key)
         assert row['splits'] == 1 and row['train_s'] > 0, name
-    assert report['inputs']['both']['mae_g'] == report['methods']['trend']['mae_g']  # the same
+    assert report['inputs']['auto']['mae_g'] == report['methods']['trend']['mae_g']  # the same
     assert 'model inputs' in result.stdout and 'in:volume' in result.stdout
+    # the main model's inputs were picked on the split's training sessions, and said so
+    selection = report['selection']['0']
+    pick = selection['candidates'][selection['chosen']]
+    nll = [c['held_out_nll'] for c in selection['candidates']]
+    assert pick['held_out_nll'] == min(nll) and len(nll) == 5
+    assert selection['inner_sessions'] + len(selection['held_out']) == 6  # 8 less 2 unseen
+    assert 'model inputs: selected inputs' in result.stdout
+    if pick['cnn_noise_std'] == 0.0:  # the pick is that fixed row, trained again: the same
+        assert report['inputs'][pick['inputs']]['mae_g'] == report['inputs']['auto']['mae_g']
     assert set(report['latent_r2']['train']) == {'moisture', 'packing', 'particle_mm'}
     assert report['machine']['cores'] >= 1 and report['timings']['total_s'] > 0
     # the oracle knows the truth: it must beat every learnt method

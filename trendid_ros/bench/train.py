@@ -1,9 +1,11 @@
 """Training time on the paper-sized simulated data (20 sessions x 45 grasps by default).
 
 Times `train_model` (what ``trendid train`` runs) with the default `TrainConfig` except
-``val_frac = 0``: no held-out grasps and no early stopping, so the workload is fixed at every
-grasp for ``stage1_epochs`` stage-1 epochs and ``stage2_epochs`` (1000) full-batch stage-2
-epochs, whatever the data. ``train_threads`` torch threads; data generation is not timed.
+``val_frac = 0`` and inputs ``both`` (the default ``auto`` trains several candidates and picks
+one with early stopping: `core.model.selection`): no held-out grasps and no early stopping,
+so the workload is fixed at every grasp for ``stage1_epochs`` stage-1 epochs and
+``stage2_epochs`` (1000) full-batch stage-2 epochs of the widest layout, whatever the data.
+``train_threads`` torch threads; data generation is not timed.
 The sessions are of one factory (f1), so that the model has one training calibration, which
 the node uses until it takes the cell's calibration as parameters (a model trained on
 several factories' volumes has no default and the node would refuse every image).
@@ -34,6 +36,7 @@ def bench_train(cfg: BenchConfig) -> tuple[GraspModel, GraspModel, dict[str, Any
     sessions = generate_dataset(sim)
     data_s = time.perf_counter() - t0
     tc = TrainConfig(val_frac=0.0)
+    tc = replace(tc, model=replace(tc.model, inputs='both'))
     tc = tc.quick() if cfg.train_quick else tc
     with torch_threads(cfg.train_threads):
         t0, c0 = time.perf_counter(), time.process_time()

@@ -12,7 +12,7 @@ import torch
 from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.cli import bag_topics
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
-from trendid_ros.core.model.config import MODEL_INPUTS
+from trendid_ros.core.model.config import INPUT_CHOICES
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
@@ -61,11 +61,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         '--inputs',
-        choices=MODEL_INPUTS,
+        choices=INPUT_CHOICES,
         default=_TRAIN.model.inputs,
-        help='what the model sees of an image: both (CNN features and footprint volumes, which '
-        "need each session's cell calibration, as bags from `trendid simulate` carry), volume, "
-        'or cnn (the CNN only; for bags without a calibration) (default %(default)s)',
+        help='what the model sees of an image: auto (pick volume or both, and the CNN-feature '
+        'noise, by online NLL on held-out training sessions, then train the pick on all), '
+        "both (CNN features and footprint volumes, which need each session's cell calibration, "
+        'as bags from `trendid simulate` carry), volume, or cnn (the CNN only; for bags without '
+        'a calibration) (default %(default)s)',
     )
     parser.add_argument(
         '--stage1-epochs',
@@ -179,6 +181,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'trendid train: {err}', file=sys.stderr)
         return 1
     info = model.info
+    if model.selection is not None:
+        print(model.selection.summary())
     if not model.config.region_mm:
         print(
             "trendid train: the sessions do not all state one 'mm_per_px': the checkpoint "

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from trendid_ros.core.model import TrackerConfig, TrainConfig, TrendLossConfig
-from trendid_ros.core.model.config import MODEL_INPUTS
+from trendid_ros.core.model.config import INPUT_CHOICES
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.evaluation.adapters import FinetuneConfig
 
@@ -63,11 +63,12 @@ class EvalConfig:
     """Shot counts of the adaptation curve."""
     ablations: tuple[str, ...] = tuple(ABLATIONS)
     """Ablation models trained per split (keys of `ABLATIONS`)."""
-    inputs_ablation: tuple[str, ...] = MODEL_INPUTS
+    inputs_ablation: tuple[str, ...] = INPUT_CHOICES
     """Model inputs of the ``inputs`` ablation (`ModelConfig.inputs`): on the first
     `ablation_splits` splits, a Trend model per value (the main model where it has the same
-    inputs, else one trained with only ``inputs`` changed) scored online (``trend``) and in
-    hindsight at M = shots."""
+    inputs, e.g. ``auto``: the inputs picked on the split's training sessions; else one
+    trained with only ``inputs`` changed) scored online (``trend``) and in hindsight at
+    M = shots."""
     tune_unseen: int = 4
     """Training sessions held out per split to pick the competitors' hyperparameters (`tuning`;
     the inner models train on the rest)."""
@@ -99,9 +100,9 @@ class EvalConfig:
         unknown = sorted(set(self.ablations) - set(ABLATIONS))
         if unknown:
             raise EvalConfigError(f'unknown ablations {unknown}; known: {sorted(ABLATIONS)}')
-        bad = sorted(set(self.inputs_ablation) - set(MODEL_INPUTS))
+        bad = sorted(set(self.inputs_ablation) - set(INPUT_CHOICES))
         if bad:
-            raise EvalConfigError(f'unknown model inputs {bad}; known: {list(MODEL_INPUTS)}')
+            raise EvalConfigError(f'unknown model inputs {bad}; known: {list(INPUT_CHOICES)}')
         if self.num_candidates < 2 or self.closed_loop_grasps <= self.shots:
             raise EvalConfigError('need num_candidates >= 2 and closed_loop_grasps > shots')
         if self.tol_g is not None and self.tol_g <= 0:

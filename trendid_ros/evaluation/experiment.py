@@ -11,7 +11,8 @@ the report gives their mean and std over splits. The few-shot curve scores each 
 adapted on the first M shots only (then frozen) on the common grasps i >= max sweep, so that
 curves over M compare like with like. At M = shots also: the ablation models
 (``trend`` protocol), the model-inputs ablation (a Trend model per `ModelConfig.inputs`,
-online ``trend`` and hindsight), forgetting, the closed loop on the unseen environments
+online ``trend`` and hindsight; ``auto`` is the main model, its inputs picked on the split's
+training sessions: `core.model.selection`), forgetting, the closed loop on the unseen environments
 (every adaptive method as a policy, with the plant metrics `plant_metrics`), the MAE per
 executed-depth bin, and R^2 of the true latent state explained by z.
 
@@ -46,6 +47,7 @@ from trendid_ros.core.metrics import (
 )
 from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
 from trendid_ros.core.model.gain import GainConfig
+from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import noise_std_g, session_cell
 from trendid_ros.evaluation.adapters import (
@@ -129,6 +131,9 @@ class SplitResult:
     M = shots, online (``trend``) and in hindsight (``hindsight_trend``)."""
     inputs_train_s: dict[str, float] = field(default_factory=dict)
     """Training seconds of each model-inputs row's Trend model."""
+    selection: ModelSelection | None = None
+    """How the main Trend model's inputs were picked on the split's training sessions
+    (inputs ``auto``; None: given)."""
     trend_max_abs_change_g: float = float('nan')
     """Max |change| of the Trend model's training predictions after adaptation, g."""
     finetune_train_mae_change_g: float = float('nan')
@@ -212,13 +217,15 @@ class SplitRunner:
         t0 = time.perf_counter()
         model = train_model(self.train, tc, progress=self.progress)
         self._timed('train_trend', t0)
+        self.result.selection = model.selection
+        fixed = tc.trained_as(model)  # the main model's inputs, picked once: no selection again
         t0 = time.perf_counter()
         base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
         base = train_model(self.train, base_tc, base=model, progress=self.progress)
         self._timed('train_no_trend', t0)
         before = _train_predictions(model, self.train)
         t0 = time.perf_counter()
-        self.result.picked = self._tune(tc)
+        self.result.picked = self._tune(fixed)
         self._timed('tune_competitors', t0)
         t0 = time.perf_counter()
         trend_f, base_f = self._features(model), self._features(base)
@@ -227,7 +234,7 @@ class SplitRunner:
         if self.split.index < cfg.ablation_splits:
             for name in cfg.ablations:
                 t0 = time.perf_counter()
-                abl = train_model(self.train, ABLATIONS[name](tc), progress=self.progress)
+                abl = train_model(self.train, ABLATIONS[name](fixed), progress=self.progress)
                 self._timed('train_ablations', t0, f' ({name})')
                 t0 = time.perf_counter()
                 adapters = [TrendAdapter(self._features(abl), cfg.tracker) for _ in self.unseen]
@@ -282,7 +289,10 @@ class SplitRunner:
         self._timed('prequential_inputs', t0)
 
     def _tune(self, tc: TrainConfig) -> Picked:
-        """Train on an inner split of the training sessions, pick every competitor's grid."""
+        """Train on an inner split of the training sessions, pick every competitor's grid.
+
+        ``tc``: the main model's training with its inputs fixed (`TrainConfig.trained_as`).
+        """
         cfg = self.cfg
         inner, held = inner_split(len(self.train), cfg.tune_unseen, self.split.seed)
         train = [self.train[i] for i in inner]
@@ -533,6 +543,8 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
     for name, sc in rows:
         table.row(name, [f'{sc.mae_g:.3f}', f'{sc.nll:.3f}', f'{sc.coverage90:.3f}'])
     print_inputs({k: [v] for k, v in result.inputs.items()}, result.inputs_train_s, out)
+    if result.selection is not None:
+        print(f'model inputs: {result.selection.summary()}', file=out)
     cl = '  '.join(f'{k} {v:.3f}' for k, v in result.closed_loop.items())
     print(f'closed-loop success: {cl}', file=out)
     print(
@@ -557,7 +569,8 @@ def print_inputs(
     if not rows:
         return
     table = Table(
-        'model inputs (the Trend model seeing cnn: F(x), volume: V(a_k), both), M = shots',
+        'model inputs (the Trend model seeing cnn: F(x), volume: V(a_k), both; auto: picked on '
+        'held-out training sessions), M = shots',
         ('online MAE g', 'online NLL', 'cover90', 'hindsight MAE g', 'train s'),
         out,
         width=22,

@@ -13,10 +13,14 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
   ``few_shot.<M>.<method>...``: adapted on M shots then frozen, scored on grasps i >=
   ``few_shot.scored_from_grasp`` (= max sweep) so that every M scores the same grasps;
 - ``ablation.<name>.{mae_g, nll, coverage90}`` (over the first ``ablation_splits`` splits);
-- ``inputs.<cnn|volume|both>.{mae_g, nll, coverage90, hindsight_mae_g, hindsight_nll,
+- ``inputs.<auto|both|volume|cnn>.{mae_g, nll, coverage90, hindsight_mae_g, hindsight_nll,
   hindsight_coverage90}`` (each with ``_std``) and ``train_s``, ``splits``,
-  ``rejected_updates``: the Trend model per model input (`ModelConfig.inputs`), online
-  (``trend``) and in hindsight at M = shots, over the first ``ablation_splits`` splits;
+  ``rejected_updates``: the Trend model per model input (`ModelConfig.inputs`; ``auto``: the
+  main model, its inputs picked on the split's training sessions), online (``trend``) and in
+  hindsight at M = shots, over the first ``ablation_splits`` splits;
+- ``selection.<split>``: how the main model's inputs were picked on the split's training
+  sessions (`ModelSelection.to_dict`: ``rule``, ``chosen``, ``held_out``, ``inner_sessions``,
+  ``shots``, ``seconds``, ``candidates`` with their held-out scores); absent when given;
 - ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
   factor (`experiment` docstring);
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
@@ -224,6 +228,9 @@ def build_report(
         'by_depth': by_depth(cfg, results),
         'smoke_run': SMOKE_NOTE if cfg.smoke else '',
         'tuning': {str(r.split.index): r.picked.describe() for r in results},
+        'selection': {
+            str(r.split.index): r.selection.to_dict() for r in results if r.selection is not None
+        },
         'split_sessions': [
             {'unseen': [int(i) for i in r.split.unseen], 'seed': r.split.seed} for r in results
         ],
