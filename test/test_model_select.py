@@ -13,7 +13,8 @@ from model_data import TRAIN_SESSIONS, small_sessions
 
 from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, train_model
 from trendid_ros.core.model.checkpoint import load_checkpoint, save_checkpoint
-from trendid_ros.core.model.errors import CheckpointError, ModelConfigError, ModelInputError
+from trendid_ros.core.model.errors import CheckpointError, ModelConfigError
+from trendid_ros.core.model.select_inputs import unpickable
 from trendid_ros.core.model.selection import RULE, SelectionConfig, inner_split
 from trendid_ros.evaluation.adapters import FeatureCache, TrendAdapter
 from trendid_ros.evaluation.config import EvalConfig
@@ -133,12 +134,20 @@ def test_the_held_out_sessions_are_the_competitors_inner_split() -> None:
     assert SelectionConfig().held_out(18) == EvalConfig().tune_unseen == 4
 
 
-def test_auto_refuses_too_few_sessions_and_sessions_without_calibration() -> None:
+def test_auto_falls_back_where_it_cannot_pick_and_says_why() -> None:
+    # Too few sessions to hold any out: the layout with the fewest parameters; a session
+    # without a calibration: the only layout that needs none. Neither is a selection.
     a, b, c = small_sessions()[:3]
-    with pytest.raises(ModelInputError, match='hold out 1 of 2 training sessions'):
-        train_model([a, b], AUTO)
-    with pytest.raises(ModelInputError, match=rf'session {b.name} has no cell calibration'):
-        train_model([a, replace(b, calibration=None), c], AUTO)
+    inputs, why = unpickable([a, b], AUTO.selection) or ('', '')
+    assert inputs == 'volume' and 'hold out 1 of 2 training sessions' in why
+    bare = replace(b, calibration=None)
+    inputs, why = unpickable([a, bare, c], AUTO.selection) or ('', '')
+    assert inputs == 'cnn' and f'session {bare.name} has no cell calibration' in why
+    assert unpickable([a, b, c], AUTO.selection) is None
+    short = replace(AUTO, stage1_epochs=1, stage2_epochs=10)
+    two = train_model([a, b], short)
+    assert (two.config.inputs, two.selection) == ('volume', None)
+    assert train_model([a, bare, c], short).config.inputs == 'cnn'
 
 
 def test_cnn_noise_leaves_a_model_without_cnn_unchanged() -> None:

@@ -2,6 +2,9 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
+    calibration: '{"floor_mm": 400.0, "footprint_angle_deg": 0.0, "footprint_length_mm":
+      34.0, "footprint_width_mm": 24.0, "mm_per_px": 1.0, "surface_patch_mm": 6.0,
+      "surface_ref": "mean"}'
     condition: '0'
     dataset_seed: '0'
     date: '2026-03-05'

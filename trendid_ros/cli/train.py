@@ -17,6 +17,7 @@ from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.config import INPUT_CHOICES
 from trendid_ros.core.model.errors import ModelInputError
+from trendid_ros.core.model.select_inputs import unpickable
 from trendid_ros.core.roi import Roi
 from trendid_ros.core.scale import SettleConfigError
 from trendid_ros.core.session import Session
@@ -257,6 +258,9 @@ def run(args: argparse.Namespace) -> int:
         if args.quick:
             cfg = cfg.quick()
         base = GraspModel.load(args.base) if args.base is not None else None
+        fixed = unpickable(sessions, cfg.selection) if cfg.model.inputs == 'auto' else None
+        if base is None and fixed is not None:
+            print(f'trendid train: {fixed[1]}', file=sys.stderr)
         model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
         model.save(args.out)
     except (

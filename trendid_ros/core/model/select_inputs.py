@@ -15,10 +15,14 @@ from dataclasses import replace
 import numpy as np
 
 from trendid_ros.core.metrics import Scores
-from trendid_ros.core.model.config import ModelConfig
 from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
 from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.selection import CandidateScore, ModelSelection, inner_split
+from trendid_ros.core.model.selection import (
+    CandidateScore,
+    ModelSelection,
+    SelectionConfig,
+    inner_split,
+)
 from trendid_ros.core.model.training import TrainConfig, stage1, stage2, train_model
 from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.session import Session
@@ -62,24 +66,41 @@ def online_scores(
     return Scores.of(np.array(ys), np.array(mus), np.array(sigmas)), rejected
 
 
+def unpickable(sessions: Sequence[Session], sel: SelectionConfig) -> tuple[str, str] | None:
+    """(inputs, why) of the fixed layout ``auto`` trains where it cannot pick; None: it can.
+
+    Sessions without a cell calibration train ``cnn`` (the only layout that needs none); too
+    few sessions to hold any out train ``volume``, the layout with the fewest parameters.
+    """
+    lacking = next((s.name for s in sessions if s.calibration is None), None)
+    if lacking is not None:
+        return 'cnn', (
+            f"session {lacking} has no cell calibration: inputs 'auto' trains 'cnn' (a volume "
+            "model needs each session's calibration: record it in the bag's custom_data "
+            "'calibration' or give `trendid train --calibration FILE`)"
+        )
+    try:
+        sel.held_out(len(sessions))
+    except ModelInputError as e:
+        return 'volume', f"{e}; inputs 'auto' trains 'volume'"
+    return None
+
+
 def select_and_train(
     sessions: Sequence[Session], tc: TrainConfig, *, progress: bool = False
 ) -> GraspModel:
-    """Pick the inputs on held-out training sessions, train the pick on all (`selection`)."""
+    """Pick the inputs on held-out training sessions, train the pick on all (`selection`).
+
+    Where no pick can be made (`unpickable`), the fixed layout it names is trained.
+    """
     start = time.perf_counter()
     sel = tc.selection
     if not sessions:
         raise ModelInputError('no training sessions')
-    volumes = [i for i in sel.inputs if ModelConfig(inputs=i).uses_volume]
-    lacking = next((s.name for s in sessions if s.calibration is None), None)
-    if volumes and lacking is not None:
-        which = 'which' if len(volumes) == len(sel.inputs) else f'of which {", ".join(volumes)}'
-        raise ModelInputError(
-            f"session {lacking} has no cell calibration: inputs 'auto' pick among "
-            f"{', '.join(sel.inputs)}, {which} compute footprint volumes with each session's "
-            "calibration (record it in the bag's custom_data 'calibration', or train inputs "
-            "'cnn')"
-        )
+    fixed = unpickable(sessions, sel)
+    if fixed is not None:
+        fixed_tc = replace(tc, model=replace(tc.model, inputs=fixed[0]))
+        return train_model(sessions, fixed_tc, progress=progress)
     k = sel.held_out(len(sessions))
     inner_idx, held_idx = inner_split(len(sessions), k, tc.seed)
     inner = [sessions[i] for i in inner_idx]
