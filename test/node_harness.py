@@ -1,4 +1,5 @@
-"""Shared by the node tests: a tiny trained model, the node as a real process, and a client.
+"""Shared by the node tests: a tiny trained model, the node (a real process, or inside the
+test process: :func:`node_in_process`), and a client.
 
 The client is an rclpy node in the test process (its own Context, spun on a thread) that
 plays the cell: it publishes images, executed depths and weights, listens to everything the
@@ -23,6 +24,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from node_in_process import InProcessNode
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
@@ -67,6 +69,19 @@ def start_node(
     p = {'model_path': str(tiny_model()), **(params or {})}
     cmd = [str(BIN / 'grasp_weight_node'), *process.ros_args(p), *(extra or [])]
     return process.RosProcess(cmd, log_dir / f'node_{time.monotonic_ns()}.log', dict(_env()))
+
+
+def node_in_process(
+    log_dir: Path, params: dict[str, Any] | None = None, extra: list[str] | None = None
+) -> InProcessNode:
+    """The node of :func:`start_node`, with the same arguments, inside the test process.
+
+    For the tests whose subject is the node's behaviour rather than crossing processes; the
+    client joins its Context (``cell_client(beside=node)``). test/node_in_process.py says how.
+    """
+    p = {'model_path': str(tiny_model()), **(params or {})}
+    args = [*process.ros_args(p), *(extra or [])]
+    return InProcessNode(args, log_dir / f'node_{time.monotonic_ns()}.log')
 
 
 def start_sim_cell(log_dir: Path, params: dict[str, Any]) -> process.RosProcess:
@@ -273,8 +288,12 @@ def log_on_failure(*procs: process.RosProcess) -> Iterator[None]:
 
 
 @contextmanager
-def cell_client(wrench: bool = False) -> Iterator[CellClient]:
-    """A spinning :class:`CellClient` in its own rclpy Context."""
+def cell_client(wrench: bool = False, beside: InProcessNode | None = None) -> Iterator[CellClient]:
+    """A spinning :class:`CellClient` in its own rclpy Context, or in that of ``beside``."""
+    if beside is not None:
+        with beside.beside(CellClient(beside.context, wrench)) as client:
+            yield client
+        return
     with background_spinner() as spinner:
         client = CellClient(spinner.context, wrench)
         spinner.add(client)

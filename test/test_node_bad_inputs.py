@@ -7,7 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import WAIT_S, cell_client, log_on_failure, sim_images, start_node, wait_until
+from node_harness import (
+    WAIT_S,
+    cell_client,
+    log_on_failure,
+    node_in_process,
+    sim_images,
+    wait_until,
+)
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
@@ -22,10 +29,10 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
     images, times = sim_images(4)
     with (
         # reliable images: best-effort 640x480 frames are often lost on a busy host
-        start_node(
+        node_in_process(
             tmp_path, {'state_dir': str(tmp_path / 'state'), 'image_reliability': 'reliable'}
         ) as node,
-        cell_client() as c,
+        cell_client(beside=node) as c,
         log_on_failure(node),
     ):
         c.wait_ready()

@@ -18,8 +18,8 @@ from node_harness import (
     CellClient,
     cell_client,
     log_on_failure,
+    node_in_process,
     sim_images,
-    start_node,
     tiny_model,
     wait_until,
 )
@@ -99,8 +99,8 @@ def test_warn_while_inputs_are_rejected_then_ok_and_hardware_id_is_the_node(
     tmp_path: Path,
 ) -> None:
     with (
-        start_node(tmp_path, {'diagnostics_period_s': 0.2}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'diagnostics_period_s': 0.2}) as node,
+        cell_client(beside=node) as c,
         log_on_failure(node),
     ):
         statuses = Statuses(c)
@@ -120,8 +120,8 @@ def test_warn_while_inputs_are_rejected_then_ok_and_hardware_id_is_the_node(
 def test_stamps_and_update_time_come_from_the_node_clock(tmp_path: Path) -> None:
     images, times = sim_images(2)
     with (
-        start_node(tmp_path, {'use_sim_time': True, 'diagnostics_period_s': 0.2}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'use_sim_time': True, 'diagnostics_period_s': 0.2}) as node,
+        cell_client(beside=node) as c,
         log_on_failure(node),
     ):
         statuses = Statuses(c)
@@ -199,7 +199,11 @@ def test_a_namespaced_node_reads_the_params_file_and_names_itself(tmp_path: Path
     params_file = tmp_path / 'params.yaml'
     params_file.write_text(text.replace('    tolerance_g: 0.75\n', '    tolerance_g: 0.5\n'))
     extra = ['--params-file', str(params_file), '-r', '__ns:=/cell1']
-    with start_node(tmp_path, {}, extra) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, {}, extra) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         statuses = Statuses(c)
         s = statuses.wait(OK)
         assert s.hardware_id == f'/cell1/{topics.NODE_NAME}'

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import WAIT_S, cell_client, log_on_failure, sim_images, start_node, wait_until
+from node_harness import (
+    WAIT_S,
+    cell_client,
+    log_on_failure,
+    node_in_process,
+    sim_images,
+    wait_until,
+)
 
 from trendid_ros.core.policy import in_tolerance_probability
 
@@ -18,7 +25,11 @@ TARGET_G, TOL_G = 6.0, 0.75
 def test_grasp_prediction_matches_the_decision(tmp_path: Path) -> None:
     images, times = sim_images(3)
     params = {'target_weight_g': TARGET_G, 'tolerance_g': TOL_G, 'image_reliability': 'reliable'}
-    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, params) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         c.wait_ready()
         for i, (img, t) in enumerate(zip(images, times, strict=True)):
             msg = c.image(img, t)
@@ -43,8 +54,8 @@ def test_grasp_prediction_matches_the_decision(tmp_path: Path) -> None:
 def test_trend_stamped_is_the_trend_state_with_its_covariance(tmp_path: Path) -> None:
     images, times = sim_images(4)
     with (
-        start_node(tmp_path, {'image_reliability': 'reliable'}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'image_reliability': 'reliable'}) as node,
+        cell_client(beside=node) as c,
         log_on_failure(node),
     ):
         c.wait_ready()

@@ -13,6 +13,7 @@ from node_harness import (
     CellClient,
     cell_client,
     log_on_failure,
+    node_in_process,
     sim_images,
     start_node,
     wait_until,
@@ -51,7 +52,11 @@ def _cycle(c: CellClient, image: np.ndarray, t_s: float, grams: float) -> None:
 def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Path) -> None:
     images, times = sim_images(6)
     params = {'autostart': False, 'state_dir': str(tmp_path / 'state')}
-    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, params) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         life = Lifecycle(c)
         assert life.state() == 'unconfigured'
         assert c.pub_image.get_subscription_count() == 0 and not c.trends

@@ -14,7 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
-from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
+from node_harness import (
+    WAIT_S,
+    CellClient,
+    cell_client,
+    log_on_failure,
+    node_in_process,
+    start_node,
+    wait_until,
+)
 from trendid_interfaces.msg import LotChange, LotStart
 
 from trendid_ros.core.lots import (
@@ -136,7 +144,11 @@ def test_a_damaged_library_file_is_set_aside_and_the_node_runs_on_the_seed(
     params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
     params |= {'lot_change_threshold': SENSITIVE}
     a = _cell('f1', 'green_onion', 90000, '2026-03-01')
-    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, params) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         c.wait_ready()
         wait_until(lambda: c.diag.get('lot_library') == 'damaged', WAIT_S, 'diagnostics')
         assert c.diag_level == DiagnosticStatus.WARN

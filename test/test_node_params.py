@@ -9,7 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from node_harness import BIN, REPO, cell_client, sim_images, start_node, tiny_model
+from node_harness import (
+    BIN,
+    REPO,
+    cell_client,
+    node_in_process,
+    sim_images,
+    start_node,
+    tiny_model,
+)
 
 from trendid_ros.nodes.params import FIELDS, NodeParams, problems
 
@@ -47,7 +55,7 @@ def test_params_yaml_matches_the_declared_parameters() -> None:
 @pytest.mark.slow
 def test_runtime_changes_are_checked_and_refusals_keep_the_old_value(tmp_path: Path) -> None:
     images, times = sim_images(6)
-    with start_node(tmp_path) as node, cell_client() as c:
+    with node_in_process(tmp_path) as node, cell_client(beside=node) as c:
         c.wait_ready()
         (r,) = c.set_params(target_weight_g=9.5)
         assert r.successful

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import BAGS, BIN, cell_client, start_node, tiny_model
+from node_harness import BAGS, BIN, cell_client, node_in_process, tiny_model
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML
@@ -99,7 +99,7 @@ def test_trendid_replay_cli_records_and_reports(tmp_path: Path) -> None:
 
 def test_replay_keeps_the_recorded_timing_scaled_by_rate_and_loops(tmp_path: Path) -> None:
     rate = 2000.0  # the two passes span 4387 s of log time: a 2.2 s schedule
-    with start_node(tmp_path) as node, cell_client() as c:
+    with node_in_process(tmp_path) as node, cell_client(beside=node) as c:
         c.wait_ready()
         t0 = time.monotonic()
         report = run_replay([BAG], ReplayConfig(rate=rate, loops=2))
@@ -143,7 +143,7 @@ def test_replay_answers_do_not_depend_on_the_load_beside_the_node(tmp_path: Path
     predictions agree to float64 rounding (rtol 1e-9), not just roughly.
     """
     reports = []
-    with start_node(tmp_path) as node, cell_client() as c:
+    with node_in_process(tmp_path) as node, cell_client(beside=node) as c:
         c.wait_ready()
         reports.append(run_replay([BAG], ReplayConfig(rate=0.0)))
         assert c.reset().success

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import WAIT_S, cell_client, sim_images, start_node, wait_until
+from node_harness import WAIT_S, cell_client, node_in_process, sim_images, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -16,10 +16,10 @@ def test_a_decision_after_the_reset_reply_uses_the_prior(tmp_path: Path) -> None
     the next decision: the reply means the reset holds for every decision after it."""
     images, times = sim_images(12)
     with (
-        start_node(
+        node_in_process(
             tmp_path, {'state_dir': str(tmp_path / 'state'), 'image_reliability': 'reliable'}
         ) as node,
-        cell_client() as c,
+        cell_client(beside=node) as c,
     ):
         c.wait_ready()
         probe = c.image(images[0], times[0])

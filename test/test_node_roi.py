@@ -12,8 +12,8 @@ from node_harness import (
     WAIT_S,
     cell_client,
     log_on_failure,
+    node_in_process,
     sim_images,
-    start_node,
     tiny_model,
     wait_until,
 )
@@ -43,8 +43,8 @@ def test_a_region_of_a_full_frame_decides_as_the_region_alone(tmp_path: Path) ->
     images, times = sim_images(2)
     roi = {'roi_x': X, 'roi_y': Y, 'roi_width': 64, 'roi_height': 64, 'roi_mm_per_px': 1.0}
     with (
-        start_node(tmp_path, {**roi, 'image_reliability': 'reliable'}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {**roi, 'image_reliability': 'reliable'}) as node,
+        cell_client(beside=node) as c,
         log_on_failure(node),
     ):
         c.wait_ready()

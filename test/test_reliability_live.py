@@ -30,6 +30,7 @@ from node_harness import (
     WAIT_S,
     CellClient,
     cell_client,
+    node_in_process,
     sim_images,
     start_node,
     tiny_model,
@@ -247,8 +248,8 @@ def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Pat
     state = tmp_path / 'state'
     images, _ = sim_images(2)
     with (
-        start_node(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
+        cell_client(beside=node) as c,
     ):
         c.wait_ready()
         seq = Campaign(c)
@@ -328,8 +329,8 @@ def test_node_resumes_from_a_torn_journal(tmp_path: Path) -> None:
     last = data.rstrip(b'\n').rfind(b'\n') + 1
     path.write_bytes(data[: last + (len(data) - last) // 3])  # kill -9 in mid-append
     with (
-        start_node(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
+        cell_client(beside=node) as c,
     ):
         c.wait_ready()
         wait_until(lambda: c.counter('labelled_grasps_resumed') == 5, WAIT_S, '5 resumed')
