@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import pytest
+from quick_runs import GROUP, QuickRuns
 
-from helpers import run, script
-
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group(GROUP)]
 
 KEYS = {
     'decision': ('p50_ms', 'p99_ms', 'naive_p99_ms', 'batched_p99_ms', 'batched_large_p99_ms'),
@@ -28,11 +26,10 @@ KEYS = {
 
 
 @pytest.fixture(scope='module')
-def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
-    out = tmp_path_factory.mktemp('bench') / 'bench.json'
-    result = run([script('trendid'), 'bench', '--quick', '--out', str(out)], timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    return json.loads(Path(out).read_text()), result.stdout
+def quick(quick_runs: QuickRuns) -> tuple[dict, str]:
+    ran = quick_runs.quick('bench', '--quick')  # the README's line (test/quick_runs.py)
+    assert ran.result.returncode == 0 and ran.out is not None, ran.result.stderr[-3000:]
+    return json.loads(ran.out.read_text()), ran.result.stdout
 
 
 def test_report_has_every_interface_key_with_a_positive_finite_value(

@@ -7,8 +7,8 @@ import math
 from pathlib import Path
 
 import pytest
+from quick_runs import GROUP, QuickRuns
 
-from helpers import run, script
 from trendid_ros.cli.main import main
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
@@ -23,10 +23,11 @@ def _finite(x: object) -> bool:
 
 
 @pytest.mark.slow
-def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
-    out = tmp_path / 'eval.json'
-    result = run([script('trendid'), 'evaluate', '--quick', '--out', str(out)], timeout=400)
-    assert result.returncode == 0, result.stderr[-3000:]
+@pytest.mark.xdist_group(GROUP)
+def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> None:
+    ran = quick_runs.quick('evaluate', '--quick')  # the README's line (test/quick_runs.py)
+    result, out = ran.result, ran.out
+    assert result.returncode == 0 and out is not None, result.stderr[-3000:]
     assert 'summary over 1 split(s), M = 5' in result.stdout
     report = json.loads(out.read_text())
     for name in METHODS:
@@ -67,8 +68,8 @@ def test_quick_evaluation_writes_every_interface_key(tmp_path: Path) -> None:
     # the oracle knows the truth: it must beat every learnt method
     oracle = report['methods']['physics_oracle']['mae_g']
     assert all(oracle < report['methods'][m]['mae_g'] for m in METHODS[:-1])
-    for figure in report['figures'].values():
-        assert Path(figure).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    for figure in report['figures'].values():  # as given on the command line: from its cwd
+        assert (quick_runs.root / figure).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert set(report['figures']) == {'trend_space', 'adaptation'}
 
 

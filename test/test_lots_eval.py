@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
-from helpers import run, script
+import pytest
+from quick_runs import GROUP, QuickRuns
+
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.evaluation.lot_changes import DETECTORS, MODES, POLICIES
 from trendid_ros.evaluation.lot_envs import novel_condition
 
 
-def test_quick_run_writes_the_report_and_tables(tmp_path: Path) -> None:
-    out = tmp_path / 'lots.json'
-    result = run([script('trendid'), 'evaluate-lots', '--quick', '--out', str(out)], timeout=300)
-    assert result.returncode == 0, result.stderr
+@pytest.mark.xdist_group(GROUP)
+def test_quick_run_writes_the_report_and_tables(quick_runs: QuickRuns) -> None:
+    ran = quick_runs.quick('evaluate-lots', '--quick')  # the README's line (test/quick_runs.py)
+    result, out = ran.result, ran.out
+    assert result.returncode == 0 and out is not None, result.stderr
     report = json.loads(out.read_text())
     assert report['smoke'] is True and report['command'] == 'trendid evaluate-lots'
     rows = report['lot_change']

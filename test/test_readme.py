@@ -8,15 +8,12 @@ parameters (the node's and `fleet_host`'s), topics and service.
 from __future__ import annotations
 
 import itertools
-import os
 import re
-import shlex
-import subprocess
-from pathlib import Path
 
 import pytest
+from quick_runs import GROUP, QuickRuns, readme_commands
 
-from helpers import BIN, REPO
+from helpers import REPO
 from trendid_ros.cli.main import build_parser
 from trendid_ros.nodes import topics
 from trendid_ros.nodes.params import FIELDS
@@ -45,16 +42,7 @@ HOST_PARAMS = frozenset(
 """The parameters `fleet_host` declares on its own node (the cells' reach them too)."""
 
 
-def _commands() -> list[list[str]]:
-    commands = []
-    for block in re.findall(r'```bash\n(.*?)```', README, flags=re.S):
-        for line in block.replace('\\\n', ' ').splitlines():
-            if line.strip():
-                commands.append(shlex.split(line))
-    return commands
-
-
-COMMANDS = _commands()
+COMMANDS = readme_commands(README)
 TRENDID = [c for c in COMMANDS if c[0] == 'trendid']
 ROS2 = [c for c in COMMANDS if c[0] == 'ros2']
 
@@ -83,16 +71,20 @@ def test_trendid_lines_parse(command: list[str]) -> None:
 
 @pytest.mark.slow
 @pytest.mark.ros
-def test_trendid_lines_run_verbatim_in_order(tmp_path: Path) -> None:
-    (tmp_path / 'bags').symlink_to(REPO / 'bags')
-    env = dict(os.environ, PATH=f'{BIN}{os.pathsep}{os.environ["PATH"]}')
-    for command in TRENDID:
-        result = subprocess.run(
-            command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+@pytest.mark.xdist_group(GROUP)
+def test_trendid_lines_run_verbatim_in_order(quick_runs: QuickRuns) -> None:
+    """Each line in order in one directory (test/quick_runs.py: its outputs are checked by
+    the tests of those commands)."""
+    ran = quick_runs.readme()
+    assert [r.command for r in ran] == TRENDID
+    for r in ran:
+        assert r.result.returncode == 0, (
+            r.command,
+            r.result.stdout[-2000:],
+            r.result.stderr[-2000:],
         )
-        assert result.returncode == 0, (command, result.stdout[-2000:], result.stderr[-2000:])
     for produced in ('sessions', 'model.pt', 'replay.json', 'eval.json', 'bench.json'):
-        assert (tmp_path / 'out' / produced).exists(), produced
+        assert (quick_runs.root / 'out' / produced).exists(), produced
 
 
 def _ros_args(command: list[str]) -> tuple[dict[str, str], dict[str, str]]:
