@@ -7,10 +7,12 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from helpers import REPO, run, script
 from trendid_ros.bagio import read_session
+from trendid_ros.cli.main import main
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 SMALL = ['--sessions', '1', '--grasps', '6', '--materials', 'chili', '--factories', '2']
@@ -65,13 +67,17 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
     ]
 
 
-def test_simulate_refuses_to_overwrite_and_bad_options(tmp_path: Path) -> None:
-    args = [script('trendid'), 'simulate', '--out', str(tmp_path), *SMALL]
-    assert run(args).returncode == 0
-    again = run(args)
-    assert again.returncode == 1 and 'bags exist already' in again.stderr
-    bad = run([script('trendid'), 'simulate', '--out', str(tmp_path / 'x'), '--image-size', '4'])
-    assert bad.returncode == 2 and 'image_px must be >= 8' in bad.stderr
+def test_simulate_refuses_to_overwrite_and_bad_options(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # main() is what the script exits with (the script itself runs in the tests above)
+    args = ['simulate', '--out', str(tmp_path), *SMALL]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 1
+    assert 'bags exist already' in capsys.readouterr().err
+    assert main(['simulate', '--out', str(tmp_path / 'x'), '--image-size', '4']) == 2
+    assert 'image_px must be >= 8' in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()
 
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import run, script
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.bench.report import checks, table
 from trendid_ros.bench.timing import Timing, interleaved, time_calls, torch_threads
+from trendid_ros.cli.main import main
 
 
 def test_percentiles_are_numpy_linear_ones() -> None:
@@ -144,19 +144,9 @@ def test_quick_config_is_smaller_and_bad_sizes_are_refused() -> None:
         BenchConfig(test_sessions_per_material=1, finetune_sessions=3)
 
 
-def test_missing_bag_is_a_usage_error(tmp_path: Path) -> None:
+def test_missing_bag_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / 'nope'
-    result = run(
-        [
-            script('trendid'),
-            'bench',
-            '--quick',
-            '--out',
-            str(tmp_path / 'b.json'),
-            '--bag',
-            str(missing),
-        ]
-    )
-    assert result.returncode == 2
-    assert f'--bag {missing}: no such bag' in result.stderr
+    argv = ['bench', '--quick', '--out', str(tmp_path / 'b.json'), '--bag', str(missing)]
+    assert main(argv) == 2  # the script's exit code (test_foundation_cli runs the script)
+    assert f'--bag {missing}: no such bag' in capsys.readouterr().err
     assert not (tmp_path / 'b.json').exists()

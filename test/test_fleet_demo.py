@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from node_harness import WAIT_S
 
-from helpers import alive, note_children, run, run_watching, script
+from helpers import alive, note_children, run_watching, script
+from trendid_ros.cli.main import main
 from trendid_ros.core.lots import LIBRARY_NAME
 from trendid_ros.nodes.topics import NODE_NAME
 
@@ -92,14 +93,20 @@ def test_fleet_demo_receiver_starts_from_the_lots_the_senders_closed(tmp_path: P
     assert re.search(r'^B1 +f1 +green_onion +cell1 B1 \(fleet\) +population', out, re.M), out
 
 
-def test_fleet_demo_refuses_fewer_than_two_cells(tmp_path: Path) -> None:
-    r = run([script('trendid'), 'demo', '--cells', '1', '--out', str(tmp_path)], timeout=60)
-    assert r.returncode == 2 and '--cells needs at least 2' in r.stderr
+def test_fleet_demo_refuses_fewer_than_two_cells(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # main() is what the script exits with (test_foundation_cli runs the script itself)
+    assert main(['demo', '--cells', '1', '--out', str(tmp_path)]) == 2
+    assert '--cells needs at least 2' in capsys.readouterr().err
 
 
-def test_fleet_demo_refuses_lots_too_short_to_share(tmp_path: Path) -> None:
-    r = run([script('trendid'), 'demo', '--cells', '3', '--grasps', '5', '--out', str(tmp_path)])
-    assert r.returncode == 1 and 'grasps must be >= 10' in r.stderr
+def test_fleet_demo_refuses_lots_too_short_to_share(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(['demo', '--cells', '3', '--grasps', '5', '--out', str(tmp_path)]) == 1
+    assert 'grasps must be >= 10' in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # refused before anything started
 
 
 @pytest.mark.ros

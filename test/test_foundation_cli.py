@@ -6,7 +6,7 @@ import pytest
 
 from helpers import run, script
 from trendid_ros.cli.errors import CliError, failed, refused
-from trendid_ros.cli.main import SUBCOMMANDS
+from trendid_ros.cli.main import SUBCOMMANDS, main
 
 
 def test_help_lists_every_subcommand() -> None:
@@ -17,10 +17,12 @@ def test_help_lists_every_subcommand() -> None:
 
 
 @pytest.mark.parametrize('name', SUBCOMMANDS)
-def test_subcommand_help(name: str) -> None:
-    result = run([script('trendid'), name, '--help'])
-    assert result.returncode == 0, result.stderr
-    assert f'trendid {name}' in result.stdout
+def test_subcommand_help(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # In this process: the parser the script runs (its start-up is test_help_lists_...).
+    with pytest.raises(SystemExit) as done:
+        main([name, '--help'])
+    assert done.value.code == 0, capsys.readouterr().err
+    assert f'trendid {name}' in capsys.readouterr().out
 
 
 def test_unknown_subcommand_is_a_usage_error() -> None:
@@ -55,12 +57,21 @@ OUT = ['--out', '/nonexistent/never-written.json']
         (['demo', '--cells', '1'], 'trendid demo: --cells needs at least 2, got 1'),
     ],
 )
-def test_a_refusal_is_one_line_and_exit_2(argv: list[str], message: str) -> None:
+def test_a_refusal_is_one_line_and_exit_2(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     # One guard in cli/main.py words every subcommand's refusal the same way.
-    result = run([script('trendid'), *argv])
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.strip().splitlines() == [err.strip()]
+    assert err.startswith(message), err
+
+
+def test_the_script_exits_with_the_refusal() -> None:
+    result = run([script('trendid'), 'demo', '--cells', '1'])
     assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
-    assert result.stderr.startswith(message), result.stderr
+    assert result.stderr == 'trendid demo: --cells needs at least 2, got 1\n', result.stderr
 
 
 def test_the_guard_converts_domain_errors() -> None:
