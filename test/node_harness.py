@@ -9,6 +9,7 @@ conftest (children inherit the environment).
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import os
 import sys
@@ -45,13 +46,30 @@ BAGS = REPO / 'bags'
 
 @functools.cache
 def tiny_model() -> Path:
-    """A quickly trained checkpoint (once per test process, ~5 s on one thread)."""
+    """A quickly trained checkpoint (~5 s on one thread): once per test run.
+
+    Under pytest-xdist the workers of one run share it: the first to ask trains it, under a
+    file lock, in a folder named by the run's id; the others wait for it and load the file.
+    """
+    run = os.environ.get('PYTEST_XDIST_TESTRUNUID')
+    if run is None:
+        return _train_tiny(Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt')
+    folder = Path(tempfile.gettempdir()) / f'trendid_model_{run}'
+    folder.mkdir(exist_ok=True)
+    path = folder / 'tiny.pt'
+    with open(folder / 'lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not path.is_file():  # (the checkpoint is written atomically)
+            _train_tiny(path)
+    return path
+
+
+def _train_tiny(path: Path) -> Path:
     import torch
 
     from trendid_ros.core.model.training import TrainConfig, train_model
     from trendid_ros.core.sim import SimConfig, generate_dataset
 
-    path = Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt'
     sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: threads only contend with the other test workers
@@ -93,6 +111,9 @@ def start_sim_cell(log_dir: Path, params: dict[str, Any]) -> process.RosProcess:
 def _env() -> dict[str, str]:
     return dict(os.environ)
 
+
+SOAK = 'reliability_soak'
+"""xdist group of the soak and kill -9 tests: one worker runs them, one after the other."""
 
 WAIT_S = 60.0
 """How long a test waits for an event it asserts: it returns as soon as the event happens, so

@@ -39,7 +39,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from node_harness import BAGS, WAIT_S, CellClient, cell_client, start_node, tiny_model, wait_until
+from node_harness import (
+    BAGS,
+    SOAK,
+    WAIT_S,
+    CellClient,
+    cell_client,
+    start_node,
+    tiny_model,
+    wait_until,
+)
 from std_msgs.msg import Float64
 
 from trendid_ros.bagio.reader import read_session
@@ -49,7 +58,7 @@ from trendid_ros.core.session import Grasp, Session
 from trendid_ros.nodes import process, ros_messages
 from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group(SOAK)]
 
 KILLS = 20
 """Lives ended by SIGKILL (one more life runs to the end and stops cleanly)."""

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import WAIT_S, cell_client, start_node, wait_until
+from node_harness import SOAK, WAIT_S, cell_client, start_node, wait_until
 from std_msgs.msg import Float64
 from trendid_interfaces.msg import GraspPrediction
 
@@ -36,7 +36,7 @@ from trendid_ros.bagio.reader import read_session
 from trendid_ros.nodes import process, topics
 from trendid_ros.nodes.journal import Journal
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.xdist_group(SOAK)]
 
 RATE_HZ = 60
 SOAK_S = 45.0
