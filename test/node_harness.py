@@ -115,6 +115,9 @@ def _env() -> dict[str, str]:
 SOAK = 'reliability_soak'
 """xdist group of the soak and kill -9 tests: one worker runs them, one after the other."""
 
+RESEND_S = 5.0
+"""An unanswered request that changes nothing is sent again after this long (CellClient._call)."""
+
 WAIT_S = 60.0
 """How long a test waits for an event it asserts: it returns as soon as the event happens, so
 this only bounds a failing test, and is generous for a machine under load."""
@@ -262,13 +265,29 @@ class CellClient(Node):
         else:
             self.pub_weight.publish(Float64(data=grams))
 
-    def _call(self, client: Any, request: Any, timeout_s: float = WAIT_S) -> Any:
+    def _call(
+        self, client: Any, request: Any, timeout_s: float = WAIT_S, resend_s: float = 0.0
+    ) -> Any:
+        """The response to ``request``; ``resend_s`` > 0: send it again after that long unanswered.
+
+        Only for requests that change nothing (get_state, get_parameters): a server that has
+        not yet discovered this client's response reader can lose its response without a word
+        (rmw_fastrtps then takes the client for gone). Seen under load on the first call to a
+        node process just started: get_state unanswered for 60 s, nothing in the node's log.
+        """
         assert client.wait_for_service(timeout_sec=timeout_s), f'{client.srv_name} missing'
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        assert done.wait(timeout_s), f'{client.srv_name} did not answer'
-        return future.result()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _, done=done: done.set())
+            left = deadline - time.monotonic()
+            if done.wait(min(resend_s, left) if resend_s > 0 else left):
+                return future.result()
+            client.remove_pending_request(future)
+            assert resend_s > 0 and time.monotonic() < deadline, (
+                f'{client.srv_name} did not answer'
+            )
 
     def reset(self) -> Trigger.Response:
         return self._call(self.reset_client, Trigger.Request())
@@ -291,7 +310,7 @@ class CellClient(Node):
 
     def get_params(self, *names: str) -> dict[str, Any]:
         req = GetParameters.Request(names=list(names))
-        values = self._call(self.get_client, req).values
+        values = self._call(self.get_client, req, resend_s=RESEND_S).values
         return {
             n: Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value
             for n, v in zip(names, values, strict=True)

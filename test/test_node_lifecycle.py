@@ -9,6 +9,7 @@ import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from node_harness import (
+    RESEND_S,
     WAIT_S,
     CellClient,
     cell_client,
@@ -35,7 +36,8 @@ class Lifecycle:
         self._get = c.create_client(GetState, f'{NODE}/get_state')
 
     def state(self) -> str:
-        return str(self._c._call(self._get, GetState.Request()).current_state.label)
+        answer = self._c._call(self._get, GetState.Request(), resend_s=RESEND_S)
+        return str(answer.current_state.label)
 
     def change(self, transition: int) -> bool:
         req = ChangeState.Request(transition=Transition(id=transition))
