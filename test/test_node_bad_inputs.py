@@ -30,7 +30,12 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
     with (
         # reliable images: best-effort 640x480 frames are often lost on a busy host
         node_in_process(
-            tmp_path, {'state_dir': str(tmp_path / 'state'), 'image_reliability': 'reliable'}
+            tmp_path,
+            {
+                'state_dir': str(tmp_path / 'state'),
+                'image_reliability': 'reliable',
+                'diagnostics_period_s': 0.2,  # a rejection shows in the next status
+            },
         ) as node,
         cell_client(beside=node) as c,
         log_on_failure(node),
