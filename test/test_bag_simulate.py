@@ -53,13 +53,12 @@ def test_simulate_writes_the_simulated_sessions(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
-    outs = {}
-    for name, seed in (('a', '3'), ('b', '3'), ('c', '4')):
-        outs[name] = tmp_path / name
-        result = run(
-            [script('trendid'), 'simulate', '--out', str(outs[name]), '--seed', seed, *SMALL]
-        )
-        assert result.returncode == 0, result.stderr
+    outs = {name: tmp_path / name for name in 'abc'}
+    result = run([script('trendid'), 'simulate', '--out', str(outs['a']), '--seed', '3', *SMALL])
+    assert result.returncode == 0, result.stderr
+    # b in this process (another interpreter, hash seed and import order than a's), c too
+    assert main(['simulate', '--out', str(outs['b']), '--seed', '3', *SMALL]) == 0
+    assert main(['simulate', '--out', str(outs['c']), '--seed', '4', *SMALL]) == 0
     a, b, c = (_files(outs[k]) for k in 'abc')
     assert a == b
     assert [v for k, v in sorted(a.items()) if k.endswith('.mcap')] != [

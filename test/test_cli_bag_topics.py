@@ -10,6 +10,7 @@ import pytest
 from node_harness import BAGS, BIN, tiny_model
 
 from trendid_ros.bagio import TopicConfig, read_session, write_session
+from trendid_ros.cli.main import main
 
 CELL = TopicConfig(
     image='/camera/depth/image_rect_raw',
@@ -41,18 +42,23 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_train_reads_a_cell_bag_by_its_topic_names(tmp_path: Path) -> None:
+def test_train_reads_a_cell_bag_by_its_topic_names(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bag = cell_bag(tmp_path)
     out = tmp_path / 'model.pt'
-    plain = _run('train', '--bags', str(bag.parent), '--out', str(out), '--quick', '--no-progress')
-    assert plain.returncode == 1
-    assert f'topic /depth/image_raw is missing (topics in the bag: [{CELL.image!r}' in plain.stderr
-    no_scale = _run('train', '--bags', str(bag.parent), '--out', str(out), *OPTIONS[:-2])
-    assert no_scale.returncode == 1
+    # The refusals through main() (what the script exits with), the training through the script.
+    plain = main(['train', '--bags', str(bag.parent), '--out', str(out), '--quick'])
+    assert plain == 1
+    err = capsys.readouterr().err
+    assert f'topic /depth/image_raw is missing (topics in the bag: [{CELL.image!r}' in err
+    no_scale = main(['train', '--bags', str(bag.parent), '--out', str(out), *OPTIONS[:-2]])
+    assert no_scale == 1
     assert (
         f'topic {CELL.weight} carries geometry_msgs/msg/WrenchStamped, expected '
         'std_msgs/msg/Float64 (a WrenchStamped scale? scale type wrench)'
-    ) in no_scale.stderr
+    ) in capsys.readouterr().err
+    assert not out.exists()
     done = _run(
         'train', '--bags', str(bag.parent), '--out', str(out), '--quick', '--no-progress', *OPTIONS
     )
