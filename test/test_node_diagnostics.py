@@ -1,4 +1,8 @@
-"""``/diagnostics`` as ROS tools read it: levels, hardware_id and stamps, over real DDS."""
+"""``/diagnostics`` as ROS tools read it: levels, hardware_id and stamps, on the DDS topic.
+
+The node runs in the test process (test/node_in_process.py), but under RLIMIT_FSIZE: a
+process of its own, so that the limit is its alone.
+"""
 
 from __future__ import annotations
 

@@ -1,8 +1,10 @@
-"""Lot changes in the node over real DDS: detected, announced, journaled, resumed, the library.
+"""Lot changes in the node over DDS: detected, announced, journaled, resumed, the library.
 
 The test plays the cell in closed loop (the node's depth grasped in the simulator, its weight
 published) with the shipped model: one simulated lot (f1 green onion), then, unannounced,
-another (f2 chili, a new factory and material). Ground truth is where the cell switched.
+another (f2 chili, a new factory and material). Ground truth is where the cell switched. The
+kill -9 cases run the node as a real process, the damaged library in the test process
+(test/node_in_process.py).
 """
 
 from __future__ import annotations

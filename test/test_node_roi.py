@@ -1,4 +1,7 @@
-"""A full camera frame and a region of interest (parameters or ``depth/roi``), over real DDS."""
+"""A full camera frame and a region of interest (parameters or ``depth/roi``), over DDS.
+
+The node runs in the test process (test/node_in_process.py); the refusal at start is a process.
+"""
 
 from __future__ import annotations
 

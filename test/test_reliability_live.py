@@ -1,7 +1,8 @@
-"""Hostile input at the running node, over real DDS: it keeps serving and counts every one.
+"""Hostile input at the running node, over DDS: it keeps serving and counts every one.
 
-One node (a real ``grasp_weight_node`` process with a journal), one cell client. Each kind of
-malformed or hostile message below is sent on its own, then:
+One node (a real ``GraspWeightNode`` with a journal, in the test process:
+test/node_in_process.py), one cell client beside it. Each kind of malformed or hostile
+message below is sent on its own, then:
 
 - ``/diagnostics`` shows exactly one more ``rejected.<reason>`` for it (or, for the kinds a
   careful node must accept, none at all),
@@ -9,8 +10,8 @@ malformed or hostile message below is sent on its own, then:
 - the Trend state is unchanged: no ``trend/state`` message, no Trend update, same values.
 
 At the end the journal holds the one valid labelled grasp of the sequence and nothing else.
-Also: the node refuses a code-carrying or truncated checkpoint at start (exit 1, the marker
-file of the payload never appears) and resumes from a torn journal.
+Also: the node process refuses a code-carrying or truncated checkpoint at start (exit 1, the
+marker file of the payload never appears), and the node resumes from a torn journal.
 """
 
 from __future__ import annotations
