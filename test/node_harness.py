@@ -1,4 +1,5 @@
-"""Shared by the node tests: a tiny trained model, the node as a real process, and a client.
+"""Shared by the node tests: a tiny trained model, the node (a real process, or inside the
+test process: :func:`node_in_process`), and a client.
 
 The client is an rclpy node in the test process (its own Context, spun on a thread) that
 plays the cell: it publishes images, executed depths and weights, listens to everything the
@@ -8,6 +9,7 @@ conftest (children inherit the environment).
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import os
 import sys
@@ -24,6 +26,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from node_in_process import InProcessNode
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
@@ -44,13 +47,30 @@ BAGS = REPO / 'bags'
 
 @functools.cache
 def tiny_model() -> Path:
-    """A quickly trained checkpoint (once per test process, ~5 s on one thread)."""
+    """A quickly trained checkpoint (~5 s on one thread): once per test run.
+
+    Under pytest-xdist the workers of one run share it: the first to ask trains it, under a
+    file lock, in a folder named by the run's id; the others wait for it and load the file.
+    """
+    run = os.environ.get('PYTEST_XDIST_TESTRUNUID')
+    if run is None:
+        return _train_tiny(Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt')
+    folder = Path(tempfile.gettempdir()) / f'trendid_model_{run}'
+    folder.mkdir(exist_ok=True)
+    path = folder / 'tiny.pt'
+    with open(folder / 'lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not path.is_file():  # (the checkpoint is written atomically)
+            _train_tiny(path)
+    return path
+
+
+def _train_tiny(path: Path) -> Path:
     import torch
 
     from trendid_ros.core.model.training import TrainConfig, train_model
     from trendid_ros.core.sim import SimConfig, generate_dataset
 
-    path = Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt'
     sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: threads only contend with the other test workers
@@ -74,6 +94,19 @@ def start_node(
     return process.RosProcess(cmd, log_dir / f'node_{time.monotonic_ns()}.log', dict(_env()))
 
 
+def node_in_process(
+    log_dir: Path, params: dict[str, Any] | None = None, extra: list[str] | None = None
+) -> InProcessNode:
+    """The node of :func:`start_node`, with the same arguments, inside the test process.
+
+    For the tests whose subject is the node's behaviour rather than crossing processes; the
+    client joins its Context (``cell_client(beside=node)``). test/node_in_process.py says how.
+    """
+    p = {'model_path': str(tiny_model()), **(params or {})}
+    args = [*process.ros_args(p), *(extra or [])]
+    return InProcessNode(args, log_dir / f'node_{time.monotonic_ns()}.log')
+
+
 def start_sim_cell(log_dir: Path, params: dict[str, Any]) -> process.RosProcess:
     """``sim_cell --ros-args -p ...``."""
     cmd = [str(BIN / 'sim_cell'), *process.ros_args(params)]
@@ -83,6 +116,12 @@ def start_sim_cell(log_dir: Path, params: dict[str, Any]) -> process.RosProcess:
 def _env() -> dict[str, str]:
     return dict(os.environ)
 
+
+SOAK = 'reliability_soak'
+"""xdist group of the soak and kill -9 tests: one worker runs them, one after the other."""
+
+RESEND_S = 5.0
+"""An unanswered request that changes nothing is sent again after this long (CellClient._call)."""
 
 WAIT_S = 60.0
 """How long a test waits for an event it asserts: it returns as soon as the event happens, so
@@ -231,13 +270,29 @@ class CellClient(Node):
         else:
             self.pub_weight.publish(Float64(data=grams))
 
-    def _call(self, client: Any, request: Any, timeout_s: float = WAIT_S) -> Any:
+    def _call(
+        self, client: Any, request: Any, timeout_s: float = WAIT_S, resend_s: float = 0.0
+    ) -> Any:
+        """The response to ``request``; ``resend_s`` > 0: send it again after that long unanswered.
+
+        Only for requests that change nothing (get_state, get_parameters): a server that has
+        not yet discovered this client's response reader can lose its response without a word
+        (rmw_fastrtps then takes the client for gone). Seen under load on the first call to a
+        node process just started: get_state unanswered for 60 s, nothing in the node's log.
+        """
         assert client.wait_for_service(timeout_sec=timeout_s), f'{client.srv_name} missing'
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        assert done.wait(timeout_s), f'{client.srv_name} did not answer'
-        return future.result()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _, done=done: done.set())
+            left = deadline - time.monotonic()
+            if done.wait(min(resend_s, left) if resend_s > 0 else left):
+                return future.result()
+            client.remove_pending_request(future)
+            assert resend_s > 0 and time.monotonic() < deadline, (
+                f'{client.srv_name} did not answer'
+            )
 
     def reset(self) -> Trigger.Response:
         return self._call(self.reset_client, Trigger.Request())
@@ -260,7 +315,7 @@ class CellClient(Node):
 
     def get_params(self, *names: str) -> dict[str, Any]:
         req = GetParameters.Request(names=list(names))
-        values = self._call(self.get_client, req).values
+        values = self._call(self.get_client, req, resend_s=RESEND_S).values
         return {
             n: Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value
             for n, v in zip(names, values, strict=True)
@@ -278,8 +333,12 @@ def log_on_failure(*procs: process.RosProcess) -> Iterator[None]:
 
 
 @contextmanager
-def cell_client(wrench: bool = False) -> Iterator[CellClient]:
-    """A spinning :class:`CellClient` in its own rclpy Context."""
+def cell_client(wrench: bool = False, beside: InProcessNode | None = None) -> Iterator[CellClient]:
+    """A spinning :class:`CellClient` in its own rclpy Context, or in that of ``beside``."""
+    if beside is not None:
+        with beside.beside(CellClient(beside.context, wrench)) as client:
+            yield client
+        return
     with background_spinner() as spinner:
         client = CellClient(spinner.context, wrench)
         spinner.add(client)

@@ -7,10 +7,12 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from helpers import REPO, run, script
 from trendid_ros.bagio import read_session
+from trendid_ros.cli.main import main
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 SMALL = ['--sessions', '1', '--grasps', '6', '--materials', 'chili', '--factories', '2']
@@ -52,13 +54,12 @@ def test_simulate_writes_the_simulated_sessions(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
-    outs = {}
-    for name, seed in (('a', '3'), ('b', '3'), ('c', '4')):
-        outs[name] = tmp_path / name
-        result = run(
-            [script('trendid'), 'simulate', '--out', str(outs[name]), '--seed', seed, *SMALL]
-        )
-        assert result.returncode == 0, result.stderr
+    outs = {name: tmp_path / name for name in 'abc'}
+    result = run([script('trendid'), 'simulate', '--out', str(outs['a']), '--seed', '3', *SMALL])
+    assert result.returncode == 0, result.stderr
+    # b in this process (another interpreter, hash seed and import order than a's), c too
+    assert main(['simulate', '--out', str(outs['b']), '--seed', '3', *SMALL]) == 0
+    assert main(['simulate', '--out', str(outs['c']), '--seed', '4', *SMALL]) == 0
     a, b, c = (_files(outs[k]) for k in 'abc')
     assert a == b
     assert [v for k, v in sorted(a.items()) if k.endswith('.mcap')] != [
@@ -66,13 +67,17 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
     ]
 
 
-def test_simulate_refuses_to_overwrite_and_bad_options(tmp_path: Path) -> None:
-    args = [script('trendid'), 'simulate', '--out', str(tmp_path), *SMALL]
-    assert run(args).returncode == 0
-    again = run(args)
-    assert again.returncode == 1 and 'bags exist already' in again.stderr
-    bad = run([script('trendid'), 'simulate', '--out', str(tmp_path / 'x'), '--image-size', '4'])
-    assert bad.returncode == 2 and 'image_px must be >= 8' in bad.stderr
+def test_simulate_refuses_to_overwrite_and_bad_options(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # main() is what the script exits with (the script itself runs in the tests above)
+    args = ['simulate', '--out', str(tmp_path), *SMALL]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 1
+    assert 'bags exist already' in capsys.readouterr().err
+    assert main(['simulate', '--out', str(tmp_path / 'x'), '--image-size', '4']) == 2
+    assert 'image_px must be >= 8' in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()
 
 

@@ -9,10 +9,12 @@ import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from node_harness import (
+    RESEND_S,
     WAIT_S,
     CellClient,
     cell_client,
     log_on_failure,
+    node_in_process,
     sim_images,
     start_node,
     wait_until,
@@ -34,7 +36,8 @@ class Lifecycle:
         self._get = c.create_client(GetState, f'{NODE}/get_state')
 
     def state(self) -> str:
-        return str(self._c._call(self._get, GetState.Request()).current_state.label)
+        answer = self._c._call(self._get, GetState.Request(), resend_s=RESEND_S)
+        return str(answer.current_state.label)
 
     def change(self, transition: int) -> bool:
         req = ChangeState.Request(transition=Transition(id=transition))
@@ -51,7 +54,11 @@ def _cycle(c: CellClient, image: np.ndarray, t_s: float, grams: float) -> None:
 def test_transitions_configure_activate_deactivate_cleanup_shutdown(tmp_path: Path) -> None:
     images, times = sim_images(6)
     params = {'autostart': False, 'state_dir': str(tmp_path / 'state')}
-    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, params) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         life = Lifecycle(c)
         assert life.state() == 'unconfigured'
         assert c.pub_image.get_subscription_count() == 0 and not c.trends

@@ -1,8 +1,10 @@
-"""Lot changes in the node over real DDS: detected, announced, journaled, resumed, the library.
+"""Lot changes in the node over DDS: detected, announced, journaled, resumed, the library.
 
 The test plays the cell in closed loop (the node's depth grasped in the simulator, its weight
 published) with the shipped model: one simulated lot (f1 green onion), then, unannounced,
-another (f2 chili, a new factory and material). Ground truth is where the cell switched.
+another (f2 chili, a new factory and material). Ground truth is where the cell switched. The
+kill -9 cases run the node as a real process, the damaged library in the test process
+(test/node_in_process.py).
 """
 
 from __future__ import annotations
@@ -14,7 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
-from node_harness import WAIT_S, CellClient, cell_client, log_on_failure, start_node, wait_until
+from node_harness import (
+    WAIT_S,
+    CellClient,
+    cell_client,
+    log_on_failure,
+    node_in_process,
+    start_node,
+    wait_until,
+)
 from trendid_interfaces.msg import LotChange, LotStart
 
 from trendid_ros.core.lots import (
@@ -136,7 +146,11 @@ def test_a_damaged_library_file_is_set_aside_and_the_node_runs_on_the_seed(
     params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
     params |= {'lot_change_threshold': SENSITIVE}
     a = _cell('f1', 'green_onion', 90000, '2026-03-01')
-    with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
+    with (
+        node_in_process(tmp_path, params) as node,
+        cell_client(beside=node) as c,
+        log_on_failure(node),
+    ):
         c.wait_ready()
         wait_until(lambda: c.diag.get('lot_library') == 'damaged', WAIT_S, 'diagnostics')
         assert c.diag_level == DiagnosticStatus.WARN

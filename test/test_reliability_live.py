@@ -1,7 +1,8 @@
-"""Hostile input at the running node, over real DDS: it keeps serving and counts every one.
+"""Hostile input at the running node, over DDS: it keeps serving and counts every one.
 
-One node (a real ``grasp_weight_node`` process with a journal), one cell client. Each kind of
-malformed or hostile message below is sent on its own, then:
+One node (a real ``GraspWeightNode`` with a journal, in the test process:
+test/node_in_process.py), one cell client beside it. Each kind of malformed or hostile
+message below is sent on its own, then:
 
 - ``/diagnostics`` shows exactly one more ``rejected.<reason>`` for it (or, for the kinds a
   careful node must accept, none at all),
@@ -9,8 +10,8 @@ malformed or hostile message below is sent on its own, then:
 - the Trend state is unchanged: no ``trend/state`` message, no Trend update, same values.
 
 At the end the journal holds the one valid labelled grasp of the sequence and nothing else.
-Also: the node refuses a code-carrying or truncated checkpoint at start (exit 1, the marker
-file of the payload never appears) and resumes from a torn journal.
+Also: the node process refuses a code-carrying or truncated checkpoint at start (exit 1, the
+marker file of the payload never appears), and the node resumes from a torn journal.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from node_harness import (
     WAIT_S,
     CellClient,
     cell_client,
+    node_in_process,
     sim_images,
     start_node,
     tiny_model,
@@ -247,8 +249,8 @@ def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Pat
     state = tmp_path / 'state'
     images, _ = sim_images(2)
     with (
-        start_node(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
+        cell_client(beside=node) as c,
     ):
         c.wait_ready()
         seq = Campaign(c)
@@ -328,8 +330,8 @@ def test_node_resumes_from_a_torn_journal(tmp_path: Path) -> None:
     last = data.rstrip(b'\n').rfind(b'\n') + 1
     path.write_bytes(data[: last + (len(data) - last) // 3])  # kill -9 in mid-append
     with (
-        start_node(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
-        cell_client() as c,
+        node_in_process(tmp_path, {'state_dir': str(state), **FAST_DIAG}) as node,
+        cell_client(beside=node) as c,
     ):
         c.wait_ready()
         wait_until(lambda: c.counter('labelled_grasps_resumed') == 5, WAIT_S, '5 resumed')
