@@ -93,6 +93,11 @@ class NodeStats:
     """Model checkpoint path."""
     model_info: str = ''
     """Short description of the model (trend dim, depth range)."""
+    calibration: str = ''
+    """The cell calibration in force: its JSON object, or why there is none
+    (`cell_calibration.describe`)."""
+    calibration_source: str = ''
+    """Where each calibration field came from (``field source, ...``)."""
     decisions: int = 0
     """Images answered with a decision."""
     labelled_total: int = 0
@@ -219,6 +224,8 @@ def status_array(
     values = {
         'model': stats.model,
         'model_info': stats.model_info,
+        'calibration': stats.calibration,
+        'calibration_source': stats.calibration_source,
         'lifecycle_state': stats.lifecycle_state,
         'decisions': str(stats.decisions),
         'labelled_grasps_total': str(stats.labelled_total),

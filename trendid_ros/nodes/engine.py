@@ -1,6 +1,7 @@
 """The node's compute, ROS-free: the decision on an image, and the Trend worker thread.
 
-Decision (on the executor thread, never waits for an update): features f = F(image); for the
+Decision (on the executor thread, never waits for an update): features f = F(image) (with the
+footprint volumes under the cell calibration for a model that sees them); for the
 K candidate depths a_k evenly spaced in [depth_min_mm, depth_max_mm],
 (mu_k, sigma_k) = TrendPosterior.predict(f, a_k, t) with the newest posterior, and the
 policy's choice k* (``max_in_tolerance``: argmax_k P(|w - target| <= tol); ``explore``:
@@ -42,11 +43,13 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.lots import LotEvent, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrendPosterior
-from trendid_ros.core.model.errors import TrendDivergedError
+from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
+from trendid_ros.core.volume import VolumeInputError
 from trendid_ros.nodes.journal import Journal, JournalError, LotMark
 from trendid_ros.nodes.params import NodeParams
 
@@ -79,6 +82,32 @@ def candidate_depths(p: NodeParams) -> FloatArray:
     return np.linspace(p.depth_min_mm, p.depth_max_mm, p.num_candidates)
 
 
+class ImageVolumeError(ValueError):
+    """An image without a footprint volume under the cell calibration: a rejected input.
+
+    No valid pixel under the footprint, a floor nearer than the surface, a footprint larger
+    than the image; not a fault of the node.
+    """
+
+
+def features_of(
+    model: GraspModel, image_mm: ImageArray, calibration: CellCalibration | None
+) -> FeatArray:
+    """(Df,) features of one (H, W) image under the cell's calibration.
+
+    ``calibration`` None: the model's training one (`GraspModel.features`; a model with inputs
+    ``cnn`` ignores it). ImageVolumeError with the reason for an image the volume cannot be
+    computed from; any other failure is the caller's fault and propagates.
+    """
+    try:
+        feat: FeatArray = model.features(image_mm[None], calibration)[0]
+    except ModelInputError as e:
+        if isinstance(e.__cause__, VolumeInputError | CalibrationError):
+            raise ImageVolumeError(str(e)) from e
+        raise
+    return feat
+
+
 def decide(
     model: GraspModel,
     posterior: TrendPosterior,
@@ -86,9 +115,14 @@ def decide(
     t_s: float,
     p: NodeParams,
     rng: np.random.Generator,
+    calibration: CellCalibration | None = None,
 ) -> Decision:
-    """Predict for the K candidates and choose one (module docstring)."""
-    feat = model.features(image_mm[None])[0]
+    """Predict for the K candidates and choose one (module docstring).
+
+    ``calibration``: the cell's (`features_of`; ImageVolumeError for an image without a
+    footprint volume).
+    """
+    feat = features_of(model, image_mm, calibration)
     depths = candidate_depths(p)
     mu, sigma = posterior.predict(model, feat, depths, t_s)
     k = choose_depth(depths, mu, sigma, p.target_weight_g, p.tolerance_g, p.policy, rng)

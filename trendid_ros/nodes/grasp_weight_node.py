@@ -21,12 +21,17 @@ transitions are :class:`GraspWeightNode`'s. Threads (configured states):
 
 Inputs are checked by :mod:`.input_checks`; images are cropped to the region of interest
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
-until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`). Every rejected input is
-counted by reason and logged (throttled); none touches the Trend.
+until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`). The cell calibration the
+features use is :mod:`.cell_calibration`'s: the ``calibration_*`` parameters, the scale of
+``depth/camera_info`` (else ``roi_mm_per_px``), the model's training calibration for what
+they leave unset; an image without a footprint volume under it is rejected
+(``image_volume``). Every rejected input is counted by reason and logged (throttled); none
+touches the Trend.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import traceback
@@ -43,20 +48,30 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.task import Future
-from sensor_msgs.msg import Image, RegionOfInterest
+from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.roi import Roi
 from trendid_ros.nodes import input_checks, ros_messages, topics
+from trendid_ros.nodes.cell_calibration import (
+    CALIBRATION_PARAMETERS,
+    SCALE_DISAGREEMENT,
+    CalibrationContext,
+    check,
+    describe,
+    resolve,
+    stated_mm_per_px,
+)
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, since, status_array
-from trendid_ros.nodes.engine import LotChanged, decide
+from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.lot_wiring import LotWiring
 from trendid_ros.nodes.node_start import NodeStartError, load_model, open_journal
-from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams, problems
+from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
 from trendid_ros.nodes.spinner import spin_main
@@ -92,6 +107,14 @@ class GraspWeightNode(LifecycleNode):
         """Side of the model's trained region, mm (0: unknown, the scale is not checked)."""
         self._roi_topic: Roi | None = None
         """The newest region from ``depth/roi`` (None: the parameters' region)."""
+        self._ctx = CalibrationContext()
+        """What the calibration takes from the model and camera_info (set at configure)."""
+        self._calibration: CellCalibration | None = None
+        """The cell calibration the features use (None: a cnn model, or no scale yet)."""
+        self._mm_per_px = 0.0
+        """The scale the cell states (camera_info, else roi_mm_per_px; 0: none), mm/px."""
+        self._camera_ignored = False
+        """camera_info was ignored for want of a floor distance (logged once)."""
         self._until_deactivate = ExitStack()
         """Undoes what activate made (subscriptions, service), in reverse."""
         self._until_cleanup = ExitStack()
@@ -138,6 +161,7 @@ class GraspWeightNode(LifecycleNode):
         sub(Float64, topics.EXECUTED_DEPTH, self._on_executed_depth, event)
         sub(weight_type, topics.WEIGHT, self._on_weight, event)
         sub(RegionOfInterest, topics.ROI, self._on_roi, event)
+        sub(CameraInfo, topics.CAMERA_INFO, self._on_camera_info, topics.image_qos())
         sub(Image, topics.IMAGE, self._on_image, topics.image_qos(reliable))
         sub(LotStart, topics.LOT_START, self._on_lot_start, event)
         service = self.create_service(Trigger, topics.RESET_TREND, self._on_reset)
@@ -196,14 +220,17 @@ class GraspWeightNode(LifecycleNode):
         self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
         self._model_region_mm = float(cfg.region_mm)
         self._roi_topic = None
+        self._ctx = CalibrationContext(cfg.inputs, self.model.calibrations)
+        self._camera_ignored = False
         defaults = NodeParams().replace(
             model_path=model_path,
             autostart=self.autostart,
             depth_min_mm=self._model_range[0],
             depth_max_mm=self._model_range[1],
         )
-        params = declare_all(self, defaults, self._model_range, self._model_region_mm)
+        params = declare_all(self, defaults, self._model_range, self._model_region_mm, self._ctx)
         self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
+        self._use_calibration(params)
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
         self._cycle = GraspCycle(self._rejections.reject)
@@ -243,7 +270,12 @@ class GraspWeightNode(LifecycleNode):
         self.params = params
         self._configured = True
         if self._journal is not None:
-            self._cycle.last_stamp_s = self._lots.refit(self._journal)
+            missing = (
+                'the camera scale is not known yet'
+                if self._calibration is None and self._ctx.uses_volume
+                else ''
+            )
+            self._cycle.last_stamp_s = self._lots.refit(self._journal, self._calibration, missing)
         timer = self.create_timer(
             params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
@@ -254,7 +286,8 @@ class GraspWeightNode(LifecycleNode):
             f'{params.num_candidates} candidates in [{params.depth_min_mm:g}, '
             f'{params.depth_max_mm:g}] mm, policy {params.policy}, '
             f'state_dir {params.state_dir or "(none)"}, region of interest {params.roi.text()}, '
-            f'lot detection {self.stats.lot_detection}, lot library {self.stats.library}'
+            f'lot detection {self.stats.lot_detection}, lot library {self.stats.library}, '
+            f'cell calibration {self.stats.calibration} ({self.stats.calibration_source})'
         )
         if params.roi_mm_per_px and not cfg.region_mm:
             self.get_logger().warning(
@@ -275,7 +308,7 @@ class GraspWeightNode(LifecycleNode):
         if not self._configured:  # descriptors only; configure checks the whole set
             return SetParametersResult(successful=True)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
-        bad = problems(candidate, self._model_range, self._model_region_mm)
+        bad = check(candidate, self._model_range, self._model_region_mm, self._ctx)
         if bad:
             reason = '; '.join(bad.values())
             self.get_logger().warning(f'parameter change refused: {reason}')
@@ -289,6 +322,18 @@ class GraspWeightNode(LifecycleNode):
         if any(c.name in ROI_FIELDS for c in changes) and self._roi_topic is not None:
             self._roi_topic = None
             self.get_logger().info(f'region of interest from parameters: {self.params.roi.text()}')
+        if any(c.name in CALIBRATION_PARAMETERS for c in changes):
+            self._use_calibration(self.params)
+            self.get_logger().info(
+                f'cell calibration {self.stats.calibration} ({self.stats.calibration_source})'
+            )
+
+    def _use_calibration(self, p: NodeParams) -> None:
+        """Put the calibration of ``p`` and the context in force (checked before: `check`)."""
+        r = resolve(p, self._ctx)
+        self._calibration = r.calibration() if self._ctx.uses_volume else None
+        self._mm_per_px = stated_mm_per_px(p, self._ctx)
+        self.stats.calibration, self.stats.calibration_source = describe(r, self._ctx)
 
     # -- callbacks ----------------------------------------------------------------------------
 
@@ -297,12 +342,25 @@ class GraspWeightNode(LifecycleNode):
         now = time.monotonic()
         p, roi, last = self.params, self._roi_topic or self.params.roi, self._cycle.last_stamp_s
         try:
-            image, stamp = input_checks.image_of(msg, roi, p, self._model_region_mm, last)
+            image, stamp = input_checks.image_of(
+                msg, roi, p, self._model_region_mm, last, self._mm_per_px
+            )
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
+        cal = self._calibration
+        if cal is None and self._ctx.uses_volume:
+            self._rejections.reject(
+                'image_no_camera_scale',
+                'the model computes footprint volumes and the camera scale is not known yet: '
+                f'waiting for {topics.CAMERA_INFO}, or set roi_mm_per_px',
+            )
+            return
         try:
-            d = decide(self.model, self._worker.posterior, image, stamp, p, self._rng)
+            d = decide(self.model, self._worker.posterior, image, stamp, p, self._rng, cal)
+        except ImageVolumeError as e:
+            self._rejections.reject('image_volume', str(e))
+            return
         except Exception as e:
             self._rejections.internal('decision', e)
             return
@@ -319,13 +377,55 @@ class GraspWeightNode(LifecycleNode):
     def _on_roi(self, msg: RegionOfInterest) -> None:
         kept = self._roi_topic or self.params.roi
         try:
-            roi = input_checks.roi_of(msg, kept, self.params, self._model_region_mm)
+            roi = input_checks.roi_of(
+                msg, kept, self.params, self._model_region_mm, self._mm_per_px
+            )
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
         if roi != self._roi_topic:
             self.get_logger().info(f'region of interest from {topics.ROI}: {roi.text()}')
         self._roi_topic = roi
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        """The camera's scale: mm_per_px = floor_mm / f (`cell_calibration`), when it changed."""
+        try:
+            focal = ros_messages.focal_px_of(msg)
+        except InputRejectedError as e:
+            self._rejections.reject(e.reason, e.detail)
+            return
+        if focal == self._ctx.camera_focal_px:
+            return
+        p, ctx = self.params, dataclasses.replace(self._ctx, camera_focal_px=focal)
+        r = resolve(p, ctx)
+        if r.sources.get('mm_per_px') != 'camera_info':
+            if not self._camera_ignored:
+                self._camera_ignored = True
+                self.get_logger().warning(
+                    f'{topics.CAMERA_INFO} ignored: the scale needs the floor distance '
+                    '(calibration_floor_mm, or a model whose training calibrations share one)'
+                )
+            return
+        scale = float(r.values['mm_per_px'])
+        bad = check(p, self._model_range, self._model_region_mm, ctx)
+        if bad:
+            self._rejections.reject(
+                'camera_info_invalid',
+                f'f {focal:.6g} px gives {scale:.6g} mm/px at the floor: '
+                f'{"; ".join(bad.values())}; kept {self.stats.calibration}',
+            )
+            return
+        self._ctx = ctx
+        self._use_calibration(p)
+        self.get_logger().info(
+            f'camera scale from {topics.CAMERA_INFO}: f {focal:.6g} px, {scale:.6g} mm/px; cell '
+            f'calibration {self.stats.calibration}'
+        )
+        if p.roi_mm_per_px and abs(scale / p.roi_mm_per_px - 1.0) > SCALE_DISAGREEMENT:
+            self.get_logger().warning(
+                f'{topics.CAMERA_INFO} gives {scale:.6g} mm/px, roi_mm_per_px is '
+                f'{p.roi_mm_per_px:g}: the camera_info scale is used'
+            )
 
     def _on_executed_depth(self, msg: Float64) -> None:
         try:

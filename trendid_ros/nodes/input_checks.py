@@ -1,17 +1,17 @@
 """The node's input messages as checked values; what it refuses raises InputRejectedError.
 
-The error's ``reason`` is the diagnostics key the node counts the refusal under, its
-``detail`` is logged (throttled). Images (:func:`image_of`): readable
-(:func:`ros_messages.image_to_mm`), inside the region of interest (``image_roi_outside``),
-the region at the model's trained scale (``image_roi_scale``,
-:func:`trendid_ros.core.roi.scale_problem`), at least ``min_valid_fraction`` valid pixels
-(``image_invalid``), stamps not going backwards (``image_time_backwards``). Executed depths
-within the model's trained range +- the margin the depth parameters get
-(``executed_depth_out_of_range``; a non-finite one is left to the pairer). Weights finite
-(``weight_not_finite``), non-negative (``weight_negative``), at most ``max_weight_g``
-(``weight_absurd``). A region from ``depth/roi`` at the model's scale
-(``roi_scale_mismatch``). A lot start's ids of at most ``MAX_ID`` characters
-(``lot_start_malformed``).
+The error's ``reason`` is the diagnostics key the node counts the refusal under, its ``detail``
+is logged (throttled). Images (:func:`image_of`): readable (:func:`ros_messages.image_to_mm`),
+inside the region of interest (``image_roi_outside``), the region at the model's trained scale
+(``image_roi_scale``, :func:`trendid_ros.core.roi.scale_problem`), at least
+``min_valid_fraction`` valid pixels (``image_invalid``), stamps not going backwards
+(``image_time_backwards``). Executed depths within the model's trained range +- the margin the
+depth parameters get (``executed_depth_out_of_range``; a non-finite one is left to the pairer).
+Weights finite (``weight_not_finite``), non-negative (``weight_negative``), at most
+``max_weight_g`` (``weight_absurd``). A region from ``depth/roi`` at the model's scale
+(``roi_scale_mismatch``). The scale is the one the cell states (``camera_info``, else
+``roi_mm_per_px``; `cell_calibration.stated_mm_per_px`). A lot start's ids of at most
+``MAX_ID`` characters (``lot_start_malformed``).
 """
 
 from __future__ import annotations
@@ -33,14 +33,22 @@ from trendid_ros.nodes.ros_messages import InputRejectedError
 
 
 def image_of(
-    msg: Image, roi: Roi, p: NodeParams, model_region_mm: float, last_stamp_s: float
+    msg: Image,
+    roi: Roi,
+    p: NodeParams,
+    model_region_mm: float,
+    last_stamp_s: float,
+    mm_per_px: float,
 ) -> tuple[ImageArray, float]:
-    """The region ``roi`` of a depth image, mm, and its stamp, s (after ``last_stamp_s``)."""
+    """The region ``roi`` of a depth image, mm, and its stamp, s (after ``last_stamp_s``).
+
+    ``mm_per_px``: the scale the cell states (0: none, the region's scale is not checked).
+    """
     try:
         image = crop(ros_messages.image_to_mm(msg), roi)
     except RoiError as e:
         raise InputRejectedError('image_roi_outside', str(e)) from e
-    why = scale_problem(min(image.shape), p.roi_mm_per_px, model_region_mm, p.roi_scale_tolerance)
+    why = scale_problem(min(image.shape), mm_per_px, model_region_mm, p.roi_scale_tolerance)
     if why is not None:
         raise InputRejectedError('image_roi_scale', f'region {roi.text()}: {why}')
     valid = np.count_nonzero(np.isfinite(image)) / image.size  # 4x bool .mean()
@@ -86,13 +94,18 @@ def weight_of(msg: Float64 | WrenchStamped, max_weight_g: float) -> float:
     return grams
 
 
-def roi_of(msg: RegionOfInterest, kept: Roi, p: NodeParams, model_region_mm: float) -> Roi:
-    """A region from ``depth/roi``, at the model's scale when sized (else ``kept`` stays)."""
+def roi_of(
+    msg: RegionOfInterest, kept: Roi, p: NodeParams, model_region_mm: float, mm_per_px: float
+) -> Roi:
+    """A region from ``depth/roi``, at the model's scale when sized (else ``kept`` stays).
+
+    ``mm_per_px``: the scale the cell states (0: none, not checked).
+    """
     roi = Roi(int(msg.x_offset), int(msg.y_offset), int(msg.width), int(msg.height))
     if not (roi.width and roi.height):
         return roi
     why = scale_problem(
-        min(roi.width, roi.height), p.roi_mm_per_px, model_region_mm, p.roi_scale_tolerance
+        min(roi.width, roi.height), mm_per_px, model_region_mm, p.roi_scale_tolerance
     )
     if why is not None:
         raise InputRejectedError(

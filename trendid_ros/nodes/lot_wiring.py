@@ -2,13 +2,13 @@
 """A configured node's lots: the library, the LotTracker and its Trend worker, the fleet link.
 
 :class:`LotWiring` is made at configure, in this order: the library (``lot_library``:
-``state_dir/lots.json`` through :class:`LotStore`; else none), the :class:`LotTracker` with
-the lot parameters, the :class:`TrendWorker` over it reporting to one :class:`NodeReports`
-(with the journal), and the fleet link (``fleet_topic``, given a library and a Trend model:
-every lot this cell closes is published, every lot heard is learned on the worker thread,
-then counted in ``library_lots``). :meth:`LotWiring.refit` puts the journal's current lot
-back; :meth:`LotWiring.close` (cleanup) stops the worker (it journals what is queued and
-closes the lot into the library), then the link.
+``state_dir/lots.json`` through :class:`LotStore`; else none), the :class:`LotTracker` with the
+lot parameters, the :class:`TrendWorker` over it reporting to one :class:`NodeReports` (with
+the journal), and the fleet link (``fleet_topic``, given a library and a Trend model: every lot
+this cell closes is published, every lot heard is learned on the worker thread, then counted in
+``library_lots``). :meth:`LotWiring.refit` puts the journal's current lot back (its features
+under the cell calibration at configure); :meth:`LotWiring.close` (cleanup) stops the worker
+(it journals what is queued and closes the lot into the library), then the link.
 """
 
 from __future__ import annotations
@@ -19,13 +19,21 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections
-from trendid_ros.nodes.engine import LabelledItem, LotChanged, TrendWorker
+from trendid_ros.nodes.engine import (
+    ImageVolumeError,
+    LabelledItem,
+    LotChanged,
+    TrendWorker,
+    features_of,
+)
 from trendid_ros.nodes.fleet_link import FleetLink
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_store import LotStore
+from trendid_ros.nodes.node_start import NodeStartError
 from trendid_ros.nodes.params import NodeParams
 from trendid_ros.nodes.worker_reports import NodeReports
 
@@ -46,6 +54,7 @@ class LotWiring:
     ) -> None:
         """Wire the lots of ``node`` (``on_trend``, ``on_lot``: :class:`NodeReports`)."""
         self._model = model
+        self._rejections = rejections
         self._stats = s = stats
         self._logger = node.get_logger()
         cell = node.get_fully_qualified_name()
@@ -102,17 +111,32 @@ class LotWiring:
 
         self.worker.learn(record, learned)
 
-    def refit(self, journal: Journal) -> float:
+    def refit(
+        self, journal: Journal, calibration: CellCalibration | None, missing: str = ''
+    ) -> float:
         """The Trend state from the journal: the current lot's grasps (TrendWorker.resume).
 
-        Returns the newest image stamp of those grasps, s (-inf: none).
+        Features under ``calibration``, the cell's at configure (`engine.features_of`); a
+        grasp whose image has no footprint volume under it is left out, counted as
+        ``image_volume`` and logged. ``missing``: why the model has no calibration yet (the
+        camera scale comes with camera_info, once active): NodeStartError if the lot has
+        grasps to refit. Returns the newest image stamp of those grasps, s (-inf: none).
         """
+        if missing and journal.count_since_reset:
+            raise NodeStartError(
+                f'the journal holds {journal.count_since_reset} grasps of the current lot to '
+                f'refit and {missing}: set roi_mm_per_px (camera_info is heard only once active)'
+            )
         t0 = time.perf_counter()
         newest = -math.inf
         items = []
         for g in journal.iter_since_reset():  # one image in memory at a time
             newest = max(newest, g.t_s)
-            feat = self._model.features(g.image_mm[None])[0]
+            try:
+                feat = features_of(self._model, g.image_mm, calibration)
+            except ImageVolumeError as e:
+                self._rejections.reject('image_volume', f'journal grasp at {g.t_s:.3f} s: {e}')
+                continue
             items.append(LabelledItem(feat, g.depth_mm, g.weight_g, g.t_s))
         self.worker.resume(items, journal.report.last_change)
         s = self._stats

@@ -17,6 +17,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from trendid_ros.core.calibration import SURFACE_REFS
 from trendid_ros.core.lots import LotConfig
 from trendid_ros.core.policy import POLICIES
 from trendid_ros.core.roi import Roi, scale_problem
@@ -152,9 +153,10 @@ class NodeParams:
     roi_mm_per_px: float = field(
         default=0.0,
         metadata=_spec(
-            'Ground sampling of the camera at the tray, mm per pixel; with it the region '
-            "(shorter side x mm_per_px) must match the model's trained region size. 0: "
-            'unknown, not checked.',
+            "The camera's scale at the tray, mm per pixel: the cell calibration's mm_per_px "
+            '(a camera_info message wins over it), and with it the region (shorter side x '
+            "mm_per_px) must match the model's trained region size. 0: not stated (the "
+            "scale from camera_info, else the model's; the region is not checked).",
             0.0,
             1000.0,
         ),
@@ -166,6 +168,60 @@ class NodeParams:
             'trained region size.',
             0.01,
             1.0,
+        ),
+    )
+    calibration_floor_mm: float = field(
+        default=0.0,
+        metadata=_spec(
+            "Cell calibration: distance from the camera to the empty tray's floor, mm. 0: the "
+            "model's training calibration.",
+            0.0,
+            100000.0,
+        ),
+    )
+    calibration_footprint_length_mm: float = field(
+        default=0.0,
+        metadata=_spec(
+            "Cell calibration: length of the gripper's footprint, mm (with "
+            "calibration_footprint_width_mm). 0: the model's footprint (length, width, angle).",
+            0.0,
+            10000.0,
+        ),
+    )
+    calibration_footprint_width_mm: float = field(
+        default=0.0,
+        metadata=_spec(
+            "Cell calibration: width of the gripper's footprint, mm (with "
+            "calibration_footprint_length_mm). 0: the model's footprint.",
+            0.0,
+            10000.0,
+        ),
+    )
+    calibration_footprint_angle_deg: float = field(
+        default=0.0,
+        metadata=_spec(
+            "Cell calibration: angle of the footprint's length from the image x axis, degrees "
+            'counter-clockwise on screen; used with a footprint given by the two parameters '
+            "above (with the model's footprint it must stay 0).",
+            -360.0,
+            360.0,
+        ),
+    )
+    calibration_surface_patch_mm: float = field(
+        default=0.0,
+        metadata=_spec(
+            'Cell calibration: side of the centre patch the robot measures its insertion depth '
+            "from, mm. 0: the model's training calibration.",
+            0.0,
+            10000.0,
+        ),
+    )
+    calibration_surface_ref: str = field(
+        default='',
+        metadata=_spec(
+            'Cell calibration: how the robot reads that patch, mean or median of its heights. '
+            "'': the model's training calibration.",
+            choices=('', *SURFACE_REFS),
         ),
     )
     seed: int = field(
@@ -243,6 +299,11 @@ class NodeParams:
         return dataclasses.replace(self, **changes)
 
 
+def choice_text(choices: tuple[str, ...]) -> str:
+    """``a, b, c`` (an empty choice shown as ``''``)."""
+    return ', '.join(c or "''" for c in choices)
+
+
 FIELDS = {f.name: f for f in dataclasses.fields(NodeParams)}
 """Field of each parameter name."""
 
@@ -255,18 +316,21 @@ def problems(
     p: NodeParams,
     model_range_mm: tuple[float, float] | None = None,
     model_region_mm: float = 0.0,
+    mm_per_px: float | None = None,
 ) -> dict[str, str]:
     """Reasons, by parameter name, why ``p`` cannot be used (empty: it can).
 
     The region's scale is checked here when both its sizes are set (an edge-reaching region
-    is checked on each image, whose size it depends on).
+    is checked on each image, whose size it depends on), at ``mm_per_px`` (None:
+    ``roi_mm_per_px``; the node passes the scale the cell states, camera_info first). The
+    cell calibration's own checks are :func:`trendid_ros.nodes.cell_calibration.check`'s.
     """
     out: dict[str, str] = {}
     for name, f in FIELDS.items():
         value = getattr(p, name)
         meta = f.metadata
         if meta['choices'] and value not in meta['choices']:
-            out[name] = f'{name} = {value!r} is not one of {", ".join(meta["choices"])}'
+            out[name] = f'{name} = {value!r} is not one of {choice_text(meta["choices"])}'
         elif meta['low'] is not None and not (
             isinstance(value, int | float)
             and math.isfinite(value)
@@ -296,7 +360,7 @@ def problems(
     if p.roi_width and p.roi_height and not set(scale) & set(out):
         why = scale_problem(
             min(p.roi_width, p.roi_height),
-            p.roi_mm_per_px,
+            p.roi_mm_per_px if mm_per_px is None else mm_per_px,
             model_region_mm,
             p.roi_scale_tolerance,
         )

@@ -16,7 +16,8 @@ Arrays on the wire (``std_msgs/Float64MultiArray``, labels as INTERFACE.md says)
 2 x d: z then z-dot. Weights from a ``WrenchStamped`` scale: grams = 1000 * force.z / g0.
 ``grasp/prediction`` (``trendid_interfaces/msg/GraspPrediction``) carries the same decision in
 SI units: m = mm / 1000, kg = g / 1000. ``trend/lot_change`` (``LotChange``) is the worker's
-:class:`~trendid_ros.nodes.engine.LotChanged`, stamped with the change's time.
+:class:`~trendid_ros.nodes.engine.LotChanged`, stamped with the change's time. A
+``sensor_msgs/CameraInfo`` gives the camera's focal length in pixels (`focal_px_of`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
 from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
 
@@ -49,6 +50,9 @@ PREDICTION_LABELS = ('candidate', 'depth_mm,mean_g,std_g')
 
 TREND_LABELS = ('z,z_dot', 'dim')
 """``layout.dim`` labels of ``trend/state``."""
+
+SQUARE_PIXELS = 0.02
+"""Largest relative difference of a CameraInfo's fx and fy the node accepts (`focal_px_of`)."""
 
 ENCODINGS = ('16UC1', '32FC1', 'mono16')
 """Depth encodings accepted on ``depth/image_raw``: REP-118's two, and ``mono16`` as 16UC1."""
@@ -282,4 +286,46 @@ def g_to_wrench(weight_g: float) -> WrenchStamped:
     """``WrenchStamped`` (header left for the caller) whose force.z weighs ``weight_g``."""
     msg = WrenchStamped()
     msg.wrench.force.z = weight_g * STANDARD_GRAVITY / 1000.0
+    return msg
+
+
+def focal_px_of(msg: CameraInfo) -> float:
+    """The focal length f = K[0] / max(binning_x, 1) in pixels of the published image.
+
+    The camera's scale at distance Z is Z / f mm per pixel (the node takes Z = the floor's
+    distance, ``cell_calibration``). Refused as ``camera_info_invalid``: a focal length that
+    is not finite and positive, or pixels more than `SQUARE_PIXELS` from square (fx / bx
+    against fy / by): the footprint volume assumes one scale for both axes.
+    """
+    k = list(msg.k)
+    fx, fy = float(k[0]), float(k[4])
+    if not (math.isfinite(fx) and math.isfinite(fy) and fx > 0 and fy > 0):
+        raise InputRejectedError(
+            'camera_info_invalid', f'focal lengths K[0] = {fx}, K[4] = {fy} px must be > 0'
+        )
+    sx, sy = fx / max(int(msg.binning_x), 1), fy / max(int(msg.binning_y), 1)
+    if abs(sx / sy - 1.0) > SQUARE_PIXELS:
+        raise InputRejectedError(
+            'camera_info_invalid',
+            f'pixels are not square: fx {sx:.6g} px, fy {sy:.6g} px (after binning) differ by '
+            f'more than {100 * SQUARE_PIXELS:g} %',
+        )
+    return sx
+
+
+def camera_info_msg(mm_per_px: float, floor_mm: float, rows: int, cols: int) -> CameraInfo:
+    """A pinhole ``CameraInfo`` of a rows x cols image whose scale at the floor is mm_per_px.
+
+    fx = fy = floor_mm / mm_per_px, principal point at the image centre, no distortion
+    (``plumb_bob``, D = 0), no binning; header left for the caller.
+    """
+    f = floor_mm / mm_per_px
+    cx, cy = (cols - 1) / 2.0, (rows - 1) / 2.0
+    msg = CameraInfo()
+    msg.height, msg.width = rows, cols
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    msg.k = [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
     return msg

@@ -4,7 +4,8 @@
 Each field's ``ParameterDescriptor`` (description, range or choices, read-only, from the
 field's metadata), and declaring the parameters on a node: a start value rclpy refuses is a
 :class:`NodeStartError` in the words of :func:`~trendid_ros.nodes.params.problems`, and the
-whole set is checked by it.
+whole set is checked by :func:`~trendid_ros.nodes.cell_calibration.check` (those problems
+and the cell calibration's).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 
+from trendid_ros.nodes.cell_calibration import CalibrationContext, check
 from trendid_ros.nodes.node_start import NodeStartError
-from trendid_ros.nodes.params import FIELDS, NodeParams, problems
+from trendid_ros.nodes.params import FIELDS, NodeParams, choice_text
 
 
 def descriptor(name: str) -> ParameterDescriptor:
@@ -26,7 +28,7 @@ def descriptor(name: str) -> ParameterDescriptor:
     d = ParameterDescriptor(name=name, read_only=meta['read_only'])
     d.description = meta['description']
     if meta['choices']:
-        d.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
+        d.additional_constraints = 'one of: ' + choice_text(meta['choices'])
     kind = FIELDS[name].type
     if meta['low'] is not None and kind == 'float':
         d.floating_point_range = [
@@ -68,12 +70,17 @@ def param(node: Node, name: str, default: Any) -> Any:
 
 
 def declare_all(
-    node: Node, defaults: NodeParams, model_range_mm: tuple[float, float], model_region_mm: float
+    node: Node,
+    defaults: NodeParams,
+    model_range_mm: tuple[float, float],
+    model_region_mm: float,
+    ctx: CalibrationContext,
 ) -> NodeParams:
     """Every parameter but ``model_path`` and ``autostart`` (taken from ``defaults``), checked.
 
-    ``model_range_mm``, ``model_region_mm``: the model's trained depth range and region side
-    (:func:`~trendid_ros.nodes.params.problems`).
+    ``model_range_mm``, ``model_region_mm``: the model's trained depth range and region side,
+    ``ctx``: what the calibration takes from the model
+    (:func:`~trendid_ros.nodes.cell_calibration.check`).
     """
     values = {
         name: param(node, name, getattr(defaults, name))
@@ -81,7 +88,7 @@ def declare_all(
         if name not in ('model_path', 'autostart')
     }
     p = defaults.replace(**values)
-    bad = problems(p, model_range_mm, model_region_mm)
+    bad = check(p, model_range_mm, model_region_mm, ctx)
     if bad:
         raise NodeStartError(
             '; '.join(f'parameter {name} refused: {reason}' for name, reason in bad.items())

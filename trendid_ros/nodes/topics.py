@@ -15,6 +15,8 @@ from rclpy.qos import (
 
 IMAGE = 'depth/image_raw'
 """In: ``sensor_msgs/msg/Image`` depth image (16UC1 mm or 32FC1 m)."""
+CAMERA_INFO = 'depth/camera_info'
+"""In: ``sensor_msgs/msg/CameraInfo`` of ``depth/image_raw``: the camera's scale."""
 ROI = 'depth/roi'
 """In: ``sensor_msgs/msg/RegionOfInterest`` of ``depth/image_raw`` (overrides ``roi_*``)."""
 WEIGHT = 'scale/weight'

@@ -4,7 +4,10 @@ A lot's record holds its facts (material, batch code, cell, first/last stamp, gr
 Trend states (smoothed start state, final state and covariance). The library belongs to one
 model: every record carries the `model_fingerprint` (SHA-256 over the config, weights,
 normalisation, prior and training trajectories) of the checkpoint whose Trend space it lives
-in, and records of another fingerprint are dropped on load. File layout (``lots.json`` in the
+in, and records of another fingerprint are dropped on load. The cell calibration is not
+part of it: a lot's z is the model's latent given each image's features under that image's
+calibration, defined across calibrations (the training seeds span several; docs/INTERFACE.md,
+Cell calibration). File layout (``lots.json`` in the
 node's state_dir; a record's ``batch`` may be absent, as in files written before batch codes):
 
     {"format": "trendid_lots", "version": 1, "fingerprint": "<hex>", "records": [<record>...]}
