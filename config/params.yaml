@@ -21,8 +21,19 @@
     roi_y: 0
     roi_width: 0
     roi_height: 0
-    roi_mm_per_px: 0.0             # camera mm per pixel at the tray; 0: scale not checked
+    roi_mm_per_px: 0.0             # camera mm per pixel at the tray (the calibration's scale;
+                                   # depth/camera_info wins); 0: not stated, region not checked
     roi_scale_tolerance: 0.2       # region size in mm vs the model's trained region
+    # Cell calibration (docs/INTERFACE.md, Cell calibration): what the footprint volumes of a
+    # model with inputs both/volume are computed with. 0 / '': the model's training calibration
+    # (when its training cells share the value); a model trained on several grippers needs the
+    # footprint. launch/cell.launch.py sim:=true passes the simulated factory's.
+    calibration_floor_mm: 0.0            # camera to the empty tray's floor, mm
+    calibration_footprint_length_mm: 0.0 # gripper footprint, mm (length and width together)
+    calibration_footprint_width_mm: 0.0
+    calibration_footprint_angle_deg: 0.0 # its length from the image x axis, deg (ccw on screen)
+    calibration_surface_patch_mm: 0.0    # centre patch the insertion depth is measured from, mm
+    calibration_surface_ref: ''          # mean or median of that patch
     seed: 0
     # Lots (docs/INTERFACE.md, Lots): detection of unannounced material lot changes, its
     # sensitivity (the CUSUM threshold, nats: lower = earlier detection, more false alarms),
@@ -37,7 +48,7 @@
 
 /**/sim_cell:
   ros__parameters:
-    factory: f1
+    factory: f1                    # launch/cell.launch.py: its factory argument
     material: green_onion
     seed: 1000
     condition: -1
@@ -50,4 +61,5 @@
     image_px: 64
     scale_msg_type: float64
     publish_executed_depth: true
+    calibrate_node: true           # set the node's calibration to the factory's first
     min_subscribers: 1

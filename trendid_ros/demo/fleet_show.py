@@ -4,7 +4,9 @@
 One ``fleet_host`` child serves the senders ``cell1..cell(N-1)``, the receiver ``cellN``
 (all on ``/fleet/lots``) and ``deaf``, a cell that heard nothing (``fleet_topic`` empty),
 each with its journal and lot library in ``OUT/fleet_state/<cell>`` (emptied at the start);
-lot detection is off: the announcements (`FleetDemo.announce`) drive the lots. The lots
+lot detection is off: the announcements (`FleetDemo.announce`) drive the lots. The cells
+start with the first lot's cell calibration; each ``sim_cell`` sets its own factory's on its
+cell's node before its first image. The lots
 (`FLEET_LOTS`, batch codes ``B1``..) each have a factory, material and latent condition.
 
 1. The senders meet the lots (lot i goes to sender i mod (N-1), the senders side by side):
@@ -51,6 +53,7 @@ from trendid_ros.demo.models import trend_model
 from trendid_ros.demo.sim_check import first_mismatch, replay
 from trendid_ros.evaluation.report import machine_info
 from trendid_ros.nodes import process
+from trendid_ros.nodes.cell_calibration import as_params
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
 
@@ -216,6 +219,7 @@ class FleetDemo(ChildOwner):
             'tolerance_g': sim.tolerance_g,
             'lot_detection': False,
             'diagnostics_period_s': 0.2,
+            **as_params(sim.calibration(FLEET_LOTS[0][0])),  # each sim_cell sets its own
         }
         cmd = [sys.executable, '-m', process.FLEET_HOST_MODULE, *process.ros_args(params)]
         cmd += ['-p', f'cells:=[{",".join(self.names)}]', '--params-file', str(params_file)]

@@ -5,10 +5,13 @@ Each model gets a station: its node in a namespace of its own (``/trend``, ``/no
 started once, with a `CellMonitor` (one record per grasp) and, for the Trend model, a
 `TrendLog` of every ``trend/state`` and ``trend/lot_change``, all listening from this process.
 For each environment, each station in turn runs a ``sim_cell`` with the environment's seed,
-date and condition in its namespace. Nobody resets the Trend between environments: the lot
-changes are unannounced, and the Trend node (lot detection on, its lot library in
-``OUT/state_trend``, emptied at the start) must notice them itself. After a cell exits, the
-station waits for its last records and the Trend update of its last grasp.
+date and condition in its namespace; the node starts with the first environment's cell
+calibration, and each ``sim_cell`` sets its own factory's before its first image
+(``calibrate_node``), so a model that computes footprint volumes sees each gripper's. Nobody
+resets the Trend between environments: the lot changes are unannounced, and the Trend node (lot
+detection on, its lot library in ``OUT/state_trend``, emptied at the start) must notice them
+itself. After a cell exits, the station waits for its last records and the Trend update of its
+last grasp.
 Children are started from the calling (main) thread and always stopped on the way out.
 """
 
@@ -29,10 +32,11 @@ from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
 
 from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
-from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
+from trendid_ros.demo.config import ENVIRONMENTS, LABELS, DemoConfig, DemoError, Environment
 from trendid_ros.demo.results import LotNote, Run
 from trendid_ros.demo.sim_check import first_mismatch, replay, stamps
 from trendid_ros.nodes import process, ros_messages, topics
+from trendid_ros.nodes.cell_calibration import as_params
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
 
@@ -142,6 +146,7 @@ class DemoLoop(ChildOwner):
                 'model_path': str(path.resolve()),
                 'target_weight_g': sim.target_weight_g,
                 'tolerance_g': sim.tolerance_g,
+                **as_params(sim.calibration(ENVIRONMENTS[0][0])),  # each sim_cell sets its own
             }
             if method == 'trend':  # its lot library, for the figure: a fresh one each run
                 state = self.out / 'state_trend'

@@ -1,14 +1,19 @@
 # mypy: disable-error-code="no-untyped-call"
 """``sim_cell``: the simulated SCARA cell (:class:`SimCell`) as a live cell over ROS topics.
 
-One cycle: observe the next candidate region and publish its depth image on
-``depth/image_raw`` (header stamp = the simulated time, so the Trend sees the cell's real
-time gaps); wait for ``grasp/insertion_depth``; grasp at that depth (clipped to the cell's
-range); publish ``grasp/executed_depth`` (optional) and then ``scale/weight``; once the
-node's ``trend/state`` for that grasp came (``wait_for_trend``; at most
-``decision_timeout_s``) and ``period_s`` of wall time passed, the next image. Waiting for the
-update, as a real cell's seconds-long cycle does, makes every decision use the Trend of all the
-grasps before it however loaded the machine is. An image with no answer within
+First (``calibrate_node``) it sets the node's cell calibration parameters to its factory's
+(``SimConfig.calibration``: scale, floor, footprint, surface reference) in one atomic
+``set_parameters_atomically`` call and waits until the node accepts them, so a node that serves
+cells of several factories in turn (the demo's) computes each one's footprint volumes with its
+own gripper. One cycle: observe the next candidate region and publish its ``depth/camera_info``
+(a pinhole camera whose scale at the tray floor is the factory's mm_per_px: fx = fy = floor_mm
+/ mm_per_px) and then its depth image on ``depth/image_raw`` (header stamp = the simulated
+time, so the Trend sees the cell's real time gaps); wait for ``grasp/insertion_depth``; grasp
+at that depth (clipped to the cell's range); publish ``grasp/executed_depth`` (optional) and
+then ``scale/weight``; once the node's ``trend/state`` for that grasp came (``wait_for_trend``;
+at most ``decision_timeout_s``) and ``period_s`` of wall time passed, the next image. Waiting
+for the update, as a real cell's seconds-long cycle does, makes every decision use the Trend of
+all the grasps before it however loaded the machine is. An image with no answer within
 ``decision_timeout_s`` is published again (best-effort delivery may drop it). After ``grasps``
 cycles (0: never) the node waits up to 1 s for its last weight to be acknowledged (the reader
 acknowledges on the writer's next heartbeat, so this often times out although the weight was
@@ -26,16 +31,20 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
 from rclpy.utilities import ok, try_shutdown
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros import rosenv
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
 from trendid_ros.nodes import ros_messages, topics
+from trendid_ros.nodes.cell_calibration import as_params
 
 PARAMETERS: dict[str, tuple[Any, str]] = {
     'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3.'),
@@ -60,6 +69,12 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'image_px': (64, 'Side of the simulated depth image, pixels.'),
     'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
     'publish_executed_depth': (True, 'Publish grasp/executed_depth before each weight.'),
+    'calibrate_node': (
+        True,
+        "Before the first image, set the node's cell calibration parameters to this factory's "
+        '(grasp_weight_predictor/set_parameters_atomically in this namespace) and wait until '
+        'it accepts them; a refusal ends the cell (exit 1).',
+    ),
     'min_subscribers': (
         1,
         'Start once this many subscribers listen on scale/weight and grasp/executed_depth '
@@ -95,7 +110,19 @@ class SimCellNode(Node):
         )
         if p['start_s'] > 0:
             self.cell.t_s = float(p['start_s'])  # the first observation is stamped with it
+        self.calibration = self.cfg.calibration(p['factory'])
+        """The factory's cell calibration (at this image size)."""
         self._pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
+        self._pub_camera = self.create_publisher(
+            CameraInfo, topics.CAMERA_INFO, topics.PUBLISHER_IMAGE_QOS
+        )
+        self.failed = ''
+        """Why the cell ended early (the node refused the calibration); '' if it did not."""
+        self._calibrated = not p['calibrate_node']
+        self._calibrating: Future | None = None
+        self._set_client = self.create_client(
+            SetParametersAtomically, f'{topics.NODE_NAME}/set_parameters_atomically'
+        )
         self._pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
         weight_type = WrenchStamped if p['scale_msg_type'] == 'wrench' else Float64
         self._pub_weight = self.create_publisher(weight_type, topics.WEIGHT, topics.EVENT_QOS)
@@ -122,7 +149,34 @@ class SimCellNode(Node):
             f'{self.cell.condition}: {p["grasps"] or "unlimited"} grasps, waiting for the node'
         )
 
+    def _calibrate(self) -> None:
+        """Ask the node to take the factory's calibration (once its service is there)."""
+        if self._calibrating is not None or not self._set_client.service_is_ready():
+            return
+        request = SetParametersAtomically.Request()
+        request.parameters = [
+            Parameter(name, value=value).to_parameter_msg()
+            for name, value in as_params(self.calibration).items()
+        ]
+        self._calibrating = self._set_client.call_async(request)
+        self._calibrating.add_done_callback(self._on_calibrated)
+
+    def _on_calibrated(self, future: Future) -> None:
+        response = future.result()
+        result = getattr(response, 'result', None)
+        if result is not None and result.successful:
+            self._calibrated = True
+            self.get_logger().info(f'the node took the {self.p["factory"]} cell calibration')
+            return
+        reason = result.reason if result is not None else 'no answer'
+        self.failed = f'the node refused the {self.p["factory"]} cell calibration: {reason}'
+        self.get_logger().error(self.failed)
+        self.finished = True
+
     def _ready(self) -> bool:
+        if not self._calibrated:
+            self._calibrate()
+            return False
         return (
             self._pub_image.get_subscription_count() > 0
             and self._sub_depth.get_publisher_count() > 0
@@ -172,7 +226,11 @@ class SimCellNode(Node):
     def _send_image(self) -> None:
         assert self._image is not None
         self._sent_at = time.monotonic()
-        self._pub_image.publish(self._image)
+        cal, image = self.calibration, self._image
+        info = ros_messages.camera_info_msg(cal.mm_per_px, cal.floor_mm, image.height, image.width)
+        info.header = image.header
+        self._pub_camera.publish(info)
+        self._pub_image.publish(image)
 
     def _on_depth(self, msg: Float64) -> None:
         if self._image is None or self.finished:
@@ -222,6 +280,9 @@ def main(args: list[str] | None = None) -> int:
         node = SimCellNode()
         while ok() and not node.finished:
             rclpy.spin_once(node, timeout_sec=0.1)
+        if node.failed:
+            print(f'sim_cell: {node.failed}', file=sys.stderr)
+            code = 1
     except (SimConfigError, ValueError) as e:
         print(f'sim_cell: cannot start: {e}', file=sys.stderr)
         code = 1
