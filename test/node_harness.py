@@ -54,8 +54,8 @@ def tiny_model() -> Path:
     sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: threads only contend with the other test workers
-    # inputs cnn: the node has no cell calibration parameters yet, and a volume model trained
-    # on several factories has no default calibration (GraspModel.calibration)
+    # inputs cnn: a volume model trained on several factories has no default footprint, so
+    # every node would need calibration parameters (test_node_calibration trains its own)
     tc = TrainConfig().quick()
     tc = replace(tc, model=replace(tc.model, inputs='cnn'))
     try:
