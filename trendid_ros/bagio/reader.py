@@ -175,6 +175,15 @@ def _calibration(custom: dict[str, str], path: Path) -> CellCalibration | None:
         raise BagMessageError(str(err)) from err
 
 
+def bag_calibration(path: Path) -> CellCalibration | None:
+    """The cell calibration a bag records (custom_data ``calibration``), None if none."""
+    reader = open_bag(path)
+    try:
+        return _calibration(dict(reader.storage.metadata.custom or {}), path)
+    finally:
+        reader.close()
+
+
 _FORMAT_PROBLEMS = (
     'Serialization format',
     'Storage plugin',

@@ -11,7 +11,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from trendid_ros.bagio import BagError
+from trendid_ros.bagio.reader import bag_calibration
 from trendid_ros.cli import bag_topics, scale_options
+from trendid_ros.cli.calibration_file import load_calibration
 from trendid_ros.nodes import process
 from trendid_ros.nodes.bag_replayer import (
     GraspRecord,
@@ -23,6 +25,7 @@ from trendid_ros.nodes.bag_replayer import (
     grasp_line,
     run_replay,
 )
+from trendid_ros.nodes.cell_calibration import as_params
 
 HELP = (
     'play session bags into grasp_weight_node with their recorded timing and report its '
@@ -59,6 +62,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='FILE',
         help='start grasp_weight_node with this checkpoint (on a private DDS domain) instead '
         'of talking to a running one',
+    )
+    parser.add_argument(
+        '--calibration',
+        type=Path,
+        metavar='FILE',
+        help='the cell calibration (YAML or JSON) the node started by --model takes; default: '
+        "the one the first bag records (the bags of one cell: replay another cell's apart)",
     )
     parser.add_argument(
         '--state-dir', type=Path, metavar='DIR', help='state_dir of the node started by --model'
@@ -133,7 +143,10 @@ def _summary(report: ReplayReport) -> str:
 
 
 def _node_params(args: argparse.Namespace) -> dict[str, process.ParamValue]:
-    """Parameters of the node --model starts: the bags' scale form, then --param."""
+    """Parameters of the node --model starts: scale form, calibration, then --param.
+
+    The cell calibration is --calibration's, else the one the first bag records.
+    """
     params: dict[str, process.ParamValue] = {
         'model_path': str(args.model.resolve()),
         'scale_msg_type': args.scale_type,
@@ -147,6 +160,9 @@ def _node_params(args: argparse.Namespace) -> dict[str, process.ParamValue]:
         )
     if args.state_dir is not None:
         params['state_dir'] = str(args.state_dir.resolve())
+    cal = load_calibration(args.calibration) if args.calibration else bag_calibration(args.bags[0])
+    if cal is not None:
+        params.update(as_params(cal))
     params.update(dict(_param(p) for p in args.param))
     params['model_path'] = str(args.model.resolve())
     return params

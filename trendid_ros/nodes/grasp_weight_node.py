@@ -21,8 +21,9 @@ transitions are :class:`GraspWeightNode`'s. Threads (configured states):
 
 Inputs are checked by :mod:`.input_checks`; images are cropped to the region of interest
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
-until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`). Every rejected input is
-counted by reason and logged (throttled); none touches the Trend.
+until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`); the cell calibration
+the features use is :mod:`.calibration_state`'s. Every rejected input is counted by reason
+and logged (throttled); none touches the Trend.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.task import Future
-from sensor_msgs.msg import Image, RegionOfInterest
+from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
@@ -51,12 +52,14 @@ from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendSt
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.roi import Roi
 from trendid_ros.nodes import input_checks, ros_messages, topics
+from trendid_ros.nodes.calibration_state import CalibrationState
+from trendid_ros.nodes.cell_calibration import CALIBRATION_PARAMETERS, check
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, since, status_array
-from trendid_ros.nodes.engine import LotChanged, decide
+from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.lot_wiring import LotWiring
-from trendid_ros.nodes.node_start import NodeStartError, load_model, open_journal
-from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams, problems
+from trendid_ros.nodes.node_start import NodeStartError, configured_lines, load_model, open_journal
+from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
 from trendid_ros.nodes.spinner import spin_main
@@ -87,18 +90,15 @@ class GraspWeightNode(LifecycleNode):
         """The parameters in force once configured (replaced whole on a successful change)."""
         self._configured = False
         self._model_range = (self.params.depth_min_mm, self.params.depth_max_mm)
-        self._model_region_mm = 0.0
-        """Side of the model's trained region, mm (0: unknown, the scale is not checked)."""
-        self._roi_topic: Roi | None = None
-        """The newest region from ``depth/roi`` (None: the parameters' region)."""
+        self._model_region_mm = 0.0  # the model's trained region side, mm (0: unknown)
+        self._roi_topic: Roi | None = None  # the newest region from depth/roi (None: params')
+        self._cal = CalibrationState()
         self._until_deactivate = ExitStack()
         """Undoes what activate made (subscriptions, service), in reverse."""
         self._until_cleanup = ExitStack()
         """Undoes what configure made (journal, publishers, timer, lots), in reverse."""
-        self.start_error: str = ''
-        """Why the last configure failed (empty: it did not)."""
-        self.finished: Future = Future()
-        """Done once the node is finalized (shutdown transition)."""
+        self.start_error: str = ''  # why the last configure failed (empty: it did not)
+        self.finished: Future = Future()  # done once finalized (the shutdown transition)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -137,6 +137,7 @@ class GraspWeightNode(LifecycleNode):
         sub(Float64, topics.EXECUTED_DEPTH, self._on_executed_depth, event)
         sub(weight_type, topics.WEIGHT, self._on_weight, topics.scale_qos(p.scale_mode))
         sub(RegionOfInterest, topics.ROI, self._on_roi, event)
+        sub(CameraInfo, topics.CAMERA_INFO, self._on_camera_info, topics.image_qos())
         sub(Image, topics.IMAGE, self._on_image, topics.image_qos(reliable))
         sub(LotStart, topics.LOT_START, self._on_lot_start, event)
         service = self.create_service(Trigger, topics.RESET_TREND, self._on_reset)
@@ -192,22 +193,19 @@ class GraspWeightNode(LifecycleNode):
         model_path = str(param(self, 'model_path', NodeParams.model_path))
         self.model = self._load_model(model_path)
         cfg = self.model.config
-        self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
-        self._model_region_mm = float(cfg.region_mm)
+        lo, hi = self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
+        region = self._model_region_mm = float(cfg.region_mm)
         self._roi_topic = None
-        defaults = NodeParams().replace(
-            model_path=model_path,
-            autostart=self.autostart,
-            depth_min_mm=self._model_range[0],
-            depth_max_mm=self._model_range[1],
-        )
-        params = declare_all(self, defaults, self._model_range, self._model_region_mm)
+        self._cal.configure(cfg.inputs, self.model.calibrations)
+        defaults = NodeParams().replace(model_path=model_path, autostart=self.autostart)
+        defaults = defaults.replace(depth_min_mm=lo, depth_max_mm=hi)
+        params = declare_all(self, defaults, self._model_range, region, self._cal.ctx)
         self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
+        self._cal.use(params, self.stats)
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
         self._cycle = GraspCycle.of(params, self._rejections.reject)
-        self._period_start: dict[str, int] = {}
-        """Rejection counts at the last periodic status."""
+        self._period_start: dict[str, int] = {}  # rejection counts at the last periodic status
         owned = self._until_cleanup
         self._journal = open_journal(params.state_dir, self.get_logger())
         if self._journal is not None:
@@ -242,24 +240,15 @@ class GraspWeightNode(LifecycleNode):
         self.params = params
         self._configured = True
         if self._journal is not None:
-            self._cycle.last_stamp_s = self._lots.refit(self._journal)
+            cal, missing = self._cal.calibration, self._cal.refit_missing()
+            self._cycle.last_stamp_s = self._lots.refit(self._journal, cal, missing)
         timer = self.create_timer(
             params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
         owned.callback(self.destroy_timer, timer)
         self._worker.start()
-        self.get_logger().info(
-            f'configured: model {model_path} ({self.stats.model_info}), '
-            f'{params.num_candidates} candidates in [{params.depth_min_mm:g}, '
-            f'{params.depth_max_mm:g}] mm, policy {params.policy}, '
-            f'state_dir {params.state_dir or "(none)"}, region of interest {params.roi.text()}, '
-            f'lot detection {self.stats.lot_detection}, lot library {self.stats.library}'
-        )
-        if params.roi_mm_per_px and not cfg.region_mm:
-            self.get_logger().warning(
-                'the model does not record its trained region size (an older checkpoint): '
-                'the scale of the region of interest is not checked'
-            )
+        for level, line in configured_lines(params, self.stats, cfg.region_mm):
+            getattr(self.get_logger(), level)(line)
 
     def _release(self) -> None:
         """Undo :meth:`_configure` as far as it got, in reverse (idempotent)."""
@@ -274,7 +263,7 @@ class GraspWeightNode(LifecycleNode):
         if not self._configured:  # descriptors only; configure checks the whole set
             return SetParametersResult(successful=True)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
-        bad = problems(candidate, self._model_range, self._model_region_mm)
+        bad = check(candidate, self._model_range, self._model_region_mm, self._cal.ctx)
         if bad:
             reason = '; '.join(bad.values())
             self.get_logger().warning(f'parameter change refused: {reason}')
@@ -288,6 +277,8 @@ class GraspWeightNode(LifecycleNode):
         if any(c.name in ROI_FIELDS for c in changes) and self._roi_topic is not None:
             self._roi_topic = None
             self.get_logger().info(f'region of interest from parameters: {self.params.roi.text()}')
+        if any(c.name in CALIBRATION_PARAMETERS for c in changes):
+            self.get_logger().info(self._cal.use(self.params, self.stats))
 
     # -- callbacks ----------------------------------------------------------------------------
 
@@ -295,13 +286,18 @@ class GraspWeightNode(LifecycleNode):
         t0 = time.perf_counter()
         now = time.monotonic()
         p, roi, last = self.params, self._roi_topic or self.params.roi, self._cycle.last_stamp_s
+        scale = self._cal.mm_per_px
         try:
-            image, stamp = input_checks.image_of(msg, roi, p, self._model_region_mm, last)
+            image, stamp = input_checks.image_of(msg, roi, p, self._model_region_mm, last, scale)
+            cal = self._cal.for_image()
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
         try:
-            d = decide(self.model, self._worker.posterior, image, stamp, p, self._rng)
+            d = decide(self.model, self._worker.posterior, image, stamp, p, self._rng, cal)
+        except ImageVolumeError as e:
+            self._rejections.reject('image_volume', str(e))
+            return
         except Exception as e:
             self._rejections.internal('decision', e)
             return
@@ -316,15 +312,27 @@ class GraspWeightNode(LifecycleNode):
         self.stats.decision_ms.append(1e3 * (time.perf_counter() - t0))
 
     def _on_roi(self, msg: RegionOfInterest) -> None:
-        kept = self._roi_topic or self.params.roi
+        kept, p, scale = self._roi_topic or self.params.roi, self.params, self._cal.mm_per_px
         try:
-            roi = input_checks.roi_of(msg, kept, self.params, self._model_region_mm)
+            roi = input_checks.roi_of(msg, kept, p, self._model_region_mm, scale)
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
         if roi != self._roi_topic:
             self.get_logger().info(f'region of interest from {topics.ROI}: {roi.text()}')
         self._roi_topic = roi
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        """The camera's scale (`CalibrationState.camera`), when its focal length changed."""
+        p, stats = self.params, self.stats
+        try:
+            f = ros_messages.focal_px_of(msg)
+            lines = self._cal.camera(f, p, self._model_range, self._model_region_mm, stats)
+        except InputRejectedError as e:
+            self._rejections.reject(e.reason, e.detail)
+            return
+        for level, line in lines:
+            getattr(self.get_logger(), level)(line)
 
     def _on_executed_depth(self, msg: Float64) -> None:
         try:
@@ -358,19 +366,11 @@ class GraspWeightNode(LifecycleNode):
         stamp = ros_messages.stamp_to_s(msg.header.stamp)
         t_s = stamp if stamp > 0 else self.get_clock().now().nanoseconds * 1e-9
         self._new_lot(t_s, msg.material, msg.batch)
-        self.get_logger().info(
-            f'lot start announced: batch {msg.batch or "(none)"}, material '
-            f'{msg.material or "(unchanged)"} (an announced lot change, published on '
-            f'{topics.LOT_CHANGE})'
-        )
+        self.get_logger().info(f'lot start announced: {ros_messages.lot_start_text(msg)}')
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._new_lot(self.get_clock().now().nanoseconds * 1e-9)
-        response.success = True
-        response.message = (
-            'Trend state reset for a new environment (an announced lot change, published on '
-            f'{topics.LOT_CHANGE}); journal kept'
-        )
+        response.success, response.message = True, ros_messages.RESET_TEXT
         self.get_logger().info(response.message)
         return response
 
@@ -439,10 +439,7 @@ def _start(owned: ExitStack) -> tuple[SingleThreadedExecutor, Future]:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point (Jazzy form): spin until SIGINT/SIGTERM or the shutdown transition.
-
-    Exit 1 if the node cannot start (autostart: its configure failed), else 0.
-    """
+    """Spin until SIGINT/SIGTERM or shutdown; exit 1 if the node cannot start, else 0."""
     return spin_main(args, topics.NODE_NAME, _start, NodeStartError)
 
 

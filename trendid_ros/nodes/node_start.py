@@ -13,7 +13,9 @@ from pathlib import Path
 from rclpy.impl.rcutils_logger import RcutilsLogger
 
 from trendid_ros.core.model import CheckpointError, GraspModel
+from trendid_ros.nodes.diagnostics import NodeStats
 from trendid_ros.nodes.journal import Journal, JournalError
+from trendid_ros.nodes.params import NodeParams
 
 
 class NodeStartError(RuntimeError):
@@ -50,3 +52,26 @@ def open_journal(state_dir: str, logger: RcutilsLogger) -> Journal | None:
             f'skipped {r.damaged_lines} damaged records'
         )
     return journal
+
+
+def configured_lines(p: NodeParams, stats: NodeStats, region_mm: float) -> list[tuple[str, str]]:
+    """(level, line) to log once configured: what the node runs with, and any caveat."""
+    out = [
+        (
+            'info',
+            f'configured: model {p.model_path} ({stats.model_info}), {p.num_candidates} '
+            f'candidates in [{p.depth_min_mm:g}, {p.depth_max_mm:g}] mm, policy {p.policy}, '
+            f'state_dir {p.state_dir or "(none)"}, region of interest {p.roi.text()}, '
+            f'lot detection {stats.lot_detection}, lot library {stats.library}, '
+            f'cell calibration {stats.calibration} ({stats.calibration_source})',
+        )
+    ]
+    if p.roi_mm_per_px and not region_mm:
+        out.append(
+            (
+                'warning',
+                'the model does not record its trained region size (an older checkpoint): '
+                'the scale of the region of interest is not checked',
+            )
+        )
+    return out
