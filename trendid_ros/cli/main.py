@@ -22,6 +22,7 @@ SUBCOMMANDS = (
     'evaluate',
     'evaluate-lots',
     'evaluate-fleet',
+    'evaluate-generalisation',
     'spread',
     'replay',
     'report',

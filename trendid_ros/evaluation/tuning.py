@@ -264,9 +264,18 @@ def pick(
     density: dict[str, DensityConfig] = {}
     if len(train) >= 2:
         for name, shape in METHOD_SHAPES.items():
-            by_config = _density(fit_density_prior(train, shape), unit)
-            density[name], nll[name] = _best(DENSITY_GRID, by_config, sessions, shots)
+            density[name], nll[name] = pick_density(train, sessions, shape, shots, unit)
     return Picked(gains, rls, ctx, ft, scale, joint, density, nll)
+
+
+def pick_density(
+    train: Sequence[Session], held: Sequence[Session], shape: str, shots: int, unit: float
+) -> tuple[DensityConfig, float]:
+    """The `DENSITY_GRID` value (and its NLL) of one volume response on held-out sessions.
+
+    The population density (and capacity) comes from ``train`` (>= 2 labelled sessions).
+    """
+    return _best(DENSITY_GRID, _density(fit_density_prior(train, shape), unit), held, shots)
 
 
 def inner_split(n_train: int, held_out: int, seed: int) -> tuple[list[int], list[int]]:
