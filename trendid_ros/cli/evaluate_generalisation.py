@@ -29,7 +29,7 @@ from trendid_ros.evaluation.volume_density import VolumeDensityError
 
 HELP = (
     'evaluate how the volume-aware model generalises: physics variants, leave-one-factory-out '
-    'and leave-one-condition-out, a calibration off by +-20%%, MAE against training sessions; '
+    'and leave-one-condition-out, a calibration off by +-20 pct, MAE against training sessions; '
     'write a JSON report'
 )
 
