@@ -35,6 +35,8 @@ WHAT = {
     'rls_affine': 'competitor: no_trend + forgetting RLS on (1, mu)',
     'context_only': 'competitor: static z on a sliding window, no state-space prior',
     'fixed_depth': 'competitor: the best fixed depth on the training sessions',
+    'volume_density': "competitor, the plant's: rho x V(a), rho by a Kalman filter on the scale",
+    'volume_density_sat': 'competitor: rho x C (1 - exp(-V(a) / C)), one capacity C fitted',
     'hindsight_trend': 'floor: Trend fitted on the whole unseen session',
     'physics_oracle': 'floor: true latent state and noise',
 }
@@ -176,6 +178,16 @@ def render(report: dict[str, Any], kind: str) -> str:
         for name in r2['train']:
             cells = [f'{r2[k][name]:.2f}' for k in ('train', 'unseen', 'unseen_refit')]
             rows.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'inputs':
+        rows = [
+            '| model inputs | splits | online MAE g | online NLL | coverage90 | hindsight MAE g '
+            '| train s |',
+            '| --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, a in report['inputs'].items():
+            cells = [_pm(a, 'mae_g'), _pm(a, 'nll'), _pm(a, 'coverage90')]
+            cells += [_pm(a, 'hindsight_mae_g'), f'{a["train_s"]:.1f}']
+            rows.append(f'| `{name}` | {a["splits"]} | ' + ' | '.join(cells) + ' |')
     elif kind == 'ablation':
         rows = [
             '| ablation | splits | MAE g | NLL | coverage90 |',
