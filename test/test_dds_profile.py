@@ -1,11 +1,16 @@
-"""The shipped Fast DDS profile: found in the package, used unless the user set one, and
-the participant's DDS ports listen on 127.0.0.1 only (stock Fast DDS binds 0.0.0.0)."""
+"""The shipped Fast DDS profile: found in the package, used where the ROS environment keeps DDS
+on the host (``LOCALHOST``) and never over the user's own, and then the participant's DDS ports
+listen on 127.0.0.1 only (stock Fast DDS binds 0.0.0.0). With ``SUBNET`` the node runs stock
+transports, as every ROS node does."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import struct
+import subprocess
+import sys
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -28,7 +33,42 @@ def test_profile_ships_with_the_package_and_is_used() -> None:
         assert os.environ[var] == str(rosenv.FASTDDS_PROFILE)
 
 
+def test_the_profile_follows_the_discovery_range() -> None:
+    def wanted(**env: str) -> bool:
+        return rosenv.localhost_profile_wanted(env)
+
+    assert wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    assert wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='localhost')
+    assert wanted(ROS_LOCALHOST_ONLY='1', ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')  # rcl's rule
+    assert not wanted()  # unset: Jazzy's default, SUBNET
+    for scope in ('SUBNET', 'SYSTEM_DEFAULT', 'OFF', ''):
+        assert not wanted(ROS_AUTOMATIC_DISCOVERY_RANGE=scope), scope
+    assert not wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_STATIC_PEERS='10.0.0.2')
+    assert wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='0')  # the range
+    assert not wanted(
+        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FASTDDS_BUILTIN_TRANSPORTS='LARGE_DATA'
+    )
+    # Asked for explicitly, either way:
+    assert wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET', TRENDID_DDS_PROFILE='localhost')
+    assert not wanted(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', TRENDID_DDS_PROFILE='stock')
+    with pytest.raises(ValueError, match='TRENDID_DDS_PROFILE'):
+        wanted(TRENDID_DDS_PROFILE='loopback')
+    subnet = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    assert not rosenv.use_fastdds_profile(subnet)
+    assert subnet == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+
+
 def test_a_profile_of_the_users_own_is_kept() -> None:
+    for choice in ('localhost', 'stock', 'auto'):
+        for scope in ('LOCALHOST', 'SUBNET'):
+            own = {
+                'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/cell/fastdds.xml',
+                'TRENDID_DDS_PROFILE': choice,
+                'ROS_AUTOMATIC_DISCOVERY_RANGE': scope,
+            }
+            assert not rosenv.use_fastdds_profile(own)
+            assert own['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/cell/fastdds.xml'
+            assert 'FASTDDS_DEFAULT_PROFILES_FILE' not in own
     env = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/cell/fastdds.xml'}
     rosenv.isolate(env)
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/cell/fastdds.xml'
@@ -39,6 +79,73 @@ def test_a_profile_of_the_users_own_is_kept() -> None:
     fresh: dict[str, str] = {}
     rosenv.isolate(fresh)
     assert fresh['FASTDDS_DEFAULT_PROFILES_FILE'] == str(rosenv.FASTDDS_PROFILE)
+
+
+PROBE = """
+import json, os, sys
+import rclpy
+from trendid_ros import rosenv
+from trendid_ros.nodes import grasp_weight_node
+
+def init(args=None, **kwargs):
+    # Where rclpy would start DDS: the environment the node's DDS would run with.
+    print(json.dumps({var: os.environ.get(var) for var in rosenv.PROFILE_VARS}), flush=True)
+    raise grasp_weight_node.NodeStartError('probe: stopped before DDS')
+
+rclpy.init = init
+for env in json.loads(sys.argv[1]):  # each case: the environment the node is started with
+    os.environ.clear()
+    os.environ.update(env)
+    assert grasp_weight_node.main([]) == 1
+"""
+
+OWN = '/etc/cell/fastdds.xml'
+CASES: list[tuple[str | None, dict[str, str], str | None]] = [
+    ('SUBNET', {}, None),
+    (None, {}, None),  # unset: Jazzy's default, SUBNET
+    ('LOCALHOST', {}, str(rosenv.FASTDDS_PROFILE)),
+    ('SUBNET', {'TRENDID_DDS_PROFILE': 'localhost'}, str(rosenv.FASTDDS_PROFILE)),
+    ('LOCALHOST', {'FASTRTPS_DEFAULT_PROFILES_FILE': OWN}, OWN),
+    ('SUBNET', {'FASTRTPS_DEFAULT_PROFILES_FILE': OWN}, OWN),
+    (
+        'LOCALHOST',
+        {'FASTRTPS_DEFAULT_PROFILES_FILE': OWN, 'TRENDID_DDS_PROFILE': 'localhost'},
+        OWN,
+    ),
+]
+"""(ROS_AUTOMATIC_DISCOVERY_RANGE, more of the environment, FASTRTPS_DEFAULT_PROFILES_FILE the
+node then runs with; FASTDDS_DEFAULT_PROFILES_FILE is the shipped profile's alongside it, else
+unset)."""
+
+
+def test_the_node_runs_the_dds_its_environment_asks_for() -> None:
+    """``grasp_weight_node``'s own start in a child, stopped where rclpy would start DDS (so that
+    nothing is sent with ``SUBNET``): the Fast DDS profile it would run with, per environment."""
+    base = {k: v for k, v in os.environ.items() if k not in rosenv.PROFILE_VARS}
+    for var in (rosenv.PROFILE_CHOICE, 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY'):
+        base.pop(var, None)
+    envs = []
+    for scope, extra, _ in CASES:
+        scoped = {} if scope is None else {'ROS_AUTOMATIC_DISCOVERY_RANGE': scope}
+        envs.append(base | scoped | extra)
+    child = subprocess.run(
+        [sys.executable, '-c', PROBE, json.dumps(envs)],
+        env=base,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert child.returncode == 0, child.stderr
+    assert child.stderr.count('probe: stopped before DDS') == len(CASES), child.stderr
+    got = [json.loads(line) for line in child.stdout.splitlines() if line.startswith('{')]
+    assert len(got) == len(CASES)
+    for (scope, extra, expected), profile in zip(CASES, got, strict=True):
+        shipped = expected == str(rosenv.FASTDDS_PROFILE)
+        want = {
+            rosenv.PROFILE_VARS[0]: expected,
+            rosenv.PROFILE_VARS[1]: expected if shipped else None,
+        }
+        assert profile == want, (scope, extra)
 
 
 def _udp_sockets() -> list[tuple[str, int]]:
