@@ -563,11 +563,11 @@ def summary() -> str:
         f"{host['fleet']['rss_ratio']:.2f}x one cell's; cell1 decision p99 "
         f'{host["fleet"]["p99_ratio"]:.2f}x | {_met(host, "fleet RSS N cells / 1 cell")}; '
         f'{_met(host, "fleet cell p99 among N / alone")} |',
-        f'| [Lone 640 x 480 images]({DOC}#dds-on-this-machine), best effort '
-        f'| {delivery["with_profile"]["received"]} of {delivery["with_profile"]["sent"]} with '
-        f'the shipped Fast DDS profile, {delivery["without_profile"]["received"]} of '
-        f'{delivery["without_profile"]["sent"]} with stock Fast DDS | the profile is the '
-        'default |',
+        f'| [640 x 480 images from a camera process]({DOC}#dds-on-this-machine), best effort, '
+        f'10 Hz | {delivery["with_profile"]["received"]} of {delivery["with_profile"]["sent"]} '
+        'with the camera on the shipped large-images profile, '
+        f'{delivery["without_profile"]["received"]} of {delivery["without_profile"]["sent"]} '
+        'with stock Fast DDS | >= 99 % with the profile on the camera side |',
         f'| [Machine]({DOC}#machine-and-reports) | {cores}-core `{cpu}`, no GPU, torch '
         f'{ev[0]["machine"]["torch_version"]} on {ev[0]["machine"]["torch_threads"]} thread, '
         'shared with other jobs | |',
