@@ -14,6 +14,7 @@ from trendid_ros.bagio import BagError
 from trendid_ros.bagio.reader import bag_calibration
 from trendid_ros.cli import bag_topics, scale_options
 from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli.errors import USAGE, CliError
 from trendid_ros.nodes import process
 from trendid_ros.nodes.bag_replayer import (
     GraspRecord,
@@ -231,20 +232,16 @@ def run(args: argparse.Namespace) -> int:
         )
     except (BagError, ValueError) as e:  # SettleConfigError too
         _close(bars)
-        print(f'trendid replay: {e}', file=sys.stderr)
-        return 2
+        raise CliError(str(e), USAGE) from e
     except NodeExitedError as e:
         _close(bars)
-        print(f'trendid replay: {e}', file=sys.stderr)
-        return 1
+        raise CliError(str(e)) from e
     except ReplayError as e:
         _close(bars)
-        print(f'trendid replay: {e}', file=sys.stderr)
         if node is not None and node.poll() is not None:
-            print(
-                f'the node exited with {node.poll()}:\n{node.log_text()[-2000:]}', file=sys.stderr
-            )
-        return 1
+            tail = node.log_text()[-2000:]
+            raise CliError(f'{e}\nthe node exited with {node.poll()}:\n{tail}') from e
+        raise CliError(str(e)) from e
     finally:
         _close(bars)
         if node is not None:

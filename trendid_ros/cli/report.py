@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from trendid_ros.cli import bag_topics
+from trendid_ros.cli.errors import CliError, refused, usage
 from trendid_ros.shift_report import (
     DEFAULT_WINDOW,
     ReportSourceError,
@@ -66,16 +66,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid report`."""
-    try:
-        if args.window < 1:
-            raise ReportSourceError(f'--window must be at least 1 grasp, got {args.window}')
+    if args.window < 1:
+        raise usage(f'--window must be at least 1 grasp, got {args.window}')
+    with refused(ReportSourceError):
         options = TargetOptions(args.target_g, args.tol_g)
         report = build_report(
             args.source, options, bag_topics.topic_config(args), args.window, args.title
         )
-    except ReportSourceError as e:
-        print(f'trendid report: {e}', file=sys.stderr)
-        return 2
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report.html, encoding='utf-8')
@@ -84,8 +81,7 @@ def run(args: argparse.Namespace) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(numbers, indent=2) + '\n', encoding='utf-8')
     except OSError as e:
-        print(f'trendid report: cannot write {e.filename}: {e.strerror}', file=sys.stderr)
-        return 1
+        raise CliError(f'cannot write {e.filename}: {e.strerror}') from e
     s = report.stats.overall
     print(
         f'wrote {args.out}: {s.grasps} grasps, success {100 * s.success_rate:.1f} %, '

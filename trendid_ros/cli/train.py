@@ -13,6 +13,7 @@ from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.bagio.reader import ReadConfig
 from trendid_ros.cli import bag_topics, scale_options
 from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli.errors import failed
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.config import INPUT_CHOICES
@@ -221,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    try:
+    with failed(
+        BagError, ModelError, SimConfigError, SettleConfigError, CalibrationError, OSError
+    ):
         if args.sim:
             sim = SimConfig(
                 seed=args.seed,
@@ -263,16 +266,6 @@ def run(args: argparse.Namespace) -> int:
             print(f'trendid train: {fixed[1]}', file=sys.stderr)
         model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
         model.save(args.out)
-    except (
-        BagError,
-        ModelError,
-        SimConfigError,
-        SettleConfigError,
-        CalibrationError,
-        OSError,
-    ) as err:
-        print(f'trendid train: {err}', file=sys.stderr)
-        return 1
     info = model.info
     if model.selection is not None:
         print(model.selection.summary())
