@@ -39,6 +39,7 @@ import numpy as np
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrainConfig, train_model
+from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfig, generate_dataset
 from trendid_ros.evaluation.adapters import FeatureCache, TrendAdapter
@@ -354,15 +355,27 @@ def perturbed(session: Session, footprint: float, floor_layers: float) -> Sessio
 
 
 def calibration_error(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
-    """Section 3: one model, the unseen sessions' calibration off by the configured error."""
+    """Section 3: one model, the unseen sessions' calibration off by the configured error.
+
+    A perturbation under which some image has no footprint volume (a floor set nearer than
+    the surface) is refused as the node refuses such images (``image_volume``): its row holds
+    the reason (``refused``) instead of scores, and it counts in no MAE change.
+    """
     data = generate_dataset(cfg.sim)
     train_i, unseen_i = split_of(cfg, len(data), cfg.unseen_sessions)
     fitted = fit(cfg, [data[i] for i in train_i], cnn=False)
     unseen = [data[i] for i in unseen_i]
     reference = _scores(predictions(fitted, cfg, unseen))
     rows: dict[str, dict[str, JsonValue]] = {}
+    refused: dict[str, JsonValue] = {}
     for name, (footprint, floor) in cfg.perturbations.items():
-        row = _scores(predictions(fitted, cfg, [perturbed(s, footprint, floor) for s in unseen]))
+        try:
+            shifted = [perturbed(s, footprint, floor) for s in unseen]
+            row = _scores(predictions(fitted, cfg, shifted))
+        except ModelInputError as e:
+            refused[name] = {'refused': str(e)}
+            print(f'  calibration {name}: refused, as the node refuses the images: {e}', file=out)
+            continue
         for m in ('trend', 'volume_density_sat'):
             row[f'{m}_mae_change'] = _mae(row, m) / _mae(reference, m) - 1.0
         rows[name] = row
@@ -371,10 +384,10 @@ def calibration_error(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonV
         {'true_calibration': reference, **rows},
         out,
     )
-    worst = max(abs(number(r, 'trend_mae_change')) for r in rows.values())
+    worst = max((abs(number(r, 'trend_mae_change')) for r in rows.values()), default=math.nan)
     return {
         'reference': reference,
-        'perturbed': dict(rows),
+        'perturbed': {**rows, **refused},
         'max_abs_trend_mae_change': worst,
         'mean_layer_mm': float(np.mean([layer_mm(s) for s in unseen])),
     }
