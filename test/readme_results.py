@@ -188,6 +188,37 @@ def render(report: dict[str, Any], kind: str) -> str:
             cells = [_pm(a, 'mae_g'), _pm(a, 'nll'), _pm(a, 'coverage90')]
             cells += [_pm(a, 'hindsight_mae_g'), f'{a["train_s"]:.1f}']
             rows.append(f'| `{name}` | {a["splits"]} | ' + ' | '.join(cells) + ' |')
+    elif kind == 'generalisation':
+        rows = [
+            '| section | row | `trend` MAE g | `trend_cnn` MAE g | `volume_density_sat` MAE g |',
+            '| --- | --- | --- | --- | --- |',
+        ]
+
+        def cell(r: dict[str, Any], m: str) -> str:
+            return f'{r[m]["mae_g"]:.3f}' if m in r else '-'
+
+        def add(section: str, entries: dict[str, Any]) -> None:
+            for name, r in entries.items():
+                methods = ('trend', 'trend_cnn', 'volume_density_sat')
+                scores = (
+                    ' | '.join(cell(r, m) for m in methods)
+                    if 'trend' in r
+                    else ('refused: ' + r['refused'].split(': ', 1)[-1] + ' | |')
+                )
+                rows.append(f'| {section} | {name} | {scores} |')
+
+        add('physics variant', report['physics_variants'])
+        for kind_ in ('factory', 'condition'):
+            h = report['held_out'][kind_]
+            add(f'leave one {kind_} out', {**h['folds'], 'pooled': h['pooled']})
+            add(f'leave one {kind_} out', {'in_distribution': h['in_distribution']})
+        cal = report['calibration']
+        add('calibration', {'true': cal['reference'], **cal['perturbed']})
+        add('training sessions', report['data_scaling']['rows'])
+        for name, t in report['targets'].items():
+            met = 'met' if t['met'] else '**missed**'
+            value = f'{t["value"]:.3f} (at most {t["at_most"]})'
+            rows.append(f'| target | `{name}` | {value} | {met} | |')
     elif kind == 'ablation':
         rows = [
             '| ablation | splits | MAE g | NLL | coverage90 |',
