@@ -77,6 +77,7 @@ def test_sim_cell_streams_a_load_cell_whose_settled_steps_are_the_grasps(
         'scale_rate_hz': rate_hz,
         'scale_empty_every': 3,
         'wait_for_trend': False,
+        'calibrate_node': False,  # the test plays the robot side; no grasp_weight_node here
     }
     with background_spinner() as spinner:
         robot = _Robot(wrench, context=spinner.context)
