@@ -80,7 +80,8 @@ def volume_model() -> Path:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train_model(sessions, TrainConfig().quick()).save(path)
+        tc = TrainConfig().quick()
+        train_model(sessions, replace(tc, model=replace(tc.model, inputs='both'))).save(path)
     finally:
         torch.set_num_threads(threads)
     return path

@@ -249,7 +249,7 @@ def test_an_estimator_without_curvature_is_refused_not_predicted_from(no_beta) -
     predictions from it are thousands of grams off. Bounded, the tracker refuses those
     posteriors (counted) and predicts from the population prior: errors of grams."""
     model, s = no_beta
-    f = model.features(s.images_mm)
+    f = model.features(s.images_mm, s.calibration)
     errors: dict[bool, list[float]] = {True: [], False: []}
     trackers = {True: TrendTracker(model), False: TrendTracker(model, TrackerConfig(bounds=None))}
     for bounded, tracker in trackers.items():

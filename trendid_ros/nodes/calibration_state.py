@@ -4,12 +4,13 @@
 training calibrations, the newest accepted ``depth/camera_info`` focal length), the
 calibration the parameters and that context resolve to, and the scale the cell states. The
 node calls `configure`, `use` after every checked parameter change, `for_image` per image and
-`camera` per ``camera_info``; each returns what to log or raises `InputRejectedError`.
+`camera` per ``camera_info`` (which logs what it takes); a refusal is `InputRejectedError`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Protocol
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.nodes import topics
@@ -24,6 +25,16 @@ from trendid_ros.nodes.cell_calibration import (
 from trendid_ros.nodes.diagnostics import NodeStats
 from trendid_ros.nodes.params import NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
+
+
+class Logger(Protocol):
+    """The two levels this module logs at (an rclpy node's logger)."""
+
+    def info(self, message: str) -> object:
+        """Log at INFO."""
+
+    def warning(self, message: str) -> object:
+        """Log at WARN."""
 
 
 class CalibrationState:
@@ -74,26 +85,24 @@ class CalibrationState:
         model_range: tuple[float, float],
         model_region_mm: float,
         stats: NodeStats,
-    ) -> list[tuple[str, str]]:
-        """A ``camera_info`` focal length: (level, line) to log; InputRejectedError if refused.
+        log: Logger,
+    ) -> None:
+        """A ``camera_info`` focal length, logged when taken; InputRejectedError if refused.
 
         The scale is mm_per_px = floor_mm / f (`cell_calibration`), taken when f changed.
         """
         if focal_px == self.ctx.camera_focal_px:
-            return []
+            return
         ctx = dataclasses.replace(self.ctx, camera_focal_px=focal_px)
         r = resolve(p, ctx)
         if r.sources.get('mm_per_px') != 'camera_info':
-            if self._camera_ignored:
-                return []
-            self._camera_ignored = True
-            return [
-                (
-                    'warning',
+            if not self._camera_ignored:
+                log.warning(
                     f'{topics.CAMERA_INFO} ignored: the scale needs the floor distance '
-                    '(calibration_floor_mm, or a model whose training calibrations share one)',
+                    '(calibration_floor_mm, or a model whose training calibrations share one)'
                 )
-            ]
+            self._camera_ignored = True
+            return
         scale = float(r.values['mm_per_px'])
         bad = check(p, model_range, model_region_mm, ctx)
         if bad:
@@ -104,19 +113,12 @@ class CalibrationState:
             )
         self.ctx = ctx
         self.use(p, stats)
-        out = [
-            (
-                'info',
-                f'camera scale from {topics.CAMERA_INFO}: f {focal_px:.6g} px, {scale:.6g} '
-                f'mm/px; cell calibration {stats.calibration}',
-            )
-        ]
+        log.info(
+            f'camera scale from {topics.CAMERA_INFO}: f {focal_px:.6g} px, {scale:.6g} mm/px; '
+            f'cell calibration {stats.calibration}'
+        )
         if p.roi_mm_per_px and abs(scale / p.roi_mm_per_px - 1.0) > SCALE_DISAGREEMENT:
-            out.append(
-                (
-                    'warning',
-                    f'{topics.CAMERA_INFO} gives {scale:.6g} mm/px, roi_mm_per_px is '
-                    f'{p.roi_mm_per_px:g}: the camera_info scale is used',
-                )
+            log.warning(
+                f'{topics.CAMERA_INFO} gives {scale:.6g} mm/px, roi_mm_per_px is '
+                f'{p.roi_mm_per_px:g}: the camera_info scale is used'
             )
-        return out

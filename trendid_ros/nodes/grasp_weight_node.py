@@ -58,7 +58,7 @@ from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, sin
 from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.lot_wiring import LotWiring
-from trendid_ros.nodes.node_start import NodeStartError, configured_lines, load_model, open_journal
+from trendid_ros.nodes.node_start import NodeStartError, load_model, log_configured, open_journal
 from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
@@ -247,8 +247,7 @@ class GraspWeightNode(LifecycleNode):
         )
         owned.callback(self.destroy_timer, timer)
         self._worker.start()
-        for level, line in configured_lines(params, self.stats, cfg.region_mm):
-            getattr(self.get_logger(), level)(line)
+        log_configured(self.get_logger(), params, self.stats, cfg.region_mm)
 
     def _release(self) -> None:
         """Undo :meth:`_configure` as far as it got, in reverse (idempotent)."""
@@ -327,12 +326,12 @@ class GraspWeightNode(LifecycleNode):
         p, stats = self.params, self.stats
         try:
             f = ros_messages.focal_px_of(msg)
-            lines = self._cal.camera(f, p, self._model_range, self._model_region_mm, stats)
+            self._cal.camera(
+                f, p, self._model_range, self._model_region_mm, stats, self.get_logger()
+            )
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
-        for level, line in lines:
-            getattr(self.get_logger(), level)(line)
 
     def _on_executed_depth(self, msg: Float64) -> None:
         try:

@@ -54,24 +54,19 @@ def open_journal(state_dir: str, logger: RcutilsLogger) -> Journal | None:
     return journal
 
 
-def configured_lines(p: NodeParams, stats: NodeStats, region_mm: float) -> list[tuple[str, str]]:
-    """(level, line) to log once configured: what the node runs with, and any caveat."""
-    out = [
-        (
-            'info',
-            f'configured: model {p.model_path} ({stats.model_info}), {p.num_candidates} '
-            f'candidates in [{p.depth_min_mm:g}, {p.depth_max_mm:g}] mm, policy {p.policy}, '
-            f'state_dir {p.state_dir or "(none)"}, region of interest {p.roi.text()}, '
-            f'lot detection {stats.lot_detection}, lot library {stats.library}, '
-            f'cell calibration {stats.calibration} ({stats.calibration_source})',
-        )
-    ]
+def log_configured(
+    logger: RcutilsLogger, p: NodeParams, stats: NodeStats, region_mm: float
+) -> None:
+    """Log what a configured node runs with, and any caveat."""
+    logger.info(
+        f'configured: model {p.model_path} ({stats.model_info}), {p.num_candidates} '
+        f'candidates in [{p.depth_min_mm:g}, {p.depth_max_mm:g}] mm, policy {p.policy}, '
+        f'state_dir {p.state_dir or "(none)"}, region of interest {p.roi.text()}, '
+        f'lot detection {stats.lot_detection}, lot library {stats.library}, '
+        f'cell calibration {stats.calibration} ({stats.calibration_source})'
+    )
     if p.roi_mm_per_px and not region_mm:
-        out.append(
-            (
-                'warning',
-                'the model does not record its trained region size (an older checkpoint): '
-                'the scale of the region of interest is not checked',
-            )
+        logger.warning(
+            'the model does not record its trained region size (an older checkpoint): '
+            'the scale of the region of interest is not checked'
         )
-    return out
