@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -97,3 +98,14 @@ def run_watching(cmd: list[str]) -> tuple[int, str, str, dict[int, str]]:
     for r in readers:
         r.join()
     return p.returncode, ''.join(out_parts), ''.join(err_parts), children
+
+
+def as_from_a_shell() -> None:
+    """``preexec_fn`` for a child a user would start from a shell: SIGINT delivered, default.
+
+    A test worker's own signal state (a disposition or a thread's blocked mask that another
+    test's library left) is inherited across exec; a shell gives the default.
+    """
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from node_harness import WAIT_S
 
-from helpers import alive, note_children, run_watching, script
+from helpers import alive, as_from_a_shell, note_children, run_watching, script
 from trendid_ros.cli.main import main
 from trendid_ros.core.lots import LIBRARY_NAME
 from trendid_ros.nodes.topics import NODE_NAME
@@ -113,7 +113,13 @@ def test_fleet_demo_refuses_lots_too_short_to_share(
 @pytest.mark.slow
 def test_ctrl_c_mid_lot_stops_every_child(tmp_path: Path) -> None:
     cmd = [script('trendid'), 'demo', '--cells', '3', '--out', str(tmp_path)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=as_from_a_shell,
+    )
     children: dict[int, str] = {}
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(p.stdout or ()), daemon=True)

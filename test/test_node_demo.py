@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from node_harness import BIN
 
-from helpers import alive, note_children, run_watching
+from helpers import alive, as_from_a_shell, note_children, run_watching
 from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.sim import SimConfig
@@ -155,7 +155,13 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
 
 def test_ctrl_c_mid_environment_stops_every_child(tmp_path: Path) -> None:
     cmd = [str(BIN / 'trendid'), 'demo', '--environments', '1', '--out', str(tmp_path)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=as_from_a_shell,
+    )
     assert p.stdout is not None
     children: dict[int, str] = {}
     lines: list[str] = []
