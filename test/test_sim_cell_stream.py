@@ -64,6 +64,15 @@ class _Robot(Node):
             self.samples.append(sample)
 
 
+def _grasp_steps(robot: Any) -> int:
+    with robot.lock:
+        samples = list(robot.samples)
+    det = SettledStepDetector()
+    return sum(
+        1 for t, g in samples if (e := det.add(t, g)) is not None and e.kind is StepKind.GRASP
+    )
+
+
 @pytest.mark.parametrize(('wrench', 'rate_hz'), [(False, 100.0), (True, 500.0)])
 def test_sim_cell_streams_a_load_cell_whose_settled_steps_are_the_grasps(
     tmp_path: Any, wrench: bool, rate_hz: float
@@ -86,6 +95,9 @@ def test_sim_cell_streams_a_load_cell_whose_settled_steps_are_the_grasps(
         with start_sim_cell(tmp_path, params) as cell, log_on_failure(cell):
             assert cell.wait(WAIT_S + 30 * grasps) == 0
             wait_until(lambda: robot.images >= grasps, WAIT_S, 'the images')
+            # the last samples may still be on their way when the cell has exited: wait for
+            # the reading to settle on the last grasp in what arrived (the event, not a time)
+            wait_until(lambda: _grasp_steps(robot) >= grasps, WAIT_S, 'the settled steps')
         with robot.lock:
             samples = list(robot.samples)
     truth_cell = SimCell(SimConfig(image_px=64), 'f1', 'green_onion', seed)
