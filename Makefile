@@ -19,8 +19,11 @@ $(STAMP): requirements.lock setup.py msg_schemas/build_into_venv.sh \
 demo: $(STAMP)
 	$(BIN)/trendid demo
 
+# The suite on every core, then the 60 Hz latency soak alone: it measures p99 latency, which
+# a CPU-heavy test on the other worker would stretch (test/test_reliability_load.py).
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --ignore=test/test_reliability_load.py
+	$(BIN)/python -m pytest -n 0 test/test_reliability_load.py
 
 # The ros-marked tests beside two CPU burners, 3 runs in a row (RUNS=n to change).
 test-stress: $(STAMP)
