@@ -21,6 +21,7 @@ import pytest
 from trendid_ros import rosenv
 from trendid_ros.bagio import read_session
 from trendid_ros.nodes import process
+from trendid_ros.nodes.cell_calibration import as_params
 
 pytestmark = pytest.mark.ros
 
@@ -42,11 +43,13 @@ CYCLONE_LOOPBACK = (
 def test_cyclone_dds_peer_drives_the_node(tmp_path: Path) -> None:
     assert rosenv.is_isolated()
     assert os.environ[rosenv.PROFILE_VARS[0]] == str(rosenv.FASTDDS_PROFILE)
-    image = read_session(REPO / 'bags' / 'f1_chili_2026-03-06').session.images_mm[0]
-    np.save(tmp_path / 'image.npy', image)
+    session = read_session(REPO / 'bags' / 'f1_chili_2026-03-06').session
+    np.save(tmp_path / 'image.npy', session.images_mm[0])
+    assert session.calibration is not None  # the shipped model sees volumes
     params: dict[str, process.ParamValue] = {
         'model_path': str(REPO / 'models' / 'default.pt'),
         'state_dir': str(tmp_path / 'state'),
+        **as_params(session.calibration),
     }
     with process.RosProcess.module(process.NODE_MODULE, params, tmp_path / 'node.log') as node:
         env = dict(os.environ, CYCLONEDDS_URI=CYCLONE_LOOPBACK)

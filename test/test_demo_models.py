@@ -33,6 +33,7 @@ def test_shipped_models_load_and_predict_with_the_current_code() -> None:
     # a trained model, not a random one: on 30 images of an unseen cell at 9 depths each, its
     # error to the physics' expected weight is well below that of the best constant guess
     cell = SimCell(SimConfig(), 'f1', 'green_onion', 90_000)
+    calibration = SimConfig().calibration('f1')  # the model sees footprint volumes
     depths = np.linspace(trend.config.depth_min_mm, trend.config.depth_max_mm, 9)
     images, truth = [], []
     for _ in range(30):
@@ -43,7 +44,7 @@ def test_shipped_models_load_and_predict_with_the_current_code() -> None:
     expected = np.stack(truth)
     constant_mae = np.mean(np.abs(expected - expected.mean()))
     for model in (trend, base):
-        mu, sigma = model.predict(model.features(np.stack(images)), None, depths)
+        mu, sigma = model.predict(model.features(np.stack(images), calibration), None, depths)
         assert mu.shape == sigma.shape == (30, 9)
         assert np.all(np.isfinite(mu)) and np.all(sigma > 0)
         assert np.mean(np.abs(mu - expected)) < 0.6 * constant_mae

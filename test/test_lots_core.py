@@ -66,7 +66,7 @@ def lot(factory: str, material: str, condition: int, seed: int, n: int = 45) -> 
         times.append(t)
         depths.append(d)
         weights.append(cell.grasp(d))
-    feats = model().features(np.stack(images)).astype(np.float64)
+    feats = model().features(np.stack(images), SIM.calibration(factory)).astype(np.float64)
     return Lot(feats, np.array(depths), np.array(weights), np.array(times))
 
 

@@ -132,9 +132,10 @@ def test_checkpoint_round_trip_keeps_inputs_and_calibrations(tmp_path: Path) -> 
 
 
 def test_checkpoints_from_before_volumes_load_as_cnn(tmp_path: Path) -> None:
-    shipped = GraspModel.load(REPO / 'models' / 'default.pt')  # written by format version 1
-    assert shipped.config.inputs == 'cnn' and shipped.calibrations == ()
-    assert shipped.features(small_sessions()[0].images_mm[:2]).shape == (2, 17)
+    # the shipped default.pt of before volumes, written by checkpoint format version 1
+    old_shipped = GraspModel.load(REPO / 'test' / 'data' / 'format1_cnn.pt')
+    assert old_shipped.config.inputs == 'cnn' and old_shipped.calibrations == ()
+    assert old_shipped.features(small_sessions()[0].images_mm[:2]).shape == (2, 17)
     model = _untrained('cnn')
     path = tmp_path / 'v1.pt'
     save_checkpoint(model, path)

@@ -61,11 +61,12 @@ def _offline(
     for r in runs:
         env = Environment(r['factory'], r['material'], r['seed'], r['start_s'], r['condition'])
         cell = env.cell(SimConfig())
+        calibration = SimConfig().calibration(r['factory'])  # sim_cell gives the node its own
         weights, means, fired = [], [], []
         for k, depth in enumerate(r['grasps']['depth_mm']):
             image_mm, t_s = cell.observe()
             image = ros_messages.image_to_mm(ros_messages.mm_to_image(image_mm, '16UC1'))
-            feat = model.features(image[None])[0]
+            feat = model.features(image[None], calibration)[0]
             means.append(tracker.posterior.predict(model, feat, np.array([depth]), t_s)[0][0])
             weights.append(cell.grasp(float(depth)))
             if tracker.add(feat, depth, weights[-1], t_s).change is not None:
