@@ -46,9 +46,11 @@ def _play(t: LotTracker, cell: SimCell, n: int, out: list[GraspTuple]) -> list[i
     model = _model()
     depths = np.linspace(model.config.depth_min_mm, model.config.depth_max_mm, 64)
     fired = []
+    calibration = cell.cfg.calibration(cell.factory)  # the shipped model sees volumes
     for _ in range(n):
         image, t_s = cell.observe()
-        feat = model.features(ros_messages.image_to_mm(ros_messages.mm_to_image(image))[None])[0]
+        mm = ros_messages.image_to_mm(ros_messages.mm_to_image(image))
+        feat = model.features(mm[None], calibration)[0]
         mu, sd = t.posterior.predict(model, feat, depths, t_s)
         k = choose_depth(depths, mu, sd, 6.0, 0.75, 'max_in_tolerance', np.random.default_rng(0))
         g = (feat, float(depths[k]), cell.grasp(float(depths[k])), t_s)

@@ -39,11 +39,14 @@ from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.models import SHIPPED_TREND
 from trendid_ros.nodes import ros_messages
+from trendid_ros.nodes.cell_calibration import as_params
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_store import DAMAGED_SUFFIX
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
+F1 = as_params(SimConfig().calibration('f1'))
+"""The node parameters of factory f1's cell calibration (the shipped model sees volumes)."""
 FIRST, SECOND = 12, 8
 """Grasps of the first lot, then at most this many of the second before a detection."""
 FEW = 6
@@ -77,11 +80,11 @@ def test_an_unannounced_lot_change_is_detected_published_and_survives_kill_9(
     tmp_path: Path,
 ) -> None:
     state = tmp_path / 'state'
-    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
+    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state), **F1}
     params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
     params |= {'lot_change_threshold': SENSITIVE}
     a = _cell('f1', 'green_onion', 90000, '2026-03-01')
-    b = _cell('f2', 'chili', 90001, '2026-04-01')
+    b = _cell('f1', 'chili', 90001, '2026-04-01')  # the same cell (calibration), another lot
     with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
         c.wait_ready()
         for _ in range(FIRST):
@@ -142,7 +145,7 @@ def test_a_damaged_library_file_is_set_aside_and_the_node_runs_on_the_seed(
     state = tmp_path / 'state'
     state.mkdir()
     (state / LIBRARY_NAME).write_text('{"lots": [{"lot_id": 3')  # torn by hand
-    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
+    params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state), **F1}
     params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
     params |= {'lot_change_threshold': SENSITIVE}
     a = _cell('f1', 'green_onion', 90000, '2026-03-01')
@@ -183,7 +186,8 @@ def test_a_lot_announced_with_a_known_batch_starts_from_its_record_and_resumes(
     for _ in range(12):
         image_mm, t_s = cell.observe()
         depth = 0.5 * (SimConfig().depth_min_mm + SimConfig().depth_max_mm)
-        sender.add(model.features(image_mm[None])[0], depth, cell.grasp(depth), t_s)
+        feat = model.features(image_mm[None], SimConfig().calibration('f3'))[0]
+        sender.add(feat, depth, cell.grasp(depth), t_s)
     record = sender.close()
     assert record is not None and record.batch == 'B9' and record.material == 'chili'
     state = tmp_path / 'state'
@@ -191,6 +195,7 @@ def test_a_lot_announced_with_a_known_batch_starts_from_its_record_and_resumes(
     library.save(state / LIBRARY_NAME)
     params = {'model_path': str(SHIPPED_TREND), 'state_dir': str(state)}
     params |= {'image_reliability': 'reliable', 'diagnostics_period_s': 0.2}
+    params |= as_params(SimConfig().calibration('f3'))
     start = np.asarray(record.start_state).reshape(2, -1)
     with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):
         c.wait_ready()
