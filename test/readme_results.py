@@ -503,9 +503,12 @@ def summary() -> str:
     best = {_best_competitor(r) for r in ev}
     assert len(best) == 1, best  # the text below names one competitor for both seeds
     (b,) = best
-    won = {r['targets']['trend_vs_competitors.success_minus_best']['best'] for r in ev}
-    assert len(won) == 1, won
-    (w,) = won
+    won = [r['targets']['trend_vs_competitors.success_minus_best']['best'] for r in ev]
+    best_success = ' / '.join(
+        f'`{w}` {r["closed_loop"][w]["success_rate"]:.3f}' for w, r in zip(won, ev, strict=True)
+    )
+    nll_gap = max(r['targets']['trend_vs_competitors.nll_minus_best']['value'] for r in ev)
+    verdict = 'a tie, not a win' if nll_gap <= 0.02 else 'behind it, not a win'
     hindsight = ' / '.join(
         f'{r["methods"]["hindsight_trend"]["mae_g"] / r["methods"][b]["mae_g"]:.2f}' for r in ev
     )
@@ -536,13 +539,13 @@ def summary() -> str:
         f'{_goal_met(ev, "trend_coverage90")} |',
         f'| [Against the best competitor]({DOC}#targets-and-why-they-are-missed) '
         f'| `{b}` MAE {both("methods", b, "mae_g")} g; `hindsight_trend` '
-        f'(fitted on the whole session) is {hindsight}x it: F and G are the ceiling '
+        f'(fitted on the whole session) is {hindsight}x it: the model is the ceiling '
         f'| MAE / best {_targets(ev, "trend_vs_competitors.mae_over_best")}; NLL - best '
-        f'{_targets(ev, "trend_vs_competitors.nll_minus_best", "{:+.3f}")}: a tie, not a win |',
+        f'{_targets(ev, "trend_vs_competitors.nll_minus_best", "{:+.3f}")}: {verdict} |',
         f'| [Closed loop]({DOC}#closed-loop), 6 +- 0.75 g '
         f'| success `trend` {both("closed_loop", "trend", "success_rate")}, '
         f'no-Trend {both("closed_loop", "no_trend", "success_rate")}, '
-        f'`{w}` {both("closed_loop", w, "success_rate")} '
+        f'the best competitor {best_success} '
         f'| over no-Trend {_targets(ev, "closed_loop_trend_minus_no_trend", "{:+.3f}")}; over '
         f'the best {_targets(ev, "trend_vs_competitors.success_minus_best", "{:+.3f}")} |',
         f'| [Shape shift]({DOC}#spread-over-training-seeds-and-a-shape-shift), a new gripper, '
