@@ -1,4 +1,8 @@
-"""`trendid train`: train the grasp-weight model from session bags or freshly simulated data."""
+"""`trendid train`: train the grasp-weight model from what cells recorded or from simulated data.
+
+Recorded inputs (`record_inputs`): bags, folders of bags and node ``state_dir``s (each lot
+of a journal a session), mixed; ``--bags DIR`` is one folder of bags.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +13,12 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.bagio import BagError, TopicConfig, read_session
+from trendid_ros.bagio import BagError
 from trendid_ros.bagio.reader import ReadConfig
-from trendid_ros.cli import bag_topics, scale_options
+from trendid_ros.cli import bag_topics, record_inputs, scale_options
 from trendid_ros.cli.calibration_file import load_calibration
-from trendid_ros.cli.errors import failed
+from trendid_ros.cli.errors import failed, usage
+from trendid_ros.cli.record_inputs import ReadOptions, RecordInputError
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.config import INPUT_CHOICES
@@ -23,6 +28,7 @@ from trendid_ros.core.roi import Roi
 from trendid_ros.core.scale import SettleConfigError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
+from trendid_ros.nodes.journal_sessions import JournalReadError
 
 HELP = 'train the grasp-weight model (F, G and the Trend trajectories) and write a checkpoint'
 
@@ -32,7 +38,16 @@ _SIM = SimConfig()
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid train`."""
-    src = parser.add_mutually_exclusive_group(required=True)
+    parser.add_argument(
+        'inputs',
+        nargs='*',
+        type=Path,
+        metavar='INPUT',
+        help='what cells recorded, mixed: node state_dirs (a directory with journal.jsonl: each '
+        'lot a session; a bad record is reported and skipped), bags (rosbag2 directories, '
+        'loose .mcap and .db3 files) and folders of them (every state_dir and bag under it)',
+    )
+    src = parser.add_mutually_exclusive_group()
     src.add_argument(
         '--bags',
         type=Path,
@@ -124,16 +139,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--strict',
         action='store_true',
-        help='--bags: fail on the first bag that cannot be used instead of skipping it',
+        help='fail on the first bag that cannot be used or bad journal record instead of '
+        'skipping it',
+    )
+    parser.add_argument(
+        '--min-grasps',
+        type=int,
+        default=ReadOptions.min_grasps,
+        metavar='N',
+        help='fewest labelled grasps of a journal lot to train on (fewer: reported and skipped; '
+        'default %(default)s)',
     )
     parser.add_argument(
         '--roi',
         type=scale_options.parse_roi,
         default=Roi(),
         metavar='X,Y,W,H',
-        help="crop every image to this region, pixels, as the node's roi_* parameters do (0 "
+        help="crop every bag image to this region, pixels, as the node's roi_* parameters do (0 "
         'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
-        '(default: the whole frame)',
+        "(default: the whole frame); journal images are the node's region already, uncropped",
     )
     parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
     parser.add_argument(
@@ -148,54 +172,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     bag_topics.configure(parser)
     scale_options.configure(parser)
-
-
-def _bag_paths(root: Path) -> list[Path]:
-    """Every rosbag2 directory (with metadata.yaml) and loose .mcap/.db3 file under root."""
-    dirs = sorted({p.parent for p in root.rglob('metadata.yaml')})
-    files = sorted([*root.rglob('*.mcap'), *root.rglob('*.db3')])
-    loose = [p for p in files if not any(d in p.parents for d in dirs)]
-    return dirs + loose
-
-
-def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool) -> list[Session]:
-    """The sessions of every usable bag under root; the others reported and skipped.
-
-    A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
-    grasp. ``strict``: the first unusable bag is an error instead. A summary line ends it.
-    """
-    if not root.is_dir():
-        raise BagError(f'{root}: no such directory')
-    paths = _bag_paths(root)
-    if not paths:
-        raise BagError(
-            f'{root}: no rosbag2 bags under it (directories with metadata.yaml, '
-            '.mcap or .db3 files)'
-        )
-    sessions = []
-    skipped: list[str] = []
-    for path in paths:
-        try:
-            result = read_session(path, topics=topics, config=config)
-            print(result.summary(), file=sys.stderr)
-            if not len(result.session):
-                raise BagError(f'{path}: no labelled grasp ({result.summary()})')
-        except BagError as err:
-            if strict:
-                raise
-            print(f'skipped: {err}', file=sys.stderr)
-            skipped.append(str(err))
-            continue
-        sessions.append(result.session)
-    grasps = sum(len(s) for s in sessions)
-    print(
-        f'{root}: {len(sessions)} of {len(paths)} bags used ({grasps} labelled grasps), '
-        f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
-        file=sys.stderr,
-    )
-    if not sessions:
-        raise BagError(f'{root}: none of its {len(paths)} bags can be used (above)')
-    return sessions
 
 
 def give_calibration(sessions: list[Session], cal: CellCalibration) -> int:
@@ -222,8 +198,21 @@ def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
     if args.threads > 0:
         torch.set_num_threads(args.threads)
+    if args.sim and args.inputs:
+        raise usage('--sim trains on simulated sessions: give no INPUT with it')
+    if not args.sim and not args.inputs and args.bags is None:
+        raise usage('give what to train on: INPUT... (state_dirs, bags), --bags DIR or --sim')
+    if args.min_grasps < 1:
+        raise usage(f'--min-grasps must be >= 1, got {args.min_grasps}')
     with failed(
-        BagError, ModelError, SimConfigError, SettleConfigError, CalibrationError, OSError
+        BagError,
+        JournalReadError,
+        RecordInputError,
+        ModelError,
+        SimConfigError,
+        SettleConfigError,
+        CalibrationError,
+        OSError,
     ):
         if args.sim:
             sim = SimConfig(
@@ -238,7 +227,13 @@ def run(args: argparse.Namespace) -> int:
                 scale_mode=args.scale_mode,
                 settle=scale_options.settle_config(args),
             )
-            sessions = _read_bags(args.bags, bag_topics.topic_config(args), config, args.strict)
+            options = ReadOptions(
+                bag_topics.topic_config(args), config, args.strict, args.min_grasps
+            )
+            sessions = []
+            if args.bags is not None:
+                sessions = record_inputs.bag_folder(args.bags, options)
+            sessions += record_inputs.read_inputs(args.inputs, options)
         if args.calibration is not None:
             calibrated = give_calibration(sessions, load_calibration(args.calibration))
             print(

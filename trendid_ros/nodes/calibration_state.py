@@ -3,6 +3,7 @@
 `CalibrationState` holds the context (`cell_calibration.CalibrationContext`: the model's
 training calibrations, the newest accepted ``depth/camera_info`` focal length), the
 calibration the parameters and that context resolve to, and the scale the cell states. The
+node journals `stated` whenever it changes (`Journal.note_calibration`). The
 node calls `configure`, `use` after every checked parameter change, `for_image` per image and
 `camera` per ``camera_info`` (which logs what it takes); a refusal is `InputRejectedError`.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Protocol
 
-from trendid_ros.core.calibration import CellCalibration
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.nodes import topics
 from trendid_ros.nodes.cell_calibration import (
     SCALE_DISAGREEMENT,
@@ -47,6 +48,10 @@ class CalibrationState:
         """The cell calibration the features use (None: a cnn model, or no scale yet)."""
         self.mm_per_px = 0.0
         """The scale the cell states (camera_info, else roi_mm_per_px; 0: none), mm/px."""
+        self.stated: CellCalibration | None = None
+        """The calibration the cell states, what the journal records: `calibration` for a
+        model that sees volumes; for a cnn model the one its parameters and context resolve
+        to (None: incomplete or invalid, which a cnn model does not need)."""
         self._camera_ignored = False
 
     def configure(self, inputs: str, training: tuple[CellCalibration, ...]) -> None:
@@ -57,7 +62,14 @@ class CalibrationState:
     def use(self, p: NodeParams, stats: NodeStats) -> str:
         """Put the calibration of ``p`` in force (checked before: `check`); what to log."""
         r = resolve(p, self.ctx)
-        self.calibration = r.calibration() if self.ctx.uses_volume else None
+        if self.ctx.uses_volume:
+            self.calibration = self.stated = r.calibration()
+        else:
+            self.calibration = None
+            try:
+                self.stated = r.calibration()
+            except CalibrationError:
+                self.stated = None
         self.mm_per_px = stated_mm_per_px(p, self.ctx)
         stats.calibration, stats.calibration_source = describe(r, self.ctx)
         return f'cell calibration {stats.calibration} ({stats.calibration_source})'

@@ -22,8 +22,8 @@ transitions are :class:`GraspWeightNode`'s. Threads (configured states):
 Inputs are checked by :mod:`.input_checks`; images are cropped to the region of interest
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
 until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`); the cell calibration
-the features use is :mod:`.calibration_state`'s. Every rejected input is counted by reason
-and logged (throttled); none touches the Trend.
+the features use is :mod:`.calibration_state`'s, journaled when it changes. Every rejected
+input is counted by reason and logged (throttled); none touches the Trend.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ from trendid_ros.nodes.cell_calibration import CALIBRATION_PARAMETERS, check
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, since, status_array
 from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
+from trendid_ros.nodes.journal import JournalError
 from trendid_ros.nodes.lot_wiring import LotWiring
 from trendid_ros.nodes.node_start import NodeStartError, load_model, log_configured, open_journal
 from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
@@ -242,6 +243,7 @@ class GraspWeightNode(LifecycleNode):
         if self._journal is not None:
             cal, missing = self._cal.calibration, self._cal.refit_missing()
             self._cycle.last_stamp_s = self._lots.refit(self._journal, cal, missing)
+        self._journal_calibration()
         timer = self.create_timer(
             params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
@@ -278,6 +280,16 @@ class GraspWeightNode(LifecycleNode):
             self.get_logger().info(f'region of interest from parameters: {self.params.roi.text()}')
         if any(c.name in CALIBRATION_PARAMETERS for c in changes):
             self.get_logger().info(self._cal.use(self.params, self.stats))
+            self._journal_calibration()
+
+    def _journal_calibration(self) -> None:
+        """Journal the calibration in force if it changed (`Journal.note_calibration`)."""
+        if self._journal is None:
+            return
+        try:
+            self._journal.note_calibration(self._cal.stated, self._cycle.last_stamp_s)
+        except JournalError as e:
+            self._rejections.reject('journal_write_failed', str(e))
 
     # -- callbacks ----------------------------------------------------------------------------
 
@@ -332,6 +344,7 @@ class GraspWeightNode(LifecycleNode):
         except InputRejectedError as e:
             self._rejections.reject(e.reason, e.detail)
             return
+        self._journal_calibration()
 
     def _on_executed_depth(self, msg: Float64) -> None:
         try:

@@ -16,6 +16,14 @@ newline. Kinds:
   ``start_s`` (the stamp of the first of them), ``grasps_in_lot``, ``ended_lot``,
   ``component`` (:class:`LotMark`). Written after the grasp that fired it and after the lot
   library was saved.
+- ``calibration``: the cell calibration in force changed (issue 22): ``calibration`` (the
+  :class:`~trendid_ros.core.calibration.CellCalibration` fields, or null: none known) and
+  ``after_s``, the stamp of the newest image decided before the change (NaN: none). The
+  grasps after it in the file are under it, except those stamped ``after_s`` or earlier
+  (decided before the change, weighed after it), which are under the one before
+  (:class:`CalibrationMark`). The node writes one when it configures and whenever the
+  calibration changes (a parameter, a ``camera_info`` scale), only when it differs from the
+  one the file already holds in force. A journal without any is under no known calibration.
 
 A restart refits only the current lot: the grasps after the last ``reset``, or, after a
 ``lot`` record, its grasps stamped ``start_s`` or later (the onset grasps before the record,
@@ -23,7 +31,8 @@ every grasp after it; without ``start_s``: the ``onset`` grasps before it), whic
 is later. Detected
 changes are journaled rather than detected again on a refit, so the lots a restarted node
 resumes are the ones it published, whatever its threshold or library is now. An older node
-reads a ``lot`` record as unknown (kept, skipped).
+reads a ``lot`` or ``calibration`` record as unknown (kept, skipped); the version stays 1
+(a new kind is not a new format).
 
 Every append is written, flushed and fsynced before it returns, so a grasp the node acts on is
 on disk. Opening a journal checks every record, streaming; a torn last line (a kill -9
@@ -47,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.session import Grasp, ImageArray
 
 JOURNAL_NAME = 'journal.jsonl'
@@ -80,6 +90,10 @@ class JournalReport:
     """Detected lot change records (``lot``)."""
     last_change: LotMark | None = None
     """The last lot change (``reset`` or ``lot``) in the file; None: none."""
+    calibrations: int = 0
+    """Calibration records."""
+    calibration: CellCalibration | None = None
+    """The calibration in force at the end of the file (None: none recorded, or none known)."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +142,36 @@ class LotMark:
             material=str(body.get('material', '')),
             batch=str(body.get('batch', '')),
         )
+
+
+@dataclass(frozen=True)
+class CalibrationMark:
+    """One journaled change of the cell calibration in force (module docstring)."""
+
+    calibration: CellCalibration | None
+    """The calibration from now on (None: none known, e.g. waiting for the camera scale)."""
+    after_s: float = math.nan
+    """Stamp of the newest image decided before the change (NaN: none), s; later grasps
+    stamped at or before it were decided under the previous calibration."""
+
+    def body(self) -> dict[str, Any]:
+        """The journal record of this change."""
+        cal = self.calibration.to_dict() if self.calibration is not None else None
+        return {'v': VERSION, 'kind': 'calibration', 'calibration': cal, 'after_s': self.after_s}
+
+    @staticmethod
+    def of(body: dict[str, Any]) -> CalibrationMark:
+        """The change of a ``calibration`` record (ValueError if malformed)."""
+        raw = body.get('calibration', KeyError)
+        if raw is KeyError:
+            raise ValueError("calibration record without 'calibration'")
+        if raw is not None and not isinstance(raw, dict):
+            raise ValueError(f'calibration must be an object or null, got {type(raw).__name__}')
+        try:
+            cal = CellCalibration.from_dict(raw) if raw is not None else None
+            return CalibrationMark(cal, float(body.get('after_s', math.nan)))
+        except (CalibrationError, TypeError) as e:
+            raise ValueError(str(e)) from e
 
 
 def _encode(body: dict[str, Any]) -> bytes:
@@ -185,8 +229,21 @@ def _grasp_body(grasp: Grasp, decided_depth_mm: float) -> dict[str, Any]:
     }
 
 
-def _record_of(line: bytes) -> Grasp | LotMark | str | None:
-    """The grasp, lot change or ``'unknown'`` of one complete line (no newline).
+def grasp_of(body: dict[str, Any]) -> Grasp:
+    """The grasp of a ``grasp`` record; ValueError saying what is wrong with it."""
+    try:
+        h, w = (int(v) for v in body['shape'])
+        raw = zlib.decompress(base64.b64decode(body['image']))
+        image = _image_of(str(body.get('dtype', 'f4')), raw, h, w)
+        return Grasp(image, float(body['depth_mm']), float(body['weight_g']), float(body['t_s']))
+    except KeyError as e:
+        raise ValueError(f'field {e} missing') from e
+    except (ValueError, TypeError, zlib.error) as e:
+        raise ValueError(f'{type(e).__name__}: {e}') from e
+
+
+def _record_of(line: bytes) -> Grasp | LotMark | CalibrationMark | str | None:
+    """The grasp, lot change, calibration or ``'unknown'`` of one complete line (no newline).
 
     None if the line is damaged (bad CRC or JSON). ``'unknown'``: an intact record this version
     cannot use (another kind, e.g. written by a newer node); it is kept in the file, never cut.
@@ -194,20 +251,17 @@ def _record_of(line: bytes) -> Grasp | LotMark | str | None:
     body = decode_record(line)
     if body is None:
         return None
-    if body.get('kind') in ('reset', 'lot'):
-        try:
-            return LotMark.of(body)
-        except (KeyError, ValueError, TypeError):
-            return 'unknown'
-    if body.get('kind') != 'grasp':
-        return 'unknown'
+    kind = body.get('kind')
     try:
-        h, w = (int(v) for v in body['shape'])
-        raw = zlib.decompress(base64.b64decode(body['image']))
-        image = _image_of(str(body.get('dtype', 'f4')), raw, h, w)
-        return Grasp(image, float(body['depth_mm']), float(body['weight_g']), float(body['t_s']))
-    except (KeyError, ValueError, TypeError, zlib.error):
-        return 'unknown'
+        if kind in ('reset', 'lot'):
+            return LotMark.of(body)
+        if kind == 'calibration':
+            return CalibrationMark.of(body)
+        if kind == 'grasp':
+            return grasp_of(body)
+    except (KeyError, ValueError, TypeError):
+        pass
+    return 'unknown'
 
 
 class Journal:
@@ -224,6 +278,8 @@ class Journal:
         self._lock = threading.Lock()
         self._offsets: list[tuple[int, float]] = []
         """(byte offset, stamp) of the current lot's grasps."""
+        self._calibration: CalibrationMark | None = None
+        """The newest calibration record (in the file or appended since)."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             created = not self.path.exists()
@@ -236,7 +292,7 @@ class Journal:
             raise JournalError(f'journal {self.path}: cannot open: {e}') from e
 
     def _load(self) -> JournalReport:
-        grasps = resets = lots = unknown = damaged = damaged_before = 0
+        grasps = resets = lots = unknown = damaged = damaged_before = calibrations = 0
         last: LotMark | None = None
         pos = good_end = 0
         self._f.seek(0)
@@ -259,6 +315,9 @@ class Journal:
                     else:
                         keep = min(record.onset, len(self._offsets))
                         self._offsets = self._offsets[len(self._offsets) - keep :]
+                elif isinstance(record, CalibrationMark):
+                    calibrations += 1
+                    self._calibration = record
                 else:
                     unknown += 1
                 good_end = pos + len(line)
@@ -272,7 +331,10 @@ class Journal:
                 os.fsync(self._f.fileno())
             except OSError as e:
                 raise JournalError(f'journal {self.path}: cannot cut torn tail: {e}') from e
-        return JournalReport(self.path, grasps, resets, torn, damaged, unknown, lots, last)
+        cal = self._calibration.calibration if self._calibration is not None else None
+        return JournalReport(
+            self.path, grasps, resets, torn, damaged, unknown, lots, last, calibrations, cal
+        )
 
     @property
     def count_since_reset(self) -> int:
@@ -329,6 +391,21 @@ class Journal:
         A restart refits only on the current lot's grasps (module docstring).
         """
         self._append((mark or LotMark('announced')).body())
+
+    def note_calibration(self, calibration: CellCalibration | None, after_s: float) -> bool:
+        """Journal the calibration in force if it differs from the file's (durably).
+
+        ``after_s``: the stamp of the newest image decided before it (module docstring).
+        True if a record was written. The first call on a journal without any calibration
+        record writes one, even for None.
+        """
+        last = self._calibration
+        if last is not None and last.calibration == calibration:
+            return False
+        mark = CalibrationMark(calibration, after_s if math.isfinite(after_s) else math.nan)
+        self._append(mark.body())
+        self._calibration = mark
+        return True
 
     def close(self) -> None:
         """Close the file (appends after this raise JournalError)."""

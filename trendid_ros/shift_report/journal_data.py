@@ -6,7 +6,8 @@ gives every labelled grasp (image stamp, weight; images are not decoded) and eve
 in file order; a lot begins where the node's restart rule puts it: after a ``reset`` record at
 the next grasp, after a ``lot`` record at its first grasp stamped ``start_s`` or later (without
 ``start_s``: the ``onset`` grasps before the record), never before the current lot's start.
-Damaged, torn or unknown records are skipped and counted in the notes.
+Damaged, torn or unknown records are skipped and counted in the notes; ``calibration``
+records are read past (the report draws no calibration).
 
 The journal records no Trend state and no target: the Trend comes from the lot library
 (``lots.json``): the first and last state of each lot this node closed (``source`` ``local``)
@@ -66,6 +67,8 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
                         continue
                     lot_first = starts[-1].index if starts else 0
                     starts.append(_lot_start(mark, t_s, lot_first))
+                elif body.get('kind') == 'calibration':
+                    continue  # the cell calibration in force: nothing the report draws
                 else:
                     skipped['unknown'] += 1
     except OSError as e:

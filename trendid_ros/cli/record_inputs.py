@@ -1,0 +1,173 @@
+"""What the cells recorded, as sessions: bags, folders of bags and node ``state_dir``s, mixed.
+
+An input is a node ``state_dir`` (a directory with ``journal.jsonl``: each lot a session,
+`trendid_ros.nodes.journal_sessions`), a bag (a rosbag2 directory with ``metadata.yaml``, or
+a loose ``.mcap`` / ``.db3`` file), or a folder: every ``state_dir`` and bag under it. A bag
+that cannot be used (it cannot be read, or pairs no grasp) and a journal's bad records are
+reported and skipped (``strict``: the first is an error); each input ends with a summary line
+on stderr. Shared by `trendid train` and `trendid validate`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from trendid_ros.bagio import BagError, TopicConfig, read_session
+from trendid_ros.bagio.reader import ReadConfig
+from trendid_ros.core.session import Session
+from trendid_ros.nodes.journal import JOURNAL_NAME
+from trendid_ros.nodes.journal_sessions import JournalLots, is_state_dir
+
+BAG_SUFFIXES = ('.mcap', '.db3')
+"""Loose bag files."""
+
+
+class RecordInputError(ValueError):
+    """An input that is none of the kinds, holds nothing usable, or repeats another's data."""
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """How to read the inputs."""
+
+    topics: TopicConfig = field(default_factory=TopicConfig)
+    """The bags' topic names and scale message type."""
+    bags: ReadConfig = field(default_factory=ReadConfig)
+    """Region of interest and scale form of the bags (journals hold the node's paired grasps,
+    their images already cropped to the node's region)."""
+    strict: bool = False
+    """Fail on the first unusable bag or bad journal record instead of skipping it."""
+    min_grasps: int = 1
+    """Fewest labelled grasps of a journal lot's session (fewer: skipped and reported)."""
+
+
+def bag_paths(root: Path) -> list[Path]:
+    """Every rosbag2 directory (with metadata.yaml) and loose .mcap/.db3 file under root."""
+    dirs = sorted({p.parent for p in root.rglob('metadata.yaml')})
+    files = sorted(p for s in BAG_SUFFIXES for p in root.rglob(f'*{s}'))
+    loose = [p for p in files if not any(d in p.parents for d in dirs)]
+    return dirs + loose
+
+
+def _is_bag(path: Path) -> bool:
+    return (path.is_file() and path.suffix in BAG_SUFFIXES) or (path / 'metadata.yaml').is_file()
+
+
+def read_bags(
+    root: Path, paths: Sequence[Path], options: ReadOptions, need: bool = True
+) -> list[Session]:
+    """The sessions of every usable bag of ``paths`` (found under ``root``), a summary line.
+
+    A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
+    grasp. ``need``: BagError if none is usable.
+    """
+    sessions = []
+    skipped: list[str] = []
+    for path in paths:
+        try:
+            result = read_session(path, topics=options.topics, config=options.bags)
+            print(result.summary(), file=sys.stderr)
+            if not len(result.session):
+                raise BagError(f'{path}: no labelled grasp ({result.summary()})')
+        except BagError as err:
+            if options.strict:
+                raise
+            print(f'skipped: {err}', file=sys.stderr)
+            skipped.append(str(err))
+            continue
+        sessions.append(result.session)
+    grasps = sum(len(s) for s in sessions)
+    print(
+        f'{root}: {len(sessions)} of {len(paths)} bags used ({grasps} labelled grasps), '
+        f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
+        file=sys.stderr,
+    )
+    if need and not sessions:
+        raise BagError(f'{root}: none of its {len(paths)} bags can be used (above)')
+    return sessions
+
+
+def bag_folder(root: Path, options: ReadOptions) -> list[Session]:
+    """``--bags DIR``: the sessions of every usable bag under ``root``."""
+    if not root.is_dir():
+        raise BagError(f'{root}: no such directory')
+    paths = bag_paths(root)
+    if not paths:
+        raise BagError(
+            f'{root}: no rosbag2 bags under it (directories with metadata.yaml, '
+            '.mcap or .db3 files)'
+        )
+    return read_bags(root, paths, options)
+
+
+def journal_sessions(state_dir: Path, options: ReadOptions) -> Iterator[Session]:
+    """The lots of one ``state_dir`` as sessions, then its summary line on stderr."""
+    lots = JournalLots(state_dir, options.min_grasps, options.strict)
+    yield from lots
+    print(lots.report.summary(), file=sys.stderr)
+
+
+def read_inputs(inputs: Sequence[Path], options: ReadOptions) -> list[Session]:
+    """Every session of the inputs, in order (module docstring).
+
+    RecordInputError for an input that is none of the kinds, holds nothing usable, or gives a
+    session name another input gave too (the same lot or bag given twice); BagError or
+    JournalReadError for an unusable bag or a bad journal record with ``strict``.
+    """
+    sessions: list[Session] = []
+    where: dict[str, Path] = {}
+    for root in inputs:
+        got = list(_one_input(root, options))
+        for s in got:
+            if s.name in where:
+                raise RecordInputError(
+                    f'session {s.name} comes from {where[s.name]} and from {root}: the same '
+                    'data given twice?'
+                )
+            where[s.name] = root
+        sessions += got
+    return sessions
+
+
+def _one_input(root: Path, options: ReadOptions) -> Iterator[Session]:
+    if not root.exists():
+        raise RecordInputError(f'{root}: no such file or directory')
+    if is_state_dir(root):
+        n = 0
+        for s in journal_sessions(root, options):
+            n += 1
+            yield s
+        if not n:
+            raise RecordInputError(f'{root}: its journal holds no usable lot (above)')
+        return
+    if _is_bag(root):
+        yield from read_bags(root, [root], options)
+        return
+    if not root.is_dir():
+        raise RecordInputError(
+            f'{root}: not a bag (.mcap, .db3, a directory with metadata.yaml), a folder of '
+            f'bags or a node state_dir (a directory with {JOURNAL_NAME})'
+        )
+    state_dirs = sorted({p.parent for p in root.rglob(JOURNAL_NAME)})
+    bags = [p for p in bag_paths(root) if not any(d in p.parents for d in state_dirs)]
+    if not state_dirs and not bags:
+        raise RecordInputError(
+            f'{root}: no rosbag2 bags (directories with metadata.yaml, .mcap or .db3 files) '
+            f'and no node state_dir (with {JOURNAL_NAME}) under it'
+        )
+    n = 0
+    for d in state_dirs:
+        for s in journal_sessions(d, options):
+            n += 1
+            yield s
+    if bags:
+        for s in read_bags(root, bags, options, need=False):
+            n += 1
+            yield s
+    if not n:
+        raise RecordInputError(
+            f'{root}: none of its bags and state_dirs holds a usable session (above)'
+        )

@@ -1,0 +1,278 @@
+"""A node's journal read back as training sessions: one per lot, bad records named and skipped.
+
+A ``state_dir`` is a directory holding ``journal.jsonl`` (:mod:`.journal`). Its lots are cut
+as the node's restart rule cuts them: the first lot starts at the first grasp; a ``reset``
+record starts a new lot at the next grasp; a ``lot`` record (a detected change) moves the
+current lot's grasps stamped ``start_s`` or later (without ``start_s``: its last ``onset``
+grasps) into the new lot, never before the current lot's start. Lot k (k = 0, 1, ...: the
+number of lot changes before it, empty lots counted) becomes one :class:`Session` of its grasps
+in file order, named ``<state_dir name>-lot<k>-t<first stamp, 3 decimals>`` (the stamp makes
+it unique across cells and stable while the node appends), with the facts ``source``
+(``journal``), ``state_dir``, ``journal_lot`` (k), ``lot_start`` (``first``, ``announced``
+or ``detected``), ``journal_lines`` (first-last line), ``material`` (the last one announced,
+carried over detected changes) and ``batch`` (of an announced lot only) when known, and
+``mm_per_px`` of its calibration.
+
+Calibration: each grasp is under the calibration in force when its image was decided
+(``calibration`` records, with their ``after_s``); a journal without any is under none
+(``Session.calibration`` None; ``trendid train --calibration`` gives one). A lot whose grasps
+are under more than one calibration, or whose images change size (a new region of interest),
+is split into parts, one session per run of grasps under one calibration and one image size,
+named ``...-lot<k>p<j>-t<stamp>`` (fact ``journal_part`` ``j/n``): a session has one
+calibration and one image size, and the Trend of a part starts afresh.
+
+Bad records are reported with ``file:line`` and skipped, never trained on: a torn last line,
+a damaged line (CRC or JSON), a grasp record that does not decode (its image) or whose image
+has no valid pixel, whose weight, depth or stamp is not finite or whose weight is negative, a
+grasp stamped before the lot's previous grasp (time going backwards), a malformed lot change
+or calibration record. ``strict``: the first one raises :class:`JournalReadError` instead.
+Intact records of an unknown kind (a newer node's) are counted, not errors. A part with fewer
+than ``min_grasps`` grasps is skipped and reported (in either mode).
+
+Read only, line by line, one lot's grasps in memory at a time: :class:`JournalLots` is an
+iterable of sessions, read anew on each pass, its :attr:`JournalLots.report` filled as it goes.
+ROS-free.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from trendid_ros.core.calibration import CellCalibration
+from trendid_ros.core.session import Grasp, Session
+from trendid_ros.nodes.journal import (
+    JOURNAL_NAME,
+    CalibrationMark,
+    LotMark,
+    decode_record,
+    grasp_of,
+)
+
+
+class JournalReadError(ValueError):
+    """A journal cannot be read, or (strict) holds a bad record; the message says where."""
+
+
+def is_state_dir(path: Path) -> bool:
+    """``path`` is a node's ``state_dir``: a directory with a ``journal.jsonl``."""
+    return (path / JOURNAL_NAME).is_file()
+
+
+@dataclass
+class JournalReport:
+    """What reading a journal's lots found (filled as the sessions are taken)."""
+
+    path: Path
+    """The journal file."""
+    lots: int = 0
+    """Lots in the journal (empty ones included)."""
+    sessions: int = 0
+    """Sessions given (parts of split lots counted each)."""
+    grasps: int = 0
+    """Labelled grasps in those sessions."""
+    bad: list[str] = field(default_factory=list)
+    """``file:line: why`` of every bad record skipped."""
+    small: list[str] = field(default_factory=list)
+    """Why each lot part with fewer than ``min_grasps`` grasps was skipped."""
+    unknown: int = 0
+    """Intact records of a kind this version does not know (kept in the file, skipped)."""
+
+    def summary(self) -> str:
+        """One line and one indented line per skip, like the bags' summary."""
+        why = [*self.bad, *self.small]
+        unknown = f', {self.unknown} records of an unknown kind' if self.unknown else ''
+        return (
+            f'{self.path}: {self.sessions} sessions of {self.lots} lots used ({self.grasps} '
+            f'labelled grasps), {len(self.small)} lot parts too small, {len(self.bad)} bad '
+            f'records skipped{unknown}' + ''.join(f'\n  {w}' for w in why)
+        )
+
+
+@dataclass(frozen=True)
+class _Entry:
+    grasp: Grasp
+    line: int
+    calibration: CellCalibration | None
+
+
+@dataclass
+class _Lot:
+    index: int
+    start: str
+    material: str
+    batch: str
+    entries: list[_Entry] = field(default_factory=list)
+
+
+class JournalLots:
+    """The lots of a ``state_dir``'s journal as sessions (module docstring)."""
+
+    def __init__(self, state_dir: Path, min_grasps: int = 1, strict: bool = False) -> None:
+        """Read ``state_dir/journal.jsonl``; ``min_grasps`` >= 1 per session."""
+        if min_grasps < 1:
+            raise ValueError(f'min_grasps must be >= 1, got {min_grasps}')
+        self.state_dir = Path(state_dir)
+        self.path = self.state_dir / JOURNAL_NAME
+        self.min_grasps = min_grasps
+        self.strict = strict
+        self.report = JournalReport(self.path)
+        """What the latest pass found so far."""
+
+    def __iter__(self) -> Iterator[Session]:
+        """The sessions in journal order, one lot read at a time."""
+        self.report = JournalReport(self.path)
+        try:
+            f = open(self.path, 'rb')  # noqa: SIM115 - closed below, the generator may pause
+        except OSError as e:
+            raise JournalReadError(f'{self.path}: cannot read the journal: {e.strerror}') from e
+        with f:
+            yield from self._read(f)
+
+    def _bad(self, line: int, why: str) -> None:
+        where = f'{self.path}:{line}: {why}'
+        if self.strict:
+            raise JournalReadError(where)
+        self.report.bad.append(where)
+
+    def _read(self, lines: Iterator[bytes]) -> Iterator[Session]:
+        lot = _Lot(0, 'first', '', '')
+        base: CellCalibration | None = None  # in force for the next grasp
+        pending: list[CalibrationMark] = []  # changes a grasp stamped <= after_s predates
+        n = 0
+        for n, line in enumerate(lines, 1):
+            if not line.endswith(b'\n'):
+                self._bad(n, 'torn last record (no newline: an interrupted write)')
+                continue
+            body = decode_record(line[:-1])
+            if body is None:
+                self._bad(n, 'damaged record (bad CRC or JSON)')
+                continue
+            kind = body.get('kind')
+            if kind == 'grasp':
+                try:
+                    grasp = _checked(grasp_of(body))
+                except ValueError as e:
+                    self._bad(n, f'bad grasp record: {e}')
+                    continue
+                if lot.entries and grasp.t_s < lot.entries[-1].grasp.t_s:
+                    prev = lot.entries[-1]
+                    self._bad(
+                        n,
+                        f'grasp stamped {grasp.t_s:.3f} s, before the grasp of line '
+                        f'{prev.line} ({prev.grasp.t_s:.3f} s): time goes backwards',
+                    )
+                    continue
+                while pending and not grasp.t_s <= pending[0].after_s:
+                    base = pending.pop(0).calibration
+                lot.entries.append(_Entry(grasp, n, base))
+            elif kind in ('reset', 'lot'):
+                try:
+                    mark = LotMark.of(body)
+                except (KeyError, ValueError, TypeError) as e:
+                    self._bad(n, f'bad lot change record: {e!r}')
+                    continue
+                ended, lot = _split(lot, mark)
+                yield from self._sessions(ended)
+            elif kind == 'calibration':
+                try:
+                    pending.append(CalibrationMark.of(body))
+                except ValueError as e:
+                    self._bad(n, f'bad calibration record: {e}')
+            else:
+                self.report.unknown += 1
+        yield from self._sessions(lot)
+        self.report.lots = lot.index + 1 if n else 0
+
+    def _sessions(self, lot: _Lot) -> Iterator[Session]:
+        """The sessions of one lot: one per run of one calibration and one image size."""
+        runs: list[list[_Entry]] = []
+        for e in lot.entries:
+            last = runs[-1][-1] if runs else None
+            if (
+                last is None
+                or last.calibration != e.calibration
+                or last.grasp.image_mm.shape != e.grasp.image_mm.shape
+            ):
+                runs.append([])
+            runs[-1].append(e)
+        for j, run in enumerate(runs, 1):
+            part = f'p{j}' if len(runs) > 1 else ''
+            lines = f'{run[0].line}-{run[-1].line}'
+            if len(run) < self.min_grasps:
+                self.report.small.append(
+                    f'{self.path}:{lines}: lot {lot.index}{part}: {len(run)} labelled grasps, '
+                    f'fewer than {self.min_grasps}'
+                )
+                continue
+            session = self._session(lot, run, part, lines)
+            if len(runs) > 1:
+                session.facts['journal_part'] = f'{j}/{len(runs)}'
+            self.report.sessions += 1
+            self.report.grasps += len(session)
+            yield session
+
+    def _session(self, lot: _Lot, run: list[_Entry], part: str, lines: str) -> Session:
+        grasps = [e.grasp for e in run]
+        cal = run[0].calibration
+        facts = {
+            'source': 'journal',
+            'state_dir': str(self.state_dir),
+            'journal_lot': str(lot.index),
+            'lot_start': lot.start,
+            'journal_lines': lines,
+        }
+        if lot.material:
+            facts['material'] = lot.material
+        if lot.batch:
+            facts['batch'] = lot.batch
+        if cal is not None:
+            facts['mm_per_px'] = repr(cal.mm_per_px)
+        return Session(
+            name=f'{self.state_dir.name}-lot{lot.index}{part}-t{grasps[0].t_s:.3f}',
+            images_mm=np.stack([g.image_mm for g in grasps]),
+            depths_mm=np.array([g.depth_mm for g in grasps], dtype=np.float64),
+            weights_g=np.array([g.weight_g for g in grasps], dtype=np.float64),
+            times_s=np.array([g.t_s for g in grasps], dtype=np.float64),
+            facts=facts,
+            calibration=cal,
+        )
+
+
+def _checked(g: Grasp) -> Grasp:
+    """The grasp if it can be trained on; ValueError naming what is wrong."""
+    for name in ('t_s', 'depth_mm', 'weight_g'):
+        if not math.isfinite(getattr(g, name)):
+            raise ValueError(f'{name} is {getattr(g, name)}')
+    if g.weight_g < 0:
+        raise ValueError(f'negative weight {g.weight_g} g')
+    if g.image_mm.ndim != 2 or not np.isfinite(g.image_mm).any():
+        raise ValueError(f'image {g.image_mm.shape} has no valid depth pixel')
+    return g
+
+
+def _split(lot: _Lot, mark: LotMark) -> tuple[_Lot, _Lot]:
+    """(the lot that ended, the new one) at a lot change (module docstring: where it starts)."""
+    entries = lot.entries
+    if mark.reason != 'detected':
+        first = len(entries)
+    elif math.isfinite(mark.start_s):
+        first = next(
+            (i for i, e in enumerate(entries) if e.grasp.t_s >= mark.start_s), len(entries)
+        )
+    else:
+        first = len(entries) - min(mark.onset, len(entries))
+    announced = mark.reason != 'detected'
+    new = _Lot(
+        lot.index + 1,
+        'announced' if announced else 'detected',
+        mark.material or lot.material,
+        mark.batch if announced else '',
+        entries[first:],
+    )
+    lot.entries = entries[:first]
+    return lot, new
