@@ -18,6 +18,7 @@ from trendid_ros.cli.errors import CliError
 SUBCOMMANDS = (
     'simulate',
     'train',
+    'validate',
     'calibrate-floor',
     'evaluate',
     'evaluate-lots',

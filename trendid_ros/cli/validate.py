@@ -1,0 +1,182 @@
+"""`trendid validate`: score a candidate checkpoint against the current one on recorded lots.
+
+Exit codes: 0 promote, 3 keep, 4 nothing to validate on (no fresh lot), 1 a failure, 2
+arguments refused (docs/INTERFACE.md, ``trendid validate``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from trendid_ros.bagio import BagError
+from trendid_ros.bagio.reader import ReadConfig
+from trendid_ros.cli import bag_topics, record_inputs, scale_options
+from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli.errors import CliError, failed, refused, usage
+from trendid_ros.cli.record_inputs import ReadOptions, RecordInputError
+from trendid_ros.cli.train import give_calibration
+from trendid_ros.core.calibration import CalibrationError
+from trendid_ros.core.model import GraspModel, ModelError
+from trendid_ros.core.roi import Roi
+from trendid_ros.core.scale import SettleConfigError
+from trendid_ros.evaluation.promotion import (
+    NothingToValidateError,
+    ValidateConfig,
+    report,
+    table,
+    validate,
+)
+from trendid_ros.evaluation.report import ensure_writable, write_report
+from trendid_ros.nodes.journal_sessions import JournalReadError
+from trendid_ros.nodes.params import NodeParams
+
+HELP = (
+    'score a candidate checkpoint against the current one on the newest lots neither trained '
+    "on (and on the current one's training lots) and say promote or keep"
+)
+
+PROMOTE = 0
+"""Exit code: promote the candidate."""
+KEEP = 3
+"""Exit code: keep the current model."""
+NOTHING = 4
+"""Exit code: no fresh lot to validate on."""
+
+_NODE = NodeParams()
+_CFG = ValidateConfig()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Register the arguments of `trendid validate`."""
+    parser.add_argument(
+        'inputs',
+        nargs='+',
+        type=Path,
+        metavar='INPUT',
+        help='node state_dirs (each lot a session), bags and folders of them, as trendid train '
+        'takes them',
+    )
+    parser.add_argument(
+        '--candidate', type=Path, required=True, metavar='NEW.pt', help='the checkpoint to try'
+    )
+    parser.add_argument(
+        '--current', type=Path, required=True, metavar='OLD.pt', help='the checkpoint in use'
+    )
+    parser.add_argument(
+        '--last',
+        type=int,
+        default=_CFG.last,
+        metavar='N',
+        help='score the N most recent fresh lots (0: all; default %(default)s)',
+    )
+    parser.add_argument('--json', type=Path, metavar='FILE', help='write the report here')
+    parser.add_argument(
+        '--target-g',
+        type=float,
+        default=_NODE.target_weight_g,
+        metavar='G',
+        help="target weight of the success estimate (the node's target_weight_g; default "
+        '%(default)s)',
+    )
+    parser.add_argument(
+        '--tol-g',
+        type=float,
+        default=_NODE.tolerance_g,
+        metavar='G',
+        help="half-width of the success band (the node's tolerance_g; default %(default)s)",
+    )
+    parser.add_argument(
+        '--candidates',
+        type=int,
+        default=_NODE.num_candidates,
+        metavar='K',
+        help="candidate depths of the policy (the node's num_candidates; default %(default)s)",
+    )
+    parser.add_argument(
+        '--calibration',
+        type=Path,
+        metavar='FILE',
+        help='the cell calibration of lots that record none (as trendid train --calibration)',
+    )
+    parser.add_argument(
+        '--strict',
+        action='store_true',
+        help='fail on the first bag that cannot be used or bad journal record',
+    )
+    parser.add_argument(
+        '--min-grasps',
+        type=int,
+        default=ReadOptions.min_grasps,
+        metavar='N',
+        help='fewest labelled grasps of a journal lot to score (default %(default)s)',
+    )
+    parser.add_argument(
+        '--roi',
+        type=scale_options.parse_roi,
+        default=Roi(),
+        metavar='X,Y,W,H',
+        help='crop every bag image to this region, pixels (as trendid train --roi)',
+    )
+    parser.add_argument(
+        '--threads', type=int, default=1, metavar='N', help='torch threads (default 1)'
+    )
+    bag_topics.configure(parser)
+    scale_options.configure(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `trendid validate`: read the lots, score both models, print, write, decide."""
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    if args.min_grasps < 1:
+        raise usage(f'--min-grasps must be >= 1, got {args.min_grasps}')
+    with refused(ValueError):
+        cfg = ValidateConfig(
+            last=args.last,
+            target_g=args.target_g,
+            tolerance_g=args.tol_g,
+            candidates=args.candidates,
+        )
+    with failed(
+        BagError,
+        JournalReadError,
+        RecordInputError,
+        ModelError,
+        SettleConfigError,
+        CalibrationError,
+        OSError,
+    ):
+        if args.json is not None:
+            ensure_writable(args.json)
+        models = {
+            'candidate': GraspModel.load(args.candidate),
+            'current': GraspModel.load(args.current),
+        }
+        config = ReadConfig(
+            roi=args.roi, scale_mode=args.scale_mode, settle=scale_options.settle_config(args)
+        )
+        options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
+        sessions = record_inputs.read_inputs(args.inputs, options)
+        if args.calibration is not None:
+            give_calibration(sessions, load_calibration(args.calibration))
+        try:
+            result = validate(models, sessions, cfg)
+        except NothingToValidateError as e:
+            raise CliError(str(e), NOTHING) from e
+        out = report(result, {'candidate': str(args.candidate), 'current': str(args.current)})
+        if args.json is not None:
+            write_report(args.json, out)
+    print(table(result))
+    if result.fresh_available > len(result.fresh):
+        print(
+            f'({len(result.fresh)} most recent of {result.fresh_available} fresh lots scored: '
+            '--last)',
+            file=sys.stderr,
+        )
+    if args.json is not None:
+        print(f'wrote {args.json}', file=sys.stderr)
+    return PROMOTE if result.decision.promote else KEEP
