@@ -39,7 +39,7 @@ _SIM = SimConfig()
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid train`."""
     parser.add_argument(
-        'inputs',
+        'records',
         nargs='*',
         type=Path,
         metavar='INPUT',
@@ -198,9 +198,9 @@ def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    if args.sim and args.inputs:
+    if args.sim and args.records:
         raise usage('--sim trains on simulated sessions: give no INPUT with it')
-    if not args.sim and not args.inputs and args.bags is None:
+    if not args.sim and not args.records and args.bags is None:
         raise usage('give what to train on: INPUT... (state_dirs, bags), --bags DIR or --sim')
     if args.min_grasps < 1:
         raise usage(f'--min-grasps must be >= 1, got {args.min_grasps}')
@@ -233,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
             sessions = []
             if args.bags is not None:
                 sessions = record_inputs.bag_folder(args.bags, options)
-            sessions += record_inputs.read_inputs(args.inputs, options)
+            sessions += record_inputs.read_inputs(args.records, options)
         if args.calibration is not None:
             calibrated = give_calibration(sessions, load_calibration(args.calibration))
             print(

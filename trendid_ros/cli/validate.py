@@ -53,7 +53,7 @@ _CFG = ValidateConfig()
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid validate`."""
     parser.add_argument(
-        'inputs',
+        'records',
         nargs='+',
         type=Path,
         metavar='INPUT',
@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
             roi=args.roi, scale_mode=args.scale_mode, settle=scale_options.settle_config(args)
         )
         options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
-        sessions = record_inputs.read_inputs(args.inputs, options)
+        sessions = record_inputs.read_inputs(args.records, options)
         if args.calibration is not None:
             give_calibration(sessions, load_calibration(args.calibration))
         try:

@@ -238,7 +238,9 @@ def grasp_of(body: dict[str, Any]) -> Grasp:
         return Grasp(image, float(body['depth_mm']), float(body['weight_g']), float(body['t_s']))
     except KeyError as e:
         raise ValueError(f'field {e} missing') from e
-    except (ValueError, TypeError, zlib.error) as e:
+    except zlib.error as e:
+        raise ValueError(f'image does not decompress ({e})') from e
+    except (ValueError, TypeError) as e:
         raise ValueError(f'{type(e).__name__}: {e}') from e
 
 
