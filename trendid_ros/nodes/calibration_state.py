@@ -54,6 +54,12 @@ class CalibrationState:
         self.ctx = CalibrationContext(inputs, training)
         self._camera_ignored = False
 
+    def adopt(self, ctx: CalibrationContext, p: NodeParams, stats: NodeStats) -> str:
+        """A swapped-in model's context (`model_swap.check`, the camera's f kept); `use`."""
+        self.ctx = ctx
+        self._camera_ignored = False
+        return self.use(p, stats)
+
     def use(self, p: NodeParams, stats: NodeStats) -> str:
         """Put the calibration of ``p`` in force (checked before: `check`); what to log."""
         r = resolve(p, self.ctx)

@@ -99,6 +99,16 @@ class NodeStats:
     """Model checkpoint path."""
     model_info: str = ''
     """Short description of the model (trend dim, depth range)."""
+    model_fingerprint: str = ''
+    """`model_fingerprint` of the model in force (its lot library's)."""
+    swaps: int = 0
+    """Model swaps done (``~/load_model``) since configure."""
+    swaps_refused: int = 0
+    """Model swaps refused since configure (the old model served on)."""
+    last_swap_s: float = math.nan
+    """Duration of the last swap done, request to switch, s."""
+    last_swap: str = ''
+    """The last swap asked: ``<path>: in force`` or ``<path>: refused: <why>``."""
     calibration: str = ''
     """The cell calibration in force: its JSON object, or why there is none
     (`cell_calibration.describe`)."""
@@ -233,6 +243,11 @@ def status_array(
     values = {
         'model': stats.model,
         'model_info': stats.model_info,
+        'model_fingerprint': stats.model_fingerprint,
+        'model_swaps': str(stats.swaps),
+        'model_swaps_refused': str(stats.swaps_refused),
+        'model_swap_last_s': _fmt(stats.last_swap_s, '.3f'),
+        'model_swap_last': stats.last_swap,
         'calibration': stats.calibration,
         'calibration_source': stats.calibration_source,
         'lifecycle_state': stats.lifecycle_state,

@@ -70,6 +70,10 @@ class Decision:
     """Chosen candidate."""
     feat: FeatArray
     """(Df,) features of the image (kept for the Trend update)."""
+    model: GraspModel | None = None
+    """The model the features are of (a swap recomputes them under the new one)."""
+    calibration: CellCalibration | None = None
+    """The cell calibration the features were computed under."""
 
     @property
     def depth_mm(self) -> float:
@@ -126,7 +130,7 @@ def decide(
     depths = candidate_depths(p)
     mu, sigma = posterior.predict(model, feat, depths, t_s)
     k = choose_depth(depths, mu, sigma, p.target_weight_g, p.tolerance_g, p.policy, rng)
-    return Decision(depths, mu, sigma, int(k), feat)
+    return Decision(depths, mu, sigma, int(k), feat, model, calibration)
 
 
 def gaussian_nll(y: float, mu: float, sigma: float) -> float:
@@ -150,6 +154,11 @@ class LabelledItem:
     """The grasp's image, for the journal (None: not journaled)."""
     decided_depth_mm: float = math.nan
     """Depth the decision asked for, mm (journaled alongside)."""
+    model: GraspModel | None = None
+    """The model ``feat`` is of (None: the worker's); another one's: recomputed from the
+    image under the worker's model (a grasp decided before a model swap)."""
+    calibration: CellCalibration | None = None
+    """The cell calibration ``feat`` was computed under."""
 
 
 @dataclass(frozen=True)
@@ -200,7 +209,23 @@ class _Learn:
     done: Callable[[bool], None]
 
 
+@dataclass(frozen=True)
+class _Hold:
+    """From here on journal, but do not apply (a model swap is being prepared)."""
+
+    on_held: Callable[[], None]
+    """Runs on the worker thread once everything queued before is applied."""
+
+
+@dataclass(frozen=True)
+class _Journaled:
+    """An item an earlier worker journaled (and counted) but did not apply."""
+
+    item: object
+
+
 _STOP = object()
+_RELEASE = object()
 
 
 class WorkerReports(Protocol):
@@ -249,6 +274,9 @@ class TrendWorker:
         self._cv = threading.Condition()
         self._thread = threading.Thread(target=self._run, name='trend-worker', daemon=True)
         self._resets_queued = 0
+        self._holding = False
+        self._handing_over = False
+        self._held: list[object] = []
         self._prior: TrendPosterior = tracker.prior
         """Where every new lot starts (a fresh lot's prior: the population's); taken before
         any refit."""
@@ -259,6 +287,7 @@ class TrendWorker:
 
     def apply(self, item: LabelledItem) -> Update:
         """One update, in the caller's thread (the worker's, or the benchmark's)."""
+        item = self._own_features(item)
         before = self.posterior
         mu, sigma = before.predict(self._model, item.feat, np.array([item.depth_mm]), item.t_s)
         nll = gaussian_nll(item.weight_g, float(mu[0]), float(sigma[0]))
@@ -273,6 +302,13 @@ class TrendWorker:
         if step.change is not None:
             self._changed(step.change, step.posterior)
         return update
+
+    def _own_features(self, item: LabelledItem) -> LabelledItem:
+        """``item`` with features of this worker's model (recomputed if another's)."""
+        if item.model is None or item.model is self._model or item.image_mm is None:
+            return item
+        feat = features_of(self._model, item.image_mm, item.calibration)
+        return dataclasses.replace(item, feat=feat, model=self._model)
 
     def _changed(self, event: LotEvent, post: TrendPosterior) -> None:
         """After a lot change: report the library, journal a detected one, report it."""
@@ -401,6 +437,48 @@ class TrendWorker:
             self._library_changed()
         item.done(added)
 
+    def hold(self, on_held: Callable[[], None]) -> None:
+        """Apply what is queued, then ``on_held()`` (worker thread); then journal, not apply.
+
+        For a model swap: from ``on_held`` on, grasps and resets are journaled (durable, as
+        ever) and kept for :meth:`hand_over` (or :meth:`release`).
+        """
+        self._put(_Hold(on_held))
+
+    def release(self) -> None:
+        """Back from :meth:`hold` (a refused swap): what was kept is applied, in order."""
+        self._put(_RELEASE)  # after what is queued: the worker keeps that too, then applies
+
+    def hand_over(self, timeout_s: float = 10.0) -> list[object]:
+        """End the thread of a holding worker; what it kept, then what is queued, in order.
+
+        The worker is done: nothing of it runs again (no :meth:`stop`, no lot closed).
+        """
+        with self._cv:
+            self._handing_over = True
+            self._cv.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        with self._cv:
+            items: list[object] = [_Journaled(i) for i in self._held]
+            items += [i for i in self._fifo if i is not _STOP]
+            self._held.clear()
+            self._fifo.clear()
+        return items
+
+    def take(self, items: list[object], changes: int) -> None:
+        """Before :meth:`start`: a predecessor's items first (:meth:`hand_over`).
+
+        ``changes``: its lot-change count. A reset among them puts decisions on the prior.
+        """
+        resets = sum(isinstance(getattr(i, 'item', i), _Reset) for i in items)
+        with self._cv:
+            self.changes = changes
+            self._fifo.extendleft(reversed(items))
+            self._resets_queued += resets
+            if resets:
+                self.posterior = self._prior
+
     def pending(self) -> int:
         """Queued items not yet applied."""
         with self._cv:
@@ -477,15 +555,34 @@ class TrendWorker:
     def _run(self) -> None:
         while True:
             with self._cv:
-                while not self._fifo:
+                while not self._fifo and not self._handing_over:
                     self._cv.wait()
+                if self._handing_over:
+                    return
                 item = self._fifo.popleft()
                 self._busy = item is not _STOP
             if item is _STOP:
                 return
             try:
-                self._journal_item(item)
+                if isinstance(item, _Journaled):
+                    item = item.item
+                else:
+                    self._journal_item(item)
                 if self._stopping:
+                    continue
+                if isinstance(item, _Hold):
+                    self._holding = True
+                    item.on_held()
+                    continue
+                if item is _RELEASE:
+                    with self._cv:
+                        self._fifo.extendleft(reversed([_Journaled(i) for i in self._held]))
+                        self._held.clear()
+                    self._holding = False
+                    continue
+                if self._holding:
+                    with self._cv:
+                        self._held.append(item)
                     continue
                 if isinstance(item, _Reset):
                     with self._cv:

@@ -228,6 +228,14 @@ class FleetLink:
         self._count('added')
         self.publish(record)  # the relay: the lot outlives its sender
 
+    def retarget(self, fingerprint: str, state_dim: int) -> None:
+        """Another model's lots from now on (a model swap; executor thread, as ``_on_msg``).
+
+        Records of the old fingerprint are then ``other_model``, as any other model's.
+        """
+        self._fingerprint = fingerprint
+        self._state_dim = state_dim
+
     def close(self) -> None:
         """Destroy the publisher and the subscription."""
         self._node.destroy_subscription(self._sub)

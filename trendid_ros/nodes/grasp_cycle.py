@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
+from trendid_ros.core.calibration import CellCalibration
+from trendid_ros.core.model import GraspModel
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp
 from trendid_ros.core.scale import ScaleMode
 from trendid_ros.core.scale_feed import ScaleFeed
@@ -31,10 +33,15 @@ from trendid_ros.nodes.params import NodeParams, settle_config
 
 @dataclass(frozen=True)
 class _Pending:
-    """What a decision keeps until its weight comes: the image and its features."""
+    """What a decision keeps until its weight comes: the image, its features, their model.
+
+    A model swap between the decision and its weight recomputes the features.
+    """
 
     image_mm: ImageArray
     feat: FeatArray
+    model: GraspModel | None
+    calibration: CellCalibration | None
 
 
 class GraspCycle:
@@ -56,7 +63,9 @@ class GraspCycle:
     def decided(self, t_s: float, d: Decision, image_mm: ImageArray, stamp_s: float) -> None:
         """A decision published at ``t_s`` for the image ``image_mm`` stamped ``stamp_s``."""
         self.last_stamp_s = stamp_s
-        rejected = self._pairer.on_decision(t_s, d.depth_mm, _Pending(image_mm, d.feat), stamp_s)
+        rejected = self._pairer.on_decision(
+            t_s, d.depth_mm, _Pending(image_mm, d.feat, d.model, d.calibration), stamp_s
+        )
         self._pairer.drain_unpaired()
         if rejected is not None:
             self._reject(f'image_{rejected.reason.value}', 'cannot pair this image')
@@ -99,4 +108,6 @@ class GraspCycle:
             result.t_s,
             kept.image_mm,
             result.decided_depth_mm,
+            kept.model,
+            kept.calibration,
         )

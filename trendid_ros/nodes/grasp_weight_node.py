@@ -23,7 +23,10 @@ Inputs are checked by :mod:`.input_checks`; images are cropped to the region of 
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
 until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`); the cell calibration
 the features use is :mod:`.calibration_state`'s. Every rejected input is counted by reason
-and logged (throttled); none touches the Trend.
+and logged (throttled); none touches the Trend. ``~/load_model`` (:mod:`.swap_service`,
+:mod:`.model_swap`) swaps the model while configured; images go on being answered under the
+old model until the switch, which :meth:`GraspWeightNode._use_model` makes on the executor
+thread.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
+from trendid_ros.core.lots import model_fingerprint
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.roi import Roi
 from trendid_ros.nodes import input_checks, ros_messages, topics
@@ -58,11 +62,13 @@ from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, sin
 from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.lot_wiring import LotWiring
+from trendid_ros.nodes.model_swap import Prepared
 from trendid_ros.nodes.node_start import NodeStartError, load_model, log_configured, open_journal
 from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
 from trendid_ros.nodes.spinner import spin_main
+from trendid_ros.nodes.swap_service import SwapService
 
 
 class GraspWeightNode(LifecycleNode):
@@ -98,6 +104,7 @@ class GraspWeightNode(LifecycleNode):
         self._until_cleanup = ExitStack()
         """Undoes what configure made (journal, publishers, timer, lots), in reverse."""
         self.start_error: str = ''  # why the last configure failed (empty: it did not)
+        self._swapped_to = ''  # the model_path a swap sets (the one change allowed configured)
         self.finished: Future = Future()  # done once finalized (the shutdown transition)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -201,6 +208,7 @@ class GraspWeightNode(LifecycleNode):
         defaults = defaults.replace(depth_min_mm=lo, depth_max_mm=hi)
         params = declare_all(self, defaults, self._model_range, region, self._cal.ctx)
         self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
+        self.stats.model_fingerprint = model_fingerprint(self.model)
         self._cal.use(params, self.stats)
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
@@ -234,6 +242,8 @@ class GraspWeightNode(LifecycleNode):
             self._rejections,
             self._trend_changed,
             self._publish_lot_change,
+            self._cal.calibration,
+            self._cal.refit_missing(),
         )
         owned.callback(self._lots.close)  # the worker journals what is queued, then stops
         self._worker = self._lots.worker
@@ -246,6 +256,7 @@ class GraspWeightNode(LifecycleNode):
             params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
         owned.callback(self.destroy_timer, timer)
+        owned.callback(SwapService(self).close)  # before the worker stops: cancels a swap
         self._worker.start()
         log_configured(self.get_logger(), params, self.stats, cfg.region_mm)
 
@@ -261,6 +272,9 @@ class GraspWeightNode(LifecycleNode):
     def _check_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         if not self._configured:  # descriptors only; configure checks the whole set
             return SetParametersResult(successful=True)
+        if any(c.name == 'model_path' and c.value != self._swapped_to for c in changes):
+            reason = 'model_path: while configured, ~/load_model swaps the model'
+            return SetParametersResult(successful=False, reason=reason)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
         bad = check(candidate, self._model_range, self._model_region_mm, self._cal.ctx)
         if bad:
@@ -416,6 +430,24 @@ class GraspWeightNode(LifecycleNode):
         )
         if periodic:
             self._period_start = rejected
+
+    def _use_model(self, prepared: Prepared) -> None:
+        """Switch to a prepared model (executor thread: no callback sees half of it)."""
+        self._lots.swap_in(prepared)
+        self._worker, self.model = self._lots.worker, prepared.model
+        cfg, s = prepared.model.config, self.stats
+        self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
+        self._model_region_mm = float(cfg.region_mm)
+        self._cal.adopt(prepared.ctx, self.params, s)
+        self._swapped_to = prepared.path
+        self.set_parameters([Parameter('model_path', value=prepared.path)])
+        s.model, s.model_info, s.model_fingerprint = (
+            prepared.path,
+            model_info(cfg),
+            prepared.fingerprint,
+        )
+        self._publish_trend()
+        self._diag_now.trigger()
 
     def close(self) -> None:
         """Stop the worker (it journals what is still queued) and close the journal."""

@@ -303,6 +303,27 @@ class Journal:
                 if isinstance(record, Grasp):
                     yield record
 
+    def size(self) -> int:
+        """Bytes in the file now (what :meth:`iter_records` reads up to)."""
+        with self._lock:
+            return self._f.seek(0, os.SEEK_END)
+
+    def iter_records(self, end: int | None = None) -> Iterator[Grasp | LotMark]:
+        """Every intact grasp and lot change of the file, in order, up to byte ``end``.
+
+        Read anew with its own handle (appends only add at the end); damaged, torn and
+        unknown records are skipped, as opening does.
+        """
+        with open(self.path, 'rb') as f:
+            pos = 0
+            for line in f:
+                pos += len(line)
+                if end is not None and pos > end:
+                    return
+                record = _record_of(line[:-1]) if line.endswith(b'\n') else None
+                if isinstance(record, Grasp | LotMark):
+                    yield record
+
     @property
     def since_reset(self) -> list[Grasp]:
         """All of :meth:`iter_since_reset` at once."""

@@ -6,9 +6,13 @@
 lot parameters, the :class:`TrendWorker` over it reporting to one :class:`NodeReports` (with
 the journal), and the fleet link (``fleet_topic``, given a library and a Trend model: every lot
 this cell closes is published, every lot heard is learned on the worker thread, then counted in
-``library_lots``). :meth:`LotWiring.refit` puts the journal's current lot back (its features
-under the cell calibration at configure); :meth:`LotWiring.close` (cleanup) stops the worker
-(it journals what is queued and closes the lot into the library), then the link.
+``library_lots``). A library file of another model is re-seeded from the journal (the
+calibration at configure; :mod:`.model_swap`) and saved. :meth:`LotWiring.refit` puts the
+journal's current lot back (its features under the cell calibration at configure);
+:meth:`LotWiring.swap_in` (a model swap, on the executor thread) replaces the worker and
+library with a prepared model's and points the fleet link at its fingerprint, offering its
+re-seeded lots; :meth:`LotWiring.close` (cleanup) stops the worker (it journals what is
+queued and closes the lot into the library), then the link.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from trendid_ros.nodes.engine import (
 from trendid_ros.nodes.fleet_link import FleetLink
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_store import LotStore
+from trendid_ros.nodes.model_swap import Prepared, journal_lots, reseed_text
 from trendid_ros.nodes.node_start import NodeStartError
 from trendid_ros.nodes.params import NodeParams
 from trendid_ros.nodes.worker_reports import NodeReports
@@ -51,21 +56,37 @@ class LotWiring:
         rejections: Rejections,
         on_trend: Callable[[], None],
         on_lot: Callable[[LotChanged], None],
+        calibration: CellCalibration | None = None,
+        missing: str = '',
     ) -> None:
-        """Wire the lots of ``node`` (``on_trend``, ``on_lot``: :class:`NodeReports`)."""
+        """Wire the lots of ``node`` (``on_trend``, ``on_lot``: :class:`NodeReports`).
+
+        ``calibration``, ``missing``: the cell calibration at configure, and why there is
+        none yet (then a library of another model is not re-seeded but dropped).
+        """
         self._model = model
         self._rejections = rejections
         self._stats = s = stats
         self._logger = node.get_logger()
-        cell = node.get_fully_qualified_name()
+        self._node = node
+        self.cell = cell = node.get_fully_qualified_name()
+        """The cell's name (its lots' ``cell``)."""
+        self._reports_args = (s, rejections, self._logger, node.get_clock())
+        self._callbacks = (on_trend, on_lot)
         self.store: LotStore | None = None
         """The lot library and its file (None: ``lot_library`` false)."""
         if p.lot_library:
             start = journal.lot_start_s if journal is not None else math.nan
-            self.store = LotStore.open(p.state_dir, model, cell, start)
+            grasps_of = None
+            if journal is not None and not missing:
+                grasps_of = lambda: journal_lots(journal, None, cell, model, calibration).by_id  # noqa: E731
+            self.store = LotStore.open(p.state_dir, model, cell, start, grasps_of)
             if self.store.problem:
                 self._logger.error(self.store.problem)
                 s.library_problem = self.store.problem
+            if self.store.reseeded is not None:
+                self._logger.info(f'lot library {self.store.path}: {reseed_text(self.store)}')
+                self._save_reseeded(self.store)
             s.library = self.store.source
             s.library_lots = len(self.store.library.records)
         cfg = LotConfig(
@@ -78,9 +99,7 @@ class LotWiring:
         if journal is not None:
             s.lot_changes_detected = journal.report.lots
             s.lot_changes_announced = journal.report.resets
-        self.reports = NodeReports(
-            s, rejections, self._logger, node.get_clock(), self.store, on_trend, on_lot
-        )
+        self.reports = self.reports_for(self.store)
         """What the worker reports to."""
         self.worker = TrendWorker(tracker, self.reports, journal)
         """The Trend worker (started by the node once configured)."""
@@ -100,6 +119,41 @@ class LotWiring:
             self.fleet.offer(self.store.library.records)  # for late joiners: what it knows
             s.fleet = self.fleet.counts
             self.reports.fleet = self.fleet
+
+    def reports_for(self, store: LotStore | None) -> NodeReports:
+        """A :class:`NodeReports` of this node saving to ``store`` (a worker's)."""
+        return NodeReports(*self._reports_args, store, *self._callbacks)
+
+    def _save_reseeded(self, store: LotStore) -> None:
+        try:
+            store.save()
+        except Exception as e:
+            self._stats.library_failing = True
+            self._rejections.reject('library_write_failed', f'lot library {store.path}: {e}')
+
+    def swap_in(self, prepared: Prepared) -> None:
+        """A prepared model's worker and library in place of these (executor thread).
+
+        The old worker hands over what it kept and what is queued; the new one starts.
+        """
+        old, new = self.worker, prepared.worker
+        new.take(old.hand_over(), old.changes)
+        assert isinstance(prepared.reports, NodeReports)
+        self.worker, self.reports, self.store = new, prepared.reports, prepared.store
+        self._model = prepared.model
+        s = self._stats
+        s.pending = new.pending
+        s.component = new.component
+        s.window = new.posterior.n_grasps
+        s.grasps_in_lot = new.since_reset
+        if self.store is not None:
+            s.library = self.store.source
+            s.library_lots = len(self.store.library)
+        if self.fleet is not None and self.store is not None:
+            self.fleet.retarget(self.store.library.fingerprint, 2 * prepared.model.trend_dim)
+            self.reports.fleet = self.fleet
+            self.fleet.offer(self.store.library.records)
+        new.start()
 
     def _learn(self, record: LotRecord, done: Callable[[bool], None]) -> None:
         """A lot heard on the fleet topic, for the worker; the library count follows."""

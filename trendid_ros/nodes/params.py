@@ -62,7 +62,10 @@ class NodeParams:
 
     model_path: str = field(
         default='',
-        metadata=_spec('Checkpoint file of the trained model (trendid train).', read_only=True),
+        metadata=_spec(
+            'Checkpoint file of the trained model (trendid train). Set while unconfigured '
+            '(configure loads it); while configured, ~/load_model swaps it.'
+        ),
     )
     target_weight_g: float = field(
         default=6.0, metadata=_spec('Target grasp weight, grams.', 0.01, 10000.0)

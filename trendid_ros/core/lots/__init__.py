@@ -1,7 +1,8 @@
 """Lots (ROS-free): lot-change detection and a library of past lots for the Trend tracker.
 
 `config` (`LotConfig`), `library` (`LotRecord`, `LotLibrary`, `model_fingerprint`,
-`library_from_model`), `mixture` (the population + library prior), `lot_tracker` (`LotTracker`).
+`library_from_model`, `read_library`), `mixture` (the population + library prior),
+`lot_tracker` (`LotTracker`), `reseed` (a library carried over to another model).
 """
 
 from trendid_ros.core.lots.config import LotConfig, LotConfigError
@@ -12,9 +13,11 @@ from trendid_ros.core.lots.library import (
     LotRecord,
     library_from_model,
     model_fingerprint,
+    read_library,
 )
 from trendid_ros.core.lots.lot_tracker import LotEvent, LotStep, LotTracker
 from trendid_ros.core.lots.mixture import POPULATION
+from trendid_ros.core.lots.reseed import Reseeded, refit_record, reseed
 
 __all__ = [
     'LIBRARY_NAME',
@@ -27,6 +30,10 @@ __all__ = [
     'LotRecord',
     'LotStep',
     'LotTracker',
+    'Reseeded',
     'library_from_model',
     'model_fingerprint',
+    'read_library',
+    'refit_record',
+    'reseed',
 ]

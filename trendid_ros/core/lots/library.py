@@ -205,27 +205,7 @@ class LotLibrary:
 
         A damaged file raises LotLibraryError naming the path (and record).
         """
-        path = Path(path)
-        try:
-            text = path.read_text(encoding='utf-8')
-        except FileNotFoundError:
-            return cls(fingerprint)
-        except (OSError, UnicodeDecodeError) as e:
-            raise LotLibraryError(f'{path}: cannot read the lot library: {e}') from e
-        try:
-            blob = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise LotLibraryError(f'{path}: damaged lot library (not JSON: {e})') from e
-        if not isinstance(blob, dict) or blob.get('format') != FORMAT:
-            raise LotLibraryError(f'{path}: not a lot library (format != {FORMAT!r})')
-        if blob.get('version') != VERSION:
-            raise LotLibraryError(
-                f'{path}: lot library version {blob.get("version")!r}, this code reads {VERSION}'
-            )
-        raw = blob.get('records')
-        if not isinstance(raw, list):
-            raise LotLibraryError(f'{path}: lot library field "records" must be a list')
-        records = [LotRecord.from_json(r, f'{path} record {i}') for i, r in enumerate(raw)]
+        records = read_library(path)[1]
         return cls(fingerprint, (r for r in records if r.model_fingerprint == fingerprint))
 
     def save(self, path: Path) -> None:
@@ -246,6 +226,37 @@ class LotLibrary:
                 os.close(fd)
         except OSError as e:
             raise LotLibraryError(f'{path}: cannot write the lot library: {e}') from e
+
+
+def read_library(path: Path) -> tuple[str, list[LotRecord]]:
+    """(file fingerprint, every record) of a library file (missing: ('', [])).
+
+    Records of any fingerprint (`LotLibrary.load` keeps one model's); a damaged file raises
+    LotLibraryError naming the path (and record).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding='utf-8')
+    except FileNotFoundError:
+        return '', []
+    except (OSError, UnicodeDecodeError) as e:
+        raise LotLibraryError(f'{path}: cannot read the lot library: {e}') from e
+    try:
+        blob = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise LotLibraryError(f'{path}: damaged lot library (not JSON: {e})') from e
+    if not isinstance(blob, dict) or blob.get('format') != FORMAT:
+        raise LotLibraryError(f'{path}: not a lot library (format != {FORMAT!r})')
+    if blob.get('version') != VERSION:
+        raise LotLibraryError(
+            f'{path}: lot library version {blob.get("version")!r}, this code reads {VERSION}'
+        )
+    raw = blob.get('records')
+    if not isinstance(raw, list):
+        raise LotLibraryError(f'{path}: lot library field "records" must be a list')
+    fingerprint = blob.get('fingerprint')
+    records = [LotRecord.from_json(r, f'{path} record {i}') for i, r in enumerate(raw)]
+    return (fingerprint if isinstance(fingerprint, str) else ''), records
 
 
 def split_session_name(name: str) -> tuple[str, str, str]:
