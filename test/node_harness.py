@@ -46,26 +46,29 @@ BAGS = REPO / 'bags'
 
 
 @functools.cache
-def tiny_model() -> Path:
+def tiny_model(seed_offset: int = 0) -> Path:
     """A quickly trained checkpoint (~5 s on one thread): once per test run.
 
-    Under pytest-xdist the workers of one run share it: the first to ask trains it, under a
-    file lock, in a folder named by the run's id; the others wait for it and load the file.
+    ``seed_offset`` > 0: another model of the same data and config (training seed + it), e.g.
+    the candidate of a model swap. Under pytest-xdist the workers of one run share it: the
+    first to ask trains it, under a file lock, in a folder named by the run's id; the others
+    wait for it and load the file.
     """
+    name = f'tiny{seed_offset or ""}.pt'
     run = os.environ.get('PYTEST_XDIST_TESTRUNUID')
     if run is None:
-        return _train_tiny(Path(tempfile.mkdtemp(prefix='trendid_model_')) / 'tiny.pt')
+        return _train_tiny(Path(tempfile.mkdtemp(prefix='trendid_model_')) / name, seed_offset)
     folder = Path(tempfile.gettempdir()) / f'trendid_model_{run}'
     folder.mkdir(exist_ok=True)
-    path = folder / 'tiny.pt'
-    with open(folder / 'lock', 'w') as lock:
+    path = folder / name
+    with open(folder / f'{name}.lock', 'w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
         if not path.is_file():  # (the checkpoint is written atomically)
-            _train_tiny(path)
+            _train_tiny(path, seed_offset)
     return path
 
 
-def _train_tiny(path: Path) -> Path:
+def _train_tiny(path: Path, seed_offset: int = 0) -> Path:
     import torch
 
     from trendid_ros.core.model.training import TrainConfig, train_model
@@ -77,7 +80,7 @@ def _train_tiny(path: Path) -> Path:
     # inputs cnn: a volume model trained on several factories has no default footprint, so
     # every node would need calibration parameters (test_node_calibration trains its own)
     tc = TrainConfig().quick()
-    tc = replace(tc, model=replace(tc.model, inputs='cnn'))
+    tc = replace(tc, model=replace(tc.model, inputs='cnn'), seed=tc.seed + seed_offset)
     try:
         train_model(sessions, tc).save(path)
     finally:

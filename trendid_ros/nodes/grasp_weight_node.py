@@ -23,10 +23,8 @@ Inputs are checked by :mod:`.input_checks`; images are cropped to the region of 
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
 until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`); the cell calibration
 the features use is :mod:`.calibration_state`'s. Every rejected input is counted by reason
-and logged (throttled); none touches the Trend. ``~/load_model`` (:mod:`.swap_service`,
-:mod:`.model_swap`) swaps the model while configured; images go on being answered under the
-old model until the switch, which :meth:`GraspWeightNode._use_model` makes on the executor
-thread.
+and logged (throttled); none touches the Trend. ``~/load_model`` swaps the model while
+configured (:mod:`.swap_service`: the old one answers images until the switch).
 """
 
 from __future__ import annotations
@@ -62,7 +60,6 @@ from trendid_ros.nodes.diagnostics import NodeStats, Rejections, model_info, sin
 from trendid_ros.nodes.engine import ImageVolumeError, LotChanged, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.lot_wiring import LotWiring
-from trendid_ros.nodes.model_swap import Prepared
 from trendid_ros.nodes.node_start import NodeStartError, load_model, log_configured, open_journal
 from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
@@ -207,8 +204,7 @@ class GraspWeightNode(LifecycleNode):
         defaults = NodeParams().replace(model_path=model_path, autostart=self.autostart)
         defaults = defaults.replace(depth_min_mm=lo, depth_max_mm=hi)
         params = declare_all(self, defaults, self._model_range, region, self._cal.ctx)
-        self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
-        self.stats.model_fingerprint = model_fingerprint(self.model)
+        self.stats = NodeStats(model_path, model_info(cfg), model_fingerprint(self.model))
         self._cal.use(params, self.stats)
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
@@ -242,8 +238,7 @@ class GraspWeightNode(LifecycleNode):
             self._rejections,
             self._trend_changed,
             self._publish_lot_change,
-            self._cal.calibration,
-            self._cal.refit_missing(),
+            self._cal,
         )
         owned.callback(self._lots.close)  # the worker journals what is queued, then stops
         self._worker = self._lots.worker
@@ -430,24 +425,6 @@ class GraspWeightNode(LifecycleNode):
         )
         if periodic:
             self._period_start = rejected
-
-    def _use_model(self, prepared: Prepared) -> None:
-        """Switch to a prepared model (executor thread: no callback sees half of it)."""
-        self._lots.swap_in(prepared)
-        self._worker, self.model = self._lots.worker, prepared.model
-        cfg, s = prepared.model.config, self.stats
-        self._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
-        self._model_region_mm = float(cfg.region_mm)
-        self._cal.adopt(prepared.ctx, self.params, s)
-        self._swapped_to = prepared.path
-        self.set_parameters([Parameter('model_path', value=prepared.path)])
-        s.model, s.model_info, s.model_fingerprint = (
-            prepared.path,
-            model_info(cfg),
-            prepared.fingerprint,
-        )
-        self._publish_trend()
-        self._diag_now.trigger()
 
     def close(self) -> None:
         """Stop the worker (it journals what is still queued) and close the journal."""

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.lots import LotConfig, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrackerConfig
+from trendid_ros.nodes.calibration_state import CalibrationState
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections
 from trendid_ros.nodes.engine import (
     ImageVolumeError,
@@ -56,14 +57,14 @@ class LotWiring:
         rejections: Rejections,
         on_trend: Callable[[], None],
         on_lot: Callable[[LotChanged], None],
-        calibration: CellCalibration | None = None,
-        missing: str = '',
+        cal: CalibrationState | None = None,
     ) -> None:
         """Wire the lots of ``node`` (``on_trend``, ``on_lot``: :class:`NodeReports`).
 
-        ``calibration``, ``missing``: the cell calibration at configure, and why there is
-        none yet (then a library of another model is not re-seeded but dropped).
+        ``cal``: the cell calibration at configure (without one yet, a library of another
+        model is not re-seeded but its records dropped).
         """
+        calibration = cal.calibration if cal is not None else None
         self._model = model
         self._rejections = rejections
         self._stats = s = stats
@@ -78,7 +79,7 @@ class LotWiring:
         if p.lot_library:
             start = journal.lot_start_s if journal is not None else math.nan
             grasps_of = None
-            if journal is not None and not missing:
+            if journal is not None and cal is not None and not cal.refit_missing():
                 grasps_of = lambda: journal_lots(journal, None, cell, model, calibration).by_id  # noqa: E731
             self.store = LotStore.open(p.state_dir, model, cell, start, grasps_of)
             if self.store.problem:

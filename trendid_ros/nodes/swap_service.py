@@ -9,7 +9,8 @@ Context, spun by an executor thread of its own; the service's name is the node's
 (``<node>/load_model``). A request, on that thread (one at a time; another while one runs is
 refused): load and check the checkpoint (`model_swap.load_checked`), hold the Trend worker,
 prepare (`model_swap.prepare`: refit, re-seed, save), then trigger a guard condition of the
-node, whose callback switches on the executor thread (``GraspWeightNode._use_model``), and
+node, whose callback switches on the executor thread (:meth:`SwapService._on_switch`:
+the node's model, its limits and calibration, the worker and library, ``model_path``), and
 answer. Every refusal leaves the old model serving and is counted (``model_swaps_refused``)
 and logged; the node's cleanup cancels a swap in flight (refused).
 """
@@ -23,8 +24,10 @@ from typing import TYPE_CHECKING
 
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from trendid_interfaces.srv import LoadModel
 
+from trendid_ros.nodes.diagnostics import model_info
 from trendid_ros.nodes.model_swap import (
     Prepared,
     SwapRefusedError,
@@ -153,7 +156,7 @@ class SwapService:
             return
         try:
             if not self._cancelled:
-                self._node._use_model(prepared)
+                self._use(prepared)
                 s = self._node.stats
                 s.swaps += 1
                 s.last_swap_s = elapsed(prepared.started)
@@ -163,6 +166,22 @@ class SwapService:
             self._cancelled = True
         finally:
             self._switched.set()
+
+    def _use(self, prepared: Prepared) -> None:
+        """The node's state a swap replaces, replaced (executor thread)."""
+        n, cfg = self._node, prepared.model.config
+        n._lots.swap_in(prepared)
+        n._worker, n.model = n._lots.worker, prepared.model
+        n._model_range = (float(cfg.depth_min_mm), float(cfg.depth_max_mm))
+        n._model_region_mm = float(cfg.region_mm)
+        s = n.stats
+        n._cal.adopt(prepared.ctx, n.params, s)
+        n._swapped_to = prepared.path
+        n.set_parameters([Parameter('model_path', value=prepared.path)])
+        s.model, s.model_info = prepared.path, model_info(cfg)
+        s.model_fingerprint = prepared.fingerprint
+        n._publish_trend()
+        n._diag_now.trigger()
 
     def _refused(self, response: LoadModel.Response, path: str, why: str) -> LoadModel.Response:
         n = self._node
