@@ -320,10 +320,12 @@ def test_kill_9_right_after_a_swap_request_loses_no_grasp_and_leaves_one_whole_l
         node.popen.send_signal(signal.SIGKILL)
         assert node.wait(10.0) == -signal.SIGKILL
         outcome = 'swapped' if future.done() and future.result().success else 'killed mid-swap'
-    print(f'\nkill -9: {outcome}')
     assert Journal(state).report.grasps == FIRST + SECOND + 1
     fingerprint, records = read_library(state / LIBRARY_NAME)
     assert fingerprint in fps
+    print(
+        f'\nkill -9: {outcome}, library of the {"new" if fingerprint == _fp(b) else "old"} model'
+    )
     assert len(LotLibrary.load(state / LIBRARY_NAME, fingerprint)) == len(records)
     for model in (a, b):  # restarted with either model: every labelled grasp refitted
         copy = tmp_path / f'restart_{model.stem}'

@@ -53,6 +53,8 @@ class SwapService:
         self._ready: Prepared | None = None
         self._switched = threading.Event()
         self._cancelled = False
+        self.switch_ms = 0.0
+        """How long the last switch held the executor thread (no image answered), ms."""
         self._owned = ExitStack()
         guard = node.create_guard_condition(self._on_switch)
         self._owned.callback(node.destroy_guard_condition, guard)
@@ -140,7 +142,8 @@ class SwapService:
         response.swap_s = s.last_swap_s
         response.message = (
             f'model {path} in force (fingerprint {prepared.fingerprint[:12]}) after '
-            f'{s.last_swap_s:.3f} s: Trend refitted on the {prepared.refit_grasps} grasps of the '
+            f'{s.last_swap_s:.3f} s (the switch held decisions for {self.switch_ms:.1f} ms): '
+            f'Trend refitted on the {prepared.refit_grasps} grasps of the '
             'current lot; lot library '
             + (reseed_text(prepared.store) if prepared.store is not None else 'off')
         )
@@ -154,6 +157,7 @@ class SwapService:
         prepared, self._ready = self._ready, None
         if prepared is None:
             return
+        t0 = time.perf_counter()
         try:
             if not self._cancelled:
                 self._use(prepared)
@@ -165,6 +169,7 @@ class SwapService:
             self._node._rejections.internal('model swap', e)
             self._cancelled = True
         finally:
+            self.switch_ms = 1e3 * (time.perf_counter() - t0)
             self._switched.set()
 
     def _use(self, prepared: Prepared) -> None:
