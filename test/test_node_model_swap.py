@@ -170,6 +170,13 @@ def test_load_model_refits_and_reseeds_as_a_fresh_node_and_shares_the_new_lots(
             WAIT_S,
             'the re-seeded lot on the fleet topic under the new fingerprint',
         )
+        # The old fingerprint's records are another model's now.
+        other = c.counter('fleet_lots_other_model')
+        old_record = next(m for m in heard if m.model_fingerprint == fp_a)
+        c.create_publisher(LotRecordMsg, FLEET_TOPIC, FLEET_QOS).publish(old_record)
+        wait_until(
+            lambda: c.counter('fleet_lots_other_model') > other, WAIT_S, 'the old lot refused'
+        )
         shutil.copytree(state, after)
         assert node.stop() == 0
 
@@ -294,7 +301,7 @@ def test_images_are_answered_through_a_swap_and_the_gap_is_measured(tmp_path: Pa
             f'\nswap {r.swap_s:.3f} s (request to switch, node), {t1 - t0:.3f} s (client); '
             f'{len(during)} decisions during it; largest gap between decisions within 1 s of '
             f'the swap {1e3 * max(around):.1f} ms, median gap {1e3 * statistics.median(gaps):.1f}'
-            f' ms, images every 50 ms'
+            f' ms, images every 50 ms\n{r.message}'
         )
         assert node.stop() == 0
 

@@ -27,6 +27,13 @@ still queued, without updating, and closes the current lot into the library
 runs the same ``LotTracker.add`` in the caller's thread, so a restarted node reaches the same
 state; a change detected during the refit (the node died between the grasp and its ``lot``
 record) is journaled and reported then.
+
+Model swap (:mod:`.model_swap`): ``hold`` applies what is queued, signals, then journals
+(and counts) every grasp and reset but keeps it unapplied; ``release`` applies what was kept
+(a refused swap); ``hand_over`` ends the thread and gives what was kept (journaled) and what
+is queued (not yet) to the next worker's ``take``, which applies them in order, recomputing
+the features of a grasp decided under another model from its image
+(:attr:`LabelledItem.model`).
 """
 
 from __future__ import annotations
