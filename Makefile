@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg)
+MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg msg_schemas/trendid_interfaces/srv/*.srv)
 
 .PHONY: demo test test-stress lint typecheck lock bags model clean
 

@@ -67,7 +67,7 @@ def test_runtime_changes_are_checked_and_refusals_keep_the_old_value(tmp_path: P
             'policy': 'greedy',
             'depth_max_mm': 5.0,  # below depth_min_mm
             'depth_min_mm': 200.0,  # beyond the model's range
-            'model_path': '/elsewhere.pt',  # read-only
+            'model_path': '/elsewhere.pt',  # configured: ~/load_model's job
             'scale_msg_type': 'wrench',  # read-only
         }
         before = c.get_params(*refusals)
