@@ -26,7 +26,9 @@ what it kept, the old model serves on. Lots of the journal are split at its lot 
 `Journal` splits the current lot: a ``lot`` record moves the grasps stamped ``start_s`` or
 later (without it: the last ``onset``) into the next lot; a lot's id is
 ``<cell>:<first grasp stamp>`` (`LotTracker.lot_id`). Every grasp of the journal has its
-features computed under the new model, one image at a time.
+features computed under the new model, one image at a time. Without a ``state_dir`` there
+is no journal to refit from: the current lot starts afresh under the new model and the
+in-memory library keeps only the new model's training seeds.
 """
 
 from __future__ import annotations
@@ -219,7 +221,6 @@ def prepare(
     if old_store is not None:
         store, reseeded = reseeded_store(old_store, model, lots, cell)
         store.reseeded = reseeded
-        store.save()
     cfg = LotConfig(
         detect=p.lot_detection, threshold=p.lot_change_threshold, library=p.lot_library
     )
@@ -228,6 +229,8 @@ def prepare(
     to = reports(store)
     worker = TrendWorker(tracker, to, journal)
     worker.resume(lots.current, lots.last_change)
+    if store is not None:
+        store.save()  # last: a failure before it leaves the old model's file
     fp = library.fingerprint if library is not None else model_fingerprint(model)
     n = len(lots.current)
     return Prepared(model, path, fp, ctx, worker, to, store, reseeded, n, lots.no_volume, started)
