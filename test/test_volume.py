@@ -113,3 +113,98 @@ def test_batch_equals_single() -> None:
     v, cut = footprint_volumes_batch(images, cal, DEPTHS)
     assert v.shape == cut.shape == (4, 9)
     np.testing.assert_array_equal(v[2], footprint_volumes(images[2], cal, DEPTHS).volume_mm3)
+
+
+def _full_frame_formula(
+    image: np.ndarray, cal: CellCalibration, depths: np.ndarray
+) -> tuple[np.ndarray, float, int] | None:
+    """V(a_k), s and |F| by the module formulas over the whole frame in float64 (the code
+    before it cut the footprint's box out and sorted only there); None: it has no volume."""
+    rows, cols = image.shape
+    ys = (np.arange(rows) - (rows - 1) / 2.0) * cal.mm_per_px
+    xs = (np.arange(cols) - (cols - 1) / 2.0) * cal.mm_per_px
+    t = math.radians(cal.footprint_angle_deg)
+    u = xs[None, :] * math.cos(t) - ys[:, None] * math.sin(t)
+    v = xs[None, :] * math.sin(t) + ys[:, None] * math.cos(t)
+    foot = (np.abs(u) <= cal.footprint_length_mm / 2) & (np.abs(v) <= cal.footprint_width_mm / 2)
+    half = max(1, round(cal.surface_patch_mm / 2.0 / cal.mm_per_px))
+    patch = np.zeros_like(foot)
+    r, c = rows // 2, cols // 2
+    patch[max(r - half, 0) : r + half, max(c - half, 0) : c + half] = True
+    heights = cal.floor_mm - image.astype(np.float64)
+    h = heights[foot]
+    valid = h[np.isfinite(h)]
+    p = heights[patch]
+    p = p[np.isfinite(p)]
+    if valid.size == 0:
+        return None
+    if p.size:
+        s = float(np.median(p) if cal.surface_ref == 'median' else p.mean())
+    else:
+        s = float(np.median(valid))
+    if s < -5.0:
+        return None
+    plane = np.maximum(s - depths, 0.0)
+    above = np.maximum(valid[None, :] - plane[:, None], 0.0).sum(axis=1)
+    return cal.mm_per_px**2 * h.size / valid.size * above, s, h.size
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    rows=st.integers(6, 90),
+    cols=st.integers(6, 90),
+    mm_per_px=st.floats(0.05, 2.0),
+    size=st.tuples(st.floats(0.1, 1.0), st.floats(0.1, 1.0), st.floats(0.05, 1.0)),
+    angle=st.floats(-180.0, 180.0),
+    ref=st.sampled_from(['mean', 'median']),
+    invalid=st.sampled_from([0.0, 0.01, 0.3, 0.9, 1.0]),
+    dtype=st.sampled_from([np.float32, np.float64]),
+    quantum=st.sampled_from([0.0, 1.0]),
+)
+def test_equals_the_full_frame_formula(
+    seed: int,
+    rows: int,
+    cols: int,
+    mm_per_px: float,
+    size: tuple[float, float, float],
+    angle: float,
+    ref: str,
+    invalid: float,
+    dtype: type,
+    quantum: float,
+) -> None:
+    # Random frames (NaN and +-inf pixels, NaN centre patches, quantised or not), calibrations
+    # (scale, rotated footprints, patch, reference) and unsorted depths: the cut-out, sorted
+    # path equals the whole-frame float64 formula to 1e-9 of max(|V|, dA |F| mm), and refuses
+    # exactly the frames that formula has no volume for.
+    rng = np.random.default_rng(seed)
+    side = min(rows, cols) * mm_per_px
+    cal = CellCalibration(
+        mm_per_px=mm_per_px,
+        floor_mm=float(rng.uniform(100.0, 900.0)),
+        footprint_length_mm=size[0] * side,
+        footprint_width_mm=size[1] * side,
+        footprint_angle_deg=angle,
+        surface_patch_mm=size[2] * side,
+        surface_ref=ref,
+    )
+    relief = rng.uniform(-10.0, 80.0, (rows, cols))
+    if quantum:
+        relief = np.round(relief)
+    image = (cal.floor_mm - relief).astype(dtype)
+    bad = rng.random((rows, cols)) < invalid
+    image[bad] = rng.choice([np.nan, np.nan, np.inf, -np.inf], size=int(bad.sum()))
+    if rng.random() < 0.2:  # an invalid centre patch: s falls back to the footprint's median
+        image[rows // 2 - 1 : rows // 2 + 1, cols // 2 - 1 : cols // 2 + 1] = np.nan
+    depths = rng.uniform(-5.0, 90.0, 9)
+    want = _full_frame_formula(image, cal, depths)
+    if want is None:
+        with pytest.raises(VolumeInputError):
+            footprint_volumes(image, cal, depths)
+        return
+    out = footprint_volumes(image, cal, depths)
+    v, s, n_foot = want
+    assert out.surface_mm == pytest.approx(s, rel=1e-12, abs=1e-9)
+    scale = np.maximum(np.abs(v), cal.mm_per_px**2 * n_foot)  # dA |F| x 1 mm
+    np.testing.assert_array_less(np.abs(out.volume_mm3 - v), 1e-9 * scale + 1e-300)
