@@ -12,7 +12,7 @@ from model_data import random_model, small_sessions
 
 from trendid_ros.core.model import ModelConfig, ModelInputError
 from trendid_ros.core.model.head import interp_weights
-from trendid_ros.core.model.preprocess import preprocess
+from trendid_ros.core.model.preprocess import preprocess, surface_level
 
 CFG = ModelConfig()
 
@@ -62,7 +62,8 @@ def test_preprocess_equals_the_plain_formulas_at_camera_sizes(
     shape: tuple[int, int, int], tol: float
 ) -> None:
     """The in-place, few-pass version (and its matrix resize of large frames) computes the
-    same input: equal at the training size, to float32 rounding at 640 x 480."""
+    same input: equal at the training size, to float32 rounding at 640 x 480; the level
+    alone (`surface_level`, what a model without a CNN computes) is the same level."""
     rng = np.random.default_rng(3)
     img = rng.normal(300.0, 15.0, shape).astype(np.float32)
     img[rng.random(shape) < 0.05] = np.nan
@@ -74,6 +75,7 @@ def test_preprocess_equals_the_plain_formulas_at_camera_sizes(
     x, level = preprocess(img, CFG)
     x0, level0 = _plain_preprocess(img, CFG)
     assert torch.equal(level, level0)
+    assert torch.equal(surface_level(img, CFG), level0)
     assert float((x - x0).abs().max()) <= tol
 
 

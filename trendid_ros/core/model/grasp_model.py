@@ -27,7 +27,7 @@ from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import HeadArrays, WeightHead
 from trendid_ros.core.model.inference import inference_copy
 from trendid_ros.core.model.inputs import assemble, volume_features
-from trendid_ros.core.model.preprocess import as_image_batch, preprocess
+from trendid_ros.core.model.preprocess import as_image_batch, preprocess, surface_level
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import FloatArray
 
@@ -154,11 +154,14 @@ class GraspModel:
         parts = []
         with torch.no_grad():
             images = as_image_batch(images_mm)
-            x, level = preprocess(images, cfg)
+            if cfg.uses_cnn:
+                x, level = preprocess(images, cfg)
+            else:  # no CNN: of preprocess only the level
+                x, level = None, surface_level(images, cfg)
             vol = volume_features(images.numpy(), cal, cfg) if cal is not None else None
-            for start in range(0, len(x), FEATURE_BATCH):
+            for start in range(0, len(level), FEATURE_BATCH):
                 sl = slice(start, start + FEATURE_BATCH)
-                cnn = self.extractor_fast(x[sl]) if cfg.uses_cnn else None
+                cnn = self.extractor_fast(x[sl]) if x is not None else None
                 raw = assemble(cfg, cnn, level[sl], None if vol is None else vol[sl])
                 parts.append((raw - self.feature_mean) / self.feature_std)
         return torch.cat(parts).numpy() if parts else np.zeros((0, self.feature_dim), np.float32)

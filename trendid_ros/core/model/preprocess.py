@@ -65,18 +65,9 @@ def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor
     no valid pixel), and the relief and the mask are computed in place in the network input's
     buffer (v = 0 (D - m) + 1 is 1 where D is finite and NaN, then 0, where it is not).
     """
-    d = as_image_batch(images_mm)
-    b, h, w = d.shape
-    side = min(h, w)
-    top, left = (h - side) // 2, (w - side) // 2
-    d = d[:, top : top + side, left : left + side]
-    half = max(1, round(cfg.surface_patch * side / 2))
-    c = side // 2
-    med = _nan_median(d[:, c - half : c + half, c - half : c + half])
-    empty = ~torch.isfinite(med)
-    if bool(empty.any()):
-        med[empty] = _nan_median(d[empty])
-    med = torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
+    d = _square(as_image_batch(images_mm))
+    b, side = d.shape[0], d.shape[1]
+    med = _surface(d, cfg)
     x = torch.empty((b, 2, side, side), dtype=torch.float32)
     rel, v = x[:, 0], x[:, 1]
     torch.sub(d, med[:, None, None], out=rel)  # finite exactly where d is (|d| << 1e38 mm)
@@ -88,8 +79,41 @@ def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor
         x = torch.matmul(w_, torch.matmul(x, w_.T))
     elif side != cfg.input_px:
         x = nnf.interpolate(x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True)
-    level = (med - cfg.level_ref_mm) / cfg.level_scale_mm
-    return x, level
+    return x, _level(med, cfg)
+
+
+def surface_level(images_mm: npt.ArrayLike, cfg: ModelConfig) -> torch.Tensor:
+    """(B,) surface level of depth images, `preprocess`'s second output without its first.
+
+    What a model without a CNN (inputs ``volume``) needs of `preprocess`: the centre patch's
+    median only (a 640 x 480 frame: 0.05 ms instead of 0.7 ms for the whole network input).
+    """
+    return _level(_surface(_square(as_image_batch(images_mm)), cfg), cfg)
+
+
+def _square(d: torch.Tensor) -> torch.Tensor:
+    """The centred square of side min(H, W) of (B, H, W) images (a view)."""
+    h, w = d.shape[1], d.shape[2]
+    side = min(h, w)
+    top, left = (h - side) // 2, (w - side) // 2
+    return d[:, top : top + side, left : left + side]
+
+
+def _surface(d: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """(B,) m of (B, S, S) squares (module formulas; ``level_ref_mm`` where none is valid)."""
+    side = d.shape[1]
+    half = max(1, round(cfg.surface_patch * side / 2))
+    c = side // 2
+    med = _nan_median(d[:, c - half : c + half, c - half : c + half])
+    empty = ~torch.isfinite(med)
+    if bool(empty.any()):
+        med[empty] = _nan_median(d[empty])
+    return torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
+
+
+def _level(med: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """(B,) level = (m - level_ref_mm) / level_scale_mm."""
+    return (med - cfg.level_ref_mm) / cfg.level_scale_mm
 
 
 def _nan_median(d: torch.Tensor) -> torch.Tensor:
