@@ -10,11 +10,16 @@ import numpy as np
 import pytest
 
 from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.data import resized, scaled_calibration, upscale_factor
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.bench.report import checks, table
 from trendid_ros.bench.timing import Timing, interleaved, time_calls, torch_threads
 from trendid_ros.cli.main import main
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.core.volume import footprint_volumes
+
+DEPTHS = np.linspace(10.0, 50.0, 9)
 
 
 def test_percentiles_are_numpy_linear_ones() -> None:
@@ -150,3 +155,27 @@ def test_missing_bag_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(argv) == 2  # the script's exit code (test_foundation_cli runs the script)
     assert f'--bag {missing}: no such bag' in capsys.readouterr().err
     assert not (tmp_path / 'b.json').exists()
+
+
+def test_large_frames_show_the_same_region_at_the_finer_scale() -> None:
+    # A sim frame in 640 x 480 (bench.data.resized) at mm_per_px / 7.5: the model's centre
+    # crop is the same region and the footprint holds the same material. Tolerances: the
+    # nearest-neighbour upscale moves the footprint's edge by < 1 source pixel (of 24-36 per
+    # side: ~3 %, measured 0.3-1.5 %) and the surface patch's edge likewise.
+    cfg = SimConfig()
+    cell = SimCell(cfg, 'f2', 'chili', seed=4)
+    cal = cfg.calibration('f2')
+    f = upscale_factor((64, 64), (480, 640))
+    assert f == 7.5
+    big_cal = scaled_calibration(cal, f)
+    assert big_cal.mm_per_px * 480 == pytest.approx(cal.mm_per_px * 64)
+    for _ in range(5):
+        image, _t = cell.observe()
+        big = resized(image, (480, 640))
+        assert big.shape == (480, 640) and big.dtype == np.float32
+        assert np.isnan(big).mean() == pytest.approx(np.isnan(image).mean(), abs=0.01)
+        small_v = footprint_volumes(image, cal, DEPTHS)
+        big_v = footprint_volumes(big, big_cal, DEPTHS)
+        assert big_v.surface_mm == pytest.approx(small_v.surface_mm, abs=1.0)
+        np.testing.assert_allclose(big_v.volume_mm3, small_v.volume_mm3, rtol=0.05)
+        cell.grasp(30.0)

@@ -59,6 +59,8 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
     assert d['candidates'] == 64
     assert (d['image_width'], d['image_height']) == (64, 64)
     assert (d['large_image_width'], d['large_image_height']) == (640, 480)
+    assert d['volume'] == 1  # the decision rows compute footprint volumes ...
+    assert d['large_mm_per_px'] == pytest.approx(d['mm_per_px'] * 64 / 480)  # at each scale
     assert d['naive_max_abs_diff_g'] < 1e-3  # the naive paths compute the same prediction
     assert d['p50_ms'] <= d['p99_ms'] and u['p50_ms'] <= u['p99_ms']
     assert u['updates'] == 2 * 45 and u['finetune_updates'] == 45

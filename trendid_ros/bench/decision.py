@@ -20,8 +20,13 @@
 
 The node (both sizes), batched (both sizes) and engine paths are timed in `ROUNDS`
 alternating blocks, so that a change of the shared machine's load falls on all alike.
-Images: the unseen sessions' simulated images (the size the sim cell publishes), and the same
-images resized to ``large_image`` (640 x 480 by default). Header stamps increase by 1 ms per
+Images: the probe session's simulated images (the size the sim cell publishes), and the same
+tray regions as a finer camera sees them in a ``large_image`` frame (640 x 480 by default:
+`data.resized`, 480 x 480 at 1 / 7.5 of the scale, edge-padded). Every path computes the
+features of a model that sees footprint volumes (inputs ``volume`` or ``both``) with the
+probe session's cell calibration, at the large frames' scale for the large frames: the node
+(one for each size, in this process, the same warm posterior) gets it as its calibration
+parameters, the others pass it to `GraspModel.features`. Header stamps increase by 1 ms per
 decision after the posterior's last grasp, as the node requires.
 """
 
@@ -35,10 +40,11 @@ import torch
 from sensor_msgs.msg import Image
 
 from trendid_ros.bench.config import BenchConfig
-from trendid_ros.bench.data import image_messages
+from trendid_ros.bench.data import image_messages, scaled_calibration, upscale_factor
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.inprocess import inprocess_node
 from trendid_ros.bench.timing import interleaved, time_calls, torch_threads
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model.estimation import TrendPosterior
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.reference import predict_per_candidate
@@ -62,10 +68,11 @@ def head_per_candidate(
     image_mm: ImageArray,
     depths_mm: FloatArray,
     t_s: float,
+    cal: CellCalibration | None,
 ) -> tuple[FloatArray, FloatArray]:
     """mu, sigma (K,): F once, then one posterior G pass per candidate depth."""
     mu, sigma = np.empty(len(depths_mm)), np.empty(len(depths_mm))
-    feat = model.features(image_mm[None])[0]
+    feat = model.features(image_mm[None], cal)[0]
     for k in range(len(depths_mm)):
         m, s = posterior.predict(model, feat, depths_mm[k : k + 1], t_s)
         mu[k], sigma[k] = m[0], s[0]
@@ -107,11 +114,18 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
     warm, probe = sessions[0], sessions[-1]
     small = image_messages(probe)
     large = image_messages(probe, cfg.large_image)
-    with torch_threads(cfg.node_threads), inprocess_node(model_path, cfg.num_candidates) as node:
+    cal = probe.calibration
+    cal_large = scaled_calibration(cal, upscale_factor(probe.images_mm.shape[1:], cfg.large_image))
+    with (
+        torch_threads(cfg.node_threads),
+        inprocess_node(model_path, cfg.num_candidates, cal) as node,
+        inprocess_node(model_path, cfg.num_candidates, cal_large, 'large') as node_large,
+    ):
         model, params = node.model, node.params
         posterior = _warm_posterior(node, warm)
+        _warm_posterior(node_large, warm)
         t0 = float(warm.times_s[-1]) + 1.0
-        stamps = _Stamps(t0)
+        stamps, stamps_large = _Stamps(t0), _Stamps(t0)
         threads = torch.get_num_threads()
         images = [ros_messages.image_to_mm(m) for m in small]
         rng = np.random.default_rng(0)
@@ -119,22 +133,25 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         depths = candidate_depths(params)
         z = posterior.state_at(np.array([t_probe]))[0][0, : model.trend_dim]
 
-        def on_image(msgs: list[Image], i: int) -> None:
-            node._on_image(stamps.stamp(msgs[i % len(msgs)]))
+        def on_image(i: int) -> None:
+            node._on_image(stamps.stamp(small[i % len(small)]))
+
+        def on_large(i: int) -> None:
+            node_large._on_image(stamps_large.stamp(large[i % len(large)]))
 
         def naive(i: int, head_only: bool = False) -> int:
             image = ros_messages.image_to_mm(small[i % len(small)])
             if head_only:
-                mu, sigma = head_per_candidate(model, posterior, image, depths, t_probe)
+                mu, sigma = head_per_candidate(model, posterior, image, depths, t_probe, cal)
             else:
-                mu, sigma = predict_per_candidate(model, image, z, depths)
+                mu, sigma = predict_per_candidate(model, image, z, depths, cal)
             return choose_depth(
                 depths, mu, sigma, params.target_weight_g, params.tolerance_g, params.policy, rng
             )
 
-        def batched(msgs: list[Image], i: int) -> int:
+        def batched(msgs: list[Image], c: CellCalibration, i: int) -> int:
             image = ros_messages.image_to_mm(msgs[i % len(msgs)])
-            mu, sigma = model.predict(model.features(image[None]), z[None], depths)
+            mu, sigma = model.predict(model.features(image[None], c), z[None], depths)
             return choose_depth(
                 depths,
                 mu[0],
@@ -146,16 +163,16 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             )
 
         reps, large_reps = cfg.decision_reps, max(cfg.decision_reps // 4, 1)
-        before = node.stats.decisions
+        before = node.stats.decisions, node_large.stats.decisions
         t = interleaved(
             {
-                'node': (lambda i: on_image(small, i), reps),
-                'node_large': (lambda i: on_image(large, i), large_reps),
-                'batched': (lambda i: batched(small, i), reps),
-                'batched_large': (lambda i: batched(large, i), large_reps),
+                'node': (on_image, reps),
+                'node_large': (on_large, large_reps),
+                'batched': (lambda i: batched(small, cal, i), reps),
+                'batched_large': (lambda i: batched(large, cal_large, i), large_reps),
                 'engine': (
                     lambda i: decide(
-                        model, posterior, images[i % len(images)], t_probe, params, rng
+                        model, posterior, images[i % len(images)], t_probe, params, rng, cal
                     ),
                     reps,
                 ),
@@ -163,17 +180,20 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             ROUNDS,
             cfg.decision_warmup,
         )
-        made = node.stats.decisions - before
-        if made != reps + large_reps + 2 * cfg.decision_warmup:
-            raise BenchError(
-                f'the node decided {made} of {reps + large_reps + 2 * cfg.decision_warmup} '
-                f'images; rejected: {node._rejections.snapshot()}'
-            )
+        for n, was, want in (
+            (node, before[0], reps + cfg.decision_warmup),
+            (node_large, before[1], large_reps + cfg.decision_warmup),
+        ):
+            if n.stats.decisions - was != want:
+                raise BenchError(
+                    f'the node decided {n.stats.decisions - was} of {want} images; '
+                    f'rejected: {n._rejections.snapshot()}'
+                )
         node_small, node_large, engine = t['node'], t['node_large'], t['engine']
         floor, floor_large = t['batched'], t['batched_large']
         naive_t = time_calls(naive, cfg.naive_reps, NAIVE_WARMUP)
         naive_head = time_calls(lambda i: naive(i, True), cfg.naive_reps, NAIVE_WARMUP)
-        diff = _max_abs_diff(model, posterior, z, images, depths, t_probe)
+        diff = _max_abs_diff(model, posterior, z, images, depths, t_probe, cal)
     return {
         'p50_ms': node_small.p50,
         'p99_ms': node_small.p99,
@@ -204,6 +224,9 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         'naive_reps': float(naive_t.n),
         'threads': float(threads),
         'naive_max_abs_diff_g': diff,
+        'mm_per_px': cal.mm_per_px,
+        'large_mm_per_px': cal_large.mm_per_px,
+        'volume': float(model.config.uses_volume),
     }
 
 
@@ -214,17 +237,21 @@ def _max_abs_diff(
     images: list[ImageArray],
     depths: FloatArray,
     t_s: float,
+    cal: CellCalibration,
 ) -> float:
     """Largest difference, g, between the naive paths and the batched passes they replace."""
     worst = 0.0
     for image in images[:3]:
-        feat = model.features(image[None])
+        feat = model.features(image[None], cal)
         pairs = (
             (
                 posterior.predict(model, feat[0], depths, t_s),
-                head_per_candidate(model, posterior, image, depths, t_s),
+                head_per_candidate(model, posterior, image, depths, t_s, cal),
             ),
-            (model.predict(feat, z[None], depths), predict_per_candidate(model, image, z, depths)),
+            (
+                model.predict(feat, z[None], depths),
+                predict_per_candidate(model, image, z, depths, cal),
+            ),
         )
         for (mu, sigma), (mu_n, sigma_n) in pairs:
             worst = max(

@@ -4,7 +4,10 @@ Order: machine facts; training (its model serves the rest, saved and loaded as t
 loads it); decision latency; online update; bag replay through the live node and the node's
 memory; several cells in one ``fleet_host`` (memory, one cell's latency); the checks against
 the targets. The replayed bag is ``bag``, or one unseen simulated 45-grasp session written
-with the cell's timing.
+with the cell's timing. ``model`` (``trendid bench --model``): the checkpoint the decision and
+update rows time instead of the trained one (the fine-tune baselines' no-trend base is then
+trained over it); training, replay and the fleet keep the trained one (``models`` in the
+report says which served what).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ def run_bench(
     quick: bool = False,
     bag: Path | None = None,
     log: Callable[[str], None] = print,
+    model: Path | None = None,
 ) -> Report:
     """The report (INTERFACE.md's keys, plus details and ``checks``); ``log`` gets progress."""
     report: Report = {'quick': quick, 'machine': machine_facts()}
@@ -40,17 +44,24 @@ def run_bench(
     with tempfile.TemporaryDirectory(prefix='trendid_bench_') as tmp:
         work = Path(tmp)
         log('train: the paper-sized data' if not quick else 'train: small data (quick)')
-        trained, base, report['train'] = bench_train(cfg)
+        given = GraspModel.load(model) if model is not None else None
+        trained, base, report['train'] = bench_train(cfg, given)
         log(f'  {report["train"]["seconds"]:.1f} s')
         model_path = work / 'model.pt'
         trained.save(model_path)
-        model = GraspModel.load(model_path)
+        timed = model if model is not None else model_path
+        served = GraspModel.load(timed)
+        report['models'] = {
+            'decision_update': str(model) if model is not None else 'trained',
+            'decision_update_inputs': served.config.inputs,
+            'trained_inputs': trained.config.inputs,
+        }
         sessions = unseen_sessions(cfg)
-        log(f'decision: K = {cfg.num_candidates}, {cfg.decision_reps} images')
-        report['decision'] = bench_decision(model_path, sessions, cfg)
+        log(f'decision: {timed}, K = {cfg.num_candidates}, {cfg.decision_reps} images')
+        report['decision'] = bench_decision(timed, sessions, cfg)
         log(f'  p99 {report["decision"]["p99_ms"]:.3f} ms')
         log(f'update: {len(sessions)} sessions x {len(sessions[0])} grasps')
-        report['update'] = bench_update(model, base, sessions, cfg)
+        report['update'] = bench_update(served, base, sessions, cfg)
         log(f'  p99 {report["update"]["p99_ms"]:.3f} ms')
         if bag is None:
             bag = write_session(sessions[0], work / 'bags')

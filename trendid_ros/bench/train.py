@@ -25,11 +25,14 @@ from trendid_ros.core.model import GraspModel, TrainConfig, train_model
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 
-def bench_train(cfg: BenchConfig) -> tuple[GraspModel, GraspModel, dict[str, Any]]:
+def bench_train(
+    cfg: BenchConfig, over: GraspModel | None = None
+) -> tuple[GraspModel, GraspModel, dict[str, Any]]:
     """The trained model, the no-trend base model over its F, ``train.{seconds, ...}``.
 
     The base model (``trend_dim = 0``, the `finetune` competitor's, as `trendid evaluate`
-    trains it) is trained after the timed training, its time in ``base_seconds``.
+    trains it) is trained after the timed training, its time in ``base_seconds``, over the
+    trained model, or over ``over`` (``trendid bench --model``: its F and inputs).
     """
     t0 = time.perf_counter()
     sim = SimConfig(sessions_per_material=cfg.train_sessions_per_material, n_factories=1)
@@ -44,7 +47,7 @@ def bench_train(cfg: BenchConfig) -> tuple[GraspModel, GraspModel, dict[str, Any
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
-        base = train_model(sessions, base_tc, base=model)
+        base = train_model(sessions, base_tc, base=model if over is None else over)
         base_s = time.perf_counter() - t0
     return (
         model,

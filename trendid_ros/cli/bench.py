@@ -31,6 +31,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='BAG',
         help='session bag to replay (default: an unseen simulated 45-grasp session)',
     )
+    parser.add_argument(
+        '--model',
+        type=Path,
+        metavar='FILE',
+        help='checkpoint the decision and update rows time (default: the one the bench '
+        'trains; e.g. models/default.pt); training, replay and fleet keep the trained one',
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,12 +47,17 @@ def run(args: argparse.Namespace) -> int:
     from trendid_ros.bench.errors import BenchError
     from trendid_ros.bench.report import table
     from trendid_ros.bench.runner import run_bench
+    from trendid_ros.core.model.errors import CheckpointError
 
     cfg = BenchConfig().quick() if args.quick else BenchConfig()
     if args.bag is not None and not args.bag.exists():
         raise usage(f'--bag {args.bag}: no such bag')
-    with failed(BenchError):
-        report = run_bench(cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr))
+    if args.model is not None and not args.model.is_file():
+        raise usage(f'--model {args.model}: no such file')
+    with failed(BenchError), failed(CheckpointError, prefix=f'--model {args.model}: '):
+        report = run_bench(
+            cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr), args.model
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + '\n')
     print(table(report))

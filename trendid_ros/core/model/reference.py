@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.session import FloatArray
 
@@ -18,13 +19,17 @@ def predict_per_candidate(
     image_mm: npt.ArrayLike,
     z: npt.ArrayLike | None,
     depths_mm: npt.ArrayLike,
+    calibration: CellCalibration | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """mu, sigma (K,) grams for one (H, W) image, Trend z (d,) or None, depths (K,)."""
+    """mu, sigma (K,) grams for one (H, W) image, Trend z (d,) or None, depths (K,).
+
+    ``calibration``: the image's cell calibration (`GraspModel.features`).
+    """
     image = np.asarray(image_mm, dtype=np.float32)[None]
     zb = None if z is None else np.asarray(z, dtype=np.float64).reshape(1, -1)
     depths = np.asarray(depths_mm, dtype=np.float64).reshape(-1)
     mu, sigma = np.empty(len(depths)), np.empty(len(depths))
     for k, a in enumerate(depths):
-        out = model.predict(model.features(image), zb, np.array([a]))
+        out = model.predict(model.features(image, calibration), zb, np.array([a]))
         mu[k], sigma[k] = out[0][0, 0], out[1][0, 0]
     return mu, sigma
