@@ -115,15 +115,17 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
     small = image_messages(probe)
     large = image_messages(probe, cfg.large_image)
     cal = probe.calibration
+    if cal is None:
+        raise BenchError('the probe session has no cell calibration')
     cal_large = scaled_calibration(cal, upscale_factor(probe.images_mm.shape[1:], cfg.large_image))
     with (
         torch_threads(cfg.node_threads),
         inprocess_node(model_path, cfg.num_candidates, cal) as node,
-        inprocess_node(model_path, cfg.num_candidates, cal_large, 'large') as node_large,
+        inprocess_node(model_path, cfg.num_candidates, cal_large, 'large') as big_node,
     ):
         model, params = node.model, node.params
         posterior = _warm_posterior(node, warm)
-        _warm_posterior(node_large, warm)
+        _warm_posterior(big_node, warm)
         t0 = float(warm.times_s[-1]) + 1.0
         stamps, stamps_large = _Stamps(t0), _Stamps(t0)
         threads = torch.get_num_threads()
@@ -137,7 +139,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             node._on_image(stamps.stamp(small[i % len(small)]))
 
         def on_large(i: int) -> None:
-            node_large._on_image(stamps_large.stamp(large[i % len(large)]))
+            big_node._on_image(stamps_large.stamp(large[i % len(large)]))
 
         def naive(i: int, head_only: bool = False) -> int:
             image = ros_messages.image_to_mm(small[i % len(small)])
@@ -163,7 +165,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             )
 
         reps, large_reps = cfg.decision_reps, max(cfg.decision_reps // 4, 1)
-        before = node.stats.decisions, node_large.stats.decisions
+        before = node.stats.decisions, big_node.stats.decisions
         t = interleaved(
             {
                 'node': (on_image, reps),
@@ -182,7 +184,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         )
         for n, was, want in (
             (node, before[0], reps + cfg.decision_warmup),
-            (node_large, before[1], large_reps + cfg.decision_warmup),
+            (big_node, before[1], large_reps + cfg.decision_warmup),
         ):
             if n.stats.decisions - was != want:
                 raise BenchError(

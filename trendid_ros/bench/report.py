@@ -116,7 +116,7 @@ def checks(report: Report) -> list[dict[str, Any]]:
 
 
 def table(report: Report) -> str:
-    """The figures beside their targets, one line each, and the machine."""
+    """The figures beside their targets, one line each, the machine and the models."""
     rows = [('figure', 'value', 'target', 'result')]
     for c in report['checks']:
         unit = f' {c["unit"]}' if c['unit'] else ''
@@ -138,4 +138,11 @@ def table(report: Report) -> str:
         f'{m["load_average_start"]:.2f} -> {m["load_average_end"]:.2f}'
         + ('; QUICK run: not the figures to report' if report['quick'] else '')
     )
+    models = report.get('models')
+    if models is not None:
+        lines.append(
+            f'decision and update: model {models["decision_update"]} (inputs '
+            f'{models["decision_update_inputs"]}); training, replay, fleet: the trained one '
+            f'(inputs {models["trained_inputs"]})'
+        )
     return '\n'.join(lines)

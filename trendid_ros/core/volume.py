@@ -111,7 +111,8 @@ def _geometry(rows: int, cols: int, cal: CellCalibration) -> _Geometry:
 
 def surface_reference(heights_mm: FloatArray, cal: CellCalibration) -> float:
     """s: mean or median of the valid heights of the centre patch (NaN if it has none)."""
-    return _reference(heights_mm[_patch_box(*heights_mm.shape, cal)], cal)
+    rows, cols = _patch_box(heights_mm.shape[0], heights_mm.shape[1], cal)
+    return _reference(heights_mm[rows, cols], cal)
 
 
 def _reference(heights_mm: FloatArray, cal: CellCalibration) -> float:
