@@ -46,6 +46,7 @@ from trendid_ros.shift_report.data import (
     ShiftData,
     TargetOptions,
     TrendTrace,
+    next_lot_start,
     no_grasps,
     resolve_target,
 )
@@ -153,12 +154,10 @@ def _read(reader: Reader, path: Path, options: TargetOptions, topics: TopicConfi
             stamp = ns_to_seconds(stamp_ns(msg.header))
             predictions.append((stamp, 1000.0 * msg.target_kg, 1000.0 * msg.tolerance_kg))
         elif kind == 'lot_change':
-            n = len(t_s)
-            detected = msg.reason == 'detected'
-            first = n - min(int(msg.onset), n) if detected else n
-            lot_first = starts[-1].index if starts else 0
-            starts.append(LotStart(max(first, lot_first), msg.reason, float(msg.score)))
-            prior_pending = prior_pending or not detected
+            starts.append(
+                next_lot_start(starts, t_s, msg.reason, float(msg.score), int(msg.onset))
+            )
+            prior_pending = prior_pending or msg.reason != 'detected'
         elif t_s and not prior_pending:  # a Trend state after the newest grasp
             trend[len(t_s) - 1] = _trend_z(msg, kind)
         pairer.drain_unpaired()

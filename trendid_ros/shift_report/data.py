@@ -9,6 +9,8 @@ differs from the images' stamps whenever a bag is replayed. ROS-free.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -53,6 +55,33 @@ class LotStart:
     """The announced material (empty: not announced)."""
     batch: str = ''
     """The announced batch code (empty: none)."""
+
+
+def next_lot_start(
+    starts: Sequence[LotStart],
+    t_s: Sequence[float],
+    reason: str,
+    score: float = 0.0,
+    onset: int = 0,
+    start_s: float = math.nan,
+    material: str = '',
+    batch: str = '',
+) -> LotStart:
+    """The lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
+
+    Announced: at the next grasp. Detected: at the first grasp stamped ``start_s`` or later
+    (a finite one), else ``onset`` grasps back; never before the current lot's first grasp
+    (the last of ``starts``, or 0).
+    """
+    n = len(t_s)
+    lot_first = starts[-1].index if starts else 0
+    if reason != 'detected':
+        first = n
+    elif math.isfinite(start_s):
+        first = next((i for i in range(lot_first, n) if t_s[i] >= start_s), n)
+    else:
+        first = n - min(onset, n - lot_first)
+    return LotStart(max(first, lot_first), reason, score, material, batch)
 
 
 @dataclass(frozen=True)

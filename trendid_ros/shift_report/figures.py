@@ -199,23 +199,16 @@ def _weight(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
 
 def _success(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
     overall = stats.overall.success_rate
-
-    def draw(fig: Figure) -> None:
-        a = fig.add_subplot()
-        a.plot(
-            ax.x,
-            100 * stats.rolling_success,
-            color=COLOURS['in'],
-            lw=1.4,
-            label=f'rolling, last {stats.window} grasps',
-        )
-        a.axhline(100 * overall, color=COLOURS['line'], ls=':', lw=1.2, label='whole record')
-        a.set_ylim(-3, 103)
-        a.set_ylabel('in tolerance, %')
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
-
+    draw = _rolling_draw(
+        data,
+        stats,
+        ax,
+        stats.rolling_success,
+        overall,
+        ('in', 'line'),
+        'in tolerance, %',
+        {'bottom': -3, 'top': 103},
+    )
     return Plot(
         'success',
         'Success rate',
@@ -226,25 +219,16 @@ def _success(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
 
 
 def _cv(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
-    overall = stats.overall.cv
-
-    def draw(fig: Figure) -> None:
-        a = fig.add_subplot()
-        a.plot(
-            ax.x,
-            100 * stats.rolling_cv,
-            color=COLOURS['line'],
-            lw=1.4,
-            label=f'rolling, last {stats.window} grasps',
-        )
-        if np.isfinite(overall):
-            a.axhline(100 * overall, color=COLOURS['above'], ls=':', lw=1.2, label='whole record')
-        a.set_ylim(bottom=0)
-        a.set_ylabel('CV of weight, %')
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
-
+    draw = _rolling_draw(
+        data,
+        stats,
+        ax,
+        stats.rolling_cv,
+        stats.overall.cv,
+        ('line', 'above'),
+        'CV of weight, %',
+        {'bottom': 0},
+    )
     return Plot(
         'cv',
         'Coefficient of variation of the delivered weight',
@@ -253,6 +237,44 @@ def _cv(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
         f'(dotted).',
         _render(draw, 2.8),
     )
+
+
+def _rolling_draw(
+    data: ShiftData,
+    stats: ShiftStats,
+    ax: _Axis,
+    rolling: npt.NDArray[np.float64],
+    overall: float,
+    colours: tuple[str, str],
+    ylabel: str,
+    ylim: dict[str, float],
+) -> Callable[[Figure], None]:
+    """The drawing of a rolling figure over the grasps and its whole-record value, in %.
+
+    Rolling solid in ``colours[0]``, whole record dotted in ``colours[1]`` (not drawn where
+    it is not finite).
+    """
+
+    def draw(fig: Figure) -> None:
+        a = fig.add_subplot()
+        a.plot(
+            ax.x,
+            100 * rolling,
+            color=COLOURS[colours[0]],
+            lw=1.4,
+            label=f'rolling, last {stats.window} grasps',
+        )
+        if np.isfinite(overall):
+            a.axhline(
+                100 * overall, color=COLOURS[colours[1]], ls=':', lw=1.2, label='whole record'
+            )
+        a.set_ylim(**ylim)
+        a.set_ylabel(ylabel)
+        a.set_xlabel(ax.label)
+        _decorate(a, data, ax)
+        _legend(a)
+
+    return draw
 
 
 def _giveaway(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:

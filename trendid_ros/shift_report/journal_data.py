@@ -30,6 +30,7 @@ from trendid_ros.shift_report.data import (
     ShiftData,
     TargetOptions,
     TrendTrace,
+    next_lot_start,
     no_grasps,
     resolve_target,
 )
@@ -64,8 +65,18 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
                     except (KeyError, ValueError, TypeError):
                         skipped['unknown'] += 1
                         continue
-                    lot_first = starts[-1].index if starts else 0
-                    starts.append(_lot_start(mark, t_s, lot_first))
+                    starts.append(
+                        next_lot_start(
+                            starts,
+                            t_s,
+                            mark.reason,
+                            mark.score,
+                            mark.onset,
+                            mark.start_s,
+                            mark.material,
+                            mark.batch,
+                        )
+                    )
                 else:
                     skipped['unknown'] += 1
     except OSError as e:
@@ -104,18 +115,6 @@ def _grasp(body: dict[str, Any]) -> tuple[float, float] | None:
     except (KeyError, TypeError, ValueError):
         return None
     return (t, w) if math.isfinite(t) and math.isfinite(w) else None
-
-
-def _lot_start(mark: LotMark, t_s: list[float], lot_first: int) -> LotStart:
-    """Where the lot that ``mark`` starts begins among the grasps read so far."""
-    n = len(t_s)
-    if mark.reason != 'detected':
-        first = n
-    elif math.isfinite(mark.start_s):
-        first = next((i for i in range(lot_first, n) if t_s[i] >= mark.start_s), n)
-    else:
-        first = n - min(mark.onset, n - lot_first)
-    return LotStart(max(first, lot_first), mark.reason, mark.score, mark.material, mark.batch)
 
 
 def _library_trend(state_dir: Path, t0: float, t1: float) -> tuple[TrendTrace | None, str]:
