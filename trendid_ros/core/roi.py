@@ -56,8 +56,15 @@ class Roi:
 
 
 def crop(image: ImageArray, roi: Roi) -> ImageArray:
-    """A copy of the region's pixels of an (H, W) frame; RoiError if it is not inside."""
+    """The region's pixels of an (H, W) frame; RoiError if it is not inside.
+
+    The frame itself when the region is all of it (the callers pass a frame they just decoded:
+    a copy of 640 x 480 pixels costs 0.03 ms a frame), else a copy (a small region does not
+    keep the whole frame alive).
+    """
     h, w = roi.size_in(*image.shape)
+    if (h, w) == image.shape:
+        return image
     return np.array(image[roi.y : roi.y + h, roi.x : roi.x + w])
 
 
