@@ -127,6 +127,15 @@ def _speed(r: dict[str, Any]) -> list[str]:
         f'{m["load_average_start"]:.2f} -> {m["load_average_end"]:.2f} | run '
         f'{m["bench_seconds"]:.0f} s | |'
     )
+    if 'models' in r:
+        ms = r['models']
+        timed = ms['decision_update']
+        timed = 'the trained one' if timed == 'trained' else f'`{timed}`'
+        rows.append(
+            f'| models | decision and update: {timed} (inputs {ms["decision_update_inputs"]}; '
+            f'{size} at {d["mm_per_px"]:g} mm/px, {large} at {d["large_mm_per_px"]:.4g} mm/px) '
+            f'| training, replay: trained by the bench (inputs {ms["trained_inputs"]}) | | |'
+        )
     return rows
 
 
@@ -521,10 +530,16 @@ def summary() -> str:
     d = bench['decision']
     machines = {
         (r['machine']['cpu_model'], int(r['machine']['cores']))
-        for r in (*ev, lots, fleet, spread, bench, host)
+        for r in (*ev, lots, fleet, spread, host)
     }
-    assert len(machines) == 1, machines  # one machine for every report
+    assert len(machines) == 1, machines  # one machine for every report but the speed run's
     ((cpu, cores),) = machines
+    bm = bench['machine']
+    on = (
+        ''
+        if (bm['cpu_model'], int(bm['cores'])) == (cpu, cores)
+        else f'; on the {bm["cores"]:.0f}-core `{bm["cpu_model"]}`'
+    )
     rows = [
         '| result (details: docs/RESULTS.md) | measured | target |',
         '| --- | --- | --- |',
@@ -581,14 +596,15 @@ def summary() -> str:
         f'a pass per candidate | {_met(bench, "decision p99")}; '
         f'{_met(bench, "decision p99 / batched p99")}; '
         f'{_met(bench, "decision 640x480 p99 / 64x64 p99")}; '
-        f'{_met(bench, "decision naive p99 / p99")} (wall-clock tails under load) |',
+        f'{_met(bench, "decision naive p99 / p99")} (wall-clock tails under load{on}) |',
         f'| [Trend update, training, replay]({DOC}#speed) '
         f'| update p99 {bench["update"]["p99_ms"]:.2f} ms, {bench["update"]["speedup_p99"]:.1f}x '
         f'faster than fine-tuning G from scratch; training {bench["train"]["seconds"]:.1f} s; '
         f'replay {bench["replay"]["realtime_factor"]:.0f}x real time; node '
         f'{bench["node"]["rss_mb"]:.0f} MB | {_met(bench, "update p99")}; '
         f'{_met(bench, "update fine-tune p99 / p99")}; {_met(bench, "train seconds")}; '
-        f'{_met(bench, "replay real-time factor")}; {_met(bench, "node RSS")} |',
+        f'{_met(bench, "replay real-time factor")}; {_met(bench, "node RSS")}'
+        f'{f" ({on[2:]})" if on else ""} |',
         f'| [A plant]({DOC}#a-plant-several-cells-in-one-process-shared-lots), '
         f'{host["fleet"]["cells"]:.0f} cells in one `fleet_host` | memory '
         f"{host['fleet']['rss_ratio']:.2f}x one cell's; cell1 decision p99 "
