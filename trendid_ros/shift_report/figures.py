@@ -207,7 +207,7 @@ def _success(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
         overall,
         ('in', 'line'),
         'in tolerance, %',
-        {'bottom': -3, 'top': 103},
+        (-3, 103),
     )
     return Plot(
         'success',
@@ -227,7 +227,7 @@ def _cv(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
         stats.overall.cv,
         ('line', 'above'),
         'CV of weight, %',
-        {'bottom': 0},
+        (0, None),
     )
     return Plot(
         'cv',
@@ -247,12 +247,12 @@ def _rolling_draw(
     overall: float,
     colours: tuple[str, str],
     ylabel: str,
-    ylim: dict[str, float],
+    ylim: tuple[float, float | None],
 ) -> Callable[[Figure], None]:
     """The drawing of a rolling figure over the grasps and its whole-record value, in %.
 
     Rolling solid in ``colours[0]``, whole record dotted in ``colours[1]`` (not drawn where
-    it is not finite).
+    it is not finite), y limits ``ylim`` (bottom, top; None: autoscaled).
     """
 
     def draw(fig: Figure) -> None:
@@ -268,7 +268,7 @@ def _rolling_draw(
             a.axhline(
                 100 * overall, color=COLOURS[colours[1]], ls=':', lw=1.2, label='whole record'
             )
-        a.set_ylim(**ylim)
+        a.set_ylim(bottom=ylim[0], top=ylim[1])  # top None: as autoscaled
         a.set_ylabel(ylabel)
         a.set_xlabel(ax.label)
         _decorate(a, data, ax)
