@@ -54,11 +54,28 @@ def as_image_batch(images_mm: npt.ArrayLike) -> torch.Tensor:
         arr = arr[None]
     if arr.ndim != 3 or arr.shape[1] < 1 or arr.shape[2] < 1:
         raise ModelInputError(f'depth images must be (B, H, W), got shape {arr.shape}')
+    if not arr.flags.writeable:  # e.g. a memory-mapped cache entry: torch wants its own
+        arr = arr.copy()
     return torch.from_numpy(np.ascontiguousarray(arr))
 
 
 def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Network input (B, 2, S, S) and surface level (B,) of depth images (module formulas).
+    """Network input (B, 2, S, S) and surface level (B,) of depth images (module formulas)."""
+    x, med = surface_input(images_mm, cfg)
+    return x, surface_level(med, cfg)
+
+
+def surface_level(med: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """Surface level (m - level_ref_mm) / level_scale_mm, 0 where m is NaN (no valid pixel)."""
+    med = torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
+    return (med - cfg.level_ref_mm) / cfg.level_scale_mm
+
+
+def surface_input(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network input x (B, 2, S, S) and surface medians m (B,), NaN where no pixel is valid.
+
+    x does not depend on ``level_ref_mm`` (an image without a valid pixel has x = 0), so x
+    can be computed, and cached, before the data set's units are known (`surface_level`).
 
     Few passes over the pixels (a 640 x 480 frame is 60x a 64 x 64 one): the medians see NaN
     for invalid pixels in the central patch only (the whole image only where that patch has
@@ -76,10 +93,9 @@ def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor
     empty = ~torch.isfinite(med)
     if bool(empty.any()):
         med[empty] = _nan_median(d[empty])
-    med = torch.where(torch.isfinite(med), med, torch.full_like(med, cfg.level_ref_mm))
     x = torch.empty((b, 2, side, side), dtype=torch.float32)
     rel, v = x[:, 0], x[:, 1]
-    torch.sub(d, med[:, None, None], out=rel)  # finite exactly where d is (|d| << 1e38 mm)
+    torch.sub(d, med[:, None, None], out=rel)  # finite where d is (m is NaN: no finite d)
     torch.mul(rel, 0.0, out=v).add_(1.0).nan_to_num_(nan=0.0)  # 1 where finite, else NaN -> 0
     rel.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)  # invalid pixels -> 0 (and stay 0)
     rel.div_(cfg.depth_scale_mm).clamp_(-RELIEF_CLIP, RELIEF_CLIP)
@@ -88,8 +104,7 @@ def preprocess(images_mm: npt.ArrayLike, cfg: ModelConfig) -> tuple[torch.Tensor
         x = torch.matmul(w_, torch.matmul(x, w_.T))
     elif side != cfg.input_px:
         x = nnf.interpolate(x, size=(cfg.input_px, cfg.input_px), mode='bilinear', antialias=True)
-    level = (med - cfg.level_ref_mm) / cfg.level_scale_mm
-    return x, level
+    return x, med
 
 
 def _nan_median(d: torch.Tensor) -> torch.Tensor:

@@ -23,7 +23,7 @@ from trendid_ros.core.model.selection import (
     SelectionConfig,
     inner_split,
 )
-from trendid_ros.core.model.training import TrainConfig, stage1, stage2, train_model
+from trendid_ros.core.model.training import TrainConfig, TrainRun, stage1, stage2, train_model
 from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.session import Session
 
@@ -87,11 +87,17 @@ def unpickable(sessions: Sequence[Session], sel: SelectionConfig) -> tuple[str, 
 
 
 def select_and_train(
-    sessions: Sequence[Session], tc: TrainConfig, *, progress: bool = False
+    sessions: Sequence[Session],
+    tc: TrainConfig,
+    *,
+    progress: bool = False,
+    run: TrainRun | None = None,
 ) -> GraspModel:
     """Pick the inputs on held-out training sessions, train the pick on all (`selection`).
 
-    Where no pick can be made (`unpickable`), the fixed layout it names is trained.
+    Where no pick can be made (`unpickable`), the fixed layout it names is trained. Under
+    DDP (``run.ranks``) every rank trains its shard of each candidate and scores the whole
+    candidate model on the held-out sessions (the same on every rank, so all pick alike).
     """
     start = time.perf_counter()
     sel = tc.selection
@@ -100,7 +106,7 @@ def select_and_train(
     fixed = unpickable(sessions, sel)
     if fixed is not None:
         fixed_tc = replace(tc, model=replace(tc.model, inputs=fixed[0]))
-        return train_model(sessions, fixed_tc, progress=progress)
+        return train_model(sessions, fixed_tc, progress=progress, run=run)
     k = sel.held_out(len(sessions))
     inner_idx, held_idx = inner_split(len(sessions), k, tc.seed)
     inner = [sessions[i] for i in inner_idx]
@@ -108,11 +114,12 @@ def select_and_train(
     scores: list[CandidateScore] = []
     for inputs in sel.inputs:
         itc = replace(tc, model=replace(tc.model, inputs=inputs))
-        first = stage1(inner, itc, progress=progress)
+        first = stage1(inner, itc, progress=progress, run=run)
         for cand, noise in sel.candidates():
             if cand != inputs:
                 continue
-            model = stage2(inner, replace(itc, cnn_noise_std=noise), first, progress=progress)
+            cand_tc = replace(itc, cnn_noise_std=noise)
+            model = stage2(inner, cand_tc, first, progress=progress, run=run)
             online, rejected = online_scores(model, held, sel.shots)
             scores.append(
                 CandidateScore(
@@ -132,7 +139,7 @@ def select_and_train(
     final = replace(
         tc, model=replace(tc.model, inputs=pick.inputs), cnn_noise_std=pick.cnn_noise_std
     )
-    model = train_model(sessions, final, progress=progress)
+    model = train_model(sessions, final, progress=progress, run=run)
     model.selection = ModelSelection(
         tuple(scores), chosen, tuple(s.name for s in held), len(inner), sel.shots, seconds
     )

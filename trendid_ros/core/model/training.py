@@ -50,7 +50,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -61,6 +61,7 @@ from tqdm import tqdm
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.model.config import AUTO_INPUTS, ModelConfig
+from trendid_ros.core.model.data_cache import GraspImages, SessionCache, image_levels
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior, readonly
@@ -71,7 +72,9 @@ from trendid_ros.core.model.inputs import (
     raw_volumes,
     volume_scale,
 )
-from trendid_ros.core.model.preprocess import preprocess
+from trendid_ros.core.model.preprocess import preprocess, surface_level
+from trendid_ros.core.model.ranks import SINGLE, Ranks
+from trendid_ros.core.model.resume import Checkpointer, Phase, set_rng_states
 from trendid_ros.core.model.selection import SelectionConfig
 from trendid_ros.core.model.trend import prior_terms, rollout, time_steps, whitening
 from trendid_ros.core.session import FloatArray, Session
@@ -161,11 +164,25 @@ class TrainConfig:
 
 
 @dataclass
-class _Data:
-    """Training sessions as padded tensors, (S, N) per grasp."""
+class TrainRun:
+    """Where a training reads its data from, checkpoints to and runs (not what it learns)."""
 
-    x: torch.Tensor
-    """(T, 2, S, S) network inputs of all T grasps."""
+    cache: SessionCache | None = None
+    """The on-disk cache of the sessions (`data_cache`: the sessions were read back from it
+    and their network inputs, volumes and stage-2 features are kept there); None: all in
+    memory."""
+    checkpoint: Checkpointer = field(default_factory=Checkpointer)
+    """Training checkpoints (`resume`); the default writes none."""
+    ranks: Ranks = SINGLE
+    """The processes of a torchrun training (`ranks`): each trains its shard of sessions."""
+
+
+@dataclass
+class _Data:
+    """The training sessions of this rank as padded tensors, (S, N) per grasp."""
+
+    x: torch.Tensor | GraspImages
+    """(T, 2, S, S) network inputs of all T grasps (in memory, or read from the cache)."""
     level: torch.Tensor
     """(T,) surface level of all grasps."""
     vol: torch.Tensor | None
@@ -184,6 +201,20 @@ class _Data:
     """(S, N) True where a grasp exists."""
     val: torch.Tensor
     """(S, N) True where a grasp is held out for validation."""
+    index: list[int]
+    """Position of each of the S sessions among all the run's sessions (all ranks')."""
+    fit_counts: list[int]
+    """Grasps of each of all the run's sessions that the losses fit (not held out)."""
+    val_counts: list[int]
+    """Held-out grasps of each of all the run's sessions."""
+
+    def images(self, batches: list[torch.Tensor]) -> Iterator[torch.Tensor]:
+        """(B, 2, S, S) network inputs of each index batch, in order."""
+        if isinstance(self.x, GraspImages):
+            yield from self.x.batches(batches)
+        else:
+            for idx in batches:
+                yield self.x[idx]
 
 
 def _check_sessions(sessions: Sequence[Session], cfg: ModelConfig) -> None:
@@ -206,7 +237,9 @@ def _check_sessions(sessions: Sequence[Session], cfg: ModelConfig) -> None:
             raise ModelInputError(f'session {s.name}: negative weights')
 
 
-def _units(sessions: Sequence[Session], cfg: ModelConfig) -> ModelConfig:
+def _units(
+    sessions: Sequence[Session], cfg: ModelConfig, cache: SessionCache | None = None
+) -> ModelConfig:
     """The model config with its units and ranges taken from the data (module docstring)."""
     depths = np.concatenate([s.depths_mm for s in sessions])
     weights = np.concatenate([s.weights_g for s in sessions])
@@ -216,7 +249,7 @@ def _units(sessions: Sequence[Session], cfg: ModelConfig) -> ModelConfig:
     if hi - lo < 1e-3:
         lo, hi = lo - 1.0, hi + 1.0
     level = np.concatenate(
-        [np.nanmedian(s.images_mm.reshape(len(s), -1), axis=1) for s in sessions]
+        [cache.levels(s) if cache else image_levels(s.images_mm) for s in sessions]
     )
     level = level[np.isfinite(level)]
     return replace(
@@ -242,18 +275,29 @@ def _region_mm(sessions: Sequence[Session], default: float) -> float:
     return side if math.isfinite(side) and side > 0 else default
 
 
-def _volumes(sessions: Sequence[Session], cfg: ModelConfig) -> list[FloatArray] | None:
-    """(N_s, 2K) raw volumes mm^3 per session, each with its own calibration (None: unused)."""
+def _volumes(
+    sessions: Sequence[Session], cfg: ModelConfig, run: TrainRun
+) -> tuple[list[FloatArray] | None, float]:
+    """Raw volumes (N_s, 2K) mm^3 of this rank's sessions and s_V of all the sessions'.
+
+    Each session's with its own calibration; (None, nan) where the model sees no volume.
+    """
     if not cfg.uses_volume:
-        return None
-    out = []
-    for s in sessions:
+        return None, math.nan
+    out = {}
+    for k in run.ranks.shard(len(sessions)):
+        s = sessions[k]
         assert s.calibration is not None  # _check_sessions
         try:
-            out.append(raw_volumes(s.images_mm, s.calibration, cfg))
+            if run.cache is not None:
+                out[k] = run.cache.volumes(s, cfg)
+            else:
+                out[k] = raw_volumes(s.images_mm, s.calibration, cfg)
         except ModelInputError as err:
             raise ModelInputError(f'session {s.name}: {err}') from err
-    return out
+    every = {k: v for part in run.ranks.gather(out) for k, v in part.items()}
+    scale = volume_scale(np.concatenate([every[k] for k in range(len(sessions))]), cfg.knots)
+    return list(out.values()), scale
 
 
 def _distinct(sessions: Sequence[Session]) -> tuple[CellCalibration, ...]:
@@ -267,18 +311,33 @@ def _tensors(
     volumes: list[FloatArray] | None,
     val_frac: float,
     gen: torch.Generator,
+    run: TrainRun,
 ) -> _Data:
-    n = max(len(s) for s in sessions)
-    shape = (len(sessions), n)
+    """The sessions of this rank as tensors; the validation grasps of all drawn in order."""
+    held_out = []
+    for s in sessions:
+        m = len(s)
+        held = round(val_frac * m) if m > 2 else 0
+        held_out.append(torch.randperm(m, generator=gen)[:held])
+    local = run.ranks.shard(len(sessions))
+    n = max(len(sessions[k]) for k in local)
+    shape = (len(local), n)
     depth, y, tau = (torch.zeros(shape, dtype=torch.float32) for _ in range(3))
     mask = torch.zeros(shape, dtype=torch.bool)
     val = torch.zeros(shape, dtype=torch.bool)
     xs, levels, sid, slot = [], [], [], []
-    for k, s in enumerate(sessions):
+    parts = []
+    for k, g in enumerate(local):
+        s = sessions[g]
         m = len(s)
-        x, level = preprocess(s.images_mm, cfg)
-        xs.append(x)
-        levels.append(level)
+        if run.cache is not None:
+            x_mm, med = run.cache.inputs(s, cfg)
+            parts.append(x_mm)
+            levels.append(surface_level(med, cfg))
+        else:
+            x, level = preprocess(s.images_mm, cfg)
+            xs.append(x)
+            levels.append(level)
         sid.append(torch.full((m,), k))
         slot.append(torch.arange(m))
         pad = n - m
@@ -287,13 +346,12 @@ def _tensors(
         t = (s.times_s - s.times_s[0]) / cfg.time_unit_s
         tau[k] = torch.from_numpy(np.pad(t, (0, pad), mode='edge'))
         mask[k, :m] = True
-        held = round(val_frac * m) if m > 2 else 0
-        val[k, torch.randperm(m, generator=gen)[:held]] = True
+        val[k, held_out[g]] = True
     vol = None
     if volumes is not None:
         vol = torch.from_numpy(np.concatenate(volumes) / cfg.volume_scale_mm3).float()
     return _Data(
-        torch.cat(xs),
+        GraspImages(parts) if run.cache is not None else torch.cat(xs),
         torch.cat(levels),
         vol,
         torch.cat(sid),
@@ -303,23 +361,51 @@ def _tensors(
         tau,
         mask,
         val,
+        local,
+        [len(s) - len(h) for s, h in zip(sessions, held_out, strict=True)],
+        [len(h) for h in held_out],
     )
 
 
 def _raw(
-    data: _Data,
-    cfg: ModelConfig,
-    idx: torch.Tensor,
-    extractor: FeatureCNN,
-    flip: torch.Generator | None = None,
+    data: _Data, cfg: ModelConfig, idx: torch.Tensor, extractor: nn.Module, x: torch.Tensor
 ) -> torch.Tensor:
-    """Raw features of the grasps idx (`inputs.assemble`); flip: augment the CNN's images."""
-    cnn = None
-    if cfg.uses_cnn:
-        x = data.x[idx]
-        cnn = extractor(_flip(x, flip) if flip is not None else x)
+    """Raw features of the grasps idx with network inputs x (`inputs.assemble`)."""
+    cnn = extractor(x) if cfg.uses_cnn else None
     vol = data.vol[idx] if data.vol is not None else None
     return assemble(cfg, cnn, data.level[idx], vol)
+
+
+class _Stage1Net(nn.Module):
+    """F and G_1: mu, sigma of grasps from their inputs and Trend IDs (what DDP wraps)."""
+
+    def __init__(self, cfg: ModelConfig, extractor: FeatureCNN, head: WeightHead) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.head = head
+        self.extractor = extractor if cfg.uses_cnn else None
+
+    def forward(
+        self, data: _Data, idx: torch.Tensor, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """G_1([raw; z]) at depths a of the grasps idx with (augmented) inputs x."""
+        f = _raw(data, self.cfg, idx, self.extractor or nn.Identity(), x)
+        out: tuple[torch.Tensor, torch.Tensor] = self.head(torch.cat([f, z], dim=1), a)
+        return out
+
+
+class _Stage2Net(nn.Module):
+    """G at precomputed interpolation weights (what DDP wraps in stage 2)."""
+
+    def __init__(self, head: WeightHead) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(
+        self, inputs: torch.Tensor, weights: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`WeightHead.at`."""
+        return self.head.at(inputs, weights)
 
 
 def gaussian_nll2(y: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -336,14 +422,43 @@ def _flip(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     return torch.where(fx[:, None, None, None], x.flip(3), x)
 
 
+def _stage1_batches(
+    order: torch.Tensor, data: _Data, tc: TrainConfig, ranks: Ranks
+) -> tuple[list[torch.Tensor], list[int]]:
+    """The minibatches of this rank in an epoch and each step's grasps over all ranks.
+
+    One process: batches of ``stage1_batch`` (a last one of fewer than 2 is dropped). Under
+    DDP every rank takes the same number of steps, ceil(fitted / stage1_batch) (at most
+    half the fewest grasps a rank has), its grasps split into that many near-equal batches.
+    """
+    if not ranks.distributed:
+        batches = [order[k : k + tc.stage1_batch] for k in range(0, len(order), tc.stage1_batch)]
+        batches = [b for b in batches if len(b) >= 2]
+        return batches, [len(b) for b in batches]
+    counts = [sum(data.fit_counts[r :: ranks.world]) for r in range(ranks.world)]
+    steps = max(1, min(math.ceil(sum(counts) / tc.stage1_batch), min(counts) // 2))
+    totals = [sum(c // steps + (j < c % steps) for c in counts) for j in range(steps)]
+    return list(torch.tensor_split(order, steps)), totals
+
+
 def _stage1(
-    data: _Data, cfg: ModelConfig, tc: TrainConfig, gen: torch.Generator, bar: tqdm
+    data: _Data,
+    cfg: ModelConfig,
+    tc: TrainConfig,
+    gen: torch.Generator,
+    bar: tqdm,
+    ranks: Ranks,
+    phase: Phase,
 ) -> tuple[FeatureCNN, WeightHead, torch.Tensor, int]:
     """F, G_1, the static session Trend IDs e_s (S, d) and the epoch kept (best validation)."""
     d = cfg.trend_dim
     extractor = FeatureCNN(cfg)
     head = WeightHead(cfg, cfg.feature_size + d)
-    emb = nn.Parameter(tc.z_noise_std * torch.randn(len(data.y), d, generator=gen))
+    every = tc.z_noise_std * torch.randn(len(data.fit_counts), d, generator=gen)
+    emb = nn.Parameter(every[data.index] if ranks.distributed else every)
+    if ranks.distributed:  # the ranks' augmentation and noise streams differ
+        gen.manual_seed(tc.seed * 7919 + ranks.rank + 1)
+    net = ranks.wrap(_Stage1Net(cfg, extractor, head))
     cnn_params = list(extractor.parameters()) if cfg.uses_cnn else []
     params: list[torch.Tensor] = [*cnn_params, *head.parameters()]
     groups: list[dict[str, Any]] = [{'params': params}, {'params': [emb], 'weight_decay': 0.0}]
@@ -352,30 +467,43 @@ def _stage1(
     a_all = data.depth[data.sid, data.slot]
     held = data.val[data.sid, data.slot]
     train_idx, val_idx = torch.nonzero(~held)[:, 0], torch.nonzero(held)[:, 0]
+    has_val = sum(data.val_counts) > 0
     best = (float('inf'), 0, copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)))
-    for epoch in range(tc.stage1_epochs):
+    first = 0
+    if phase.loop is not None:
+        first = _restore_stage1(phase.loop, extractor, head, emb, opt, gen)
+        best = phase.loop['best']
+        bar.update(first)
+    for epoch in range(first, tc.stage1_epochs):
         extractor.train()
         order = train_idx[torch.randperm(len(train_idx), generator=gen)]
-        for start in range(0, len(order), tc.stage1_batch):
-            idx = order[start : start + tc.stage1_batch]
-            if len(idx) < 2:
-                continue
-            f = _raw(data, cfg, idx, extractor, gen)
+        batches, totals = _stage1_batches(order, data, tc, ranks)
+        for idx, x, total in zip(batches, data.images(batches), totals, strict=True):
+            if cfg.uses_cnn:
+                x = _flip(x, gen)
             z = emb[data.sid[idx]]
             z = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
-            mu, sigma = head(torch.cat([f, z], dim=1), a_all[idx, None])
-            loss = gaussian_nll2(y_all[idx, None], mu, sigma).mean()
+            mu, sigma = net(data, idx, x, z, a_all[idx, None])
+            nll2 = gaussian_nll2(y_all[idx, None], mu, sigma)
+            loss = nll2.sum() / total if ranks.distributed else nll2.mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
         bar.update(1)
-        if len(val_idx):
+        ranks.same_buffers(extractor)
+        if has_val:
             extractor.eval()
             with torch.no_grad():
-                f = _raw(data, cfg, val_idx, extractor)
+                x_val = next(iter(data.images([val_idx]))) if len(val_idx) else None
+                f = _raw_or_empty(data, cfg, val_idx, extractor, x_val)
                 z = emb[data.sid[val_idx]]
                 mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
-                val = float(gaussian_nll2(y_all[val_idx, None], mu, sigma).mean())
+                nll2 = gaussian_nll2(y_all[val_idx, None], mu, sigma)
+                if ranks.distributed:
+                    total_nll2, count = ranks.sum(float(nll2.sum()), float(nll2.numel()))
+                    val = total_nll2 / count
+                else:
+                    val = float(nll2.mean())
             if val < best[0]:
                 best = (
                     val,
@@ -389,10 +517,43 @@ def _stage1(
         else:
             best = (float('nan'), epoch + 1, (extractor.state_dict(), head.state_dict(), emb.data))
             bar.set_postfix(stage=1, nll2=f'{loss.item():.3f}')
+        if phase.due(epoch + 1):
+            state = {'extractor': extractor.state_dict(), 'head': head.state_dict()}
+            state.update(emb=emb.data, opt=opt.state_dict(), gen=gen.get_state(), best=best)
+            phase.save(epoch + 1, state)
     extractor.load_state_dict(best[2][0])
     head.load_state_dict(best[2][1])
+    ranks.same_buffers(extractor)
     extractor.eval()
     return extractor, head, best[2][2].detach().clone(), best[1]
+
+
+def _restore_stage1(
+    loop: dict[str, Any],
+    extractor: nn.Module,
+    head: nn.Module,
+    emb: torch.Tensor,
+    opt: torch.optim.Optimizer,
+    gen: torch.Generator,
+) -> int:
+    """Load a stage-1 loop state (`resume`); the epoch to continue from."""
+    extractor.load_state_dict(loop['extractor'])
+    head.load_state_dict(loop['head'])
+    with torch.no_grad():
+        emb.copy_(loop['emb'])
+    opt.load_state_dict(loop['opt'])
+    gen.set_state(loop['gen'])
+    set_rng_states(loop['rng'])
+    return int(loop['epoch'])
+
+
+def _raw_or_empty(
+    data: _Data, cfg: ModelConfig, idx: torch.Tensor, extractor: nn.Module, x: torch.Tensor | None
+) -> torch.Tensor:
+    """`_raw`, or (0, Df) where idx is empty (a rank without validation grasps)."""
+    if x is None:
+        return torch.zeros(0, cfg.feature_size)
+    return _raw(data, cfg, idx, extractor, x)
 
 
 def _cosine(
@@ -405,13 +566,39 @@ def _cosine(
     )
 
 
-def _raw_features(extractor: FeatureCNN, data: _Data, cfg: ModelConfig) -> torch.Tensor:
-    """(T, Df) raw features of every grasp under the frozen F."""
-    with torch.no_grad():
-        idx = torch.arange(len(data.x))
-        return torch.cat(
-            [_raw(data, cfg, idx[k : k + 256], extractor) for k in range(0, len(idx), 256)]
-        )
+def _raw_features(
+    extractor: FeatureCNN,
+    data: _Data,
+    cfg: ModelConfig,
+    sessions: Sequence[Session],
+    run: TrainRun,
+) -> torch.Tensor:
+    """(T, Df) raw features of this rank's grasps under the frozen F (cached with a cache)."""
+
+    def compute() -> torch.Tensor:
+        with torch.no_grad():
+            idx = torch.arange(len(data.x))
+            batches = [idx[k : k + 256] for k in range(0, len(idx), 256)]
+            return torch.cat(
+                [
+                    _raw(data, cfg, b, extractor, x)
+                    for b, x in zip(batches, data.images(batches), strict=True)
+                ]
+            )
+
+    if run.cache is None:
+        return compute()
+    return run.cache.features([sessions[k] for k in data.index], extractor, cfg, compute)
+
+
+def _every_session(rows: torch.Tensor, data: _Data, ranks: Ranks) -> torch.Tensor:
+    """Per-grasp rows of this rank's sessions -> those of all sessions, in session order."""
+    if not ranks.distributed:
+        return rows
+    counts = data.mask.sum(1).tolist()
+    mine = dict(zip(data.index, rows.split(counts), strict=True))
+    every = {k: v for part in ranks.gather(mine) for k, v in part.items()}
+    return torch.cat([every[k] for k in range(len(data.fit_counts))])
 
 
 def _fold(head: WeightHead, mean: torch.Tensor, std: torch.Tensor) -> WeightHead:
@@ -436,8 +623,14 @@ def _stage2(
     tc: TrainConfig,
     gen: torch.Generator,
     bar: tqdm,
+    ranks: Ranks,
+    phase: Phase,
 ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
-    """Train G (in place) and the Trend states; z, zdot (S, N, d) and facts of the run."""
+    """Train G (in place) and the Trend states; z, zdot (S, N, d) and facts of the run.
+
+    Under DDP this rank's sessions' Trend states only; the losses, validation scores and
+    sigma_scale are those of all the ranks' grasps.
+    """
     n_sess, n = data.y.shape
     d, lc = cfg.trend_dim, cfg.trend_loss
     f = torch.zeros(n_sess, n, feats.shape[1])
@@ -449,6 +642,7 @@ def _stage2(
     v0_w = nn.Parameter(torch.zeros_like(emb))
     eps_w = nn.Parameter(torch.zeros(n_sess, max(n - 1, 0), d))
     trend = [z0, v0_w, eps_w]
+    net = ranks.wrap(_Stage2Net(head))
     opt = torch.optim.AdamW(
         [
             {'params': list(head.parameters()), 'lr': tc.head_lr},
@@ -461,8 +655,8 @@ def _stage2(
     interp = interp.reshape(-1, 1, cfg.knots)  # one depth per grasp
     y = data.y.reshape(-1, 1)
     fit = data.mask & ~data.val
-    total = float(fit.sum())
-    has_val = bool(data.val.any())
+    total = float(sum(data.fit_counts)) if ranks.distributed else float(fit.sum())
+    has_val = sum(data.val_counts) > 0
     cnn_noise = tc.cnn_noise_std if cfg.uses_cnn else 0.0
     k_cnn = cfg.feature_dim  # F(x) comes first in f (inputs.assemble)
 
@@ -475,13 +669,32 @@ def _stage2(
             if cnn_noise > 0:
                 extra = cnn_noise * torch.randn(f[..., :k_cnn].shape, generator=gen)
                 fn = torch.cat([fn[..., :k_cnn] + extra, fn[..., k_cnn:]], dim=-1)
-        mu, sigma = head.at(torch.cat([fn, zn], dim=-1).reshape(-1, f.shape[-1] + d), interp)
+        mu, sigma = net(torch.cat([fn, zn], dim=-1).reshape(-1, f.shape[-1] + d), interp)
         r = ((y - mu) / sigma).reshape(n_sess, n)
         return z, v, gaussian_nll2(y, mu, sigma).reshape(n_sess, n), r
 
+    def mean_over_ranks(values: torch.Tensor) -> float:
+        if not ranks.distributed:
+            return float(values.mean())
+        total_v, count = ranks.sum(float(values.sum()), float(values.numel()))
+        return total_v / count
+
     best = (float('inf'), 0, copy.deepcopy((head.state_dict(), [t.data for t in trend])))
     facts = {'stage2_loss': float('nan')}
-    for epoch in range(tc.stage2_epochs):
+    first = 0
+    if phase.loop is not None:
+        loop = phase.loop
+        head.load_state_dict(loop['head'])
+        with torch.no_grad():
+            for t, value in zip(trend, loop['trend'], strict=True):
+                t.copy_(value)
+        opt.load_state_dict(loop['opt'])
+        sched.load_state_dict(loop['sched'])
+        gen.set_state(loop['gen'])
+        set_rng_states(loop['rng'])
+        best, facts, first = loop['best'], loop['facts'], int(loop['epoch'])
+        bar.update(first)
+    for epoch in range(first, tc.stage2_epochs):
         z, v, nll2, _ = forward(True)
         l_eps, l_v, l_p = prior_terms(z, v, eps_scale * eps_w, dt, data.mask[:, 1:], lc)
         l_obs = (nll2 * fit).sum()
@@ -491,11 +704,11 @@ def _stage2(
         opt.step()
         sched.step()
         bar.update(1)
-        facts['stage2_loss'] = float(loss.detach())
+        facts['stage2_loss'] = ranks.sum(float(loss.detach()))[0]
         last = epoch + 1 == tc.stage2_epochs
         if has_val and ((epoch + 1) % tc.val_every == 0 or last):
             with torch.no_grad():
-                val = float(forward(False)[2][data.val].mean())
+                val = mean_over_ranks(forward(False)[2][data.val])
             if val < best[0]:
                 best = (
                     val,
@@ -508,12 +721,16 @@ def _stage2(
                 break
         elif not has_val:
             best = (float('nan'), epoch + 1, (head.state_dict(), [t.data for t in trend]))
+        if phase.due(epoch + 1):
+            state = {'head': head.state_dict(), 'trend': [t.data for t in trend]}
+            state.update(opt=opt.state_dict(), sched=sched.state_dict(), gen=gen.get_state())
+            phase.save(epoch + 1, {**state, 'best': best, 'facts': dict(facts)})
     head.load_state_dict(best[2][0])
     with torch.no_grad():
         for t, value in zip(trend, best[2][1], strict=True):
             t.copy_(value)
         z, v, _, r = forward(False)
-    scale = float(torch.sqrt((r[data.val] ** 2).mean())) if has_val else 1.0
+    scale = math.sqrt(mean_over_ranks(r[data.val] ** 2)) if has_val else 1.0
     facts.update(stage2_best_epoch=float(best[1]), stage2_val_nll2=best[0], sigma_scale=scale)
     return z, v, facts
 
@@ -561,8 +778,12 @@ def train_model(
     *,
     base: GraspModel | None = None,
     progress: bool = False,
+    run: TrainRun | None = None,
 ) -> GraspModel:
     """Train F (stage 1) and G with the sessions' Trend trajectories (stage 2).
+
+    ``run``: the on-disk cache the sessions come from, training checkpoints, the ranks of a
+    torchrun training (`TrainRun`; default: in memory, no checkpoints, one process).
 
     ``base``: reuse its frozen F, units and feature normalisation and skip stage 1 (e.g. a
     no-trend model, ``trend_dim = 0``, over the same features); G then starts fresh. Inputs
@@ -575,11 +796,11 @@ def train_model(
         if base is None:
             from trendid_ros.core.model.select_inputs import select_and_train
 
-            return select_and_train(sessions, tc, progress=progress)
+            return select_and_train(sessions, tc, progress=progress, run=run)
         tc = replace(tc, cnn_noise_std=base.info.get('cnn_noise_std', tc.cnn_noise_std))
     start = time.perf_counter()
-    first = stage1(sessions, tc, base=base, progress=progress)
-    model = stage2(sessions, tc, first, progress=progress)
+    first = stage1(sessions, tc, base=base, progress=progress, run=run)
+    model = stage2(sessions, tc, first, progress=progress, run=run)
     model.info['seconds'] = time.perf_counter() - start
     return model
 
@@ -590,70 +811,124 @@ def stage1(
     *,
     base: GraspModel | None = None,
     progress: bool = False,
+    run: TrainRun | None = None,
 ) -> Stage1:
     """Units, tensors and stage 1 of `train_model` (over a base: its F, no training)."""
+    run = run or TrainRun()
     _check_sessions(sessions, base.config if base is not None else tc.model)
     gen = torch.Generator().manual_seed(tc.seed)
     torch.manual_seed(tc.seed)
     if base is None:
-        cfg = _units(sessions, tc.model)
-        volumes = _volumes(sessions, cfg)
+        cfg = _units(sessions, tc.model, run.cache)
+        volumes, scale = _volumes(sessions, cfg, run)
         if volumes is not None:
-            cfg = replace(cfg, volume_scale_mm3=volume_scale(np.concatenate(volumes), cfg.knots))
+            cfg = replace(cfg, volume_scale_mm3=scale)
     else:
         cfg = replace(
             tc.model,
             **{k: getattr(base.config, k) for k in _BASE_FIELDS},
         )
-        volumes = _volumes(sessions, cfg)
-    data = _tensors(sessions, cfg, volumes, tc.val_frac, gen)
+        volumes, _ = _volumes(sessions, cfg, run)
+    data = _tensors(sessions, cfg, volumes, tc.val_frac, gen, run)
     d = cfg.trend_dim
     epochs1 = 0
+    phase = run.checkpoint.begin() if base is None else None
     with tqdm(
         total=0 if base else tc.stage1_epochs,
         desc='train stage 1',
         unit='epoch',
-        disable=not progress or base is not None,
+        disable=not progress or base is not None or not run.ranks.main,
     ) as bar:
-        if base is None:
-            extractor, head1, emb, epochs1 = _stage1(data, cfg, tc, gen, bar)
-            raw = _raw_features(extractor, data, cfg)
-            mean, std = raw.mean(0), torch.maximum(raw.std(0), feature_std_floor(cfg))
+        if phase is not None and phase.result is not None:
+            extractor, head, emb, mean, std, epochs1 = _stage1_result(phase.result, cfg, gen)
+            raw = _raw_features(extractor, data, cfg, sessions, run)
+        elif base is None:
+            assert phase is not None
+            extractor, head1, emb, epochs1 = _stage1(data, cfg, tc, gen, bar, run.ranks, phase)
+            raw = _raw_features(extractor, data, cfg, sessions, run)
+            every = _every_session(raw, data, run.ranks)
+            mean, std = every.mean(0), torch.maximum(every.std(0), feature_std_floor(cfg))
             head = _fold(head1, mean, std)
+            phase.end(
+                {
+                    'extractor': extractor.state_dict(),
+                    'head': head.state_dict(),
+                    'emb': emb,
+                    'mean': mean,
+                    'std': std,
+                    'epochs': epochs1,
+                    'gen': gen.get_state(),
+                }
+            )
         else:
             extractor = copy.deepcopy(base.extractor)
             mean, std = base.feature_mean, base.feature_std
-            raw = _raw_features(extractor, data, cfg)
+            raw = _raw_features(extractor, data, cfg, sessions, run)
             head = WeightHead(cfg, cfg.feature_size + d)
-            emb = tc.z_noise_std * torch.randn(len(sessions), d, generator=gen)
+            every_emb = tc.z_noise_std * torch.randn(len(sessions), d, generator=gen)
+            emb = every_emb[data.index] if run.ranks.distributed else every_emb
     feats = (raw - mean) / std
     return Stage1(cfg, data, extractor, head, emb, mean, std, feats, epochs1, gen.get_state())
 
 
+def _stage1_result(
+    result: dict[str, Any], cfg: ModelConfig, gen: torch.Generator
+) -> tuple[FeatureCNN, WeightHead, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """F, G, e_s, mean, std and epoch of a recorded stage 1 (`resume`); sets gen's state."""
+    extractor = FeatureCNN(cfg)
+    extractor.load_state_dict(result['extractor'])
+    extractor.eval()
+    head = WeightHead(cfg, cfg.feature_size + cfg.trend_dim)
+    head.load_state_dict(result['head'])
+    gen.set_state(result['gen'])
+    return extractor, head, result['emb'], result['mean'], result['std'], int(result['epochs'])
+
+
 def stage2(
-    sessions: Sequence[Session], tc: TrainConfig, first: Stage1, *, progress: bool = False
+    sessions: Sequence[Session],
+    tc: TrainConfig,
+    first: Stage1,
+    *,
+    progress: bool = False,
+    run: TrainRun | None = None,
 ) -> GraspModel:
-    """Stage 2 of `train_model` from a stage 1 (left unchanged: it can start several)."""
+    """Stage 2 of `train_model` from a stage 1 (left unchanged: it can start several).
+
+    Under DDP every rank returns the whole model (the ranks' Trend trajectories gathered).
+    """
+    run = run or TrainRun()
     start = time.perf_counter()
     cfg, d = first.cfg, first.cfg.trend_dim
     gen = torch.Generator()
     gen.set_state(first.gen_state)
     head = copy.deepcopy(first.head)
     head.train()
-    with tqdm(
-        total=tc.stage2_epochs, desc='train stage 2', unit='epoch', disable=not progress
-    ) as bar:
-        z, v, facts = _stage2(first.feats, first.data, head, first.emb, cfg, tc, gen, bar)
+    phase = run.checkpoint.begin()
+    if phase.result is not None:
+        head.load_state_dict(phase.result['head'])
+        z, v, facts = phase.result['z'], phase.result['v'], phase.result['facts']
+    else:
+        with tqdm(
+            total=tc.stage2_epochs,
+            desc='train stage 2',
+            unit='epoch',
+            disable=not progress or not run.ranks.main,
+        ) as bar:
+            z, v, facts = _stage2(
+                first.feats, first.data, head, first.emb, cfg, tc, gen, bar, run.ranks, phase
+            )
+        phase.end({'head': head.state_dict(), 'z': z, 'v': v, 'facts': facts})
     cfg = replace(cfg, sigma_scale=facts['sigma_scale'])
     calibrated = WeightHead(cfg, cfg.feature_size + d)
     calibrated.load_state_dict(head.state_dict())
     states = torch.cat([z, v], dim=-1)
+    mine = {g: states[k, : len(sessions[g])].numpy() for k, g in enumerate(first.data.index)}
+    every = {k: a for part in run.ranks.gather(mine) for k, a in part.items()}
     trained = tuple(
-        TrainedTrend(
-            s.name, readonly(s.times_s), readonly(states[k, : len(s)].numpy()), s.calibration
-        )
+        TrainedTrend(s.name, readonly(s.times_s), readonly(every[k]), s.calibration)
         for k, s in enumerate(sessions)
     )
+    starts = torch.from_numpy(np.stack([every[k][0] for k in range(len(sessions))]))
     info = {
         'seconds': time.perf_counter() - start,
         'samples': float(sum(len(s) for s in sessions)),
@@ -669,7 +944,7 @@ def stage2(
         calibrated,
         first.mean,
         first.std,
-        _population_prior(states[:, 0], tc.prior_ridge),
+        _population_prior(starts, tc.prior_ridge),
         trained,
         info,
         _distinct(sessions),

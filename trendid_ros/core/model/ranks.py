@@ -1,0 +1,120 @@
+"""The processes of one training run (torch.distributed) and what training asks of them.
+
+One process (`SINGLE`) is the plain run. Under ``torchrun`` (`from_env`: ``WORLD_SIZE`` > 1)
+rank r of W owns the sessions k with k mod W = r (`Ranks.shard`): their images, their
+Trend parameters (stage 1's e_s, stage 2's Z_0 and eps) and their optimiser state live on
+that rank only. F and G are replicated and wrapped in DistributedDataParallel (`Ranks.wrap`)
+with a gradient hook that sums the ranks' gradients, so each rank's loss is its share of
+the one-process loss (sums over its grasps / the global count) and both F, G and the Trend
+parameters see the one-process gradient. Backend (`backend`): ``gloo``, and ``nccl`` for CUDA
+tensors where CUDA is available (``cpu:gloo,cuda:nccl``); training's tensors are on the CPU
+today, so its collectives take gloo (docs/INTERFACE.md).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any, TypeVar
+
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+
+T = TypeVar('T')
+
+
+def _sum_hook(state: object, bucket: dist.GradBucket) -> torch.futures.Future[torch.Tensor]:
+    """DDP communication hook: the sum (not the mean) of the ranks' gradients."""
+    work = dist.all_reduce(bucket.buffer(), async_op=True)
+    assert work is not None
+    return work.get_future().then(lambda f: f.value()[0])
+
+
+@dataclass(frozen=True)
+class Ranks:
+    """Rank and world size of this process (module docstring)."""
+
+    rank: int = 0
+    """This process's rank, 0 .. world - 1 (rank 0 writes files and prints)."""
+    world: int = 1
+    """Processes in the run (1: no torch.distributed)."""
+
+    @property
+    def distributed(self) -> bool:
+        """True under torch.distributed with more than one process."""
+        return self.world > 1
+
+    @property
+    def main(self) -> bool:
+        """True on rank 0."""
+        return self.rank == 0
+
+    def shard(self, n: int) -> list[int]:
+        """Positions of the sessions of n that this rank owns: r, r + W, ..."""
+        return list(range(self.rank, n, self.world))
+
+    def owner(self, k: int) -> int:
+        """Rank that owns session k."""
+        return k % self.world
+
+    def gather(self, obj: T) -> list[T]:
+        """Every rank's ``obj``, by rank (all ranks get the list)."""
+        if not self.distributed:
+            return [obj]
+        out: list[Any] = [None] * self.world
+        dist.all_gather_object(out, obj)
+        return out
+
+    def sum(self, *values: float) -> list[float]:
+        """Sums over the ranks of each value (float64)."""
+        if not self.distributed:
+            return list(values)
+        t = torch.tensor(values, dtype=torch.float64)
+        dist.all_reduce(t)
+        return [float(v) for v in t]
+
+    def same_buffers(self, module: nn.Module) -> None:
+        """Give every rank rank 0's buffers of ``module`` (BatchNorm running statistics)."""
+        if self.distributed:
+            for b in module.buffers():
+                dist.broadcast(b, 0)
+
+    def wrap(self, module: nn.Module) -> nn.Module:
+        """DDP around ``module`` with gradients summed over the ranks; itself in one process."""
+        if not self.distributed:
+            return module
+        ddp = DistributedDataParallel(module, broadcast_buffers=True)
+        ddp.register_comm_hook(None, _sum_hook)
+        return ddp
+
+
+SINGLE = Ranks()
+"""One process."""
+
+
+def backend() -> str:
+    """``cpu:gloo,cuda:nccl`` where CUDA is available (each tensor's device picks), else gloo."""
+    return 'cpu:gloo,cuda:nccl' if torch.cuda.is_available() else 'gloo'
+
+
+def from_env(timeout_s: float = 600.0) -> Ranks:
+    """The ranks torchrun describes (``RANK``, ``WORLD_SIZE``; init from ``MASTER_*``).
+
+    Initialises the default process group (`backend`) where ``WORLD_SIZE`` > 1; `SINGLE`
+    otherwise.
+    """
+    world = int(os.environ.get('WORLD_SIZE', '1'))
+    if world <= 1:
+        return SINGLE
+    if not dist.is_initialized():
+        dist.init_process_group(backend(), timeout=timedelta(seconds=timeout_s))
+    return Ranks(dist.get_rank(), dist.get_world_size())
+
+
+def close(ranks: Ranks) -> None:
+    """Leave the process group (after a run under torchrun)."""
+    if ranks.distributed and dist.is_initialized():
+        dist.destroy_process_group()
