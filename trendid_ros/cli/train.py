@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
+from collections.abc import Iterable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,8 +19,12 @@ from trendid_ros.cli.errors import failed
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
 from trendid_ros.core.model.config import INPUT_CHOICES
+from trendid_ros.core.model.data_cache import SessionCache, session_key
 from trendid_ros.core.model.errors import ModelInputError
+from trendid_ros.core.model.ranks import Ranks, close, from_env
+from trendid_ros.core.model.resume import Checkpointer, run_key
 from trendid_ros.core.model.select_inputs import unpickable
+from trendid_ros.core.model.training import TrainRun
 from trendid_ros.core.roi import Roi
 from trendid_ros.core.scale import SettleConfigError
 from trendid_ros.core.session import Session
@@ -146,6 +152,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
         'chooses)',
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument(
+        '--cache-dir',
+        type=Path,
+        metavar='DIR',
+        help='keep what training needs of each session on disk under DIR (its images, network '
+        'inputs, footprint volumes and stage-2 features, keyed by the content and the '
+        'preprocessing: a re-run reuses them) and train from memory maps of it, one session in '
+        'memory at a time while they are read (default: everything in memory)',
+    )
+    parser.add_argument(
+        '--checkpoint-every',
+        type=int,
+        default=0,
+        metavar='N',
+        help='write a training checkpoint (OUT.train-checkpoint) every N epochs of each stage '
+        'and after each; removed once OUT is written (default 0: none)',
+    )
+    parser.add_argument(
+        '--resume',
+        action='store_true',
+        help='continue from OUT.train-checkpoint where a killed run with the same sessions and '
+        'options left it (no checkpoint there: start afresh)',
+    )
     bag_topics.configure(parser)
     scale_options.configure(parser)
 
@@ -158,8 +187,10 @@ def _bag_paths(root: Path) -> list[Path]:
     return dirs + loose
 
 
-def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool) -> list[Session]:
-    """The sessions of every usable bag under root; the others reported and skipped.
+def _read_bags(
+    root: Path, topics: TopicConfig, config: ReadConfig, strict: bool
+) -> Iterator[Session]:
+    """The sessions of every usable bag under root, one at a time; the others reported.
 
     A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
     grasp. ``strict``: the first unusable bag is an error instead. A summary line ends it.
@@ -172,7 +203,7 @@ def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool
             f'{root}: no rosbag2 bags under it (directories with metadata.yaml, '
             '.mcap or .db3 files)'
         )
-    sessions = []
+    used = grasps = 0
     skipped: list[str] = []
     for path in paths:
         try:
@@ -186,16 +217,16 @@ def _read_bags(root: Path, topics: TopicConfig, config: ReadConfig, strict: bool
             print(f'skipped: {err}', file=sys.stderr)
             skipped.append(str(err))
             continue
-        sessions.append(result.session)
-    grasps = sum(len(s) for s in sessions)
+        used += 1
+        grasps += len(result.session)
+        yield result.session
     print(
-        f'{root}: {len(sessions)} of {len(paths)} bags used ({grasps} labelled grasps), '
+        f'{root}: {used} of {len(paths)} bags used ({grasps} labelled grasps), '
         f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
         file=sys.stderr,
     )
-    if not sessions:
+    if not used:
         raise BagError(f'{root}: none of its {len(paths)} bags can be used (above)')
-    return sessions
 
 
 def give_calibration(sessions: list[Session], cal: CellCalibration) -> int:
@@ -218,39 +249,92 @@ def state_mm_per_px(sessions: list[Session], mm_per_px: float) -> None:
             )
 
 
+def _prepared(
+    sessions: Iterable[Session], args: argparse.Namespace, verbose: bool
+) -> Iterator[Session]:
+    """The sessions, given --calibration where they record none, and --mm-per-px."""
+    calibration = load_calibration(args.calibration) if args.calibration is not None else None
+    mm_per_px = args.mm_per_px
+    if mm_per_px is None and calibration is not None:
+        mm_per_px = calibration.mm_per_px
+    given = count = 0
+    for s in sessions:
+        if calibration is not None:
+            given += give_calibration([s], calibration)
+        if mm_per_px is not None:
+            state_mm_per_px([s], mm_per_px)
+        count += 1
+        yield s
+    if calibration is not None and verbose:
+        print(
+            f'trendid train: {given} of {count} sessions calibrated by {args.calibration}',
+            file=sys.stderr,
+        )
+
+
+def _sessions(args: argparse.Namespace) -> Iterator[Session]:
+    """The training sessions the arguments name, one at a time (bags are read per session)."""
+    if args.sim:
+        sim = SimConfig(
+            seed=args.seed,
+            sessions_per_material=args.sessions,
+            grasps_per_session=args.grasps,
+        )
+        yield from generate_dataset(sim)
+        return
+    config = ReadConfig(
+        roi=args.roi,
+        scale_mode=args.scale_mode,
+        settle=scale_options.settle_config(args),
+    )
+    yield from _read_bags(args.bags, bag_topics.topic_config(args), config, args.strict)
+
+
+def _load(args: argparse.Namespace, ranks: Ranks) -> tuple[list[Session], SessionCache | None]:
+    """The sessions (read back from the cache with --cache-dir) and the cache.
+
+    Under torchrun rank 0 reads the sources and fills the cache; the other ranks open the
+    same entries by their keys (without --cache-dir every rank reads the sources).
+    """
+    if args.cache_dir is None:
+        sessions = list(_prepared(_sessions(args), args, ranks.main))
+        cache = None
+    else:
+        cache = SessionCache(args.cache_dir)
+        sessions = cache.add_all(_prepared(_sessions(args), args, True)) if ranks.main else []
+        keys = ranks.gather([cache.key(s) for s in sessions])[0]
+        if not ranks.main:
+            sessions = cache.open(keys)
+        if ranks.main:
+            print(
+                f'trendid train: {len(sessions)} sessions in the cache {args.cache_dir} '
+                f'({cache.reused} reused, {len(sessions) - cache.reused} written)',
+                file=sys.stderr,
+            )
+    return sessions, cache
+
+
+def checkpoint_path(out: Path) -> Path:
+    """Where `trendid train --out OUT` keeps its training checkpoint: OUT.train-checkpoint."""
+    return out.with_name(out.name + '.train-checkpoint')
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
     if args.threads > 0:
         torch.set_num_threads(args.threads)
+    ranks = from_env()
+    try:
+        return _run(args, ranks)
+    finally:
+        close(ranks)
+
+
+def _run(args: argparse.Namespace, ranks: Ranks) -> int:
     with failed(
         BagError, ModelError, SimConfigError, SettleConfigError, CalibrationError, OSError
     ):
-        if args.sim:
-            sim = SimConfig(
-                seed=args.seed,
-                sessions_per_material=args.sessions,
-                grasps_per_session=args.grasps,
-            )
-            sessions = generate_dataset(sim)
-        else:
-            config = ReadConfig(
-                roi=args.roi,
-                scale_mode=args.scale_mode,
-                settle=scale_options.settle_config(args),
-            )
-            sessions = _read_bags(args.bags, bag_topics.topic_config(args), config, args.strict)
-        if args.calibration is not None:
-            calibrated = give_calibration(sessions, load_calibration(args.calibration))
-            print(
-                f'trendid train: {calibrated} of {len(sessions)} sessions calibrated by '
-                f'{args.calibration}',
-                file=sys.stderr,
-            )
-        mm_per_px = args.mm_per_px
-        if mm_per_px is None and args.calibration is not None:
-            mm_per_px = load_calibration(args.calibration).mm_per_px
-        if mm_per_px is not None:
-            state_mm_per_px(sessions, mm_per_px)
+        sessions, cache = _load(args, ranks)
         cfg = replace(
             _TRAIN,
             model=replace(_TRAIN.model, trend_dim=args.trend_dim, inputs=args.inputs),
@@ -262,10 +346,35 @@ def run(args: argparse.Namespace) -> int:
             cfg = cfg.quick()
         base = GraspModel.load(args.base) if args.base is not None else None
         fixed = unpickable(sessions, cfg.selection) if cfg.model.inputs == 'auto' else None
-        if base is None and fixed is not None:
+        if base is None and fixed is not None and ranks.main:
             print(f'trendid train: {fixed[1]}', file=sys.stderr)
-        model = train_model(sessions, cfg, base=base, progress=not args.no_progress)
-        model.save(args.out)
+        checkpoint = Checkpointer()
+        if args.checkpoint_every or args.resume:
+            keys = [cache.key(s) if cache else session_key(s) for s in sessions]
+            base_key = hashlib.sha256(args.base.read_bytes()).hexdigest() if base else ''
+            checkpoint = Checkpointer(
+                checkpoint_path(args.out),
+                args.checkpoint_every,
+                run_key(keys, cfg, ranks.world, base_key),
+                ranks,
+                resume=args.resume,
+            )
+            if args.resume and ranks.main:
+                print(
+                    f'trendid train: resumed from {checkpoint.resumed_from}'
+                    if checkpoint.resumed_from
+                    else f'trendid train: no {checkpoint.path} to resume from: starting afresh',
+                    file=sys.stderr,
+                )
+        run = TrainRun(cache, checkpoint, ranks)
+        model = train_model(
+            sessions, cfg, base=base, progress=not args.no_progress and ranks.main, run=run
+        )
+        if ranks.main:
+            model.save(args.out)
+            checkpoint.remove()
+    if not ranks.main:
+        return 0
     info = model.info
     if model.selection is not None:
         print(model.selection.summary())
@@ -277,8 +386,9 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     region = f', region {model.config.region_mm:g} mm' if model.config.region_mm else ''
+    procs = f' by {ranks.world} processes' if ranks.distributed else ''
     print(
-        f'trained on {int(info["samples"])} grasps of {len(sessions)} sessions in '
+        f'trained on {int(info["samples"])} grasps of {len(sessions)} sessions{procs} in '
         f'{info["seconds"]:.1f} s ({sessions[0].images_mm.shape[2]} x '
         f'{sessions[0].images_mm.shape[1]} px images{region}); wrote {args.out}'
     )

@@ -166,6 +166,18 @@ class SessionCache:
         """`add` each session as it comes (one in memory at a time); those read back."""
         return [self.add(s) for s in sessions]
 
+    def open(self, keys: Sequence[str]) -> list[Session]:
+        """The sessions of entries written before (by `add`, e.g. another process's)."""
+        out = []
+        for key in keys:
+            entry = self.root / 'sessions' / key
+            if not (entry / 'meta.json').is_file():
+                raise ModelInputError(f'cache {self.root}: no entry {key}')
+            s = self._read(entry)
+            self._keys[s.name] = key
+            out.append(s)
+        return out
+
     @staticmethod
     def _read(entry: Path) -> Session:
         meta = json.loads((entry / 'meta.json').read_text())

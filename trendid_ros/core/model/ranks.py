@@ -33,6 +33,14 @@ def _sum_hook(state: object, bucket: dist.GradBucket) -> torch.futures.Future[to
     return work.get_future().then(lambda f: f.value()[0])
 
 
+# DDP checks the hook's annotations as objects (this module's are strings)
+_sum_hook.__annotations__ = {
+    'state': object,
+    'bucket': dist.GradBucket,
+    'return': torch.futures.Future[torch.Tensor],
+}
+
+
 @dataclass(frozen=True)
 class Ranks:
     """Rank and world size of this process (module docstring)."""
@@ -86,7 +94,7 @@ class Ranks:
         """DDP around ``module`` with gradients summed over the ranks; itself in one process."""
         if not self.distributed:
             return module
-        ddp = DistributedDataParallel(module, broadcast_buffers=True)
+        ddp = DistributedDataParallel(module)  # rank 0's buffers at every forward
         ddp.register_comm_hook(None, _sum_hook)
         return ddp
 

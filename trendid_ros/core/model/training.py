@@ -207,6 +207,10 @@ class _Data:
     """Grasps of each of all the run's sessions that the losses fit (not held out)."""
     val_counts: list[int]
     """Held-out grasps of each of all the run's sessions."""
+    held_all: torch.Tensor
+    """(T_all,) True where a grasp of all the run's sessions (in order) is held out."""
+    local_of: torch.Tensor
+    """(T_all,) position of each grasp of all the sessions among this rank's, -1: another's."""
 
     def images(self, batches: list[torch.Tensor]) -> Iterator[torch.Tensor]:
         """(B, 2, S, S) network inputs of each index batch, in order."""
@@ -364,7 +368,25 @@ def _tensors(
         local,
         [len(s) - len(h) for s, h in zip(sessions, held_out, strict=True)],
         [len(h) for h in held_out],
+        torch.cat(
+            [
+                torch.zeros(len(s), dtype=torch.bool).index_fill_(0, h, True)
+                for s, h in zip(sessions, held_out, strict=True)
+            ]
+        ),
+        _local_of([len(s) for s in sessions], local),
     )
+
+
+def _local_of(lengths: list[int], local: list[int]) -> torch.Tensor:
+    """(T_all,) position of each grasp among the grasps of the sessions ``local``, else -1."""
+    out = torch.full((sum(lengths),), -1, dtype=torch.long)
+    starts = np.cumsum([0, *lengths])
+    at = 0
+    for g in local:
+        out[starts[g] : starts[g + 1]] = torch.arange(at, at + lengths[g])
+        at += lengths[g]
+    return out
 
 
 def _raw(
@@ -414,31 +436,43 @@ def gaussian_nll2(y: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> tor
     return r * r + 2.0 * torch.log(sigma) + LOG_2PI
 
 
-def _flip(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Flip each image along y and/or x with probability 1/2 each."""
-    fy = torch.rand(len(x), generator=gen) < 0.5
-    fx = torch.rand(len(x), generator=gen) < 0.5
+def _flips(n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which of n images to flip along y and which along x (probability 1/2 each)."""
+    fy = torch.rand(n, generator=gen) < 0.5
+    fx = torch.rand(n, generator=gen) < 0.5
+    return fy, fx
+
+
+def _apply_flips(x: torch.Tensor, fy: torch.Tensor, fx: torch.Tensor) -> torch.Tensor:
+    """The images x flipped along y where fy and along x where fx."""
     x = torch.where(fy[:, None, None, None], x.flip(2), x)
     return torch.where(fx[:, None, None, None], x.flip(3), x)
 
 
-def _stage1_batches(
+def _steps(
     order: torch.Tensor, data: _Data, tc: TrainConfig, ranks: Ranks
-) -> tuple[list[torch.Tensor], list[int]]:
-    """The minibatches of this rank in an epoch and each step's grasps over all ranks.
+) -> list[tuple[int, torch.Tensor, torch.Tensor | None]]:
+    """Stage 1's minibatches of an epoch: (size, this rank's grasps, which of the batch).
 
-    One process: batches of ``stage1_batch`` (a last one of fewer than 2 is dropped). Under
-    DDP every rank takes the same number of steps, ceil(fitted / stage1_batch) (at most
-    half the fewest grasps a rank has), its grasps split into that many near-equal batches.
+    The batches are those of one process (``stage1_batch`` grasps of the permutation of all
+    fitted grasps, a last one of fewer than 2 dropped); each rank takes its sessions' grasps
+    of each (``which``: their positions in the batch; None: all, one process). A rank with
+    none in a batch takes one of its grasps at weight 0 (``which`` empty) so that it still
+    joins the step's gradient sum.
     """
-    if not ranks.distributed:
-        batches = [order[k : k + tc.stage1_batch] for k in range(0, len(order), tc.stage1_batch)]
-        batches = [b for b in batches if len(b) >= 2]
-        return batches, [len(b) for b in batches]
-    counts = [sum(data.fit_counts[r :: ranks.world]) for r in range(ranks.world)]
-    steps = max(1, min(math.ceil(sum(counts) / tc.stage1_batch), min(counts) // 2))
-    totals = [sum(c // steps + (j < c % steps) for c in counts) for j in range(steps)]
-    return list(torch.tensor_split(order, steps)), totals
+    out: list[tuple[int, torch.Tensor, torch.Tensor | None]] = []
+    for k in range(0, len(order), tc.stage1_batch):
+        batch = order[k : k + tc.stage1_batch]
+        if len(batch) < 2:
+            continue
+        if not ranks.distributed:
+            out.append((len(batch), batch, None))
+            continue
+        local = data.local_of[batch]
+        which = torch.nonzero(local >= 0)[:, 0]
+        idx = local[which] if len(which) else data.local_of[data.local_of >= 0][:1]
+        out.append((len(batch), idx, which))
+    return out
 
 
 def _stage1(
@@ -456,8 +490,6 @@ def _stage1(
     head = WeightHead(cfg, cfg.feature_size + d)
     every = tc.z_noise_std * torch.randn(len(data.fit_counts), d, generator=gen)
     emb = nn.Parameter(every[data.index] if ranks.distributed else every)
-    if ranks.distributed:  # the ranks' augmentation and noise streams differ
-        gen.manual_seed(tc.seed * 7919 + ranks.rank + 1)
     net = ranks.wrap(_Stage1Net(cfg, extractor, head))
     cnn_params = list(extractor.parameters()) if cfg.uses_cnn else []
     params: list[torch.Tensor] = [*cnn_params, *head.parameters()]
@@ -467,6 +499,8 @@ def _stage1(
     a_all = data.depth[data.sid, data.slot]
     held = data.val[data.sid, data.slot]
     train_idx, val_idx = torch.nonzero(~held)[:, 0], torch.nonzero(held)[:, 0]
+    if ranks.distributed:  # every rank draws the one-process permutation of all grasps
+        train_idx = torch.nonzero(~data.held_all)[:, 0]
     has_val = sum(data.val_counts) > 0
     best = (float('inf'), 0, copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)))
     first = 0
@@ -477,15 +511,25 @@ def _stage1(
     for epoch in range(first, tc.stage1_epochs):
         extractor.train()
         order = train_idx[torch.randperm(len(train_idx), generator=gen)]
-        batches, totals = _stage1_batches(order, data, tc, ranks)
-        for idx, x, total in zip(batches, data.images(batches), totals, strict=True):
-            if cfg.uses_cnn:
-                x = _flip(x, gen)
-            z = emb[data.sid[idx]]
-            z = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
+        steps = _steps(order, data, tc, ranks)
+        images = data.images([idx for _, idx, _ in steps])
+        for (n, idx, which), x in zip(steps, images, strict=True):
+            # the draws of the whole batch, as one process makes them; this rank's part
+            flips = _flips(n, gen) if cfg.uses_cnn else None
+            noise = tc.z_noise_std * torch.randn((n, d), generator=gen)
+            if which is not None:
+                noise = noise[which] if len(which) else torch.zeros(1, d)
+                if flips is not None:
+                    flips = tuple(f[which] if len(which) else f[:0].new_zeros(1) for f in flips)
+            if flips is not None:
+                x = _apply_flips(x, *flips)
+            z = emb[data.sid[idx]] + noise
             mu, sigma = net(data, idx, x, z, a_all[idx, None])
             nll2 = gaussian_nll2(y_all[idx, None], mu, sigma)
-            loss = nll2.sum() / total if ranks.distributed else nll2.mean()
+            if which is None:
+                loss = nll2.mean()
+            else:
+                loss = nll2.sum() / n if len(which) else 0.0 * nll2.sum()
             opt.zero_grad(set_to_none=True)
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
@@ -628,6 +672,10 @@ def _stage2(
 ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
     """Train G (in place) and the Trend states; z, zdot (S, N, d) and facts of the run.
 
+    Facts: ``stage2_loss`` (the last epoch's loss, with its noise), ``stage2_fit_loss``
+    (the loss without noise at the kept epoch's weights), the kept epoch, its validation
+    score and sigma_scale.
+
     Under DDP this rank's sessions' Trend states only; the losses, validation scores and
     sigma_scale are those of all the ranks' grasps.
     """
@@ -660,14 +708,24 @@ def _stage2(
     cnn_noise = tc.cnn_noise_std if cfg.uses_cnn else 0.0
     k_cnn = cfg.feature_dim  # F(x) comes first in f (inputs.assemble)
 
+    n_all = max(c + v for c, v in zip(data.fit_counts, data.val_counts, strict=True))
+    rows = torch.tensor(data.index)
+
+    def draw(shape: torch.Size) -> torch.Tensor:
+        """Noise of this rank's part of the one-process draw over all sessions."""
+        if not ranks.distributed:
+            return torch.randn(shape, generator=gen)
+        every = torch.randn((len(data.fit_counts), n_all, *shape[2:]), generator=gen)
+        return every[rows, :n]
+
     def forward(noisy: bool) -> tuple[torch.Tensor, ...]:
         z, v = rollout(torch.cat([z0, s_v * v0_w], dim=1), eps_scale * eps_w, dt)
         zn, fn = z, f
         if noisy:
-            zn = z + tc.z_noise_std * torch.randn(z.shape, generator=gen)
-            fn = f + tc.feature_noise_std * torch.randn(f.shape, generator=gen)
+            zn = z + tc.z_noise_std * draw(z.shape)
+            fn = f + tc.feature_noise_std * draw(f.shape)
             if cnn_noise > 0:
-                extra = cnn_noise * torch.randn(f[..., :k_cnn].shape, generator=gen)
+                extra = cnn_noise * draw(f[..., :k_cnn].shape)
                 fn = torch.cat([fn[..., :k_cnn] + extra, fn[..., k_cnn:]], dim=-1)
         mu, sigma = net(torch.cat([fn, zn], dim=-1).reshape(-1, f.shape[-1] + d), interp)
         r = ((y - mu) / sigma).reshape(n_sess, n)
@@ -729,9 +787,13 @@ def _stage2(
     with torch.no_grad():
         for t, value in zip(trend, best[2][1], strict=True):
             t.copy_(value)
-        z, v, _, r = forward(False)
+        z, v, nll2, r = forward(False)
+        l_eps, l_v, l_p = prior_terms(z, v, eps_scale * eps_w, dt, data.mask[:, 1:], lc)
+        l_obs = (nll2 * fit).sum()
+        fit_loss = (lc.alpha * l_obs + lc.beta * l_eps + lc.gamma * l_v + lc.zeta * l_p) / total
     scale = math.sqrt(mean_over_ranks(r[data.val] ** 2)) if has_val else 1.0
     facts.update(stage2_best_epoch=float(best[1]), stage2_val_nll2=best[0], sigma_scale=scale)
+    facts['stage2_fit_loss'] = ranks.sum(float(fit_loss))[0]
     return z, v, facts
 
 
