@@ -14,6 +14,8 @@ today, so its collectives take gloo (docs/INTERFACE.md).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, TypeVar
@@ -39,6 +41,56 @@ _sum_hook.__annotations__ = {
     'bucket': dist.GradBucket,
     'return': torch.futures.Future[torch.Tensor],
 }
+
+
+class _AllReduce(torch.autograd.Function):
+    """Sum over the ranks, differentiable: the gradient is the ranks' summed gradients."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        """The sum of x over the ranks."""
+        out = x.clone()
+        dist.all_reduce(out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        """The sum of the ranks' gradients."""
+        out = grad.clone()
+        dist.all_reduce(out)
+        return out
+
+
+class _SyncBatchNorm2d(nn.BatchNorm2d):
+    """BatchNorm2d whose training statistics are those of the batch over all ranks.
+
+    mean = S_1 / n, var = S_2 / n - mean^2 with S_1, S_2, n the ranks' summed sums of x, x^2
+    and counts (a differentiable all-reduce: the backward pass sums the ranks' gradients of
+    the statistics); torch's SyncBatchNorm takes GPU tensors only. Eval: BatchNorm2d.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalise x with the statistics of all ranks' batches (training)."""
+        if not self.training:
+            return super().forward(x)
+        c = x.shape[1]
+        count = torch.full((1,), x.numel() / c, dtype=x.dtype)
+        sums = torch.cat([x.sum(dim=(0, 2, 3)), (x * x).sum(dim=(0, 2, 3)), count])
+        tot: torch.Tensor = _AllReduce.apply(sums)
+        n = tot[-1]
+        mean = tot[:c] / n
+        var = (tot[c : 2 * c] / n - mean * mean).clamp_min(0.0)
+        assert self.running_mean is not None and self.running_var is not None
+        assert self.num_batches_tracked is not None and self.momentum is not None
+        with torch.no_grad():
+            self.num_batches_tracked.add_(1)
+            m = self.momentum
+            self.running_mean.mul_(1 - m).add_(m * mean)
+            self.running_var.mul_(1 - m).add_(m * var * n / (n - 1).clamp_min(1.0))
+        shape = (1, c, 1, 1)
+        xhat = (x - mean.reshape(shape)) * torch.rsqrt(var + self.eps).reshape(shape)
+        out: torch.Tensor = xhat * self.weight.reshape(shape) + self.bias.reshape(shape)
+        return out
 
 
 @dataclass(frozen=True)
@@ -89,6 +141,19 @@ class Ranks:
         if self.distributed:
             for b in module.buffers():
                 dist.broadcast(b, 0)
+
+    @contextmanager
+    def synced_batchnorm(self, module: nn.Module) -> Iterator[None]:
+        """Within: the BatchNorm2d layers of ``module`` normalise over all ranks' batches."""
+        layers = [m for m in module.modules() if type(m) is nn.BatchNorm2d]
+        if self.distributed:
+            for m in layers:
+                m.__class__ = _SyncBatchNorm2d
+        try:
+            yield
+        finally:
+            for m in layers:
+                m.__class__ = nn.BatchNorm2d
 
     def wrap(self, module: nn.Module) -> nn.Module:
         """DDP around ``module`` with gradients summed over the ranks; itself in one process."""

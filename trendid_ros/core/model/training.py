@@ -508,63 +508,66 @@ def _stage1(
         first = _restore_stage1(phase.loop, extractor, head, emb, opt, gen)
         best = phase.loop['best']
         bar.update(first)
-    for epoch in range(first, tc.stage1_epochs):
-        extractor.train()
-        order = train_idx[torch.randperm(len(train_idx), generator=gen)]
-        steps = _steps(order, data, tc, ranks)
-        images = data.images([idx for _, idx, _ in steps])
-        for (n, idx, which), x in zip(steps, images, strict=True):
-            # the draws of the whole batch, as one process makes them; this rank's part
-            flips = _flips(n, gen) if cfg.uses_cnn else None
-            noise = tc.z_noise_std * torch.randn((n, d), generator=gen)
-            if which is not None:
-                noise = noise[which] if len(which) else torch.zeros(1, d)
+    with ranks.synced_batchnorm(extractor):  # BN over the whole batch, as one process
+        for epoch in range(first, tc.stage1_epochs):
+            extractor.train()
+            order = train_idx[torch.randperm(len(train_idx), generator=gen)]
+            steps = _steps(order, data, tc, ranks)
+            images = data.images([idx for _, idx, _ in steps])
+            for (n, idx, which), x in zip(steps, images, strict=True):
+                # the draws of the whole batch, as one process makes them; this rank's part
+                flips = _flips(n, gen) if cfg.uses_cnn else None
+                noise = tc.z_noise_std * torch.randn((n, d), generator=gen)
+                if which is not None:
+                    noise = noise[which] if len(which) else torch.zeros(1, d)
+                    if flips is not None:
+                        fy, fx = flips
+                        flips = (fy[which], fx[which]) if len(which) else (fy[:1] & 0, fx[:1] & 0)
                 if flips is not None:
-                    flips = tuple(f[which] if len(which) else f[:0].new_zeros(1) for f in flips)
-            if flips is not None:
-                x = _apply_flips(x, *flips)
-            z = emb[data.sid[idx]] + noise
-            mu, sigma = net(data, idx, x, z, a_all[idx, None])
-            nll2 = gaussian_nll2(y_all[idx, None], mu, sigma)
-            if which is None:
-                loss = nll2.mean()
-            else:
-                loss = nll2.sum() / n if len(which) else 0.0 * nll2.sum()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()  # type: ignore[no-untyped-call]
-            opt.step()
-        bar.update(1)
-        ranks.same_buffers(extractor)
-        if has_val:
-            extractor.eval()
-            with torch.no_grad():
-                x_val = next(iter(data.images([val_idx]))) if len(val_idx) else None
-                f = _raw_or_empty(data, cfg, val_idx, extractor, x_val)
-                z = emb[data.sid[val_idx]]
-                mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
-                nll2 = gaussian_nll2(y_all[val_idx, None], mu, sigma)
-                if ranks.distributed:
-                    total_nll2, count = ranks.sum(float(nll2.sum()), float(nll2.numel()))
-                    val = total_nll2 / count
+                    x = _apply_flips(x, *flips)
+                z = emb[data.sid[idx]] + noise
+                mu, sigma = net(data, idx, x, z, a_all[idx, None])
+                nll2 = gaussian_nll2(y_all[idx, None], mu, sigma)
+                if which is None:
+                    loss = nll2.mean()
                 else:
-                    val = float(nll2.mean())
-            if val < best[0]:
-                best = (
-                    val,
-                    epoch + 1,
-                    copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)),
-                )
-            bar.set_postfix(stage=1, val_nll2=f'{val:.3f}')
-            if epoch + 1 - best[1] >= tc.stage1_patience:
-                bar.update(tc.stage1_epochs - epoch - 1)
-                break
-        else:
-            best = (float('nan'), epoch + 1, (extractor.state_dict(), head.state_dict(), emb.data))
-            bar.set_postfix(stage=1, nll2=f'{loss.item():.3f}')
-        if phase.due(epoch + 1):
-            state = {'extractor': extractor.state_dict(), 'head': head.state_dict()}
-            state.update(emb=emb.data, opt=opt.state_dict(), gen=gen.get_state(), best=best)
-            phase.save(epoch + 1, state)
+                    loss = nll2.sum() / n if len(which) else 0.0 * nll2.sum()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()  # type: ignore[no-untyped-call]
+                opt.step()
+            bar.update(1)
+            ranks.same_buffers(extractor)
+            if has_val:
+                extractor.eval()
+                with torch.no_grad():
+                    x_val = next(iter(data.images([val_idx]))) if len(val_idx) else None
+                    f = _raw_or_empty(data, cfg, val_idx, extractor, x_val)
+                    z = emb[data.sid[val_idx]]
+                    mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
+                    nll2 = gaussian_nll2(y_all[val_idx, None], mu, sigma)
+                    if ranks.distributed:
+                        total_nll2, count = ranks.sum(float(nll2.sum()), float(nll2.numel()))
+                        val = total_nll2 / count
+                    else:
+                        val = float(nll2.mean())
+                if val < best[0]:
+                    best = (
+                        val,
+                        epoch + 1,
+                        copy.deepcopy((extractor.state_dict(), head.state_dict(), emb.data)),
+                    )
+                bar.set_postfix(stage=1, val_nll2=f'{val:.3f}')
+                if epoch + 1 - best[1] >= tc.stage1_patience:
+                    bar.update(tc.stage1_epochs - epoch - 1)
+                    break
+            else:
+                live = (extractor.state_dict(), head.state_dict(), emb.data)
+                best = (float('nan'), epoch + 1, live)
+                bar.set_postfix(stage=1, nll2=f'{loss.item():.3f}')
+            if phase.due(epoch + 1):
+                state = {'extractor': extractor.state_dict(), 'head': head.state_dict()}
+                state.update(emb=emb.data, opt=opt.state_dict(), gen=gen.get_state(), best=best)
+                phase.save(epoch + 1, state)
     extractor.load_state_dict(best[2][0])
     head.load_state_dict(best[2][1])
     ranks.same_buffers(extractor)
