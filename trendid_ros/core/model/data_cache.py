@@ -185,7 +185,9 @@ class SessionCache:
         return Session(
             meta['name'],
             np.load(entry / 'images.npy', mmap_mode='r'),
-            *(np.load(entry / f'{a}.npy') for a in _ARRAYS),
+            np.load(entry / 'depths_mm.npy'),
+            np.load(entry / 'weights_g.npy'),
+            np.load(entry / 'times_s.npy'),
             facts=dict(meta['facts']),
             calibration=CellCalibration.from_dict(cal) if cal is not None else None,
         )
@@ -193,7 +195,8 @@ class SessionCache:
     def _derived(self, path: Path, make: Callable[[], npt.ArrayLike]) -> np.ndarray[Any, Any]:
         if not path.is_file():
             _save(path, make())
-        return np.load(path, mmap_mode='r')
+        out: np.ndarray[Any, Any] = np.load(path, mmap_mode='r')
+        return out
 
     def levels(self, s: Session) -> FloatArray:
         """(N,) `image_levels` of the session's images."""
@@ -251,7 +254,7 @@ class SessionCache:
         if all(p.is_file() for p in paths):
             return torch.cat([torch.from_numpy(np.array(np.load(p))) for p in paths])
         out = make()
-        for p, part in zip(paths, out.split([len(s) for s in sessions]), strict=True):
+        for p, part in zip(paths, torch.split(out, [len(s) for s in sessions]), strict=True):
             _save(p, part.numpy())
         return out
 

@@ -28,17 +28,18 @@ from torch.nn.parallel import DistributedDataParallel
 T = TypeVar('T')
 
 
-def _sum_hook(state: object, bucket: dist.GradBucket) -> torch.futures.Future[torch.Tensor]:
+def _sum_hook(state: object, bucket: Any) -> torch.futures.Future[torch.Tensor]:
     """DDP communication hook: the sum (not the mean) of the ranks' gradients."""
     work = dist.all_reduce(bucket.buffer(), async_op=True)
     assert work is not None
-    return work.get_future().then(lambda f: f.value()[0])
+    out: torch.futures.Future[torch.Tensor] = work.get_future().then(lambda f: f.value()[0])
+    return out
 
 
 # DDP checks the hook's annotations as objects (this module's are strings)
 _sum_hook.__annotations__ = {
     'state': object,
-    'bucket': dist.GradBucket,
+    'bucket': getattr(dist, 'GradBucket'),  # noqa: B009 - not among torch's typed exports
     'return': torch.futures.Future[torch.Tensor],
 }
 
@@ -76,7 +77,7 @@ class _SyncBatchNorm2d(nn.BatchNorm2d):
         c = x.shape[1]
         count = torch.full((1,), x.numel() / c, dtype=x.dtype)
         sums = torch.cat([x.sum(dim=(0, 2, 3)), (x * x).sum(dim=(0, 2, 3)), count])
-        tot: torch.Tensor = _AllReduce.apply(sums)
+        tot: torch.Tensor = _AllReduce.apply(sums)  # type: ignore[no-untyped-call]
         n = tot[-1]
         mean = tot[:c] / n
         var = (tot[c : 2 * c] / n - mean * mean).clamp_min(0.0)

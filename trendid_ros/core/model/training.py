@@ -565,7 +565,8 @@ def _stage1(
                 best = (float('nan'), epoch + 1, live)
                 bar.set_postfix(stage=1, nll2=f'{loss.item():.3f}')
             if phase.due(epoch + 1):
-                state = {'extractor': extractor.state_dict(), 'head': head.state_dict()}
+                state: dict[str, Any] = {'extractor': extractor.state_dict()}
+                state['head'] = head.state_dict()
                 state.update(emb=emb.data, opt=opt.state_dict(), gen=gen.get_state(), best=best)
                 phase.save(epoch + 1, state)
     extractor.load_state_dict(best[2][0])
@@ -643,7 +644,7 @@ def _every_session(rows: torch.Tensor, data: _Data, ranks: Ranks) -> torch.Tenso
     if not ranks.distributed:
         return rows
     counts = data.mask.sum(1).tolist()
-    mine = dict(zip(data.index, rows.split(counts), strict=True))
+    mine = dict(zip(data.index, torch.split(rows, counts), strict=True))
     every = {k: v for part in ranks.gather(mine) for k, v in part.items()}
     return torch.cat([every[k] for k in range(len(data.fit_counts))])
 
@@ -783,7 +784,8 @@ def _stage2(
         elif not has_val:
             best = (float('nan'), epoch + 1, (head.state_dict(), [t.data for t in trend]))
         if phase.due(epoch + 1):
-            state = {'head': head.state_dict(), 'trend': [t.data for t in trend]}
+            state: dict[str, Any] = {'head': head.state_dict()}
+            state['trend'] = [t.data for t in trend]
             state.update(opt=opt.state_dict(), sched=sched.state_dict(), gen=gen.get_state())
             phase.save(epoch + 1, {**state, 'best': best, 'facts': dict(facts)})
     head.load_state_dict(best[2][0])
