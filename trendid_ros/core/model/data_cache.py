@@ -263,12 +263,12 @@ class GraspImages(torch.utils.data.Dataset[torch.Tensor]):
     """Network inputs of every grasp of the sessions, in order, from their memory maps.
 
     Item i is grasp i of the concatenation (as `training._Data.x`); `batches` reads the
-    index batches it is given through a DataLoader (``workers`` > 0: in worker processes).
+    index batches it is given through a DataLoader (in this process: the order is the
+    training's own).
     """
 
-    def __init__(self, parts: list[np.ndarray[Any, Any]], workers: int = 0) -> None:
+    def __init__(self, parts: list[np.ndarray[Any, Any]]) -> None:
         self.parts = parts
-        self.workers = workers
         self.starts = np.cumsum([0] + [len(p) for p in parts])
 
     def __len__(self) -> int:
@@ -283,6 +283,5 @@ class GraspImages(torch.utils.data.Dataset[torch.Tensor]):
         return torch.utils.data.DataLoader(
             self,
             batch_sampler=[b.tolist() for b in idx],
-            num_workers=self.workers,
             collate_fn=torch.stack,
         )

@@ -80,6 +80,8 @@ from trendid_ros.core.model.trend import prior_terms, rollout, time_steps, white
 from trendid_ros.core.session import FloatArray, Session
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+FEATURE_BATCH = 256
+"""Images per batch where F only computes features (no gradient)."""
 
 
 @dataclass(frozen=True)
@@ -540,11 +542,7 @@ def _stage1(
             if has_val:
                 extractor.eval()
                 with torch.no_grad():
-                    x_val = next(iter(data.images([val_idx]))) if len(val_idx) else None
-                    f = _raw_or_empty(data, cfg, val_idx, extractor, x_val)
-                    z = emb[data.sid[val_idx]]
-                    mu, sigma = head(torch.cat([f, z], dim=1), a_all[val_idx, None])
-                    nll2 = gaussian_nll2(y_all[val_idx, None], mu, sigma)
+                    nll2 = _val_nll2(data, cfg, val_idx, extractor, head, emb, y_all, a_all)
                     if ranks.distributed:
                         total_nll2, count = ranks.sum(float(nll2.sum()), float(nll2.numel()))
                         val = total_nll2 / count
@@ -595,13 +593,30 @@ def _restore_stage1(
     return int(loop['epoch'])
 
 
-def _raw_or_empty(
-    data: _Data, cfg: ModelConfig, idx: torch.Tensor, extractor: nn.Module, x: torch.Tensor | None
+def _val_nll2(
+    data: _Data,
+    cfg: ModelConfig,
+    idx: torch.Tensor,
+    extractor: nn.Module,
+    head: WeightHead,
+    emb: torch.Tensor,
+    y_all: torch.Tensor,
+    a_all: torch.Tensor,
 ) -> torch.Tensor:
-    """`_raw`, or (0, Df) where idx is empty (a rank without validation grasps)."""
-    if x is None:
-        return torch.zeros(0, cfg.feature_size)
-    return _raw(data, cfg, idx, extractor, x)
+    """(n, 1) 2 x NLL of the validation grasps idx at their sessions' e_s (no noise).
+
+    In memory: one batch; from the cache: batches of `FEATURE_BATCH` images (memory maps).
+    """
+    if not len(idx):
+        return torch.zeros(0, 1)
+    step = FEATURE_BATCH if isinstance(data.x, GraspImages) else len(idx)
+    batches = [idx[k : k + step] for k in range(0, len(idx), step)]
+    out = []
+    for b, x in zip(batches, data.images(batches), strict=True):
+        f = _raw(data, cfg, b, extractor, x)
+        mu, sigma = head(torch.cat([f, emb[data.sid[b]]], dim=1), a_all[b, None])
+        out.append(gaussian_nll2(y_all[b, None], mu, sigma))
+    return torch.cat(out)
 
 
 def _cosine(
@@ -626,7 +641,8 @@ def _raw_features(
     def compute() -> torch.Tensor:
         with torch.no_grad():
             idx = torch.arange(len(data.x))
-            batches = [idx[k : k + 256] for k in range(0, len(idx), 256)]
+            step = FEATURE_BATCH
+            batches = [idx[k : k + step] for k in range(0, len(idx), step)]
             return torch.cat(
                 [
                     _raw(data, cfg, b, extractor, x)
