@@ -10,7 +10,8 @@ import torch
 from model_data import small_sessions
 
 from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, train_model
-from trendid_ros.core.model.data_cache import SessionCache
+from trendid_ros.core.model.data_cache import SessionCache, module_key
+from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.training import TrainRun
 
 QUICK = replace(TrainConfig(seed=2).quick(), model=ModelConfig(inputs='both'))
@@ -69,3 +70,11 @@ def test_a_changed_session_or_preprocessing_rebuilds_its_entry(tmp_path: Path) -
     assert torch.equal(med1, med2)
     np.testing.assert_allclose(x2[:, 1], x1[:, 1])  # the same valid mask
     assert not np.array_equal(x2[:, 0], x1[:, 0])
+
+
+def test_the_feature_key_covers_every_weight_of_f() -> None:
+    f = FeatureCNN(ModelConfig())
+    before = module_key(f)
+    with torch.no_grad():
+        f.out.weight[7, 100] += 1e-3  # deep inside a tensor that repr would elide
+    assert module_key(f) != before

@@ -83,7 +83,7 @@ def session_key(s: Session) -> str:
 
 def module_key(module: torch.nn.Module) -> str:
     """Hash of a module's state (parameters and buffers)."""
-    return _digest(*[(k, v) for k, v in module.state_dict().items()])
+    return _digest(*[part for k, v in module.state_dict().items() for part in (k, v)])
 
 
 def image_levels(images_mm: npt.ArrayLike) -> FloatArray:

@@ -40,6 +40,14 @@ held-out training sessions first (`selection`, `select_inputs`), then the pick t
 above on all sessions. `stage1` / `stage2` are the two halves of `train_model`, so that
 candidates differing only in stage 2 share one stage 1 (bit-identical to training each).
 
+Where the data come from and how it runs (`TrainRun`): in memory (the default), or from the
+keyed on-disk session cache (`data_cache`: memory-mapped images read per batch; the same
+model bit for bit); with training checkpoints (`resume`: a resumed run gives the same model
+bit for bit); in one process or sharded over the ranks of a torchrun (`ranks`: each owns its
+sessions and their Trend parameters, F and G are DDP-synchronised, and every rank makes the
+one-process random draws and uses its part, so the run follows one process to float
+rounding).
+
 Calibration: sigma_scale c = sqrt(mean r^2) of the held-out grasps' standardised residuals
 r = (y - mu) / sigma at their trained Trend states (sigma is otherwise fitted to the grasps it
 was trained on and too small for new ones).
