@@ -58,13 +58,14 @@ def _is_bag(path: Path) -> bool:
 
 def read_bags(
     root: Path, paths: Sequence[Path], options: ReadOptions, need: bool = True
-) -> list[Session]:
-    """The sessions of every usable bag of ``paths`` (found under ``root``), a summary line.
+) -> Iterator[Session]:
+    """The sessions of every usable bag of ``paths`` (found under ``root``), one at a time,
+    then a summary line.
 
     A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
     grasp. ``need``: BagError if none is usable.
     """
-    sessions = []
+    used = grasps = 0
     skipped: list[str] = []
     for path in paths:
         try:
@@ -78,20 +79,20 @@ def read_bags(
             print(f'skipped: {err}', file=sys.stderr)
             skipped.append(str(err))
             continue
-        sessions.append(result.session)
-    grasps = sum(len(s) for s in sessions)
+        used += 1
+        grasps += len(result.session)
+        yield result.session
     print(
-        f'{root}: {len(sessions)} of {len(paths)} bags used ({grasps} labelled grasps), '
+        f'{root}: {used} of {len(paths)} bags used ({grasps} labelled grasps), '
         f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
         file=sys.stderr,
     )
-    if need and not sessions:
+    if need and not used:
         raise BagError(f'{root}: none of its {len(paths)} bags can be used (above)')
-    return sessions
 
 
-def bag_folder(root: Path, options: ReadOptions) -> list[Session]:
-    """``--bags DIR``: the sessions of every usable bag under ``root``."""
+def bag_folder(root: Path, options: ReadOptions) -> Iterator[Session]:
+    """``--bags DIR``: the sessions of every usable bag under ``root``, one at a time."""
     if not root.is_dir():
         raise BagError(f'{root}: no such directory')
     paths = bag_paths(root)
@@ -100,7 +101,7 @@ def bag_folder(root: Path, options: ReadOptions) -> list[Session]:
             f'{root}: no rosbag2 bags under it (directories with metadata.yaml, '
             '.mcap or .db3 files)'
         )
-    return read_bags(root, paths, options)
+    yield from read_bags(root, paths, options)
 
 
 def journal_sessions(state_dir: Path, options: ReadOptions) -> Iterator[Session]:
@@ -110,26 +111,28 @@ def journal_sessions(state_dir: Path, options: ReadOptions) -> Iterator[Session]
     print(lots.report.summary(), file=sys.stderr)
 
 
-def read_inputs(inputs: Sequence[Path], options: ReadOptions) -> list[Session]:
-    """Every session of the inputs, in order (module docstring).
+def iter_inputs(inputs: Sequence[Path], options: ReadOptions) -> Iterator[Session]:
+    """Every session of the inputs, in order, one at a time (module docstring).
 
     RecordInputError for an input that is none of the kinds, holds nothing usable, or gives a
     session name another input gave too (the same lot or bag given twice); BagError or
     JournalReadError for an unusable bag or a bad journal record with ``strict``.
     """
-    sessions: list[Session] = []
     where: dict[str, Path] = {}
     for root in inputs:
-        got = list(_one_input(root, options))
-        for s in got:
+        for s in _one_input(root, options):
             if s.name in where:
                 raise RecordInputError(
                     f'session {s.name} comes from {where[s.name]} and from {root}: the same '
                     'data given twice?'
                 )
             where[s.name] = root
-        sessions += got
-    return sessions
+            yield s
+
+
+def read_inputs(inputs: Sequence[Path], options: ReadOptions) -> list[Session]:
+    """`iter_inputs` as a list."""
+    return list(iter_inputs(inputs, options))
 
 
 def _one_input(root: Path, options: ReadOptions) -> Iterator[Session]:

@@ -27,7 +27,7 @@ from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import HeadArrays, WeightHead
 from trendid_ros.core.model.inference import inference_copy
 from trendid_ros.core.model.inputs import assemble, volume_features
-from trendid_ros.core.model.preprocess import as_image_batch, preprocess, surface_level
+from trendid_ros.core.model.preprocess import as_image_batch, image_level, preprocess
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import FloatArray
 
@@ -157,7 +157,7 @@ class GraspModel:
             if cfg.uses_cnn:
                 x, level = preprocess(images, cfg)
             else:  # no CNN: of preprocess only the level
-                x, level = None, surface_level(images, cfg)
+                x, level = None, image_level(images, cfg)
             vol = volume_features(images.numpy(), cal, cfg) if cal is not None else None
             for start in range(0, len(level), FEATURE_BATCH):
                 sl = slice(start, start + FEATURE_BATCH)
