@@ -59,8 +59,7 @@ def _is_bag(path: Path) -> bool:
 def read_bags(
     root: Path, paths: Sequence[Path], options: ReadOptions, need: bool = True
 ) -> Iterator[Session]:
-    """The sessions of every usable bag of ``paths`` (found under ``root``), one at a time,
-    then a summary line.
+    """The usable sessions of ``paths`` (bags under ``root``) one at a time, then a summary.
 
     A bag is unusable when it cannot be read (BagError: the reason names it) or pairs no
     grasp. ``need``: BagError if none is usable.
