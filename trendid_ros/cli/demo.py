@@ -4,7 +4,8 @@ Uses the shipped checkpoints (models/, ``make model``) or trains them, starts on
 ``grasp_weight_node`` per model and a ``sim_cell`` per environment over DDS on loopback (the
 environments follow each other unannounced: the Trend node must detect the lot changes), prints
 a line per grasp and per detected lot change, then the table, the lot table and the paths of
-the JSON summary and the figures. Every
+the JSON summary and the figures. ``--cells N``: the fleet demo (`demo.fleet_show`);
+``--plant``: the plant demo, shift, train, validate, swap (`demo.plant_show`). Every
 child is stopped on the way out (also on Ctrl-C, SIGTERM or an error).
 """
 
@@ -25,12 +26,14 @@ from trendid_ros.demo.fleet_show import (
     FleetDemoResult,
     run_fleet_demo,
 )
+from trendid_ros.demo.plant_show import PlantDemoConfig, PlantDemoResult, run_plant_demo
 from trendid_ros.demo.run import DemoOutcome, run_demo
 
 HELP = 'closed-loop demo: Trend vs no-Trend node and the simulated cell over DDS on loopback'
 
 _CFG = DemoConfig()
 _FLEET = FleetDemoConfig()
+_PLANT = PlantDemoConfig()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -60,14 +63,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         metavar='N',
         help=f'unseen environments, 1..{len(ENVIRONMENTS)} (default {_CFG.environments}); '
-        f'with --cells: lots, 1..{len(FLEET_LOTS)} (default {_FLEET.lots})',
+        f'with --cells: lots, 1..{len(FLEET_LOTS)} (default {_FLEET.lots}); with --plant: '
+        f'lots of the shift per cell, the last held out, >= 2 (default {_PLANT.lots})',
     )
     parser.add_argument(
         '--grasps',
         type=int,
         metavar='N',
         help=f'grasps per environment and model (default {_CFG.grasps}); with --cells: per '
-        f'lot and cell, >= {MIN_GRASPS} (default {_FLEET.grasps})',
+        f'lot and cell, >= {MIN_GRASPS} (default {_FLEET.grasps}); with --plant: per lot and '
+        f'cell (default {_PLANT.grasps})',
     )
     parser.add_argument(
         '--period',
@@ -81,14 +86,36 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         metavar='N',
         help='instead: the fleet demo over DDS, N simulated cells, the last meeting the lots '
-        'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet_show.py)',
+        'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet_show.py); '
+        f"with --plant: the plant's cells, >= 2 (default {_PLANT.cells})",
+    )
+    parser.add_argument(
+        '--plant',
+        action='store_true',
+        help='instead: the plant demo over DDS: the cells run a shift on the model, their '
+        'journals train a candidate, trendid validate compares it on held-out lots, the '
+        'candidate is swapped into the running cells (~/load_model) and they go on '
+        '(trendid_ros/demo/plant_show.py)',
+    )
+    parser.add_argument(
+        '--after',
+        type=int,
+        metavar='N',
+        help=f'with --plant: lots per cell after the swap (default {_PLANT.after})',
+    )
+    parser.add_argument(
+        '--quick-train',
+        action='store_true',
+        help='with --plant: train the candidate with trendid train --quick (a few epochs, for '
+        'smoke runs; default: the default schedule, a few seconds on this data)',
     )
     parser.add_argument(
         '--seed',
         type=int,
         metavar='N',
         help=f'seed of the first environment; the k-th uses N + k (default {_CFG.seed}; with '
-        f'--cells: of the first lot, default {_FLEET.seed})',
+        f"--cells: of the first lot, default {_FLEET.seed}; with --plant: of cell 1's first "
+        f'lot, default {_PLANT.seed})',
     )
 
 
@@ -99,6 +126,10 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid demo`."""
+    if args.plant:
+        return _plant(args)
+    if args.after is not None or args.quick_train:
+        raise usage('--after and --quick-train go with --plant')
     if args.cells is not None:
         return _fleet(args)
 
@@ -132,7 +163,29 @@ def _fleet(args: argparse.Namespace) -> int:
     return _guarded(demo, 'fleet demo')
 
 
-def _guarded(demo: Callable[[], DemoOutcome | FleetDemoResult], what: str) -> int:
+def _plant(args: argparse.Namespace) -> int:
+    """`trendid demo --plant` (the plant demo over DDS)."""
+    if args.no_trend_model is not None:
+        raise usage('--no-trend-model does not go with --plant')
+
+    def demo() -> PlantDemoResult:
+        cfg = PlantDemoConfig(
+            cells=_PLANT.cells if args.cells is None else args.cells,
+            lots=_PLANT.lots if args.environments is None else args.environments,
+            after=_PLANT.after if args.after is None else args.after,
+            grasps=_PLANT.grasps if args.grasps is None else args.grasps,
+            quick_train=args.quick_train,
+            period_s=args.period,
+            seed=_PLANT.seed if args.seed is None else args.seed,
+        )
+        return run_plant_demo(cfg, args.out, print, args.model)
+
+    return _guarded(demo, 'plant demo')
+
+
+def _guarded(
+    demo: Callable[[], DemoOutcome | FleetDemoResult | PlantDemoResult], what: str
+) -> int:
     """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (a DemoError fails)."""
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:

@@ -1,0 +1,244 @@
+"""What the plant demo measured: per cell, before and after the swap; the table, JSON, figure.
+
+For grasp i of a lot: success s_i = [|w_i - target| <= tol]; error e_i = |w_i - mu_i| with
+mu_i the node's predicted mean at the executed depth, before the weight was known. Per cell:
+``before`` pools the lots it met on the current model (the shift and the held-out lot),
+``after`` those it met on the candidate, after the swap; these are different lots, so they
+are no comparison of the two models. ``held_out`` is `trendid validate`'s figures on the
+cell's held-out lot (the same lot scored under both models: prequential MAE and its
+closed-loop success estimate, ``success_est``), which are.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+NOTE = (
+    'one small live show (a few lots of a few cells, one seed): a measurement of this one run, '
+    'not an evaluation; before and after the swap are different lots (validate compares the '
+    'two models on the same held-out lots); `trendid evaluate` gives the measured figures'
+)
+
+
+def _mean(x: Sequence[float]) -> float:
+    return float(np.mean(x)) if len(x) else math.nan
+
+
+def scored(lot: dict[str, Any], target_g: float, tol_g: float) -> dict[str, Any]:
+    """The lot with its errors, successes, MAE and success rate."""
+    w, mu = np.asarray(lot['weight_g'], dtype=float), np.asarray(lot['mean_g'], dtype=float)
+    errors = np.abs(w - mu).tolist()
+    success = (np.abs(w - target_g) <= tol_g).astype(float).tolist()
+    return {
+        **lot,
+        'error_g': errors,
+        'success': success,
+        'mae_g': _mean(errors),
+        'success_rate': _mean(success),
+    }
+
+
+def _pool(lots: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        'lots': [lot['label'] for lot in lots],
+        'grasps': sum(len(lot['weight_g']) for lot in lots),
+        'mae_g': _mean([e for lot in lots for e in lot['error_g']]),
+        'success_rate': _mean([s for lot in lots for s in lot['success']]),
+    }
+
+
+def _held_out(cell: str, fresh: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Validate's figures on ``cell``'s fresh lot (its journal's sessions: ``<cell>-lot...``)."""
+    mine = [lot for lot in fresh if lot['name'].startswith(f'{cell}-lot')]
+    if not mine:
+        return {}
+    lot = mine[-1]
+    return {
+        'name': lot['name'],
+        'grasps': lot['grasps'],
+        'observed_success': lot['observed_success'],
+        **{m: lot[m] for m in ('candidate', 'current')},
+    }
+
+
+def build(
+    config: dict[str, Any],
+    found: dict[str, Any],
+    journals: dict[str, dict[str, Any]],
+    machine: dict[str, Any],
+    seconds: float,
+) -> dict[str, Any]:
+    """The JSON summary (keys in docs/INTERFACE.md "Reports")."""
+    target, tol = config['target_g'], config['tolerance_g']
+    lots = [scored(lot, target, tol) for lot in found['lots']]
+    v = found['validate']
+    fresh = v['report']['fresh']['lots']
+    cells = {}
+    for cell in config['cells']:
+        mine = [lot for lot in lots if lot['cell'] == cell]
+        cells[cell] = {
+            'factory': config['factories'][cell],
+            'before': _pool([lot for lot in mine if lot['model'] == 'current']),
+            'after': _pool([lot for lot in mine if lot['model'] == 'candidate']),
+            'held_out': _held_out(cell, fresh),
+            'swap': found['swaps'][cell],
+            'grasps_made': found['grasps_made'][cell],
+            'journal': journals[cell],
+        }
+    rule = v['report']['rule']
+    return {
+        'note': NOTE,
+        'config': config,
+        'cells': cells,
+        'all': {
+            'before': _pool([lot for lot in lots if lot['model'] == 'current']),
+            'after': _pool([lot for lot in lots if lot['model'] == 'candidate']),
+        },
+        'validate': {
+            'decision': v['decision'],
+            'exit_code': v['exit_code'],
+            'rule': rule,
+            'fresh_all': v['report']['fresh'].get('all', {}),
+            'trained_all': v['report']['trained'].get('all', {}),
+            'command': v['command'],
+            'seconds': v['seconds'],
+            'table': v['table'],
+        },
+        'train': found['train'],
+        'fingerprints': {
+            'current': found['current_fingerprint'],
+            'candidate': found['candidate_fingerprint'],
+        },
+        'lots': lots,
+        'machine': machine,
+        'seconds': seconds,
+    }
+
+
+def _f(x: Any, fmt: str) -> str:
+    return 'n/a' if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+def table(report: dict[str, Any]) -> str:
+    """Per cell: before (current model), after (candidate), validate on its held-out lot."""
+    held = report['config']['held_out']
+    lines = [
+        f'{"":<15}{"before the swap (current)":^28} {"after the swap (candidate)":^28} '
+        f'{f"validate, held-out {held}: cand / cur":^32}',
+        f'{"cell":<6} {"factory":<7} {"lots":>4} {"grasps":>6} {"MAE g":>7} {"success":>8} '
+        f'{"lots":>5} {"grasps":>6} {"MAE g":>7} {"success":>8}  {"MAE g":^15} '
+        f'{"success~":^13}  {"swap s":>6}',
+    ]
+
+    def row(name: str, factory: str, c: dict[str, Any]) -> str:
+        b, a, h = c['before'], c['after'], c.get('held_out', {})
+        text = (
+            f'{name:<6} {factory:<7} {len(b["lots"]):>4} {b["grasps"]:>6} '
+            f'{_f(b["mae_g"], ".3f"):>7} {_f(b["success_rate"], ".2f"):>8} '
+            f'{len(a["lots"]):>5} {a["grasps"]:>6} {_f(a["mae_g"], ".3f"):>7} '
+            f'{_f(a["success_rate"], ".2f"):>8}  '
+        )
+        if h:
+            cand, cur = h['candidate'], h['current']
+            text += (
+                f'{_f(cand["mae_g"], ".3f"):>6} / {_f(cur["mae_g"], "<6.3f")}  '
+                f'{_f(cand["success_est"], ".2f"):>5} / {_f(cur["success_est"], "<5.2f")}'
+            )
+        else:
+            text += f'{"":<30}'
+        if 'swap' in c:
+            text += f'  {_f(c["swap"]["swap_s"], ".3f"):>6}'
+        return text
+
+    for name, c in report['cells'].items():
+        lines.append(row(name, c['factory'], c))
+    v = report['validate']
+    everything = {**report['all']}
+    fresh = v['fresh_all']
+    if fresh:
+        everything['held_out'] = {'candidate': fresh['candidate'], 'current': fresh['current']}
+    lines.append(row('all', '', everything))
+    trained = v['trained_all']
+    if trained:
+        lines.append(
+            f"validate on the {trained['grasps']} grasps of the current model's training "
+            f'sessions: MAE cand / cur {trained["candidate"]["mae_g"]:.3f} / '
+            f'{trained["current"]["mae_g"]:.3f} g'
+        )
+    rule = v['rule']
+    lines.append(
+        f'validate: {rule["decision"].upper()} (clause {rule["clause"]}): {rule["reason"]}'
+    )
+    lines.append(f'candidate trained with {report["train"]["schedule"]} schedule')
+    lines.append(f'({NOTE})')
+    return '\n'.join(line.rstrip() for line in lines)
+
+
+def write(report: dict[str, Any], path: Path) -> None:
+    """The report as indented JSON (NaN as null)."""
+
+    def clean(x: Any) -> Any:
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        return x
+
+    path.write_text(json.dumps(clean(report), indent=1) + '\n')
+
+
+def plot(report: dict[str, Any], path: Path) -> None:
+    """Per cell: MAE and success before and after the swap, and validate's held-out figures."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    cells = list(report['cells'])
+    x = np.arange(len(cells))
+    width = 0.2
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    bars = (
+        ('before the swap (current model, its lots)', 'tab:gray', 'before', ''),
+        ('after the swap (candidate, its lots)', 'tab:blue', 'after', ''),
+        ('validate, held-out lot: current', 'tab:olive', 'held_out', 'current'),
+        ('validate, held-out lot: candidate', 'tab:cyan', 'held_out', 'candidate'),
+    )
+    for ax, live, est, ylabel in (
+        (axes[0], 'mae_g', 'mae_g', 'error |w - mu(executed)|, g'),
+        (axes[1], 'success_rate', 'success_est', 'success rate (|w - target| <= tol)'),
+    ):
+        for j, (label, color, part, model) in enumerate(bars):
+            values = []
+            for c in cells:
+                block = report['cells'][c][part]
+                if model:
+                    value = block.get(model, {}).get(est) if block else None
+                else:
+                    value = block[live]
+                values.append(math.nan if value is None else float(value))
+            shown = label + (' (estimate)' if model and est == 'success_est' else '')
+            ax.bar(x + (j - 1.5) * width, values, width, color=color, label=shown)
+        ax.set_xticks(x, [f'{c} ({report["cells"][c]["factory"]})' for c in cells])
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, axis='y')
+    axes[1].set_ylim(0, 1.05)
+    axes[1].legend(fontsize=7, loc='lower right')
+    decision = report['validate']['decision'].upper()
+    fig.suptitle(
+        f'trendid demo --plant: the candidate swapped into {len(cells)} running cells over DDS '
+        f'(validate said {decision})\none small show, a measurement of this one run, not an '
+        'evaluation; before and after are different lots',
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
