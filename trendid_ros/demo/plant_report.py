@@ -205,12 +205,12 @@ def plot(report: dict[str, Any], path: Path) -> None:
     cells = list(report['cells'])
     x = np.arange(len(cells))
     width = 0.2
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
     bars = (
         ('before the swap (current model, its lots)', 'tab:gray', 'before', ''),
         ('after the swap (candidate, its lots)', 'tab:blue', 'after', ''),
-        ('validate, held-out lot: current', 'tab:olive', 'held_out', 'current'),
-        ('validate, held-out lot: candidate', 'tab:cyan', 'held_out', 'candidate'),
+        ('validate on the held-out lot: current model', 'tab:olive', 'held_out', 'current'),
+        ('validate on the held-out lot: candidate', 'tab:cyan', 'held_out', 'candidate'),
     )
     for ax, live, est, ylabel in (
         (axes[0], 'mae_g', 'mae_g', 'error |w - mu(executed)|, g'),
@@ -225,13 +225,14 @@ def plot(report: dict[str, Any], path: Path) -> None:
                 else:
                     value = block[live]
                 values.append(math.nan if value is None else float(value))
-            shown = label + (' (estimate)' if model and est == 'success_est' else '')
+            shown = label + (' (prequential MAE; success estimated)' if model else '')
             ax.bar(x + (j - 1.5) * width, values, width, color=color, label=shown)
         ax.set_xticks(x, [f'{c} ({report["cells"][c]["factory"]})' for c in cells])
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, axis='y')
     axes[1].set_ylim(0, 1.05)
-    axes[1].legend(fontsize=7, loc='lower right')
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=8)
     decision = report['validate']['decision'].upper()
     fig.suptitle(
         f'trendid demo --plant: the candidate swapped into {len(cells)} running cells over DDS '
@@ -239,6 +240,6 @@ def plot(report: dict[str, Any], path: Path) -> None:
         'evaluation; before and after are different lots',
         fontsize=9,
     )
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -56,18 +56,18 @@ class ModelSwapper(Node):
     def __init__(self, cells: list[str], **kw: Any) -> None:
         """``kw``: of `rclpy.node.Node` (context)."""
         super().__init__('trendid_demo_model_swapper', **kw)
-        self._clients = {
+        self._load = {
             c: self.create_client(LoadModel, f'/{c}/{topics.NODE_NAME}/{SERVICE}') for c in cells
         }
 
     def offered(self, cell: str) -> bool:
         """True once the cell's node offers ``~/load_model``."""
-        return bool(self._clients[cell].service_is_ready())
+        return bool(self._load[cell].service_is_ready())
 
     def swap(self, cell: str, model_path: str, timeout_s: float) -> SwapOutcome:
         """Ask ``cell`` to swap to ``model_path``; its answer (DemoError: no answer in time)."""
         done = threading.Event()
-        future = self._clients[cell].call_async(LoadModel.Request(model_path=model_path))
+        future = self._load[cell].call_async(LoadModel.Request(model_path=model_path))
         future.add_done_callback(lambda _f: done.set())
         if not done.wait(timeout_s):
             future.cancel()
