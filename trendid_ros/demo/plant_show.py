@@ -488,6 +488,12 @@ class PlantDemo(ChildOwner):
             'the cells recorded (their state_dirs, each lot a session)'
         )
         self._simulate()
+        shipped = {p.name for p in self.shipped.iterdir() if p.is_dir()}
+        known = shipped & {s.name for s in current.sessions}
+        self.log(
+            f"  {len(known)} of the {len(shipped)} shipped sessions are the current model's "
+            'training sessions (validate checks nothing is forgotten on those)'
+        )
         trained = self._train(current.config.inputs)
         self.log(
             f'3. the cells go on with lot L{cfg.lots} on the current model: the held-out lot '
