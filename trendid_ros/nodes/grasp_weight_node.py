@@ -23,7 +23,9 @@ Inputs are checked by :mod:`.input_checks`; images are cropped to the region of 
 first (parameters ``roi_*``, or the newest ``sensor_msgs/RegionOfInterest`` on ``depth/roi``
 until a ``roi_*`` parameter changes; :mod:`trendid_ros.core.roi`); the cell calibration
 the features use is :mod:`.calibration_state`'s, journaled when it changes. Every rejected
-input is counted by reason and logged (throttled); none touches the Trend.
+input is counted by reason and logged (throttled); none touches the Trend. ``~/load_model``
+swaps the model while configured (:mod:`.swap_service`: the old one answers images until
+the switch).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
 
+from trendid_ros.core.lots import model_fingerprint
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.roi import Roi
 from trendid_ros.nodes import input_checks, ros_messages, topics
@@ -64,6 +67,7 @@ from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
 from trendid_ros.nodes.spinner import spin_main
+from trendid_ros.nodes.swap_service import SwapService
 
 
 class GraspWeightNode(LifecycleNode):
@@ -99,6 +103,7 @@ class GraspWeightNode(LifecycleNode):
         self._until_cleanup = ExitStack()
         """Undoes what configure made (journal, publishers, timer, lots), in reverse."""
         self.start_error: str = ''  # why the last configure failed (empty: it did not)
+        self._swapped_to = ''  # the model_path a swap sets (the one change allowed configured)
         self.finished: Future = Future()  # done once finalized (the shutdown transition)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -201,7 +206,7 @@ class GraspWeightNode(LifecycleNode):
         defaults = NodeParams().replace(model_path=model_path, autostart=self.autostart)
         defaults = defaults.replace(depth_min_mm=lo, depth_max_mm=hi)
         params = declare_all(self, defaults, self._model_range, region, self._cal.ctx)
-        self.stats = NodeStats(model=model_path, model_info=model_info(cfg))
+        self.stats = NodeStats(model_path, model_info(cfg), model_fingerprint(self.model))
         self._cal.use(params, self.stats)
         self.stats.lifecycle_state = 'inactive'
         self._rng = np.random.default_rng(params.seed)
@@ -235,6 +240,7 @@ class GraspWeightNode(LifecycleNode):
             self._rejections,
             self._trend_changed,
             self._publish_lot_change,
+            self._cal,
         )
         owned.callback(self._lots.close)  # the worker journals what is queued, then stops
         self._worker = self._lots.worker
@@ -248,6 +254,7 @@ class GraspWeightNode(LifecycleNode):
             params.diagnostics_period_s, lambda: self._publish_diagnostics(periodic=True)
         )
         owned.callback(self.destroy_timer, timer)
+        owned.callback(SwapService(self).close)  # before the worker stops: cancels a swap
         self._worker.start()
         log_configured(self.get_logger(), params, self.stats, cfg.region_mm)
 
@@ -263,6 +270,9 @@ class GraspWeightNode(LifecycleNode):
     def _check_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         if not self._configured:  # descriptors only; configure checks the whole set
             return SetParametersResult(successful=True)
+        if any(c.name == 'model_path' and c.value != self._swapped_to for c in changes):
+            reason = 'model_path: while configured, ~/load_model swaps the model'
+            return SetParametersResult(successful=False, reason=reason)
         candidate = self.params.replace(**{c.name: c.value for c in changes if c.name in FIELDS})
         bad = check(candidate, self._model_range, self._model_region_mm, self._cal.ctx)
         if bad:
