@@ -503,7 +503,8 @@ def summary() -> str:
     """The README's summary table: the headline figure of every report, with its target."""
     ev = [load('evaluate.json'), load('evaluate_seed1.json')]
     lots, fleet, spread = load('lots.json'), load('fleet_eval.json'), load('spread.json')
-    bench, host, delivery = load('bench.json'), load('bench_fleet.json'), load('delivery.json')
+    bench, delivery = load('bench.json'), load('delivery.json')
+    host = bench  # the same run's fleet rows
 
     def both(section: str, name: str, key: str) -> str:
         """One figure of both seeds' reports: ``0.719 / 0.766``."""

@@ -50,13 +50,13 @@ def test_spread_and_speed_tables_are_real_runs() -> None:
     assert {('spread.json', 'seeds'), ('spread.json', 'shape'), ('bench.json', 'speed')} <= KINDS
     assert ('spread_f4x4.json', 'shape') in KINDS  # the first, smaller draw, shown beside
     assert ('spread.json', 'shape_draws') in KINDS
-    assert ('bench_fleet.json', 'fleet_host') in KINDS
-    spread, bench, fleet_bench = load('spread.json'), load('bench.json'), load('bench_fleet.json')
+    assert ('bench.json', 'fleet_host') in KINDS  # the same run's fleet rows
+    spread, bench = load('spread.json'), load('bench.json')
     assert spread['smoke_run'] == '' and spread['seeds']['train_seeds'] >= 3
     assert load('spread_f4x4.json')['shape']['sessions'] == {'f4': 4, 'known': 12}
     assert spread['seeds']['splits'] == load('evaluate.json')['splits']
-    assert bench['quick'] is False and fleet_bench['quick'] is False
-    for report in (spread, bench, fleet_bench):
+    assert bench['quick'] is False and 'fleet' in bench
+    for report in (spread, bench):
         assert report['machine']['cpu_model'] in RESULTS_MD
 
 
