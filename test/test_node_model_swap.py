@@ -292,8 +292,12 @@ def test_images_are_answered_through_a_swap_and_the_gap_is_measured(tmp_path: Pa
         wait_until(lambda: len(arrivals) >= n + 20, WAIT_S, 'decisions after the swap')
         stop.set()
         streamer.join()
-        wait_until(lambda: len(arrivals) == sent[0], WAIT_S, 'every image answered')
         assert r.success, r.message
+        # none refused: the old model answers until the switch (the image QoS keeps the last 1,
+        # so under load the node may skip a superseded image; that is not a refusal)
+        answered = len(arrivals)
+        wait_until(lambda: c.counter('decisions') >= answered, WAIT_S, 'diagnostics caught up')
+        assert c.counter('rejected_total') == 0, c.diag
         during = [t for t in arrivals if t0 <= t <= t1]
         gaps = np.diff(arrivals)
         around = [g for g, t in zip(gaps, arrivals[1:], strict=True) if t0 - 1 <= t <= t1 + 1]
