@@ -43,7 +43,7 @@ from std_msgs.msg import Float64
 
 from trendid_ros.core.session import Grasp
 from trendid_ros.nodes import ros_messages, topics
-from trendid_ros.nodes.journal import JOURNAL_NAME, Journal
+from trendid_ros.nodes.journal import JOURNAL_NAME, Journal, decode_record
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -339,4 +339,7 @@ def test_node_resumes_from_a_torn_journal(tmp_path: Path) -> None:
         assert np.isfinite(rows).all()
         assert 'torn' in node.log_text()
         assert node.stop() == 0
-    assert path.stat().st_size == last
+    after = path.read_bytes()
+    assert after[:last] == data[:last]  # the torn tail cut, the intact records kept
+    added = [decode_record(line) for line in after[last:].splitlines()]
+    assert [r and r['kind'] for r in added] == ['calibration']  # journaled at configure
