@@ -45,7 +45,7 @@
     # sensitivity (the CUSUM threshold, nats: lower = earlier detection, more false alarms),
     # and the library of past lots (state_dir/lots.json) new lots start from.
     lot_detection: true
-    lot_change_threshold: 6.0
+    lot_change_threshold: 8.0
     lot_library: true
     fleet_topic: /fleet/lots       # the plant's shared closed lots ('' : not shared)
     fleet_min_grasps: 10           # shorter lots are not shared

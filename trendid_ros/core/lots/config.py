@@ -15,11 +15,13 @@ class LotConfig:
 
     detect: bool = True
     """Watch the predictive log-likelihood ratio (`detector`) for lot changes."""
-    threshold: float = 6.0
+    threshold: float = 8.0
     """CUSUM threshold h on sum_i log [p_new(w_i) / p_cur(w_i)] (nats); lower = earlier
-    detection and more false alarms (the node's sensitivity maps to it). 6 is the smallest of
+    detection and more false alarms (the node's sensitivity maps to it). 8 is the smallest of
     4, 5, 6, 8 with no false alarm on the development set (`trendid evaluate-lots` protocol on
-    simulator seed 1, 3 splits: 1620 grasps of ordinary drift), never on the reported seed."""
+    simulator seed 1, 3 splits: 1620 grasps of ordinary drift), never on the reported seed,
+    for the shipped volume-aware model (the CNN-only model's rule gave 6; at 6 this model
+    raised 1 alarm there)."""
     step_cap: float = 5.0
     """Largest contribution of one grasp to the CUSUM, nats: below ``threshold`` a single
     outlying weight cannot fire it alone (two grasps that agree are needed)."""
