@@ -27,11 +27,12 @@ SECTIONS = (
     'The grasp cycle',
     'Lots',
     'Record, train, replay',
+    "The model's life in a plant: train, validate, promote, roll back",
     'DDS across machines',
     'Results',
     'Package layout',
 )
-"""The README's sections, in the order a cell integrator needs them (issue 21)."""
+"""The README's sections, in the order a cell integrator needs them (issues 21, 22)."""
 MAX_LINES = 450
 HOST_PARAMS = frozenset(
     re.findall(
