@@ -307,13 +307,20 @@ def test_camera_info_sets_the_scale(tmp_path: Path) -> None:
         wait_until(lambda: pub.get_subscription_count() > 0, WAIT_S, 'the camera_info reader')
         bad = ros_messages.camera_info_msg(2.0, 400.0, 32, 32)
         bad.k[0] = 0.0
-        pub.publish(bad)
+        # camera_info is best effort (a camera streams it): sent until it is seen, as it would be
         wait_until(
-            lambda: c.counter('rejected.camera_info_invalid') == 1, WAIT_S, 'camera_info_invalid'
+            lambda: pub.publish(bad) is None and c.counter('rejected.camera_info_invalid') >= 1,
+            WAIT_S,
+            'camera_info_invalid',
         )
-        pub.publish(ros_messages.camera_info_msg(2.0, 400.0, 32, 32))
+        good = ros_messages.camera_info_msg(2.0, 400.0, 32, 32)
         wait_until(
-            lambda: 'mm_per_px camera_info' in _diag(c, 'calibration_source'), WAIT_S, 'scale'
+            lambda: (
+                pub.publish(good) is None
+                and 'mm_per_px camera_info' in _diag(c, 'calibration_source')
+            ),
+            WAIT_S,
+            'scale',
         )
         assert json.loads(_diag(c, 'calibration'))['mm_per_px'] == pytest.approx(2.0, rel=1e-12)
         rows, _ = c.decide(c.image(image, t_s))
