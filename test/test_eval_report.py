@@ -93,7 +93,7 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
     selection = report['selection']['0']
     pick = selection['candidates'][selection['chosen']]
     nll = [c['held_out_nll'] for c in selection['candidates']]
-    assert pick['held_out_nll'] == min(nll) and len(nll) == 5
+    assert pick['held_out_nll'] == min(nll) and len(nll) == 2  # quick: volume, both
     assert selection['inner_sessions'] + len(selection['held_out']) == 6  # 8 less 2 unseen
     assert 'model inputs: selected inputs' in result.stdout
     if pick['cnn_noise_std'] == 0.0:  # the pick is that fixed row, trained again: the same

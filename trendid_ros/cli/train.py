@@ -165,7 +165,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
         "(default: the whole frame); journal images are the node's region already, uncropped",
     )
-    parser.add_argument('--quick', action='store_true', help='a few epochs only (smoke tests)')
+    parser.add_argument(
+        '--quick',
+        action='store_true',
+        help='a few epochs, and auto without the CNN-noise grid (smoke tests)',
+    )
     parser.add_argument(
         '--threads',
         type=int,

@@ -158,8 +158,16 @@ class TrainConfig:
             raise ModelConfigError('val_every must be >= 1')
 
     def quick(self) -> TrainConfig:
-        """A fast variant for tests and smoke runs (few epochs)."""
-        return replace(self, stage1_epochs=min(self.stage1_epochs, 4), stage2_epochs=150)
+        """A fast variant for tests and smoke runs (few epochs, no CNN-noise grid in `auto`).
+
+        `auto` then tries each input layout once, without CNN noise, instead of the grid.
+        """
+        return replace(
+            self,
+            stage1_epochs=min(self.stage1_epochs, 4),
+            stage2_epochs=150,
+            selection=replace(self.selection, cnn_noise=self.selection.cnn_noise[:1]),
+        )
 
     def trained_as(self, model: GraspModel) -> TrainConfig:
         """The config with the inputs and ``cnn_noise_std`` that ``model`` was trained with.
