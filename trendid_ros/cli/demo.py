@@ -26,7 +26,7 @@ from trendid_ros.demo.fleet_show import (
     FleetDemoResult,
     run_fleet_demo,
 )
-from trendid_ros.demo.plant_show import PlantDemoConfig, PlantDemoResult, run_plant_demo
+from trendid_ros.demo.plant_show import PlantDemoConfig, run_plant_demo
 from trendid_ros.demo.run import DemoOutcome, run_demo
 
 HELP = 'closed-loop demo: Trend vs no-Trend node and the simulated cell over DDS on loopback'
@@ -168,7 +168,7 @@ def _plant(args: argparse.Namespace) -> int:
     if args.no_trend_model is not None:
         raise usage('--no-trend-model does not go with --plant')
 
-    def demo() -> PlantDemoResult:
+    def demo() -> FleetDemoResult:
         cfg = PlantDemoConfig(
             cells=_PLANT.cells if args.cells is None else args.cells,
             lots=_PLANT.lots if args.environments is None else args.environments,
@@ -183,9 +183,7 @@ def _plant(args: argparse.Namespace) -> int:
     return _guarded(demo, 'plant demo')
 
 
-def _guarded(
-    demo: Callable[[], DemoOutcome | FleetDemoResult | PlantDemoResult], what: str
-) -> int:
+def _guarded(demo: Callable[[], DemoOutcome | FleetDemoResult], what: str) -> int:
     """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (a DemoError fails)."""
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:

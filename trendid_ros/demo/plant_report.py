@@ -11,13 +11,14 @@ closed-loop success estimate, ``success_est``), which are.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from trendid_ros.demo.fleet_report import write as write  # the same JSON writer
 
 NOTE = (
     'one small live show (a few lots of a few cells, one seed): a measurement of this one run, '
@@ -178,21 +179,6 @@ def table(report: dict[str, Any]) -> str:
     lines.append(f'candidate trained with {report["train"]["schedule"]} schedule')
     lines.append(f'({NOTE})')
     return '\n'.join(line.rstrip() for line in lines)
-
-
-def write(report: dict[str, Any], path: Path) -> None:
-    """The report as indented JSON (NaN as null)."""
-
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [clean(v) for v in x]
-        return x
-
-    path.write_text(json.dumps(clean(report), indent=1) + '\n')
 
 
 def plot(report: dict[str, Any], path: Path) -> None:

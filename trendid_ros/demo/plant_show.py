@@ -57,6 +57,7 @@ from trendid_ros.demo.config import (
     Environment,
     make_out_dir,
 )
+from trendid_ros.demo.fleet_show import FleetDemoResult
 from trendid_ros.demo.fleet_watch import FleetWatch
 from trendid_ros.demo.models import trend_model
 from trendid_ros.demo.plant_swap import ModelSwapper, SwapOutcome
@@ -550,22 +551,12 @@ def journal_counts(state: Path, cells: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-@dataclass(frozen=True)
-class PlantDemoResult:
-    """What the demo printed and wrote."""
-
-    table: str
-    files: dict[str, Path]
-    seconds: float
-    report: dict[str, Any]
-
-
 def run_plant_demo(
     cfg: PlantDemoConfig,
     out: Path,
     log: Callable[[str], None] = print,
     model: Path | None = None,
-) -> PlantDemoResult:
+) -> FleetDemoResult:
     """Run the demo into ``out``; write the JSON summary and the figure (DemoError: why not)."""
     t0 = time.monotonic()
     make_out_dir(out)
@@ -606,4 +597,4 @@ def run_plant_demo(
     files = {'summary': out / 'demo_plant.json', 'figure': out / 'plant_before_after.png'}
     plant_report.write(report, files['summary'])
     plant_report.plot(report, files['figure'])
-    return PlantDemoResult(plant_report.table(report), files, seconds, report)
+    return FleetDemoResult(plant_report.table(report), files, seconds, report)
