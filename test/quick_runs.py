@@ -26,6 +26,28 @@ TIMEOUT_S = 600.0
 """Bound on one command (only a failing one comes near it)."""
 
 
+EMPTY_TRAY_FLOOR_MM = 400.0
+"""The floor distance of :func:`write_empty_tray`'s camera (the simulated factories')."""
+
+
+def write_empty_tray(path: Path, frames: int = 12) -> None:
+    """A bag of an empty tray's depth frames on the cell camera's topic, as the README's
+    ``ros2 bag record -o empty_tray /camera/depth/image_rect_raw`` records it."""
+    import numpy as np
+    from cell_bags import CellBag, write_cell_bag
+
+    from trendid_ros.core.session import Session
+    from trendid_ros.core.sim import SimConfig
+    from trendid_ros.core.sim.camera import depth_image
+
+    cfg = SimConfig(camera_height_mm=EMPTY_TRAY_FLOOR_MM)
+    rng = np.random.default_rng(3)
+    images = np.stack([depth_image(np.zeros((64, 64)), cfg, rng) for _ in range(frames)])
+    t = 1.7e9 + 0.2 * np.arange(frames)
+    empty = Session('empty_tray', images, np.full(frames, 20.0), np.full(frames, 0.5), t)
+    write_cell_bag(path, empty, CellBag(camera_hz=0))
+
+
 def readme_commands(text: str | None = None) -> list[list[str]]:
     """Every command of the README's ``bash`` blocks, split as a shell does."""
     text = (REPO / 'README.md').read_text() if text is None else text
@@ -58,9 +80,16 @@ class QuickRuns:
     """The README's ``trendid`` lines (module docstring), run lazily, each at most once."""
 
     def __init__(self, root: Path, commands: list[list[str]]) -> None:
-        """Run in ``root`` (the shipped bags linked in as ``bags``) the ``trendid`` commands."""
+        """Run in ``root`` the ``trendid`` commands.
+
+        ``root`` holds what the README's lines name: the shipped bags and models (linked in as
+        ``bags`` and ``models``), and ``empty_tray``, the bag of an empty tray the README
+        records for ``trendid calibrate-floor`` (:func:`write_empty_tray`).
+        """
         self.root = root
         (root / 'bags').symlink_to(REPO / 'bags')
+        (root / 'models').symlink_to(REPO / 'models')
+        write_empty_tray(root / 'empty_tray')
         self.lines = [c for c in commands if c[0] == 'trendid']
         """The README's ``trendid`` lines, in order."""
         self._ran: list[Ran] = []

@@ -1,4 +1,5 @@
-"""The launch file and package.xml (launch is not installable here: checked statically)."""
+"""The launch file and package.xml (launch is not installable here: the launch file is checked
+statically, the nodes it starts are `nodes/cell_launch.py`'s, run by test_readme_commands)."""
 
 from __future__ import annotations
 
@@ -6,33 +7,35 @@ import ast
 import py_compile
 import xml.etree.ElementTree as ET
 
+import pytest
 from node_harness import REPO
 
 from helpers import calls
+from trendid_ros.core.sim import SimConfig
+from trendid_ros.nodes.cell_calibration import as_params
+from trendid_ros.nodes.cell_launch import ARGUMENTS, cell_nodes
 
 LAUNCH = REPO / 'launch' / 'cell.launch.py'
 
 
-def test_launch_file_compiles_and_names_the_package_executables() -> None:
+def test_launch_file_compiles_and_starts_what_cell_launch_says() -> None:
     py_compile.compile(str(LAUNCH), doraise=True)
-    tree = ast.parse(LAUNCH.read_text())
+    source = LAUNCH.read_text()
+    tree = ast.parse(source)
     names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in names
-    strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)}
+    assert 'from trendid_ros.nodes.cell_launch import ARGUMENTS, cell_nodes' in source
+    # every argument declared from ARGUMENTS, read back by name, each spec one Node
+    assert 'for name, (default, text) in ARGUMENTS.items()' in source
+    assert 'LaunchConfiguration(name).perform(context) for name in ARGUMENTS' in source
+    assert "'params.yaml'" in source and len(calls(tree, 'Node')) == 1
     setup = (REPO / 'setup.py').read_text()
-    for exe in ('grasp_weight_node', 'sim_cell'):
-        assert exe in strings and f"'{exe} = " in setup
-    assert {'grasp_weight_predictor', 'params.yaml', 'model_path'} <= strings
+    for spec in cell_nodes({'model_path': 'm.pt', 'sim': 'true'}, 'p.yaml'):
+        assert f"'{spec.executable} = " in setup, spec.executable
 
 
 def test_launch_arguments_reach_the_nodes() -> None:
-    tree = ast.parse(LAUNCH.read_text())
-    declared = {
-        c.args[0].value
-        for c in calls(tree, 'DeclareLaunchArgument')
-        if isinstance(c.args[0], ast.Constant)
-    }
-    assert {
+    assert set(ARGUMENTS) == {
         'model_path',
         'params_file',
         'state_dir',
@@ -40,20 +43,53 @@ def test_launch_arguments_reach_the_nodes() -> None:
         'use_sim_time',
         'autostart',
         'sim',
-    } <= declared
-    used = {
-        c.args[0].value
-        for c in calls(tree, 'LaunchConfiguration')
-        if isinstance(c.args[0], ast.Constant)
+        'factory',
     }
-    assert declared == used  # every argument is used, none is undeclared
-    nodes = calls(tree, 'Node')
-    assert len(nodes) == 2
-    for node in nodes:
-        keywords = {k.arg for k in node.keywords}
-        assert {'namespace', 'parameters', 'package', 'executable', 'name'} <= keywords
-    source = LAUNCH.read_text()
-    assert "'use_sim_time': sim_time" in source and 'value_type=bool' in source
+    (node,) = cell_nodes({'model_path': 'm.pt'}, 'installed/params.yaml')
+    assert (node.executable, node.name, node.namespace) == (
+        'grasp_weight_node',
+        'grasp_weight_predictor',
+        '',
+    )
+    assert node.params_file == 'installed/params.yaml'
+    assert node.parameters == {
+        'model_path': 'm.pt',
+        'state_dir': '',
+        'use_sim_time': False,
+        'autostart': True,
+    }
+    given = {
+        'model_path': 'm.pt',
+        'params_file': 'cell.yaml',
+        'namespace': 'cell1',
+        'use_sim_time': 'True',
+        'autostart': 'false',
+        'sim': 'true',
+        'factory': 'f2',
+        'state_dir': '/var/lib/trendid',
+    }
+    node, cell = cell_nodes(given, 'installed/params.yaml')
+    assert node.params_file == cell.params_file == 'cell.yaml'
+    assert node.namespace == cell.namespace == 'cell1'
+    calibration = as_params(SimConfig().calibration('f2'))
+    assert node.parameters == {
+        'model_path': 'm.pt',
+        'state_dir': '/var/lib/trendid',
+        'use_sim_time': True,
+        'autostart': False,
+        **calibration,
+    }
+    assert cell.parameters == {'use_sim_time': True, 'factory': 'f2'}
+    argv = node.argv()
+    assert argv[:5] == ['--ros-args', '-r', '__node:=grasp_weight_predictor', '-r', '__ns:=/cell1']
+    assert argv[5:7] == ['--params-file', 'cell.yaml'] and "model_path:='m.pt'" in argv
+    for bad, why in (
+        ({}, 'model_path is required'),
+        ({'model_path': 'm.pt', 'sim': 'yes'}, 'sim'),
+        ({'model_path': 'm.pt', 'cells': 'a'}, 'unknown launch arguments'),
+    ):
+        with pytest.raises(ValueError, match=why):
+            cell_nodes(bad, 'p.yaml')
 
 
 def test_package_xml_declares_every_ros_import() -> None:

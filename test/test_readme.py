@@ -2,7 +2,8 @@
 
 `trendid` lines run verbatim; `ros2` itself is not installable here, so its lines are checked
 against what they name: the package's executables, launch files and their arguments,
-parameters (the node's and `fleet_host`'s), topics and service.
+parameters (the node's and `fleet_host`'s), topics and service; test_readme_commands runs the
+node section's lines through the package's own entry points.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from quick_runs import GROUP, QuickRuns, readme_commands
 from helpers import REPO
 from trendid_ros.cli.main import build_parser
 from trendid_ros.nodes import topics
+from trendid_ros.nodes.cell_launch import ARGUMENTS
 from trendid_ros.nodes.params import FIELDS
 
 README = (REPO / 'README.md').read_text()
@@ -23,17 +25,18 @@ ENTRY_POINTS = ('trendid', 'grasp_weight_node', 'sim_cell', 'fleet_host')
 SECTIONS = (
     'Quick start',
     'Install',
+    'Calibrate the cell',
+    'Start the node',
     'Topics',
-    'The grasp cycle',
-    'Lots',
-    'Record, train, replay',
-    "The model's life in a plant: train, validate, promote, roll back",
-    'DDS across machines',
+    'Lifecycle',
+    'Diagnostics',
+    'Record, train, validate, swap, replay',
+    'Shift report',
     'Results',
-    'Package layout',
+    'Links',
 )
-"""The README's sections, in the order a cell integrator needs them (issues 21, 22)."""
-MAX_LINES = 450
+"""The README's sections, in the order a cell integrator needs them (issues 21, 22, 29)."""
+MAX_LINES = 250
 HOST_PARAMS = frozenset(
     re.findall(
         r"declare_parameter\(\s*'(\w+)'",
@@ -79,7 +82,8 @@ def test_trendid_lines_run_verbatim_in_order(quick_runs: QuickRuns) -> None:
     ran = quick_runs.readme()
     assert [r.command for r in ran] == TRENDID
     for r in ran:
-        assert r.result.returncode == 0, (
+        ok = (0, 3) if r.command[1] == 'validate' else (0,)  # validate: 0 promote, 3 keep
+        assert r.result.returncode in ok, (
             r.command,
             r.result.stdout[-2000:],
             r.result.stderr[-2000:],
@@ -119,16 +123,24 @@ def test_ros2_lines_name_what_exists(command: list[str]) -> None:
         known = set(FIELDS) | (HOST_PARAMS if command[3] == 'fleet_host' else set())
         assert set(params) <= known, set(params) - known
         assert set(remaps) <= node_topics
+        if '--params-file' in command:
+            assert (REPO / command[command.index('--params-file') + 1]).is_file()
     elif verb == 'launch':
         assert command[2] == 'trendid_ros' and (REPO / 'launch' / command[3]).is_file()
         launch = (REPO / 'launch' / command[3]).read_text()
-        for arg in command[4:]:
-            assert f"DeclareLaunchArgument('{arg.partition(':=')[0]}'" in launch, arg
+        if command[3] == 'cell.launch.py':  # its arguments are cell_launch's
+            assert {a.partition(':=')[0] for a in command[4:]} <= set(ARGUMENTS)
+        else:
+            for arg in command[4:]:
+                assert f"DeclareLaunchArgument('{arg.partition(':=')[0]}'" in launch, arg
+        params_file = dict(a.partition(':=')[::2] for a in command[4:]).get('params_file')
+        assert params_file is None or (REPO / params_file).is_file(), params_file
     elif verb == 'topic':
-        assert command[3].lstrip('/') in node_topics
+        words = [w for w in command[3:] if not w.startswith('--')]
+        assert words[0].lstrip('/') in node_topics | {topics.DIAGNOSTICS.lstrip('/')}
         if command[2] == 'pub':  # the type it names is the one the node subscribes with
-            assert command[3].lstrip('/') == topics.LOT_START
-            assert command[4] == 'trendid_interfaces/msg/LotStart'
+            assert words[0].lstrip('/') == topics.LOT_START
+            assert words[1] == 'trendid_interfaces/msg/LotStart'
     elif verb == 'service':
         assert command[3] == topics.RESET_TREND_SERVICE
         assert command[4] == 'std_srvs/srv/Trigger'
@@ -148,4 +160,4 @@ def test_model_path_in_readme_exists() -> None:
         if 'model_path' in params:
             assert (REPO / params['model_path']).is_file(), params['model_path']
             checked += 1
-    assert checked >= 4, checked
+    assert checked >= 3, checked
