@@ -8,7 +8,11 @@ any rate pairs as the node pairs it; executed depths at their log times; the sca
 go through :class:`~trendid_ros.core.scale_feed.ScaleFeed` (``per_grasp``: each is a weight;
 ``stream``: samples whose settled steps are the weights, at the header stamp of a
 WrenchStamped, else the log time). Whatever does not pair is reported in :class:`ReadResult`,
-never dropped silently. Works for any bag of this layout, simulated or recorded from a cell
+never dropped silently. A paired image whose footprint volume cannot be computed under the
+bag's cell calibration (or the one it will be used under: ``ReadConfig.calibration``) is one
+bad record (`trendid_ros.core.volume.volume_problem`): its grasp is left out and named in
+``ReadResult.bad`` as ``BAG: image N on TOPIC: why``, the rest of the bag is read. Works
+for any bag of this layout, simulated or recorded from a cell
 (topic names and scale message type from :class:`TopicConfig`).
 """
 
@@ -57,6 +61,7 @@ from trendid_ros.core.roi import Roi, RoiError, crop
 from trendid_ros.core.scale import ScaleMode, ScaleReport, SettleConfig
 from trendid_ros.core.scale_feed import ScaleFeed
 from trendid_ros.core.session import FloatArray, ImageArray, Session
+from trendid_ros.core.volume import volume_problem
 
 _DAMAGE = (
     ReaderError,
@@ -89,12 +94,16 @@ class ReadResult:
     """Stream mode: the samples and settled steps by kind (None: a per-grasp scale)."""
     overlapped_steps: int = 0
     """Stream mode: grasp steps refused because a second grasp came before one settled."""
+    bad: list[str] = field(default_factory=list)
+    """``BAG: image N on TOPIC: why`` of every paired grasp left out as a bad record (its image
+    has no footprint volume under the cell calibration: module docstring)."""
 
     def summary(self) -> str:
         """One line: grasps paired, images unpaired, rejections by reason (and scale steps)."""
         reasons = ', '.join(f'{r.value} {n}' for r, n in self.report.rejected.items() if n)
+        bad = f', {len(self.bad)} bad images skipped' if self.bad else ''
         line = (
-            f'{self.session.name}: {self.report.paired} labelled grasps, '
+            f'{self.session.name}: {len(self.session)} labelled grasps{bad}, '
             f'{self.report.unpaired_images} unpaired images, '
             f'rejected: {reasons or "none"}'
         )
@@ -257,6 +266,10 @@ class ReadConfig:
     """``per_grasp`` (a message per grasp) or ``stream`` (a continuous reading)."""
     settle: SettleConfig = field(default_factory=SettleConfig)
     """The settle rule of a stream (the node's ``scale_settle_*`` parameters)."""
+    calibration: CellCalibration | None = None
+    """The cell calibration a bag that records none will be used under (``trendid train
+    --calibration``): its images are checked under it (module docstring); the session still
+    records none (the caller gives it)."""
 
 
 def read_session(
@@ -293,6 +306,7 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
     roi = config.roi
     overlapped = 0
     images: dict[int, ImageArray] = {}  # only those that may still pair, and the paired
+    numbers: dict[int, int] = {}  # their message numbers on the image topic
     stamps: list[float] = []
     shape: tuple[int, ...] | None = None
     grasps: list[LabelledGrasp[int]] = []
@@ -313,6 +327,7 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
                 image = _image(msg, conn, counts[conn.topic], path, shape, roi)
                 shape = image.shape
                 images[len(stamps)] = image
+                numbers[len(stamps)] = counts[conn.topic]
                 stamps.append(ns_to_seconds(stamp_ns(msg.header)))
                 out = pairer.on_image(t_s, len(stamps) - 1, stamps[-1])
             elif kind == 'executed':
@@ -337,6 +352,18 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
         raise BagDamagedError(f'{path}: damaged bag, reading stopped: {err}') from err
     _check_complete(path, wanted, counts)
     unpaired = sorted(unpaired + pairer.finish())
+    custom = dict(reader.storage.metadata.custom or {})
+    calibration = _calibration(custom, path) or config.calibration
+    bad: list[str] = []
+    if calibration is not None:
+        kept = []
+        for g in grasps:
+            why = volume_problem(images[g.ref], calibration)
+            if why is None:
+                kept.append(g)
+            else:
+                bad.append(f'{path}: image {numbers[g.ref]} on {topics.image}: {why}')
+        grasps = kept
     return ReadResult(
         session=_session(reader, path, images, len(stamps), shape, grasps),
         report=pairer.report,
@@ -345,6 +372,7 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
         message_counts=counts,
         scale=feed.detector.report if feed.detector is not None else None,
         overlapped_steps=overlapped,
+        bad=bad,
     )
 
 

@@ -3,9 +3,11 @@
 An input is a node ``state_dir`` (a directory with ``journal.jsonl``: each lot a session,
 `trendid_ros.nodes.journal_sessions`), a bag (a rosbag2 directory with ``metadata.yaml``, or
 a loose ``.mcap`` / ``.db3`` file), or a folder: every ``state_dir`` and bag under it. A bag
-that cannot be used (it cannot be read, or pairs no grasp) and a journal's bad records are
-reported and skipped (``strict``: the first is an error); each input ends with a summary line
-on stderr. Shared by `trendid train` and `trendid validate`.
+that cannot be used (it cannot be read, or pairs no grasp) and a bad record (a bag's image or
+a journal grasp whose footprint volume cannot be computed under its cell calibration, a
+journal's damaged or malformed record) are reported by place (``BAG: image N on TOPIC: why``,
+``FILE:LINE: why``), counted and skipped (``strict``: the first is an error); each input ends
+with a summary line on stderr. Shared by `trendid train` and `trendid validate`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from trendid_ros.bagio import BagError, TopicConfig, read_session
+from trendid_ros.bagio.errors import BagMessageError
 from trendid_ros.bagio.reader import ReadConfig
 from trendid_ros.core.session import Session
 from trendid_ros.nodes.journal import JOURNAL_NAME
@@ -37,7 +40,9 @@ class ReadOptions:
     """The bags' topic names and scale message type."""
     bags: ReadConfig = field(default_factory=ReadConfig)
     """Region of interest and scale form of the bags (journals hold the node's paired grasps,
-    their images already cropped to the node's region)."""
+    their images already cropped to the node's region), and the cell calibration of the
+    records that state none (``--calibration``; journals too): each image is checked under
+    the calibration it will be used under."""
     strict: bool = False
     """Fail on the first unusable bag or bad journal record instead of skipping it."""
     min_grasps: int = 1
@@ -66,10 +71,16 @@ def read_bags(
     """
     used = grasps = 0
     skipped: list[str] = []
+    bad: list[str] = []
     for path in paths:
         try:
             result = read_session(path, topics=options.topics, config=options.bags)
             print(result.summary(), file=sys.stderr)
+            if options.strict and result.bad:
+                raise BagMessageError(result.bad[0])
+            for why in result.bad:
+                print(f'skipped: {why}', file=sys.stderr)
+            bad += result.bad
             if not len(result.session):
                 raise BagError(f'{path}: no labelled grasp ({result.summary()})')
         except BagError as err:
@@ -81,9 +92,10 @@ def read_bags(
         used += 1
         grasps += len(result.session)
         yield result.session
+    records = f', {len(bad)} bad records skipped' if bad else ''
     print(
         f'{root}: {used} of {len(paths)} bags used ({grasps} labelled grasps), '
-        f'{len(skipped)} skipped' + ''.join(f'\n  {why}' for why in skipped),
+        f'{len(skipped)} skipped{records}' + ''.join(f'\n  {why}' for why in skipped + bad),
         file=sys.stderr,
     )
     if need and not used:
@@ -105,7 +117,7 @@ def bag_folder(root: Path, options: ReadOptions) -> Iterator[Session]:
 
 def journal_sessions(state_dir: Path, options: ReadOptions) -> Iterator[Session]:
     """The lots of one ``state_dir`` as sessions, then its summary line on stderr."""
-    lots = JournalLots(state_dir, options.min_grasps, options.strict)
+    lots = JournalLots(state_dir, options.min_grasps, options.strict, options.bags.calibration)
     yield from lots
     print(lots.report.summary(), file=sys.stderr)
 

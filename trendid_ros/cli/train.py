@@ -264,6 +264,7 @@ def _sessions(args: argparse.Namespace) -> Iterator[Session]:
         roi=args.roi,
         scale_mode=args.scale_mode,
         settle=scale_options.settle_config(args),
+        calibration=load_calibration(args.calibration) if args.calibration is not None else None,
     )
     options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
     if args.bags is not None:

@@ -156,13 +156,17 @@ def run(args: argparse.Namespace) -> int:
             'candidate': GraspModel.load(args.candidate),
             'current': GraspModel.load(args.current),
         }
+        calibration = load_calibration(args.calibration) if args.calibration else None
         config = ReadConfig(
-            roi=args.roi, scale_mode=args.scale_mode, settle=scale_options.settle_config(args)
+            roi=args.roi,
+            scale_mode=args.scale_mode,
+            settle=scale_options.settle_config(args),
+            calibration=calibration,
         )
         options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
         sessions = record_inputs.read_inputs(args.records, options)
-        if args.calibration is not None:
-            give_calibration(sessions, load_calibration(args.calibration))
+        if calibration is not None:
+            give_calibration(sessions, calibration)
         try:
             result = validate(models, sessions, cfg)
         except NothingToValidateError as e:

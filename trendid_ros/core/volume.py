@@ -158,6 +158,21 @@ def footprint_volumes(
     return FootprintVolumes(volume_mm3=volume, floor_cut_mm3=cut, surface_mm=s)
 
 
+def volume_problem(image_mm: npt.ArrayLike, cal: CellCalibration) -> str | None:
+    """Why one (H, W) image has no footprint volume under ``cal`` (None: it has one).
+
+    The rule a reader of recorded data applies to each image before training or scoring on
+    it (the bag reader, the journal reader): such an image is one bad record, skipped and
+    counted, not a reason to stop. The reasons are `footprint_volumes`' (no valid pixel under
+    the footprint, a surface more than `SURFACE_BELOW_FLOOR_MM` below the calibrated floor).
+    """
+    try:
+        footprint_volumes(image_mm, cal, (0.0,))
+    except VolumeInputError as err:
+        return f'no footprint volume: {err}'
+    return None
+
+
 def _prefix_sums(x: FloatArray, ends: npt.NDArray[np.intp]) -> FloatArray:
     """(K,) sum(x[:e]) for each e of ``ends``.
 

@@ -24,8 +24,10 @@ calibration and one image size, and the Trend of a part starts afresh.
 Bad records are reported with ``file:line`` and skipped, never trained on: a torn last line,
 a damaged line (CRC or JSON), a grasp record that does not decode (its image) or whose image
 has no valid pixel, whose weight, depth or stamp is not finite or whose weight is negative, a
-grasp stamped before the lot's previous grasp (time going backwards), a malformed lot change
-or calibration record. ``strict``: the first one raises :class:`JournalReadError` instead.
+grasp stamped before the lot's previous grasp (time going backwards), a grasp whose image has
+no footprint volume under the calibration it is under (``calibration``, given, for the grasps
+under none: `trendid_ros.core.volume.volume_problem`), a malformed lot change or calibration
+record. ``strict``: the first one raises :class:`JournalReadError` instead.
 Intact records of an unknown kind (a newer node's) are counted, not errors. A part with fewer
 than ``min_grasps`` grasps is skipped and reported (in either mode).
 
@@ -45,6 +47,7 @@ import numpy as np
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import Grasp, Session
+from trendid_ros.core.volume import volume_problem
 from trendid_ros.nodes.journal import (
     JOURNAL_NAME,
     CalibrationMark,
@@ -112,14 +115,25 @@ class _Lot:
 class JournalLots:
     """The lots of a ``state_dir``'s journal as sessions (module docstring)."""
 
-    def __init__(self, state_dir: Path, min_grasps: int = 1, strict: bool = False) -> None:
-        """Read ``state_dir/journal.jsonl``; ``min_grasps`` >= 1 per session."""
+    def __init__(
+        self,
+        state_dir: Path,
+        min_grasps: int = 1,
+        strict: bool = False,
+        calibration: CellCalibration | None = None,
+    ) -> None:
+        """Read ``state_dir/journal.jsonl``; ``min_grasps`` >= 1 per session.
+
+        ``calibration``: the one the grasps under none will be used under (their images are
+        checked under it; the sessions still record none).
+        """
         if min_grasps < 1:
             raise ValueError(f'min_grasps must be >= 1, got {min_grasps}')
         self.state_dir = Path(state_dir)
         self.path = self.state_dir / JOURNAL_NAME
         self.min_grasps = min_grasps
         self.strict = strict
+        self.calibration = calibration
         self.report = JournalReport(self.path)
         """What the latest pass found so far."""
 
@@ -169,6 +183,11 @@ class JournalLots:
                     continue
                 while pending and not grasp.t_s <= pending[0].after_s:
                     base = pending.pop(0).calibration
+                cal = base if base is not None else self.calibration
+                why = volume_problem(grasp.image_mm, cal) if cal is not None else None
+                if why is not None:
+                    self._bad(n, f'grasp record: {why}')
+                    continue
                 lot.entries.append(_Entry(grasp, n, base))
             elif kind in ('reset', 'lot'):
                 try:
