@@ -14,7 +14,11 @@ DDS isolation conftest sets, through the package's own entry points, since ros2c
 - ``ros2 topic echo``, ``ros2 service call``, ``ros2 topic pub``: the same through an rclpy
   client, against the node the ``ros2 run`` line started.
 
-Each node is brought to active, does what its line says, and exits 0 on SIGINT.
+Each node is brought to active, does what its line says, and exits 0 on SIGINT. Not run here,
+for want of the tools: ``ros2 bag record`` (no rosbag2; bags as it writes them come from
+test/cell_bags.py, and the README's ``empty_tray`` one from quick_runs) and ``ros2 lifecycle
+set`` (no ros2cli; the same ``~/change_state`` transitions: test_node_lifecycle), both named in
+the README's prose, not in its command blocks.
 """
 
 from __future__ import annotations
