@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed, usage
 
 HELP = (
@@ -17,14 +18,8 @@ HELP = (
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid bench`."""
-    parser.add_argument(
-        '--out', type=Path, required=True, metavar='FILE', help='write the report as JSON'
-    )
-    parser.add_argument(
-        '--quick',
-        action='store_true',
-        help='few repetitions and a small training (a smoke run; not the figures to report)',
-    )
+    options.add_out(parser, 'write the report as JSON')
+    options.add_quick(parser, 'few repetitions and a small training: not the figures to report')
     parser.add_argument(
         '--bag',
         type=Path,

@@ -11,13 +11,8 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from trendid_ros.bagio import BagError
-from trendid_ros.bagio.reader import read_images
-from trendid_ros.cli import scale_options
-from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed
-from trendid_ros.core.calibration import CalibrationError, CellCalibration, floor_distance
-from trendid_ros.core.roi import Roi
 
 HELP = "measure the tray floor's distance from the camera on a bag of empty-tray frames"
 
@@ -31,23 +26,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='TOPIC',
         help='depth images, sensor_msgs/msg/Image (default %(default)s)',
     )
-    parser.add_argument(
-        '--roi',
-        type=scale_options.parse_roi,
-        default=Roi(),
-        metavar='X,Y,W,H',
-        help="the node's region of interest, pixels (default: the whole frame)",
-    )
-    parser.add_argument(
-        '--out',
-        type=Path,
-        metavar='FILE',
-        help='write floor_mm into this calibration file (YAML; created, or its other fields kept)',
+    options.add_roi(parser, "the node's region of interest, pixels (default: the whole frame)")
+    options.add_out(
+        parser,
+        'write floor_mm into this calibration file (YAML; created, or its other fields kept)',
+        required=False,
     )
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid calibrate-floor`."""
+    from trendid_ros.bagio import BagError
+    from trendid_ros.bagio.reader import read_images
+    from trendid_ros.cli.calibration_file import load_calibration
+    from trendid_ros.core.calibration import CalibrationError, CellCalibration, floor_distance
+
     with failed(BagError, CalibrationError, OSError):
         est = floor_distance(read_images(args.bag, args.image_topic, args.roi))
         print(

@@ -16,24 +16,24 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed, usage
-from trendid_ros.demo.config import ENVIRONMENTS, DemoConfig, DemoError
-from trendid_ros.demo.fleet_show import (
-    FLEET_LOTS,
-    MIN_GRASPS,
-    FleetDemoConfig,
-    FleetDemoResult,
-    run_fleet_demo,
-)
-from trendid_ros.demo.plant_show import PlantDemoConfig, run_plant_demo
-from trendid_ros.demo.run import DemoOutcome, run_demo
+
+if TYPE_CHECKING:
+    from trendid_ros.demo.fleet_show import FleetDemoResult
+    from trendid_ros.demo.run import DemoOutcome
 
 HELP = 'closed-loop demo: Trend vs no-Trend node and the simulated cell over DDS on loopback'
 
-_CFG = DemoConfig()
-_FLEET = FleetDemoConfig()
-_PLANT = PlantDemoConfig()
+DEFAULTS: dict[str, dict[str, float]] = {
+    'demo': {'environments': 3, 'of': 4, 'grasps': 45, 'period_s': 0.1, 'seed': 90_000},
+    'fleet': {'lots': 4, 'grasps': 25, 'min_grasps': 10, 'seed': 90_500},
+    'plant': {'cells': 2, 'lots': 3, 'after': 1, 'grasps': 30, 'seed': 90_700},
+}
+"""The demo configs' defaults, as the options show them (test/test_cli_options.py checks)."""
+_CFG, _FLEET, _PLANT = DEFAULTS['demo'], DEFAULTS['fleet'], DEFAULTS['plant']
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -51,33 +51,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='no-Trend checkpoint, trend_dim 0 (default: models/no_trend.pt if it loads and '
         "shares the Trend model's CNN, else train one on it)",
     )
-    parser.add_argument(
-        '--out',
-        type=Path,
-        default=Path('out/demo'),
-        metavar='DIR',
-        help='directory for trained models, logs, demo.json and figures (default %(default)s)',
+    options.add_out(
+        parser,
+        'directory for trained models, logs, demo.json and figures',
+        'DIR',
+        Path('out/demo'),
     )
     parser.add_argument(
         '--environments',
         type=int,
         metavar='N',
-        help=f'unseen environments, 1..{len(ENVIRONMENTS)} (default {_CFG.environments}); '
-        f'with --cells: lots, 1..{len(FLEET_LOTS)} (default {_FLEET.lots}); with --plant: '
-        f'lots of the shift per cell, the last held out, >= 2 (default {_PLANT.lots})',
+        help=f'unseen environments, 1..{_CFG["of"]} (default {_CFG["environments"]}); '
+        f'with --cells: lots, 1..{_FLEET["lots"]} (default {_FLEET["lots"]}); with --plant: '
+        f'lots of the shift per cell, the last held out, >= 2 (default {_PLANT["lots"]})',
     )
     parser.add_argument(
         '--grasps',
         type=int,
         metavar='N',
-        help=f'grasps per environment and model (default {_CFG.grasps}); with --cells: per '
-        f'lot and cell, >= {MIN_GRASPS} (default {_FLEET.grasps}); with --plant: per lot and '
-        f'cell (default {_PLANT.grasps})',
+        help=f'grasps per environment and model (default {_CFG["grasps"]}); with --cells: per '
+        f'lot and cell, >= {_FLEET["min_grasps"]} (default {_FLEET["grasps"]}); with --plant: '
+        f'per lot and cell (default {_PLANT["grasps"]})',
     )
     parser.add_argument(
         '--period',
         type=float,
-        default=_CFG.period_s,
+        default=_CFG['period_s'],
         metavar='S',
         help='wall seconds between a weight and the next image (default %(default)s)',
     )
@@ -87,7 +86,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='N',
         help='instead: the fleet demo over DDS, N simulated cells, the last meeting the lots '
         'the others closed, against a cell that heard nothing (trendid_ros/demo/fleet_show.py); '
-        f"with --plant: the plant's cells, >= 2 (default {_PLANT.cells})",
+        f"with --plant: the plant's cells, >= 2 (default {_PLANT['cells']})",
     )
     parser.add_argument(
         '--plant',
@@ -101,7 +100,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--after',
         type=int,
         metavar='N',
-        help=f'with --plant: lots per cell after the swap (default {_PLANT.after})',
+        help=f'with --plant: lots per cell after the swap (default {_PLANT["after"]})',
     )
     parser.add_argument(
         '--quick-train',
@@ -113,15 +112,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--seed',
         type=int,
         metavar='N',
-        help=f'seed of the first environment; the k-th uses N + k (default {_CFG.seed}; with '
-        f"--cells: of the first lot, default {_FLEET.seed}; with --plant: of cell 1's first "
-        f'lot, default {_PLANT.seed})',
+        help=f'seed of the first environment; the k-th uses N + k (default {_CFG["seed"]}; with '
+        f"--cells: of the first lot, default {_FLEET['seed']}; with --plant: of cell 1's first "
+        f'lot, default {_PLANT["seed"]})',
     )
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
     """SIGTERM: leave through the same clean-up as Ctrl-C (exit status 128 + signal)."""
     raise SystemExit(128 + signum)
+
+
+def _given(**fields: object) -> dict[str, object]:
+    """The fields the options set (None: the config's default)."""
+    return {k: v for k, v in fields.items() if v is not None}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,12 +138,11 @@ def run(args: argparse.Namespace) -> int:
         return _fleet(args)
 
     def demo() -> DemoOutcome:
-        cfg = DemoConfig(
-            environments=_CFG.environments if args.environments is None else args.environments,
-            grasps=_CFG.grasps if args.grasps is None else args.grasps,
-            period_s=args.period,
-            seed=_CFG.seed if args.seed is None else args.seed,
-        )
+        from trendid_ros.demo.config import DemoConfig
+        from trendid_ros.demo.run import run_demo
+
+        given = _given(environments=args.environments, grasps=args.grasps, seed=args.seed)
+        cfg = DemoConfig(period_s=args.period, **given)  # type: ignore[arg-type]
         return run_demo(cfg, args.out, print, args.model, args.no_trend_model)
 
     return _guarded(demo, 'demo')
@@ -151,13 +154,10 @@ def _fleet(args: argparse.Namespace) -> int:
         raise usage(f'--cells needs at least 2, got {args.cells}')
 
     def demo() -> FleetDemoResult:
-        cfg = FleetDemoConfig(
-            cells=args.cells,
-            seed=_FLEET.seed if args.seed is None else args.seed,
-            lots=_FLEET.lots if args.environments is None else args.environments,
-            grasps=_FLEET.grasps if args.grasps is None else args.grasps,
-            period_s=args.period,
-        )
+        from trendid_ros.demo.fleet_show import FleetDemoConfig, run_fleet_demo
+
+        given = _given(seed=args.seed, lots=args.environments, grasps=args.grasps)
+        cfg = FleetDemoConfig(cells=args.cells, period_s=args.period, **given)  # type: ignore[arg-type]
         return run_fleet_demo(cfg, args.out, print, args.model)
 
     return _guarded(demo, 'fleet demo')
@@ -169,15 +169,16 @@ def _plant(args: argparse.Namespace) -> int:
         raise usage('--no-trend-model does not go with --plant')
 
     def demo() -> FleetDemoResult:
-        cfg = PlantDemoConfig(
-            cells=_PLANT.cells if args.cells is None else args.cells,
-            lots=_PLANT.lots if args.environments is None else args.environments,
-            after=_PLANT.after if args.after is None else args.after,
-            grasps=_PLANT.grasps if args.grasps is None else args.grasps,
-            quick_train=args.quick_train,
-            period_s=args.period,
-            seed=_PLANT.seed if args.seed is None else args.seed,
+        from trendid_ros.demo.plant_show import PlantDemoConfig, run_plant_demo
+
+        given = _given(
+            cells=args.cells,
+            lots=args.environments,
+            after=args.after,
+            grasps=args.grasps,
+            seed=args.seed,
         )
+        cfg = PlantDemoConfig(quick_train=args.quick_train, period_s=args.period, **given)  # type: ignore[arg-type]
         return run_plant_demo(cfg, args.out, print, args.model)
 
     return _guarded(demo, 'plant demo')
@@ -185,6 +186,8 @@ def _plant(args: argparse.Namespace) -> int:
 
 def _guarded(demo: Callable[[], DemoOutcome | FleetDemoResult], what: str) -> int:
     """Run ``demo`` with SIGTERM as Ctrl-C; print its table and files (a DemoError fails)."""
+    from trendid_ros.demo.config import DemoError
+
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         with failed(DemoError):

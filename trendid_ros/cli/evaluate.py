@@ -10,81 +10,70 @@ import argparse
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+from trendid_ros.cli import options
+from trendid_ros.cli.errors import failed, refused
 
-from trendid_ros.cli.errors import failed, refused, usage
-from trendid_ros.core.model.errors import ModelError
-from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfigError
-from trendid_ros.evaluation.config import EvalConfig, EvalConfigError
-from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
-from trendid_ros.evaluation.run import run_evaluation
+if TYPE_CHECKING:
+    from trendid_ros.evaluation.config import EvalConfig
 
 HELP = (
     'evaluate trend and the baselines on simulated sessions (prequential MAE/NLL/coverage, '
     'ablations, closed loop) and write a JSON report with figures'
 )
 
-_DEFAULTS = EvalConfig()
+PHYSICS_VARIANTS = ('base', 'round_jaws', 'compaction', 'surface_max')
+"""`core.sim.PHYSICS_VARIANTS`, the first the default (test/test_cli_options.py checks)."""
+DEFAULTS = {'splits': 5, 'shots': 5, 'ablation_splits': 3, 'seed': 0, 'sim_seed': 0}
+"""`EvalConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid evaluate`."""
-    parser.add_argument('--out', type=Path, required=True, metavar='FILE', help='report (JSON)')
+    options.add_out(parser, 'report (JSON)')
     parser.add_argument(
         '--figures',
         type=Path,
         metavar='DIR',
         help='folder for the PNG figures (default: <report stem>_figures next to the report)',
     )
+    options.add_quick(parser, '8 sessions, 1 split, short training: checks that it runs')
     parser.add_argument(
-        '--quick',
-        action='store_true',
-        help='smoke run (8 sessions, 1 split, short training): checks that it runs, not results',
+        '--splits', type=int, metavar='N', help=f'held-out splits (default {DEFAULTS["splits"]})'
     )
     parser.add_argument(
-        '--splits', type=int, metavar='N', help=f'held-out splits (default {_DEFAULTS.splits})'
-    )
-    parser.add_argument(
-        '--shots', type=int, metavar='M', help=f'shots before scoring (default {_DEFAULTS.shots})'
+        '--shots',
+        type=int,
+        metavar='M',
+        help=f'shots before scoring (default {DEFAULTS["shots"]})',
     )
     parser.add_argument(
         '--ablation-splits',
         type=int,
         metavar='N',
-        help=f'splits that also train the ablation models (default {_DEFAULTS.ablation_splits})',
+        help=f'splits that also train the ablation models (default {DEFAULTS["ablation_splits"]})',
     )
-    parser.add_argument(
-        '--seed', type=int, default=_DEFAULTS.seed, help='seed of the splits (default %(default)s)'
-    )
-    parser.add_argument(
-        '--sim-seed',
-        type=int,
-        default=_DEFAULTS.sim.seed,
-        help='seed of the simulated dataset (default %(default)s)',
-    )
+    options.add_seed(parser, DEFAULTS['seed'], 'the splits')
+    options.add_seed(parser, DEFAULTS['sim_seed'], 'the simulated dataset', '--sim-seed')
     parser.add_argument(
         '--physics-variant',
         choices=PHYSICS_VARIANTS,
-        default=_DEFAULTS.sim.physics_variant,
+        default=PHYSICS_VARIANTS[0],
         help='grasp physics of the simulated dataset and closed-loop cells (default '
         '%(default)s; the others are cells the calibration does not describe exactly)',
     )
-    parser.add_argument(
-        '--threads',
-        type=int,
-        default=1,
-        metavar='N',
-        help='torch threads (default %(default)s: the per-grasp work is tiny, and extra threads '
-        'only spin on a busy machine)',
-    )
+    options.add_threads(parser)
     parser.add_argument('--progress', action='store_true', help='training progress bars')
 
 
 def config_from(args: argparse.Namespace) -> EvalConfig:
     """The evaluation config the arguments describe."""
-    sim = replace(_DEFAULTS.sim, seed=args.sim_seed, physics_variant=args.physics_variant)
-    cfg = replace(_DEFAULTS, seed=args.seed, sim=sim)
+    from trendid_ros.evaluation.config import EvalConfig
+
+    defaults = EvalConfig()
+    sim = replace(defaults.sim, seed=args.sim_seed, physics_variant=args.physics_variant)
+    cfg = replace(defaults, seed=args.seed, sim=sim)
     if args.quick:
         cfg = cfg.quick()
     return replace(
@@ -99,11 +88,15 @@ def config_from(args: argparse.Namespace) -> EvalConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate`."""
+    from trendid_ros.core.model.errors import ModelError
+    from trendid_ros.core.sim import SimConfigError
+    from trendid_ros.evaluation.config import EvalConfigError
+    from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
+    from trendid_ros.evaluation.run import run_evaluation
+
     with refused(EvalConfigError, SimConfigError):
         cfg = config_from(args)
-    if args.threads < 1:
-        raise usage(f'--threads must be >= 1, got {args.threads}')
-    torch.set_num_threads(args.threads)
+    options.apply_threads(args)
     out: Path = args.out
     figures = args.figures or out.with_name(f'{out.stem}_figures')
     with failed(ReportError), failed(ModelError, prefix='model failed: '):

@@ -9,52 +9,49 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
-from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+from trendid_ros.cli import options
+from trendid_ros.cli.errors import refused
+from trendid_ros.cli.evaluate_lots import write_tables
 
-from trendid_ros.cli.errors import failed, refused
-from trendid_ros.cli.evaluate_lots import _Tee
-from trendid_ros.core.model.errors import ModelError
-from trendid_ros.core.sim import SimConfigError
-from trendid_ros.evaluation.config import EvalConfigError
-from trendid_ros.evaluation.fleet_cold_start import FleetEvalConfig, run_fleet_evaluation
-from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
+if TYPE_CHECKING:
+    from trendid_ros.evaluation.fleet_cold_start import FleetEvalConfig
 
 HELP = (
     'evaluate the cold start of a cell that heard the lots other cells closed (/fleet/lots) '
     'against a cell that heard nothing, in closed loop from the first grasp; write a JSON report'
 )
 
-_DEFAULTS = FleetEvalConfig()
+DEFAULTS = {'splits': 5, 'senders': 2}
+"""`FleetEvalConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid evaluate-fleet`."""
-    parser.add_argument('--out', type=Path, required=True, metavar='FILE', help='report (JSON)')
+    options.add_out(parser, 'report (JSON)')
+    options.add_quick(parser, '1 split, small data: checks that it runs')
     parser.add_argument(
-        '--quick', action='store_true', help='smoke run (1 split, small data): not results'
-    )
-    parser.add_argument(
-        '--splits', type=int, metavar='N', help=f'splits (default {_DEFAULTS.lots.eval.splits})'
+        '--splits', type=int, metavar='N', help=f'splits (default {DEFAULTS["splits"]})'
     )
     parser.add_argument(
         '--senders',
         type=int,
-        default=_DEFAULTS.senders,
+        default=DEFAULTS['senders'],
         metavar='N',
         help='cells that close the lots first (default %(default)s)',
     )
-    parser.add_argument(
-        '--threads', type=int, default=1, metavar='N', help='torch threads (default %(default)s)'
-    )
+    options.add_threads(parser)
 
 
 def config_from(args: argparse.Namespace) -> FleetEvalConfig:
     """The configuration the arguments describe (EvalConfigError on a bad value)."""
+    from trendid_ros.evaluation.config import EvalConfigError
+    from trendid_ros.evaluation.fleet_cold_start import FleetEvalConfig
+
     if args.senders < 1:
         raise EvalConfigError(f'--senders must be >= 1, got {args.senders}')
-    cfg = replace(_DEFAULTS, senders=args.senders)
+    cfg = replace(FleetEvalConfig(), senders=args.senders)
     if args.quick:
         cfg = cfg.quick()
     if args.splits is not None:
@@ -65,16 +62,11 @@ def config_from(args: argparse.Namespace) -> FleetEvalConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate-fleet`."""
+    from trendid_ros.core.sim import SimConfigError
+    from trendid_ros.evaluation.config import EvalConfigError
+    from trendid_ros.evaluation.fleet_cold_start import run_fleet_evaluation
+
     with refused(EvalConfigError, SimConfigError):
         cfg = config_from(args)
-    torch.set_num_threads(max(args.threads, 1))
-    out: Path = args.out
-    text = out.with_suffix('.txt')
-    tee = _Tee()
-    with failed(ReportError, OSError, ModelError):
-        ensure_writable(out)
-        report = run_fleet_evaluation(cfg, tee)
-        write_report(out, report)
-        text.write_text(tee.getvalue())
-    print(f'\nreport: {out}\ntable: {text}')
-    return 0
+    options.apply_threads(args)
+    return write_tables(args, lambda tee: run_fleet_evaluation(cfg, tee), 'table')

@@ -10,22 +10,15 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
-from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import torch
+from trendid_ros.cli import options
+from trendid_ros.cli.errors import failed, refused
+from trendid_ros.cli.evaluate_lots import write_tables
 
-from trendid_ros.cli.errors import CliError, failed, refused, usage
-from trendid_ros.cli.evaluate_lots import _Tee
-from trendid_ros.core.calibration import CalibrationError
-from trendid_ros.core.model.errors import ModelError
-from trendid_ros.core.sim import SimConfigError
-from trendid_ros.evaluation.generalisation import (
-    GeneralisationConfig,
-    GeneralisationConfigError,
-    run_generalisation,
-)
-from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
-from trendid_ros.evaluation.volume_density import VolumeDensityError
+if TYPE_CHECKING:
+    from trendid_ros.cli.evaluate_lots import Tee
+    from trendid_ros.evaluation.generalisation import GeneralisationConfig
 
 HELP = (
     'evaluate how the volume-aware model generalises: physics variants, leave-one-factory-out '
@@ -33,62 +26,44 @@ HELP = (
     'write a JSON report'
 )
 
-_DEFAULTS = GeneralisationConfig()
+DEFAULTS = {'seed': 0, 'sim_seed': 0}
+"""`GeneralisationConfig`'s defaults, as the options show them (test/test_cli_options.py)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid evaluate-generalisation`."""
-    parser.add_argument('--out', type=Path, required=True, metavar='FILE', help='report (JSON)')
-    parser.add_argument(
-        '--quick',
-        action='store_true',
-        help='smoke run (8 sessions, short training): checks that it runs, not results',
-    )
-    parser.add_argument(
-        '--seed',
-        type=int,
-        default=_DEFAULTS.seed,
-        help='seed of the splits (default %(default)s)',
-    )
-    parser.add_argument(
-        '--sim-seed',
-        type=int,
-        default=_DEFAULTS.sim.seed,
-        help='seed of the simulated datasets (default %(default)s)',
-    )
-    parser.add_argument(
-        '--threads', type=int, default=1, metavar='N', help='torch threads (default %(default)s)'
-    )
+    options.add_out(parser, 'report (JSON)')
+    options.add_quick(parser, '8 sessions, short training: checks that it runs')
+    options.add_seed(parser, DEFAULTS['seed'], 'the splits')
+    options.add_seed(parser, DEFAULTS['sim_seed'], 'the simulated datasets', '--sim-seed')
+    options.add_threads(parser)
 
 
 def config_from(args: argparse.Namespace) -> GeneralisationConfig:
     """The generalisation config the arguments describe."""
-    cfg = replace(_DEFAULTS, seed=args.seed, sim=replace(_DEFAULTS.sim, seed=args.sim_seed))
+    from trendid_ros.evaluation.generalisation import GeneralisationConfig
+
+    d = GeneralisationConfig()
+    cfg = replace(d, seed=args.seed, sim=replace(d.sim, seed=args.sim_seed))
     return cfg.quick() if args.quick else cfg
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid evaluate-generalisation`."""
+    from trendid_ros.core.calibration import CalibrationError
+    from trendid_ros.core.sim import SimConfigError
+    from trendid_ros.evaluation.generalisation import (
+        GeneralisationConfigError,
+        run_generalisation,
+    )
+    from trendid_ros.evaluation.volume_density import VolumeDensityError
+
     with refused(GeneralisationConfigError, SimConfigError):
         cfg = config_from(args)
-    if args.threads < 1:
-        raise usage(f'--threads must be >= 1, got {args.threads}')
-    torch.set_num_threads(args.threads)
-    out: Path = args.out
-    text = out.with_suffix('.txt')
-    tee = _Tee()
-    with (
-        failed(ReportError),
-        failed(ModelError, prefix='model failed: '),
-        failed(VolumeDensityError, CalibrationError),
-    ):
-        ensure_writable(out)
-        ensure_writable(text)
-        report = run_generalisation(cfg, tee)
-        write_report(out, report)
-        try:
-            text.write_text(tee.getvalue())
-        except OSError as e:
-            raise CliError(f'cannot write {text}: {e.strerror}') from e
-    print(f'\nreport: {out}\ntables: {text}')
-    return 0
+    options.apply_threads(args)
+
+    def evaluate(tee: Tee) -> dict[str, Any]:
+        with failed(VolumeDensityError, CalibrationError):
+            return dict(run_generalisation(cfg, tee))
+
+    return write_tables(args, evaluate)

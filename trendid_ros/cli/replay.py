@@ -7,26 +7,16 @@ import json
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from tqdm import tqdm
-
-from trendid_ros.bagio import BagError
-from trendid_ros.bagio.reader import bag_calibration
-from trendid_ros.cli import bag_topics, scale_options
-from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli import bag_topics, options, scale_options
 from trendid_ros.cli.errors import USAGE, CliError
-from trendid_ros.nodes import process
-from trendid_ros.nodes.bag_replayer import (
-    GraspRecord,
-    ImageRejection,
-    NodeExitedError,
-    ReplayConfig,
-    ReplayError,
-    ReplayReport,
-    grasp_line,
-    run_replay,
-)
-from trendid_ros.nodes.cell_calibration import as_params
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+    from trendid_ros.nodes import process
+    from trendid_ros.nodes.bag_replayer import GraspRecord, ImageRejection, ReplayReport
 
 HELP = (
     'play session bags into grasp_weight_node with their recorded timing and report its '
@@ -35,6 +25,8 @@ HELP = (
 
 LOOP_FOREVER = 10**9
 """Passes of ``--loop`` (until Ctrl-C)."""
+DEFAULTS = {'wait': 30.0, 'max_rejected': 20}
+"""`ReplayConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -90,18 +82,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--wait',
         type=float,
-        default=ReplayConfig.discovery_timeout_s,
+        default=DEFAULTS['wait'],
         metavar='S',
         help='seconds to wait for the node to appear (default %(default)s)',
     )
     parser.add_argument(
         '--max-rejected',
         type=int,
-        default=ReplayConfig.max_rejected_in_a_row,
+        default=DEFAULTS['max_rejected'],
         metavar='N',
         help='stop after N images in a row that the node rejected (0: never; default %(default)s)',
     )
-    parser.add_argument('--out', type=Path, metavar='FILE', help='write the report as JSON')
+    options.add_out(parser, 'write the report as JSON', required=False)
     parser.add_argument('--quiet', action='store_true', help='no line per grasp')
     parser.add_argument(
         '--no-progress', action='store_true', help='no progress bar (recorded seconds played)'
@@ -148,6 +140,10 @@ def _node_params(args: argparse.Namespace) -> dict[str, process.ParamValue]:
 
     The cell calibration is --calibration's, else the one the first bag records.
     """
+    from trendid_ros.bagio.reader import bag_calibration
+    from trendid_ros.cli.calibration_file import load_calibration
+    from trendid_ros.nodes.cell_calibration import as_params
+
     params: dict[str, process.ParamValue] = {
         'model_path': str(args.model.resolve()),
         'scale_msg_type': args.scale_type,
@@ -171,6 +167,8 @@ def _node_params(args: argparse.Namespace) -> dict[str, process.ParamValue]:
 
 def _progress_bar(total_s: float, disable: bool) -> tqdm[None]:
     """Recorded seconds played of total_s (no total when looping until Ctrl-C), on stderr."""
+    from tqdm import tqdm
+
     return tqdm(
         total=round(total_s, 1) if total_s < LOOP_FOREVER else None,
         desc='replay',
@@ -189,6 +187,18 @@ def _close(bars: list[tqdm[None]]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid replay`."""
+    from tqdm import tqdm
+
+    from trendid_ros.bagio import BagError
+    from trendid_ros.nodes import process
+    from trendid_ros.nodes.bag_replayer import (
+        NodeExitedError,
+        ReplayConfig,
+        ReplayError,
+        grasp_line,
+        run_replay,
+    )
+
     node = None
     bars: list[tqdm[None]] = []  # made at the first message played
     try:

@@ -6,21 +6,17 @@ import argparse
 import json
 from pathlib import Path
 
-from trendid_ros.cli import bag_topics
+from trendid_ros.cli import bag_topics, options
 from trendid_ros.cli.errors import CliError, refused, usage
-from trendid_ros.shift_report import (
-    DEFAULT_WINDOW,
-    ReportSourceError,
-    TargetOptions,
-    build_report,
-    report_dict,
-)
 
 HELP = (
     'write a shift report for a plant manager, one self-contained HTML page: delivered '
     'weight against the target, success rate, CV, give-away and under-fill, lot changes and '
     'the Trend over time, from a node state_dir (its journal) or a bag recorded with the node'
 )
+
+DEFAULT_WINDOW = 20
+"""`shift_report.DEFAULT_WINDOW`, as the option shows it (test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -32,13 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='a grasp_weight_node state_dir (holding journal.jsonl) or a rosbag2 bag recorded '
         'with the node (e.g. trendid replay --record)',
     )
-    parser.add_argument(
-        '--out',
-        type=Path,
-        default=Path('shift_report.html'),
-        metavar='FILE',
-        help='the HTML page to write (default %(default)s)',
-    )
+    options.add_out(parser, 'the HTML page to write', default=Path('shift_report.html'))
     parser.add_argument(
         '--target-g',
         type=float,
@@ -66,6 +56,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid report`."""
+    from trendid_ros.shift_report import (
+        ReportSourceError,
+        TargetOptions,
+        build_report,
+        report_dict,
+    )
+
     if args.window < 1:
         raise usage(f'--window must be at least 1 grasp, got {args.window}')
     with refused(ReportSourceError):

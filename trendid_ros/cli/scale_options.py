@@ -1,10 +1,9 @@
-"""Options of a cell's scale form and region of interest (`trendid train`, `trendid replay`)."""
+"""Options of a cell's scale form (`trendid train`, `validate`, `replay`); light to import."""
 
 from __future__ import annotations
 
 import argparse
 
-from trendid_ros.core.roi import Roi
 from trendid_ros.core.scale import SCALE_MODES, SettleConfig
 
 _SETTLE = SettleConfig()
@@ -51,17 +50,3 @@ def settle_config(args: argparse.Namespace) -> SettleConfig:
     return SettleConfig(
         tolerance_g=args.settle_tolerance, settle_s=args.settle_time, min_step_g=args.min_step
     )
-
-
-def parse_roi(text: str) -> Roi:
-    """``x,y,w,h`` in pixels (0 sizes reach the frame's edge) as a :class:`Roi`."""
-    parts = text.split(',')
-    try:
-        values = [int(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != 4 or min(values) < 0:
-        raise argparse.ArgumentTypeError(
-            f'{text!r}: expected x,y,width,height in pixels, four integers >= 0'
-        )
-    return Roi(*values)

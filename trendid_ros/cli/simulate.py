@@ -3,77 +3,62 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from tqdm import tqdm
-
-from trendid_ros.bagio import BagError, write_session
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import CliError, failed, refused
-from trendid_ros.core.sim import (
-    MATERIALS,
-    PHYSICS_VARIANTS,
-    SimConfig,
-    SimConfigError,
-    run_session,
-    session_plans,
-)
+from trendid_ros.cli.evaluate import PHYSICS_VARIANTS
 
 HELP = 'simulate cell sessions of the synthetic SCARA cell and write one bag per session'
 
-_DEFAULTS = SimConfig()
+MATERIALS = ('chili', 'green_onion')
+"""`core.sim.MATERIALS`, sorted (test/test_cli_options.py checks)."""
+DEFAULTS = {'sessions': 10, 'grasps': 45, 'seed': 0, 'factories': 3, 'image_size': 64}
+"""`SimConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid simulate`."""
-    parser.add_argument(
-        '--out', type=Path, required=True, metavar='DIR', help='directory for the bags'
-    )
+    options.add_out(parser, 'directory for the bags', 'DIR')
     parser.add_argument(
         '--sessions',
         type=int,
-        default=_DEFAULTS.sessions_per_material,
+        default=DEFAULTS['sessions'],
         metavar='N',
         help='sessions (dates) per material (default %(default)s)',
     )
     parser.add_argument(
         '--grasps',
         type=int,
-        default=_DEFAULTS.grasps_per_session,
+        default=DEFAULTS['grasps'],
         metavar='N',
         help='labelled grasps per session (default %(default)s)',
     )
-    parser.add_argument(
-        '--seed',
-        type=int,
-        default=_DEFAULTS.seed,
-        metavar='N',
-        help='master seed (default %(default)s)',
-    )
+    options.add_seed(parser, DEFAULTS['seed'], 'the sessions')
     parser.add_argument(
         '--materials',
         nargs='+',
-        choices=sorted(MATERIALS),
-        default=list(_DEFAULTS.materials),
+        choices=MATERIALS,
+        default=['green_onion', 'chili'],
         help='materials (default: %(default)s)',
     )
     parser.add_argument(
         '--factories',
         type=int,
-        default=_DEFAULTS.n_factories,
+        default=DEFAULTS['factories'],
         metavar='N',
         help='number of factories f1..fN (default %(default)s)',
     )
     parser.add_argument(
         '--image-size',
         type=int,
-        default=_DEFAULTS.image_px,
+        default=DEFAULTS['image_size'],
         metavar='PX',
         help='side of the square depth image, pixels (default %(default)s)',
     )
     parser.add_argument(
         '--physics-variant',
         choices=PHYSICS_VARIANTS,
-        default=_DEFAULTS.physics_variant,
+        default=PHYSICS_VARIANTS[0],
         help='grasp physics (default %(default)s; the others are cells the calibration does '
         'not describe exactly: rounded jaws, compaction, depth from the highest point)',
     )
@@ -81,6 +66,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid simulate`: plan, simulate and write each session with a progress bar."""
+    from tqdm import tqdm
+
+    from trendid_ros.bagio import BagError, write_session
+    from trendid_ros.core.sim import SimConfig, SimConfigError, run_session, session_plans
+
     with refused(SimConfigError):
         cfg = SimConfig(
             seed=args.seed,

@@ -9,66 +9,62 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import replace
-from pathlib import Path
 
-import torch
-
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed, refused, usage
-from trendid_ros.core.model.errors import ModelError
-from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
-from trendid_ros.evaluation.spread import SpreadConfig, run_spread
 
 HELP = (
     'spread of trend and its strongest competitors over training seeds, and their scores on '
     'a new in-span gripper (a depth-shape shift); writes a JSON report'
 )
 
-_DEFAULTS = SpreadConfig()
+DEFAULTS = {'train_seeds': 3, 'seed_splits': 5}
+"""`SpreadConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
 SECTIONS = ('seeds', 'shape')
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid spread`."""
-    parser.add_argument('--out', type=Path, required=True, metavar='FILE', help='report (JSON)')
-    parser.add_argument(
-        '--quick', action='store_true', help='smoke run (small data): checks that it runs'
-    )
+    options.add_out(parser, 'report (JSON)')
+    options.add_quick(parser, 'small data: checks that it runs')
     parser.add_argument(
         '--train-seeds',
         type=int,
         metavar='N',
-        help=f'training seeds per split (default {_DEFAULTS.train_seeds})',
+        help=f'training seeds per split (default {DEFAULTS["train_seeds"]})',
     )
     parser.add_argument(
         '--seed-splits',
         type=int,
         metavar='N',
-        help=f"the evaluation's first N splits (default {_DEFAULTS.seed_splits})",
+        help=f"the evaluation's first N splits (default {DEFAULTS['seed_splits']})",
     )
     parser.add_argument(
         '--sections',
         default=','.join(SECTIONS),
         help='comma-separated sections to run (default %(default)s)',
     )
-    parser.add_argument('--threads', type=int, default=1, metavar='N', help='torch threads')
+    options.add_threads(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid spread`."""
+    from trendid_ros.core.model.errors import ModelError
+    from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
+    from trendid_ros.evaluation.spread import SpreadConfig, run_spread
+
     sections = [s for s in args.sections.split(',') if s]
     unknown = sorted(set(sections) - set(SECTIONS))
-    if unknown or not sections or args.threads < 1:
-        raise usage(
-            f'sections must be among {SECTIONS} (got {args.sections!r}) and --threads >= 1'
-        )
+    if unknown or not sections:
+        raise usage(f'sections must be among {SECTIONS}, got {args.sections!r}')
+    options.apply_threads(args)
     with refused(ValueError):
-        cfg = _DEFAULTS.quick() if args.quick else _DEFAULTS
+        cfg = SpreadConfig().quick() if args.quick else SpreadConfig()
         cfg = replace(
             cfg,
             train_seeds=args.train_seeds or cfg.train_seeds,
             seed_splits=args.seed_splits or cfg.seed_splits,
         )
-    torch.set_num_threads(args.threads)
     with failed(ReportError), failed(ModelError, prefix='model failed: '):
         ensure_writable(args.out)
         report = run_spread(cfg, sys.stdout, sections)

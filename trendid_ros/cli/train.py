@@ -12,34 +12,34 @@ import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-
-from trendid_ros.bagio import BagError
-from trendid_ros.bagio.reader import ReadConfig
-from trendid_ros.cli import bag_topics, record_inputs, scale_options
-from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli import bag_topics, options, scale_options
 from trendid_ros.cli.errors import failed, usage
-from trendid_ros.cli.record_inputs import ReadOptions, RecordInputError
-from trendid_ros.core.calibration import CalibrationError, CellCalibration
-from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
-from trendid_ros.core.model.config import INPUT_CHOICES
-from trendid_ros.core.model.data_cache import SessionCache, session_key
-from trendid_ros.core.model.errors import ModelInputError
-from trendid_ros.core.model.ranks import Ranks, close, from_env
-from trendid_ros.core.model.resume import Checkpointer, run_key
-from trendid_ros.core.model.select_inputs import unpickable
-from trendid_ros.core.model.training import TrainRun
-from trendid_ros.core.roi import Roi
-from trendid_ros.core.scale import SettleConfigError
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import SimConfig, SimConfigError, generate_dataset
-from trendid_ros.nodes.journal_sessions import JournalReadError
+
+if TYPE_CHECKING:
+    from trendid_ros.core.calibration import CellCalibration
+    from trendid_ros.core.model import TrainConfig
+    from trendid_ros.core.model.data_cache import SessionCache
+    from trendid_ros.core.model.ranks import Ranks
+    from trendid_ros.core.session import Session
 
 HELP = 'train the grasp-weight model (F, G and the Trend trajectories) and write a checkpoint'
 
-_TRAIN = TrainConfig()
-_SIM = SimConfig()
+INPUT_CHOICES = ('auto', 'both', 'volume', 'cnn')
+"""`core.model.config.INPUT_CHOICES`, the first the default (test/test_cli_options.py checks)."""
+DEFAULTS = {
+    'seed': 0,
+    'sessions': 10,
+    'grasps': 45,
+    'trend_dim': 2,
+    'stage1_epochs': 40,
+    'stage2_epochs': 1000,
+    'train_seed': 0,
+    'min_grasps': 1,
+}
+"""`SimConfig`'s, `TrainConfig`'s and `ReadOptions`' defaults, as the options show them
+(test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -64,37 +64,33 @@ def configure(parser: argparse.ArgumentParser) -> None:
     src.add_argument(
         '--sim', action='store_true', help='train on freshly simulated sessions (--seed, ...)'
     )
-    parser.add_argument(
-        '--out', type=Path, required=True, metavar='FILE', help='checkpoint to write'
-    )
-    parser.add_argument(
-        '--seed', type=int, default=_SIM.seed, metavar='N', help='simulator seed (--sim)'
-    )
+    options.add_out(parser, 'checkpoint to write')
+    options.add_seed(parser, DEFAULTS['seed'], 'the simulator (--sim)')
     parser.add_argument(
         '--sessions',
         type=int,
-        default=_SIM.sessions_per_material,
+        default=DEFAULTS['sessions'],
         metavar='N',
         help='simulated sessions per material (--sim, default %(default)s)',
     )
     parser.add_argument(
         '--grasps',
         type=int,
-        default=_SIM.grasps_per_session,
+        default=DEFAULTS['grasps'],
         metavar='N',
         help='labelled grasps per simulated session (--sim, default %(default)s)',
     )
     parser.add_argument(
         '--trend-dim',
         type=int,
-        default=_TRAIN.model.trend_dim,
+        default=DEFAULTS['trend_dim'],
         metavar='D',
         help='dimension of the Trend ID (0: no Trend; default %(default)s)',
     )
     parser.add_argument(
         '--inputs',
         choices=INPUT_CHOICES,
-        default=_TRAIN.model.inputs,
+        default=INPUT_CHOICES[0],
         help='what the model sees of an image: auto (pick volume or both, and the CNN-feature '
         'noise, by online NLL on held-out training sessions, then train the pick on all), '
         "both (CNN features and footprint volumes, which need each session's cell calibration, "
@@ -104,20 +100,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--stage1-epochs',
         type=int,
-        default=_TRAIN.stage1_epochs,
+        default=DEFAULTS['stage1_epochs'],
         metavar='N',
         help='most epochs of stage 1, the CNN (default %(default)s)',
     )
     parser.add_argument(
         '--stage2-epochs',
         type=int,
-        default=_TRAIN.stage2_epochs,
+        default=DEFAULTS['stage2_epochs'],
         metavar='N',
         help='most epochs of stage 2, head and Trends (default %(default)s)',
     )
-    parser.add_argument(
-        '--train-seed', type=int, default=_TRAIN.seed, metavar='N', help='training seed'
-    )
+    options.add_seed(parser, DEFAULTS['train_seed'], 'the training', '--train-seed')
     parser.add_argument(
         '--base',
         type=Path,
@@ -151,34 +145,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--min-grasps',
         type=int,
-        default=ReadOptions.min_grasps,
+        default=DEFAULTS['min_grasps'],
         metavar='N',
         help='fewest labelled grasps of a journal lot to train on (fewer: reported and skipped; '
         'default %(default)s)',
     )
-    parser.add_argument(
-        '--roi',
-        type=scale_options.parse_roi,
-        default=Roi(),
-        metavar='X,Y,W,H',
-        help="crop every bag image to this region, pixels, as the node's roi_* parameters do (0 "
+    options.add_roi(
+        parser,
+        "crop every bag image to this region, pixels, as the node's roi_* parameters do (0 "
         'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
         "(default: the whole frame); journal images are the node's region already, uncropped",
     )
-    parser.add_argument(
-        '--quick',
-        action='store_true',
-        help='a few epochs, and auto without the CNN-noise grid (smoke tests)',
-    )
-    parser.add_argument(
-        '--threads',
-        type=int,
-        default=1,
-        metavar='N',
-        help='torch threads; the small convolutions gain nothing from more, and on a busy '
-        '2-core machine 2 threads took twice as long as 1 (default %(default)s; 0: torch '
-        'chooses)',
-    )
+    options.add_quick(parser, 'a few epochs, and auto without the CNN-noise grid')
+    options.add_threads(parser)
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument(
         '--cache-dir',
@@ -217,6 +196,8 @@ def give_calibration(sessions: list[Session], cal: CellCalibration) -> int:
 
 def state_mm_per_px(sessions: list[Session], mm_per_px: float) -> None:
     """Give every session without an ``mm_per_px`` fact this one; ModelInputError on a clash."""
+    from trendid_ros.core.model.errors import ModelInputError
+
     if not mm_per_px > 0:
         raise ModelInputError(f'--mm-per-px must be > 0, got {mm_per_px}')
     for s in sessions:
@@ -231,6 +212,8 @@ def _prepared(
     sessions: Iterable[Session], args: argparse.Namespace, verbose: bool
 ) -> Iterator[Session]:
     """The sessions, given --calibration where they record none, and --mm-per-px."""
+    from trendid_ros.cli.calibration_file import load_calibration
+
     calibration = load_calibration(args.calibration) if args.calibration is not None else None
     mm_per_px = args.mm_per_px
     if mm_per_px is None and calibration is not None:
@@ -252,6 +235,10 @@ def _prepared(
 
 def _sessions(args: argparse.Namespace) -> Iterator[Session]:
     """The training sessions the arguments name, one at a time (bags are read per session)."""
+    from trendid_ros.bagio.reader import ReadConfig
+    from trendid_ros.cli import record_inputs
+    from trendid_ros.core.sim import SimConfig, generate_dataset
+
     if args.sim:
         sim = SimConfig(
             seed=args.seed,
@@ -265,10 +252,12 @@ def _sessions(args: argparse.Namespace) -> Iterator[Session]:
         scale_mode=args.scale_mode,
         settle=scale_options.settle_config(args),
     )
-    options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
+    read = record_inputs.ReadOptions(
+        bag_topics.topic_config(args), config, args.strict, args.min_grasps
+    )
     if args.bags is not None:
-        yield from record_inputs.bag_folder(args.bags, options)
-    yield from record_inputs.iter_inputs(args.records, options)
+        yield from record_inputs.bag_folder(args.bags, read)
+    yield from record_inputs.iter_inputs(args.records, read)
 
 
 def _load(args: argparse.Namespace, ranks: Ranks) -> tuple[list[Session], SessionCache | None]:
@@ -277,6 +266,8 @@ def _load(args: argparse.Namespace, ranks: Ranks) -> tuple[list[Session], Sessio
     Under torchrun rank 0 reads the sources and fills the cache; the other ranks open the
     same entries by their keys (without --cache-dir every rank reads the sources).
     """
+    from trendid_ros.core.model.data_cache import SessionCache
+
     if args.cache_dir is None:
         sessions = list(_prepared(_sessions(args), args, ranks.main))
         cache = None
@@ -302,8 +293,9 @@ def checkpoint_path(out: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid train`: load or simulate sessions, train, write the checkpoint."""
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
+    from trendid_ros.core.model.ranks import close, from_env
+
+    options.apply_threads(args)
     if args.sim and args.records:
         raise usage('--sim trains on simulated sessions: give no INPUT with it')
     if not args.sim and not args.records and args.bags is None:
@@ -317,7 +309,34 @@ def run(args: argparse.Namespace) -> int:
         close(ranks)
 
 
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The training config the arguments describe."""
+    from trendid_ros.core.model import TrainConfig
+
+    d = TrainConfig()
+    cfg = replace(
+        d,
+        model=replace(d.model, trend_dim=args.trend_dim, inputs=args.inputs),
+        seed=args.train_seed,
+        stage1_epochs=args.stage1_epochs,
+        stage2_epochs=args.stage2_epochs,
+    )
+    return cfg.quick() if args.quick else cfg
+
+
 def _run(args: argparse.Namespace, ranks: Ranks) -> int:
+    from trendid_ros.bagio import BagError
+    from trendid_ros.cli.record_inputs import RecordInputError
+    from trendid_ros.core.calibration import CalibrationError
+    from trendid_ros.core.model import GraspModel, ModelError, train_model
+    from trendid_ros.core.model.data_cache import session_key
+    from trendid_ros.core.model.resume import Checkpointer, run_key
+    from trendid_ros.core.model.select_inputs import unpickable
+    from trendid_ros.core.model.training import TrainRun
+    from trendid_ros.core.scale import SettleConfigError
+    from trendid_ros.core.sim import SimConfigError
+    from trendid_ros.nodes.journal_sessions import JournalReadError
+
     with failed(
         BagError,
         JournalReadError,
@@ -329,15 +348,7 @@ def _run(args: argparse.Namespace, ranks: Ranks) -> int:
         OSError,
     ):
         sessions, cache = _load(args, ranks)
-        cfg = replace(
-            _TRAIN,
-            model=replace(_TRAIN.model, trend_dim=args.trend_dim, inputs=args.inputs),
-            seed=args.train_seed,
-            stage1_epochs=args.stage1_epochs,
-            stage2_epochs=args.stage2_epochs,
-        )
-        if args.quick:
-            cfg = cfg.quick()
+        cfg = train_config(args)
         base = GraspModel.load(args.base) if args.base is not None else None
         fixed = unpickable(sessions, cfg.selection) if cfg.model.inputs == 'auto' else None
         if base is None and fixed is not None and ranks.main:

@@ -10,29 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
-import torch
-
-from trendid_ros.bagio import BagError
-from trendid_ros.bagio.reader import ReadConfig
-from trendid_ros.cli import bag_topics, record_inputs, scale_options
-from trendid_ros.cli.calibration_file import load_calibration
+from trendid_ros.cli import bag_topics, options, scale_options
 from trendid_ros.cli.errors import CliError, failed, refused, usage
-from trendid_ros.cli.record_inputs import ReadOptions, RecordInputError
-from trendid_ros.cli.train import give_calibration
-from trendid_ros.core.calibration import CalibrationError
-from trendid_ros.core.model import GraspModel, ModelError
-from trendid_ros.core.roi import Roi
-from trendid_ros.core.scale import SettleConfigError
-from trendid_ros.evaluation.promotion import (
-    NothingToValidateError,
-    ValidateConfig,
-    report,
-    table,
-    validate,
-)
-from trendid_ros.evaluation.report import ensure_writable, write_report
-from trendid_ros.nodes.journal_sessions import JournalReadError
-from trendid_ros.nodes.params import NodeParams
 
 HELP = (
     'score a candidate checkpoint against the current one on the newest lots neither trained '
@@ -46,8 +25,9 @@ KEEP = 3
 NOTHING = 4
 """Exit code: no fresh lot to validate on."""
 
-_NODE = NodeParams()
-_CFG = ValidateConfig()
+DEFAULTS = {'last': 10, 'target_g': 6.0, 'tol_g': 0.75, 'candidates': 64, 'min_grasps': 1}
+"""`ValidateConfig`'s, `NodeParams`' and `ReadOptions`' defaults, as the options show them
+(test/test_cli_options.py checks)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -69,7 +49,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--last',
         type=int,
-        default=_CFG.last,
+        default=DEFAULTS['last'],
         metavar='N',
         help='score the N most recent fresh lots (0: all; default %(default)s)',
     )
@@ -77,7 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--target-g',
         type=float,
-        default=_NODE.target_weight_g,
+        default=DEFAULTS['target_g'],
         metavar='G',
         help="target weight of the success estimate (the node's target_weight_g; default "
         '%(default)s)',
@@ -85,14 +65,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--tol-g',
         type=float,
-        default=_NODE.tolerance_g,
+        default=DEFAULTS['tol_g'],
         metavar='G',
         help="half-width of the success band (the node's tolerance_g; default %(default)s)",
     )
     parser.add_argument(
         '--candidates',
         type=int,
-        default=_NODE.num_candidates,
+        default=DEFAULTS['candidates'],
         metavar='K',
         help="candidate depths of the policy (the node's num_candidates; default %(default)s)",
     )
@@ -110,28 +90,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--min-grasps',
         type=int,
-        default=ReadOptions.min_grasps,
+        default=DEFAULTS['min_grasps'],
         metavar='N',
         help='fewest labelled grasps of a journal lot to score (default %(default)s)',
     )
-    parser.add_argument(
-        '--roi',
-        type=scale_options.parse_roi,
-        default=Roi(),
-        metavar='X,Y,W,H',
-        help='crop every bag image to this region, pixels (as trendid train --roi)',
-    )
-    parser.add_argument(
-        '--threads', type=int, default=1, metavar='N', help='torch threads (default 1)'
-    )
+    options.add_roi(parser, 'crop every bag image to this region, pixels (as trendid train --roi)')
+    options.add_threads(parser)
     bag_topics.configure(parser)
     scale_options.configure(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid validate`: read the lots, score both models, print, write, decide."""
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
+    from trendid_ros.bagio import BagError
+    from trendid_ros.bagio.reader import ReadConfig
+    from trendid_ros.cli import record_inputs
+    from trendid_ros.cli.calibration_file import load_calibration
+    from trendid_ros.cli.train import give_calibration
+    from trendid_ros.core.calibration import CalibrationError
+    from trendid_ros.core.model import GraspModel, ModelError
+    from trendid_ros.core.scale import SettleConfigError
+    from trendid_ros.evaluation.promotion import (
+        NothingToValidateError,
+        ValidateConfig,
+        report,
+        table,
+        validate,
+    )
+    from trendid_ros.evaluation.report import ensure_writable, write_report
+    from trendid_ros.nodes.journal_sessions import JournalReadError
+
+    options.apply_threads(args)
     if args.min_grasps < 1:
         raise usage(f'--min-grasps must be >= 1, got {args.min_grasps}')
     with refused(ValueError):
@@ -144,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     with failed(
         BagError,
         JournalReadError,
-        RecordInputError,
+        record_inputs.RecordInputError,
         ModelError,
         SettleConfigError,
         CalibrationError,
@@ -159,8 +148,10 @@ def run(args: argparse.Namespace) -> int:
         config = ReadConfig(
             roi=args.roi, scale_mode=args.scale_mode, settle=scale_options.settle_config(args)
         )
-        options = ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
-        sessions = record_inputs.read_inputs(args.records, options)
+        read = record_inputs.ReadOptions(
+            bag_topics.topic_config(args), config, args.strict, args.min_grasps
+        )
+        sessions = record_inputs.read_inputs(args.records, read)
         if args.calibration is not None:
             give_calibration(sessions, load_calibration(args.calibration))
         try:
