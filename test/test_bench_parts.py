@@ -9,13 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trendid_ros.bench.cli_help import bench_cli_help
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import resized, scaled_calibration, upscale_factor
 from trendid_ros.bench.errors import BenchError
 from trendid_ros.bench.memory import status_mb
 from trendid_ros.bench.report import checks, table
 from trendid_ros.bench.timing import Timing, interleaved, time_calls, torch_threads
-from trendid_ros.cli.main import main
+from trendid_ros.cli.main import SUBCOMMANDS, main
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.core.volume import footprint_volumes
 
@@ -77,6 +78,7 @@ def _report(**changes: float) -> dict:
         },
         'node': {'rss_mb': 300.0},
         'fleet': {'rss_ratio': 1.1, 'p99_ratio': 1.2},
+        'cli': {'help_s': 0.3},
         'machine': {
             'cpu_model': 'cpu',
             'cores': 2.0,
@@ -114,6 +116,7 @@ def test_all_targets_met() -> None:
         ({'train__seconds': float('nan')}, 'train seconds'),  # not measured: a miss
         ({'fleet__rss_ratio': 1.6}, 'fleet RSS N cells / 1 cell'),
         ({'fleet__p99_ratio': 2.1}, 'fleet cell p99 among N / alone'),
+        ({'cli__help_s': 0.51}, 'trendid --help (slowest command)'),
     ],
 )
 def test_a_missed_target_is_the_only_miss(change: dict, name: str) -> None:
@@ -179,3 +182,11 @@ def test_large_frames_show_the_same_region_at_the_finer_scale() -> None:
         assert big_v.surface_mm == pytest.approx(small_v.surface_mm, abs=1.0)
         np.testing.assert_allclose(big_v.volume_mm3, small_v.volume_mm3, rtol=0.05)
         cell.grasp(30.0)
+
+
+def test_cli_help_times_every_command_once_per_rep() -> None:
+    r = bench_cli_help(BenchConfig(help_reps=1), SUBCOMMANDS)
+    assert set(r['commands']) == {'trendid', *SUBCOMMANDS}
+    assert r['help_s'] == max(c['wall_s'] for c in r['commands'].values())
+    assert r['commands'][r['slowest']]['wall_s'] == r['help_s']
+    assert all(c['wall_s'] > 0 and c['cpu_s'] >= 0 for c in r['commands'].values())

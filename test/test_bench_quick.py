@@ -21,6 +21,7 @@ KEYS = {
     'replay': ('realtime_factor', 'labelled_grasps_sent', 'labelled_grasps_seen'),
     'node': ('rss_mb',),
     'fleet': ('rss_ratio', 'p99_ratio'),
+    'cli': ('help_s', 'help_cpu_s'),
     'machine': ('cores', 'threads'),
 }
 

@@ -59,6 +59,8 @@ class BenchConfig:
     """Grasp cycles per second of each cell in the fleet runs."""
     fleet_seconds: float = 60.0
     """Drive of each fleet run, s (after every cell answered its first image)."""
+    help_reps: int = 5
+    """Timed runs of each ``trendid [COMMAND] --help`` (bench/cli_help.py)."""
 
     def __post_init__(self) -> None:
         counts = (
@@ -73,6 +75,7 @@ class BenchConfig:
             self.finetune_sessions,
             self.finetune_max_steps,
             self.replay_loops,
+            self.help_reps,
         )
         if min(counts) < 1 or self.decision_warmup < 0 or self.fleet_cells < 1:
             raise ValueError('bench sizes and repetitions must be >= 1 (warm-up >= 0)')
@@ -99,4 +102,5 @@ class BenchConfig:
             replay_loops=1,
             fleet_cells=3,
             fleet_seconds=5.0,
+            help_reps=1,
         )

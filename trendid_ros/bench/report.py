@@ -8,7 +8,7 @@ baselines timed in the same run: decision p99 <= 1.3x the plain batched pass's, 
 the gain filter and to the warm-started fine-tune are reported (``update.gain_ratio_p99``,
 ``update.warm_finetune_ratio_p99``), not targets. Issue 14: N cells in one
 fleet_host use <= 1.5x the memory of one, and one cell's decision p99 among them <= 2x its
-p99 alone.
+p99 alone. Issue 29: ``trendid --help`` and every ``trendid COMMAND --help`` in <= 0.5 s.
 """
 
 from __future__ import annotations
@@ -92,6 +92,7 @@ TARGETS = (
     Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
     Target('fleet RSS N cells / 1 cell', _key('fleet', 'rss_ratio'), '<=', _const(1.5), 'x'),
     Target('fleet cell p99 among N / alone', _key('fleet', 'p99_ratio'), '<=', _const(2.0), 'x'),
+    Target('trendid --help (slowest command)', _key('cli', 'help_s'), '<=', _const(0.5), 's'),
 )
 """The targets, in table order."""
 

@@ -1,23 +1,25 @@
 """`run_bench`: every benchmark in one run on this machine, into one report.
 
-Order: machine facts; training (its model serves the rest, saved and loaded as the node
-loads it); decision latency; online update; bag replay through the live node and the node's
-memory; several cells in one ``fleet_host`` (memory, one cell's latency); the checks against
-the targets. The replayed bag is ``bag``, or one unseen simulated 45-grasp session written
-with the cell's timing. ``model`` (``trendid bench --model``): the checkpoint the decision and
-update rows time instead of the trained one (the fine-tune baselines' no-trend base is then
-trained over it); training, replay and the fleet keep the trained one (``models`` in the
-report says which served what).
+Order: machine facts; the command line's start-up (``trendid --help``, bench/cli_help.py);
+training (its model serves the rest, saved and loaded as the node loads it); decision latency;
+online update; bag replay through the live node and the node's memory; several cells in one
+``fleet_host`` (memory, one cell's latency); the checks against the targets. The replayed bag
+is ``bag``, or one unseen simulated 45-grasp session written with the cell's timing.
+``model`` (``trendid bench --model``): the checkpoint the decision and update rows time
+instead of the trained one (the fine-tune baselines' no-trend base is then trained over it);
+training, replay and the fleet keep the trained one (``models`` in the report says which
+served what).
 """
 
 from __future__ import annotations
 
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from trendid_ros.bagio import write_session
+from trendid_ros.bench.cli_help import bench_cli_help
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.data import unseen_sessions
 from trendid_ros.bench.decision import bench_decision
@@ -37,12 +39,19 @@ def run_bench(
     bag: Path | None = None,
     log: Callable[[str], None] = print,
     model: Path | None = None,
+    subcommands: Sequence[str] = (),
 ) -> Report:
-    """The report (INTERFACE.md's keys, plus details and ``checks``); ``log`` gets progress."""
+    """The report (INTERFACE.md's keys, plus details and ``checks``); ``log`` gets progress.
+
+    ``subcommands``: those whose ``--help`` the ``cli`` row times (`cli.main.SUBCOMMANDS`).
+    """
     report: Report = {'quick': quick, 'machine': machine_facts()}
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix='trendid_bench_') as tmp:
         work = Path(tmp)
+        log(f'cli: trendid [COMMAND] --help x {cfg.help_reps}')
+        report['cli'] = bench_cli_help(cfg, subcommands)
+        log(f'  slowest {report["cli"]["slowest"]}: {report["cli"]["help_s"]:.3f} s')
         log('train: the paper-sized data' if not quick else 'train: small data (quick)')
         given = GraspModel.load(model) if model is not None else None
         trained, base, report['train'] = bench_train(cfg, given)

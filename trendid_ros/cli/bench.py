@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from trendid_ros.bench.errors import BenchError
     from trendid_ros.bench.report import table
     from trendid_ros.bench.runner import run_bench
+    from trendid_ros.cli.main import SUBCOMMANDS
     from trendid_ros.core.model.errors import CheckpointError
 
     cfg = BenchConfig().quick() if args.quick else BenchConfig()
@@ -51,7 +52,12 @@ def run(args: argparse.Namespace) -> int:
         raise usage(f'--model {args.model}: no such file')
     with failed(BenchError), failed(CheckpointError, prefix=f'--model {args.model}: '):
         report = run_bench(
-            cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr), args.model
+            cfg,
+            args.quick,
+            args.bag,
+            lambda line: print(line, file=sys.stderr),
+            args.model,
+            SUBCOMMANDS,
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + '\n')

@@ -2,7 +2,10 @@
 
 Each subcommand lives in its own module of this package (``evaluate-lots``: ``evaluate_lots``)
 with ``HELP``, ``configure(parser)`` and ``run(args) -> int``; a subcommand refuses or fails
-by raising `errors.CliError`, printed here once as ``trendid COMMAND: message``.
+by raising `errors.CliError`, printed here once as ``trendid COMMAND: message``. A module
+imports only the standard library and `cli` at its top (torch, numpy, rclpy and the evaluation
+inside ``run``), so that building the parser, and every ``--help``, takes no time
+(test/test_cli_options.py checks; bench row ``cli.help_s``).
 """
 
 from __future__ import annotations
