@@ -78,10 +78,12 @@ def _offline(
 def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
     out, err, children = _run_demo(tmp_path)
 
-    # the nodes and cells were separate processes, and none is left
-    nodes = [c for c in children.values() if 'trendid_ros.nodes.grasp_weight_node' in c]
+    # a host per model (the driver's, serving cell /trend or /no_trend) and a cell per run were
+    # separate processes, and none is left
+    hosts = [c for c in children.values() if 'trendid_ros.nodes.fleet_host' in c]
     cells = [c for c in children.values() if 'trendid_ros.nodes.sim_cell' in c]
-    assert len(nodes) == 2 and len(cells) == 2 * ENVS, children
+    assert len(hosts) == 2 and len(cells) == 2 * ENVS, children
+    assert sorted(h.split('cells:=[')[1].split(']')[0] for h in hosts) == ['no_trend', 'trend']
     left = {pid: c for pid, c in children.items() if alive(pid)}
     assert left == {}, f'left behind: {left}'
 
@@ -176,6 +178,6 @@ def test_ctrl_c_mid_environment_stops_every_child(tmp_path: Path) -> None:
     p.send_signal(signal.SIGINT)
     assert p.wait(30.0) == 130
     reader.join(5.0)
-    assert len(children) == 3, children  # two nodes and the first cell
+    assert len(children) == 3, children  # two hosts and the first cell
     assert {pid: c for pid, c in children.items() if alive(pid)} == {}
     assert not any(line.startswith('    grasp 45/') for line in lines)

@@ -1,6 +1,6 @@
 """`trendid demo --plant` end to end over DDS, small: a shift, a candidate trained on the
-journals, validate's decision, the swap into every running cell, no grasp lost, no process
-left, the table in the JSON."""
+journals, validate's decision followed (PROMOTE: the swap into every running cell; KEEP: the
+current model stays), no grasp lost, no process left, the table in the JSON."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ LINE = re.compile(
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_plant_demo_trains_validates_and_swaps_into_the_running_cells(tmp_path: Path) -> None:
+def test_plant_demo_trains_validates_and_follows_the_decision(tmp_path: Path) -> None:
     cmd = [script('trendid'), 'demo', '--plant', '--cells', str(CELLS)]
     cmd += ['--environments', str(LOTS), '--grasps', str(GRASPS), '--quick-train']
     cmd += ['--out', str(tmp_path)]
@@ -49,16 +49,21 @@ def test_plant_demo_trains_validates_and_swaps_into_the_running_cells(tmp_path: 
     assert commands == ['simulate', 'train', 'validate'], children
     assert {pid: c for pid, c in children.items() if alive(pid)} == {}
 
-    # a live line per grasp, under the current model until the swap, then the candidate
-    lines = [m for m in map(LINE.match, out.splitlines()) if m]
-    assert len(lines) == CELLS * (LOTS + AFTER) * GRASPS, out
-    served = {(m.group(2), m.group(3)) for m in lines}
-    assert served == {('L1', 'current'), ('L2', 'current'), ('L3', 'candidate')}, served
-
     # validate's table and decision are printed; the JSON keeps them; exit code and rule agree
     report = json.loads((tmp_path / 'demo_plant.json').read_text())
     v = report['validate']
     assert v['decision'] in ('promote', 'keep')
+    promoted = v['decision'] == 'promote'
+    after = 'candidate' if promoted else 'current'
+    assert report['model_after'] == after
+
+    # a live line per grasp, under the current model until the decision, then the one in force
+    lines = [m for m in map(LINE.match, out.splitlines()) if m]
+    assert len(lines) == CELLS * (LOTS + AFTER) * GRASPS, out
+    served = {(m.group(2), m.group(3)) for m in lines}
+    assert served == {('L1', 'current'), ('L2', 'current'), ('L3', after)}, served
+    said = 'PROMOTE: the candidate is swapped' if promoted else 'KEEP: the cells keep the current'
+    assert f'5. validate said {said}' in out, out
     assert v['exit_code'] == (0 if v['decision'] == 'promote' else 3)
     assert re.search(rf'^{v["decision"].upper()} \(clause: {v["rule"]["clause"]}\)', out, re.M)
     assert re.search(rf'^validate: {v["decision"].upper()} \(clause', out, re.M), out
@@ -77,16 +82,20 @@ def test_plant_demo_trains_validates_and_swaps_into_the_running_cells(tmp_path: 
     fresh = [lot['name'] for lot in validated['fresh']['lots']]
     assert sorted(n.split('-t')[0] for n in fresh) == ['cell1-lot2', 'cell2-lot2']
 
-    # the swap happened in every cell: its answer, and its /diagnostics, name the candidate
+    # PROMOTE: the swap happened in every cell (its answer and /diagnostics name the
+    # candidate); KEEP: no cell was swapped
     new, old = model_fingerprint(candidate), model_fingerprint(current)
     assert report['fingerprints'] == {'current': old, 'candidate': new}
     for cell, c in report['cells'].items():
-        s = c['swap']
-        assert s['success'] and s['fingerprint'] == new and s['diagnostics_fingerprint'] == new
-        assert s['fingerprint_before'] == old != new
-        assert s['diagnostics_model'] == str(tmp_path / 'candidate.pt')
-        assert s['refit_grasps'] == GRASPS  # the held-out lot, the current one at the swap
-        assert s['swap_s'] > 0
+        assert ('swap' in c) == promoted, c.keys()
+        if promoted:
+            s = c['swap']
+            assert s['success'] and s['fingerprint'] == new
+            assert s['diagnostics_fingerprint'] == new
+            assert s['fingerprint_before'] == old != new
+            assert s['diagnostics_model'] == str(tmp_path / 'candidate.pt')
+            assert s['refit_grasps'] == GRASPS  # the held-out lot, the current one at the swap
+            assert s['swap_s'] > 0
 
         # no labelled grasp lost across the swap: the journal holds every grasp the cell made
         sessions = list(JournalLots(tmp_path / 'plant_state' / cell))
@@ -94,10 +103,15 @@ def test_plant_demo_trains_validates_and_swaps_into_the_running_cells(tmp_path: 
         assert c['journal']['grasps'] == c['grasps_made'] and not c['journal']['bad_records']
         assert len(sessions) == LOTS + AFTER
 
-    # the table's figures are those of the grasps
+    # the table's figures are those of the grasps (after: on the model in force)
     for cell, c in report['cells'].items():
-        for part, model in (('before', 'current'), ('after', 'candidate')):
-            mine = [x for x in report['lots'] if x['cell'] == cell and x['model'] == model]
+        for part in ('before', 'after'):
+            mine = [
+                x
+                for x in report['lots']
+                if x['cell'] == cell and (x['phase'] == 'after') == (part == 'after')
+            ]
+            assert {x['model'] for x in mine} == {after if part == 'after' else 'current'}
             w = np.concatenate([x['weight_g'] for x in mine])
             mu = np.concatenate([x['mean_g'] for x in mine])
             assert c[part]['grasps'] == len(w) == (LOTS if part == 'before' else AFTER) * GRASPS
@@ -106,6 +120,7 @@ def test_plant_demo_trains_validates_and_swaps_into_the_running_cells(tmp_path: 
         assert c['held_out']['name'].startswith(f'{cell}-lot2-')
     row = re.compile(r'^(cell[12]) +(f[12]) +2 +24 +[\d.]+ +[\d.]+ +1 +12 ', re.M)
     assert len(row.findall(out)) == CELLS, out
+    assert ('after the swap (candidate)' if promoted else 'after: kept (current)') in out
 
     # the files, at the paths printed
     for role in ('summary', 'figure'):

@@ -1,11 +1,12 @@
 """`trendid demo`: the Trend model vs the no-Trend model in closed loop on unseen cells.
 
-Uses the shipped checkpoints (models/, ``make model``) or trains them, starts one
-``grasp_weight_node`` per model and a ``sim_cell`` per environment over DDS on loopback (the
+Uses the shipped checkpoints (models/, ``make model``) or trains them, starts per model a
+``fleet_host`` serving one cell and a ``sim_cell`` per environment over DDS on loopback (the
 environments follow each other unannounced: the Trend node must detect the lot changes), prints
 a line per grasp and per detected lot change, then the table, the lot table and the paths of
 the JSON summary and the figures. ``--cells N``: the fleet demo (`demo.fleet_show`);
-``--plant``: the plant demo, shift, train, validate, swap (`demo.plant_show`). Every
+``--plant``: the plant demo, shift, train, validate and its decision followed
+(`demo.plant_show`); all three are scenarios of one driver (`demo.host`). Every
 child is stopped on the way out (also on Ctrl-C, SIGTERM or an error).
 """
 
@@ -92,15 +93,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--plant',
         action='store_true',
         help='instead: the plant demo over DDS: the cells run a shift on the model, their '
-        'journals train a candidate, trendid validate compares it on held-out lots, the '
-        'candidate is swapped into the running cells (~/load_model) and they go on '
+        'journals train a candidate, trendid validate compares it on held-out lots and the '
+        'cells follow its decision (PROMOTE: the candidate is swapped into the running cells, '
+        '~/load_model; KEEP: they keep the current model) and go on '
         '(trendid_ros/demo/plant_show.py)',
     )
     parser.add_argument(
         '--after',
         type=int,
         metavar='N',
-        help=f'with --plant: lots per cell after the swap (default {_PLANT["after"]})',
+        help=f"with --plant: lots per cell after validate's decision (default {_PLANT['after']})",
     )
     parser.add_argument(
         '--quick-train',

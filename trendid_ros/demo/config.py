@@ -100,7 +100,7 @@ class DemoConfig:
     """The cell: target weight, tolerance, image size."""
     start_timeout_s: float = 90.0
     """Longest wait for a node to load its model and be discovered, s."""
-    settle_timeout_s: float = 5.0
+    settle_timeout_s: float = 30.0
     """Longest wait, after a cell exits, for its last messages and the last Trend update, s."""
 
     def __post_init__(self) -> None:

@@ -1,9 +1,11 @@
 # mypy: disable-error-code="no-untyped-call"
-"""What the fleet demo hears and says over DDS: lot announcements, lot changes, the fleet.
+"""What the demo driver hears and says over DDS: lot announcements, lot changes, the fleet.
 
 One rclpy node in the demo's process (root namespace, absolute names) that, for each cell
 ``K``: publishes the lot announcements (``trendid_interfaces/LotStart`` on ``/K/lot/start``),
-keeps every ``/K/trend/lot_change``; and, for the plant: keeps every ``LotRecord`` heard on
+keeps every ``/K/trend/lot_change``, and calls ``/K/grasp_weight_predictor/load_model``
+(``trendid_interfaces/srv/LoadModel``, docs/INTERFACE.md "Model swap"; a call waits on its
+future's event, never on time); and, for the plant: keeps every ``LotRecord`` heard on
 ``/fleet/lots`` (the cells' own QoS, transient local: none is missed) and each cell's newest
 ``/diagnostics`` values. Thread-safe reads; it never touches a cell's state otherwise.
 """
@@ -11,14 +13,16 @@ keeps every ``/K/trend/lot_change``; and, for the plant: keeps every ``LotRecord
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import partial
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from trendid_interfaces.msg import LotChange, LotRecord, LotStart
+from trendid_interfaces.srv import LoadModel
 
+from trendid_ros.demo.config import DemoError
 from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.fleet_link import FLEET_QOS, FLEET_TOPIC
 
@@ -33,6 +37,32 @@ class Heard:
     batch: str
     material: str
     grasps: int
+
+
+@dataclass(frozen=True)
+class SwapOutcome:
+    """A cell's answer to ``~/load_model`` (the LoadModel response's fields)."""
+
+    success: bool
+    """The new model is in force."""
+    message: str
+    """What was done, or why refused."""
+    fingerprint: str
+    """``model_fingerprint`` of the model in force after the call."""
+    refit_grasps: int
+    """Labelled grasps of the current lot refitted under the new model."""
+    reseeded_lots: int
+    """Library lots refitted from the journal."""
+    seeded_lots: int
+    """Training seeds of the new checkpoint in the new library."""
+    dropped_lots: int
+    """Library lots dropped (their grasps are not in the cell's journal)."""
+    swap_s: float
+    """Request to switch, s, as the node measured it."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON object of the answer."""
+        return asdict(self)
 
 
 class FleetWatch(Node):
@@ -56,6 +86,9 @@ class FleetWatch(Node):
                 partial(self._add_change, c),
                 topics.LOT_QOS,
             )
+        self._load = {
+            c: self.create_client(LoadModel, f'/{c}/{topics.NODE_NAME}/load_model') for c in cells
+        }
         self.create_subscription(LotRecord, FLEET_TOPIC, self._on_record, FLEET_QOS)
         self.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS
@@ -99,3 +132,29 @@ class FleetWatch(Node):
         """The cell's newest ``/diagnostics`` values (empty before the first)."""
         with self._lock:
             return dict(self._diag.get(f'/{cell}/{topics.NODE_NAME}', {}))
+
+    def offered(self, cell: str) -> bool:
+        """True once the cell's node offers ``~/load_model``."""
+        return bool(self._load[cell].service_is_ready())
+
+    def swap(self, cell: str, model_path: str, timeout_s: float) -> SwapOutcome:
+        """Ask ``cell`` to swap to ``model_path``; its answer (DemoError: no answer in time)."""
+        done = threading.Event()
+        future = self._load[cell].call_async(LoadModel.Request(model_path=model_path))
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout_s):
+            future.cancel()
+            raise DemoError(f'{cell}: no answer from ~/load_model within {timeout_s:g} s')
+        r = future.result()
+        if r is None:
+            raise DemoError(f'{cell}: ~/load_model call failed: {future.exception()}')
+        return SwapOutcome(
+            bool(r.success),
+            str(r.message),
+            str(r.fingerprint),
+            int(r.refit_grasps),
+            int(r.reseeded_lots),
+            int(r.seeded_lots),
+            int(r.dropped_lots),
+            float(r.swap_s),
+        )

@@ -1,27 +1,25 @@
 # mypy: disable-error-code="no-untyped-call"
-"""The demo's closed loops over DDS: one ``grasp_weight_node`` per model, ``sim_cell`` runs.
+"""``trendid demo``: the Trend and the no-Trend model in closed loop, a scenario of the driver.
 
-Each model gets a station: its node in a namespace of its own (``/trend``, ``/no_trend``),
-started once, with a `CellMonitor` (one record per grasp) and, for the Trend model, a
-`TrendLog` of every ``trend/state`` and ``trend/lot_change``, all listening from this process.
-For each environment, each station in turn runs a ``sim_cell`` with the environment's seed,
-date and condition in its namespace; the node starts with the first environment's cell
-calibration, and each ``sim_cell`` sets its own factory's before its first image
-(``calibrate_node``), so a model that computes footprint volumes sees each gripper's. Nobody
-resets the Trend between environments: the lot changes are unannounced, and the Trend node (lot
-detection on, its lot library in ``OUT/state_trend``, emptied at the start) must notice them
-itself. After a cell exits, the station waits for its last records and the Trend update of its
-last grasp.
-Children are started from the calling (main) thread and always stopped on the way out.
+Each model gets a station: a `host.CellHost` serving one cell named after the method
+(``/trend``, ``/no_trend``), both hosts started at once (they load in parallel); the Trend
+station also listens to every ``trend/state`` and ``trend/lot_change`` (`TrendLog`). For each
+environment, each station in turn runs a ``sim_cell`` with the environment's seed, date and
+condition (`CellHost.run_lots`: unannounced, every grasp checked against the simulator
+replayed on its depths); the nodes start with the first environment's cell calibration, and
+each ``sim_cell`` sets its own factory's before its first image, so a model that computes
+footprint volumes sees each gripper's. Nobody resets the Trend between environments: the lot
+changes are unannounced, and the nodes (lot detection on, journals and lot libraries in
+``OUT/state_<method>/<method>``, emptied at the start) must notice them themselves. After a
+cell exits, the station waits for the Trend update of its last grasp.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from contextlib import ExitStack
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -31,14 +29,14 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
 
-from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
+from trendid_ros.core.lots import LotConfig
 from trendid_ros.demo.config import ENVIRONMENTS, LABELS, DemoConfig, DemoError, Environment
+from trendid_ros.demo.host import CellHost, HostConfig, Meeting
 from trendid_ros.demo.results import LotNote, Run
-from trendid_ros.demo.sim_check import first_mismatch, replay, stamps
-from trendid_ros.nodes import process, ros_messages, topics
+from trendid_ros.demo.sim_check import replay, stamps
+from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.cell_calibration import as_params
-from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
-from trendid_ros.nodes.spinner import BackgroundSpinner
+from trendid_ros.nodes.monitor import CycleRecord
 
 
 class TrendLog(Node):
@@ -92,184 +90,99 @@ class TrendLog(Node):
         return np.array(rows) if rows else np.zeros((0, 0))
 
 
-@dataclass
-class _Tally:
-    """What a station's monitor saw in the current environment (its executor thread writes)."""
-
-    records: list[CycleRecord] = field(default_factory=list)
-    """One record per grasp, in order."""
-
-
-@dataclass
-class _Station:
-    """One model's node and this process's listeners on it."""
-
-    method: str
-    """``trend`` or ``no_trend``."""
-    namespace: str
-    """Namespace of the node, its cells and the listeners."""
-    node: process.RosProcess
-    """The node's process."""
-    monitor: CellMonitor
-    """Records every grasp of the station's cell."""
-    tally: _Tally
-    """The current environment's records."""
-    trend: TrendLog | None
-    """Every ``trend/state`` (the Trend model only)."""
-
-
-class DemoLoop(ChildOwner):
-    """Runs the environments on every station (module docstring); use as a context manager."""
-
-    def __init__(
-        self,
-        cfg: DemoConfig,
-        models: dict[str, Path],
-        out: Path,
-        log: Callable[[str], None] = print,
-    ) -> None:
-        """One station per (method, checkpoint) of ``models``; child logs go to ``out``."""
-        super().__init__()
-        self.cfg = cfg
-        self.out = out
-        self.log = log
-        self._models = models
-        self._stations: list[_Station] = []
-
-    def _start(self) -> None:
-        """Start every node (at once, so they load in parallel) and this process's listeners."""
-        self._spin = spin = BackgroundSpinner()
-        sim = self.cfg.sim
-        for method, path in self._models.items():
-            ns = f'/{method}'
-            params: dict[str, Any] = {
-                'model_path': str(path.resolve()),
-                'target_weight_g': sim.target_weight_g,
-                'tolerance_g': sim.tolerance_g,
-                **as_params(sim.calibration(ENVIRONMENTS[0][0])),  # each sim_cell sets its own
-            }
-            if method == 'trend':  # its lot library, for the figure: a fresh one each run
-                state = self.out / 'state_trend'
-                shutil.rmtree(state, ignore_errors=True)
-                params['state_dir'] = str(state.resolve())
-            node = process.RosProcess.module(
-                process.NODE_MODULE,
-                params,
-                self.out / f'grasp_weight_node_{method}.log',
-                remaps={'__ns': ns},
-                env=self._env,
+def run_loops(
+    cfg: DemoConfig, models: dict[str, Path], out: Path, log: Callable[[str], None] = print
+) -> list[Run]:
+    """Every environment on every station (module docstring), in order; one `Run` each."""
+    sim = cfg.sim
+    with ExitStack() as stack:
+        hosts: dict[str, CellHost] = {}
+        for method, path in models.items():
+            listeners = [partial(_trend_log, namespace=f'/{method}')] if method == 'trend' else []
+            host = HostConfig(
+                names=[method],
+                model=path,
+                params={
+                    'lot_detection': LotConfig.detect,
+                    **as_params(sim.calibration(ENVIRONMENTS[0][0])),  # each sim_cell its own
+                },
+                cell_params={},
+                sim=sim,
+                grasps=cfg.grasps,
+                period_s=cfg.period_s,
+                start_timeout_s=cfg.start_timeout_s,
+                event_timeout_s=cfg.settle_timeout_s,
+                show_cell=False,
+                log_name=f'fleet_host_{method}',
+                listeners=listeners,
             )
-            self._children.append(node)
-            tally = _Tally()
-            monitor = CellMonitor(self._printer(tally), context=spin.context, namespace=ns)
-            trend = TrendLog(context=spin.context, namespace=ns) if method == 'trend' else None
-            for listener in (monitor, trend):
-                if listener is not None:
-                    spin.add(listener)
-            self._stations.append(_Station(method, ns, node, monitor, tally, trend))
-        spin.start()
-
-    def _printer(self, tally: _Tally) -> Callable[[CycleRecord], None]:
-        target, tol = self.cfg.sim.target_weight_g, self.cfg.sim.tolerance_g
-
-        def on_cycle(r: CycleRecord) -> None:
-            tally.records.append(r)
-            ok = abs(r.weight_g - target) <= tol
-            self.log(
-                f'    grasp {len(tally.records):2d}/{self.cfg.grasps}  '
-                f'depth {r.executed_mm:4.1f} mm  predicted {r.mean_g:5.2f} +- {r.std_g:4.2f} g  '
-                f'weighed {r.weight_g:5.2f} g  '
-                f'{"in tolerance" if ok else "OUT of tolerance"}'
-            )
-
-        return on_cycle
-
-    def run(self) -> list[Run]:
-        """Every environment on every station, in order; one `Run` each."""
-        cfg = self.cfg
-        for st in self._stations:
-            if not wait_for(st.monitor.hears_node, cfg.start_timeout_s, [st.node]):
-                raise DemoError(
-                    f'the {LABELS[st.method]} node was not discovered within '
-                    f'{cfg.start_timeout_s:g} s (log: {st.node.log_path})'
-                )
-            if st.trend is not None and not wait_for(partial(st.trend.has, 1), 10.0, [st.node]):
-                raise DemoError(f'no {topics.TREND} from the Trend node (log: {st.node.log_path})')
+            hosts[method] = stack.enter_context(CellHost(host, out, out / f'state_{method}', log))
+        for method, h in hosts.items():
+            try:
+                h.wait_ready()
+            except DemoError as e:
+                raise DemoError(f'the {LABELS[method]} node did not start: {e}') from e
+            for trend in h.listeners:
+                assert isinstance(trend, TrendLog)
+                h.wait(partial(trend.has, 1), f'{topics.TREND} of the Trend node', 10.0)
         runs = []
         envs = cfg.envs()
         for k, env in enumerate(envs):
-            self.log(
+            log(
                 f'environment {k + 1}/{len(envs)}: factory {env.factory}, {env.material}, seed '
-                f'{env.seed} (unseen in training); target {cfg.sim.target_weight_g:g} +- '
-                f'{cfg.sim.tolerance_g:g} g'
+                f'{env.seed} (unseen in training); target {sim.target_weight_g:g} +- '
+                f'{sim.tolerance_g:g} g'
             )
-            for st in self._stations:
-                runs.append(self._run_cell(k, env, st))
+            for method, h in hosts.items():
+                log(f'  {LABELS[method]} model ({models[method]}):')
+                runs.append(_run_cell(cfg, h, method, f'E{k + 1}', env))
         return runs
 
-    def _run_cell(self, k: int, env: Environment, st: _Station) -> Run:
-        """One ``sim_cell`` run of ``env`` against the station's node."""
-        cfg = self.cfg
-        st.tally.records = []
-        start = st.trend.count() if st.trend is not None else 0
-        self.log(f'  {LABELS[st.method]} model ({self._models[st.method]}):')
-        cell = start_sim_cell(
-            env,
-            cfg.sim,
-            cfg.grasps,
-            cfg.period_s,
-            st.namespace,
-            self.out / f'sim_cell_{k + 1}_{st.method}.log',
-            self._env,
-        )
-        self._children.append(cell)
-        limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + 2.0)
-        finish_sim_cells([cell], limit, [st.node])
-        settle = cfg.settle_timeout_s
-        wait_for(lambda: len(st.tally.records) >= cfg.grasps, settle, [st.node])
-        records = list(st.tally.records)
-        if len(records) < cfg.grasps:
-            self.log(f'  warning: {len(records)} of {cfg.grasps} grasps seen on the topics')
-        log = st.trend
-        if log is not None:
-            wait_for(partial(log.has, start + len(records)), settle, [st.node])
-        run = self._to_run(env, st.method, records, log.since(start) if log else None)
-        if log is None:
-            return run
-        lots = log.lots(stamps(env, cfg.sim, len(records)))
-        for n in lots:
-            self.log(
-                f'  lot change {n.reason} at grasp {n.grasp} (score {n.score:.1f}, onset '
-                f'{n.onset}): the new lot starts from {n.component}'
-            )
-        return dataclasses.replace(run, lots=lots)
 
-    def _to_run(
-        self,
-        env: Environment,
-        method: str,
-        records: list[CycleRecord],
-        trend_z: np.ndarray | None,
-    ) -> Run:
-        """The records as arrays, checked against the simulator replayed on their depths."""
-        depth = np.array([r.executed_mm for r in records])
-        weight = np.array([r.weight_g for r in records])
-        replayed, expected = replay(env, self.cfg.sim, depth)
-        bad = first_mismatch(weight, replayed)
-        if bad is not None:
-            raise DemoError(
-                f'{env.name}, {LABELS[method]} grasp {bad + 1}: weight {weight[bad]:.6f} g on '
-                f'{topics.WEIGHT} but the simulator gives {replayed[bad]:.6f} g at the same depth '
-                '(the topics were not joined grasp by grasp)'
-            )
-        return Run(
-            env=env,
-            method=method,
-            chosen_mm=np.array([r.chosen_mm for r in records]),
-            depth_mm=depth,
-            mean_g=np.array([r.mean_g for r in records]),
-            std_g=np.array([r.std_g for r in records]),
-            weight_g=weight,
-            expected_g=expected,
-            trend_z=trend_z if trend_z is not None else np.zeros((0, 0)),
+def _trend_log(context: Any, namespace: str) -> TrendLog:
+    return TrendLog(context=context, namespace=namespace)
+
+
+def _run_cell(cfg: DemoConfig, h: CellHost, method: str, label: str, env: Environment) -> Run:
+    """One ``sim_cell`` run of ``env`` against the station's node."""
+    trend = h.listeners[0] if h.listeners else None
+    assert trend is None or isinstance(trend, TrendLog)
+    start = trend.count() if trend is not None else 0
+    records = h.run_lots([Meeting(method, label, '', env)])[0]
+    z = None
+    if trend is not None:
+        h.wait(partial(trend.has, start + len(records)), 'the Trend update of the last grasp')
+        z = trend.since(start)
+    run = _to_run(cfg, env, method, records, z)
+    if trend is None:
+        return run
+    lots = trend.lots(stamps(env, cfg.sim, len(records)))
+    for n in lots:
+        h.log(
+            f'  lot change {n.reason} at grasp {n.grasp} (score {n.score:.1f}, onset '
+            f'{n.onset}): the new lot starts from {n.component}'
         )
+    return dataclasses.replace(run, lots=lots)
+
+
+def _to_run(
+    cfg: DemoConfig,
+    env: Environment,
+    method: str,
+    records: list[CycleRecord],
+    trend_z: np.ndarray | None,
+) -> Run:
+    """The records as arrays, with the simulator's expected weights at their depths."""
+    depth = np.array([r.executed_mm for r in records])
+    _, expected = replay(env, cfg.sim, depth)
+    return Run(
+        env=env,
+        method=method,
+        chosen_mm=np.array([r.chosen_mm for r in records]),
+        depth_mm=depth,
+        mean_g=np.array([r.mean_g for r in records]),
+        std_g=np.array([r.std_g for r in records]),
+        weight_g=np.array([r.weight_g for r in records]),
+        expected_g=expected,
+        trend_z=trend_z if trend_z is not None else np.zeros((0, 0)),
+    )

@@ -2,11 +2,12 @@
 
 For grasp i of a lot: success s_i = [|w_i - target| <= tol]; error e_i = |w_i - mu_i| with
 mu_i the node's predicted mean at the executed depth, before the weight was known. Per cell:
-``before`` pools the lots it met on the current model (the shift and the held-out lot),
-``after`` those it met on the candidate, after the swap; these are different lots, so they
-are no comparison of the two models. ``held_out`` is `trendid validate`'s figures on the
-cell's held-out lot (the same lot scored under both models: prequential MAE and its
-closed-loop success estimate, ``success_est``), which are.
+``before`` pools the lots it met before validate's decision (the shift and the held-out lot,
+on the current model), ``after`` those it met after it, on the model in force (``model_after``:
+the candidate after PROMOTE and its swap, the current model after KEEP: what keeping gave);
+these are different lots, so they are no comparison of the two models. ``held_out`` is
+`trendid validate`'s figures on the cell's held-out lot (the same lot scored under both
+models: prequential MAE and its closed-loop success estimate, ``success_est``), which are.
 """
 
 from __future__ import annotations
@@ -80,26 +81,29 @@ def build(
     lots = [scored(lot, target, tol) for lot in found['lots']]
     v = found['validate']
     fresh = v['report']['fresh']['lots']
+    after = 'candidate' if v['decision'] == 'promote' else 'current'
     cells = {}
     for cell in config['cells']:
         mine = [lot for lot in lots if lot['cell'] == cell]
         cells[cell] = {
             'factory': config['factories'][cell],
-            'before': _pool([lot for lot in mine if lot['model'] == 'current']),
-            'after': _pool([lot for lot in mine if lot['model'] == 'candidate']),
+            'before': _pool([lot for lot in mine if lot['phase'] != 'after']),
+            'after': _pool([lot for lot in mine if lot['phase'] == 'after']),
             'held_out': _held_out(cell, fresh),
-            'swap': found['swaps'][cell],
             'grasps_made': found['grasps_made'][cell],
             'journal': journals[cell],
         }
+        if cell in found['swaps']:
+            cells[cell]['swap'] = found['swaps'][cell]
     rule = v['report']['rule']
     return {
         'note': NOTE,
         'config': config,
+        'model_after': after,
         'cells': cells,
         'all': {
-            'before': _pool([lot for lot in lots if lot['model'] == 'current']),
-            'after': _pool([lot for lot in lots if lot['model'] == 'candidate']),
+            'before': _pool([lot for lot in lots if lot['phase'] != 'after']),
+            'after': _pool([lot for lot in lots if lot['phase'] == 'after']),
         },
         'validate': {
             'decision': v['decision'],
@@ -127,10 +131,15 @@ def _f(x: Any, fmt: str) -> str:
 
 
 def table(report: dict[str, Any]) -> str:
-    """Per cell: before (current model), after (candidate), validate on its held-out lot."""
+    """Per cell: before the decision, after it (the model in force), validate's held-out lot."""
     held = report['config']['held_out']
+    after = (
+        'after the swap (candidate)'
+        if report['model_after'] == 'candidate'
+        else 'after: kept (current)'
+    )
     lines = [
-        f'{"":<15}{"before the swap (current)":^28} {"after the swap (candidate)":^28} '
+        f'{"":<15}{"before (current)":^28} {after:^28} '
         f'{f"validate, held-out {held}: cand / cur":^32}',
         f'{"cell":<6} {"factory":<7} {"lots":>4} {"grasps":>6} {"MAE g":>7} {"success":>8} '
         f'{"lots":>5} {"grasps":>6} {"MAE g":>7} {"success":>8}  {"MAE g":^15} '
@@ -182,7 +191,7 @@ def table(report: dict[str, Any]) -> str:
 
 
 def plot(report: dict[str, Any], path: Path) -> None:
-    """Per cell: MAE and success before and after the swap, and validate's held-out figures."""
+    """Per cell: MAE and success before and after the decision, and validate's held-out ones."""
     import matplotlib
 
     matplotlib.use('Agg')
@@ -192,9 +201,17 @@ def plot(report: dict[str, Any], path: Path) -> None:
     x = np.arange(len(cells))
     width = 0.2
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    kept = report['model_after'] == 'current'
     bars = (
-        ('before the swap (current model, its lots)', 'tab:gray', 'before', ''),
-        ('after the swap (candidate, its lots)', 'tab:blue', 'after', ''),
+        ('before the decision (current model, its lots)', 'tab:gray', 'before', ''),
+        (
+            'after KEEP (current model, its lots)'
+            if kept
+            else 'after the swap (candidate, its lots)',
+            'tab:blue',
+            'after',
+            '',
+        ),
         ('validate on the held-out lot: current model', 'tab:olive', 'held_out', 'current'),
         ('validate on the held-out lot: candidate', 'tab:cyan', 'held_out', 'candidate'),
     )
@@ -220,9 +237,10 @@ def plot(report: dict[str, Any], path: Path) -> None:
     handles, labels = axes[1].get_legend_handles_labels()
     fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=8)
     decision = report['validate']['decision'].upper()
+    what = 'kept the current model in' if kept else 'swapped the candidate into'
     fig.suptitle(
-        f'trendid demo --plant: the candidate swapped into {len(cells)} running cells over DDS '
-        f'(validate said {decision})\none small show, a measurement of this one run, not an '
+        f'trendid demo --plant: validate said {decision}, the plant {what} {len(cells)} running '
+        'cells over DDS\none small show, a measurement of this one run, not an '
         'evaluation; before and after are different lots',
         fontsize=9,
     )

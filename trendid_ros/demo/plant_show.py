@@ -18,37 +18,32 @@ all cells side by side, ``grasps`` grasps a lot:
 4. ``trendid validate --candidate OUT/candidate.pt --current MODEL`` on the same inputs
    scores both on the held-out lots (fresh) and on the shipped sessions (trained: nothing
    forgotten), prints its table and says promote or keep;
-5. the candidate is swapped into every running cell (`plant_swap`: ``~/load_model``),
-   whatever validate said (a plant follows its decision; the show shows the swap), and each
-   cell's ``/diagnostics`` must name the candidate's fingerprint;
-6. the cells meet ``after`` more lots on the candidate.
+5. the cells follow validate's decision, as a plant does: PROMOTE swaps the candidate into
+   every running cell (``~/load_model``; each cell's ``/diagnostics`` must then name the
+   candidate's fingerprint), KEEP leaves the current model in force;
+6. the cells meet ``after`` more lots on the model in force: the candidate after a swap, the
+   current model when kept (what keeping gave).
 
-Every grasp is recorded from the topics (`CellMonitor`) and checked against the simulator
-replayed on its depths; when the host has stopped, each journal's labelled grasps are
-counted against the grasps its cell made (none lost across the swap). `plant_report` gives
-the table, ``demo_plant.json`` and ``plant_before_after.png``. Children are started from the
-main thread and always stopped.
+A scenario of the demo driver (`host.CellHost`: every grasp recorded from the topics and
+checked against the simulator replayed on its depths); when the host has stopped, each
+journal's labelled grasps are counted against the grasps its cell made (none lost across a
+swap). `plant_report` gives the table, ``demo_plant.json`` and ``plant_before_after.png``.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import partial
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from trendid_ros.core.lots import model_fingerprint
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import plant_report
-from trendid_ros.demo.children import ChildOwner, finish_sim_cells, start_sim_cell, wait_for
 from trendid_ros.demo.config import (
     CHANGEOVER_S,
     UNSEEN_SEED,
@@ -58,23 +53,16 @@ from trendid_ros.demo.config import (
     make_out_dir,
 )
 from trendid_ros.demo.fleet_show import FleetDemoResult
-from trendid_ros.demo.fleet_watch import FleetWatch
+from trendid_ros.demo.host import CellHost, HostConfig, Meeting
 from trendid_ros.demo.models import trend_model
-from trendid_ros.demo.plant_swap import ModelSwapper, SwapOutcome
-from trendid_ros.demo.sim_check import first_mismatch, replay
 from trendid_ros.evaluation.report import machine_info
-from trendid_ros.nodes import process
 from trendid_ros.nodes.cell_calibration import as_params
 from trendid_ros.nodes.journal_sessions import JournalLots
-from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
-from trendid_ros.nodes.spinner import BackgroundSpinner
 
 FACTORIES = ('f1', 'f2', 'f3')
 """Cell k's factory (robot and gripper): FACTORIES[(k - 1) % 3]."""
 MATERIALS = ('green_onion', 'chili')
 """Lot i of cell k is of MATERIALS[(k + i) % 2]: the cells alternate."""
-CLI = 'trendid_ros.cli.main'
-"""The ``trendid`` command, run as ``python -m`` with this interpreter."""
 
 
 @dataclass(frozen=True)
@@ -127,7 +115,7 @@ class PlantDemoConfig:
         return [f'cell{k}' for k in range(1, self.cells + 1)]
 
     def phase(self, i: int) -> str:
-        """``shift`` (trains the candidate), ``held_out`` or ``after`` (the swap) of lot i."""
+        """``shift`` (trains the candidate), ``held_out`` or ``after`` (the decision) of lot i."""
         if i < self.lots - 1:
             return 'shift'
         return 'held_out' if i == self.lots - 1 else 'after'
@@ -164,180 +152,30 @@ def plan(cfg: PlantDemoConfig) -> dict[str, list[PlantLot]]:
     return out
 
 
-@dataclass
-class _Cell:
-    """One served cell and this process's monitor on it."""
+class _Plant:
+    """The plant scenario's steps on the driver (module docstring)."""
 
-    name: str
-    factory: str
-    monitor: CellMonitor
-    model: str = 'current'
-    """The model it serves now (``current`` or ``candidate``; for the live lines)."""
-    label: str = ''
-    start: int = 0
-    """Monitor records before the current lot."""
-    seen: int = 0
-    grasps: int = 0
-    """Grasps its node weighed so far."""
-
-    def has(self, n: int) -> bool:
-        """True once the monitor recorded ``n`` grasps."""
-        return self.monitor.count() >= n
-
-
-class PlantDemo(ChildOwner):
-    """Runs the plant's steps over DDS (module docstring); use as a context manager."""
-
-    def __init__(
-        self, cfg: PlantDemoConfig, model: Path, out: Path, log: Callable[[str], None] = print
-    ) -> None:
-        super().__init__()
-        self.cfg = cfg
-        self.out = out
-        self.log = log
+    def __init__(self, host: CellHost, cfg: PlantDemoConfig, model: Path) -> None:
+        self.host, self.cfg, self.log = host, cfg, host.log
         self.model = model.resolve()
-        self.state = out.resolve() / 'plant_state'
-        self.shipped = out.resolve() / 'shipped_sessions'
-        self.candidate = out.resolve() / 'candidate.pt'
-        self._cells: dict[str, _Cell] = {}
-        self._host: process.RosProcess | None = None
-        self._watch: FleetWatch | None = None
-        self._swapper: ModelSwapper | None = None
-
-    def _start(self) -> None:
-        """The host (one process, every cell) and this process's listeners."""
-        sim = self.cfg.sim
-        shutil.rmtree(self.state, ignore_errors=True)
-        self.state.mkdir(parents=True)
-        params_file = self.out / 'plant_params.yaml'
-        factories = {c: FACTORIES[k % len(FACTORIES)] for k, c in enumerate(self.cfg.names)}
-        text = ''
-        for cell, factory in factories.items():
-            text += f'/{cell}/grasp_weight_predictor:\n  ros__parameters:\n'
-            text += '    fleet_topic: ""\n'
-            for name, value in as_params(sim.calibration(factory)).items():
-                text += f'    {name}: {json.dumps(value)}\n'
-        params_file.write_text(text)
-        params: dict[str, process.ParamValue] = {
-            'model_path': str(self.model),
-            'state_root': str(self.state),
-            'target_weight_g': sim.target_weight_g,
-            'tolerance_g': sim.tolerance_g,
-            'lot_detection': False,
-            'diagnostics_period_s': 0.2,
-        }
-        cmd = [sys.executable, '-m', process.FLEET_HOST_MODULE, *process.ros_args(params)]
-        cmd += ['-p', f'cells:=[{",".join(self.cfg.names)}]', '--params-file', str(params_file)]
-        self._host = process.RosProcess(cmd, self.out / 'fleet_host.log', self._env)
-        self._children.append(self._host)
-        self._spin = spin = BackgroundSpinner()
-        self._watch = FleetWatch(self.cfg.names, context=spin.context)
-        self._swapper = ModelSwapper(self.cfg.names, context=spin.context)
-        spin.add(self._watch)
-        spin.add(self._swapper)
-        for cell, factory in factories.items():
-            monitor = CellMonitor(self._printer(cell), context=spin.context, namespace=f'/{cell}')
-            spin.add(monitor)
-            self._cells[cell] = _Cell(cell, factory, monitor)
-        spin.start()
-
-    def _printer(self, name: str) -> Callable[[CycleRecord], None]:
-        """The live line of each grasp of cell ``name`` (on the spinner thread)."""
-        target, tol = self.cfg.sim.target_weight_g, self.cfg.sim.tolerance_g
-
-        def on_cycle(r: CycleRecord) -> None:
-            cell = self._cells[name]
-            cell.seen += 1
-            k = cell.seen - cell.start
-            ok = abs(r.weight_g - target) <= tol
-            self.log(
-                f'    {cell.name:<6} {cell.label:<3} {cell.model:<9} grasp {k:2d}/'
-                f'{self.cfg.grasps}  depth {r.executed_mm:4.1f} mm  predicted {r.mean_g:5.2f} '
-                f'+- {r.std_g:4.2f} g  weighed {r.weight_g:5.2f} g  '
-                f'{"in tolerance" if ok else "OUT of tolerance"}'
-            )
-
-        return on_cycle
-
-    @property
-    def watch(self) -> FleetWatch:
-        """The demo's own node on the plant (announcements, lot changes, diagnostics)."""
-        assert self._watch is not None
-        return self._watch
-
-    def _wait(self, ready: Callable[[], bool], what: str, timeout_s: float | None = None) -> None:
-        """Wait for an event (DemoError naming it on timeout or if the host exits)."""
-        assert self._host is not None
-        limit = self.cfg.event_timeout_s if timeout_s is None else timeout_s
-        if not wait_for(ready, limit, [self._host]):
-            raise DemoError(f'timed out after {limit:g} s waiting for {what} (logs in {self.out})')
-
-    def _caught_up(self, cell: str) -> None:
-        """Wait until the cell's node journaled and applied every grasp it weighed."""
-        c = self._cells[cell]
-
-        def done() -> bool:
-            d = self.watch.diagnostics(cell)
-            return (
-                int(d.get('labelled_grasps_total', '-1')) >= c.grasps
-                and d.get('trend_updates_pending') == '0'
-            )
-
-        self._wait(done, f'{cell} to journal and apply its {c.grasps} grasps')
-
-    def _announce(self, lot: PlantLot) -> str:
-        """Announce ``lot`` on its cell's ``lot/start``; the component it starts from."""
-        cell = lot.cell
-        self._caught_up(cell)
-        self._wait(partial(self.watch.listened, cell), f'{cell} to subscribe to lot/start')
-        n = len(self.watch.changes(cell))
-        self.watch.announce(cell, lot.env.material, f'{cell}-{lot.label}', lot.env.start_s)
-        self._wait(lambda: len(self.watch.changes(cell)) > n, f'the lot change of {cell}')
-        return str(self.watch.changes(cell)[n].component)
+        out = host.out.resolve()
+        self.shipped = out / 'shipped_sessions'
+        self.candidate = out / 'candidate.pt'
+        self.validated = out / 'validate.json'
 
     def _meet(self, group: list[PlantLot]) -> list[dict[str, Any]]:
-        """Every cell announces and meets its lot of ``group``, side by side."""
-        cfg = self.cfg
-        for lot in group:
-            component = self._announce(lot)
-            self.log(
-                f'  {lot.cell}: lot {lot.label} announced ({lot.env.factory} '
-                f'{lot.env.material}, cell seed {lot.env.seed}); it starts from {component}'
-            )
-        sims = []
-        for lot in group:
-            c = self._cells[lot.cell]
-            c.label, c.start = lot.label, c.monitor.count()
-            log_path = self.out / f'sim_cell_{lot.cell}_{lot.label}.log'
-            sims.append(
-                start_sim_cell(
-                    lot.env, cfg.sim, cfg.grasps, cfg.period_s, f'/{lot.cell}', log_path, self._env
-                )
-            )
-            self._children.append(sims[-1])
-        assert self._host is not None
-        limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + 2.0)
-        finish_sim_cells(sims, limit, [self._host])
+        """Every cell meets its lot of ``group``, side by side; the lots as the JSON has them."""
+        met = self.host.meet(
+            [Meeting(x.cell, x.label, f'{x.cell}-{x.label}', x.env) for x in group]
+        )
         out = []
-        for lot in group:
-            c = self._cells[lot.cell]
-            self._wait(partial(c.has, c.start + cfg.grasps), f'the last grasps of {lot.cell}')
-            recs = list(c.monitor.records[c.start : c.start + cfg.grasps])
-            c.grasps += len(recs)
-            weights = np.array([r.weight_g for r in recs])
-            replayed, _ = replay(lot.env, cfg.sim, np.array([r.executed_mm for r in recs]))
-            bad = first_mismatch(weights, replayed)
-            if bad is not None:
-                raise DemoError(
-                    f'{lot.cell} {lot.label} grasp {bad + 1}: weighed {weights[bad]:.6f} g but '
-                    f'the simulator gives {replayed[bad]:.6f} g (the topics were not joined)'
-                )
+        for lot, (_, recs) in zip(group, met, strict=True):
             out.append(
                 {
                     'cell': lot.cell,
                     'label': lot.label,
                     'phase': lot.phase,
-                    'model': c.model,
+                    'model': self.host.cells[lot.cell].model,
                     'factory': lot.env.factory,
                     'material': lot.env.material,
                     'seed': lot.env.seed,
@@ -349,37 +187,27 @@ class PlantDemo(ChildOwner):
                     'weight_g': [r.weight_g for r in recs],
                 }
             )
+        for cell in self.cfg.names:
+            self.host.caught_up(cell)
         return out
 
-    def _command(self, args: list[str], name: str) -> tuple[int, str, float]:
-        """Run ``trendid ARGS`` (exit code, its log, seconds), watching the host."""
-        self.log(f'  $ trendid {" ".join(args)}')
-        t0 = time.monotonic()
-        child = process.RosProcess(
-            [sys.executable, '-m', CLI, *args], self.out / f'{name}.log', self._env
-        )
-        self._children.append(child)
-        self._wait(lambda: child.poll() is not None, f'trendid {name}', self.cfg.command_timeout_s)
-        return child.stop(), child.log_text(), time.monotonic() - t0
+    def _command(
+        self, args: list[str], name: str, ok: tuple[int, ...] = (0,)
+    ) -> tuple[int, str, float]:
+        code, text, seconds = self.host.command(args, name, self.cfg.command_timeout_s)
+        if code not in ok:
+            raise DemoError(f'trendid {name} exited with code {code}:\n{text[-2000:]}')
+        return code, text, seconds
 
-    def _simulate(self) -> None:
-        """The shipped training set as bags (the sessions the shipped model trained on)."""
-        shutil.rmtree(self.shipped, ignore_errors=True)
-        sim = self.cfg.sim
-        args = ['simulate', '--out', str(self.shipped)]
-        args += ['--sessions', str(sim.sessions_per_material), '--seed', str(sim.seed)]
-        code, text, _ = self._command(args, 'simulate')
-        if code != 0:
-            raise DemoError(f'trendid simulate exited with code {code}:\n{text[-2000:]}')
+    def _records(self) -> list[str]:
+        """The inputs of train and validate: the shipped sessions and every cell's state_dir."""
+        return [str(self.shipped), *(str(self.host.state / c) for c in self.cfg.names)]
 
     def _train(self, inputs: str) -> dict[str, Any]:
         """``trendid train`` of the candidate on the shipped sessions and the journals."""
-        records = [str(self.shipped), *(str(self.state / c) for c in self.cfg.names)]
-        args = ['train', *records, '--inputs', inputs, '--out', str(self.candidate)]
+        args = ['train', *self._records(), '--inputs', inputs, '--out', str(self.candidate)]
         args += ['--no-progress', *(['--quick'] if self.cfg.quick_train else [])]
-        code, text, seconds = self._command(args, 'train')
-        if code != 0:
-            raise DemoError(f'trendid train exited with code {code}:\n{text[-2000:]}')
+        _, text, seconds = self._command(args, 'train')
         said = [line for line in text.splitlines() if line.startswith('trained on ')]
         self.log(f'  {said[-1] if said else "trained"} ({seconds:.0f} s)')
         return {
@@ -395,14 +223,10 @@ class PlantDemo(ChildOwner):
     def _validate(self) -> dict[str, Any]:
         """``trendid validate`` of the candidate against the current model (its report)."""
         sim = self.cfg.sim
-        path = self.out.resolve() / 'validate.json'
-        records = [str(self.shipped), *(str(self.state / c) for c in self.cfg.names)]
         args = ['validate', '--candidate', str(self.candidate), '--current', str(self.model)]
-        args += [*records, '--last', '0', '--json', str(path)]
+        args += [*self._records(), '--last', '0', '--json', str(self.validated)]
         args += ['--target-g', repr(sim.target_weight_g), '--tol-g', repr(sim.tolerance_g)]
-        code, text, seconds = self._command(args, 'validate')
-        if code not in (0, 3):
-            raise DemoError(f'trendid validate exited with code {code}:\n{text[-2000:]}')
+        code, text, seconds = self._command(args, 'validate', (0, 3))
         lines = text.splitlines()
         first = next((i for i, line in enumerate(lines) if line.startswith('lots ')), None)
         last = next(
@@ -412,7 +236,7 @@ class PlantDemo(ChildOwner):
             raise DemoError(f'trendid validate printed no table:\n{text[-2000:]}')
         printed = '\n'.join(lines[first : last + 1])
         self.log(printed)
-        report = json.loads(path.read_text())
+        report = json.loads(self.validated.read_text())
         return {
             'command': ['trendid', *args],
             'seconds': seconds,
@@ -424,25 +248,21 @@ class PlantDemo(ChildOwner):
 
     def _swap(self, fingerprint: str) -> dict[str, dict[str, Any]]:
         """Swap the candidate into every cell; their answers and diagnostics after."""
-        assert self._swapper is not None
-        swapper, out = self._swapper, {}
+        host, out = self.host, {}
         for cell in self.cfg.names:
-            before = self.watch.diagnostics(cell).get('model_fingerprint', '')
-            self._wait(partial(swapper.offered, cell), f'{cell} to offer ~/load_model')
-            t0 = time.monotonic()
-            answer: SwapOutcome = swapper.swap(cell, str(self.candidate), self.cfg.event_timeout_s)
-            wall = time.monotonic() - t0
+            before = host.watch.diagnostics(cell).get('model_fingerprint', '')
+            answer, wall = host.swap(cell, self.candidate)
             if not answer.success:
                 raise DemoError(f'{cell} refused the candidate: {answer.message}')
             if answer.fingerprint != fingerprint:
                 raise DemoError(f'{cell} serves {answer.fingerprint}, not the candidate')
 
             def shows(c: str = cell) -> bool:
-                return self.watch.diagnostics(c).get('model_fingerprint') == fingerprint
+                return host.watch.diagnostics(c).get('model_fingerprint') == fingerprint
 
-            self._wait(shows, f"{cell}'s /diagnostics to name the candidate's fingerprint")
-            d = self.watch.diagnostics(cell)
-            self._cells[cell].model = 'candidate'
+            host.wait(shows, f"{cell}'s /diagnostics to name the candidate's fingerprint")
+            d = host.watch.diagnostics(cell)
+            host.cells[cell].model = 'candidate'
             self.log(
                 f'  {cell}: ~/load_model in {answer.swap_s:.3f} s (call {wall:.2f} s): '
                 f'{answer.refit_grasps} grasps of the current lot refitted, '
@@ -461,71 +281,55 @@ class PlantDemo(ChildOwner):
 
     def run(self) -> dict[str, Any]:
         """Every step (module docstring); what each measured."""
-        cfg = self.cfg
-        self._wait(
-            lambda: all(
-                c.monitor.hears_node() and self.watch.diagnostics(c.name)
-                for c in self._cells.values()
-            ),
-            f'the {len(self._cells)} cells of the host',
-            cfg.start_timeout_s,
-        )
+        cfg, log = self.cfg, self.log
+        self.host.wait_ready()
         lots = plan(cfg)
         current = GraspModel.load(self.model)
-        by_step: list[list[PlantLot]] = [
-            [lots[c][i] for c in cfg.names] for i in range(cfg.lots + cfg.after)
-        ]
-        met: list[dict[str, Any]] = []
-        self.log(
+        by_step = [[lots[c][i] for c in cfg.names] for i in range(cfg.lots + cfg.after)]
+        log(
             f'1. the shift on the current model: {", ".join(cfg.names)} meet lots '
             f'L1..L{cfg.lots - 1} ({cfg.grasps} grasps each), side by side'
         )
-        for group in by_step[: cfg.lots - 1]:
-            met += self._meet(group)
-        for cell in cfg.names:
-            self._caught_up(cell)
-        self.log(
+        met = [lot for group in by_step[: cfg.lots - 1] for lot in self._meet(group)]
+        log(
             '2. train a candidate on the shipped training set (its sessions as bags) and what '
             'the cells recorded (their state_dirs, each lot a session)'
         )
-        self._simulate()
+        shutil.rmtree(self.shipped, ignore_errors=True)
+        args = ['simulate', '--out', str(self.shipped)]
+        args += ['--sessions', str(cfg.sim.sessions_per_material), '--seed', str(cfg.sim.seed)]
+        self._command(args, 'simulate')
         shipped = {p.name for p in self.shipped.iterdir() if p.is_dir()}
         known = shipped & {s.name for s in current.sessions}
-        self.log(
+        log(
             f"  {len(known)} of the {len(shipped)} shipped sessions are the current model's "
             'training sessions (validate checks nothing is forgotten on those)'
         )
         trained = self._train(current.config.inputs)
-        self.log(
+        log(
             f'3. the cells go on with lot L{cfg.lots} on the current model: the held-out lot '
             '(neither model trained on it)'
         )
         met += self._meet(by_step[cfg.lots - 1])
-        for cell in cfg.names:
-            self._caught_up(cell)
-        self.log(
+        log(
             '4. trendid validate: the candidate against the current model on the held-out lots '
             '(fresh) and on the shipped sessions (trained: nothing forgotten)'
         )
         validated = self._validate()
-        decision = validated['decision']
-        self.log(
-            f'5. swap the candidate into the running cells (~/load_model); validate said '
-            f'{decision.upper()}'
-            + (
-                ''
-                if decision == 'promote'
-                else ': swapped anyway to show the swap (a plant keeps the current model: '
-                "validate's exit code 3)"
-            )
-        )
         fingerprint = model_fingerprint(GraspModel.load(self.candidate))
-        swaps = self._swap(fingerprint)
-        self.log(f'6. the cells go on with {cfg.after} more lot(s) on the candidate')
+        if validated['decision'] == 'promote':
+            log(
+                '5. validate said PROMOTE: the candidate is swapped into the running cells '
+                '(~/load_model)'
+            )
+            swaps = self._swap(fingerprint)
+            model = 'the candidate'
+        else:
+            log('5. validate said KEEP: the cells keep the current model (no swap)')
+            swaps, model = {}, 'the current model (kept)'
+        log(f'6. the cells go on with {cfg.after} more lot(s) on {model}')
         for group in by_step[cfg.lots :]:
             met += self._meet(group)
-        for cell in cfg.names:
-            self._caught_up(cell)
         return {
             'lots': met,
             'train': trained,
@@ -533,7 +337,7 @@ class PlantDemo(ChildOwner):
             'swaps': swaps,
             'candidate_fingerprint': fingerprint,
             'current_fingerprint': model_fingerprint(current),
-            'grasps_made': {c: self._cells[c].grasps for c in cfg.names},
+            'grasps_made': {c: self.host.cells[c].grasps for c in cfg.names},
         }
 
 
@@ -566,9 +370,25 @@ def run_plant_demo(
         f'journals train a candidate, trendid validate compares, the candidate is swapped in '
         f'and the cells go on; a grasp every {cfg.period_s:g} s + compute; logs in {out}'
     )
-    with PlantDemo(cfg, model_path, out, log) as demo:
-        found = demo.run()
-        state = demo.state
+    factories = {c: FACTORIES[k % len(FACTORIES)] for k, c in enumerate(cfg.names)}
+    host = HostConfig(
+        names=cfg.names,
+        model=model_path,
+        params={},
+        cell_params={
+            c: {'fleet_topic': '', **as_params(cfg.sim.calibration(f))}
+            for c, f in factories.items()
+        },
+        sim=cfg.sim,
+        grasps=cfg.grasps,
+        period_s=cfg.period_s,
+        start_timeout_s=cfg.start_timeout_s,
+        event_timeout_s=cfg.event_timeout_s,
+        show_model=True,
+    )
+    state = out.resolve() / 'plant_state'
+    with CellHost(host, out, state, log) as demo:
+        found = _Plant(demo, cfg, model_path).run()
     journals = journal_counts(state, cfg.names)
     lost = {
         c: (found['grasps_made'][c], j['grasps'])
@@ -579,7 +399,7 @@ def run_plant_demo(
         raise DemoError(f'journal grasps differ from the grasps the cells made: {lost}')
     config = {
         'cells': cfg.names,
-        'factories': {c: FACTORIES[k % len(FACTORIES)] for k, c in enumerate(cfg.names)},
+        'factories': factories,
         'lots': cfg.lots,
         'after': cfg.after,
         'grasps': cfg.grasps,
@@ -590,7 +410,7 @@ def run_plant_demo(
         'current_model': str(model_path),
         'candidate_model': str(out / 'candidate.pt'),
         'held_out': f'L{cfg.lots}',
-        'swap': '~/load_model',
+        'swap': '~/load_model on PROMOTE',
     }
     seconds = time.monotonic() - t0
     report = plant_report.build(config, found, journals, machine_info(), seconds)

@@ -10,7 +10,7 @@ from pathlib import Path
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError, model_fingerprint
 from trendid_ros.demo import figures
 from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
-from trendid_ros.demo.loop import DemoLoop
+from trendid_ros.demo.loop import run_loops
 from trendid_ros.demo.models import demo_models
 from trendid_ros.demo.results import Run, lot_table, summary, table, write_summary
 from trendid_ros.evaluation.report import ReportError
@@ -47,8 +47,7 @@ def run_demo(
         f'{cfg.environments} unseen environments x {cfg.grasps} grasps each, a grasp every '
         f'{cfg.period_s:g} s + compute; node and cell logs in {out}'
     )
-    with DemoLoop(cfg, paths, out, log) as loop:
-        runs = loop.run()
+    runs = run_loops(cfg, paths, out, log)
     sim = cfg.sim
     text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots)
     lots_text = lot_table(runs)
@@ -56,7 +55,7 @@ def run_demo(
         text += '\n\n' + lots_text
     library = None
     try:  # the Trend node's library, as it saved it on stopping
-        path = out / 'state_trend' / LIBRARY_NAME
+        path = out / 'state_trend' / 'trend' / LIBRARY_NAME
         library = LotLibrary.load(path, model_fingerprint(models.trend))
     except LotLibraryError as e:
         log(f'warning: no lot library for the figure: {e}')
