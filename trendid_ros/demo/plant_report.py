@@ -1,4 +1,4 @@
-"""What the plant demo measured: per cell, before and after the swap; the table, JSON, figure.
+"""What the plant demo measured: per cell, before and after the decision; table, JSON, figure.
 
 For grasp i of a lot: success s_i = [|w_i - target| <= tol]; error e_i = |w_i - mu_i| with
 mu_i the node's predicted mean at the executed depth, before the weight was known. Per cell:
@@ -23,7 +23,7 @@ from trendid_ros.demo.fleet_report import write as write  # the same JSON writer
 
 NOTE = (
     'one small live show (a few lots of a few cells, one seed): a measurement of this one run, '
-    'not an evaluation; before and after the swap are different lots (validate compares the '
+    'not an evaluation; before and after the decision are different lots (validate compares the '
     'two models on the same held-out lots); `trendid evaluate` gives the measured figures'
 )
 
