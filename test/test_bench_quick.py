@@ -82,7 +82,7 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 12
+    assert len(names) == 13 and 'trendid --help (slowest command)' in names
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line
