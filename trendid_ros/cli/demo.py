@@ -17,7 +17,7 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed, usage
@@ -125,7 +125,7 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
-def _given(**fields: object) -> dict[str, object]:
+def _given(**fields: Any) -> dict[str, Any]:
     """The fields the options set (None: the config's default)."""
     return {k: v for k, v in fields.items() if v is not None}
 
@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         from trendid_ros.demo.run import run_demo
 
         given = _given(environments=args.environments, grasps=args.grasps, seed=args.seed)
-        cfg = DemoConfig(period_s=args.period, **given)  # type: ignore[arg-type]
+        cfg = DemoConfig(period_s=args.period, **given)
         return run_demo(cfg, args.out, print, args.model, args.no_trend_model)
 
     return _guarded(demo, 'demo')
@@ -159,7 +159,7 @@ def _fleet(args: argparse.Namespace) -> int:
         from trendid_ros.demo.fleet_show import FleetDemoConfig, run_fleet_demo
 
         given = _given(seed=args.seed, lots=args.environments, grasps=args.grasps)
-        cfg = FleetDemoConfig(cells=args.cells, period_s=args.period, **given)  # type: ignore[arg-type]
+        cfg = FleetDemoConfig(cells=args.cells, period_s=args.period, **given)
         return run_fleet_demo(cfg, args.out, print, args.model)
 
     return _guarded(demo, 'fleet demo')
@@ -180,7 +180,7 @@ def _plant(args: argparse.Namespace) -> int:
             grasps=args.grasps,
             seed=args.seed,
         )
-        cfg = PlantDemoConfig(quick_train=args.quick_train, period_s=args.period, **given)  # type: ignore[arg-type]
+        cfg = PlantDemoConfig(quick_train=args.quick_train, period_s=args.period, **given)
         return run_plant_demo(cfg, args.out, print, args.model)
 
     return _guarded(demo, 'plant demo')
