@@ -21,6 +21,7 @@ KEYS = {
     'replay': ('realtime_factor', 'labelled_grasps_sent', 'labelled_grasps_seen'),
     'node': ('rss_mb',),
     'fleet': ('rss_ratio', 'p99_ratio'),
+    'cli': ('help_s', 'help_cpu_s'),
     'machine': ('cores', 'threads'),
 }
 
@@ -81,7 +82,7 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 12
+    assert len(names) == 13 and 'trendid --help (slowest command)' in names
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from trendid_ros.cli import options
 from trendid_ros.cli.errors import failed, usage
 
 HELP = (
@@ -17,14 +18,8 @@ HELP = (
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Register the arguments of `trendid bench`."""
-    parser.add_argument(
-        '--out', type=Path, required=True, metavar='FILE', help='write the report as JSON'
-    )
-    parser.add_argument(
-        '--quick',
-        action='store_true',
-        help='few repetitions and a small training (a smoke run; not the figures to report)',
-    )
+    options.add_out(parser, 'write the report as JSON')
+    options.add_quick(parser, 'few repetitions and a small training: not the figures to report')
     parser.add_argument(
         '--bag',
         type=Path,
@@ -47,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from trendid_ros.bench.errors import BenchError
     from trendid_ros.bench.report import table
     from trendid_ros.bench.runner import run_bench
+    from trendid_ros.cli.main import SUBCOMMANDS
     from trendid_ros.core.model.errors import CheckpointError
 
     cfg = BenchConfig().quick() if args.quick else BenchConfig()
@@ -56,7 +52,12 @@ def run(args: argparse.Namespace) -> int:
         raise usage(f'--model {args.model}: no such file')
     with failed(BenchError), failed(CheckpointError, prefix=f'--model {args.model}: '):
         report = run_bench(
-            cfg, args.quick, args.bag, lambda line: print(line, file=sys.stderr), args.model
+            cfg,
+            args.quick,
+            args.bag,
+            lambda line: print(line, file=sys.stderr),
+            args.model,
+            SUBCOMMANDS,
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + '\n')
