@@ -237,6 +237,7 @@ def _sessions(args: argparse.Namespace) -> Iterator[Session]:
     """The training sessions the arguments name, one at a time (bags are read per session)."""
     from trendid_ros.bagio.reader import ReadConfig
     from trendid_ros.cli import record_inputs
+    from trendid_ros.cli.calibration_file import load_calibration
     from trendid_ros.core.sim import SimConfig, generate_dataset
 
     if args.sim:
