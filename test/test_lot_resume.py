@@ -72,7 +72,7 @@ def _resume(t: LotTracker, lot: list[GraspTuple], mark: LotMark) -> list[LotChan
     reports = ReportsLog(strict=True)
     worker = TrendWorker(t, reports)
     items = [LabelledItem(np.asarray(f, dtype=np.float32), d, w, ts) for f, d, w, ts in lot]
-    worker.resume(items, mark)
+    worker.resume(items, mark, mark.onset)  # the lot's first onset grasps precede the record
     return reports.changes
 
 

@@ -355,8 +355,10 @@ class TrendWorker:
         except Exception as e:  # the cell goes on; diagnostics report the fault
             self._reports.failed(e)
 
-    def resume(self, items: list[LabelledItem], mark: LotMark | None) -> None:
+    def resume(self, items: list[LabelledItem], mark: LotMark | None, onset: int = 0) -> None:
         """Rebuild the current lot from the journal (its grasps and the change it began with).
+
+        ``onset``: the first items, journaled before ``mark`` (a detected change's onset).
 
         `LotTracker.resume` puts the lot's start back as the live tracker had it (the onset
         grasps refitted from the journaled component, the ended lot masked); the rest go
@@ -370,8 +372,6 @@ class TrendWorker:
             self.component = self._tracker.component
         if not items:
             return
-        detected = mark is not None and mark.reason == 'detected'
-        onset = min(mark.onset, len(items)) if mark is not None and detected else 0
         grasps = [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in items]
         t = self._tracker
         t.resume(

@@ -25,14 +25,17 @@ newline. Kinds:
   calibration changes (a parameter, a ``camera_info`` scale), only when it differs from the
   one the file already holds in force. A journal without any is under no known calibration.
 
-A restart refits only the current lot: the grasps after the last ``reset``, or, after a
-``lot`` record, its grasps stamped ``start_s`` or later (the onset grasps before the record,
-every grasp after it; without ``start_s``: the ``onset`` grasps before it), whichever change
-is later. Detected
-changes are journaled rather than detected again on a refit, so the lots a restarted node
-resumes are the ones it published, whatever its threshold or library is now. An older node
-reads a ``lot`` or ``calibration`` record as unknown (kept, skipped); the version stays 1
-(a new kind is not a new format).
+Lots: :func:`read_lots` is the one reader of the journal's lots (the restart refit, a model
+swap, ``trendid train`` and ``validate`` on a state_dir, the shift report are views of it).
+The first lot starts at the first grasp; a ``reset`` record starts a new lot at the next
+grasp; a ``lot`` record moves the current lot's grasps stamped ``start_s`` or later (without
+``start_s``: its last ``onset`` grasps) into the new lot (:func:`lot_cut`), never one before
+the current lot's start. Each grasp is under the calibration in force when its image was
+decided (above). A lot's id is ``<cell>:<first grasp stamp>`` (`LotTracker.lot_id`). A
+restart refits only the current (last) lot. Detected changes are journaled rather than
+detected again on a refit, so the lots a restarted node resumes are the ones it published,
+whatever its threshold or library is now. An older node reads a ``lot`` or ``calibration``
+record as unknown (kept, skipped); the version stays 1 (a new kind is not a new format).
 
 Every append is written, flushed and fsynced before it returns, so a grasp the node acts on is
 on disk. Opening a journal checks every record, streaming; a torn last line (a kill -9
@@ -49,10 +52,10 @@ import math
 import os
 import threading
 import zlib
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -229,6 +232,11 @@ def _grasp_body(grasp: Grasp, decided_depth_mm: float) -> dict[str, Any]:
     }
 
 
+def _check_grasp(body: dict[str, Any]) -> None:
+    """Nothing kept of a grasp record, once it decodes (`grasp_of`)."""
+    grasp_of(body)
+
+
 def grasp_of(body: dict[str, Any]) -> Grasp:
     """The grasp of a ``grasp`` record; ValueError saying what is wrong with it."""
     try:
@@ -244,42 +252,238 @@ def grasp_of(body: dict[str, Any]) -> Grasp:
         raise ValueError(f'{type(e).__name__}: {e}') from e
 
 
-def _record_of(line: bytes) -> Grasp | LotMark | CalibrationMark | str | None:
-    """The grasp, lot change, calibration or ``'unknown'`` of one complete line (no newline).
+T = TypeVar('T')
+U = TypeVar('U')
 
-    None if the line is damaged (bad CRC or JSON). ``'unknown'``: an intact record this version
-    cannot use (another kind, e.g. written by a newer node); it is kept in the file, never cut.
+Decode = Callable[[dict[str, Any]], T]
+"""What a view keeps of a ``grasp`` record (its body); ValueError/KeyError/TypeError: bad."""
+
+
+@dataclass(frozen=True, slots=True)
+class LotGrasp(Generic[T]):
+    """One grasp record of a lot, as :func:`read_lots` placed it."""
+
+    t_s: float
+    """Its image stamp, s (finite)."""
+    line: int
+    """Its line in the file (1-based)."""
+    offset: int
+    """Byte offset of its line (:meth:`Journal.grasp_at`)."""
+    calibration: CellCalibration | None
+    """The calibration in force when its image was decided (module docstring)."""
+    value: T
+    """What the view's decode made of the record."""
+
+
+def lot_cut(t_s: Sequence[float], mark: LotMark) -> int:
+    """Where ``mark`` cuts the current lot of stamps ``t_s``: its new lot's first grasp.
+
+    Announced: none of them (the next grasp). Detected: the first stamped ``start_s`` or
+    later (a finite one), else the last ``onset``.
     """
-    body = decode_record(line)
-    if body is None:
-        return None
-    kind = body.get('kind')
-    try:
-        if kind in ('reset', 'lot'):
-            return LotMark.of(body)
-        if kind == 'calibration':
-            return CalibrationMark.of(body)
+    if mark.reason != 'detected':
+        return len(t_s)
+    if math.isfinite(mark.start_s):
+        return next((i for i, t in enumerate(t_s) if t >= mark.start_s), len(t_s))
+    return len(t_s) - min(mark.onset, len(t_s))
+
+
+@dataclass
+class JournaledLot(Generic[T]):
+    """One lot of a journal: the grasps from one lot change to the next (module docstring)."""
+
+    index: int
+    """Lot changes before it (0: the journal's first lot)."""
+    change: LotMark | None
+    """The change it began with (None: the first lot)."""
+    material: str
+    """The last material announced (carried over detected changes; empty: none)."""
+    batch: str
+    """Its batch code (an announced lot only; empty: none)."""
+    grasps: list[LotGrasp[T]] = field(default_factory=list)
+    """Its grasps in file order."""
+    onset: int = 0
+    """Of them, the grasps journaled before its change record (a detected change's onset)."""
+
+    @property
+    def start(self) -> str:
+        """How it started: ``first``, ``announced`` or ``detected``."""
+        return 'first' if self.change is None else self.change.reason
+
+    @property
+    def start_s(self) -> float:
+        """Stamp of its first grasp (NaN: none)."""
+        return self.grasps[0].t_s if self.grasps else math.nan
+
+    def lot_id(self, cell: str) -> str:
+        """``<cell>:<first grasp stamp>``, as `LotTracker.lot_id` names it."""
+        return f'{cell}:{self.start_s:.6f}'
+
+    def map(self, f: Callable[[LotGrasp[T]], U]) -> JournaledLot[U]:
+        """The lot with each grasp's value ``f(grasp)``."""
+        grasps = [LotGrasp(g.t_s, g.line, g.offset, g.calibration, f(g)) for g in self.grasps]
+        return JournaledLot(self.index, self.change, self.material, self.batch, grasps, self.onset)
+
+    def cut(self, mark: LotMark) -> JournaledLot[T]:
+        """The lot ``mark`` starts; the grasps that belong to it leave this one (the cut)."""
+        g = self.grasps
+        first = lot_cut([x.t_s for x in g], mark)
+        announced = mark.reason != 'detected'
+        lot = JournaledLot(
+            self.index + 1,
+            mark,
+            mark.material or self.material,
+            mark.batch if announced else '',
+            g[first:],
+            len(g) - first,
+        )
+        self.grasps = g[:first]
+        return lot
+
+
+@dataclass(frozen=True)
+class BadRecord:
+    """A record :func:`read_lots` skipped (intact records of an unknown kind are not)."""
+
+    line: int
+    """Its line (1-based)."""
+    kind: str
+    """``torn`` (no newline), ``damaged`` (CRC or JSON), ``grasp``, ``backwards`` (stamped
+    before the lot's previous grasp; ``ordered`` readers only), ``lot``, ``calibration``."""
+    why: str
+    """What is wrong with it."""
+
+
+@dataclass
+class JournalScan:
+    """What a pass of :func:`read_lots` found, filled as it reads."""
+
+    lines: int = 0
+    """Lines read."""
+    grasps: int = 0
+    """Grasp records kept (every lot's)."""
+    resets: int = 0
+    """Announced lot changes (``reset``)."""
+    lots: int = 0
+    """Detected lot changes (``lot``)."""
+    calibrations: int = 0
+    """Calibration records."""
+    unknown: int = 0
+    """Intact records of a kind this version does not know."""
+    damaged: int = 0
+    """Torn or damaged lines followed by an intact one (in the middle of the file)."""
+    good_end: int = 0
+    """Byte after the last intact line (what follows is a torn tail)."""
+    end: int = 0
+    """Bytes read."""
+    calibration: CalibrationMark | None = None
+    """The newest calibration record."""
+    bad: list[BadRecord] = field(default_factory=list)
+    """Every record skipped, in order."""
+
+
+def read_lots(
+    lines: Iterable[bytes],
+    decode: Decode[T],
+    scan: JournalScan | None = None,
+    end: int | None = None,
+    ordered: bool = False,
+    on_bad: Callable[[BadRecord], None] | None = None,
+) -> Iterator[JournaledLot[T]]:
+    """The lots of a journal's ``lines``, in order, the last (current) one included.
+
+    The one reader of the journal (module docstring: the cut, the calibration in force).
+    Empty lots are given too. ``decode`` keeps what the view needs of a grasp record
+    (ValueError: a bad one, skipped). ``end``: stop before the first line ending past that
+    byte. ``ordered``: a grasp stamped before the lot's previous one is bad too. ``on_bad``
+    sees each bad record as it is read (it may raise); ``scan`` is filled as it goes.
+    """
+    s = scan if scan is not None else JournalScan()
+    lot: JournaledLot[T] = JournaledLot(0, None, '', '')
+    base: CellCalibration | None = None  # in force for the next grasp
+    pending: list[CalibrationMark] = []  # changes a grasp stamped <= after_s predates
+    damaged = 0
+
+    def bad(kind: str, why: str) -> None:
+        s.bad.append(BadRecord(s.lines, kind, why))
+        if on_bad is not None:
+            on_bad(s.bad[-1])
+
+    for line in lines:
+        if end is not None and s.end + len(line) > end:
+            break
+        offset, s.end, s.lines = s.end, s.end + len(line), s.lines + 1
+        body = decode_record(line[:-1]) if line.endswith(b'\n') else None
+        if body is None:
+            damaged += 1
+            if line.endswith(b'\n'):
+                bad('damaged', 'damaged record (bad CRC or JSON)')
+            else:
+                bad('torn', 'torn last record (no newline: an interrupted write)')
+            continue
+        s.damaged, damaged, s.good_end = s.damaged + damaged, 0, s.end
+        kind = body.get('kind')
         if kind == 'grasp':
-            return grasp_of(body)
-    except (KeyError, ValueError, TypeError):
-        pass
-    return 'unknown'
+            try:
+                t = float(body['t_s'])
+                if not math.isfinite(t):
+                    raise ValueError(f't_s is {t}')
+                value = decode(body)
+            except KeyError as e:
+                bad('grasp', f'bad grasp record: field {e} missing')
+                continue
+            except (ValueError, TypeError) as e:
+                bad('grasp', f'bad grasp record: {e}')
+                continue
+            prev = lot.grasps[-1] if lot.grasps else None
+            if ordered and prev is not None and t < prev.t_s:
+                bad(
+                    'backwards',
+                    f'grasp stamped {t:.3f} s, before the grasp of line {prev.line} '
+                    f'({prev.t_s:.3f} s): time goes backwards',
+                )
+                continue
+            while pending and not t <= pending[0].after_s:
+                base = pending.pop(0).calibration
+            lot.grasps.append(LotGrasp(t, s.lines, offset, base, value))
+            s.grasps += 1
+        elif kind in ('reset', 'lot'):
+            try:
+                mark = LotMark.of(body)
+            except (KeyError, ValueError, TypeError) as e:
+                bad('lot', f'bad lot change record: {e!r}')
+                continue
+            s.lots += mark.reason == 'detected'
+            s.resets += mark.reason != 'detected'
+            ended, lot = lot, lot.cut(mark)
+            yield ended
+        elif kind == 'calibration':
+            try:
+                s.calibration = CalibrationMark.of(body)
+            except ValueError as e:
+                bad('calibration', f'bad calibration record: {e}')
+                continue
+            pending.append(s.calibration)
+            s.calibrations += 1
+        else:
+            s.unknown += 1
+    yield lot
 
 
 class Journal:
     """Append-only journal file of one node's labelled grasps and lot changes.
 
-    Opening reads the file line by line and keeps only the offsets of the current lot's
-    grasps (module docstring), so memory stays bounded however long the journal;
-    :meth:`iter_since_reset` reads those grasps back one at a time.
+    Opening reads the file line by line (:func:`read_lots`) and keeps only the offsets of the
+    current lot's grasps (module docstring), so memory stays bounded however long the journal;
+    :meth:`iter_since_reset` reads those grasps back one at a time, :meth:`lots` every lot.
     """
 
     def __init__(self, state_dir: Path) -> None:
         """Open (creating if needed) ``state_dir/journal.jsonl`` and check every record."""
         self.path = Path(state_dir) / JOURNAL_NAME
         self._lock = threading.Lock()
-        self._offsets: list[tuple[int, float]] = []
-        """(byte offset, stamp) of the current lot's grasps."""
+        self.current: JournaledLot[None] = JournaledLot(0, None, '', '')
+        """The current lot as of opening (its grasps' offsets)."""
         self._calibration: CalibrationMark | None = None
         """The newest calibration record (in the file or appended since)."""
         try:
@@ -294,104 +498,82 @@ class Journal:
             raise JournalError(f'journal {self.path}: cannot open: {e}') from e
 
     def _load(self) -> JournalReport:
-        grasps = resets = lots = unknown = damaged = damaged_before = calibrations = 0
-        last: LotMark | None = None
-        pos = good_end = 0
+        scan = JournalScan()
         self._f.seek(0)
-        for line in self._f:
-            whole = line.endswith(b'\n')
-            record = _record_of(line[:-1]) if whole else None
-            if record is None:
-                damaged_before += 1
-            else:
-                damaged = damaged_before
-                if isinstance(record, Grasp):
-                    grasps += 1
-                    self._offsets.append((pos, record.t_s))
-                elif isinstance(record, LotMark):
-                    last = record
-                    lots += record.reason == 'detected'
-                    resets += record.reason != 'detected'
-                    if math.isfinite(record.start_s):  # the lot's first grasp and after
-                        self._offsets = [(o, t) for o, t in self._offsets if t >= record.start_s]
-                    else:
-                        keep = min(record.onset, len(self._offsets))
-                        self._offsets = self._offsets[len(self._offsets) - keep :]
-                elif isinstance(record, CalibrationMark):
-                    calibrations += 1
-                    self._calibration = record
-                else:
-                    unknown += 1
-                good_end = pos + len(line)
-            pos += len(line)
+        for lot in read_lots(self._f, _check_grasp, scan):
+            self.current = lot
         # Damaged lines after the last intact record are the torn tail of an interrupted write.
-        torn = pos - good_end
+        torn = scan.end - scan.good_end
         if torn:
             try:
-                self._f.truncate(good_end)
+                self._f.truncate(scan.good_end)
                 self._f.flush()
                 os.fsync(self._f.fileno())
             except OSError as e:
                 raise JournalError(f'journal {self.path}: cannot cut torn tail: {e}') from e
-        cal = self._calibration.calibration if self._calibration is not None else None
+        self._calibration = scan.calibration
+        semantic = sum(b.kind not in ('torn', 'damaged') for b in scan.bad)
         return JournalReport(
-            self.path, grasps, resets, torn, damaged, unknown, lots, last, calibrations, cal
+            self.path,
+            scan.grasps,
+            scan.resets,
+            torn,
+            scan.damaged,
+            scan.unknown + semantic,
+            scan.lots,
+            self.current.change,
+            scan.calibrations,
+            scan.calibration.calibration if scan.calibration is not None else None,
         )
 
     @property
     def count_since_reset(self) -> int:
         """Grasps of the current lot: since the last lot change (as of opening)."""
-        return len(self._offsets)
+        return len(self.current.grasps)
 
     @property
     def lot_start_s(self) -> float:
         """Image stamp of the current lot's first grasp (as of opening), NaN if none."""
-        return self._offsets[0][1] if self._offsets else math.nan
+        return self.current.start_s
+
+    def grasp_at(self, offset: int) -> Grasp:
+        """The grasp record at byte ``offset`` (one :func:`read_lots` gave)."""
+        with self._lock:
+            self._f.seek(offset)
+            line = self._f.readline()
+        body = decode_record(line[:-1])
+        try:
+            return grasp_of(body if body is not None and body.get('kind') == 'grasp' else {})
+        except ValueError as e:  # checked when read: only if changed since
+            raise JournalError(f'journal {self.path}: record at byte {offset} changed') from e
 
     def iter_since_reset(self) -> Iterator[Grasp]:
         """The current lot's grasps (as of opening; module docstring), one at a time."""
-        for offset, _ in list(self._offsets):
-            with self._lock:
-                self._f.seek(offset)
-                line = self._f.readline()
-            grasp = _record_of(line[:-1])
-            if not isinstance(grasp, Grasp):  # checked on opening: only if changed since
-                raise JournalError(f'journal {self.path}: record at byte {offset} changed')
-            yield grasp
-
-    def iter_grasps(self) -> Iterator[Grasp]:
-        """Every intact grasp record of the file, all lots, in order (read anew)."""
-        with open(self.path, 'rb') as f:  # its own handle: appends only add at the end
-            for line in f:
-                record = _record_of(line[:-1]) if line.endswith(b'\n') else None
-                if isinstance(record, Grasp):
-                    yield record
-
-    def size(self) -> int:
-        """Bytes in the file now (what :meth:`iter_records` reads up to)."""
-        with self._lock:
-            return self._f.seek(0, os.SEEK_END)
-
-    def iter_records(self, end: int | None = None) -> Iterator[Grasp | LotMark]:
-        """Every intact grasp and lot change of the file, in order, up to byte ``end``.
-
-        Read anew with its own handle (appends only add at the end); damaged, torn and
-        unknown records are skipped, as opening does.
-        """
-        with open(self.path, 'rb') as f:
-            pos = 0
-            for line in f:
-                pos += len(line)
-                if end is not None and pos > end:
-                    return
-                record = _record_of(line[:-1]) if line.endswith(b'\n') else None
-                if isinstance(record, Grasp | LotMark):
-                    yield record
+        for g in list(self.current.grasps):
+            yield self.grasp_at(g.offset)
 
     @property
     def since_reset(self) -> list[Grasp]:
         """All of :meth:`iter_since_reset` at once."""
         return list(self.iter_since_reset())
+
+    def size(self) -> int:
+        """Bytes in the file now (what :meth:`lots` reads up to)."""
+        with self._lock:
+            return self._f.seek(0, os.SEEK_END)
+
+    def lots(self, decode: Decode[T], end: int | None = None) -> Iterator[JournaledLot[T]]:
+        """Every lot of the file up to byte ``end`` (:func:`read_lots`), read anew.
+
+        Its own handle (appends only add at the end), one lot in memory at a time.
+        """
+        with open(self.path, 'rb') as f:
+            yield from read_lots(f, decode, end=end)
+
+    def iter_grasps(self) -> Iterator[Grasp]:
+        """Every intact grasp record of the file, all lots, in order (read anew)."""
+        for lot in self.lots(grasp_of):
+            yield from (g.value for g in lot.grasps)
 
     def _append(self, body: dict[str, Any]) -> None:
         line = _encode(body)

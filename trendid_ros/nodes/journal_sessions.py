@@ -1,10 +1,8 @@
 """A node's journal read back as training sessions: one per lot, bad records named and skipped.
 
-A ``state_dir`` is a directory holding ``journal.jsonl`` (:mod:`.journal`). Its lots are cut
-as the node's restart rule cuts them: the first lot starts at the first grasp; a ``reset``
-record starts a new lot at the next grasp; a ``lot`` record (a detected change) moves the
-current lot's grasps stamped ``start_s`` or later (without ``start_s``: its last ``onset``
-grasps) into the new lot, never before the current lot's start. Lot k (k = 0, 1, ...: the
+A ``state_dir`` is a directory holding ``journal.jsonl`` (:mod:`.journal`). Its lots are the
+journal's (`journal.read_lots`: cut as the node's restart rule cuts them, each grasp under
+the calibration in force when its image was decided). Lot k (k = 0, 1, ...: the
 number of lot changes before it, empty lots counted) becomes one :class:`Session` of its grasps
 in file order, named ``<state_dir name>-lot<k>-t<first stamp, 3 decimals>`` (the stamp makes
 it unique across cells and stable while the node appends), with the facts ``source``
@@ -13,8 +11,7 @@ or ``detected``), ``journal_lines`` (first-last line), ``material`` (the last on
 carried over detected changes) and ``batch`` (of an announced lot only) when known, and
 ``mm_per_px`` of its calibration.
 
-Calibration: each grasp is under the calibration in force when its image was decided
-(``calibration`` records, with their ``after_s``); a journal without any is under none
+Calibration: a journal without any ``calibration`` record is under none
 (``Session.calibration`` None; ``trendid train --calibration`` gives one). A lot whose grasps
 are under more than one calibration, or whose images change size (a new region of interest),
 is split into parts, one session per run of grasps under one calibration and one image size,
@@ -40,17 +37,19 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import Grasp, Session
 from trendid_ros.nodes.journal import (
     JOURNAL_NAME,
-    CalibrationMark,
-    LotMark,
-    decode_record,
+    BadRecord,
+    JournaledLot,
+    JournalScan,
+    LotGrasp,
     grasp_of,
+    read_lots,
 )
 
 
@@ -64,7 +63,7 @@ def is_state_dir(path: Path) -> bool:
 
 
 @dataclass
-class JournalReport:
+class SessionsReport:
     """What reading a journal's lots found (filled as the sessions are taken)."""
 
     path: Path
@@ -93,20 +92,7 @@ class JournalReport:
         )
 
 
-@dataclass(frozen=True)
-class _Entry:
-    grasp: Grasp
-    line: int
-    calibration: CellCalibration | None
-
-
-@dataclass
-class _Lot:
-    index: int
-    start: str
-    material: str
-    batch: str
-    entries: list[_Entry] = field(default_factory=list)
+Entry = LotGrasp[Grasp]
 
 
 class JournalLots:
@@ -120,83 +106,38 @@ class JournalLots:
         self.path = self.state_dir / JOURNAL_NAME
         self.min_grasps = min_grasps
         self.strict = strict
-        self.report = JournalReport(self.path)
+        self.report = SessionsReport(self.path)
         """What the latest pass found so far."""
 
     def __iter__(self) -> Iterator[Session]:
         """The sessions in journal order, one lot read at a time."""
-        self.report = JournalReport(self.path)
+        self.report = SessionsReport(self.path)
         try:
             f = open(self.path, 'rb')  # noqa: SIM115 - closed below, the generator may pause
         except OSError as e:
             raise JournalReadError(f'{self.path}: cannot read the journal: {e.strerror}') from e
+        scan = JournalScan()
         with f:
-            yield from self._read(f)
+            for lot in read_lots(f, _checked, scan, ordered=True, on_bad=self._bad):
+                yield from self._sessions(lot)
+                self.report.lots = lot.index + 1 if scan.lines else 0
+                self.report.unknown = scan.unknown
 
-    def _bad(self, line: int, why: str) -> None:
-        where = f'{self.path}:{line}: {why}'
+    def _bad(self, bad: BadRecord) -> None:
+        where = f'{self.path}:{bad.line}: {bad.why}'
         if self.strict:
             raise JournalReadError(where)
         self.report.bad.append(where)
 
-    def _read(self, lines: Iterator[bytes]) -> Iterator[Session]:
-        lot = _Lot(0, 'first', '', '')
-        base: CellCalibration | None = None  # in force for the next grasp
-        pending: list[CalibrationMark] = []  # changes a grasp stamped <= after_s predates
-        n = 0
-        for n, line in enumerate(lines, 1):
-            if not line.endswith(b'\n'):
-                self._bad(n, 'torn last record (no newline: an interrupted write)')
-                continue
-            body = decode_record(line[:-1])
-            if body is None:
-                self._bad(n, 'damaged record (bad CRC or JSON)')
-                continue
-            kind = body.get('kind')
-            if kind == 'grasp':
-                try:
-                    grasp = _checked(grasp_of(body))
-                except ValueError as e:
-                    self._bad(n, f'bad grasp record: {e}')
-                    continue
-                if lot.entries and grasp.t_s < lot.entries[-1].grasp.t_s:
-                    prev = lot.entries[-1]
-                    self._bad(
-                        n,
-                        f'grasp stamped {grasp.t_s:.3f} s, before the grasp of line '
-                        f'{prev.line} ({prev.grasp.t_s:.3f} s): time goes backwards',
-                    )
-                    continue
-                while pending and not grasp.t_s <= pending[0].after_s:
-                    base = pending.pop(0).calibration
-                lot.entries.append(_Entry(grasp, n, base))
-            elif kind in ('reset', 'lot'):
-                try:
-                    mark = LotMark.of(body)
-                except (KeyError, ValueError, TypeError) as e:
-                    self._bad(n, f'bad lot change record: {e!r}')
-                    continue
-                ended, lot = _split(lot, mark)
-                yield from self._sessions(ended)
-            elif kind == 'calibration':
-                try:
-                    pending.append(CalibrationMark.of(body))
-                except ValueError as e:
-                    self._bad(n, f'bad calibration record: {e}')
-            else:
-                self.report.unknown += 1
-        yield from self._sessions(lot)
-        self.report.lots = lot.index + 1 if n else 0
-
-    def _sessions(self, lot: _Lot) -> Iterator[Session]:
+    def _sessions(self, lot: JournaledLot[Grasp]) -> Iterator[Session]:
         """The sessions of one lot: one per run of one calibration and one image size."""
-        runs: list[list[_Entry]] = []
-        for e in lot.entries:
+        runs: list[list[Entry]] = []
+        for e in lot.grasps:
             last = runs[-1][-1] if runs else None
             if (
                 last is None
                 or last.calibration != e.calibration
-                or last.grasp.image_mm.shape != e.grasp.image_mm.shape
+                or last.value.image_mm.shape != e.value.image_mm.shape
             ):
                 runs.append([])
             runs[-1].append(e)
@@ -216,8 +157,10 @@ class JournalLots:
             self.report.grasps += len(session)
             yield session
 
-    def _session(self, lot: _Lot, run: list[_Entry], part: str, lines: str) -> Session:
-        grasps = [e.grasp for e in run]
+    def _session(
+        self, lot: JournaledLot[Grasp], run: list[Entry], part: str, lines: str
+    ) -> Session:
+        grasps = [e.value for e in run]
         cal = run[0].calibration
         facts = {
             'source': 'journal',
@@ -243,8 +186,9 @@ class JournalLots:
         )
 
 
-def _checked(g: Grasp) -> Grasp:
-    """The grasp if it can be trained on; ValueError naming what is wrong."""
+def _checked(body: dict[str, Any]) -> Grasp:
+    """The grasp of a record if it can be trained on; ValueError naming what is wrong."""
+    g = grasp_of(body)
     for name in ('t_s', 'depth_mm', 'weight_g'):
         if not math.isfinite(getattr(g, name)):
             raise ValueError(f'{name} is {getattr(g, name)}')
@@ -253,26 +197,3 @@ def _checked(g: Grasp) -> Grasp:
     if g.image_mm.ndim != 2 or not np.isfinite(g.image_mm).any():
         raise ValueError(f'image {g.image_mm.shape} has no valid depth pixel')
     return g
-
-
-def _split(lot: _Lot, mark: LotMark) -> tuple[_Lot, _Lot]:
-    """(the lot that ended, the new one) at a lot change (module docstring: where it starts)."""
-    entries = lot.entries
-    if mark.reason != 'detected':
-        first = len(entries)
-    elif math.isfinite(mark.start_s):
-        first = next(
-            (i for i, e in enumerate(entries) if e.grasp.t_s >= mark.start_s), len(entries)
-        )
-    else:
-        first = len(entries) - min(mark.onset, len(entries))
-    announced = mark.reason != 'detected'
-    new = _Lot(
-        lot.index + 1,
-        'announced' if announced else 'detected',
-        mark.material or lot.material,
-        mark.batch if announced else '',
-        entries[first:],
-    )
-    lot.entries = entries[:first]
-    return lot, new

@@ -29,16 +29,13 @@ from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.nodes.calibration_state import CalibrationState
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections
 from trendid_ros.nodes.engine import (
-    ImageVolumeError,
-    LabelledItem,
     LotChanged,
     TrendWorker,
-    features_of,
 )
 from trendid_ros.nodes.fleet_link import FleetLink
 from trendid_ros.nodes.journal import Journal
 from trendid_ros.nodes.lot_store import LotStore
-from trendid_ros.nodes.model_swap import Prepared, journal_lots, reseed_text
+from trendid_ros.nodes.model_swap import Prepared, current_lot, journal_lots, reseed_text
 from trendid_ros.nodes.node_start import NodeStartError
 from trendid_ros.nodes.params import NodeParams
 from trendid_ros.nodes.worker_reports import NodeReports
@@ -183,17 +180,10 @@ class LotWiring:
                 f'refit and {missing}: set roi_mm_per_px (camera_info is heard only once active)'
             )
         t0 = time.perf_counter()
-        newest = -math.inf
-        items = []
-        for g in journal.iter_since_reset():  # one image in memory at a time
-            newest = max(newest, g.t_s)
-            try:
-                feat = features_of(self._model, g.image_mm, calibration)
-            except ImageVolumeError as e:
-                self._rejections.reject('image_volume', f'journal grasp at {g.t_s:.3f} s: {e}')
-                continue
-            items.append(LabelledItem(feat, g.depth_mm, g.weight_g, g.t_s))
-        self.worker.resume(items, journal.report.last_change)
+        lot = current_lot(journal, self._model, calibration)
+        for reason in lot.no_volume:
+            self._rejections.reject('image_volume', reason)
+        self.worker.resume(lot.current, lot.last_change, lot.onset)
         s = self._stats
         s.window = self.worker.posterior.n_grasps
         s.grasps_in_lot = self.worker.since_reset
@@ -214,7 +204,7 @@ class LotWiring:
                 else '; lot library off'
             )
         )
-        return newest
+        return lot.newest_s
 
     def close(self) -> None:
         """Stop the worker (it journals what is queued, closes the lot), then the link."""

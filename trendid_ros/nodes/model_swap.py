@@ -22,11 +22,9 @@ it. What a swap does, off the executor thread (decisions go on under the old mod
    calibration and worker are replaced, the new worker starts.
 
 A refused or failed step 3 releases the hold (`TrendWorker.release`): the old worker applies
-what it kept, the old model serves on. Lots of the journal are split at its lot changes as
-`Journal` splits the current lot: a ``lot`` record moves the grasps stamped ``start_s`` or
-later (without it: the last ``onset``) into the next lot; a lot's id is
-``<cell>:<first grasp stamp>`` (`LotTracker.lot_id`). Every grasp of the journal has its
-features computed under the new model, one image at a time. Without a ``state_dir`` there
+what it kept, the old model serves on. The journal's lots are `Journal.lots`'
+(`journal.read_lots`: the cut rule and the calibration in force in one place); every grasp
+has its features computed under the new model, one image at a time. Without a ``state_dir`` there
 is no journal to refit from: the current lot starts afresh under the new model and the
 in-memory library keeps only the new model's training seeds.
 """
@@ -60,7 +58,7 @@ from trendid_ros.nodes.engine import (
     WorkerReports,
     features_of,
 )
-from trendid_ros.nodes.journal import Journal, LotMark
+from trendid_ros.nodes.journal import Journal, JournaledLot, LotMark, grasp_of
 from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.params import NodeParams
 
@@ -99,19 +97,45 @@ def check(
 
 
 @dataclass
-class JournalLots:
-    """The lots of a journal, their grasps under one model (:func:`journal_lots`)."""
+class RefitLots:
+    """The journal's lots under one model (:func:`journal_lots`, :func:`current_lot`)."""
 
     by_id: dict[str, list[GraspRow]] = field(default_factory=dict)
     """lot_id -> its grasps with features (every lot, the current one included)."""
     current: list[LabelledItem] = field(default_factory=list)
     """The current lot's grasps (what a restart refits)."""
+    onset: int = 0
+    """Of them, those journaled before the change the lot began with (its onset)."""
     current_start_s: float = math.nan
     """Stamp of the current lot's first grasp (NaN: none)."""
+    newest_s: float = -math.inf
+    """Newest stamp of the current lot's grasps (-inf: none)."""
     last_change: LotMark | None = None
     """The journal's last lot change (None: none)."""
     no_volume: list[str] = field(default_factory=list)
     """Why grasps were left out (no footprint volume under the calibration)."""
+
+    def take_current(self, lot: JournaledLot[LabelledItem | None]) -> None:
+        """``lot`` (with features) is the current lot."""
+        self.current = _values(lot)
+        self.onset = sum(g.value is not None for g in lot.grasps[: lot.onset])
+        self.current_start_s = lot.start_s
+        self.newest_s = max((g.t_s for g in lot.grasps), default=-math.inf)
+        self.last_change = lot.change
+
+
+def _featurer(
+    out: RefitLots, model: GraspModel, calibration: CellCalibration | None
+) -> Callable[[Grasp], LabelledItem | None]:
+    def feat(g: Grasp) -> LabelledItem | None:
+        try:
+            f = features_of(model, g.image_mm, calibration)
+        except ImageVolumeError as e:
+            out.no_volume.append(f'journal grasp at {g.t_s:.3f} s: {e}')
+            return None
+        return LabelledItem(f, g.depth_mm, g.weight_g, g.t_s)
+
+    return feat
 
 
 def journal_lots(
@@ -120,44 +144,34 @@ def journal_lots(
     cell: str,
     model: GraspModel,
     calibration: CellCalibration | None,
-) -> JournalLots:
-    """The journal's lots up to byte ``end`` (module docstring), features under ``model``."""
-    out = JournalLots()
-    lot: list[tuple[float, LabelledItem | None]] = []
-
-    def close(grasps: list[tuple[float, LabelledItem | None]]) -> None:
-        if grasps:
-            rows = [(i.feat, i.depth_mm, i.weight_g, i.t_s) for _, i in grasps if i is not None]
-            out.by_id[f'{cell}:{grasps[0][0]:.6f}'] = rows
-
-    for record in journal.iter_records(end):
-        if isinstance(record, Grasp):
-            try:
-                feat = features_of(model, record.image_mm, calibration)
-            except ImageVolumeError as e:
-                out.no_volume.append(f'journal grasp at {record.t_s:.3f} s: {e}')
-                lot.append((record.t_s, None))
-                continue
-            lot.append(
-                (record.t_s, LabelledItem(feat, record.depth_mm, record.weight_g, record.t_s))
-            )
-            continue
-        if math.isfinite(record.start_s):
-            ended = [g for g in lot if g[0] < record.start_s]
-            lot = [g for g in lot if g[0] >= record.start_s]
-        else:
-            keep = min(record.onset, len(lot))
-            ended, lot = lot[: len(lot) - keep], lot[len(lot) - keep :]
-        close(ended)
-        out.last_change = record
-    close(lot)
-    out.current = [i for _, i in lot if i is not None]
-    out.current_start_s = lot[0][0] if lot else math.nan
+) -> RefitLots:
+    """The journal's lots up to byte ``end`` (`Journal.lots`), features under ``model``."""
+    out = RefitLots()
+    feat = _featurer(out, model, calibration)
+    for lot in journal.lots(lambda body: feat(grasp_of(body)), end):
+        if lot.grasps:
+            rows = [(i.feat, i.depth_mm, i.weight_g, i.t_s) for i in _values(lot)]
+            out.by_id[lot.lot_id(cell)] = rows
+        out.take_current(lot)
     return out
 
 
+def current_lot(
+    journal: Journal, model: GraspModel, calibration: CellCalibration | None
+) -> RefitLots:
+    """The journal's current lot as of opening, features under ``model`` (no ``by_id``)."""
+    out = RefitLots()
+    feat = _featurer(out, model, calibration)
+    out.take_current(journal.current.map(lambda g: feat(journal.grasp_at(g.offset))))
+    return out
+
+
+def _values(lot: JournaledLot[LabelledItem | None]) -> list[LabelledItem]:
+    return [g.value for g in lot.grasps if g.value is not None]
+
+
 def reseeded_store(
-    old: LotStore, model: GraspModel, lots: JournalLots, cell: str
+    old: LotStore, model: GraspModel, lots: RefitLots, cell: str
 ) -> tuple[LotStore, Reseeded]:
     """``old``'s library under ``model`` (`core.lots.reseed`), at ``old``'s path, unsaved.
 
@@ -216,7 +230,7 @@ def prepare(
     node changed; the library file is the old one unless the save succeeded).
     """
     ctx, calibration = checked
-    lots = journal_lots(journal, end, cell, model, calibration) if journal else JournalLots()
+    lots = journal_lots(journal, end, cell, model, calibration) if journal else RefitLots()
     store = reseeded = None
     if old_store is not None:
         store, reseeded = reseeded_store(old_store, model, lots, cell)
@@ -228,7 +242,7 @@ def prepare(
     tracker = LotTracker(model, TrackerConfig(), cfg, library, cell=cell)
     to = reports(store)
     worker = TrendWorker(tracker, to, journal)
-    worker.resume(lots.current, lots.last_change)
+    worker.resume(lots.current, lots.last_change, lots.onset)
     if store is not None:
         store.save()  # last: a failure before it leaves the old model's file
     fp = library.fingerprint if library is not None else model_fingerprint(model)

@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from trendid_ros.core.session import FloatArray
+from trendid_ros.nodes.journal import LotMark, lot_cut
 
 SourceKind = Literal['journal', 'bag']
 
@@ -69,19 +70,13 @@ def next_lot_start(
 ) -> LotStart:
     """The lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
 
-    Announced: at the next grasp. Detected: at the first grasp stamped ``start_s`` or later
-    (a finite one), else ``onset`` grasps back; never before the current lot's first grasp
-    (the last of ``starts``, or 0).
+    Where `journal.lot_cut` cuts the current lot (from the last of ``starts``, or 0): as the
+    journal's lots are cut (a bag's ``trend/lot_change`` has no ``start_s``).
     """
-    n = len(t_s)
     lot_first = starts[-1].index if starts else 0
-    if reason != 'detected':
-        first = n
-    elif math.isfinite(start_s):
-        first = next((i for i in range(lot_first, n) if t_s[i] >= start_s), n)
-    else:
-        first = n - min(onset, n - lot_first)
-    return LotStart(max(first, lot_first), reason, score, material, batch)
+    mark = LotMark(reason, onset=onset, start_s=start_s)
+    first = lot_first + lot_cut(t_s[lot_first:], mark)
+    return LotStart(first, reason, score, material, batch)
 
 
 @dataclass(frozen=True)

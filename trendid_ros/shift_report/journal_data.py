@@ -3,11 +3,8 @@
 Read only (the journal is never opened for appending, a torn tail never cut, nothing created):
 the node may be running. The journal (``journal.jsonl``, :mod:`trendid_ros.nodes.journal`)
 gives every labelled grasp (image stamp, weight; images are not decoded) and every lot change
-in file order; a lot begins where the node's restart rule puts it: after a ``reset`` record at
-the next grasp, after a ``lot`` record at its first grasp stamped ``start_s`` or later (without
-``start_s``: the ``onset`` grasps before the record), never before the current lot's start.
-Damaged, torn or unknown records are skipped and counted in the notes; ``calibration``
-records are read past (the report draws no calibration).
+in file order, its lots those of `journal.read_lots` (as a restart cuts them). Damaged, torn
+or unknown records are skipped and counted in the notes; the calibration is not drawn.
 
 The journal records no Trend state and no target: the Trend comes from the lot library
 (``lots.json``): the first and last state of each lot this node closed (``source`` ``local``)
@@ -24,14 +21,13 @@ from typing import Any
 import numpy as np
 
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError
-from trendid_ros.nodes.journal import JOURNAL_NAME, LotMark, decode_record
+from trendid_ros.nodes.journal import JOURNAL_NAME, JournalScan, read_lots
 from trendid_ros.shift_report.data import (
     LotStart,
     ReportSourceError,
     ShiftData,
     TargetOptions,
     TrendTrace,
-    next_lot_start,
     no_grasps,
     resolve_target,
 )
@@ -43,49 +39,22 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
     t_s: list[float] = []
     weight_g: list[float] = []
     starts: list[LotStart] = []
-    skipped = {'damaged': 0, 'torn': 0, 'unknown': 0}
+    scan = JournalScan()
     try:
         with open(path, 'rb') as f:
-            for line in f:
-                if not line.endswith(b'\n'):
-                    skipped['torn'] += 1
-                    continue
-                body = decode_record(line[:-1])
-                if body is None:
-                    skipped['damaged'] += 1
-                elif body.get('kind') == 'grasp':
-                    grasp = _grasp(body)
-                    if grasp is None:
-                        skipped['unknown'] += 1
-                        continue
-                    t_s.append(grasp[0])
-                    weight_g.append(grasp[1])
-                elif body.get('kind') in ('reset', 'lot'):
-                    try:
-                        mark = LotMark.of(body)
-                    except (KeyError, ValueError, TypeError):
-                        skipped['unknown'] += 1
-                        continue
-                    starts.append(
-                        next_lot_start(
-                            starts,
-                            t_s,
-                            mark.reason,
-                            mark.score,
-                            mark.onset,
-                            mark.start_s,
-                            mark.material,
-                            mark.batch,
-                        )
-                    )
-                elif body.get('kind') == 'calibration':
-                    continue  # the cell calibration in force: nothing the report draws
-                else:
-                    skipped['unknown'] += 1
+            for lot in read_lots(f, _weight, scan):
+                m = lot.change
+                if m is not None:
+                    starts.append(LotStart(len(t_s), m.reason, m.score, m.material, m.batch))
+                t_s += [g.t_s for g in lot.grasps]
+                weight_g += [g.value for g in lot.grasps]
     except OSError as e:
         raise ReportSourceError(f'{path}: cannot read the journal: {e.strerror or e}') from e
     if not t_s:
         raise no_grasps(path, 'journal')
+    skipped = {'damaged': 0, 'torn': 0, 'unknown': scan.unknown}
+    for b in scan.bad:
+        skipped[b.kind if b.kind in skipped else 'unknown'] += 1
     notes = [
         f'{n} {what} journal record{"s" if n > 1 else ""} skipped'
         for what, n in skipped.items()
@@ -111,13 +80,12 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
     )
 
 
-def _grasp(body: dict[str, Any]) -> tuple[float, float] | None:
-    """(stamp, weight) of a grasp record; None if they are missing or not finite."""
-    try:
-        t, w = float(body['t_s']), float(body['weight_g'])
-    except (KeyError, TypeError, ValueError):
-        return None
-    return (t, w) if math.isfinite(t) and math.isfinite(w) else None
+def _weight(body: dict[str, Any]) -> float:
+    """The weight of a grasp record; ValueError if it is missing or not finite."""
+    w = float(body['weight_g'])
+    if not math.isfinite(w):
+        raise ValueError(f'weight_g is {w}')
+    return w
 
 
 def _library_trend(state_dir: Path, t0: float, t1: float) -> tuple[TrendTrace | None, str]:
