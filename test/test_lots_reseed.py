@@ -2,7 +2,7 @@
 
 Two quickly trained models of the same sessions (node_harness.tiny_model). The journal is
 written as the node writes it (grasps, an announced and a detected lot change
-with its onset); its lots (nodes/model_swap.py) are refitted under a second model. Ground
+with its onset); its lots (nodes/cell_session.py) are refitted under a second model. Ground
 truth: the lots a `LotTracker` closed live, and a plain `TrendTracker` fit of each lot.
 """
 
@@ -20,8 +20,8 @@ from trendid_ros.core.lots import LotLibrary, LotRecord, library_from_model, res
 from trendid_ros.core.lots.reseed import refit_record
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
 from trendid_ros.core.session import Grasp
+from trendid_ros.nodes.cell_session import journal_lots
 from trendid_ros.nodes.journal import Journal, LotMark
-from trendid_ros.nodes.model_swap import journal_lots
 
 CELL = '/cell'
 
@@ -62,7 +62,7 @@ def test_journal_lots_split_at_its_changes_and_reseed_refits_drops_and_counts(
     assert [len(lots.by_id[i]) for i in ids] == [10, 5, 7]
     assert [x.t_s for x in lots.current] == [g.t_s for g in grasps[15:]]
     assert [x.t_s for x in lots.current] == [g.t_s for g in Journal(tmp_path).since_reset]
-    assert lots.last_change is not None and lots.last_change.reason == 'detected'
+    assert lots.change is not None and lots.change.reason == 'detected'
     # A size limit reads only the records before it.
     assert len(journal_lots(journal, 0, CELL, new, None).by_id) == 0
 

@@ -1,6 +1,6 @@
 """Decision latency: a ``sensor_msgs/Image`` (16UC1) in, the insertion depth out, K candidates.
 
-- node path (``decision.p50_ms``, ``p99_ms``): `GraspWeightNode._on_image`, the node's image
+- node path (``decision.p50_ms``, ``p99_ms``): `NodeInputs.image`, the node's image
   callback itself, on a real node in this process (`inprocess`): conversion, validity and
   time checks, `engine.decide` with the node's Trend posterior (after one full unseen
   session), publishing ``grasp/weight_prediction`` and ``grasp/insertion_depth`` (no
@@ -95,9 +95,9 @@ class _Stamps:
 
 def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
     """Feed one session's labelled grasps to the node's Trend worker (in this thread)."""
-    feats = node.model.features(session.images_mm, session.calibration)
+    feats = node.session.model.features(session.images_mm, session.calibration)
     for i in range(len(session)):
-        node._worker.apply(
+        node.session.worker.apply(
             LabelledItem(
                 feats[i],
                 float(session.depths_mm[i]),
@@ -105,7 +105,7 @@ def _warm_posterior(node: GraspWeightNode, session: Session) -> TrendPosterior:
                 float(session.times_s[i]),
             )
         )
-    posterior: TrendPosterior = node._worker.posterior
+    posterior: TrendPosterior = node.session.worker.posterior
     return posterior
 
 
@@ -123,7 +123,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         inprocess_node(model_path, cfg.num_candidates, cal) as node,
         inprocess_node(model_path, cfg.num_candidates, cal_large, 'large') as big_node,
     ):
-        model, params = node.model, node.params
+        model, params = node.session.model, node.params
         posterior = _warm_posterior(node, warm)
         _warm_posterior(big_node, warm)
         t0 = float(warm.times_s[-1]) + 1.0
@@ -136,10 +136,10 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
         z = posterior.state_at(np.array([t_probe]))[0][0, : model.trend_dim]
 
         def on_image(i: int) -> None:
-            node._on_image(stamps.stamp(small[i % len(small)]))
+            node.inputs.image(stamps.stamp(small[i % len(small)]))
 
         def on_large(i: int) -> None:
-            big_node._on_image(stamps_large.stamp(large[i % len(large)]))
+            big_node.inputs.image(stamps_large.stamp(large[i % len(large)]))
 
         def naive(i: int, head_only: bool = False) -> int:
             image = ros_messages.image_to_mm(small[i % len(small)])
@@ -189,7 +189,7 @@ def bench_decision(model_path: Path, sessions: list[Session], cfg: BenchConfig) 
             if n.stats.decisions - was != want:
                 raise BenchError(
                     f'the node decided {n.stats.decisions - was} of {want} images; '
-                    f'rejected: {n._rejections.snapshot()}'
+                    f'rejected: {n.rejections.snapshot()}'
                 )
         node_small, node_large, engine = t['node'], t['node_large'], t['engine']
         floor, floor_large = t['batched'], t['batched_large']

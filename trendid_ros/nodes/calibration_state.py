@@ -2,10 +2,11 @@
 
 `CalibrationState` holds the context (`cell_calibration.CalibrationContext`: the model's
 training calibrations, the newest accepted ``depth/camera_info`` focal length), the
-calibration the parameters and that context resolve to, and the scale the cell states. The
-node journals `stated` whenever it changes (`Journal.note_calibration`). The
-node calls `configure`, `use` after every checked parameter change, `for_image` per image and
-`camera` per ``camera_info`` (which logs what it takes); a refusal is `InputRejectedError`.
+calibration the parameters and that context resolve to, and the scale the cell states. One
+per cell session (:mod:`.cell_session`). The node journals `stated` whenever it changes
+(`Journal.note_calibration`), calls `use` after every checked parameter change, `for_image`
+per image and `camera` per ``camera_info`` (which logs what it takes); a refusal is
+`InputRejectedError`.
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ class Logger(Protocol):
 class CalibrationState:
     """The calibration of a configured node (module docstring)."""
 
-    def __init__(self) -> None:
-        self.ctx = CalibrationContext()
+    def __init__(self, ctx: CalibrationContext | None = None) -> None:
+        """The state under ``ctx`` (the model's; no calibration in force until `use`)."""
+        self.ctx = ctx or CalibrationContext()
         """What the calibration takes from the model and camera_info."""
         self.calibration: CellCalibration | None = None
         """The cell calibration the features use (None: a cnn model, or no scale yet)."""
@@ -54,19 +56,12 @@ class CalibrationState:
         to (None: incomplete or invalid, which a cnn model does not need)."""
         self._camera_ignored = False
 
-    def configure(self, inputs: str, training: tuple[CellCalibration, ...]) -> None:
-        """A new model: its inputs and training calibrations; no camera_info yet."""
-        self.ctx = CalibrationContext(inputs, training)
-        self._camera_ignored = False
+    def use(self, p: NodeParams, stats: NodeStats | None = None) -> str:
+        """Put the calibration of ``p`` in force (checked before: `check`); what to log.
 
-    def adopt(self, ctx: CalibrationContext, p: NodeParams, stats: NodeStats) -> str:
-        """A swapped-in model's context (`model_swap.check`, the camera's f kept); `use`."""
-        self.ctx = ctx
-        self._camera_ignored = False
-        return self.use(p, stats)
-
-    def use(self, p: NodeParams, stats: NodeStats) -> str:
-        """Put the calibration of ``p`` in force (checked before: `check`); what to log."""
+        ``stats``: where ``/diagnostics`` shows it (None: not shown yet, a session being
+        prepared).
+        """
         r = resolve(p, self.ctx)
         if self.ctx.uses_volume:
             self.calibration = self.stated = r.calibration()
@@ -77,8 +72,10 @@ class CalibrationState:
             except CalibrationError:
                 self.stated = None
         self.mm_per_px = stated_mm_per_px(p, self.ctx)
-        stats.calibration, stats.calibration_source = describe(r, self.ctx)
-        return f'cell calibration {stats.calibration} ({stats.calibration_source})'
+        text, source = describe(r, self.ctx)
+        if stats is not None:
+            stats.calibration, stats.calibration_source = text, source
+        return f'cell calibration {text} ({source})'
 
     def refit_missing(self) -> str:
         """Why the journal refit cannot compute features yet ('' : it can)."""

@@ -26,13 +26,14 @@ import traceback
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 if TYPE_CHECKING:  # the model code loads torch; the status needs only the config's type
     from trendid_ros.core.model import ModelConfig
+    from trendid_ros.nodes.cell_session import CellSession
 
 DECISION_WINDOW = 1000
 """Decisions over which the latency percentiles of ``/diagnostics`` are taken."""
@@ -169,6 +170,16 @@ class NodeStats:
     """Why the library file could not be used at start (empty: it could)."""
     library_failing: bool = False
     """The last lot library save failed."""
+
+    def show_session(self, session: CellSession[Any]) -> None:
+        """A cell session put in force: its model, Trend and library."""
+        w, store, cfg = session.worker, session.store, session.model.config
+        self.model, self.model_info = session.path, model_info(cfg)
+        self.model_fingerprint = session.fingerprint
+        self.pending, self.component = w.pending, w.component
+        self.window, self.grasps_in_lot = w.posterior.n_grasps, w.since_reset
+        if store is not None:
+            self.library, self.library_lots = store.source, len(store.library)
 
 
 def model_info(cfg: ModelConfig) -> str:

@@ -28,7 +28,7 @@ runs the same ``LotTracker.add`` in the caller's thread, so a restarted node rea
 state; a change detected during the refit (the node died between the grasp and its ``lot``
 record) is journaled and reported then.
 
-Model swap (:mod:`.model_swap`): ``hold`` applies what is queued, signals, then journals
+Model swap (:mod:`.swap_service`): ``hold`` applies what is queued, signals, then journals
 (and counts) every grasp and reset but keeps it unapplied; ``release`` applies what was kept
 (a refused swap); ``hand_over`` ends the thread and gives what was kept (journaled) and what
 is queued (not yet) to the next worker's ``take``, which applies them in order, recomputing
