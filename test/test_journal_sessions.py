@@ -186,3 +186,39 @@ def test_calibration_records_are_known_to_the_journal_and_the_shift_report(
     back.close()
     shift = load_journal(tmp_path, TargetOptions(target_g=6.0, tolerance_g=0.5))
     assert len(shift.t_s) == 2 and not [n for n in shift.notes if 'journal record' in n]
+
+
+def test_every_view_cuts_the_lots_where_the_reader_does(tmp_path: Path) -> None:
+    """Sessions, the shift report (journal and bag rule), the restart's current lot: one cut."""
+    from trendid_ros.nodes.journal import read_lots
+    from trendid_ros.shift_report.data import LotStart, next_lot_start
+
+    g = [_grasp(i) for i in range(11)]
+    marks = {
+        2: LotMark('announced', 150.0),
+        6: LotMark('detected', g[5].t_s, 9.0, 2, g[4].t_s),  # grasps 4, 5 start the new lot
+        9: LotMark('detected', g[8].t_s, 9.0, 1),  # no start_s: the last grasp
+    }
+    j = Journal(tmp_path)
+    for i, x in enumerate(g):
+        if i in marks:
+            j.append_reset(marks[i])
+        j.append_grasp(x)
+    j.close()
+    firsts = [0, 2, 4, 8]  # each lot's first grasp
+    with open(tmp_path / JOURNAL_NAME, 'rb') as f:
+        lots = list(read_lots(f, lambda body: None))
+    assert [len(lot.grasps) for lot in lots] == [2, 2, 4, 3]
+    assert [lot.onset for lot in lots] == [0, 0, 2, 1]
+    sessions = list(JournalLots(tmp_path))
+    assert [s.times_s[0] for s in sessions] == [g[i].t_s for i in firsts]
+    shift = load_journal(tmp_path, TargetOptions(target_g=6.0, tolerance_g=0.5))
+    assert [s.index for s in shift.lot_starts] == firsts[1:]
+    bag: list[LotStart] = []  # a bag's trend/lot_change carries no start_s: onset only
+    for i, m in sorted(marks.items()):
+        bag.append(next_lot_start(bag, [x.t_s for x in g[:i]], m.reason, m.score, m.onset))
+    assert [s.index for s in bag] == firsts[1:]
+    back = Journal(tmp_path)
+    assert [x.t_s for x in back.since_reset] == [x.t_s for x in g[8:]]
+    assert back.current.onset == 1 and back.current.start_s == g[8].t_s
+    back.close()

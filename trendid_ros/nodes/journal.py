@@ -531,11 +531,6 @@ class Journal:
         """Grasps of the current lot: since the last lot change (as of opening)."""
         return len(self.current.grasps)
 
-    @property
-    def lot_start_s(self) -> float:
-        """Image stamp of the current lot's first grasp (as of opening), NaN if none."""
-        return self.current.start_s
-
     def grasp_at(self, offset: int) -> Grasp:
         """The grasp record at byte ``offset`` (one :func:`read_lots` gave)."""
         with self._lock:

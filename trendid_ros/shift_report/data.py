@@ -9,7 +9,6 @@ differs from the images' stamps whenever a bag is replayed. ROS-free.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,24 +58,16 @@ class LotStart:
 
 
 def next_lot_start(
-    starts: Sequence[LotStart],
-    t_s: Sequence[float],
-    reason: str,
-    score: float = 0.0,
-    onset: int = 0,
-    start_s: float = math.nan,
-    material: str = '',
-    batch: str = '',
+    starts: Sequence[LotStart], t_s: Sequence[float], reason: str, score: float, onset: int
 ) -> LotStart:
-    """The lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
+    """A bag's lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
 
-    Where `journal.lot_cut` cuts the current lot (from the last of ``starts``, or 0): as the
-    journal's lots are cut (a bag's ``trend/lot_change`` has no ``start_s``).
+    Where `journal.lot_cut` cuts the current lot (from the last of ``starts``, or 0), as the
+    journal's lots are cut (a ``trend/lot_change`` has no ``start_s``: ``onset`` counts).
     """
     lot_first = starts[-1].index if starts else 0
-    mark = LotMark(reason, onset=onset, start_s=start_s)
-    first = lot_first + lot_cut(t_s[lot_first:], mark)
-    return LotStart(first, reason, score, material, batch)
+    first = lot_first + lot_cut(t_s[lot_first:], LotMark(reason, onset=onset))
+    return LotStart(first, reason, score)
 
 
 @dataclass(frozen=True)
