@@ -9,7 +9,6 @@ differs from the images' stamps whenever a bag is replayed. ROS-free.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Literal
 import numpy as np
 
 from trendid_ros.core.session import FloatArray
+from trendid_ros.nodes.journal import LotMark, lot_cut
 
 SourceKind = Literal['journal', 'bag']
 
@@ -58,30 +58,16 @@ class LotStart:
 
 
 def next_lot_start(
-    starts: Sequence[LotStart],
-    t_s: Sequence[float],
-    reason: str,
-    score: float = 0.0,
-    onset: int = 0,
-    start_s: float = math.nan,
-    material: str = '',
-    batch: str = '',
+    starts: Sequence[LotStart], t_s: Sequence[float], reason: str, score: float, onset: int
 ) -> LotStart:
-    """The lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
+    """A bag's lot change read after the grasps ``t_s`` (stamps, s), placed in their sequence.
 
-    Announced: at the next grasp. Detected: at the first grasp stamped ``start_s`` or later
-    (a finite one), else ``onset`` grasps back; never before the current lot's first grasp
-    (the last of ``starts``, or 0).
+    Where `journal.lot_cut` cuts the current lot (from the last of ``starts``, or 0), as the
+    journal's lots are cut (a ``trend/lot_change`` has no ``start_s``: ``onset`` counts).
     """
-    n = len(t_s)
     lot_first = starts[-1].index if starts else 0
-    if reason != 'detected':
-        first = n
-    elif math.isfinite(start_s):
-        first = next((i for i in range(lot_first, n) if t_s[i] >= start_s), n)
-    else:
-        first = n - min(onset, n - lot_first)
-    return LotStart(max(first, lot_first), reason, score, material, batch)
+    first = lot_first + lot_cut(t_s[lot_first:], LotMark(reason, onset=onset))
+    return LotStart(first, reason, score)
 
 
 @dataclass(frozen=True)
