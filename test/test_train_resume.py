@@ -6,8 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +15,7 @@ from test_train_cache import weights
 from trendid_ros.cli.main import main
 from trendid_ros.cli.train import checkpoint_path
 from trendid_ros.core.model import GraspModel
+from trendid_ros.core.model.resume import KILL_AT_ENV
 
 TRAIN = ['train', '--sim', '--sessions', '2', '--grasps', '12', '--no-progress']
 TRAIN += ['--stage1-epochs', '4', '--stage2-epochs', '30']
@@ -25,40 +24,29 @@ pick's (9 phases), short."""
 EVERY = ['--checkpoint-every', '3']
 """A checkpoint inside stage 1 (epoch 3 of 4) and every 3 stage-2 epochs."""
 WAIT_S = 300.0
-"""Bound on a wait for a checkpoint (only a failing run comes near it)."""
+"""Bound on a training run (only a failing run comes near it)."""
 
 Blob = dict[str, Any]
 
 
-def kill_at(cmd: list[str], ckpt: Path, log: Path, wanted: Callable[[Blob], bool]) -> Blob:
-    """Run cmd, freeze it (SIGSTOP) at each new checkpoint and read it; SIGKILL it at the
-    first that ``wanted`` accepts (the events: a checkpoint, then the one wanted)."""
+def kill_at(cmd: list[str], ckpt: Path, log: Path, phase: int, epoch: int) -> Blob:
+    """Run cmd until it kills itself (SIGKILL) right after writing the checkpoint of
+    ``phase``'s epoch ``epoch`` (the trainer's test hook, `resume.KILL_AT_ENV`); that
+    checkpoint."""
+    env = dict(os.environ, **{KILL_AT_ENV: f'{phase}:{epoch}'})
     with log.open('w') as err:
-        proc = subprocess.Popen(cmd, env=dict(os.environ), stderr=err)
-        try:
-            deadline = time.monotonic() + WAIT_S
-            seen = None
-            while True:
-                assert proc.poll() is None, f'train ended first: {log.read_text()}'
-                assert time.monotonic() < deadline, 'no wanted checkpoint appeared'
-                stamp = ckpt.stat().st_mtime_ns if ckpt.exists() else None
-                if stamp is not None and stamp != seen:
-                    proc.send_signal(signal.SIGSTOP)
-                    seen = ckpt.stat().st_mtime_ns
-                    blob: Blob = torch.load(ckpt, weights_only=False)
-                    if wanted(blob):
-                        proc.send_signal(signal.SIGKILL)
-                        break
-                    proc.send_signal(signal.SIGCONT)
-                time.sleep(0.01)
-        finally:
-            proc.wait(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
+        proc = subprocess.run(cmd, env=env, stderr=err, timeout=WAIT_S)
+    assert proc.returncode == -signal.SIGKILL, f'not killed at the checkpoint: {log.read_text()}'
+    blob: Blob = torch.load(ckpt, weights_only=False)
+    at, state = loop(blob)
+    assert (at, state['epoch']) == (phase, epoch)
     return blob
 
 
-def loop(blob: Blob) -> tuple[int, Blob] | None:
+def loop(blob: Blob) -> tuple[int, Blob]:
+    """(phase, state) of the phase in progress in a training checkpoint."""
     out: tuple[int, Blob] | None = blob['ranks'][0]['loop']
+    assert out is not None, 'the checkpoint holds no phase in progress'
     return out
 
 
@@ -73,19 +61,13 @@ def test_killed_training_resumes_to_the_uninterrupted_model(tmp_path: Path) -> N
     cmd = [sys.executable, '-m', 'trendid_ros.cli.main', *TRAIN, '--out', str(out), *EVERY]
     cmd += ['--cache-dir', str(tmp_path / 'cache')]
 
-    def in_stage1(blob: Blob) -> bool:
-        at = loop(blob)
-        return at is not None and at[0] == 0 and 'extractor' in at[1]
-
-    def in_a_later_stage2(blob: Blob) -> bool:
-        at = loop(blob)
-        return at is not None and at[0] >= 3 and 'sched' in at[1]
-
-    first = kill_at(cmd, ckpt, tmp_path / 'first.log', in_stage1)
-    assert loop(first) is not None and not out.exists()
-    second = kill_at([*cmd, '--resume'], ckpt, tmp_path / 'second.log', in_a_later_stage2)
+    # phases: volume's stage 1 and 2, both's stage 1, its 4 stage 2s (the noise grid), the pick's
+    first = kill_at(cmd, ckpt, tmp_path / 'first.log', 0, 3)  # stage 1's epoch 3 of 4
+    assert 'extractor' in loop(first)[1] and not out.exists()
+    second = kill_at([*cmd, '--resume'], ckpt, tmp_path / 'second.log', 3, 6)
+    assert 'sched' in loop(second)[1]  # a stage 2, of a later candidate
     assert 'resumed from' in (tmp_path / 'second.log').read_text()
-    assert len(second['ranks'][0]['results']) >= 3  # the phases done are kept
+    assert len(second['ranks'][0]['results']) == 3  # the phases done (0-2) are kept
     resumed = subprocess.run(
         [*cmd, '--resume'], env=dict(os.environ), capture_output=True, text=True, timeout=WAIT_S
     )

@@ -13,6 +13,12 @@ Resume runs the same sequence again: done phases return their recorded results, 
 progress restarts from its recorded epoch with every state restored, so on the same machine
 the result is bit-identical to an uninterrupted run. The run key (`run_key`: the training
 config, the sessions' content keys, the world size, the base model) must match.
+
+Test hook (hidden, for test/test_train_resume.py): with the environment variable
+``TRENDID_TRAIN_KILL_AT=P:E`` (`KILL_AT_ENV`) every process of the run SIGKILLs itself right
+after the checkpoint of phase P's (0-based, as the checkpoint numbers them) epoch E is on disk
+(renamed into place), as a ``kill -9`` at exactly that point would: a test stops the training
+where it wants, however fast the machine is.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import hashlib
 import json
 import os
 import random
+import signal
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,6 +41,20 @@ from trendid_ros.core.model.ranks import SINGLE, Ranks
 
 FORMAT = 1
 """Version of the training-checkpoint layout."""
+KILL_AT_ENV = 'TRENDID_TRAIN_KILL_AT'
+"""The test hook's environment variable (module docstring): ``P:E``."""
+
+
+def _kill_at() -> tuple[int, int] | None:
+    """(phase, epoch) of the test hook (`KILL_AT_ENV`); None: unset."""
+    value = os.environ.get(KILL_AT_ENV)
+    if not value:
+        return None
+    try:
+        phase, epoch = (int(v) for v in value.split(':'))
+    except ValueError as err:
+        raise ModelInputError(f'{KILL_AT_ENV}={value!r}: expected PHASE:EPOCH') from err
+    return phase, epoch
 
 
 def run_key(session_keys: Sequence[str], config: object, world: int, base: str = '') -> str:
@@ -108,6 +129,7 @@ class Checkpointer:
         self.resumed_from: str | None = None
         """What the run resumed from, in words (None: it started afresh)."""
         self._next = 0
+        self._kill_at = _kill_at()
         if resume and path is not None and path.is_file():
             self._load(path)
 
@@ -150,6 +172,8 @@ class Checkpointer:
         """See `Phase.save`."""
         self.loop = (phase.index, {'epoch': done, 'rng': rng_states(), **state})
         self._write()
+        if self._kill_at == (phase.index, done):
+            os.kill(os.getpid(), signal.SIGKILL)  # the test hook: kill -9 right here
 
     def end(self, phase: Phase, result: Any) -> None:
         """See `Phase.end`."""
