@@ -8,7 +8,13 @@ import numpy as np
 import torch
 
 from trendid_ros.core.calibration import CellCalibration
-from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, TrendPrior, train_model
+from trendid_ros.core.model import (
+    GraspModel,
+    ModelConfig,
+    TrainConfig,
+    TrendPrior,
+    select_and_train,
+)
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.head import WeightHead
 from trendid_ros.core.session import Session
@@ -60,4 +66,4 @@ def quick_model() -> GraspModel:
     """A model trained briefly on the training part of the small dataset (cached)."""
     torch.set_num_threads(1)
     cfg = TrainConfig(stage1_epochs=12, stage2_epochs=300, seed=1)
-    return train_model(small_sessions()[:TRAIN_SESSIONS], cfg)
+    return select_and_train(small_sessions()[:TRAIN_SESSIONS], cfg)

@@ -71,7 +71,7 @@ def tiny_model(seed_offset: int = 0) -> Path:
 def _train_tiny(path: Path, seed_offset: int = 0) -> Path:
     import torch
 
-    from trendid_ros.core.model.training import TrainConfig, train_model
+    from trendid_ros.core.model import TrainConfig, select_and_train
     from trendid_ros.core.sim import SimConfig, generate_dataset
 
     sessions = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
@@ -82,7 +82,7 @@ def _train_tiny(path: Path, seed_offset: int = 0) -> Path:
     tc = TrainConfig().quick()
     tc = replace(tc, model=replace(tc.model, inputs='cnn'), seed=tc.seed + seed_offset)
     try:
-        train_model(sessions, tc).save(path)
+        select_and_train(sessions, tc).save(path)
     finally:
         torch.set_num_threads(threads)
     return path

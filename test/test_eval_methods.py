@@ -9,11 +9,11 @@ import pytest
 import torch
 from test_eval_protocol import label_leaks
 
+from trendid_ros.core.model import TrainConfig, select_and_train
 from trendid_ros.core.model.estimation import EstimatorConfig
 from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.joint import TrendGainConfig
-from trendid_ros.core.model.training import TrainConfig, train_model
 from trendid_ros.core.model.trend_tracker import TrackerConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, generate_dataset
@@ -51,8 +51,10 @@ def setup() -> tuple[list[Session], GraspModel, GraspModel]:
     torch.set_num_threads(1)
     data = generate_dataset(SIM)
     tc = TrainConfig(stage1_epochs=2, stage2_epochs=40, seed=1)
-    model = train_model(data[:5], tc)
-    base = train_model(data[:5], replace(tc, model=replace(tc.model, trend_dim=0)), base=model)
+    model = select_and_train(data[:5], tc)
+    base = select_and_train(
+        data[:5], replace(tc, model=replace(tc.model, trend_dim=0)), base=model
+    )
     return data, model, base
 
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 from model_data import SMALL_SIM, TRAIN_SESSIONS, random_model, small_sessions
 
-from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, select_and_train
 from trendid_ros.core.model.checkpoint import save_checkpoint
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError
 from trendid_ros.core.model.inputs import knot_depths, raw_volumes
@@ -26,7 +26,7 @@ NO_TRAINING = TrainConfig(stage1_epochs=0, stage2_epochs=0, seed=2)
 
 def _untrained(inputs: str, sessions: tuple = ()) -> GraspModel:
     cfg = replace(NO_TRAINING, model=replace(NO_TRAINING.model, inputs=inputs))
-    return train_model(sessions or small_sessions()[:3], cfg)
+    return select_and_train(sessions or small_sessions()[:3], cfg)
 
 
 @pytest.mark.parametrize(('inputs', 'size'), [('cnn', 17), ('volume', 19), ('both', 35)])
@@ -194,7 +194,7 @@ def test_volumes_predict_held_out_grasps_better_than_the_cnn() -> None:
         tc = TrainConfig(stage1_epochs=12, stage2_epochs=300, seed=1)
         tc = replace(tc, model=replace(tc.model, inputs=inputs))
         errs[inputs] = float(
-            _online_errors(train_model(small_sessions()[:TRAIN_SESSIONS], tc)).mean()
+            _online_errors(select_and_train(small_sessions()[:TRAIN_SESSIONS], tc)).mean()
         )
     assert errs['volume'] <= 0.7 * errs['cnn'], errs
 

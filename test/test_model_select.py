@@ -11,7 +11,7 @@ import pytest
 import torch
 from model_data import TRAIN_SESSIONS, small_sessions
 
-from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, select_and_train
 from trendid_ros.core.model.checkpoint import load_checkpoint, save_checkpoint
 from trendid_ros.core.model.errors import CheckpointError, ModelConfigError
 from trendid_ros.core.model.select_inputs import unpickable
@@ -34,7 +34,7 @@ def _train() -> list:
 @lru_cache(maxsize=1)
 def _selected() -> GraspModel:
     torch.set_num_threads(1)
-    return train_model(_train(), AUTO)
+    return select_and_train(_train(), AUTO)
 
 
 def _fixed(inputs: str, noise: float) -> TrainConfig:
@@ -77,7 +77,7 @@ def test_the_pick_has_the_lowest_held_out_online_nll_and_is_trained_on_all() -> 
     nll = []
     for cand, (inputs, noise) in zip(sel.candidates, SELECT.candidates(), strict=True):
         assert (cand.inputs, cand.cnn_noise_std) == (inputs, noise)
-        alone = train_model([train[i] for i in inner_idx], _fixed(inputs, noise))
+        alone = select_and_train([train[i] for i in inner_idx], _fixed(inputs, noise))
         nll.append(_online_nll(alone, held))
         assert cand.held_out_nll == pytest.approx(nll[-1], abs=1e-9), (inputs, noise)
         assert cand.val_nll2 == pytest.approx(alone.info['stage2_val_nll2'], abs=1e-9)
@@ -85,7 +85,7 @@ def test_the_pick_has_the_lowest_held_out_online_nll_and_is_trained_on_all() -> 
     pick = sel.picked
     assert model.config.inputs == pick.inputs
     assert model.info['cnn_noise_std'] == pick.cnn_noise_std
-    direct = train_model(train, _fixed(pick.inputs, pick.cnn_noise_std))
+    direct = select_and_train(train, _fixed(pick.inputs, pick.cnn_noise_std))
     heads = model.head.state_dict().values(), direct.head.state_dict().values()
     for a, b in zip(*heads, strict=True):
         assert torch.equal(a, b)
@@ -121,7 +121,9 @@ def test_the_checkpoint_records_the_selection(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_a_model_over_a_selected_base_is_trained_as_the_base() -> None:
     base = _selected()
-    flat = train_model(_train(), replace(AUTO, model=replace(AUTO.model, trend_dim=0)), base=base)
+    flat = select_and_train(
+        _train(), replace(AUTO, model=replace(AUTO.model, trend_dim=0)), base=base
+    )
     assert flat.config.inputs == base.config.inputs and flat.selection is None
     assert flat.info['cnn_noise_std'] == base.info['cnn_noise_std']
     assert AUTO.trained_as(base).model.inputs == base.config.inputs
@@ -145,17 +147,17 @@ def test_auto_falls_back_where_it_cannot_pick_and_says_why() -> None:
     assert inputs == 'cnn' and f'session {bare.name} has no cell calibration' in why
     assert unpickable([a, b, c], AUTO.selection) is None
     short = replace(AUTO, stage1_epochs=1, stage2_epochs=10)
-    two = train_model([a, b], short)
+    two = select_and_train([a, b], short)
     assert (two.config.inputs, two.selection) == ('volume', None)
-    assert train_model([a, bare, c], short).config.inputs == 'cnn'
+    assert select_and_train([a, bare, c], short).config.inputs == 'cnn'
 
 
 def test_cnn_noise_leaves_a_model_without_cnn_unchanged() -> None:
     # the noise is on F(x) only: a volume model draws none, so the weights are bit-identical
     train = _train()[:3]
     short = {'stage1_epochs': 1, 'stage2_epochs': 20}
-    plain = train_model(train, replace(_fixed('volume', 0.0), **short))
-    noisy = train_model(train, replace(_fixed('volume', 1.0), **short))
+    plain = select_and_train(train, replace(_fixed('volume', 0.0), **short))
+    noisy = select_and_train(train, replace(_fixed('volume', 1.0), **short))
     pairs = zip(plain.head.state_dict().values(), noisy.head.state_dict().values(), strict=True)
     for a, b in pairs:
         assert torch.equal(a, b)

@@ -12,7 +12,7 @@ from model_data import TRAIN_SESSIONS, quick_model, small_sessions
 
 from trendid_ros.cli.main import main
 from trendid_ros.cli.train import state_mm_per_px
-from trendid_ros.core.model import GraspModel, TrainConfig, TrendTracker, train_model
+from trendid_ros.core.model import GraspModel, TrainConfig, TrendTracker, select_and_train
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 
@@ -35,7 +35,7 @@ def _in_sample_nll(model: GraspModel, sessions: tuple[Session, ...]) -> float:
 
 def test_training_reduces_the_nll() -> None:
     train = small_sessions()[:TRAIN_SESSIONS]
-    untrained = train_model(train, TrainConfig(stage1_epochs=0, stage2_epochs=0))
+    untrained = select_and_train(train, TrainConfig(stage1_epochs=0, stage2_epochs=0))
     trained = quick_model()
     before, after = _in_sample_nll(untrained, train), _in_sample_nll(trained, train)
     assert after < before - 0.5, (before, after)
@@ -99,7 +99,7 @@ def test_no_trend_model_over_the_same_features() -> None:
     model = quick_model()
     train = small_sessions()[:TRAIN_SESSIONS]
     cfg = TrainConfig(model=replace(model.config, trend_dim=0), stage2_epochs=100)
-    flat = train_model(train, cfg, base=model)
+    flat = select_and_train(train, cfg, base=model)
     assert flat.trend_dim == 0
     s = small_sessions()[-1]
     f = flat.features(s.images_mm[:3], s.calibration)
@@ -150,8 +150,8 @@ def test_same_data_and_seed_train_bit_identical_weights() -> None:
     bytes of every weight and Trend state (across machines they differ in the last bits)."""
     train = small_sessions()[:3]
     cfg = TrainConfig(stage1_epochs=2, stage2_epochs=20, seed=3)
-    a, b = train_model(train, cfg), train_model(train, cfg)
-    c = train_model(train, replace(cfg, seed=4))
+    a, b = select_and_train(train, cfg), select_and_train(train, cfg)
+    c = select_and_train(train, replace(cfg, seed=4))
 
     def weights(m: GraspModel) -> list[torch.Tensor]:
         nets = (*m.extractor.state_dict().values(), *m.head.state_dict().values())

@@ -70,7 +70,7 @@ def volume_model() -> Path:
     """A quickly trained inputs-``both`` checkpoint on f1 and f2 (~5 s on one thread)."""
     import torch
 
-    from trendid_ros.core.model.training import TrainConfig, train_model
+    from trendid_ros.core.model import TrainConfig, select_and_train
     from trendid_ros.core.sim import generate_dataset
 
     path = Path(tempfile.mkdtemp(prefix='trendid_volume_model_')) / 'volume.pt'
@@ -81,7 +81,7 @@ def volume_model() -> Path:
     torch.set_num_threads(1)
     try:
         tc = TrainConfig().quick()
-        train_model(sessions, replace(tc, model=replace(tc.model, inputs='both'))).save(path)
+        select_and_train(sessions, replace(tc, model=replace(tc.model, inputs='both'))).save(path)
     finally:
         torch.set_num_threads(threads)
     return path

@@ -38,7 +38,7 @@ from trendid_ros.core.model import (
     TrendOutOfRangeError,
     TrendTracker,
     fit_trend,
-    train_model,
+    select_and_train,
 )
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.session import Session
@@ -241,7 +241,7 @@ def no_beta() -> tuple[GraspModel, Session]:
     """The ``no_beta`` ablation model, trained quickly, and an unseen simulated session."""
     torch.set_num_threads(1)
     data = generate_dataset(SimConfig(sessions_per_material=2, grasps_per_session=30))
-    return train_model(data[:3], ABLATIONS['no_beta'](TrainConfig().quick())), data[3]
+    return select_and_train(data[:3], ABLATIONS['no_beta'](TrainConfig().quick())), data[3]
 
 
 def test_an_estimator_without_curvature_is_refused_not_predicted_from(no_beta) -> None:

@@ -9,7 +9,7 @@ import pytest
 
 from trendid_ros.core.model import ModelConfig
 from trendid_ros.core.model.errors import ModelConfigError
-from trendid_ros.core.model.training import _region_mm
+from trendid_ros.core.model.train_data import region_mm
 from trendid_ros.core.roi import Roi, RoiError, crop, scale_problem
 from trendid_ros.core.session import Session
 from trendid_ros.nodes.params import NodeParams, problems
@@ -64,12 +64,12 @@ def _session(px: int, facts: dict[str, str]) -> Session:
 
 
 def test_training_records_the_region_size_from_the_facts() -> None:
-    assert _region_mm([_session(64, {'mm_per_px': '1.0'})] * 2, 0.0) == 64.0
-    assert _region_mm([_session(48, {'mm_per_px': '0.5'})], 0.0) == 24.0
+    assert region_mm([_session(64, {'mm_per_px': '1.0'})] * 2, 0.0) == 64.0
+    assert region_mm([_session(48, {'mm_per_px': '0.5'})], 0.0) == 24.0
     mixed = [_session(64, {'mm_per_px': '1.0'}), _session(64, {'mm_per_px': '2.0'})]
-    assert _region_mm(mixed, 0.0) == 0.0
-    assert _region_mm([_session(64, {})], 7.0) == 7.0
-    assert _region_mm([_session(64, {'mm_per_px': 'abc'})], 0.0) == 0.0
+    assert region_mm(mixed, 0.0) == 0.0
+    assert region_mm([_session(64, {})], 7.0) == 7.0
+    assert region_mm([_session(64, {'mm_per_px': 'abc'})], 0.0) == 0.0
 
 
 def test_checkpoints_without_the_region_read_as_unknown() -> None:

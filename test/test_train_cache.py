@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from model_data import small_sessions
 
-from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelConfig, TrainConfig, select_and_train
 from trendid_ros.core.model.data_cache import SessionCache, module_key
 from trendid_ros.core.model.extractor import FeatureCNN
 from trendid_ros.core.model.training import TrainRun
@@ -35,19 +35,19 @@ def test_training_from_the_cache_gives_the_in_memory_model(tmp_path: Path) -> No
     training reads them in the same batches, so every operation sees the same numbers."""
     torch.set_num_threads(1)
     sessions = small_sessions()[:3]
-    memory = train_model(sessions, QUICK)
+    memory = select_and_train(sessions, QUICK)
     cache = SessionCache(tmp_path)
     cached = cache.add_all(s for s in sessions)  # an iterable, read one session at a time
     assert cache.reused == 0
     assert all(isinstance(s.images_mm, np.memmap) for s in cached)
-    disk = train_model(cached, QUICK, run=TrainRun(cache=cache))
+    disk = select_and_train(cached, QUICK, run=TrainRun(cache=cache))
     assert all(torch.equal(a, b) for a, b in zip(weights(memory), weights(disk), strict=True))
     assert disk.info['stage2_loss'] == memory.info['stage2_loss']
     written = files(tmp_path)
     assert sum(p.name.startswith('feat-') for p in written) == 3  # stage-2 features kept
 
     again = SessionCache(tmp_path)
-    rerun = train_model(again.add_all(sessions), QUICK, run=TrainRun(cache=again))
+    rerun = select_and_train(again.add_all(sessions), QUICK, run=TrainRun(cache=again))
     assert again.reused == 3
     assert files(tmp_path) == written  # everything reused, nothing rebuilt
     assert all(torch.equal(a, b) for a, b in zip(weights(memory), weights(rerun), strict=True))

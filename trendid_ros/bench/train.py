@@ -1,6 +1,6 @@
 """Training time on the paper-sized simulated data (20 sessions x 45 grasps by default).
 
-Times `train_model` (what ``trendid train`` runs) with the default `TrainConfig` except
+Times `select_and_train` (what ``trendid train`` runs) with the default `TrainConfig` except
 ``val_frac = 0`` and inputs ``both`` (the default ``auto`` trains several candidates and picks
 one with early stopping: `core.model.selection`): no held-out grasps and no early stopping,
 so the workload is fixed at every grasp for ``stage1_epochs`` stage-1 epochs and
@@ -21,7 +21,7 @@ from typing import Any
 
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.timing import torch_threads
-from trendid_ros.core.model import GraspModel, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, TrainConfig, select_and_train
 from trendid_ros.core.sim import SimConfig, generate_dataset
 
 
@@ -43,11 +43,11 @@ def bench_train(
     tc = tc.quick() if cfg.train_quick else tc
     with torch_threads(cfg.train_threads):
         t0, c0 = time.perf_counter(), time.process_time()
-        model = train_model(sessions, tc)
+        model = select_and_train(sessions, tc)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
-        base = train_model(sessions, base_tc, base=model if over is None else over)
+        base = select_and_train(sessions, base_tc, base=model if over is None else over)
         base_s = time.perf_counter() - t0
     return (
         model,

@@ -22,7 +22,7 @@ from trendid_ros.cli.calibration_file import load_calibration
 from trendid_ros.cli.errors import failed, usage
 from trendid_ros.cli.record_inputs import ReadOptions, RecordInputError
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
-from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, select_and_train
 from trendid_ros.core.model.config import INPUT_CHOICES
 from trendid_ros.core.model.data_cache import SessionCache, session_key
 from trendid_ros.core.model.errors import ModelInputError
@@ -361,7 +361,7 @@ def _run(args: argparse.Namespace, ranks: Ranks) -> int:
                     file=sys.stderr,
                 )
         run = TrainRun(cache, checkpoint, ranks)
-        model = train_model(
+        model = select_and_train(
             sessions, cfg, base=base, progress=not args.no_progress and ranks.main, run=run
         )
         if ranks.main:

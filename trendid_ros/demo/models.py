@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, select_and_train
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, generate_dataset
 from trendid_ros.demo.config import DemoError
@@ -89,7 +89,7 @@ def _train(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: 1 thread beats 2 on a busy 2-core machine
     try:
-        model = train_model(data.get(), tc, base=base, progress=True)
+        model = select_and_train(data.get(), tc, base=base, progress=True)
     finally:
         torch.set_num_threads(threads)
     try:

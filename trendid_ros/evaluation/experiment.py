@@ -48,7 +48,7 @@ from trendid_ros.core.metrics import (
     linear_r2,
     r2_of,
 )
-from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
+from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, select_and_train
 from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import Session
@@ -249,13 +249,13 @@ class SplitRunner:
         """Train, run every method and the closed loop, measure forgetting."""
         cfg, tc = self.cfg, replace(self.cfg.train, seed=self.split.seed)
         t0 = time.perf_counter()
-        model = train_model(self.train, tc, progress=self.progress)
+        model = select_and_train(self.train, tc, progress=self.progress)
         self._timed('train_trend', t0)
         self.result.selection = model.selection
         fixed = tc.trained_as(model)  # the main model's inputs, picked once: no selection again
         t0 = time.perf_counter()
         base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
-        base = train_model(self.train, base_tc, base=model, progress=self.progress)
+        base = select_and_train(self.train, base_tc, base=model, progress=self.progress)
         self._timed('train_no_trend', t0)
         before = _train_predictions(model, self.train)
         t0 = time.perf_counter()
@@ -271,7 +271,7 @@ class SplitRunner:
         if self.split.index < cfg.ablation_splits:
             for name in cfg.ablations:
                 t0 = time.perf_counter()
-                abl = train_model(self.train, ABLATIONS[name](fixed), progress=self.progress)
+                abl = select_and_train(self.train, ABLATIONS[name](fixed), progress=self.progress)
                 self._timed('train_ablations', t0, f' ({name})')
                 t0 = time.perf_counter()
                 adapters = [TrendAdapter(self._features(abl), cfg.tracker) for _ in self.unseen]
@@ -304,7 +304,7 @@ class SplitRunner:
         else:
             t0 = time.perf_counter()
             itc = replace(tc, model=replace(tc.model, inputs=inputs))
-            model = train_model(self.train, itc, progress=self.progress)
+            model = select_and_train(self.train, itc, progress=self.progress)
             self.result.inputs_train_s[inputs] = time.perf_counter() - t0
             self._timed('train_inputs', t0, f' ({inputs})')
             features = self._features(model)
@@ -335,9 +335,9 @@ class SplitRunner:
         train = [self.train[i] for i in inner]
         sessions = [self.train[i] for i in held]
         itc = replace(tc, seed=tc.seed + 1000)
-        model = train_model(train, itc, progress=self.progress)
+        model = select_and_train(train, itc, progress=self.progress)
         base_tc = replace(itc, model=replace(itc.model, trend_dim=0))
-        base = train_model(train, base_tc, base=model, progress=self.progress)
+        base = select_and_train(train, base_tc, base=model, progress=self.progress)
         caches = FeatureCache(model), FeatureCache(base)
         for s in sessions:
             for c in caches:

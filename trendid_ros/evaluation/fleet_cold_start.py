@@ -39,7 +39,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from trendid_ros.core.lots import LotLibrary, LotRecord, LotTracker, library_from_model
-from trendid_ros.core.model import GraspModel, train_model
+from trendid_ros.core.model import GraspModel, select_and_train
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Session
@@ -128,7 +128,7 @@ def run_split(
     train = [data[i] for i in split.train]
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    model = train_model(train, replace(ec.train, seed=split.seed))
+    model = select_and_train(train, replace(ec.train, seed=split.seed))
     seconds['train'] = time.perf_counter() - t0
     seeds = library_from_model(model)
     envs = split_environments(ec.sim, train, split.unseen, lc.recurring, lc.novel, split.seed)

@@ -38,7 +38,7 @@ from typing import TextIO
 import numpy as np
 
 from trendid_ros.core.calibration import CellCalibration
-from trendid_ros.core.model import GraspModel, TrackerConfig, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, TrackerConfig, TrainConfig, select_and_train
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfig, generate_dataset
@@ -165,11 +165,11 @@ class Fitted:
 def fit(cfg: GeneralisationConfig, train: Sequence[Session], cnn: bool = True) -> Fitted:
     """Train ``trend`` (and ``trend_cnn``) and fit ``volume_density_sat`` on ``train``."""
     t0 = time.perf_counter()
-    model = train_model(train, cfg.train)
+    model = select_and_train(train, cfg.train)
     cnn_model = None
     if cnn:
         cnn_tc = replace(cfg.train, model=replace(cfg.train.model, inputs='cnn'))
-        cnn_model = train_model(train, cnn_tc)
+        cnn_model = select_and_train(train, cnn_tc)
     unit = model.config.time_unit_s
     density = DensityConfig()
     if len(train) >= cfg.tune_unseen + 2:

@@ -42,7 +42,7 @@ from trendid_ros.core.lots import (
     LotTracker,
     library_from_model,
 )
-from trendid_ros.core.model import GraspModel, train_model
+from trendid_ros.core.model import GraspModel, select_and_train
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Session
@@ -286,7 +286,7 @@ def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: Te
     ec = cfg.eval
     train = [data[i] for i in split.train]
     t0 = time.perf_counter()
-    model = train_model(train, replace(ec.train, seed=split.seed))
+    model = select_and_train(train, replace(ec.train, seed=split.seed))
     result = SplitLots(split, [])
     result.seconds['train'] = time.perf_counter() - t0
     library = library_from_model(model)

@@ -40,7 +40,7 @@ from typing import TextIO
 import numpy as np
 
 from trendid_ros.core.metrics import Scores
-from trendid_ros.core.model import GraspModel, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, TrainConfig, select_and_train
 from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
@@ -192,7 +192,7 @@ def _tuned(
     itc = replace(tc, seed=seed + 1000)
     fit = [train[i] for i in inner]
     held_s = [train[i] for i in held]
-    model = train_model(fit, itc)
+    model = select_and_train(fit, itc)
     base = _base(fit, itc, model) if with_base else None
     return _pick(
         _cache(model, held_s), None if base is None else _cache(base, held_s), held_s, cfg.shots
@@ -201,7 +201,9 @@ def _tuned(
 
 def _base(sessions: Sequence[Session], tc: TrainConfig, model: GraspModel) -> GraspModel:
     """The no-trend base model over the Trend model's frozen F."""
-    return train_model(sessions, replace(tc, model=replace(tc.model, trend_dim=0)), base=model)
+    return select_and_train(
+        sessions, replace(tc, model=replace(tc.model, trend_dim=0)), base=model
+    )
 
 
 def _scores(parts: Sequence[Predictions]) -> dict[str, float]:
@@ -247,7 +249,7 @@ def run_seeds(cfg: SpreadConfig, out: TextIO) -> JsonValue:
         tc = replace(ev.train, seed=split.seed)
         picked = _tuned(train, tc, ev, split.seed, with_base=False)
         for k in range(cfg.train_seeds):
-            model = train_model(train, replace(tc, seed=split.seed + SEED_STEP * k))
+            model = select_and_train(train, replace(tc, seed=split.seed + SEED_STEP * k))
             methods = _factories(ev, _cache(model, unseen), None, picked)
             row = {
                 name: _scores([run_prequential(f, s, ev.shots) for s in unseen])
@@ -333,7 +335,7 @@ def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
     depth: dict[str, dict[str, list[list[float]]]] = {g: {} for g in groups}
     for k in range(cfg.train_seeds):
         t0 = time.perf_counter()
-        model = train_model(train, replace(tc, seed=seed + SEED_STEP * k))
+        model = select_and_train(train, replace(tc, seed=seed + SEED_STEP * k))
         base = _base(train, replace(tc, seed=seed + SEED_STEP * k), model)
         for g, sessions in groups.items():
             methods = _factories(ev, _cache(model, sessions), _cache(base, sessions), picked)

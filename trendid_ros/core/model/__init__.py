@@ -2,10 +2,11 @@
 
 F (`extractor`) maps the depth image of the grasp region (`preprocess`) to features f; G
 (`head`) maps [f; z] to N(mu(a), sigma(a)^2) for every insertion depth a at once; the Trend
-state-space (`trend`) drives z. `training` learns F, G and the training sessions' Trend
-trajectories (with inputs ``auto``, after `selection` picked the inputs on held-out training
-sessions); `estimation` and `trend_tracker` estimate a new session's Trend with F and G frozen;
-`checkpoint` stores everything in a weights-only file.
+state-space (`trend`) drives z. `select_and_train` (`select_inputs`) is the entry point of
+training: with inputs ``auto`` it picks the inputs on held-out training sessions (`selection`),
+and `training` learns F, G and the training sessions' Trend trajectories (`fit`: the one fit
+loop of both stages); `estimation` and `trend_tracker` estimate a new session's Trend with F
+and G frozen; `checkpoint` stores everything in a weights-only file.
 """
 
 from trendid_ros.core.model.bounds import BoundsConfig, TrendBounds, TrendOutOfRangeError
@@ -25,7 +26,8 @@ from trendid_ros.core.model.estimation import (
 )
 from trendid_ros.core.model.grasp_model import GraspModel, TrainedTrend, TrendPrior
 from trendid_ros.core.model.reference import predict_per_candidate
-from trendid_ros.core.model.training import TrainConfig, train_model
+from trendid_ros.core.model.select_inputs import select_and_train
+from trendid_ros.core.model.training import TrainConfig
 from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 
 __all__ = [
@@ -51,5 +53,5 @@ __all__ = [
     'load_checkpoint',
     'predict_per_candidate',
     'save_checkpoint',
-    'train_model',
+    'select_and_train',
 ]

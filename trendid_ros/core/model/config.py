@@ -194,8 +194,8 @@ class ModelConfig:
         """``inputs``; ModelConfigError for the training request ``auto``."""
         if self.inputs == AUTO_INPUTS:
             raise ModelConfigError(
-                "inputs 'auto' is a training request (train_model picks the inputs on held-out "
-                'training sessions), not a model layout: a model has inputs '
+                "inputs 'auto' is a training request (select_and_train picks the inputs on "
+                'held-out training sessions), not a model layout: a model has inputs '
                 f'{" | ".join(MODEL_INPUTS)}'
             )
         return self.inputs

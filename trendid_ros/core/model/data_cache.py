@@ -6,7 +6,7 @@ name and renamed into place, so a killed writer leaves no half entry)::
     sessions/<K_s>/meta.json           name, facts, calibration, grasps, image shape
     sessions/<K_s>/images.npy          (N, H, W) float32 depth images, mm (NaN = invalid)
     sessions/<K_s>/depths.npy ...      depths_mm, weights_g, times_s (float64)
-    sessions/<K_s>/levels.npy          (N,) median of each whole image (`training._units`)
+    sessions/<K_s>/levels.npy          (N,) median of each whole image (`train_data.units`)
     sessions/<K_s>/x-<K_p>.npy         (N, 2, S, S) network inputs (`preprocess`)
     sessions/<K_s>/med-<K_p>.npy       (N,) surface medians m (level = (m - ref) / scale)
     sessions/<K_s>/vol-<K_v>.npy       (N, 2K) footprint volumes mm^3 at the knots
@@ -87,7 +87,7 @@ def module_key(module: torch.nn.Module) -> str:
 
 
 def image_levels(images_mm: npt.ArrayLike) -> FloatArray:
-    """(N,) median of each image's valid pixels, NaN where none (`training._units`)."""
+    """(N,) median of each image's valid pixels, NaN where none (`train_data.units`)."""
     a = np.asarray(images_mm)
     out: FloatArray = np.nanmedian(a.reshape(len(a), -1), axis=1)
     return out
@@ -262,7 +262,7 @@ class SessionCache:
 class GraspImages(torch.utils.data.Dataset[torch.Tensor]):
     """Network inputs of every grasp of the sessions, in order, from their memory maps.
 
-    Item i is grasp i of the concatenation (as `training._Data.x`); `batches` reads the
+    Item i is grasp i of the concatenation (as `train_data.TrainData.x`); `batches` reads the
     index batches it is given through a DataLoader (in this process: the order is the
     training's own).
     """

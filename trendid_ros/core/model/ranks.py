@@ -137,6 +137,13 @@ class Ranks:
         dist.all_reduce(t)
         return [float(v) for v in t]
 
+    def mean(self, values: torch.Tensor) -> float:
+        """The mean of all the ranks' ``values`` (float64 sums across ranks)."""
+        if not self.distributed:
+            return float(values.mean())
+        total, count = self.sum(float(values.sum()), float(values.numel()))
+        return total / count
+
     def same_buffers(self, module: nn.Module) -> None:
         """Give every rank rank 0's buffers of ``module`` (BatchNorm running statistics)."""
         if self.distributed:

@@ -39,7 +39,7 @@ import torch
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.model.ranks import SINGLE, Ranks
 
-FORMAT = 1
+FORMAT = 2
 """Version of the training-checkpoint layout."""
 KILL_AT_ENV = 'TRENDID_TRAIN_KILL_AT'
 """The test hook's environment variable (module docstring): ``P:E``."""
@@ -79,6 +79,39 @@ def set_rng_states(states: dict[str, Any]) -> None:
     random.setstate(states['python'])
 
 
+def state_of(parts: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint keeps of each part of a training loop (`fit`).
+
+    A module's, optimiser's or schedule's ``state_dict()``, a generator's state, a tensor's
+    (or a list of tensors') values.
+    """
+    out: dict[str, Any] = {}
+    for k, v in parts.items():
+        if isinstance(v, torch.Generator):
+            out[k] = v.get_state()
+        elif isinstance(v, torch.Tensor):
+            out[k] = v.data
+        elif isinstance(v, list):
+            out[k] = [t.data for t in v]
+        else:
+            out[k] = v.state_dict()
+    return out
+
+
+def load_state(parts: dict[str, Any], state: dict[str, Any]) -> None:
+    """Inverse of `state_of`: give every part its recorded state."""
+    for k, v in parts.items():
+        if isinstance(v, torch.Generator):
+            v.set_state(state[k])
+        elif isinstance(v, torch.Tensor | list):
+            tensors, values = (v, state[k]) if isinstance(v, list) else ([v], [state[k]])
+            with torch.no_grad():
+                for t, value in zip(tensors, values, strict=True):
+                    t.copy_(value)
+        else:
+            v.load_state_dict(state[k])
+
+
 class Phase:
     """One phase of the run: its recorded result, or the loop state to resume from."""
 
@@ -90,18 +123,37 @@ class Phase:
         self.loop = loop
         """The state of its loop at its last checkpointed epoch (None: start)."""
 
+    def restore(self, parts: dict[str, Any]) -> dict[str, Any] | None:
+        """Give ``parts`` and the global generators their states at the last checkpoint.
+
+        Returns the loop's record (its ``epoch`` and what `save` kept besides); None: start.
+        """
+        if self.loop is not None:
+            load_state(parts, self.loop)
+            set_rng_states(self.loop['rng'])
+        out: dict[str, Any] | None = self.loop
+        return out
+
     def due(self, done: int) -> bool:
         """True where the loop's epoch ``done`` (1-based) ends with a checkpoint (`save`)."""
-        return self.owner.due(done)
+        o = self.owner
+        return o.path is not None and o.every > 0 and done % o.every == 0
 
-    def save(self, done: int, state: dict[str, Any]) -> None:
-        """Checkpoint the loop's state after its epoch ``done``."""
-        self.owner.save(self, done, state)
+    def save(self, done: int, parts: dict[str, Any], **extra: Any) -> None:
+        """Checkpoint the loop after its epoch ``done``: every part's state and ``extra``."""
+        state = {'epoch': done, 'rng': rng_states(), **state_of(parts), **extra}
+        self.owner.loop = (self.index, state)
+        self.owner.write()
+        if self.owner.kill_at == (self.index, done):
+            os.kill(os.getpid(), signal.SIGKILL)  # the test hook: kill -9 right here
 
-    def end(self, result: Any) -> Any:
-        """Record the phase's result (and checkpoint); returns it."""
-        self.owner.end(self, result)
-        return result
+    def end(self, result: Any) -> None:
+        """Record the phase's result (and checkpoint)."""
+        o = self.owner
+        if o.path is not None and self.index == len(o.results):
+            o.results.append(result)
+            o.loop = None
+            o.write()
 
 
 class Checkpointer:
@@ -129,7 +181,8 @@ class Checkpointer:
         self.resumed_from: str | None = None
         """What the run resumed from, in words (None: it started afresh)."""
         self._next = 0
-        self._kill_at = _kill_at()
+        self.kill_at = _kill_at()
+        """(phase, epoch) of the test hook (module docstring); None: unset."""
         if resume and path is not None and path.is_file():
             self._load(path)
 
@@ -164,26 +217,8 @@ class Checkpointer:
         loop = self.loop[1] if self.loop is not None and self.loop[0] == k else None
         return Phase(self, k, result, loop)
 
-    def due(self, done: int) -> bool:
-        """See `Phase.due`."""
-        return self.path is not None and self.every > 0 and done % self.every == 0
-
-    def save(self, phase: Phase, done: int, state: dict[str, Any]) -> None:
-        """See `Phase.save`."""
-        self.loop = (phase.index, {'epoch': done, 'rng': rng_states(), **state})
-        self._write()
-        if self._kill_at == (phase.index, done):
-            os.kill(os.getpid(), signal.SIGKILL)  # the test hook: kill -9 right here
-
-    def end(self, phase: Phase, result: Any) -> None:
-        """See `Phase.end`."""
-        if self.path is None or phase.index < len(self.results):
-            return
-        self.results.append(result)
-        self.loop = None
-        self._write()
-
-    def _write(self) -> None:
+    def write(self) -> None:
+        """Write the results and the loop state of every rank (rank 0 writes)."""
         assert self.path is not None
         mine = {'results': self.results, 'loop': self.loop}
         ranks = self.ranks.gather(mine)

@@ -1,4 +1,7 @@
-"""`select_and_train`: inputs ``auto`` (the rule: `selection`), then the pick on all sessions.
+"""`select_and_train`, the entry point of training: inputs ``auto``, then the pick on all.
+
+Inputs ``auto`` (the rule: `selection`) pick the inputs on held-out training sessions, then
+train the pick on all sessions; other inputs, or over a base model, `training.train_model`.
 
 Cost: one stage 1 per candidate inputs (shared by its noise levels), one stage 2 per
 candidate, each on the training sessions less the held-out ones, the online runs of the
@@ -15,6 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from trendid_ros.core.metrics import Scores
+from trendid_ros.core.model.config import AUTO_INPUTS
 from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.selection import (
@@ -88,17 +92,23 @@ def unpickable(sessions: Sequence[Session], sel: SelectionConfig) -> tuple[str, 
 
 def select_and_train(
     sessions: Sequence[Session],
-    tc: TrainConfig,
+    tc: TrainConfig | None = None,
     *,
+    base: GraspModel | None = None,
     progress: bool = False,
     run: TrainRun | None = None,
 ) -> GraspModel:
-    """Pick the inputs on held-out training sessions, train the pick on all (`selection`).
+    """Train the model ``tc`` describes (default `TrainConfig`: inputs ``auto``).
 
-    Where no pick can be made (`unpickable`), the fixed layout it names is trained. Under
+    Inputs ``auto`` without a base: pick the inputs on held-out training sessions, then train
+    the pick on all (`selection`); where no pick can be made (`unpickable`), the fixed layout
+    it names is trained. Other inputs, or over a ``base`` model: `training.train_model`. Under
     DDP (``run.ranks``) every rank trains its shard of each candidate and scores the whole
     candidate model on the held-out sessions (the same on every rank, so all pick alike).
     """
+    tc = tc or TrainConfig()
+    if tc.model.inputs != AUTO_INPUTS or base is not None:
+        return train_model(sessions, tc, base=base, progress=progress, run=run)
     start = time.perf_counter()
     sel = tc.selection
     if not sessions:
