@@ -51,8 +51,8 @@ def fit(
 
     ``progress``: show a progress bar titled 'train ``stage``'.
     """
-    best: tuple[float, int, dict[str, Any] | None]
-    best = (math.inf, 0, copy.deepcopy(state_of({k: loss.parts[k] for k in loss.kept})))
+    kept = {k: loss.parts[k] for k in loss.kept}
+    best: tuple[float, int, dict[str, Any] | None] = (math.inf, 0, copy.deepcopy(state_of(kept)))
     last, first = math.nan, 0
     with tqdm(total=epochs, desc=f'train {stage}', unit='epoch', disable=not progress) as bar:
         loop = phase.restore(loss.parts)
@@ -68,11 +68,7 @@ def fit(
                 with torch.no_grad():
                     val = loss.score()
                 if val < best[0]:
-                    best = (
-                        val,
-                        epoch,
-                        copy.deepcopy(state_of({k: loss.parts[k] for k in loss.kept})),
-                    )
+                    best = (val, epoch, copy.deepcopy(state_of(kept)))
                 bar.set_postfix(loss=f'{last:.3f}', val_nll2=f'{val:.3f}')
                 if epoch - best[1] >= patience:
                     bar.update(epochs - epoch)
@@ -80,5 +76,5 @@ def fit(
             if phase.due(epoch):
                 phase.save(epoch, loss.parts, best=best, loss=last)
     if best[2] is not None:
-        load_state({k: loss.parts[k] for k in loss.kept}, best[2])
+        load_state(kept, best[2])
     return best[1], best[0], last

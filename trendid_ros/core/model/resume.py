@@ -45,18 +45,6 @@ KILL_AT_ENV = 'TRENDID_TRAIN_KILL_AT'
 """The test hook's environment variable (module docstring): ``P:E``."""
 
 
-def _kill_at() -> tuple[int, int] | None:
-    """(phase, epoch) of the test hook (`KILL_AT_ENV`); None: unset."""
-    value = os.environ.get(KILL_AT_ENV)
-    if not value:
-        return None
-    try:
-        phase, epoch = (int(v) for v in value.split(':'))
-    except ValueError as err:
-        raise ModelInputError(f'{KILL_AT_ENV}={value!r}: expected PHASE:EPOCH') from err
-    return phase, epoch
-
-
 def run_key(session_keys: Sequence[str], config: object, world: int, base: str = '') -> str:
     """Hash of what a resumed run must share with the run that wrote the checkpoint."""
     blob = json.dumps([FORMAT, list(session_keys), repr(config), world, base])
@@ -181,7 +169,8 @@ class Checkpointer:
         self.resumed_from: str | None = None
         """What the run resumed from, in words (None: it started afresh)."""
         self._next = 0
-        self.kill_at = _kill_at()
+        hook = os.environ.get(KILL_AT_ENV)
+        self.kill_at = tuple(int(v) for v in hook.split(':')) if hook else None
         """(phase, epoch) of the test hook (module docstring); None: unset."""
         if resume and path is not None and path.is_file():
             self._load(path)

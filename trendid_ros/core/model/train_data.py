@@ -253,12 +253,11 @@ def tensors(
     if vols is not None:
         vol = torch.from_numpy(np.concatenate(vols) / cfg.volume_scale_mm3).float()
     lengths = [len(s) for s in sessions]
-    local_of = torch.full((sum(lengths),), -1, dtype=torch.long)
     starts = np.cumsum([0, *lengths])
-    at = 0
-    for g in local:
-        local_of[starts[g] : starts[g + 1]] = torch.arange(at, at + lengths[g])
-        at += lengths[g]
+    mine = torch.cat([torch.arange(int(starts[g]), int(starts[g + 1])) for g in local])
+    local_of = torch.full((sum(lengths),), -1, dtype=torch.long).index_put_(
+        (mine,), torch.arange(len(mine))
+    )
     return TrainData(
         GraspImages(parts) if cache is not None else torch.cat(xs),
         torch.cat(levels),

@@ -394,7 +394,7 @@ class _Stage2Loss:
         )
         return self.data.mine(every)[:, : shape[1]]
 
-    def __call__(self, noisy: bool) -> tuple[torch.Tensor, ...]:
+    def terms(self, noisy: bool) -> tuple[torch.Tensor, ...]:
         """loss, z, zdot (S, N, d), 2 x NLL and standardised residuals (S, N) of every grasp.
 
         ``noisy``: with the training noise on z, f and f's CNN entries.
@@ -422,7 +422,7 @@ class _Stage2Loss:
 
     def step(self) -> float:
         """One full-batch step; the loss summed over the ranks."""
-        loss = self(True)[0]
+        loss = self.terms(True)[0]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
         self.opt.step()
@@ -431,7 +431,7 @@ class _Stage2Loss:
 
     def score(self) -> float:
         """Mean 2 x NLL of the validation grasps at their trained Trend states (no noise)."""
-        return self.ranks.mean(self(False)[3][self.data.val])
+        return self.ranks.mean(self.terms(False)[3][self.data.val])
 
 
 def _population_prior(states0: torch.Tensor, ridge: float) -> TrendPrior:
@@ -536,13 +536,12 @@ def stage1(
         vols, _ = volumes(sessions, cfg, run.cache, run.ranks)
     data = tensors(sessions, cfg, vols, tc.val_frac, gen, run.cache, run.ranks)
     epochs, d = 0, cfg.trend_dim
-    phase = run.checkpoint.begin() if base is None else None
     if base is not None:
         extractor, mean, std = copy.deepcopy(base.extractor), base.feature_mean, base.feature_std
         raw = raw_features(extractor, data, cfg, sessions, run.cache)
         head = WeightHead(cfg, cfg.feature_size + d)
         emb = data.mine(tc.z_noise_std * torch.randn(len(sessions), d, generator=gen))
-    elif phase is not None and phase.result is not None:  # recorded (`resume`)
+    elif (phase := run.checkpoint.begin()).result is not None:  # recorded (`resume`)
         r = phase.result
         extractor, head = FeatureCNN(cfg), WeightHead(cfg, cfg.feature_size + d)
         extractor.load_state_dict(r['extractor'])
@@ -552,7 +551,6 @@ def stage1(
         emb, mean, std, epochs = r['emb'], r['mean'], r['std'], int(r['epochs'])
         raw = raw_features(extractor, data, cfg, sessions, run.cache)
     else:
-        assert phase is not None
         loss = _Stage1Loss(data, cfg, tc, gen, run.ranks)
         extractor = loss.extractor
         with run.ranks.synced_batchnorm(extractor):  # BN over the whole batch, as one process
@@ -601,7 +599,7 @@ def stage2(
             loss, tc.stage2_epochs, tc.val_every, patience, phase, show, 'stage 2'
         )
         with torch.no_grad():
-            fit_loss, z, v, _, r = loss(False)
+            fit_loss, z, v, _, r = loss.terms(False)
         scale = math.sqrt(run.ranks.mean(r[data.val] ** 2)) if data.validates else 1.0
         facts = {'stage2_loss': last, 'stage2_best_epoch': float(epoch), 'stage2_val_nll2': val}
         facts.update(sigma_scale=scale, stage2_fit_loss=run.ranks.sum(float(fit_loss))[0])
