@@ -132,8 +132,9 @@ class Phase:
         state = {'epoch': done, 'rng': rng_states(), **state_of(parts), **extra}
         self.owner.loop = (self.index, state)
         self.owner.write()
-        if self.owner.kill_at == (self.index, done):
-            os.kill(os.getpid(), signal.SIGKILL)  # the test hook: kill -9 right here
+        if self.owner.kill_at == (self.index, done):  # the test hook: kill -9 right here
+            self.owner.ranks.gather(None)  # every rank, once rank 0 has written
+            os.kill(os.getpid(), signal.SIGKILL)
 
     def end(self, result: Any) -> None:
         """Record the phase's result (and checkpoint)."""
