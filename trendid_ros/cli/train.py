@@ -330,7 +330,7 @@ def _run(args: argparse.Namespace, ranks: Ranks) -> int:
     from trendid_ros.bagio import BagError
     from trendid_ros.cli.record_inputs import RecordInputError
     from trendid_ros.core.calibration import CalibrationError
-    from trendid_ros.core.model import GraspModel, ModelError, train_model
+    from trendid_ros.core.model import GraspModel, ModelError, select_and_train
     from trendid_ros.core.model.data_cache import session_key
     from trendid_ros.core.model.resume import Checkpointer, run_key
     from trendid_ros.core.model.select_inputs import unpickable
@@ -374,7 +374,7 @@ def _run(args: argparse.Namespace, ranks: Ranks) -> int:
                     file=sys.stderr,
                 )
         run = TrainRun(cache, checkpoint, ranks)
-        model = train_model(
+        model = select_and_train(
             sessions, cfg, base=base, progress=not args.no_progress and ranks.main, run=run
         )
         if ranks.main:

@@ -13,6 +13,12 @@ Resume runs the same sequence again: done phases return their recorded results, 
 progress restarts from its recorded epoch with every state restored, so on the same machine
 the result is bit-identical to an uninterrupted run. The run key (`run_key`: the training
 config, the sessions' content keys, the world size, the base model) must match.
+
+Test hook (hidden, for test/test_train_resume.py): with the environment variable
+``TRENDID_TRAIN_KILL_AT=P:E`` (`KILL_AT_ENV`) every process of the run SIGKILLs itself right
+after the checkpoint of phase P's (0-based, as the checkpoint numbers them) epoch E is on disk
+(renamed into place), as a ``kill -9`` at exactly that point would: a test stops the training
+where it wants, however fast the machine is.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import hashlib
 import json
 import os
 import random
+import signal
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,8 +39,10 @@ import torch
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.model.ranks import SINGLE, Ranks
 
-FORMAT = 1
+FORMAT = 2
 """Version of the training-checkpoint layout."""
+KILL_AT_ENV = 'TRENDID_TRAIN_KILL_AT'
+"""The test hook's environment variable (module docstring): ``P:E``."""
 
 
 def run_key(session_keys: Sequence[str], config: object, world: int, base: str = '') -> str:
@@ -58,6 +67,39 @@ def set_rng_states(states: dict[str, Any]) -> None:
     random.setstate(states['python'])
 
 
+def state_of(parts: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint keeps of each part of a training loop (`fit`).
+
+    A module's, optimiser's or schedule's ``state_dict()``, a generator's state, a tensor's
+    (or a list of tensors') values.
+    """
+    out: dict[str, Any] = {}
+    for k, v in parts.items():
+        if isinstance(v, torch.Generator):
+            out[k] = v.get_state()
+        elif isinstance(v, torch.Tensor):
+            out[k] = v.data
+        elif isinstance(v, list):
+            out[k] = [t.data for t in v]
+        else:
+            out[k] = v.state_dict()
+    return out
+
+
+def load_state(parts: dict[str, Any], state: dict[str, Any]) -> None:
+    """Inverse of `state_of`: give every part its recorded state."""
+    for k, v in parts.items():
+        if isinstance(v, torch.Generator):
+            v.set_state(state[k])
+        elif isinstance(v, torch.Tensor | list):
+            tensors, values = (v, state[k]) if isinstance(v, list) else ([v], [state[k]])
+            with torch.no_grad():
+                for t, value in zip(tensors, values, strict=True):
+                    t.copy_(value)
+        else:
+            v.load_state_dict(state[k])
+
+
 class Phase:
     """One phase of the run: its recorded result, or the loop state to resume from."""
 
@@ -69,18 +111,38 @@ class Phase:
         self.loop = loop
         """The state of its loop at its last checkpointed epoch (None: start)."""
 
+    def restore(self, parts: dict[str, Any]) -> dict[str, Any] | None:
+        """Give ``parts`` and the global generators their states at the last checkpoint.
+
+        Returns the loop's record (its ``epoch`` and what `save` kept besides); None: start.
+        """
+        if self.loop is not None:
+            load_state(parts, self.loop)
+            set_rng_states(self.loop['rng'])
+        out: dict[str, Any] | None = self.loop
+        return out
+
     def due(self, done: int) -> bool:
         """True where the loop's epoch ``done`` (1-based) ends with a checkpoint (`save`)."""
-        return self.owner.due(done)
+        o = self.owner
+        return o.path is not None and o.every > 0 and done % o.every == 0
 
-    def save(self, done: int, state: dict[str, Any]) -> None:
-        """Checkpoint the loop's state after its epoch ``done``."""
-        self.owner.save(self, done, state)
+    def save(self, done: int, parts: dict[str, Any], **extra: Any) -> None:
+        """Checkpoint the loop after its epoch ``done``: every part's state and ``extra``."""
+        state = {'epoch': done, 'rng': rng_states(), **state_of(parts), **extra}
+        self.owner.loop = (self.index, state)
+        self.owner.write()
+        if self.owner.kill_at == (self.index, done):  # the test hook: kill -9 right here
+            self.owner.ranks.gather(None)  # every rank, once rank 0 has written
+            os.kill(os.getpid(), signal.SIGKILL)
 
-    def end(self, result: Any) -> Any:
-        """Record the phase's result (and checkpoint); returns it."""
-        self.owner.end(self, result)
-        return result
+    def end(self, result: Any) -> None:
+        """Record the phase's result (and checkpoint)."""
+        o = self.owner
+        if o.path is not None and self.index == len(o.results):
+            o.results.append(result)
+            o.loop = None
+            o.write()
 
 
 class Checkpointer:
@@ -108,6 +170,9 @@ class Checkpointer:
         self.resumed_from: str | None = None
         """What the run resumed from, in words (None: it started afresh)."""
         self._next = 0
+        hook = os.environ.get(KILL_AT_ENV)
+        self.kill_at = tuple(int(v) for v in hook.split(':')) if hook else None
+        """(phase, epoch) of the test hook (module docstring); None: unset."""
         if resume and path is not None and path.is_file():
             self._load(path)
 
@@ -142,24 +207,8 @@ class Checkpointer:
         loop = self.loop[1] if self.loop is not None and self.loop[0] == k else None
         return Phase(self, k, result, loop)
 
-    def due(self, done: int) -> bool:
-        """See `Phase.due`."""
-        return self.path is not None and self.every > 0 and done % self.every == 0
-
-    def save(self, phase: Phase, done: int, state: dict[str, Any]) -> None:
-        """See `Phase.save`."""
-        self.loop = (phase.index, {'epoch': done, 'rng': rng_states(), **state})
-        self._write()
-
-    def end(self, phase: Phase, result: Any) -> None:
-        """See `Phase.end`."""
-        if self.path is None or phase.index < len(self.results):
-            return
-        self.results.append(result)
-        self.loop = None
-        self._write()
-
-    def _write(self) -> None:
+    def write(self) -> None:
+        """Write the results and the loop state of every rank (rank 0 writes)."""
         assert self.path is not None
         mine = {'results': self.results, 'loop': self.loop}
         ranks = self.ranks.gather(mine)
