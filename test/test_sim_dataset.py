@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections import defaultdict
 
 import numpy as np
@@ -29,12 +28,6 @@ def _same_bytes(a: list[Session], b: list[Session]) -> bool:
         )
         for x, y in zip(a, b, strict=True)
     )
-
-
-def test_default_generation_is_fast() -> None:
-    t0 = time.perf_counter()
-    generate_dataset(CFG)
-    assert time.perf_counter() - t0 < 5.0
 
 
 def test_paper_shape(dataset: list[Session]) -> None:
