@@ -9,9 +9,14 @@ import pytest
 
 from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model.errors import ModelConfigError
-from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.session import Grasp
-from trendid_ros.evaluation.competitors import GainAdapter, RlsAffineAdapter, RlsConfig
+from trendid_ros.evaluation.competitors import (
+    GainAdapter,
+    GainConfig,
+    GainFilter,
+    RlsAffineAdapter,
+    RlsConfig,
+)
 from trendid_ros.evaluation.experiment import plant_metrics
 from trendid_ros.evaluation.prequential import Query
 from trendid_ros.evaluation.tuning import inner_split

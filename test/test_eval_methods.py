@@ -10,9 +10,7 @@ import torch
 from test_eval_protocol import label_leaks
 
 from trendid_ros.core.model.estimation import EstimatorConfig
-from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.joint import TrendGainConfig
 from trendid_ros.core.model.training import TrainConfig, train_model
 from trendid_ros.core.model.trend_tracker import TrackerConfig
 from trendid_ros.core.session import Session
@@ -25,11 +23,13 @@ from trendid_ros.evaluation.adapters import (
     NoTrendAdapter,
     TrendAdapter,
     TrendGainAdapter,
+    TrendGainConfig,
 )
 from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
+    GainConfig,
     PopulationTrendAdapter,
     RlsAffineAdapter,
     RlsConfig,

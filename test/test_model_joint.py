@@ -9,7 +9,7 @@ from test_model_trend import _truth
 
 from trendid_ros.core.model import ModelConfigError, ModelInputError
 from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.joint import TrendGainConfig, TrendGainFilter
+from trendid_ros.evaluation.adapters import TrendGainConfig, TrendGainFilter
 
 NO_GAIN = TrendGainConfig(q_l=0.0, p0_l=0.0)
 

@@ -42,12 +42,12 @@ import torch
 from trendid_ros.bench.config import BenchConfig
 from trendid_ros.bench.timing import Timing, time_calls, torch_threads
 from trendid_ros.core.model.estimation import TrendPosterior
-from trendid_ros.core.model.gain import GainConfig, GainFilter
 from trendid_ros.core.model.grasp_model import GraspModel
 from trendid_ros.core.model.training import gaussian_nll2
 from trendid_ros.core.model.trend_tracker import TrackerConfig, TrendTracker
 from trendid_ros.core.session import FloatArray, Session
 from trendid_ros.evaluation.adapters import FeatureCache, FinetuneAdapter, FinetuneConfig
+from trendid_ros.evaluation.competitors import GainConfig, GainFilter
 
 
 def _add(tracker: TrendTracker, s: Session, feats: FloatArray, i: int) -> TrendPosterior:

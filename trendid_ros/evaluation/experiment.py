@@ -49,7 +49,6 @@ from trendid_ros.core.metrics import (
     r2_of,
 )
 from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
-from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import noise_std_g, session_cell
@@ -73,6 +72,7 @@ from trendid_ros.evaluation.closed_loop import (
 from trendid_ros.evaluation.competitors import (
     ContextOnlyAdapter,
     GainAdapter,
+    GainConfig,
     PopulationTrendAdapter,
     RlsAffineAdapter,
 )

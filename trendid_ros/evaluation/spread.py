@@ -41,7 +41,6 @@ import numpy as np
 
 from trendid_ros.core.metrics import Scores
 from trendid_ros.core.model import GraspModel, TrainConfig, train_model
-from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
 from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
@@ -49,6 +48,7 @@ from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
+    GainConfig,
     PopulationTrendAdapter,
 )
 from trendid_ros.evaluation.config import EvalConfig

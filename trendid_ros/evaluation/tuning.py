@@ -29,8 +29,6 @@ import numpy as np
 
 from trendid_ros.core.metrics import FloatArray
 from trendid_ros.core.model import TrackerConfig
-from trendid_ros.core.model.gain import GainConfig
-from trendid_ros.core.model.joint import TrendGainConfig
 from trendid_ros.core.session import Grasp, Session
 from trendid_ros.evaluation.adapters import (
     FeatureCache,
@@ -39,11 +37,13 @@ from trendid_ros.evaluation.adapters import (
     NoTrendAdapter,
     TrendAdapter,
     TrendGainAdapter,
+    TrendGainConfig,
 )
 from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
+    GainConfig,
     PopulationTrendAdapter,
     RlsAffineAdapter,
     RlsConfig,
