@@ -18,8 +18,8 @@ from trendid_ros.core.metrics import (
     mae,
     mean_std,
 )
+from trendid_ros.evaluation.harness import make_splits
 from trendid_ros.evaluation.report import plain, write_report
-from trendid_ros.evaluation.splits import make_splits
 
 Y = np.array([1.0, 2.0, 4.0])
 MU = np.array([1.5, 2.0, 1.0])
@@ -123,8 +123,8 @@ def test_refused_fits_are_counted_flagged_and_printed() -> None:
     import io
 
     from trendid_ros.evaluation.experiment import SplitResult, diverged_cell, print_split
+    from trendid_ros.evaluation.harness import Split
     from trendid_ros.evaluation.run import refusals
-    from trendid_ros.evaluation.splits import Split
 
     results = []
     for index, refused in enumerate((3, 0)):

@@ -10,6 +10,7 @@ import pytest
 
 from helpers import run, script
 from trendid_ros.core.sim import GRIPPERS
+from trendid_ros.evaluation.harness import Harness
 from trendid_ros.evaluation.spread import (
     SEED_METHODS,
     SHAPE_METHODS,
@@ -31,7 +32,7 @@ def test_new_gripper_is_the_midpoint_of_the_training_span() -> None:
 
 def test_shape_sessions_deal_the_new_gripper_a_round_share() -> None:
     cfg = SpreadConfig().quick()
-    sessions = _shape_unseen(cfg, shape_gripper())
+    sessions = _shape_unseen(cfg, Harness(), shape_gripper())
     names = [s.name.split('_')[0] for s in sessions]
     assert len(sessions) == 2 * cfg.shape_sessions_per_material
     assert names.count('f4') == 2  # one round of f1..f4 per material

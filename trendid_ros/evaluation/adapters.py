@@ -49,7 +49,7 @@ from trendid_ros.core.model.blas import single_threaded
 from trendid_ros.core.model.errors import ModelConfigError, ModelInputError, TrendDivergedError
 from trendid_ros.core.model.estimation import scaled_loss
 from trendid_ros.core.model.head import interp_weights
-from trendid_ros.core.session import Grasp, ImageArray
+from trendid_ros.core.session import Grasp, ImageArray, Session
 from trendid_ros.evaluation.prequential import Query
 
 DEFAULT_BOUNDS = BoundsConfig()
@@ -72,6 +72,14 @@ class FeatureCache:
         self.calibration = calibration
         """Cell calibration of images not prefetched (None: the model's training one)."""
         self._memo: dict[bytes, FloatArray] = {}
+
+    @classmethod
+    def of(cls, model: GraspModel, sessions: Sequence[Session]) -> FeatureCache:
+        """A cache of ``model`` filled with the sessions' images, each with its calibration."""
+        cache = cls(model)
+        for s in sessions:
+            cache.prefetch(s.images_mm, s.calibration)
+        return cache
 
     def at(self, calibration: CellCalibration | None) -> FeatureCache:
         """The same cache (shared memo) computing new images with another calibration."""

@@ -48,10 +48,10 @@ from trendid_ros.core.metrics import (
     linear_r2,
     r2_of,
 )
-from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig, train_model
+from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import noise_std_g, session_cell
+from trendid_ros.core.sim import SimConfig, noise_std_g, session_plans
 from trendid_ros.evaluation.adapters import (
     FeatureCache,
     FinetuneAdapter,
@@ -77,6 +77,8 @@ from trendid_ros.evaluation.competitors import (
     RlsAffineAdapter,
 )
 from trendid_ros.evaluation.config import ABLATIONS, EvalConfig
+from trendid_ros.evaluation.harness import Fold, Split
+from trendid_ros.evaluation.lot_envs import plan_environment
 from trendid_ros.evaluation.prequential import (
     Adapter,
     MethodFactory,
@@ -87,8 +89,7 @@ from trendid_ros.evaluation.prequential import (
     run_prequential,
 )
 from trendid_ros.evaluation.report import Table, format_pm
-from trendid_ros.evaluation.splits import Split
-from trendid_ros.evaluation.tuning import Picked, inner_split, pick
+from trendid_ros.evaluation.tuning import Picked, pick
 from trendid_ros.evaluation.volume_density import (
     METHOD_SHAPES,
     DensityConfig,
@@ -220,23 +221,14 @@ def _train_predictions(model: GraspModel, sessions: Sequence[Session]) -> Predic
 class SplitRunner:
     """Runs one split of the experiment (module docstring)."""
 
-    def __init__(
-        self,
-        cfg: EvalConfig,
-        data: Sequence[Session],
-        split: Split,
-        choose: Chooser,
-        out: TextIO,
-        progress: bool = False,
-    ) -> None:
+    def __init__(self, cfg: EvalConfig, fold: Fold, choose: Chooser, out: TextIO) -> None:
         self.cfg = cfg
-        self.split = split
-        self.train = [data[i] for i in split.train]
-        self.unseen = [data[i] for i in split.unseen]
+        self.fold = fold
+        self.split = fold.split
+        self.train, self.unseen = fold.train, fold.unseen
         self.choose = choose
         self.out = out
-        self.progress = progress
-        self.result = SplitResult(split)
+        self.result = SplitResult(fold.split)
         self._noise = lambda e: noise_std_g(e, cfg.sim)
 
     def _timed(self, phase: str, t0: float, what: str = '') -> None:
@@ -247,15 +239,14 @@ class SplitRunner:
 
     def run(self) -> SplitResult:
         """Train, run every method and the closed loop, measure forgetting."""
-        cfg, tc = self.cfg, replace(self.cfg.train, seed=self.split.seed)
+        cfg, fold, tc = self.cfg, self.fold, replace(self.cfg.train, seed=self.split.seed)
         t0 = time.perf_counter()
-        model = train_model(self.train, tc, progress=self.progress)
+        model = fold.model(tc)
         self._timed('train_trend', t0)
         self.result.selection = model.selection
         fixed = tc.trained_as(model)  # the main model's inputs, picked once: no selection again
         t0 = time.perf_counter()
-        base_tc = replace(tc, model=replace(tc.model, trend_dim=0))
-        base = train_model(self.train, base_tc, base=model, progress=self.progress)
+        base = fold.base(tc, model)
         self._timed('train_no_trend', t0)
         before = _train_predictions(model, self.train)
         t0 = time.perf_counter()
@@ -271,7 +262,7 @@ class SplitRunner:
         if self.split.index < cfg.ablation_splits:
             for name in cfg.ablations:
                 t0 = time.perf_counter()
-                abl = train_model(self.train, ABLATIONS[name](fixed), progress=self.progress)
+                abl = fold.model(ABLATIONS[name](fixed))
                 self._timed('train_ablations', t0, f' ({name})')
                 t0 = time.perf_counter()
                 adapters = [TrendAdapter(self._features(abl), cfg.tracker) for _ in self.unseen]
@@ -304,7 +295,7 @@ class SplitRunner:
         else:
             t0 = time.perf_counter()
             itc = replace(tc, model=replace(tc.model, inputs=inputs))
-            model = train_model(self.train, itc, progress=self.progress)
+            model = self.fold.model(itc)
             self.result.inputs_train_s[inputs] = time.perf_counter() - t0
             self._timed('train_inputs', t0, f' ({inputs})')
             features = self._features(model)
@@ -331,25 +322,14 @@ class SplitRunner:
         ``tc``: the main model's training with its inputs fixed (`TrainConfig.trained_as`).
         """
         cfg = self.cfg
-        inner, held = inner_split(len(self.train), cfg.tune_unseen, self.split.seed)
-        train = [self.train[i] for i in inner]
-        sessions = [self.train[i] for i in held]
-        itc = replace(tc, seed=tc.seed + 1000)
-        model = train_model(train, itc, progress=self.progress)
-        base_tc = replace(itc, model=replace(itc.model, trend_dim=0))
-        base = train_model(train, base_tc, base=model, progress=self.progress)
-        caches = FeatureCache(model), FeatureCache(base)
-        for s in sessions:
-            for c in caches:
-                c.prefetch(s.images_mm, s.calibration)
+        model, base, train, sessions = self.fold.inner(tc, cfg.tune_unseen)
+        assert base is not None
+        caches = FeatureCache.of(model, sessions), FeatureCache.of(base, sessions)
         return pick(*caches, sessions, cfg.shots, cfg.tracker, train)
 
     def _features(self, model: GraspModel) -> FeatureCache:
         """A feature cache of the model, filled with the unseen sessions' images."""
-        cache = FeatureCache(model)
-        for s in self.unseen:
-            cache.prefetch(s.images_mm, s.calibration)
-        return cache
+        return FeatureCache.of(model, self.unseen)
 
     def _prequential(self, model: FeatureCache, base: FeatureCache) -> None:
         cfg = self.cfg
@@ -370,7 +350,7 @@ class SplitRunner:
                 parts = [run_prequential(factory, s, m) for s in self.unseen]
                 scores[name] = Predictions.concat(parts).scores()
                 if m == cfg.shots:
-                    self.result.by_depth[name] = self._by_depth(parts)
+                    self.result.by_depth[name] = mae_by_depth(cfg.sim, self.unseen, parts)
             for name, factory in self._factories(model, base)[0].items():
                 parts = [run_prequential(frozen(factory), s, m) for s in self.unseen]
                 few[name] = _after(parts, window).scores()
@@ -390,20 +370,6 @@ class SplitRunner:
         """Record the refused grasps of one method's adapters (one per unseen session)."""
         self.result.rejected[name] = sum(a.rejected for a in adapters)
         self.result.labelled[name] = sum(len(s) for s in self.unseen)
-
-    def _by_depth(self, parts: Sequence[Predictions]) -> list[float]:
-        """MAE (g) in each of `DEPTH_BINS` equal bins of the depth range (NaN: no grasp)."""
-        sim = self.cfg.sim
-        edges = np.linspace(sim.depth_min_mm, sim.depth_max_mm, DEPTH_BINS + 1)
-        depth = np.concatenate(
-            [s.depths_mm[p.index] for s, p in zip(self.unseen, parts, strict=True)]
-        )
-        err = np.concatenate([np.abs(p.y - p.mu) for p in parts])
-        k = np.clip(np.searchsorted(edges, depth, side='right') - 1, 0, DEPTH_BINS - 1)
-        return [
-            float(err[k == b].mean()) if np.any(k == b) else float('nan')
-            for b in range(DEPTH_BINS)
-        ]
 
     def _factories(
         self, model: FeatureCache, base: FeatureCache
@@ -494,8 +460,9 @@ class SplitRunner:
             cal = session.calibration  # the environment's cell: its calibration
             factories = self._factories(model.at(cal), base.at(cal))[0]
             unlabelled = _closed_loop_inputs(index, cal)
+            env = plan_environment(session_plans(cfg.sim)[index])
             for name in POLICIES:
-                cell = session_cell(cfg.sim, index)
+                cell = self.fold.cell(env, cfg.sim)
                 policy: Policy
                 if name in factories:
                     policy = PredictivePolicy(factories[name](unlabelled), self.choose)
@@ -546,6 +513,22 @@ class SplitRunner:
             mse = np.mean((apply_affine(w, zu) - yu) ** 2, axis=0)
             self.result.latent_r2_unseen = 1.0 - mse / y.var(axis=0)
             self.result.latent_r2_unseen_refit = linear_r2(zu, yu)
+
+
+def mae_by_depth(
+    sim: SimConfig, sessions: Sequence[Session], parts: Sequence[Predictions]
+) -> list[float]:
+    """MAE (g) in each of `DEPTH_BINS` equal bins of the depth range (NaN: no grasp).
+
+    ``parts``: one session's predictions each.
+    """
+    edges = np.linspace(sim.depth_min_mm, sim.depth_max_mm, DEPTH_BINS + 1)
+    depth = np.concatenate([s.depths_mm[p.index] for s, p in zip(sessions, parts, strict=True)])
+    err = np.concatenate([np.abs(p.y - p.mu) for p in parts])
+    k = np.clip(np.searchsorted(edges, depth, side='right') - 1, 0, DEPTH_BINS - 1)
+    return [
+        float(err[k == b].mean()) if np.any(k == b) else float('nan') for b in range(DEPTH_BINS)
+    ]
 
 
 def plant_metrics(weights_g: FloatArray, target_g: float, tol_g: float) -> dict[str, float]:

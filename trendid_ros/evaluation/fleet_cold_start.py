@@ -29,7 +29,6 @@ MAE_first(fleet) <= 0.8 x MAE_first(alone) and success_first(fleet) >= success_f
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -39,15 +38,12 @@ from typing import Any, TextIO
 import numpy as np
 
 from trendid_ros.core.lots import LotLibrary, LotRecord, LotTracker, library_from_model
-from trendid_ros.core.model import GraspModel, train_model
-from trendid_ros.core.model.errors import TrendDivergedError
-from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import generate_dataset
-from trendid_ros.evaluation.lot_changes import LoopRun, LotEvalConfig, run_loop
+from trendid_ros.core.model import GraspModel
+from trendid_ros.evaluation.closed_loop import Cell
+from trendid_ros.evaluation.harness import Fold, Harness
+from trendid_ros.evaluation.lot_changes import LoopRun, LotEvalConfig, play_loop, run_loop
 from trendid_ros.evaluation.lot_envs import Environment, split_environments
 from trendid_ros.evaluation.report import machine_info
-from trendid_ros.evaluation.splits import Split, make_splits
 
 POLICIES = ('fleet', 'fleet_no_batch', 'alone', 'population')
 """The receiving cell's library and announcement (module docstring)."""
@@ -88,29 +84,24 @@ class FleetSplit:
 
 
 def close_lot(
-    model: GraspModel, cfg: LotEvalConfig, library: LotLibrary, env: Environment, cell: str
+    model: GraspModel,
+    cfg: LotEvalConfig,
+    library: LotLibrary,
+    env: Environment,
+    cell: Cell,
+    name: str,
 ) -> LotRecord | None:
     """A sender meets ``env`` in closed loop from its first grasp and closes the lot.
 
-    The same loop as the lot evaluation's ``run_loop`` (policy ``library``), then
-    ``LotTracker.close``: the record a node publishes on ``/fleet/lots``.
+    The lot evaluation's loop (`lot_changes.play_loop`, the training library and the lot
+    announced with its batch code), then ``LotTracker.close``: the record a node publishes on
+    ``/fleet/lots``.
     """
-    ec = cfg.eval
     fresh = LotLibrary(library.fingerprint, library.records)
     tracker = LotTracker(
-        model, ec.tracker, cfg.lots, fresh, cell=cell, material=env.material, batch=env.name
+        model, cfg.eval.tracker, cfg.lots, fresh, cell=name, material=env.material, batch=env.name
     )
-    sim = env.cell(ec.sim)
-    candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
-    cal = ec.sim.calibration(env.factory)
-    for _ in range(cfg.grasps):
-        image, t_s = sim.observe()
-        feat = np.asarray(model.features(image[None], cal)[0], dtype=np.float64)
-        mu, sigma = tracker.posterior.predict(model, feat, candidates, t_s)
-        k = choose_depth(candidates, mu, sigma, ec.target, ec.tolerance, 'max_in_tolerance')
-        w = float(sim.grasp(float(candidates[k])))
-        with contextlib.suppress(TrendDivergedError):
-            tracker.add(feat, float(candidates[k]), w, t_s)
+    play_loop(cfg, tracker, env, cell)
     return tracker.close()
 
 
@@ -120,22 +111,20 @@ def receiver_env(env: Environment, split_seed: int) -> Environment:
     return replace(env, seed=seed, name=f'{env.name}_receiver')
 
 
-def run_split(
-    cfg: FleetEvalConfig, data: Sequence[Session], split: Split, out: TextIO
-) -> FleetSplit:
+def run_split(cfg: FleetEvalConfig, fold: Fold, out: TextIO) -> FleetSplit:
     """Train the split's model, let the senders close every lot, play the receiver."""
-    lc, ec = cfg.lots, cfg.lots.eval
-    train = [data[i] for i in split.train]
+    lc, ec, split = cfg.lots, cfg.lots.eval, fold.split
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    model = train_model(train, replace(ec.train, seed=split.seed))
+    model = fold.trend(ec.train)
     seconds['train'] = time.perf_counter() - t0
     seeds = library_from_model(model)
-    envs = split_environments(ec.sim, train, split.unseen, lc.recurring, lc.novel, split.seed)
+    envs = split_environments(ec.sim, fold.train, split.unseen, lc.recurring, lc.novel, split.seed)
     t0 = time.perf_counter()
     records = []
     for i, env in enumerate(envs):
-        rec = close_lot(model, lc, seeds, env, f'cell{i % cfg.senders + 1}:{env.name}')
+        name = f'cell{i % cfg.senders + 1}:{env.name}'
+        rec = close_lot(model, lc, seeds, env, fold.cell(env, ec.sim), name)
         if rec is not None:
             records.append(rec)
     seconds['senders'] = time.perf_counter() - t0
@@ -145,17 +134,12 @@ def run_split(
     for policy in POLICIES:
         library = heard if policy.startswith('fleet') else seeds
         mode = 'population' if policy == 'population' else 'library'
-        loops[policy] = [
-            run_loop(
-                model,
-                lc,
-                mode,
-                library,
-                receiver_env(e, split.seed),
-                '' if policy == 'fleet_no_batch' else e.name,
-            )
-            for e in envs
-        ]
+        loops[policy] = []
+        for e in envs:
+            there = receiver_env(e, split.seed)
+            batch = '' if policy == 'fleet_no_batch' else e.name
+            cell = fold.cell(there, ec.sim)
+            loops[policy].append(run_loop(model, lc, mode, library, there, cell, batch))
     seconds['receiver'] = time.perf_counter() - t0
     secs = '  '.join(f'{k} {v:.1f}' for k, v in seconds.items())
     print(
@@ -269,19 +253,19 @@ def table(report: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
-def run_fleet_evaluation(cfg: FleetEvalConfig, out: TextIO) -> dict[str, Any]:
+def run_fleet_evaluation(
+    cfg: FleetEvalConfig, out: TextIO, harness: Harness | None = None
+) -> dict[str, Any]:
     """Run every split, print the table, return the report."""
     start = time.perf_counter()
-    ec = cfg.lots.eval
-    data = generate_dataset(ec.sim)
-    splits = make_splits(len(data), ec.unseen_per_split, ec.splits, ec.seed)
+    folds = (harness or Harness()).splits(cfg.lots.eval)
     print(
-        f'fleet evaluation: {len(splits)} split(s), {cfg.senders} senders, lots of '
+        f'fleet evaluation: {len(folds)} split(s), {cfg.senders} senders, lots of '
         f'{cfg.lots.grasps} grasps, cold start = the first {cfg.first}',
         file=out,
         flush=True,
     )
-    results = [run_split(cfg, data, s, out) for s in splits]
+    results = [run_split(cfg, fold, out) for fold in folds]
     report = build_report(cfg, results, time.perf_counter() - start)
     print(table(report), file=out, flush=True)
     return report

@@ -38,14 +38,14 @@ from typing import TextIO
 import numpy as np
 
 from trendid_ros.core.calibration import CellCalibration
-from trendid_ros.core.model import GraspModel, TrackerConfig, TrainConfig, train_model
+from trendid_ros.core.model import GraspModel, TrackerConfig, TrainConfig
 from trendid_ros.core.model.errors import ModelInputError
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfig, generate_dataset
+from trendid_ros.core.sim import PHYSICS_VARIANTS, SimConfig
 from trendid_ros.evaluation.adapters import FeatureCache, TrendAdapter
+from trendid_ros.evaluation.harness import Fold, Harness, Split, make_splits
 from trendid_ros.evaluation.prequential import Predictions, run_prequential
 from trendid_ros.evaluation.report import JsonValue, Table, machine_info
-from trendid_ros.evaluation.splits import make_splits
 from trendid_ros.evaluation.tuning import inner_split, pick_density
 from trendid_ros.evaluation.volume_density import (
     DensityConfig,
@@ -162,14 +162,14 @@ class Fitted:
     """Wall time of the fit, s."""
 
 
-def fit(cfg: GeneralisationConfig, train: Sequence[Session], cnn: bool = True) -> Fitted:
-    """Train ``trend`` (and ``trend_cnn``) and fit ``volume_density_sat`` on ``train``."""
+def fit(cfg: GeneralisationConfig, fold: Fold, cnn: bool = True) -> Fitted:
+    """Train ``trend`` (and ``trend_cnn``), fit ``volume_density_sat``: on the fold's training."""
     t0 = time.perf_counter()
-    model = train_model(train, cfg.train)
+    train = fold.train
+    model = fold.model(cfg.train)
     cnn_model = None
     if cnn:
-        cnn_tc = replace(cfg.train, model=replace(cfg.train.model, inputs='cnn'))
-        cnn_model = train_model(train, cnn_tc)
+        cnn_model = fold.model(replace(cfg.train, model=replace(cfg.train.model, inputs='cnn')))
     unit = model.config.time_unit_s
     density = DensityConfig()
     if len(train) >= cfg.tune_unseen + 2:
@@ -182,9 +182,7 @@ def fit(cfg: GeneralisationConfig, train: Sequence[Session], cnn: bool = True) -
 
 
 def _trend(model: GraspModel, cfg: GeneralisationConfig, unseen: Sequence[Session]) -> Predictions:
-    cache = FeatureCache(model)
-    for s in unseen:
-        cache.prefetch(s.images_mm, s.calibration)
+    cache = FeatureCache.of(model, unseen)
     return Predictions.concat(
         [
             run_prequential(lambda _u: TrendAdapter(cache, cfg.tracker), s, cfg.shots)
@@ -246,24 +244,26 @@ def _print_rows(title: str, rows: dict[str, dict[str, JsonValue]], out: TextIO) 
         table.row(name, cells)
 
 
-def split_of(cfg: GeneralisationConfig, n: int, unseen: int) -> tuple[list[int], list[int]]:
-    """(train, unseen) indices of the section's one random split."""
-    s = make_splits(n, unseen, 1, cfg.seed)[0]
-    return list(s.train), list(s.unseen)
+def split_of(cfg: GeneralisationConfig, harness: Harness, sim: SimConfig, unseen: int) -> Fold:
+    """The section's one random split of the dataset ``sim``."""
+    n = len(harness.dataset(sim))
+    return harness.fold(sim, make_splits(n, unseen, 1, cfg.seed)[0])
 
 
-def physics_variants(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
+def physics_variants(
+    cfg: GeneralisationConfig, out: TextIO, harness: Harness
+) -> dict[str, JsonValue]:
     """Section 1: each physics variant's own dataset, trend vs trend_cnn vs volume x density."""
     rows: dict[str, dict[str, JsonValue]] = {}
     for variant in cfg.variants:
-        data = generate_dataset(replace(cfg.sim, physics_variant=variant))
-        train, unseen = split_of(cfg, len(data), cfg.unseen_sessions)
-        fitted = fit(cfg, [data[i] for i in train])
-        row = _scores(predictions(fitted, cfg, [data[i] for i in unseen]))
+        sim = replace(cfg.sim, physics_variant=variant)
+        fold = split_of(cfg, harness, sim, cfg.unseen_sessions)
+        fitted = fit(cfg, fold)
+        row = _scores(predictions(fitted, cfg, fold.unseen))
         row['trend_over_cnn_mae'] = _mae(row, 'trend') / _mae(row, 'trend_cnn')
         row['inputs'] = fitted.trend.config.inputs
-        row['train_sessions'] = len(train)
-        row['unseen_sessions'] = len(unseen)
+        row['train_sessions'] = len(fold.train)
+        row['unseen_sessions'] = len(fold.unseen)
         row['seconds'] = fitted.seconds
         rows[variant] = row
         print(f'  physics {variant}: {fitted.seconds:.1f} s', file=out, flush=True)
@@ -287,28 +287,26 @@ def folds_of(data: Sequence[Session], key: str) -> dict[str, tuple[list[int], li
 
 
 def _leave_one_out(
-    cfg: GeneralisationConfig, data: Sequence[Session], key: str, out: TextIO
+    cfg: GeneralisationConfig, harness: Harness, key: str, out: TextIO
 ) -> dict[str, JsonValue]:
-    folds = folds_of(data, key)
+    folds = folds_of(harness.dataset(cfg.sim), key)
     per_fold: dict[str, dict[str, JsonValue]] = {}
     pooled: dict[str, list[Predictions]] = {}
-    for value, (train_i, held) in folds.items():
-        train = [data[i] for i in train_i]
-        fitted = fit(cfg, train)
-        preds = predictions(fitted, cfg, [data[i] for i in held])
+    for k, (value, (train_i, held)) in enumerate(folds.items()):
+        fold = harness.fold(cfg.sim, Split(k, tuple(train_i), tuple(held), cfg.seed))
+        fitted = fit(cfg, fold)
+        preds = predictions(fitted, cfg, fold.unseen)
         for m, p in preds.items():
             pooled.setdefault(m, []).append(p)
         per_fold[f'{key}_{value}'] = {
             **_scores(preds),
-            'train_sessions': len(train),
+            'train_sessions': len(fold.train),
             'unseen_sessions': len(held),
         }
         print(f'  leave out {key} {value}: {fitted.seconds:.1f} s', file=out, flush=True)
     size = max(1, round(float(np.mean([len(h) for _, h in folds.values()]))))
-    train_i, unseen_i = split_of(cfg, len(data), size)
-    inside = _scores(
-        predictions(fit(cfg, [data[i] for i in train_i]), cfg, [data[i] for i in unseen_i])
-    )
+    inner = split_of(cfg, harness, cfg.sim, size)
+    inside = _scores(predictions(fit(cfg, inner), cfg, inner.unseen))
     everything = _scores({m: Predictions.concat(ps) for m, ps in pooled.items()})
     _print_rows(
         f'leave one {key} out, M = shots',
@@ -318,17 +316,16 @@ def _leave_one_out(
     return {
         'folds': dict(per_fold),
         'pooled': everything,
-        'in_distribution': {**inside, 'unseen_sessions': len(unseen_i)},
+        'in_distribution': {**inside, 'unseen_sessions': len(inner.unseen)},
         'trend_over_in_distribution_mae': _mae(everything, 'trend') / _mae(inside, 'trend'),
     }
 
 
-def held_out(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
+def held_out(cfg: GeneralisationConfig, out: TextIO, harness: Harness) -> dict[str, JsonValue]:
     """Section 2: leave-one-factory-out and leave-one-condition-out beside in-distribution."""
-    data = generate_dataset(cfg.sim)
     return {
-        'factory': _leave_one_out(cfg, data, 'factory', out),
-        'condition': _leave_one_out(cfg, data, 'condition', out),
+        'factory': _leave_one_out(cfg, harness, 'factory', out),
+        'condition': _leave_one_out(cfg, harness, 'condition', out),
     }
 
 
@@ -354,17 +351,18 @@ def perturbed(session: Session, footprint: float, floor_layers: float) -> Sessio
     return replace(session, calibration=bad)
 
 
-def calibration_error(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
+def calibration_error(
+    cfg: GeneralisationConfig, out: TextIO, harness: Harness
+) -> dict[str, JsonValue]:
     """Section 3: one model, the unseen sessions' calibration off by the configured error.
 
     A perturbation under which some image has no footprint volume (a floor set nearer than
     the surface) is refused as the node refuses such images (``image_volume``): its row holds
     the reason (``refused``) instead of scores, and it counts in no MAE change.
     """
-    data = generate_dataset(cfg.sim)
-    train_i, unseen_i = split_of(cfg, len(data), cfg.unseen_sessions)
-    fitted = fit(cfg, [data[i] for i in train_i], cnn=False)
-    unseen = [data[i] for i in unseen_i]
+    fold = split_of(cfg, harness, cfg.sim, cfg.unseen_sessions)
+    fitted = fit(cfg, fold, cnn=False)
+    unseen = fold.unseen
     reference = _scores(predictions(fitted, cfg, unseen))
     rows: dict[str, dict[str, JsonValue]] = {}
     refused: dict[str, JsonValue] = {}
@@ -393,17 +391,19 @@ def calibration_error(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonV
     }
 
 
-def data_scaling(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
+def data_scaling(cfg: GeneralisationConfig, out: TextIO, harness: Harness) -> dict[str, JsonValue]:
     """Section 4: online MAE against the number of training sessions, with and without V."""
     need = max(cfg.scaling_sessions) + cfg.scaling_unseen
     per_material = math.ceil(need / len(cfg.sim.materials))
-    data = generate_dataset(replace(cfg.sim, sessions_per_material=per_material))
-    rest, unseen_i = split_of(cfg, len(data), cfg.scaling_unseen)
+    sim = replace(cfg.sim, sessions_per_material=per_material)
+    split = split_of(cfg, harness, sim, cfg.scaling_unseen).split
+    rest = split.train
     order = [rest[i] for i in np.random.default_rng(cfg.seed + 17).permutation(len(rest))]
-    unseen = [data[i] for i in unseen_i]
     rows: dict[str, dict[str, JsonValue]] = {}
     for k in sorted(cfg.scaling_sessions):
-        fitted = fit(cfg, [data[i] for i in order[:k]])
+        fold = harness.fold(sim, Split(k, tuple(order[:k]), split.unseen, cfg.seed))
+        fitted = fit(cfg, fold)
+        unseen = fold.unseen
         rows[str(k)] = {
             **_scores(predictions(fitted, cfg, unseen)),
             'inputs': fitted.trend.config.inputs,
@@ -418,8 +418,11 @@ def _target(value: float, at_most: float) -> dict[str, JsonValue]:
     return {'value': value, 'at_most': at_most, 'met': bool(value <= at_most)}
 
 
-def run_generalisation(cfg: GeneralisationConfig, out: TextIO) -> dict[str, JsonValue]:
+def run_generalisation(
+    cfg: GeneralisationConfig, out: TextIO, harness: Harness | None = None
+) -> dict[str, JsonValue]:
     """Every section; the JSON report (keys in docs/INTERFACE.md, "Reports")."""
+    harness = harness or Harness()
     if cfg.smoke:
         print('SMOKE RUN (--quick): checks that it runs; its figures are not results', file=out)
     timings: dict[str, float] = {}
@@ -433,7 +436,7 @@ def run_generalisation(cfg: GeneralisationConfig, out: TextIO) -> dict[str, Json
     start = time.perf_counter()
     for name, section in sections:
         t0 = time.perf_counter()
-        report[name] = section(cfg, out)
+        report[name] = section(cfg, out, harness)
         timings[f'{name}_s'] = time.perf_counter() - t0
     timings['total_s'] = time.perf_counter() - start
     targets: dict[str, JsonValue] = {

@@ -42,12 +42,12 @@ from trendid_ros.core.lots import (
     LotTracker,
     library_from_model,
 )
-from trendid_ros.core.model import GraspModel, train_model
+from trendid_ros.core.model import GraspModel
 from trendid_ros.core.model.errors import TrendDivergedError
 from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.session import Session
-from trendid_ros.core.sim import generate_dataset
+from trendid_ros.evaluation.closed_loop import Cell
 from trendid_ros.evaluation.config import EvalConfig
+from trendid_ros.evaluation.harness import Fold, Harness, Split
 from trendid_ros.evaluation.lot_envs import (
     Environment,
     LotData,
@@ -56,7 +56,6 @@ from trendid_ros.evaluation.lot_envs import (
     split_environments,
 )
 from trendid_ros.evaluation.report import Table, machine_info
-from trendid_ros.evaluation.splits import Split, make_splits
 
 MODES = ('announced', 'no_reset', 'detect', 'detect_library', 'announced_library')
 """Lot-change rows: (announce at the change, detect, library)."""
@@ -225,17 +224,22 @@ def run_loop(
     policy: str,
     library: LotLibrary,
     env: Environment,
+    cell: Cell,
     batch: str = '',
 ) -> LoopRun:
     """Closed loop on a fresh cell of the environment from its first grasp (M = 0).
 
     ``batch``: the lot is announced with this batch code (`LotTracker.new_lot`).
     """
-    ec = cfg.eval
     lc = replace(cfg.lots, library=policy != 'population')
     fresh = LotLibrary(library.fingerprint, library.records)
-    tracker = LotTracker(model, ec.tracker, lc, fresh, cell='eval', batch=batch)
-    cell = env.cell(ec.sim)
+    tracker = LotTracker(model, cfg.eval.tracker, lc, fresh, cell='eval', batch=batch)
+    return play_loop(cfg, tracker, env, cell)
+
+
+def play_loop(cfg: LotEvalConfig, tracker: LotTracker, env: Environment, cell: Cell) -> LoopRun:
+    """``cfg.grasps`` grasps of the node's policy on ``tracker``'s posterior in ``cell``."""
+    ec, model = cfg.eval, tracker.model
     candidates = np.linspace(ec.sim.depth_min_mm, ec.sim.depth_max_mm, ec.num_candidates)
     success, errors = [], []
     cal = ec.sim.calibration(env.factory)
@@ -253,7 +257,7 @@ def run_loop(
 
 
 def earlier_lot(
-    model: GraspModel, cfg: LotEvalConfig, library: LotLibrary, env: Environment
+    fold: Fold, model: GraspModel, cfg: LotEvalConfig, library: LotLibrary, env: Environment
 ) -> LotRecord:
     """The record of an earlier lot of the same kind as ``env`` (another seed).
 
@@ -261,7 +265,7 @@ def earlier_lot(
     holds when the lot recurs.
     """
     earlier = replace(env, name=f'{env.name}_earlier', seed=env.seed + 7919)
-    lot = play_offline(cfg.eval.sim, earlier, model, cfg.grasps)
+    lot = play_offline(cfg.eval.sim, earlier, fold.cell(earlier, cfg.eval.sim), model, cfg.grasps)
     tracker = tracker_for(model, cfg, 'detect_library', library, cfg.lots.threshold)
     for i in range(len(lot)):
         _step(tracker, lot, i)
@@ -271,30 +275,34 @@ def earlier_lot(
 
 
 def _library_of(
-    model: GraspModel, cfg: LotEvalConfig, policy: str, library: LotLibrary, env: Environment
+    fold: Fold,
+    model: GraspModel,
+    cfg: LotEvalConfig,
+    policy: str,
+    library: LotLibrary,
+    env: Environment,
 ) -> LotLibrary:
     """The library a closed-loop policy starts with."""
     if policy != 'library_local':
         return library
     out = LotLibrary(library.fingerprint, library.records)
-    out.add(earlier_lot(model, cfg, library, env))
+    out.add(earlier_lot(fold, model, cfg, library, env))
     return out
 
 
-def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: TextIO) -> SplitLots:
+def run_split(cfg: LotEvalConfig, fold: Fold, out: TextIO) -> SplitLots:
     """Train the split's model and run the three parts (module docstring)."""
-    ec = cfg.eval
-    train = [data[i] for i in split.train]
+    ec, split = cfg.eval, fold.split
     t0 = time.perf_counter()
-    model = train_model(train, replace(ec.train, seed=split.seed))
+    model = fold.trend(ec.train)
     result = SplitLots(split, [])
     result.seconds['train'] = time.perf_counter() - t0
     library = library_from_model(model)
     result.envs = split_environments(
-        ec.sim, train, split.unseen, cfg.recurring, cfg.novel, split.seed
+        ec.sim, fold.train, split.unseen, cfg.recurring, cfg.novel, split.seed
     )
     t0 = time.perf_counter()
-    lots = [play_offline(ec.sim, e, model, cfg.grasps) for e in result.envs]
+    lots = [play_offline(ec.sim, e, fold.cell(e, ec.sim), model, cfg.grasps) for e in result.envs]
     pairs = pair_up(lots)
     result.seconds['simulate'] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -322,7 +330,17 @@ def run_split(cfg: LotEvalConfig, data: Sequence[Session], split: Split, out: Te
     t0 = time.perf_counter()
     for policy in POLICIES:
         result.loops[policy] = [
-            (e, run_loop(model, cfg, policy, _library_of(model, cfg, policy, library, e), e))
+            (
+                e,
+                run_loop(
+                    model,
+                    cfg,
+                    policy,
+                    _library_of(fold, model, cfg, policy, library, e),
+                    e,
+                    fold.cell(e, ec.sim),
+                ),
+            )
             for e in result.envs
         ]
     result.seconds['closed_loop'] = time.perf_counter() - t0
@@ -383,10 +401,8 @@ def build_report(
     skip = cfg.skip
     rows = {m: _pair_summary([r for s in results for r in s.pairs[m]], skip) for m in MODES}
     base = rows['announced']['mae_after_g']
-    assert isinstance(base, float)
     for m in MODES:
         mae = rows[m]['mae_after_g']
-        assert isinstance(mae, float)
         rows[m]['mae_ratio_to_announced'] = mae / base
         rows[m]['mae_after_g_per_split'] = [
             _pair_summary(s.pairs[m], skip)['mae_after_g'] for s in results
@@ -454,17 +470,15 @@ def build_report(
 def _merge_sweep(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Sum counts and weight MAEs by pairs over splits' sweep entries."""
     runs = [p['runs'] for p in parts]
-    assert all(isinstance(r, dict) for r in runs)
-    n = sum(int(r['pairs']) for r in runs if isinstance(r, dict))
+    n = sum(int(r['pairs']) for r in runs)
     out: dict[str, Any] = {
         'pairs': n,
         'alarms': sum(int(p['alarms']) for p in parts),
     }
     for key in ('detected', 'within_3', 'false_alarms'):
-        out[key] = sum(int(r[key]) for r in runs if isinstance(r, dict))
+        out[key] = sum(int(r[key]) for r in runs)
     out['mae_after_g'] = float(
-        sum(float(r['mae_after_g']) * int(r['pairs']) for r in runs if isinstance(r, dict))
-        / max(n, 1)
+        sum(float(r['mae_after_g']) * int(r['pairs']) for r in runs) / max(n, 1)
     )
     return out
 
@@ -474,7 +488,6 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
     rows = report['lot_change']
     fa = report['false_alarms']
     rec = report['recurrence']
-    assert isinstance(rows, dict) and isinstance(fa, dict) and isinstance(rec, dict)
     out: dict[str, Any] = {}
 
     def target(name: str, value: float, op: str, goal: float) -> None:
@@ -483,14 +496,12 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
 
     for m in DETECTORS:
         row = rows[m]
-        assert isinstance(row, dict)
         target(f'{m}.mae_ratio_to_announced', float(row['mae_ratio_to_announced']), '<=', 1.1)
         frac = int(row['within_3']) / max(int(row['pairs']), 1)
         target(f'{m}.detected_within_3_fraction', frac, '>=', 1.0)
         hard = int(row['costly_within_3']) / max(int(row['costly_pairs']), 1)
         target(f'{m}.costly_detected_within_3_fraction', hard, '>=', 1.0)
         f = fa[m]
-        assert isinstance(f, dict)
         target(f'{m}.false_alarms_per_1000', float(f['per_1000']), '<=', 1.0)
     for kind in ('recurring', 'unseen'):
         for policy in POLICIES[1:]:
@@ -500,14 +511,16 @@ def targets(report: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def run_lot_evaluation(cfg: LotEvalConfig, out: TextIO) -> dict[str, Any]:
+def run_lot_evaluation(
+    cfg: LotEvalConfig, out: TextIO, harness: Harness | None = None
+) -> dict[str, Any]:
     """Run every split, print the tables, return the report."""
     start = time.perf_counter()
-    ec = cfg.eval
-    data = generate_dataset(ec.sim)
-    splits = make_splits(len(data), ec.unseen_per_split, ec.splits, ec.seed)
+    ec, harness = cfg.eval, harness or Harness()
+    folds = harness.splits(ec)
     print(
-        f'trendid evaluate-lots: {len(data)} sessions, {len(splits)} split(s); per split '
+        f'trendid evaluate-lots: {len(harness.dataset(ec.sim))} sessions, {len(folds)} split(s); '
+        f'per split '
         f'{ec.unseen_per_split} unseen + {cfg.recurring} recurring + {cfg.novel} novel lots of '
         f'{cfg.grasps} grasps',
         file=out,
@@ -515,7 +528,7 @@ def run_lot_evaluation(cfg: LotEvalConfig, out: TextIO) -> dict[str, Any]:
     )
     if cfg.smoke:
         print(SMOKE_NOTE, file=out, flush=True)
-    results = [run_split(cfg, data, s, out) for s in splits]
+    results = [run_split(cfg, fold, out) for fold in folds]
     report = build_report(cfg, results, time.perf_counter() - start)
     print_report(report, out)
     if cfg.smoke:
@@ -526,7 +539,6 @@ def run_lot_evaluation(cfg: LotEvalConfig, out: TextIO) -> dict[str, Any]:
 def print_report(report: dict[str, Any], out: TextIO) -> None:
     """The report's tables (also the committed .txt)."""
     rows = report['lot_change']
-    assert isinstance(rows, dict)
     t = Table(
         'lot changes (back-to-back held-out lots; new lot scored after its first grasps)',
         ('MAE after g', 'x announced', 'MAE first g', 'detected', 'within 3', 'delay med'),
@@ -534,7 +546,6 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
         width=12,
     )
     for m, r in rows.items():
-        assert isinstance(r, dict)
         t.row(
             m,
             [
@@ -554,7 +565,6 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
             file=out,
         )
     fa = report['false_alarms']
-    assert isinstance(fa, dict)
     alarms = '  '.join(
         f'{m} {v["alarms"]} ({v["per_1000"]:.2f}/1000)'
         for m, v in fa.items()
@@ -562,10 +572,8 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
     )
     print(f'false alarms over {fa["grasps"]} grasps of ordinary drift: {alarms}', file=out)
     sweep = report['sensitivity']
-    assert isinstance(sweep, list)
     s = Table('sensitivity (detect_library)', ('FA/1000', 'within 3', 'MAE after g'), out, 12)
     for e in sweep:
-        assert isinstance(e, dict)
         s.row(
             f'threshold {e["threshold"]:g}',
             [
@@ -575,7 +583,6 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
             ],
         )
     rec = report['recurrence']
-    assert isinstance(rec, dict)
     c = Table(
         'recurrence: closed loop from the first grasp (M = 0)',
         ('success 1-5', 'success 6+', 'ratio', 'MAE 1-5 g', 'MAE 6+ g', 'ratio', 'lib'),
@@ -583,9 +590,7 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
         11,
     )
     for kind, pols in rec.items():
-        assert isinstance(pols, dict)
         for p, v in pols.items():
-            assert isinstance(v, dict)
             c.row(
                 f'{kind} ({v["envs"]}) {p}',
                 [
@@ -599,10 +604,8 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
                 ],
             )
     tg = report['targets']
-    assert isinstance(tg, dict)
     print('\ntargets', file=out)
     for name, v in tg.items():
-        assert isinstance(v, dict)
         goal = ' '.join(f'{k} {g}' for k, g in v.items() if k not in ('value', 'met'))
         print(
             f'  {name:40s} {v["value"]:8.3f}  ({goal}): {"met" if v["met"] else "MISSED"}',

@@ -19,7 +19,8 @@ import numpy as np
 
 from trendid_ros.core.model import GraspModel
 from trendid_ros.core.session import FloatArray, Session
-from trendid_ros.core.sim import Condition, SimCell, SimConfig, session_plans
+from trendid_ros.core.sim import Condition, SessionPlan, SimCell, SimConfig, session_plans
+from trendid_ros.evaluation.closed_loop import Cell
 
 NOVEL_MIN_DIST = 0.3
 """Least distance of a novel start latent from every prototype, box-side units (max norm)."""
@@ -115,15 +116,7 @@ def split_environments(
     known = groups(train)
     plans = session_plans(cfg)
     envs = [
-        Environment(
-            plans[i].name,
-            plans[i].factory,
-            plans[i].material,
-            plans[i].condition,
-            plans[i].seed,
-            plans[i].date,
-            (plans[i].material, plans[i].condition) in known,
-        )
+        plan_environment(plans[i], (plans[i].material, plans[i].condition) in known)
         for i in unseen_indices
     ]
     rng = np.random.default_rng([seed, 13])
@@ -142,13 +135,21 @@ def split_environments(
     return envs
 
 
+def plan_environment(plan: SessionPlan, recurring: bool = False) -> Environment:
+    """The environment of a dataset session's plan (its cell's factory, material, seed)."""
+    return Environment(
+        plan.name, plan.factory, plan.material, plan.condition, plan.seed, plan.date, recurring
+    )
+
+
 def _seed(rng: np.random.Generator) -> int:
     return int(rng.integers(1, 2**31 - 1))
 
 
-def play_offline(cfg: SimConfig, env: Environment, model: GraspModel, n: int) -> LotData:
-    """N grasps of the environment at uniform random depths, with features."""
-    cell = env.cell(cfg)
+def play_offline(
+    cfg: SimConfig, env: Environment, cell: Cell, model: GraspModel, n: int
+) -> LotData:
+    """N grasps of the environment (in ``cell``, fresh) at uniform random depths, with features."""
     rng = np.random.default_rng([env.seed, 1])
     px = cfg.image_px
     images = np.empty((n, px, px), dtype=np.float32)

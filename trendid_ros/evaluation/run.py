@@ -49,7 +49,7 @@ import numpy as np
 
 from trendid_ros.core.metrics import FloatArray, Scores, mean_std
 from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
+from trendid_ros.core.sim import LATENT_NAMES
 from trendid_ros.evaluation.closed_loop import Chooser
 from trendid_ros.evaluation.config import EvalConfig
 from trendid_ros.evaluation.experiment import (
@@ -64,8 +64,8 @@ from trendid_ros.evaluation.experiment import (
     print_summary,
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
+from trendid_ros.evaluation.harness import Harness
 from trendid_ros.evaluation.report import JsonValue, machine_info, plain
-from trendid_ros.evaluation.splits import make_splits
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""
@@ -360,16 +360,21 @@ def write_figures(cfg: EvalConfig, results: Sequence[SplitResult], folder: Path)
 
 
 def run_evaluation(
-    cfg: EvalConfig, out: TextIO, figures: Path | None = None, progress: bool = False
+    cfg: EvalConfig,
+    out: TextIO,
+    figures: Path | None = None,
+    progress: bool = False,
+    harness: Harness | None = None,
 ) -> dict[str, JsonValue]:
     """Run every split, print each split's table and the summary, return the report."""
     start = time.perf_counter()
-    data = generate_dataset(cfg.sim)
-    splits = make_splits(len(data), cfg.unseen_per_split, cfg.splits, cfg.seed)
-    n_train = len(data) - cfg.unseen_per_split
+    harness = harness or Harness(progress=progress)
+    folds = harness.splits(cfg)
+    n_data = len(harness.dataset(cfg.sim))
+    n_train = n_data - cfg.unseen_per_split
     print(
-        f'trendid evaluate: {len(data)} sessions x {cfg.sim.grasps_per_session} grasps, '
-        f'{len(splits)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
+        f'trendid evaluate: {n_data} sessions x {cfg.sim.grasps_per_session} grasps, '
+        f'{len(folds)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
         f'M = {cfg.shots}, sweep {list(cfg.sweep)}, closed loop target '
         f'{cfg.target:g} +- {cfg.tolerance:g} g, physics {cfg.sim.physics_variant} '
         f'({time.perf_counter() - start:.1f} s)',
@@ -380,8 +385,8 @@ def run_evaluation(
         print(SMOKE_NOTE, file=out, flush=True)
     choose = max_in_tolerance(cfg.target, cfg.tolerance)
     results = []
-    for split in splits:
-        result = SplitRunner(cfg, data, split, choose, out, progress).run()
+    for fold in folds:
+        result = SplitRunner(cfg, fold, choose, out).run()
         results.append(result)
         print_split(result, cfg.shots, out)
     print_summary(results, cfg.shots, out)

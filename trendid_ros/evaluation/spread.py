@@ -40,9 +40,9 @@ from typing import TextIO
 import numpy as np
 
 from trendid_ros.core.metrics import Scores
-from trendid_ros.core.model import GraspModel, TrainConfig, train_model
+from trendid_ros.core.model import TrainConfig
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig, generate_dataset
+from trendid_ros.core.sim import GRIPPERS, GripperSpec
 from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
 from trendid_ros.evaluation.competitors import (
     ContextConfig,
@@ -52,17 +52,11 @@ from trendid_ros.evaluation.competitors import (
     PopulationTrendAdapter,
 )
 from trendid_ros.evaluation.config import EvalConfig
+from trendid_ros.evaluation.experiment import mae_by_depth
+from trendid_ros.evaluation.harness import Fold, Harness, Split
 from trendid_ros.evaluation.prequential import MethodFactory, Predictions, run_prequential
 from trendid_ros.evaluation.report import JsonValue, machine_info
-from trendid_ros.evaluation.splits import make_splits
-from trendid_ros.evaluation.tuning import (
-    CONTEXT_GRID,
-    GAIN_GRID,
-    _best,
-    _replayed,
-    inner_split,
-    record,
-)
+from trendid_ros.evaluation.tuning import pick_context, pick_gains
 
 SEED_METHODS = ('trend', 'trend_autotune', 'context_only')
 """Methods of the seed spread: ours and the two strongest competitors of the evaluation."""
@@ -142,27 +136,13 @@ def _pick(
     trend: FeatureCache, base: FeatureCache | None, sessions: Sequence[Session], shots: int
 ) -> _Picked:
     """The gain grids (replayed, as `tuning.pick`) and the context window, by inner NLL."""
-    unit = trend.model.config.time_unit_s
-    bases: dict[str, MethodFactory] = {
-        'trend_autotune': lambda _u: PopulationTrendAdapter(trend),
+    bases: dict[str, tuple[MethodFactory, bool]] = {
+        'trend_autotune': (lambda _u: PopulationTrendAdapter(trend), True),
     }
     if base is not None:
-        bases['autotune'] = lambda _u: NoTrendAdapter(base)
-    gains = {}
-    for name, factory in bases.items():
-        rec = {s.name: record(factory, s, shots) for s in sessions}
-        gains[name], _ = _best(GAIN_GRID, _replayed(rec, unit, True), sessions, shots)
-    ctx, _ = _best(
-        CONTEXT_GRID, lambda c: lambda _u: ContextOnlyAdapter(trend, c), sessions, shots
-    )
-    return _Picked(gains, ctx)
-
-
-def _cache(model: GraspModel, sessions: Sequence[Session]) -> FeatureCache:
-    cache = FeatureCache(model)
-    for s in sessions:
-        cache.prefetch(s.images_mm, s.calibration)
-    return cache
+        bases['autotune'] = (lambda _u: NoTrendAdapter(base), True)
+    gains, _ = pick_gains(bases, sessions, shots, trend.model.config.time_unit_s)
+    return _Picked(gains, pick_context(trend, sessions, shots)[0])
 
 
 def _factories(
@@ -184,39 +164,20 @@ def _factories(
     return out
 
 
-def _tuned(
-    train: Sequence[Session], tc: TrainConfig, cfg: EvalConfig, seed: int, with_base: bool
-) -> _Picked:
-    """Grids picked on an inner split of the training sessions (inner seed = seed + 1000)."""
-    inner, held = inner_split(len(train), cfg.tune_unseen, seed)
-    itc = replace(tc, seed=seed + 1000)
-    fit = [train[i] for i in inner]
-    held_s = [train[i] for i in held]
-    model = train_model(fit, itc)
-    base = _base(fit, itc, model) if with_base else None
+def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> _Picked:
+    """Grids picked on an inner split of the training sessions (`Fold.inner`)."""
+    model, base, _, held = fold.inner(tc, cfg.tune_unseen, with_base)
     return _pick(
-        _cache(model, held_s), None if base is None else _cache(base, held_s), held_s, cfg.shots
+        FeatureCache.of(model, held),
+        None if base is None else FeatureCache.of(base, held),
+        held,
+        cfg.shots,
     )
-
-
-def _base(sessions: Sequence[Session], tc: TrainConfig, model: GraspModel) -> GraspModel:
-    """The no-trend base model over the Trend model's frozen F."""
-    return train_model(sessions, replace(tc, model=replace(tc.model, trend_dim=0)), base=model)
 
 
 def _scores(parts: Sequence[Predictions]) -> dict[str, float]:
     sc: Scores = Predictions.concat(parts).scores()
     return {'mae_g': sc.mae_g, 'nll': sc.nll, 'coverage90': sc.coverage90}
-
-
-def _by_depth(
-    cfg: SimConfig, sessions: Sequence[Session], parts: Sequence[Predictions], bins: int = 3
-) -> list[float]:
-    edges = np.linspace(cfg.depth_min_mm, cfg.depth_max_mm, bins + 1)
-    depth = np.concatenate([s.depths_mm[p.index] for s, p in zip(sessions, parts, strict=True)])
-    err = np.concatenate([np.abs(p.y - p.mu) for p in parts])
-    k = np.clip(np.searchsorted(edges, depth, side='right') - 1, 0, bins - 1)
-    return [float(err[k == b].mean()) if np.any(k == b) else float('nan') for b in range(bins)]
 
 
 def _summary(per_seed: list[dict[str, dict[str, float]]], methods: Sequence[str]) -> JsonValue:
@@ -233,22 +194,21 @@ def _summary(per_seed: list[dict[str, dict[str, float]]], methods: Sequence[str]
     return out
 
 
-def run_seeds(cfg: SpreadConfig, out: TextIO) -> JsonValue:
+def run_seeds(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
     """The ``seeds`` section (module docstring)."""
     ev = cfg.eval
-    data = generate_dataset(ev.sim)
-    splits = make_splits(len(data), ev.unseen_per_split, ev.splits, ev.seed)[: cfg.seed_splits]
+    folds = harness.splits(ev, cfg.seed_splits)
+    splits = [f.split for f in folds]
     # scores[k][split][method]
     scores: list[list[dict[str, dict[str, float]]]] = [[] for _ in range(cfg.train_seeds)]
-    for split in splits:
+    for fold in folds:
         t0 = time.perf_counter()
-        train = [data[i] for i in split.train]
-        unseen = [data[i] for i in split.unseen]
+        split, unseen = fold.split, fold.unseen
         tc = replace(ev.train, seed=split.seed)
-        picked = _tuned(train, tc, ev, split.seed, with_base=False)
+        picked = _tuned(fold, tc, ev, with_base=False)
         for k in range(cfg.train_seeds):
-            model = train_model(train, replace(tc, seed=split.seed + SEED_STEP * k))
-            methods = _factories(ev, _cache(model, unseen), None, picked)
+            model = fold.model(replace(tc, seed=split.seed + SEED_STEP * k))
+            methods = _factories(ev, FeatureCache.of(model, unseen), None, picked)
             row = {
                 name: _scores([run_prequential(f, s, ev.shots) for s in unseen])
                 for name, f in methods.items()
@@ -297,7 +257,9 @@ def run_seeds(cfg: SpreadConfig, out: TextIO) -> JsonValue:
     }
 
 
-def _shape_unseen(cfg: SpreadConfig, gripper: GripperSpec, draw: int = 0) -> list[Session]:
+def _shape_unseen(
+    cfg: SpreadConfig, harness: Harness, gripper: GripperSpec, draw: int = 0
+) -> list[Session]:
     sim = replace(
         cfg.eval.sim,
         seed=cfg.shape_sim_seed + draw,
@@ -305,26 +267,28 @@ def _shape_unseen(cfg: SpreadConfig, gripper: GripperSpec, draw: int = 0) -> lis
         grippers=(*GRIPPERS, gripper),
         n_factories=len(GRIPPERS) + 1,
     )
-    return generate_dataset(sim)
+    return harness.dataset(sim)
 
 
-def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
+def run_shape(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
     """The ``shape`` section (module docstring)."""
     ev = cfg.eval
     gripper = shape_gripper()
-    train = generate_dataset(ev.sim)
-    unseen = _shape_unseen(cfg, gripper)
+    seed = ev.seed * 1000 + 500
+    everything = tuple(range(len(harness.dataset(ev.sim))))
+    fold = harness.fold(ev.sim, Split(0, everything, (), seed))
+    train = fold.train
+    unseen = _shape_unseen(cfg, harness, gripper)
     new = f'f{len(GRIPPERS) + 1}'
     groups: dict[str, list[Session]] = {
         'f4': [s for s in unseen if s.name.startswith(f'{new}_')],
         'known': [s for s in unseen if not s.name.startswith(f'{new}_')],
     }
-    seed = ev.seed * 1000 + 500
     tc = replace(ev.train, seed=seed)
-    picked = _tuned(train, tc, ev, seed, with_base=True)
+    picked = _tuned(fold, tc, ev, with_base=True)
     extra = {
         cfg.shape_sim_seed + i: [
-            s for s in _shape_unseen(cfg, gripper, i) if s.name.startswith(f'{new}_')
+            s for s in _shape_unseen(cfg, harness, gripper, i) if s.name.startswith(f'{new}_')
         ]
         for i in range(1, cfg.shape_draws)
     }
@@ -333,20 +297,24 @@ def run_shape(cfg: SpreadConfig, out: TextIO) -> JsonValue:
     depth: dict[str, dict[str, list[list[float]]]] = {g: {} for g in groups}
     for k in range(cfg.train_seeds):
         t0 = time.perf_counter()
-        model = train_model(train, replace(tc, seed=seed + SEED_STEP * k))
-        base = _base(train, replace(tc, seed=seed + SEED_STEP * k), model)
+        model = fold.model(replace(tc, seed=seed + SEED_STEP * k))
+        base = fold.base(replace(tc, seed=seed + SEED_STEP * k), model)
         for g, sessions in groups.items():
-            methods = _factories(ev, _cache(model, sessions), _cache(base, sessions), picked)
+            methods = _factories(
+                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
+            )
             row = {}
             for name, f in methods.items():
                 parts = [run_prequential(f, s, ev.shots) for s in sessions]
                 row[name] = _scores(parts)
-                depth[g].setdefault(name, []).append(_by_depth(ev.sim, sessions, parts))
+                depth[g].setdefault(name, []).append(mae_by_depth(ev.sim, sessions, parts))
             per_seed[g].append(row)
             cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
             print(f'  shape: {g} seed {k}: {cells}', file=out, flush=True)
         for sim_seed, sessions in extra.items():
-            methods = _factories(ev, _cache(model, sessions), _cache(base, sessions), picked)
+            methods = _factories(
+                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
+            )
             draws[sim_seed].append(
                 {
                     name: _scores([run_prequential(f, s, ev.shots) for s in sessions])
@@ -396,10 +364,14 @@ SMOKE_NOTE = 'SMOKE RUN (--quick): checks that it runs; its figures are not resu
 
 
 def run_spread(
-    cfg: SpreadConfig, out: TextIO, sections: Sequence[str] = ('seeds', 'shape')
+    cfg: SpreadConfig,
+    out: TextIO,
+    sections: Sequence[str] = ('seeds', 'shape'),
+    harness: Harness | None = None,
 ) -> dict[str, JsonValue]:
     """The report: ``seeds`` and ``shape`` (module docstring), machine, timings."""
-    runs: dict[str, Callable[[SpreadConfig, TextIO], JsonValue]] = {
+    harness = harness or Harness()
+    runs: dict[str, Callable[[SpreadConfig, TextIO, Harness], JsonValue]] = {
         'seeds': run_seeds,
         'shape': run_shape,
     }
@@ -409,7 +381,7 @@ def run_spread(
     for name in sections:
         t0 = time.perf_counter()
         print(f'{name}:', file=out, flush=True)
-        report[name] = runs[name](cfg, out)
+        report[name] = runs[name](cfg, out, harness)
         timings[f'{name}_s'] = time.perf_counter() - t0
     report['timings'] = timings
     return report

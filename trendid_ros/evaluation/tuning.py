@@ -234,19 +234,11 @@ def pick(
         'trend_autotune': (lambda _u: PopulationTrendAdapter(trend), True),
         'trend_gain': (lambda _u: TrendAdapter(trend, tracker), False),
     }
-    gains: dict[str, GainConfig] = {}
-    nll: dict[str, float] = {}
-    for name, (factory, learn_shots) in bases.items():
-        rec = {s.name: record(factory, s, shots) for s in sessions}
-        make = _replayed(rec, unit, learn_shots)
-
-        gains[name], nll[name] = _best(GAIN_GRID, make, sessions, shots)
+    gains, nll = pick_gains(bases, sessions, shots, unit)
     rls, nll['rls_affine'] = _best(
         RLS_GRID, lambda c: lambda _u: RlsAffineAdapter(NoTrendAdapter(base), c), sessions, shots
     )
-    ctx, nll['context_only'] = _best(
-        CONTEXT_GRID, lambda c: lambda _u: ContextOnlyAdapter(trend, c), sessions, shots
-    )
+    ctx, nll['context_only'] = pick_context(trend, sessions, shots)
     ft, nll['finetune'] = _best(
         FINETUNE_GRID, lambda c: lambda _u: FinetuneAdapter(base, c), sessions, shots
     )
@@ -266,6 +258,30 @@ def pick(
         for name, shape in METHOD_SHAPES.items():
             density[name], nll[name] = pick_density(train, sessions, shape, shots, unit)
     return Picked(gains, rls, ctx, ft, scale, joint, density, nll)
+
+
+def pick_gains(
+    bases: dict[str, tuple[MethodFactory, bool]],
+    sessions: Sequence[Session],
+    shots: int,
+    unit: float,
+) -> tuple[dict[str, GainConfig], dict[str, float]]:
+    """Per base (factory, learn_shots): its `GAIN_GRID` value and NLL, the base replayed."""
+    gains: dict[str, GainConfig] = {}
+    nll: dict[str, float] = {}
+    for name, (factory, learn_shots) in bases.items():
+        rec = {s.name: record(factory, s, shots) for s in sessions}
+        gains[name], nll[name] = _best(
+            GAIN_GRID, _replayed(rec, unit, learn_shots), sessions, shots
+        )
+    return gains, nll
+
+
+def pick_context(
+    trend: FeatureCache, sessions: Sequence[Session], shots: int
+) -> tuple[ContextConfig, float]:
+    """``context_only``'s `CONTEXT_GRID` window (and its NLL)."""
+    return _best(CONTEXT_GRID, lambda c: lambda _u: ContextOnlyAdapter(trend, c), sessions, shots)
 
 
 def pick_density(
