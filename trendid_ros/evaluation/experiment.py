@@ -265,11 +265,7 @@ class SplitRunner:
                 abl = fold.model(ABLATIONS[name](fixed))
                 self._timed('train_ablations', t0, f' ({name})')
                 t0 = time.perf_counter()
-                adapters = [TrendAdapter(self._features(abl), cfg.tracker) for _ in self.unseen]
-                parts = [
-                    run_prequential(_given(a), s, cfg.shots)
-                    for s, a in zip(self.unseen, adapters, strict=True)
-                ]
+                parts, adapters = self._online(self._features(abl))
                 self.result.ablation[name] = Predictions.concat(parts).scores()
                 self._refused(f'ablation.{name}', adapters)
                 self._timed('prequential_ablations', t0)
@@ -300,11 +296,7 @@ class SplitRunner:
             self._timed('train_inputs', t0, f' ({inputs})')
             features = self._features(model)
         t0 = time.perf_counter()
-        adapters = [TrendAdapter(features, cfg.tracker) for _ in self.unseen]
-        online = [
-            run_prequential(_given(a), s, cfg.shots)
-            for s, a in zip(self.unseen, adapters, strict=True)
-        ]
+        online, adapters = self._online(features)
         hindsight = [
             run_hindsight(lambda _u: HindsightAdapter(features, EstimatorConfig()), s, cfg.shots)
             for s in self.unseen
@@ -315,6 +307,12 @@ class SplitRunner:
         }
         self.result.rejected[f'inputs.{inputs}'] = sum(a.rejected for a in adapters)
         self._timed('prequential_inputs', t0)
+
+    def _online(self, features: FeatureCache) -> tuple[list[Predictions], list[TrendAdapter]]:
+        """``trend`` of a model on each unseen session at M = shots; its adapters."""
+        adapters = [TrendAdapter(features, self.cfg.tracker) for _ in self.unseen]
+        pairs = zip(self.unseen, adapters, strict=True)
+        return [run_prequential(_given(a), s, self.cfg.shots) for s, a in pairs], adapters
 
     def _tune(self, tc: TrainConfig) -> Picked:
         """Train on an inner split of the training sessions, pick every competitor's grid.

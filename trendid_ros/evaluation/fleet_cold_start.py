@@ -29,7 +29,6 @@ MAE_first(fleet) <= 0.8 x MAE_first(alone) and success_first(fleet) >= success_f
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -41,7 +40,13 @@ from trendid_ros.core.lots import LotLibrary, LotRecord, LotTracker, library_fro
 from trendid_ros.core.model import GraspModel
 from trendid_ros.evaluation.closed_loop import Cell
 from trendid_ros.evaluation.harness import Fold, Harness
-from trendid_ros.evaluation.lot_changes import LoopRun, LotEvalConfig, play_loop, run_loop
+from trendid_ros.evaluation.lot_changes import (
+    LoopRun,
+    LotEvalConfig,
+    mean_or_nan,
+    play_loop,
+    run_loop,
+)
 from trendid_ros.evaluation.lot_envs import Environment, split_environments
 from trendid_ros.evaluation.report import machine_info
 
@@ -156,18 +161,14 @@ def run_split(cfg: FleetEvalConfig, fold: Fold, out: TextIO) -> FleetSplit:
     return FleetSplit(envs, kinds, records, loops, seconds)
 
 
-def _mean(x: Sequence[float]) -> float:
-    return float(np.mean(x)) if len(x) else math.nan
-
-
 def summary(runs: Sequence[LoopRun], first: int) -> dict[str, float]:
     """Success and MAE over the lots' first ``first`` grasps and after them."""
     return {
         'lots': float(len(runs)),
-        'success_first': _mean([float(s) for r in runs for s in r.success[:first]]),
-        'mae_first_g': _mean([e for r in runs for e in r.errors[:first]]),
-        'success_after': _mean([float(s) for r in runs for s in r.success[first:]]),
-        'mae_after_g': _mean([e for r in runs for e in r.errors[first:]]),
+        'success_first': mean_or_nan([float(s) for r in runs for s in r.success[:first]]),
+        'mae_first_g': mean_or_nan([e for r in runs for e in r.errors[:first]]),
+        'success_after': mean_or_nan([float(s) for r in runs for s in r.success[first:]]),
+        'mae_after_g': mean_or_nan([e for r in runs for e in r.errors[first:]]),
         'library_picked': float(sum(r.component not in ('population', '') for r in runs)),
         'fleet_picked': float(sum(r.component.startswith('cell') for r in runs)),
     }
@@ -177,9 +178,10 @@ def per_grasp(runs: Sequence[LoopRun], n: int) -> dict[str, list[float]]:
     """Success rate and MAE at each of the first ``n`` grasps, over the lots (the figure)."""
     return {
         'success': [
-            _mean([float(r.success[j]) for r in runs if len(r.success) > j]) for j in range(n)
+            mean_or_nan([float(r.success[j]) for r in runs if len(r.success) > j])
+            for j in range(n)
         ],
-        'mae_g': [_mean([r.errors[j] for r in runs if len(r.errors) > j]) for j in range(n)],
+        'mae_g': [mean_or_nan([r.errors[j] for r in runs if len(r.errors) > j]) for j in range(n)],
     }
 
 

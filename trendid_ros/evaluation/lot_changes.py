@@ -353,8 +353,9 @@ def run_split(cfg: LotEvalConfig, fold: Fold, out: TextIO) -> SplitLots:
     return result
 
 
-def _mae(errors: Sequence[float]) -> float:
-    return float(np.mean(errors)) if len(errors) else math.nan
+def mean_or_nan(values: Sequence[float]) -> float:
+    """The mean (NaN: no value)."""
+    return float(np.mean(values)) if len(values) else math.nan
 
 
 def _pair_summary(runs: Sequence[PairRun], skip: int) -> dict[str, Any]:
@@ -362,8 +363,8 @@ def _pair_summary(runs: Sequence[PairRun], skip: int) -> dict[str, Any]:
     delays = [r.delay for r in runs if r.delay is not None]
     return {
         'pairs': len(runs),
-        'mae_after_g': _mae([e for r in runs for e in r.errors[skip:]]),
-        'mae_first_g': _mae([e for r in runs for e in r.errors[:skip]]),
+        'mae_after_g': mean_or_nan([e for r in runs for e in r.errors[skip:]]),
+        'mae_first_g': mean_or_nan([e for r in runs for e in r.errors[:skip]]),
         'detected': len(delays),
         'within_3': sum(d <= 3 for d in delays),
         'delay_median': float(np.median(delays)) if delays else math.nan,
@@ -376,9 +377,9 @@ def _loop_summary(runs: Sequence[LoopRun], skip: int) -> dict[str, Any]:
     first = [s for r in runs for s in r.success[:skip]]
     after = [s for r in runs for s in r.success[skip:]]
     sf, sa = float(np.mean(first)), float(np.mean(after))
-    mf = _mae([e for r in runs for e in r.errors[:skip]])
-    m2 = _mae([e for r in runs for e in r.errors[1:skip]])
-    ma = _mae([e for r in runs for e in r.errors[skip:]])
+    mf = mean_or_nan([e for r in runs for e in r.errors[:skip]])
+    m2 = mean_or_nan([e for r in runs for e in r.errors[1:skip]])
+    ma = mean_or_nan([e for r in runs for e in r.errors[skip:]])
     return {
         'envs': len(runs),
         'success_first': sf,
@@ -411,7 +412,7 @@ def build_report(
     ann = [r for s in results for r in s.pairs['announced']]
     nores = [r for s in results for r in s.pairs['no_reset']]
     costly = [
-        _mae(n.errors[skip:]) >= COSTLY * _mae(a.errors[skip:])
+        mean_or_nan(n.errors[skip:]) >= COSTLY * mean_or_nan(a.errors[skip:])
         for a, n in zip(ann, nores, strict=True)
     ]
     for m in DETECTORS:

@@ -128,3 +128,8 @@ class Table:
         cols = ''.join(f'{c:>{self._width}s}' for c in cells)
         print(f'{name:{NAME_WIDTH}s}{cols}', file=self._out)
         self._out.flush()
+
+
+def goal(value: float, met: bool, **bounds: JsonValue) -> dict[str, JsonValue]:
+    """An acceptance target of a report: the value measured, its bounds, whether it is met."""
+    return {'value': value, **bounds, 'met': met}

@@ -65,7 +65,7 @@ from trendid_ros.evaluation.experiment import (
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
 from trendid_ros.evaluation.harness import Harness
-from trendid_ros.evaluation.report import JsonValue, machine_info, plain
+from trendid_ros.evaluation.report import JsonValue, goal, machine_info, plain
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""
@@ -180,27 +180,17 @@ def build_report(
     ft_change, ft_std = _mean([r.finetune_train_mae_change_g for r in results])
     t, nt, hs = methods['trend'], methods['no_trend'], methods['hindsight_trend']
     cl_gain = rates['trend'][0] - rates['no_trend'][0]
-    targets = {
-        'trend_mae_over_hindsight': {
-            'value': t['mae_g'] / hs['mae_g'],
-            'at_most': 1.15,
-            'met': t['mae_g'] <= 1.15 * hs['mae_g'],
-        },
-        'trend_mae_over_no_trend': {
-            'value': t['mae_g'] / nt['mae_g'],
-            'at_most': 0.6,
-            'met': t['mae_g'] <= 0.6 * nt['mae_g'],
-        },
-        'trend_coverage90': {
-            'value': t['coverage90'],
-            'within': [0.85, 0.95],
-            'met': 0.85 <= t['coverage90'] <= 0.95,
-        },
-        'closed_loop_trend_minus_no_trend': {
-            'value': cl_gain,
-            'at_least': 0.2,
-            'met': cl_gain >= 0.2,
-        },
+    targets: dict[str, JsonValue] = {
+        'trend_mae_over_hindsight': goal(
+            t['mae_g'] / hs['mae_g'], t['mae_g'] <= 1.15 * hs['mae_g'], at_most=1.15
+        ),
+        'trend_mae_over_no_trend': goal(
+            t['mae_g'] / nt['mae_g'], t['mae_g'] <= 0.6 * nt['mae_g'], at_most=0.6
+        ),
+        'trend_coverage90': goal(
+            t['coverage90'], 0.85 <= t['coverage90'] <= 0.95, within=[0.85, 0.95]
+        ),
+        'closed_loop_trend_minus_no_trend': goal(cl_gain, cl_gain >= 0.2, at_least=0.2),
     }
     for name in OURS:
         targets.update(competitor_targets(name, methods, closed))
@@ -296,34 +286,15 @@ def competitor_targets(
     best = max(COMPETITORS, key=lambda c: closed[c]['success_rate'])
     gap = cl['success_rate'] - closed[best]['success_rate']
     give = cl['giveaway_g'] - closed[best]['giveaway_g']
+    key = f'{name}_vs_competitors'
     return {
-        f'{name}_vs_competitors.mae_over_best': {
-            'value': m['mae_g'] / mae,
-            'at_most': 0.9,
-            'met': m['mae_g'] <= 0.9 * mae,
-        },
-        f'{name}_vs_competitors.nll_minus_best': {
-            'value': m['nll'] - nll,
-            'below': 0.0,
-            'met': m['nll'] < nll,
-        },
-        f'{name}_vs_competitors.coverage90': {
-            'value': m['coverage90'],
-            'within': [0.85, 0.95],
-            'met': 0.85 <= m['coverage90'] <= 0.95,
-        },
-        f'{name}_vs_competitors.success_minus_best': {
-            'value': gap,
-            'at_least': 0.05,
-            'best': best,
-            'met': gap >= 0.05,
-        },
-        f'{name}_vs_competitors.giveaway_minus_best': {
-            'value': give,
-            'at_most': 0.0,
-            'best': best,
-            'met': give <= 0.0,
-        },
+        f'{key}.mae_over_best': goal(m['mae_g'] / mae, m['mae_g'] <= 0.9 * mae, at_most=0.9),
+        f'{key}.nll_minus_best': goal(m['nll'] - nll, m['nll'] < nll, below=0.0),
+        f'{key}.coverage90': goal(
+            m['coverage90'], 0.85 <= m['coverage90'] <= 0.95, within=[0.85, 0.95]
+        ),
+        f'{key}.success_minus_best': goal(gap, gap >= 0.05, at_least=0.05, best=best),
+        f'{key}.giveaway_minus_best': goal(give, give <= 0.0, at_most=0.0, best=best),
     }
 
 

@@ -45,10 +45,8 @@ from trendid_ros.core.session import Session
 from trendid_ros.core.sim import GRIPPERS, GripperSpec
 from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
 from trendid_ros.evaluation.competitors import (
-    ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
-    GainConfig,
     PopulationTrendAdapter,
 )
 from trendid_ros.evaluation.config import EvalConfig
@@ -56,7 +54,7 @@ from trendid_ros.evaluation.experiment import mae_by_depth
 from trendid_ros.evaluation.harness import Fold, Harness, Split
 from trendid_ros.evaluation.prequential import MethodFactory, Predictions, run_prequential
 from trendid_ros.evaluation.report import JsonValue, machine_info
-from trendid_ros.evaluation.tuning import pick_context, pick_gains
+from trendid_ros.evaluation.tuning import Picked, pick_context, pick_gains
 
 SEED_METHODS = ('trend', 'trend_autotune', 'context_only')
 """Methods of the seed spread: ours and the two strongest competitors of the evaluation."""
@@ -126,15 +124,9 @@ def shape_gripper(grippers: Sequence[GripperSpec] = GRIPPERS) -> GripperSpec:
     )
 
 
-@dataclass(frozen=True)
-class _Picked:
-    gain: dict[str, GainConfig]
-    context: ContextConfig
-
-
 def _pick(
     trend: FeatureCache, base: FeatureCache | None, sessions: Sequence[Session], shots: int
-) -> _Picked:
+) -> Picked:
     """The gain grids (replayed, as `tuning.pick`) and the context window, by inner NLL."""
     bases: dict[str, tuple[MethodFactory, bool]] = {
         'trend_autotune': (lambda _u: PopulationTrendAdapter(trend), True),
@@ -142,11 +134,11 @@ def _pick(
     if base is not None:
         bases['autotune'] = (lambda _u: NoTrendAdapter(base), True)
     gains, _ = pick_gains(bases, sessions, shots, trend.model.config.time_unit_s)
-    return _Picked(gains, pick_context(trend, sessions, shots)[0])
+    return Picked(gains, context=pick_context(trend, sessions, shots)[0])
 
 
 def _factories(
-    cfg: EvalConfig, trend: FeatureCache, base: FeatureCache | None, picked: _Picked
+    cfg: EvalConfig, trend: FeatureCache, base: FeatureCache | None, picked: Picked
 ) -> dict[str, MethodFactory]:
     unit = trend.model.config.time_unit_s
     out: dict[str, MethodFactory] = {
@@ -164,7 +156,7 @@ def _factories(
     return out
 
 
-def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> _Picked:
+def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> Picked:
     """Grids picked on an inner split of the training sessions (`Fold.inner`)."""
     model, base, _, held = fold.inner(tc, cfg.tune_unseen, with_base)
     return _pick(
