@@ -11,9 +11,7 @@ from test_eval_protocol import label_leaks
 
 from trendid_ros.core.model import TrainConfig, select_and_train
 from trendid_ros.core.model.estimation import EstimatorConfig
-from trendid_ros.core.model.gain import GainConfig
 from trendid_ros.core.model.grasp_model import GraspModel
-from trendid_ros.core.model.joint import TrendGainConfig
 from trendid_ros.core.model.trend_tracker import TrackerConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, generate_dataset
@@ -25,11 +23,13 @@ from trendid_ros.evaluation.adapters import (
     NoTrendAdapter,
     TrendAdapter,
     TrendGainAdapter,
+    TrendGainConfig,
 )
 from trendid_ros.evaluation.competitors import (
     ContextConfig,
     ContextOnlyAdapter,
     GainAdapter,
+    GainConfig,
     PopulationTrendAdapter,
     RlsAffineAdapter,
     RlsConfig,

@@ -49,7 +49,7 @@ import numpy as np
 
 from trendid_ros.core.metrics import FloatArray, Scores, mean_std
 from trendid_ros.core.policy import choose_depth
-from trendid_ros.core.sim import LATENT_NAMES, generate_dataset
+from trendid_ros.core.sim import LATENT_NAMES
 from trendid_ros.evaluation.closed_loop import Chooser
 from trendid_ros.evaluation.config import EvalConfig
 from trendid_ros.evaluation.experiment import (
@@ -64,8 +64,8 @@ from trendid_ros.evaluation.experiment import (
     print_summary,
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
-from trendid_ros.evaluation.report import JsonValue, machine_info, plain
-from trendid_ros.evaluation.splits import make_splits
+from trendid_ros.evaluation.harness import Harness
+from trendid_ros.evaluation.report import JsonValue, goal, machine_info, plain
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""
@@ -180,27 +180,17 @@ def build_report(
     ft_change, ft_std = _mean([r.finetune_train_mae_change_g for r in results])
     t, nt, hs = methods['trend'], methods['no_trend'], methods['hindsight_trend']
     cl_gain = rates['trend'][0] - rates['no_trend'][0]
-    targets = {
-        'trend_mae_over_hindsight': {
-            'value': t['mae_g'] / hs['mae_g'],
-            'at_most': 1.15,
-            'met': t['mae_g'] <= 1.15 * hs['mae_g'],
-        },
-        'trend_mae_over_no_trend': {
-            'value': t['mae_g'] / nt['mae_g'],
-            'at_most': 0.6,
-            'met': t['mae_g'] <= 0.6 * nt['mae_g'],
-        },
-        'trend_coverage90': {
-            'value': t['coverage90'],
-            'within': [0.85, 0.95],
-            'met': 0.85 <= t['coverage90'] <= 0.95,
-        },
-        'closed_loop_trend_minus_no_trend': {
-            'value': cl_gain,
-            'at_least': 0.2,
-            'met': cl_gain >= 0.2,
-        },
+    targets: dict[str, JsonValue] = {
+        'trend_mae_over_hindsight': goal(
+            t['mae_g'] / hs['mae_g'], t['mae_g'] <= 1.15 * hs['mae_g'], at_most=1.15
+        ),
+        'trend_mae_over_no_trend': goal(
+            t['mae_g'] / nt['mae_g'], t['mae_g'] <= 0.6 * nt['mae_g'], at_most=0.6
+        ),
+        'trend_coverage90': goal(
+            t['coverage90'], 0.85 <= t['coverage90'] <= 0.95, within=[0.85, 0.95]
+        ),
+        'closed_loop_trend_minus_no_trend': goal(cl_gain, cl_gain >= 0.2, at_least=0.2),
     }
     for name in OURS:
         targets.update(competitor_targets(name, methods, closed))
@@ -296,34 +286,15 @@ def competitor_targets(
     best = max(COMPETITORS, key=lambda c: closed[c]['success_rate'])
     gap = cl['success_rate'] - closed[best]['success_rate']
     give = cl['giveaway_g'] - closed[best]['giveaway_g']
+    key = f'{name}_vs_competitors'
     return {
-        f'{name}_vs_competitors.mae_over_best': {
-            'value': m['mae_g'] / mae,
-            'at_most': 0.9,
-            'met': m['mae_g'] <= 0.9 * mae,
-        },
-        f'{name}_vs_competitors.nll_minus_best': {
-            'value': m['nll'] - nll,
-            'below': 0.0,
-            'met': m['nll'] < nll,
-        },
-        f'{name}_vs_competitors.coverage90': {
-            'value': m['coverage90'],
-            'within': [0.85, 0.95],
-            'met': 0.85 <= m['coverage90'] <= 0.95,
-        },
-        f'{name}_vs_competitors.success_minus_best': {
-            'value': gap,
-            'at_least': 0.05,
-            'best': best,
-            'met': gap >= 0.05,
-        },
-        f'{name}_vs_competitors.giveaway_minus_best': {
-            'value': give,
-            'at_most': 0.0,
-            'best': best,
-            'met': give <= 0.0,
-        },
+        f'{key}.mae_over_best': goal(m['mae_g'] / mae, m['mae_g'] <= 0.9 * mae, at_most=0.9),
+        f'{key}.nll_minus_best': goal(m['nll'] - nll, m['nll'] < nll, below=0.0),
+        f'{key}.coverage90': goal(
+            m['coverage90'], 0.85 <= m['coverage90'] <= 0.95, within=[0.85, 0.95]
+        ),
+        f'{key}.success_minus_best': goal(gap, gap >= 0.05, at_least=0.05, best=best),
+        f'{key}.giveaway_minus_best': goal(give, give <= 0.0, at_most=0.0, best=best),
     }
 
 
@@ -360,16 +331,21 @@ def write_figures(cfg: EvalConfig, results: Sequence[SplitResult], folder: Path)
 
 
 def run_evaluation(
-    cfg: EvalConfig, out: TextIO, figures: Path | None = None, progress: bool = False
+    cfg: EvalConfig,
+    out: TextIO,
+    figures: Path | None = None,
+    progress: bool = False,
+    harness: Harness | None = None,
 ) -> dict[str, JsonValue]:
     """Run every split, print each split's table and the summary, return the report."""
     start = time.perf_counter()
-    data = generate_dataset(cfg.sim)
-    splits = make_splits(len(data), cfg.unseen_per_split, cfg.splits, cfg.seed)
-    n_train = len(data) - cfg.unseen_per_split
+    harness = harness or Harness(progress=progress)
+    folds = harness.splits(cfg)
+    n_data = len(harness.dataset(cfg.sim))
+    n_train = n_data - cfg.unseen_per_split
     print(
-        f'trendid evaluate: {len(data)} sessions x {cfg.sim.grasps_per_session} grasps, '
-        f'{len(splits)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
+        f'trendid evaluate: {n_data} sessions x {cfg.sim.grasps_per_session} grasps, '
+        f'{len(folds)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
         f'M = {cfg.shots}, sweep {list(cfg.sweep)}, closed loop target '
         f'{cfg.target:g} +- {cfg.tolerance:g} g, physics {cfg.sim.physics_variant} '
         f'({time.perf_counter() - start:.1f} s)',
@@ -380,8 +356,8 @@ def run_evaluation(
         print(SMOKE_NOTE, file=out, flush=True)
     choose = max_in_tolerance(cfg.target, cfg.tolerance)
     results = []
-    for split in splits:
-        result = SplitRunner(cfg, data, split, choose, out, progress).run()
+    for fold in folds:
+        result = SplitRunner(cfg, fold, choose, out).run()
         results.append(result)
         print_split(result, cfg.shots, out)
     print_summary(results, cfg.shots, out)
