@@ -27,6 +27,9 @@ setup(
         'rosbags>=0.11',
         'matplotlib>=3.7',
         'tqdm>=4.60',
+        # The granular-physics world (trendid_ros/core/world/, docs/WORLD.md).
+        'mujoco==4.2.0',
+        'PyYAML>=6',
     ],
     extras_require={
         # Off a ROS install: rclpy, Fast DDS and the standard messages from PyPI wheels.

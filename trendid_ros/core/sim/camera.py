@@ -11,13 +11,46 @@ surface slope |grad H| exceeds ``invalid_slope`` (shadowed edges).
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from trendid_ros.core.session import FloatArray, ImageArray
-from trendid_ros.core.sim.config import SimConfig
 
 
-def depth_image(height_mm: FloatArray, cfg: SimConfig, rng: np.random.Generator) -> ImageArray:
+class DepthCamera(Protocol):
+    """The camera settings the noise model reads (`SimConfig` and the MuJoCo world's camera)."""
+
+    @property
+    def camera_height_mm(self) -> float:
+        """Camera to floor, mm."""
+
+    @property
+    def depth_noise_mm(self) -> float:
+        """Depth noise std at 400 mm, mm."""
+
+    @property
+    def depth_quantum_mm(self) -> float:
+        """Depth quantisation step, mm (0: none)."""
+
+    @property
+    def mm_per_px(self) -> float:
+        """Pixel size at the tray, mm."""
+
+    @property
+    def invalid_slope(self) -> float:
+        """Slope above which a pixel may be shadowed."""
+
+    @property
+    def invalid_fraction(self) -> float:
+        """Random dropout probability."""
+
+    @property
+    def invalid_slope_prob(self) -> float:
+        """Dropout probability at steep slopes."""
+
+
+def depth_image(height_mm: FloatArray, cfg: DepthCamera, rng: np.random.Generator) -> ImageArray:
     """Camera image (H, W) float32 mm of a height window (module docstring model)."""
     z = cfg.camera_height_mm - height_mm
     d = z + cfg.depth_noise_mm * (z / 400.0) ** 2 * rng.standard_normal(z.shape)

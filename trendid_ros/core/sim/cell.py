@@ -17,6 +17,7 @@ import datetime as dt
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import FloatArray, ImageArray
 from trendid_ros.core.sim.camera import depth_image
 from trendid_ros.core.sim.config import Condition, SimConfig
@@ -87,6 +88,11 @@ class SimCell:
         self._started = False
         self._window: tuple[slice, slice] | None = None
         self._height: FloatArray = np.zeros((cfg.image_px, cfg.image_px))
+
+    @property
+    def calibration(self) -> CellCalibration:
+        """The factory's cell calibration (`SimConfig.calibration`)."""
+        return self.cfg.calibration(self.factory)
 
     def latent(self) -> FloatArray:
         """(3,) true latent state now (moisture, packing, particle_mm); evaluation only."""
