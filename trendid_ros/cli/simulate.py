@@ -1,4 +1,10 @@
-"""`trendid simulate`: simulate cell sessions and write one rosbag2 MCAP bag per session."""
+"""`trendid simulate`: simulate cell sessions and write one rosbag2 MCAP bag per session.
+
+Without ``--world`` the closed-form simulator (`core/sim`); with ``--world FILE`` the MuJoCo
+granular cell that world file describes (`core/world`, docs/WORLD.md), sessions run in
+``--jobs`` processes and cached under ``--cache`` (``--sessions``, ``--grasps``, ``--seed``
+then override the world file's ``session`` section).
+"""
 
 from __future__ import annotations
 
@@ -17,6 +23,12 @@ from trendid_ros.core.sim import (
     run_session,
     session_plans,
 )
+from trendid_ros.core.world import (
+    WorldFileError,
+    iter_world_sessions,
+    load_world,
+    world_session_plans,
+)
 
 HELP = 'simulate cell sessions of the synthetic SCARA cell and write one bag per session'
 
@@ -31,23 +43,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--sessions',
         type=int,
-        default=_DEFAULTS.sessions_per_material,
+        default=None,
         metavar='N',
-        help='sessions (dates) per material (default %(default)s)',
+        help=f'sessions (dates) per material (default {_DEFAULTS.sessions_per_material}, or '
+        "the world file's)",
     )
     parser.add_argument(
         '--grasps',
         type=int,
-        default=_DEFAULTS.grasps_per_session,
+        default=None,
         metavar='N',
-        help='labelled grasps per session (default %(default)s)',
+        help=f'labelled grasps per session (default {_DEFAULTS.grasps_per_session}, or the '
+        "world file's)",
     )
     parser.add_argument(
         '--seed',
         type=int,
-        default=_DEFAULTS.seed,
+        default=None,
         metavar='N',
-        help='master seed (default %(default)s)',
+        help=f"master seed (default {_DEFAULTS.seed}, or the world file's)",
     )
     parser.add_argument(
         '--materials',
@@ -78,16 +92,76 @@ def configure(parser: argparse.ArgumentParser) -> None:
         'not describe exactly: rounded jaws, compaction, depth from the highest point)',
     )
 
+    parser.add_argument(
+        '--world',
+        type=Path,
+        metavar='FILE',
+        help='simulate the MuJoCo granular cell of this world file (docs/WORLD.md) instead of '
+        'the closed-form simulator; --materials, --factories, --image-size and '
+        "--physics-variant are then the world file's",
+    )
+    parser.add_argument(
+        '--jobs',
+        type=int,
+        default=1,
+        metavar='N',
+        help='with --world: sessions simulated in N processes at once (default 1)',
+    )
+    parser.add_argument(
+        '--cache',
+        type=Path,
+        metavar='DIR',
+        help='with --world: keep each simulated session under DIR (keyed by the world file '
+        'and seed) and reuse it on the next run',
+    )
+
+
+def _run_world(args: argparse.Namespace) -> int:
+    """`trendid simulate --world FILE`."""
+    if args.jobs < 1:
+        raise CliError('--jobs must be >= 1')
+    with refused(WorldFileError):
+        world = load_world(args.world)
+        changes = {
+            key: value
+            for key, value in (
+                ('sessions_per_material', args.sessions),
+                ('grasps_per_session', args.grasps),
+                ('seed', args.seed),
+            )
+            if value is not None
+        }
+        world = world.with_session(**changes)
+    plans = world_session_plans(world)
+    existing = [str(args.out / p.name) for p in plans if (args.out / p.name).exists()]
+    if existing:
+        raise CliError(f'bags exist already: {", ".join(existing)}')
+    sessions = iter_world_sessions(world, plans, args.jobs, args.cache)
+    with failed(BagError):
+        for session in tqdm(sessions, total=len(plans), desc='simulate', unit='session'):
+            write_session(session, args.out)
+    print(
+        f'wrote {len(plans)} bags of {world.session.grasps_per_session} grasps of world '
+        f'{world.name} ({args.world}) to {args.out}'
+    )
+    return 0
+
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid simulate`: plan, simulate and write each session with a progress bar."""
+    if args.world is not None:
+        return _run_world(args)
     with refused(SimConfigError):
         cfg = SimConfig(
-            seed=args.seed,
+            seed=_DEFAULTS.seed if args.seed is None else args.seed,
             n_factories=args.factories,
             materials=tuple(args.materials),
-            sessions_per_material=args.sessions,
-            grasps_per_session=args.grasps,
+            sessions_per_material=(
+                _DEFAULTS.sessions_per_material if args.sessions is None else args.sessions
+            ),
+            grasps_per_session=(
+                _DEFAULTS.grasps_per_session if args.grasps is None else args.grasps
+            ),
             image_px=args.image_size,
             physics_variant=args.physics_variant,
         )

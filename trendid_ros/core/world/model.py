@@ -111,7 +111,7 @@ def model_xml(
     s = world.solver
     px, py = (v * MM / 2.0 for v in world.patch.size_mm)
     wall = world.patch.wall_mm * MM / 2.0
-    t = 0.002
+    t = 0.02  # thick: a falling piece moves up to ~9 mm a step and must not tunnel
     walls = ''.join(
         f'<geom type="box" pos="{_v(*pos, wall)}" size="{_v(*size, wall)}" group="{WALL_GROUP}"/>'
         for pos, size in (
