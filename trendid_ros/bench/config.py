@@ -59,6 +59,12 @@ class BenchConfig:
     """Grasp cycles per second of each cell in the fleet runs."""
     fleet_seconds: float = 60.0
     """Drive of each fleet run, s (after every cell answered its first image)."""
+    world_file: str = ''
+    """World file of the MuJoCo cost row (bench/world.py; '': config/worlds/default.yaml)."""
+    world_grasps: int = 12
+    """Timed grasps of the MuJoCo world (after an untimed pour)."""
+    sim_grasps: int = 300
+    """Timed grasps of the closed-form simulator in the same row."""
 
     def __post_init__(self) -> None:
         counts = (
@@ -73,6 +79,8 @@ class BenchConfig:
             self.finetune_sessions,
             self.finetune_max_steps,
             self.replay_loops,
+            self.world_grasps,
+            self.sim_grasps,
         )
         if min(counts) < 1 or self.decision_warmup < 0 or self.fleet_cells < 1:
             raise ValueError('bench sizes and repetitions must be >= 1 (warm-up >= 0)')
@@ -99,4 +107,6 @@ class BenchConfig:
             replay_loops=1,
             fleet_cells=3,
             fleet_seconds=5.0,
+            world_grasps=2,
+            sim_grasps=20,
         )

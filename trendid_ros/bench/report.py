@@ -8,7 +8,8 @@ baselines timed in the same run: decision p99 <= 1.3x the plain batched pass's, 
 the gain filter and to the warm-started fine-tune are reported (``update.gain_ratio_p99``,
 ``update.warm_finetune_ratio_p99``), not targets. Issue 14: N cells in one
 fleet_host use <= 1.5x the memory of one, and one cell's decision p99 among them <= 2x its
-p99 alone.
+p99 alone. Issue 27: a MuJoCo world grasp <= 1.5 s on one core, re-settle included, and the
+20 x 45 data set in <= 20 min on 2 cores (estimated from the measured grasp).
 """
 
 from __future__ import annotations
@@ -92,6 +93,20 @@ TARGETS = (
     Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
     Target('fleet RSS N cells / 1 cell', _key('fleet', 'rss_ratio'), '<=', _const(1.5), 'x'),
     Target('fleet cell p99 among N / alone', _key('fleet', 'p99_ratio'), '<=', _const(2.0), 'x'),
+    Target(
+        'world grasp CPU (MuJoCo, re-settle incl.)',
+        _key('world', 'grasp_cpu_s'),
+        '<=',
+        _const(1.5),
+        's',
+    ),
+    Target(
+        'world 20 x 45 data set on 2 cores (est.)',
+        _key('world', 'dataset_min_2_cores'),
+        '<=',
+        _const(20.0),
+        'min',
+    ),
 )
 """The targets, in table order."""
 

@@ -2,9 +2,10 @@
 
 Order: machine facts; training (its model serves the rest, saved and loaded as the node
 loads it); decision latency; online update; bag replay through the live node and the node's
-memory; several cells in one ``fleet_host`` (memory, one cell's latency); the checks against
-the targets. The replayed bag is ``bag``, or one unseen simulated 45-grasp session written
-with the cell's timing. ``model`` (``trendid bench --model``): the checkpoint the decision and
+memory; several cells in one ``fleet_host`` (memory, one cell's latency); the MuJoCo world's
+cost per grasp beside the closed-form simulator's (bench/world.py); the checks against the
+targets. The replayed bag is ``bag``, or one unseen simulated 45-grasp session written with
+the cell's timing. ``model`` (``trendid bench --model``): the checkpoint the decision and
 update rows time instead of the trained one (the fine-tune baselines' no-trend base is then
 trained over it); training, replay and the fleet keep the trained one (``models`` in the
 report says which served what).
@@ -27,6 +28,7 @@ from trendid_ros.bench.replay_speed import bench_replay
 from trendid_ros.bench.report import Report, checks
 from trendid_ros.bench.train import bench_train
 from trendid_ros.bench.update import bench_update
+from trendid_ros.bench.world import bench_world
 from trendid_ros.core.machine import load_average
 from trendid_ros.core.model.grasp_model import GraspModel
 
@@ -71,6 +73,9 @@ def run_bench(
         log(f'fleet: 1, then {cfg.fleet_cells} cells in one fleet_host, {cfg.fleet_rate_hz:g} Hz')
         report['fleet'] = bench_fleet(model_path, sessions, cfg, work)
         log(f'  RSS x{report["fleet"]["rss_ratio"]:.2f}, p99 x{report["fleet"]["p99_ratio"]:.2f}')
+    log(f'world: {cfg.world_grasps} MuJoCo grasps beside {cfg.sim_grasps} closed-form ones')
+    report['world'] = world = bench_world(cfg)
+    log(f'  {world["grasp_wall_s"]:.2f} s a grasp ({world["grasp_cpu_s"]:.2f} s CPU)')
     report['machine']['load_average_end'] = load_average()
     report['machine']['bench_seconds'] = time.perf_counter() - start
     report['checks'] = checks(report)

@@ -29,6 +29,7 @@ SUBCOMMANDS = (
     'report',
     'bench',
     'demo',
+    'world-check',
 )
 
 

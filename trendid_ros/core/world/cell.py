@@ -108,6 +108,8 @@ class GraspOutcome:
     """MuJoCo warnings raised during the grasp (instability, contact buffer, ...)."""
     max_speed_m_s: float
     """Largest piece speed during the grasp, m/s."""
+    max_penetration_mm: float
+    """Deepest contact penetration during the grasp, mm."""
 
 
 Recorder = Callable[[str, 'WorldCell'], None]
@@ -411,10 +413,13 @@ class WorldCell:
         self._set('finger_right', g.stroke_mm * MM)
         mujoco.mj_forward(self.model, d)
         vmax = 0.0
+        pen = 0.0
 
         def step() -> None:
-            nonlocal vmax
+            nonlocal vmax, pen
             mujoco.mj_step(self.model, d)
+            if d.ncon:
+                pen = max(pen, -float(d.contact.dist[: d.ncon].min()))
             v = d.qvel[self._vadr[:, None] + np.arange(3)]
             vmax = max(vmax, float(np.sqrt((v * v).sum(axis=1)).max()))
 
@@ -461,6 +466,7 @@ class WorldCell:
             ejected=self.ejected(),
             warnings=warn,
             max_speed_m_s=vmax,
+            max_penetration_mm=pen / MM,
         )
 
     def relayer(self, held: list[int]) -> None:
