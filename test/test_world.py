@@ -6,6 +6,7 @@ this file cheap; the world's own figures are `trendid world-check`'s (docs/WORLD
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,8 @@ import pytest
 
 from helpers import REPO
 from trendid_ros.bagio import read_session
+from trendid_ros.bench.config import BenchConfig
+from trendid_ros.bench.world import bench_world
 from trendid_ros.cli.main import main
 from trendid_ros.core.cell_protocol import GraspCell
 from trendid_ros.core.sim import SimCell, SimConfig
@@ -152,3 +155,25 @@ def test_pieces_thrown_out_are_laid_back(tiny_cell: WorldCell) -> None:
         tiny_cell.grasp(depth)
         assert tiny_cell.ejected() == 0  # the feeder's refill lays held and thrown pieces back
         assert tiny_cell.last is not None and tiny_cell.last.warnings == 0
+
+
+def test_world_check_reports_its_figures_and_draws_a_grasp(tmp_path: Path) -> None:
+    out, png = tmp_path / 'check.json', tmp_path / 'grasp.png'
+    args = ['world-check', '--world', str(TINY), '--out', str(out), '--quick']
+    assert main([*args, '--picture', str(png)]) == 0
+    report = json.loads(out.read_text())
+    (cell,) = report['cells']
+    assert [d['depth_mm'] for d in cell['depths']] == [3.0, 10.0]
+    assert all(len(d['held_g']) == 2 for d in cell['depths'])
+    assert cell['bulk_density_g_cm3'] > 0 and cell['noise_floor_g'] >= 0
+    assert cell['warnings'] == 0 and report['warnings'] == 0
+    (heap,) = report['repose']
+    assert heap['heap_height_mm'] > 0 and heap['ejected'] == 0
+    assert png.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_the_bench_times_a_world_grasp_beside_a_closed_form_one() -> None:
+    row = bench_world(BenchConfig(world_file=str(TINY), world_grasps=2, sim_grasps=3))
+    assert row['grasps'] == 2 and row['pieces'] > 0
+    assert row['grasp_cpu_s'] > 0 and row['sim_grasp_cpu_ms'] > 0
+    assert row['dataset_min_2_cores'] > 0

@@ -348,8 +348,14 @@ class WorldCell:
         for _ in range(steps):
             mujoco.mj_step(self.model, self.data)
 
-    def _lay(self, ids: list[int] | np.ndarray, z0_mm: float, rng: np.random.Generator) -> None:
-        """Place pieces lying flat on a jittered grid over the patch from z0_mm upward."""
+    def _lay(
+        self,
+        ids: list[int] | np.ndarray,
+        z0_mm: float,
+        rng: np.random.Generator,
+        area_mm: tuple[float, float] | None = None,
+    ) -> None:
+        """Place pieces on a jittered lattice over the patch (or a centred ``area_mm``)."""
         ids = np.asarray(ids, dtype=np.int64)
         if not len(ids):
             return
@@ -358,7 +364,7 @@ class WorldCell:
         r_max = float(self.pieces.bounding_radius_m()[ids].max() / MM)
         short = float(self.pieces.size_m[ids, :2].min(axis=1).max() / MM)
         pitch = 2.0 * short + 2.4 + 0.25 * (r_max - short)
-        px, py = self.world.patch.size_mm
+        px, py = area_mm or self.world.patch.size_mm
         nx = max(1, int(px // pitch))
         ny = max(1, int(py // pitch))
         per_layer = nx * ny
@@ -382,6 +388,22 @@ class WorldCell:
         self._park()
         self._lay(np.arange(len(self.pieces)), 0.0, rng)
         mujoco.mj_forward(self.model, self.data)
+        self._run(self._steps(self.world.patch.pour_s))
+
+    def pour_heap(self, column_mm: float, rng: np.random.Generator, layers: int = 3) -> None:
+        """Pour every piece through a centred column_mm square (a heap, not a patch).
+
+        ``layers`` lattice layers at a time, each batch settled for at least 0.2 s.
+        """
+        self._park()
+        ids = np.arange(len(self.pieces))
+        pitch = 2.0 * float(self.pieces.size_m[:, :2].min(axis=1).max() / MM) + 2.4
+        batch = max(1, int(column_mm // pitch) ** 2 * layers)
+        for start in range(0, len(ids), batch):
+            top = self.pile_top_mm() if start else 0.0
+            self._lay(ids[start : start + batch], top, rng, (column_mm, column_mm))
+            mujoco.mj_forward(self.model, self.data)
+            self._run(self._steps(max(self.world.patch.settle_s, 0.2)))
         self._run(self._steps(self.world.patch.pour_s))
 
     def ejected(self) -> int:

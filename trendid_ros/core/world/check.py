@@ -18,6 +18,8 @@ For each factory x material of a world, one cell (seed ``seed``) is poured and m
   out of the patch, MuJoCo warnings over every grasp;
 - **target mid-range**: the depth where E[w] crosses the target (linear interpolation) as a
   fraction of [depth_min_mm, depth_max_mm]; mid-range is 0.25..0.75;
+- **angle of repose** of a heap poured through a column (`angle_of_repose`), against the
+  material's stated value;
 - **cost**: CPU and wall seconds per grasp (the session's grasps, re-settle included).
 """
 
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import mujoco
@@ -92,6 +94,45 @@ def _perturbed(cell: WorldCell, cfg: CheckConfig, rng: np.random.Generator) -> N
         q[a : a + 2] += rng.normal(0.0, cfg.pour_jitter_mm * 1e-3, size=2)
     mujoco.mj_forward(cell.model, cell.data)
     cell._run(cfg.settle_steps)
+
+
+def angle_of_repose(world: WorldConfig, material: str, seed: int) -> dict[str, Any]:
+    """The angle of repose of a heap of the material's patch pieces, degrees.
+
+    The patch's pieces are poured through a centred 24 mm column onto a floor 3x as wide
+    (walls far away; the moisture a session of seed ``seed`` starts with), the heap ray-cast on a
+    1 mm grid, its height h(r) averaged in 1 mm rings around the column's axis, and the angle is
+    atan of minus the slope of a line fitted to the flank where 0.2 h_max < h(r) < 0.8 h_max.
+    """
+    px, py = world.patch.size_mm
+    wide = replace(
+        world,
+        patch=replace(world.patch, size_mm=(3 * px, 3 * py), layer_mm=world.patch.layer_mm / 9.0),
+        session=replace(world.session, depth_min_mm=0.0, depth_max_mm=world.patch.layer_mm / 18),
+    )
+    cell = WorldCell(wide, wide.factories[0], material, seed)
+    cell.pour_heap(24.0, np.random.default_rng([seed, 11]))
+    n = int(3 * px)
+    h = np.nan_to_num(cell.height_mm(n, n, 3 * px / n), nan=0.0)
+    yy, xx = np.indices(h.shape)
+    r = np.hypot(yy + 0.5 - n / 2, xx + 0.5 - n / 2) * (3 * px / n)
+    ring = np.round(r).astype(int)
+    prof = np.bincount(ring.ravel(), h.ravel()) / np.maximum(np.bincount(ring.ravel()), 1)
+    hmax = float(prof[:3].max())
+    flank = np.flatnonzero((prof > 0.2 * hmax) & (prof < 0.8 * hmax))
+    if len(flank) < 2:
+        angle = float('nan')
+    else:
+        slope = float(np.polyfit(flank.astype(float), prof[flank], 1)[0])
+        angle = float(np.degrees(np.arctan(-slope)))
+    return {
+        'material': material,
+        'repose_deg': angle,
+        'stated_repose_deg': world.material(material).repose_deg,
+        'heap_height_mm': hmax,
+        'pieces': len(cell.pieces),
+        'ejected': cell.ejected(),
+    }
 
 
 def check_cell(
@@ -204,8 +245,14 @@ def check_world(
                 + f' g, floor {r["noise_floor_g"]:.2f} g, law residual '
                 f'{r["law_residual_over_noise"]:.1f}x, {r["grasp_cpu_s"]:.2f} s CPU a grasp'
             )
+    heaps = []
+    for material in world.materials:
+        log(f'{material}: angle of repose of a poured heap')
+        heaps.append(angle_of_repose(world, material, cfg.seed))
+        log(f'  {heaps[-1]["repose_deg"]:.1f} deg (stated {heaps[-1]["stated_repose_deg"]:g})')
     return {
         'world': world.name,
+        'repose': heaps,
         'world_file': world.source,
         'world_digest': world.digest,
         'config': {
