@@ -24,6 +24,7 @@ from trendid_ros.core.world import (
     WorldCell,
     WorldCellError,
     WorldFileError,
+    iter_world_sessions,
     load_world,
     parse_world,
     run_world_session,
@@ -177,3 +178,15 @@ def test_the_bench_times_a_world_grasp_beside_a_closed_form_one() -> None:
     assert row['grasps'] == 2 and row['pieces'] > 0
     assert row['grasp_cpu_s'] > 0 and row['sim_grasp_cpu_ms'] > 0
     assert row['dataset_min_2_cores'] > 0
+
+
+def test_sessions_in_two_processes_are_the_sessions_run_here() -> None:
+    world = load_world(TINY).with_session(sessions_per_material=2, grasps_per_session=2)
+    here = list(iter_world_sessions(world, jobs=1))
+    there = list(iter_world_sessions(world, jobs=2))
+    assert [s.name for s in here] == [s.name for s in there] and len(here) == 2
+    for a, b in zip(here, there, strict=True):
+        np.testing.assert_array_equal(a.weights_g, b.weights_g)
+        np.testing.assert_array_equal(a.images_mm, b.images_mm)
+    with pytest.raises(WorldFileError, match=r'session\.grasps_per_session: must be >= 1'):
+        world.with_session(grasps_per_session=0)
