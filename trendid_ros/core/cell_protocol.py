@@ -9,7 +9,7 @@ state for evaluation.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import FloatArray, ImageArray
@@ -41,3 +41,11 @@ class GraspCell(Protocol):
     def latent(self) -> FloatArray:
         """The true latent state now (evaluation only)."""
         ...
+
+
+if TYPE_CHECKING:  # mypy checks that both simulated cells satisfy the protocol
+    from trendid_ros.core.sim.cell import SimCell
+    from trendid_ros.core.world.cell import WorldCell
+
+    def _both_are_grasp_cells(a: SimCell, b: WorldCell) -> tuple[GraspCell, GraspCell]:
+        return a, b
