@@ -22,6 +22,7 @@ KEYS = {
     'node': ('rss_mb',),
     'fleet': ('rss_ratio', 'p99_ratio'),
     'machine': ('cores', 'threads'),
+    'world': ('grasp_wall_s', 'grasp_cpu_s', 'sim_grasp_cpu_ms', 'dataset_min_2_cores'),
 }
 
 
@@ -81,7 +82,7 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 12
+    assert len(names) == 14  # 12, and the MuJoCo world's grasp and data set (bench/world.py)
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line
