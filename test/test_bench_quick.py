@@ -23,6 +23,7 @@ KEYS = {
     'fleet': ('rss_ratio', 'p99_ratio'),
     'cli': ('help_s', 'help_cpu_s'),
     'machine': ('cores', 'threads'),
+    'world': ('grasp_wall_s', 'grasp_cpu_s', 'sim_grasp_cpu_ms', 'dataset_min_2_cores'),
 }
 
 
@@ -82,7 +83,8 @@ def test_benchmarks_keep_their_invariants(quick: tuple[dict, str]) -> None:
 def test_table_shows_each_target_with_pass_or_miss(quick: tuple[dict, str]) -> None:
     report, stdout = quick
     names = [c['name'] for c in report['checks']]
-    assert len(names) == 13 and 'trendid --help (slowest command)' in names
+    assert len(names) == 15 and 'trendid --help (slowest command)' in names  # 12, --help,
+    # and the MuJoCo world's grasp and data set (bench/world.py)
     for c in report['checks']:
         line = next(ln for ln in stdout.splitlines() if ln.startswith(c['name']))
         assert line.rstrip().endswith('pass' if c['passed'] else 'MISS'), line

@@ -102,7 +102,9 @@ def test_sim_and_train_defaults_are_the_configs() -> None:
     assert PHYSICS_VARIANTS[0] == sim.physics_variant
     assert tuple(sorted(MATERIALS)) == simulate.MATERIALS
     a = _args(['simulate', '--out', 'x'])
-    assert (a.sessions, a.grasps, a.seed, a.factories, a.image_size) == (
+    assert (a.sessions, a.grasps, a.seed) == (None, None, None)  # DEFAULTS, or a world file's
+    d = simulate.DEFAULTS
+    assert (d['sessions'], d['grasps'], d['seed'], a.factories, a.image_size) == (
         sim.sessions_per_material,
         sim.grasps_per_session,
         sim.seed,

@@ -61,6 +61,12 @@ class BenchConfig:
     """Drive of each fleet run, s (after every cell answered its first image)."""
     help_reps: int = 5
     """Timed runs of each ``trendid [COMMAND] --help`` (bench/cli_help.py)."""
+    world_file: str = ''
+    """World file of the MuJoCo cost row (bench/world.py; '': config/worlds/default.yaml)."""
+    world_grasps: int = 12
+    """Timed grasps of the MuJoCo world (after an untimed pour)."""
+    sim_grasps: int = 300
+    """Timed grasps of the closed-form simulator in the same row."""
 
     def __post_init__(self) -> None:
         counts = (
@@ -76,6 +82,8 @@ class BenchConfig:
             self.finetune_max_steps,
             self.replay_loops,
             self.help_reps,
+            self.world_grasps,
+            self.sim_grasps,
         )
         if min(counts) < 1 or self.decision_warmup < 0 or self.fleet_cells < 1:
             raise ValueError('bench sizes and repetitions must be >= 1 (warm-up >= 0)')
@@ -103,4 +111,6 @@ class BenchConfig:
             fleet_cells=3,
             fleet_seconds=5.0,
             help_reps=1,
+            world_grasps=2,
+            sim_grasps=20,
         )

@@ -32,6 +32,7 @@ SUBCOMMANDS = (
     'report',
     'bench',
     'demo',
+    'world-check',
 )
 
 
