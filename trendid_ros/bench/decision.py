@@ -1,33 +1,11 @@
 """Decision latency: a ``sensor_msgs/Image`` (16UC1) in, the insertion depth out, K candidates.
 
-- node path (``decision.p50_ms``, ``p99_ms``): `NodeInputs.image`, the node's image
-  callback itself, on a real node in this process (`inprocess`): conversion, validity and
-  time checks, `engine.decide` with the node's Trend posterior (after one full unseen
-  session), publishing ``grasp/weight_prediction`` and ``grasp/insertion_depth`` (no
-  subscriber: no DDS transfer), the pairer;
-- engine (``engine_p99_ms``): `engine.decide` alone (F once, one batched G pass over the 2d
-  sigma points x K candidates, the policy);
-- batched floor (``batched_p99_ms``, ``batched_large_p99_ms``): the plain batched pass a
-  practitioner would write, timed in the same run: the same conversion, F once, one G pass
-  (`GraspModel.predict`) over the K depths at the posterior's mean z, the policy; no
-  posterior spread, no numpy head, no node. ``batched_ratio_p99`` = node p99 / its p99;
-  ``large_ratio_p99`` = node p99 on the large image / on the small one (``*_cpu_ratio_p99``:
-  the same ratios of the thread's CPU time, which waits for a busy CPU do not inflate);
-- naive (``naive_p99_ms``): the same conversion and policy with one full model pass (F and
-  G, `reference.predict_per_candidate`, at the posterior's mean z) per candidate depth;
-  ``naive_head_p99_ms``: F once, then one posterior G pass per candidate. Each naive path
-  must agree with the batched pass it replaces (``naive_max_abs_diff_g``).
-
-The node (both sizes), batched (both sizes) and engine paths are timed in `ROUNDS`
-alternating blocks, so that a change of the shared machine's load falls on all alike.
-Images: the probe session's simulated images (the size the sim cell publishes), and the same
-tray regions as a finer camera sees them in a ``large_image`` frame (640 x 480 by default:
-`data.resized`, 480 x 480 at 1 / 7.5 of the scale, edge-padded). Every path computes the
-features of a model that sees footprint volumes (inputs ``volume`` or ``both``) with the
-probe session's cell calibration, at the large frames' scale for the large frames: the node
-(one for each size, in this process, the same warm posterior) gets it as its calibration
-parameters, the others pass it to `GraspModel.features`. Header stamps increase by 1 ms per
-decision after the posterior's last grasp, as the node requires.
+The node's own image callback (`NodeInputs.image`, on an in-process node: `inprocess`), at the
+sim cell's size and in a ``large_image`` frame (`data.resized`), beside `engine.decide` alone,
+the plain batched pass and the naive per-candidate paths (which must agree with it); the node,
+batched and engine paths in `ROUNDS` alternating blocks, so that a change of the machine's
+load falls on all alike. Every path gets the probe session's cell calibration (the large
+frames' at their scale); stamps increase by `STAMP_STEP_S`. Definitions: docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations

@@ -1,24 +1,13 @@
 # mypy: disable-error-code="no-untyped-call"
 """Depth frames from a stock camera driver to ``grasp_weight_node``: how many the node gets.
 
-One row (:class:`Row`): a real ``grasp_weight_node`` process (the given model,
-``image_reliability`` as the row says, its Fast DDS as its environment gives it through
-``rosenv``, or the row's) and a camera process, ``bench/stock_camera.py`` (plain rclpy, no
-project code), started with an environment holding nothing but the discovery range, this
-run's domain id and the row's camera settings (:data:`CAMERA_SETTINGS`). Once matched the
-camera sends 640 x 480 16UC1 frames at the row's rate for ``seconds``; the node's
-``/diagnostics`` count the frames it received (decisions plus rejected images), read before
-and after: ``received / sent`` per row, with the load average around it.
-
-Discovery ``LOCALHOST`` is what tests, CI and the demo run (the node gets the shipped
-loopback profile); ``SUBNET`` is what a plant runs (the node gets stock transports). SUBNET
-rows run only inside a private network namespace holding nothing but ``lo``
-(:func:`private_network`; ``main`` starts one with ``unshare -rn``), so that no packet can
-leave this machine.
-
-The target (:data:`TARGET_FRACTION`): every row with the camera setting INTERFACE.md gives
-first (:data:`DOCUMENTED_CAMERA`) into the node's default QoS delivers >= 99 %.
-``python -m trendid_ros.bench.delivery --model M [--seconds 20] [--out FILE]``.
+One row (:class:`Row`): a real ``grasp_weight_node`` process and a camera process
+(``bench/stock_camera.py``, plain rclpy) with the row's settings (:data:`CAMERA_SETTINGS`);
+``received / sent`` from the node's ``/diagnostics``. SUBNET rows run only inside a private
+network namespace holding nothing but ``lo`` (:func:`private_network`), so that no packet can
+leave this machine. Target: :data:`TARGET_FRACTION` for :data:`DOCUMENTED_CAMERA` into the
+node's default QoS. Rows and figures: docs/BENCHMARKS.md ("Images from a stock camera
+driver"). ``python -m trendid_ros.bench.delivery --model M [--seconds 20] [--out FILE]``.
 """
 
 from __future__ import annotations

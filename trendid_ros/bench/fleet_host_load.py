@@ -1,31 +1,11 @@
 # mypy: disable-error-code="no-untyped-call"
 """Several cells in one ``fleet_host`` process: its memory and one cell's decision latency.
 
-Two runs of a real ``fleet_host`` process (`process.RosProcess`, DDS isolated), the same
-model and the same drive: first 1 cell, then ``fleet_cells`` cells (8 by default). A driver
-in this process runs each cell's grasp cycle at ``fleet_rate_hz`` (2 Hz) for
-``fleet_seconds``: an image (the unseen sessions' images, stamped with the wall clock), and
-on its ``grasp/insertion_depth`` the cycle's executed depth and weight (the session's), so
-every cell's Trend worker updates too. Cells start at random phases (seeded), as
-independent cells would. Figures per run:
-
-- ``rss_mb``: VmRSS of the host after the drive (``peak_rss_mb``: VmHWM);
-- ``p99_ms`` / ``p50_ms``: the measured cell's (``cell1``) decision as the robot sees it:
-  image published to insertion depth received at the driver, over the drive's images (after
-  ``WARMUP`` untimed ones): the node's image callback under the other cells' load (their
-  callbacks and Trend updates share the process and its GIL), plus DDS and the driver (which
-  shares the cores and serves every cell, so the N-cell figure carries more driver load);
-- ``node_p99_ms``: cell1's own figure on ``/diagnostics`` (``decision_ms_p99``: its image
-  callback, in to depth out; its window also holds the warm-up decisions);
-  ``node_p99_median_ms``: the median over the cells of theirs; ``pooled_p99_ms``: the round
-  trip with every cell pooled.
-
-- ``host_cores``: CPU time of the host during the drive / the drive's wall time (cores busy).
-
-Both runs use the host's default executor (``per_cell``: a SingleThreadedExecutor per cell on
-a thread of its own); a third run, ``many_multi``, serves the N cells from one
-MultiThreadedExecutor for comparison. ``fleet.rss_ratio`` = rss(N cells) / rss(1 cell),
-target <= 1.5; ``fleet.p99_ratio`` = p99(cell1 among N) / p99(cell1 alone), target <= 2.
+A real ``fleet_host`` (`process.RosProcess`, DDS isolated) serving 1 cell, then
+``fleet_cells``, then those from one MultiThreadedExecutor (``many_multi``); a driver in this
+process runs every cell's grasp cycle at ``fleet_rate_hz`` for ``fleet_seconds`` from seeded
+random phases. Figures and targets (``fleet.rss_ratio``, ``fleet.p99_ratio``):
+docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations

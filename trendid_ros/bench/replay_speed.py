@@ -1,15 +1,8 @@
 """Bag replay through the live node over DDS, as fast as the grasp cycle allows, and its memory.
 
-A ``grasp_weight_node`` process (`process.RosProcess`, DDS isolated) with the benchmark's
-model; `run_replay` plays the session bag ``replay_loops`` times at rate 0 (each image waits
-for the node's decision, then that cycle's executed depth and weight go out). The first pass
-also warms the node up; every pass is timed, so
-
-    realtime_factor = recorded duration of all passes / replay wall time
-
-(wall time from the node's topics matched to every labelled grasp reported back). Then the
-node's resident memory is read (``node.rss_mb``: VmRSS after the replay; ``peak_rss_mb``:
-VmHWM).
+`run_replay` at rate 0, ``replay_loops`` passes (all timed; the first also warms the node up)
+into a ``grasp_weight_node`` process: ``replay.realtime_factor`` and ``node.rss_mb`` /
+``peak_rss_mb`` (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations

@@ -1,16 +1,10 @@
 """Training time on the paper-sized simulated data (20 sessions x 45 grasps by default).
 
-Times `train_model` (what ``trendid train`` runs) with the default `TrainConfig` except
-``val_frac = 0`` and inputs ``both`` (the default ``auto`` trains several candidates and picks
-one with early stopping: `core.model.selection`): no held-out grasps and no early stopping,
-so the workload is fixed at every grasp for ``stage1_epochs`` stage-1 epochs and
-``stage2_epochs`` (1000) full-batch stage-2 epochs of the widest layout, whatever the data.
-``train_threads`` torch threads; data generation is not timed.
-The sessions are of one factory (f1), so that the model has one training calibration, which
-the node uses until it takes the cell's calibration as parameters (a model trained on
-several factories' volumes has no default and the node would refuse every image).
-``cpu_seconds``: CPU time of this process (all threads) meanwhile, to read ``seconds`` on a
-busy machine by.
+`train_model` with ``val_frac = 0`` and inputs ``both``: no early stopping, so the workload is
+fixed (docs/BENCHMARKS.md). The sessions are of one factory (f1), so that the model has one
+training calibration, which the node uses by default (a model trained on several factories'
+volumes has none and the node would refuse every image). ``cpu_seconds``: this process's CPU
+time meanwhile.
 """
 
 from __future__ import annotations

@@ -1,33 +1,10 @@
 # mypy: disable-error-code="no-untyped-call"
 """Online update after a labelled grasp, beside fine-tuning and a gain filter on the same grasps.
 
-Trend (``update.p50_ms``, ``p99_ms``): `TrendTracker.add` (warm-started, what the node's Trend
-worker calls) timed for every grasp of each unseen 45-grasp session, a fresh tracker per
-session, ``update_repeats`` passes, after one untimed pass over the first session.
-
-Fine-tuning (``finetune_p50_ms``, ``finetune_p99_ms``), after each grasp n of the first
-``finetune_sessions`` sessions: a copy G' of the trained head, with z at the population mean
-(the model without Trend information), takes full-batch Adam steps (lr of `FinetuneConfig`)
-on the same n grasps, minimising the mean of (y - mu')^2 / sigma'^2 + log(2 pi sigma'^2),
-until it fits them as well as the Trend update did. Same error: the same in-sample MAE,
-
-    (1/n) sum_i |w_i - mu'(f_i, a_i)|  <=  (1/n) sum_i |w_i - mu(f_i, z*_i, a_i)|
-
-with z*_i the tracker's MAP states after grasp n, or ``finetune_max_steps`` steps (then the
-time is a lower bound; ``finetune_reached`` is the fraction of updates that got there).
-Every such update starts from the trained G: fine-tuning adapts the network itself, while
-the Trend update carries its warm start in 2d numbers per grasp. (The predictive error of a
-fine-tuned G' against the Trend's is `trendid evaluate`'s ``methods.finetune``.)
-
-Competitors of the same update, timed on the same sessions:
-
-- gain (``gain_p50_ms``, ``gain_p99_ms``): the `autotune` competitors' whole update,
-  `GainFilter.update` (a 2-state Kalman step), ``gain_ratio_p99`` = Trend p99 / its p99;
-- warm-started fine-tune (``warm_finetune_p99_ms``): the fair `finetune` competitor of
-  `trendid evaluate`, `FinetuneAdapter.learn` on the no-trend base model (one G' per session,
-  kept from grasp to grasp; ``warm_finetune`` Adam steps on all grasps so far), for every
-  grasp after the ``shots`` (whose fit is not timed); ``warm_finetune_ratio_p99`` = its p99 /
-  the Trend's.
+Trend (``update.p50_ms``, ``p99_ms``): `TrendTracker.add`, warm-started, per grasp of each
+unseen session (a fresh tracker each); fine-tuning to the same in-sample error
+(``finetune_*``), the gain filter (``gain_*``) and the warm-started fine-tune competitor
+(``warm_finetune_*``) on the same grasps. Definitions: docs/BENCHMARKS.md ("Same error").
 """
 
 from __future__ import annotations

@@ -109,12 +109,6 @@ def _geometry(rows: int, cols: int, cal: CellCalibration) -> _Geometry:
     return _Geometry(box, mask, int(np.count_nonzero(foot)), _patch_box(rows, cols, cal))
 
 
-def surface_reference(heights_mm: FloatArray, cal: CellCalibration) -> float:
-    """s: mean or median of the valid heights of the centre patch (NaN if it has none)."""
-    rows, cols = _patch_box(heights_mm.shape[0], heights_mm.shape[1], cal)
-    return _reference(heights_mm[rows, cols], cal)
-
-
 def _reference(heights_mm: FloatArray, cal: CellCalibration) -> float:
     """Mean or median (``cal.surface_ref``) of the finite values (NaN if there is none)."""
     h = heights_mm.reshape(-1)

@@ -1,35 +1,18 @@
 # mypy: disable-error-code="no-untyped-call"
 """Bag replay into a live ``grasp_weight_node``, with the online metrics of what it predicted.
 
-Messages go out in the bag's log-time order with the recorded timing: message j is sent at
-wall time start + (t_j - t_0) / rate (as fast as possible for rate 0), like ``ros2 bag
-play``; when the replay falls behind (it waited for the node), the rest of the schedule moves
-later, so the recorded gaps between messages are never squeezed. The grasp cycle's order is
-kept whatever the rate: after each image the replayer waits for the node's decision
-(``grasp/weight_prediction`` and ``grasp/insertion_depth``) or for its ``/diagnostics`` to
-count the image as rejected, before it sends the next message, and publishes the image again
-if neither came within ``decision_timeout_s``; after a labelled grasp's weight it waits for
-the node's Trend update (its ``trend/state``, or a rollback counted in its ``/diagnostics``;
-at most ``update_timeout_s``) before the next message, as a cell's grasp cycle does, so every
-decision is made with the Trend of all the grasps before it, whatever the load on the
-machine. With ``loops`` > 1 every later pass over a bag shifts its header stamps by its span
-plus one mean gap between messages, so time never goes backwards for the node. Messages are
-read from the bag as they are played.
-
-Which prediction a grasp is scored with: the replayer pairs what it sends by the node's own
-rule (:class:`~trendid_ros.core.pairing.GraspPairer` fed in send order, the scale's messages
-through :class:`~trendid_ros.core.scale_feed.ScaleFeed` in ``scale_mode``), so a grasp is
-scored with the decision the node made for the image that grasp pairs with, the one the node
-journals, for a camera streaming at any rate as for one frame per cycle. Metrics, for each
-labelled grasp: that prediction at the executed depth (the node's chosen depth when the bag
-has none), linearly interpolated between its K candidates, against the recorded weight: MAE,
-Gaussian NLL and 90% coverage (:mod:`trendid_ros.core.metrics`). Grasps seen = the increase
-of the node's ``labelled_grasps_total`` in ``/diagnostics``.
-
-Never silent: an image the node rejects is reported with the node's reason (``/diagnostics``
-``rejected.<reason>``, and ``last_rejection`` where the node publishes it); more than
-``max_rejected_in_a_row`` rejected images in a row end the replay with that reason; a node
-that exits (the process the replay started, or the node's publishers leaving) ends it at once.
+Messages go out in the bag's log-time order with the recorded timing: message j at wall time
+start + (t_j - t_0) / rate (as fast as possible for rate 0), like ``ros2 bag play``; when the
+replay falls behind (it waited for the node), the rest of the schedule moves later, so the
+recorded gaps are never squeezed. With ``loops`` > 1 every later pass over a bag shifts its
+header stamps by its span plus one mean gap, so time never goes backwards for the node.
+Messages are read from the bag as they are played. The grasp cycle's order (each image waits
+for the node's decision or refusal, each labelled weight for its Trend update), which
+prediction a grasp is scored with (the node's pairing rule: `GraspPairer` fed in send order,
+the scale through `ScaleFeed`), and how a refused image or a node that exits ends the replay:
+docs/TOOLS.md (``trendid replay``). Scores: MAE, Gaussian NLL and 90% coverage
+(`core.metrics`) of the prediction at the executed depth, interpolated between the K
+candidates; grasps seen = the increase of the node's ``labelled_grasps_total``.
 """
 
 from __future__ import annotations

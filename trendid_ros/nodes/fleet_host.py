@@ -4,24 +4,13 @@
     python -m trendid_ros.nodes.fleet_host --ros-args -p model_path:=model.pt
         -p cells:='[cell1, cell2, cell3]' -p state_root:=/var/lib/trendid    (one line)
 
-Each cell K is a :class:`GraspWeightNode` in namespace ``/K`` (its topics ``/K/depth/...``,
-services ``/K/grasp_weight_predictor/...``, its own Trend, journal in ``state_root/K`` and
-lifecycle), exactly as a separate ``grasp_weight_node`` process with ``namespace:=K`` would
-be. All cells share one :class:`SharedModels` copy of the weights (the model is immutable
-after loading: eval mode, no gradients, read-only arrays, so concurrent forwards are safe).
-The cells run side by side, each on a thread of its own (``executor`` ``per_cell``, default: a
-SingleThreadedExecutor per cell, :class:`CellSpinners`) or on one ``MultiThreadedExecutor``
-(``multi``; each node keeps its own mutually exclusive default callback group), so one
-cell's callbacks never run concurrently with each other (the node's single-threaded
-assumptions hold) while different cells' do.
-
-Parameters of the host node ``fleet_host`` (root namespace): ``cells`` (names, each a valid
-ROS namespace token), ``model_path``, ``state_root`` ('' = no journals), ``executor``
-(``per_cell`` or ``multi``), ``threads`` (threads of ``multi``; 0 = one per cell plus one, at
-most the CPU count plus one). Any other
-parameter reaches the cells through the usual ROS global arguments (``-p name:=value`` for
-all, or a ``--params-file`` with ``/cellK/grasp_weight_predictor:`` keys for one).
-Exit 1 if a cell cannot start.
+Each cell K is a :class:`GraspWeightNode` in namespace ``/K``, exactly as a separate
+``grasp_weight_node`` with ``namespace:=K`` would be; all share one :class:`SharedModels` copy
+of the weights (immutable after loading, so concurrent forwards are safe). Each cell runs on a
+thread of its own (``executor`` ``per_cell``: :class:`CellSpinners`) or all on one
+``MultiThreadedExecutor`` (``multi``; each node keeps its mutually exclusive default callback
+group), so one cell's callbacks never run concurrently while different cells' do. Parameters
+and exit codes: docs/INTERFACE.md ("The fleet").
 """
 
 from __future__ import annotations

@@ -1,29 +1,13 @@
 # mypy: disable-error-code="no-untyped-call"
 """Shared lot knowledge: closed lots on the absolute fleet topic ``/fleet/lots``.
 
-A cell publishes the `LotRecord` of every lot it closes as a ``trendid_interfaces/LotRecord``
-(reliable, transient local, keep last ``FLEET_HISTORY``), and at configure offers every
-record of its library that is not a training seed (its own closed lots and those it heard),
-so a late joiner gets the plant's lots from any cell alive. Every record a cell hears goes
-through :func:`record_from_msg` on the executor thread (nothing else is touched on the way):
-
-- another ``format_version``: refused, counted as ``fleet_unknown_version``;
-- malformed (empty ids, stamps not finite or reversed, no grasps, states not finite or not
-  of the model's 2d, a covariance that is not symmetric positive semi-definite, magnitudes
-  beyond ``MAX_ABS``): refused, counted as ``fleet_malformed``, with the reason logged;
-- another model's fingerprint: ignored (``fleet_lots_other_model``): its states mean nothing
-  in this model's Trend space;
-- shorter than ``fleet_min_grasps`` weighed grasps: ignored (``fleet_lots_short``; such
-  lots are not sent either: mostly the detector's false alarms, and each shared lot grows
-  every cell's library and the per-grasp cost of its mixture);
-- else handed to the Trend worker (``learn``), which adds it to the library on its own
-  thread (the tracker is single-threaded); a new lot (``fleet_lots_added``) is saved with the
-  library and relayed once on the topic (so it outlives its sender: a kill -9 of the cell
-  that closed it leaves the copies of the others), a known lot_id (the cell's own records
-  coming back, relays) is counted as ``fleet_lots_known``.
-
-A relay is sent once per lot per cell (only when the library did not hold it), so the
-traffic per closed lot is at most one message per cell.
+A cell publishes the `LotRecord` of every lot it closes, and at configure every record of its
+library that is not a training seed, so a late joiner gets the plant's lots from any cell
+alive. Every record heard goes through :func:`record_from_msg` on the executor thread: another
+``format_version`` or a malformed record (beyond ``MAX_ABS``, ...) is refused and counted,
+another model's or one under ``fleet_min_grasps`` ignored, the rest handed to the Trend worker
+(``learn``), which adds a new lot to the library and relays it once (so it outlives its
+sender). The checks and the counters: docs/INTERFACE.md ("The fleet").
 """
 
 from __future__ import annotations

@@ -1,36 +1,13 @@
 """A node's journal read back as training sessions: one per lot, bad records named and skipped.
 
-A ``state_dir`` is a directory holding ``journal.jsonl`` (:mod:`.journal`). Its lots are the
-journal's (`journal.read_lots`: cut as the node's restart rule cuts them, each grasp under
-the calibration in force when its image was decided). Lot k (k = 0, 1, ...: the
-number of lot changes before it, empty lots counted) becomes one :class:`Session` of its grasps
-in file order, named ``<state_dir name>-lot<k>-t<first stamp, 3 decimals>`` (the stamp makes
-it unique across cells and stable while the node appends), with the facts ``source``
-(``journal``), ``state_dir``, ``journal_lot`` (k), ``lot_start`` (``first``, ``announced``
-or ``detected``), ``journal_lines`` (first-last line), ``material`` (the last one announced,
-carried over detected changes) and ``batch`` (of an announced lot only) when known, and
-``mm_per_px`` of its calibration.
-
-Calibration: a journal without any ``calibration`` record is under none
-(``Session.calibration`` None; ``trendid train --calibration`` gives one). A lot whose grasps
-are under more than one calibration, or whose images change size (a new region of interest),
-is split into parts, one session per run of grasps under one calibration and one image size,
-named ``...-lot<k>p<j>-t<stamp>`` (fact ``journal_part`` ``j/n``): a session has one
-calibration and one image size, and the Trend of a part starts afresh.
-
-Bad records are reported with ``file:line`` and skipped, never trained on: a torn last line,
-a damaged line (CRC or JSON), a grasp record that does not decode (its image) or whose image
-has no valid pixel, whose weight, depth or stamp is not finite or whose weight is negative, a
-grasp stamped before the lot's previous grasp (time going backwards), a grasp whose image has
-no footprint volume under the calibration it is under (``calibration``, given, for the grasps
-under none: `trendid_ros.core.volume.volume_problem`), a malformed lot change or calibration
-record. ``strict``: the first one raises :class:`JournalReadError` instead.
-Intact records of an unknown kind (a newer node's) are counted, not errors. A part with fewer
-than ``min_grasps`` grasps is skipped and reported (in either mode).
-
-Read only, line by line, one lot's grasps in memory at a time: :class:`JournalLots` is an
-iterable of sessions, read anew on each pass, its :attr:`JournalLots.report` filled as it goes.
-ROS-free.
+A ``state_dir`` holds ``journal.jsonl`` (:mod:`.journal`); its lots are `journal.read_lots`'s.
+Lot k becomes a :class:`Session` ``<state_dir name>-lot<k>-t<first stamp>`` with its facts, split
+into parts ``...-lot<k>p<j>-t<stamp>`` where its calibration or image size changes; bad records
+are reported with ``file:line`` and skipped (``strict``: :class:`JournalReadError`), parts under
+``min_grasps`` skipped and reported. The names, facts and bad records: docs/TOOLS.md ("Training
+on what the cells recorded"). Read only, one lot's grasps in memory at a time: a
+:class:`JournalLots` is read anew on each pass, its :attr:`JournalLots.report` filled as it
+goes. ROS-free.
 """
 
 from __future__ import annotations

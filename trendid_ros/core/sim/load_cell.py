@@ -67,13 +67,6 @@ class LoadCellConfig:
                 'burst_hz > 0, 0 < damping < 1, noise_g, vibration_g >= 0)'
             )
 
-    def settle_time_s(self, step_g: float, band_g: float) -> float:
-        """Time after a step of step_g until the ring-down envelope stays under band_g, s."""
-        zeta, w = self.damping, 2 * math.pi * self.natural_hz
-        if abs(step_g) <= band_g:
-            return 0.0
-        return math.log(abs(step_g) / (band_g * math.sqrt(1 - zeta * zeta))) / (zeta * w)
-
 
 @dataclass(frozen=True)
 class Placement:
