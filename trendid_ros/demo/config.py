@@ -80,6 +80,13 @@ class Environment:
             cell.t_s = self.start_s
         return cell
 
+    def next_start_s(self, sim: SimConfig, grasps: int) -> tuple[float, SimCell]:
+        """When the next lot may start (``grasps`` images on, plus `CHANGEOVER_S`); the cell."""
+        cell = self.cell(sim)
+        for _ in range(grasps):
+            cell.observe()
+        return cell.t_s + CHANGEOVER_S, cell
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -121,8 +128,5 @@ class DemoConfig:
             condition = out[again].cell(self.sim).condition if again >= 0 else -1
             env = Environment(factory, material, self.seed + k, start, condition, again)
             out.append(env)
-            cell = env.cell(self.sim)
-            for _ in range(self.grasps):
-                cell.observe()
-            start = cell.t_s + CHANGEOVER_S
+            start, _ = env.next_start_s(self.sim, self.grasps)
         return out

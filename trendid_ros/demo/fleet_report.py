@@ -25,8 +25,17 @@ NOTE = (
 )
 
 
-def _mean(x: Sequence[float]) -> float:
+def mean(x: Sequence[float]) -> float:
+    """The mean (NaN of nothing)."""
     return float(np.mean(x)) if len(x) else math.nan
+
+
+def errors_and_success(
+    weight_g: Sequence[float], mean_g: Sequence[float], target_g: float, tol_g: float
+) -> tuple[list[float], list[float]]:
+    """Per grasp: the error |w - mu| and the success [|w - target| <= tol] (module docstring)."""
+    w, mu = np.asarray(weight_g, dtype=float), np.asarray(mean_g, dtype=float)
+    return np.abs(w - mu).tolist(), (np.abs(w - target_g) <= tol_g).astype(float).tolist()
 
 
 def cell_lot(
@@ -40,21 +49,19 @@ def cell_lot(
     first: int,
 ) -> dict[str, Any]:
     """One cell's run of one lot: where it started, every grasp, its scores."""
-    w, mu = np.asarray(weight_g, dtype=float), np.asarray(mean_g, dtype=float)
-    errors = np.abs(w - mu).tolist()
-    success = (np.abs(w - target_g) <= tol_g).astype(float).tolist()
+    errors, success = errors_and_success(weight_g, mean_g, target_g, tol_g)
     return {
         'component': component,
         'from_fleet': from_fleet,
         'chosen_mm': [float(x) for x in chosen_mm],
-        'mean_g': mu.tolist(),
-        'weight_g': w.tolist(),
+        'mean_g': [float(x) for x in mean_g],
+        'weight_g': [float(x) for x in weight_g],
         'error_g': errors,
         'success': success,
-        'mae_first_g': _mean(errors[:first]),
-        'success_first': _mean(success[:first]),
-        'mae_after_g': _mean(errors[first:]),
-        'success_after': _mean(success[first:]),
+        'mae_first_g': mean(errors[:first]),
+        'success_first': mean(success[:first]),
+        'mae_after_g': mean(errors[first:]),
+        'success_after': mean(success[first:]),
     }
 
 
@@ -65,10 +72,10 @@ def rows(lots: Sequence[dict[str, Any]], first: int) -> dict[str, dict[str, floa
         runs = [lot['cells'][role] for lot in lots]
         out[role] = {
             'lots': float(len(runs)),
-            'mae_first_g': _mean([e for r in runs for e in r['error_g'][:first]]),
-            'success_first': _mean([s for r in runs for s in r['success'][:first]]),
-            'mae_after_g': _mean([e for r in runs for e in r['error_g'][first:]]),
-            'success_after': _mean([s for r in runs for s in r['success'][first:]]),
+            'mae_first_g': mean([e for r in runs for e in r['error_g'][:first]]),
+            'success_first': mean([s for r in runs for s in r['success'][:first]]),
+            'mae_after_g': mean([e for r in runs for e in r['error_g'][first:]]),
+            'success_after': mean([s for r in runs for s in r['success'][first:]]),
             'fleet_started': float(sum(r['from_fleet'] for r in runs)),
         }
     return out
@@ -81,7 +88,7 @@ def per_grasp(lots: Sequence[dict[str, Any]]) -> dict[str, dict[str, list[float]
         runs = [lot['cells'][role] for lot in lots]
         n = max((len(r['error_g']) for r in runs), default=0)
         out[role] = {
-            key: [_mean([r[field][j] for r in runs if len(r[field]) > j]) for j in range(n)]
+            key: [mean([r[field][j] for r in runs if len(r[field]) > j]) for j in range(n)]
             for key, field in (('success', 'success'), ('mae_g', 'error_g'))
         }
     return out

@@ -34,7 +34,6 @@ from typing import Any
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import fleet_report
 from trendid_ros.demo.config import (
-    CHANGEOVER_S,
     UNSEEN_SEED,
     DemoConfig,
     DemoError,
@@ -123,10 +122,7 @@ def _timeline(envs: list[Environment], sim: SimConfig, grasps: int, t_s: float) 
     """Set each environment's start to follow the one before (in place); the end time."""
     for k, env in enumerate(envs):
         envs[k] = env = replace(env, start_s=t_s)
-        cell = env.cell(sim)
-        for _ in range(grasps):
-            cell.observe()
-        t_s = cell.t_s + CHANGEOVER_S
+        t_s, _ = env.next_start_s(sim, grasps)
     return t_s
 
 

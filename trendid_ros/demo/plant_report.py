@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from trendid_ros.demo.fleet_report import errors_and_success, mean
 from trendid_ros.demo.fleet_report import write as write  # the same JSON writer
 
 NOTE = (
@@ -28,21 +29,15 @@ NOTE = (
 )
 
 
-def _mean(x: Sequence[float]) -> float:
-    return float(np.mean(x)) if len(x) else math.nan
-
-
 def scored(lot: dict[str, Any], target_g: float, tol_g: float) -> dict[str, Any]:
     """The lot with its errors, successes, MAE and success rate."""
-    w, mu = np.asarray(lot['weight_g'], dtype=float), np.asarray(lot['mean_g'], dtype=float)
-    errors = np.abs(w - mu).tolist()
-    success = (np.abs(w - target_g) <= tol_g).astype(float).tolist()
+    errors, success = errors_and_success(lot['weight_g'], lot['mean_g'], target_g, tol_g)
     return {
         **lot,
         'error_g': errors,
         'success': success,
-        'mae_g': _mean(errors),
-        'success_rate': _mean(success),
+        'mae_g': mean(errors),
+        'success_rate': mean(success),
     }
 
 
@@ -50,8 +45,8 @@ def _pool(lots: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {
         'lots': [lot['label'] for lot in lots],
         'grasps': sum(len(lot['weight_g']) for lot in lots),
-        'mae_g': _mean([e for lot in lots for e in lot['error_g']]),
-        'success_rate': _mean([s for lot in lots for s in lot['success']]),
+        'mae_g': mean([e for lot in lots for e in lot['error_g']]),
+        'success_rate': mean([s for lot in lots for s in lot['success']]),
     }
 
 

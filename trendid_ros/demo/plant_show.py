@@ -45,7 +45,6 @@ from trendid_ros.core.model import GraspModel
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo import plant_report
 from trendid_ros.demo.config import (
-    CHANGEOVER_S,
     UNSEEN_SEED,
     DemoConfig,
     DemoError,
@@ -142,11 +141,8 @@ def plan(cfg: PlantDemoConfig) -> dict[str, list[PlantLot]]:
         lots = []
         for i in range(cfg.lots + cfg.after):
             env = Environment(factory, MATERIALS[(k + i) % 2], cfg.seed + 100 * k + i, t_s)
-            sim = env.cell(cfg.sim)
-            env = replace(env, condition=sim.condition)
-            for _ in range(cfg.grasps):
-                sim.observe()
-            t_s = sim.t_s + CHANGEOVER_S
+            next_s, sim = env.next_start_s(cfg.sim, cfg.grasps)
+            env, t_s = replace(env, condition=sim.condition), next_s
             lots.append(PlantLot(cell, f'L{i + 1}', cfg.phase(i), env))
         out[cell] = lots
     return out
