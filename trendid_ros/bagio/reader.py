@@ -318,7 +318,7 @@ def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -
             kind = kinds[conn.id]
             counts[conn.topic] += 1
             t_s = ns_to_seconds(t_ns)
-            msg = _deserialize(raw, conn, counts[conn.topic], path)
+            msg = deserialize(raw, conn, counts[conn.topic], path)
             out: Any
             if kind == 'roi':
                 roi = Roi(int(msg.x_offset), int(msg.y_offset), int(msg.width), int(msg.height))
@@ -389,7 +389,7 @@ def read_images(path: Path, topic: str, roi: Roi = Roi()) -> list[ImageArray]:  
         conns = [c for c in reader.connections if c.topic == topic]
         images = []
         for index, (conn, _t, raw) in enumerate(reader.messages(connections=conns)):
-            msg = _deserialize(raw, conn, index, path)
+            msg = deserialize(raw, conn, index, path)
             images.append(_image(msg, conn, index, path, None, roi))
         return images
     except _DAMAGE as err:
@@ -411,7 +411,8 @@ def _check_complete(path: Path, conns: list[Connection], counts: dict[str, int])
             )
 
 
-def _deserialize(raw: bytes, conn: Connection, index: int, path: Path) -> Any:
+def deserialize(raw: bytes, conn: Connection, index: int, path: Path) -> Any:
+    """Message ``index`` of ``conn`` (BagMessageError naming it if its CDR is malformed)."""
     try:
         return TYPESTORE.deserialize_cdr(raw, conn.msgtype)
     except Exception as err:  # rosbags raises assorted errors on malformed CDR

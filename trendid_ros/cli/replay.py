@@ -180,11 +180,6 @@ def _progress_bar(total_s: float, disable: bool) -> tqdm[None]:
     )
 
 
-def _close(bars: list[tqdm[None]]) -> None:
-    for bar in bars:
-        bar.close()
-
-
 def run(args: argparse.Namespace) -> int:
     """Run `trendid replay`."""
     from tqdm import tqdm
@@ -241,19 +236,17 @@ def run(args: argparse.Namespace) -> int:
             on_progress=progress,
         )
     except (BagError, ValueError) as e:  # SettleConfigError too
-        _close(bars)
         raise CliError(str(e), USAGE) from e
     except NodeExitedError as e:
-        _close(bars)
         raise CliError(str(e)) from e
     except ReplayError as e:
-        _close(bars)
         if node is not None and node.poll() is not None:
             tail = node.log_text()[-2000:]
             raise CliError(f'{e}\nthe node exited with {node.poll()}:\n{tail}') from e
         raise CliError(str(e)) from e
-    finally:
-        _close(bars)
+    finally:  # the bars close before any error is printed
+        for bar in bars:
+            bar.close()
         if node is not None:
             node.stop()
     print(_summary(report))

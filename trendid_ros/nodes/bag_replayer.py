@@ -31,7 +31,6 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.interfaces import Qos
-from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import Float64, Float64MultiArray
@@ -280,7 +279,7 @@ class BagSource:
             tc.weight: 'weight',
             tc.roi: 'roi',
         }
-        reader = self._open()
+        reader = open_bag(self.path)
         try:
             problems = topic_problems(
                 reader,
@@ -301,12 +300,9 @@ class BagSource:
         self.weight_type = msgtype_of(tc.scale_msg_type)
         """Message type name on the weight topic."""
 
-    def _open(self) -> Reader:
-        return open_bag(self.path)
-
     def messages(self) -> Iterator[BagMessage]:
         """The cycle messages in log-time order, read as they are played."""
-        reader = self._open()
+        reader = open_bag(self.path)
         try:
             conns = [c for c in reader.connections if c.topic in self._kinds]
             for conn, t_ns, raw in reader.messages(connections=conns):

@@ -35,9 +35,8 @@ from trendid_ros.bagio.layout import (
     IMAGE_TYPE,
     LOT_CHANGE_TYPE,
     TREND_STATE_TYPE,
-    TYPESTORE,
 )
-from trendid_ros.bagio.reader import open_bag
+from trendid_ros.bagio.reader import deserialize, open_bag
 from trendid_ros.core.pairing import GraspPairer, LabelledGrasp
 from trendid_ros.core.session import FloatArray
 from trendid_ros.shift_report.data import (
@@ -138,7 +137,7 @@ def _read(reader: Reader, path: Path, options: TargetOptions, topics: TopicConfi
         kind = kinds[conn.id]
         counts[kind] += 1
         t = ns_to_seconds(t_ns)
-        msg = _deserialize(raw, conn, counts[kind], path)
+        msg = deserialize(raw, conn, counts[kind], path)  # BagError: a ReportSourceError
         if kind == 'image':
             stamp = ns_to_seconds(stamp_ns(msg.header))
             pairer.on_image(t, stamp, stamp)
@@ -179,15 +178,6 @@ def _read(reader: Reader, path: Path, options: TargetOptions, topics: TopicConfi
         trend=_trace(trend, times, 'stamped' in counts),
         notes=tuple(notes),
     )
-
-
-def _deserialize(raw: bytes, conn: Connection, index: int, path: Path) -> Any:
-    try:
-        return TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-    except Exception as err:  # rosbags raises assorted errors on malformed CDR
-        raise ReportSourceError(
-            f'{path}: message {index} on {conn.topic} is not a valid {conn.msgtype}: {err}'
-        ) from err
 
 
 def _trend_z(msg: Any, kind: str) -> FloatArray:
