@@ -22,9 +22,9 @@ from collections.abc import Callable
 from contextlib import ExitStack
 from functools import partial
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from rclpy.context import Context
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
@@ -42,9 +42,8 @@ from trendid_ros.nodes.monitor import CycleRecord
 class TrendLog(Node):
     """Every ``trend/state`` z and ``trend/lot_change`` of one node (thread-safe reads)."""
 
-    def __init__(self, **kw: Any) -> None:
-        """``kw``: of `rclpy.node.Node` (context, namespace)."""
-        super().__init__('trendid_demo_trend_log', **kw)
+    def __init__(self, context: Context, namespace: str) -> None:
+        super().__init__('trendid_demo_trend_log', context=context, namespace=namespace)
         self._lock = threading.Lock()
         self._z: list[np.ndarray] = []
         self._lots: list[LotChange] = []
@@ -98,7 +97,7 @@ def run_loops(
     with ExitStack() as stack:
         hosts: dict[str, CellHost] = {}
         for method, path in models.items():
-            listeners = [partial(_trend_log, namespace=f'/{method}')] if method == 'trend' else []
+            listeners = [partial(TrendLog, namespace=f'/{method}')] if method == 'trend' else []
             host = HostConfig(
                 names=[method],
                 model=path,
@@ -137,10 +136,6 @@ def run_loops(
                 log(f'  {LABELS[method]} model ({models[method]}):')
                 runs.append(_run_cell(cfg, h, method, f'E{k + 1}', env))
         return runs
-
-
-def _trend_log(context: Any, namespace: str) -> TrendLog:
-    return TrendLog(context=context, namespace=namespace)
 
 
 def _run_cell(cfg: DemoConfig, h: CellHost, method: str, label: str, env: Environment) -> Run:

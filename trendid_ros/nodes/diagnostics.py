@@ -2,19 +2,10 @@
 
 Rejected inputs are counted by reason and logged at most once per ``THROTTLE_S`` per reason
 (with the number suppressed since the last line), so a flood of bad messages neither spams
-the log nor hides a new kind of problem.
-
-Level, as ``rqt_robot_monitor`` and the diagnostic aggregator read it:
-
-- ERROR: the last journal append or lot library save failed, an ``internal_error`` happened
-  in the last period, or the Trend worker is stuck (grasps wait and it finished nothing for
-  ``STALL_S``);
-- WARN: otherwise, inputs were rejected or a Trend update was rolled back in the last period
-  (since the previous periodic status), more than ``LAG_WARN`` grasps wait for the worker, or
-  the lot library file was unusable at start (the node runs on the seed library);
-- OK: otherwise.
-
-``hardware_id`` is the node's fully qualified name (the cell); the model is a key.
+the log nor hides a new kind of problem. The level (ERROR: a failing journal or library
+write, an internal error, a Trend worker stuck for ``STALL_S``; WARN: rejections or a
+rollback in the last period, more than ``LAG_WARN`` grasps waiting, an unusable library at
+start; else OK), ``hardware_id`` and the keys: docs/INTERFACE.md (``/diagnostics``).
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """The library of past lots: `LotRecord`, `LotLibrary` (crash-safe JSON file), seeds.
 
-A lot's record holds its facts (material, batch code, cell, first/last stamp, grasps) and its
-Trend states (smoothed start state, final state and covariance). The library belongs to one
-model: every record carries the `model_fingerprint` (SHA-256 over the config, weights,
-normalisation, prior and training trajectories) of the checkpoint whose Trend space it lives
-in, and records of another fingerprint are dropped on load. The cell calibration is not
-part of it: a lot's z is the model's latent given each image's features under that image's
-calibration, defined across calibrations (the training seeds span several; docs/INTERFACE.md,
-Cell calibration). File layout (``lots.json`` in the
-node's state_dir; a record's ``batch`` may be absent, as in files written before batch codes):
-
-    {"format": "trendid_lots", "version": 1, "fingerprint": "<hex>", "records": [<record>...]}
-
-`save` writes ``<name>.tmp``, fsyncs it, renames it over the file and fsyncs the directory, so
-a crash leaves either the old or the new file (a torn ``.tmp`` is never read).
+A lot's record holds its facts and Trend states; the library belongs to one model (records of
+another `model_fingerprint` are dropped on load) and leaves the cell calibration out on
+purpose. The file (``lots.json``), its fingerprint and its crash-safe `save` (``.tmp``, fsync,
+rename, fsync of the folder): docs/INTERFACE.md ("Lot library file").
 """
 
 from __future__ import annotations
