@@ -9,7 +9,13 @@
     target_weight_g: 6.0         # the simulated cell's recommended target
     tolerance_g: 0.75
     num_candidates: 64
-    policy: max_in_tolerance       # or explore (random depths, for collecting data)
+    policy: max_in_tolerance       # or explore (random depths, for collecting data), or
+                                   # average_quantity (packs to the e-mark's rules)
+    quantity_tail_bound: 0.005     # average_quantity: P(pack < Qn - T1) bound per pack
+    tolerable_negative_error_g: 0.0  # T1; 0: Annex I of Directive 76/211/EEC by Qn
+    pack_max_topups: 0             # top-up grasps per pack (0: one grasp a pack)
+    pack_topup_t1_fraction: 1.0    # top up a pack below Qn - f x T1
+    pack_timeout_s: 30.0           # a top-up not come by then: the pack is done as it is
     state_dir: ''                  # a directory: the journal survives restarts
     scale_msg_type: float64        # or wrench (geometry_msgs/WrenchStamped, force.z in N)
     # The scale: per_grasp (a weight per grasp) or stream (a load cell's continuous reading;

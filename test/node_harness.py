@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
-from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, PackStatus, TrendState
 
 from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.diagnostics import status_of, values_of
@@ -150,6 +150,7 @@ class CellClient(Node):
         self.depths: list[float] = []
         self.trends: list[np.ndarray] = []
         self.lot_changes: list[LotChange] = []
+        self.packs: list[PackStatus] = []
         self.diag: dict[str, str] = {}
         self.diag_level = b''
         """Level of the newest status (DiagnosticStatus.OK/WARN/ERROR)."""
@@ -195,6 +196,12 @@ class CellClient(Node):
             topics.LOT_CHANGE,
             lambda m: self._add(self.lot_changes, m),
             topics.LOT_QOS,
+        )
+        self.create_subscription(
+            PackStatus,
+            topics.PACK,
+            lambda m: self._add(self.packs, m),
+            topics.EVENT_LISTENER_QOS,
         )
         self.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.DIAGNOSTICS_QOS

@@ -13,7 +13,14 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from trendid_interfaces.msg import GraspPrediction, LotChange, LotRecord, LotStart, TrendState
+from trendid_interfaces.msg import (
+    GraspPrediction,
+    LotChange,
+    LotRecord,
+    LotStart,
+    PackStatus,
+    TrendState,
+)
 
 from trendid_ros.bagio.layout import (
     GRASP_PREDICTION_TYPE,
@@ -21,6 +28,7 @@ from trendid_ros.bagio.layout import (
     LOT_CHANGE_TYPE,
     LOT_RECORD_TYPE,
     LOT_START_TYPE,
+    PACK_STATUS_TYPE,
     TREND_STATE_TYPE,
     TYPESTORE,
     interface_msg_dir,
@@ -73,6 +81,17 @@ FIELDS: dict[str, dict[str, Any]] = {
         'final_covariance': np.eye(4).ravel() * 0.2,
     },
     LOT_START_TYPE: {'material': 'green_onion', 'batch': 'GO-2026-12-16-A'},
+    PACK_STATUS_TYPE: {
+        'event': PackStatus.EVENT_DONE,
+        'pack_id': 2**40 + 3,
+        'grasp': 2,
+        'max_topups': 2,
+        'weight': 0.00613,
+        'aim': 0.0,
+        'reason': PackStatus.REASON_MAX_TOPUPS,
+        'nominal': 0.006,
+        'tolerable_negative_error': 0.0006,
+    },
 }
 RCLPY = {
     GRASP_PREDICTION_TYPE: GraspPrediction,
@@ -80,6 +99,7 @@ RCLPY = {
     LOT_CHANGE_TYPE: LotChange,
     LOT_RECORD_TYPE: LotRecord,
     LOT_START_TYPE: LotStart,
+    PACK_STATUS_TYPE: PackStatus,
 }
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
+from trendid_ros.core.packs import PackDone
 from trendid_ros.nodes.engine import LotChanged, Update
 
 
@@ -20,6 +21,7 @@ class ReportsLog:
     changes: list[LotChanged] = field(default_factory=list)
     library_changes: int = 0
     errors: list[Exception] = field(default_factory=list)
+    packs: list[PackDone] = field(default_factory=list)
 
     def labelled(self) -> None:
         self.labelled_count += 1
@@ -32,6 +34,9 @@ class ReportsLog:
 
     def library_changed(self) -> None:
         self.library_changes += 1
+
+    def packed(self, done: PackDone) -> None:
+        self.packs.append(done)
 
     def failed(self, error: Exception) -> None:
         if self.strict:

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LotChange.msg"
   "msg/LotRecord.msg"
   "msg/LotStart.msg"
+  "msg/PackStatus.msg"
   "srv/LoadModel.srv"
   DEPENDENCIES std_msgs
 )

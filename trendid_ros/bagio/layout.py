@@ -69,6 +69,7 @@ TREND_STATE_TYPE = 'trendid_interfaces/msg/TrendState'
 LOT_CHANGE_TYPE = 'trendid_interfaces/msg/LotChange'
 LOT_RECORD_TYPE = 'trendid_interfaces/msg/LotRecord'
 LOT_START_TYPE = 'trendid_interfaces/msg/LotStart'
+PACK_STATUS_TYPE = 'trendid_interfaces/msg/PackStatus'
 
 STANDARD_GRAVITY = 9.80665
 """g in m/s^2: grams = 1000 * force_z_N / g."""

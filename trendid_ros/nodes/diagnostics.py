@@ -14,7 +14,10 @@ Level, as ``rqt_robot_monitor`` and the diagnostic aggregator read it:
   the lot library file was unusable at start (the node runs on the seed library);
 - OK: otherwise.
 
-``hardware_id`` is the node's fully qualified name (the cell); the model is a key.
+``hardware_id`` is the node's fully qualified name (the cell); the model is a key. The
+current lot's packs against the average-quantity rules (``lot_pack*``, ``lot_giveaway_*``,
+``lot_compliance``: `core.average_quantity.compliance`) are keys too; a lot that does not
+comply changes no level (a lot's first packs decide little), the keys say it.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from trendid_ros.core.average_quantity import Tolerance, compliance
+from trendid_ros.core.packs import PackDone
 
 if TYPE_CHECKING:  # the model code loads torch; the status needs only the config's type
     from trendid_ros.core.model import ModelConfig
@@ -170,6 +176,16 @@ class NodeStats:
     """Why the library file could not be used at start (empty: it could)."""
     library_failing: bool = False
     """The last lot library save failed."""
+    quantity: Tolerance | None = None
+    """Qn and T1 in force (the parameters'; None: not configured)."""
+    lot_packs: list[PackDone] = field(default_factory=list)
+    """The current lot's packs done (replaced whole by the worker thread's reports)."""
+    packs_total: int = 0
+    """Packs done since configure."""
+    packs_timed_out: int = 0
+    """Of them, done by a top-up timeout."""
+    pack_open: Callable[[], tuple[int, float, int] | None] = field(default=lambda: None)
+    """(id, weight g, grasps) of a pack waiting for its top-up; None: none."""
 
     def show_session(self, session: CellSession[Any]) -> None:
         """A cell session put in force: its model, Trend and library."""
@@ -292,6 +308,7 @@ def status_array(
         'rejected_last_period': str(sum(recent.values())),
         'last_rejection': last_rejection,
     }
+    values.update(pack_values(stats))
     values.update(stats.fleet())
     values.update({f'rejected.{k}': str(v) for k, v in sorted(rejected.items())})
     s.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -299,6 +316,33 @@ def status_array(
     arr.header.stamp = stamp
     arr.status = [s]
     return arr
+
+
+def pack_values(stats: NodeStats) -> dict[str, str]:
+    """The ``/diagnostics`` keys of the packs and the current lot's compliance."""
+    q, packs, o = stats.quantity, list(stats.lot_packs), stats.pack_open()
+    nominal = q.nominal_g if q is not None else math.nan
+    t1 = q.t1_g if q is not None else math.nan
+    c = compliance([p.weight_g for p in packs], nominal, t1, [p.grasps for p in packs])
+    return {
+        'quantity_nominal_g': _fmt(nominal),
+        'quantity_t1_g': _fmt(t1),
+        'quantity_t1_source': q.source if q is not None else '',
+        'packs_total': str(stats.packs_total),
+        'packs_timed_out': str(stats.packs_timed_out),
+        'pack_open_id': str(o[0]) if o is not None else '',
+        'pack_open_weight_g': _fmt(o[1]) if o is not None else 'nan',
+        'pack_open_grasps': str(o[2]) if o is not None else '0',
+        'lot_packs': str(c.packs),
+        'lot_pack_grasps_per_pack': _fmt(c.grasps_per_pack, '.4g'),
+        'lot_pack_mean_g': _fmt(c.mean_g),
+        'lot_packs_below_t1': str(c.below_t1),
+        'lot_packs_below_t1_fraction': _fmt(c.below_t1_fraction, '.4g'),
+        'lot_pack_rejects': str(c.rejects),
+        'lot_giveaway_g': _fmt(c.giveaway_g, '.4g'),
+        'lot_giveaway_pct': _fmt(c.giveaway_pct, '.4g'),
+        'lot_compliance': c.verdict,
+    }
 
 
 def since(now: dict[str, int], before: dict[str, int]) -> dict[str, int]:

@@ -5,7 +5,9 @@ footprint volumes under the cell calibration for a model that sees them); for th
 K candidate depths a_k evenly spaced in [depth_min_mm, depth_max_mm],
 (mu_k, sigma_k) = TrendPosterior.predict(f, a_k, t) with the newest posterior, and the
 policy's choice k* (``max_in_tolerance``: argmax_k P(|w - target| <= tol); ``explore``:
-uniform).
+uniform; ``average_quantity``: the lightest candidate meeting the pack's aim). A decision is
+for one grasp of a pack (:class:`~trendid_ros.core.packs.GraspAim`: a top-up aims at the
+pack's deficit, the target of every policy).
 
 Trend worker (its own thread): takes labelled grasps in order from an unbounded FIFO (one
 per grasp cycle, so it holds only the backlog). For each it first appends the grasp to the
@@ -54,11 +56,12 @@ from trendid_ros.core.calibration import CalibrationError, CellCalibration
 from trendid_ros.core.lots import LotEvent, LotRecord, LotTracker
 from trendid_ros.core.model import GraspModel, TrendPosterior
 from trendid_ros.core.model.errors import ModelInputError, TrendDivergedError
-from trendid_ros.core.policy import choose_depth
+from trendid_ros.core.packs import GraspAim, PackDone
+from trendid_ros.core.policy import QuantityAim, choose_depth
 from trendid_ros.core.session import FloatArray, Grasp, ImageArray
 from trendid_ros.core.volume import VolumeInputError
 from trendid_ros.nodes.journal import Journal, JournalError, LotMark
-from trendid_ros.nodes.params import NodeParams
+from trendid_ros.nodes.params import NodeParams, pack_config
 
 FeatArray = npt.NDArray[np.float32]
 
@@ -81,6 +84,13 @@ class Decision:
     """The model the features are of (a swap recomputes them under the new one)."""
     calibration: CellCalibration | None = None
     """The cell calibration the features were computed under."""
+    aim: GraspAim | None = None
+    """The grasp's pack and aim (None: one grasp a pack, aimed at target_weight_g)."""
+
+    @property
+    def target_g(self) -> float:
+        """What the grasp aims at, grams (a top-up: the pack's deficit)."""
+        return self.aim.target_g if self.aim is not None else math.nan
 
     @property
     def depth_mm(self) -> float:
@@ -127,17 +137,25 @@ def decide(
     p: NodeParams,
     rng: np.random.Generator,
     calibration: CellCalibration | None = None,
+    aim: GraspAim | None = None,
 ) -> Decision:
     """Predict for the K candidates and choose one (module docstring).
 
     ``calibration``: the cell's (`features_of`; ImageVolumeError for an image without a
-    footprint volume).
+    footprint volume). ``aim``: the grasp's pack and aim (None: the first grasp of a pack of
+    one, under the parameters' pack rule).
     """
     feat = features_of(model, image_mm, calibration)
     depths = candidate_depths(p)
     mu, sigma = posterior.predict(model, feat, depths, t_s)
-    k = choose_depth(depths, mu, sigma, p.target_weight_g, p.tolerance_g, p.policy, rng)
-    return Decision(depths, mu, sigma, int(k), feat, model, calibration)
+    target, quantity = p.target_weight_g, None
+    if aim is not None:
+        target, quantity = aim.target_g, aim.quantity
+    elif p.policy == 'average_quantity':
+        tol = pack_config(p).tolerance
+        quantity = QuantityAim(tol.nominal_g, tol.lower_t1_g, p.quantity_tail_bound)
+    k = choose_depth(depths, mu, sigma, target, p.tolerance_g, p.policy, rng, quantity)
+    return Decision(depths, mu, sigma, int(k), feat, model, calibration, aim)
 
 
 def gaussian_nll(y: float, mu: float, sigma: float) -> float:
@@ -166,6 +184,15 @@ class LabelledItem:
     image under the worker's model (a grasp decided before a model swap)."""
     calibration: CellCalibration | None = None
     """The cell calibration ``feat`` was computed under."""
+    pack: PackDone | None = None
+    """The pack this grasp completed (journaled right after the grasp; None: none)."""
+
+
+@dataclass(frozen=True)
+class _Pack:
+    """A pack done without a grasp (a timeout, a lot change), for the journal."""
+
+    done: PackDone
 
 
 @dataclass(frozen=True)
@@ -253,6 +280,9 @@ class WorkerReports(Protocol):
 
     def library_changed(self) -> None:
         """A lot joined the tracker's library (one ended, or was heard): time to save it."""
+
+    def packed(self, done: PackDone) -> None:
+        """A pack that is done was journaled (or taken, without a journal), in order."""
 
     def failed(self, error: Exception) -> None:
         """A journal write, a library save or an update raised; the worker goes on."""
@@ -416,6 +446,10 @@ class TrendWorker:
         """Queue a labelled grasp (returns at once)."""
         self._put(item)
 
+    def submit_pack(self, done: PackDone) -> None:
+        """Queue a pack done without a grasp (journaled in order with the grasps)."""
+        self._put(_Pack(done))
+
     def reset(self, t_s: float, material: str = '', batch: str = '') -> None:
         """Back to the prior for every decision from now on; the lot change itself is queued.
 
@@ -549,6 +583,16 @@ class TrendWorker:
             self._reports.failed(e)  # the cell goes on; diagnostics report the fault
         if isinstance(item, LabelledItem):
             self._reports.labelled()
+        done = item.pack if isinstance(item, LabelledItem) else None
+        if isinstance(item, _Pack):
+            done = item.done
+        if done is not None:
+            try:
+                if journal is not None:
+                    journal.append_pack(done)
+            except JournalError as e:
+                self._reports.failed(e)
+            self._reports.packed(done)
 
     def _reset_queued(self) -> bool:
         with self._cv:

@@ -56,7 +56,7 @@ from trendid_ros.nodes.lot_store import LotStore
 from trendid_ros.nodes.node_inputs import NodeInputs
 from trendid_ros.nodes.node_outputs import NodeOutputs
 from trendid_ros.nodes.node_start import NodeStartError, load_model, log_configured, open_journal
-from trendid_ros.nodes.params import FIELDS, ROI_FIELDS, NodeParams
+from trendid_ros.nodes.params import FIELDS, PACK_PARAMETERS, ROI_FIELDS, NodeParams
 from trendid_ros.nodes.ros_messages import InputRejectedError
 from trendid_ros.nodes.ros_params import declare, declare_all, param
 from trendid_ros.nodes.spinner import spin_main
@@ -213,11 +213,11 @@ class GraspWeightNode(LifecycleNode):
                 journal.report.lots,
                 journal.report.resets,
             )
+        self.cell = Cell(self.get_fully_qualified_name(), journal, self._reports_for)
         self._out = NodeOutputs(self, owned)
         self.inputs = NodeInputs(self, self._out)
         self._diag_now = self.create_guard_condition(self._publish_diagnostics)
         owned.callback(self.destroy_guard_condition, self._diag_now)  # after the worker stops
-        self.cell = Cell(self.get_fully_qualified_name(), journal, self._reports_for)
         owned.callback(self._end_session)  # the worker journals what is queued, then stops
         t0 = time.perf_counter()
         self.install(open_session(self.cell, model, path, p))
@@ -332,6 +332,8 @@ class GraspWeightNode(LifecycleNode):
         if any(c.name in ROI_FIELDS for c in changes) and self.inputs.roi_topic is not None:
             self.inputs.roi_topic = None
             self.get_logger().info(f'region of interest from parameters: {self.params.roi.text()}')
+        if any(c.name in PACK_PARAMETERS for c in changes):
+            self.inputs.use_params()
         if any(c.name in CALIBRATION_PARAMETERS for c in changes):
             self.get_logger().info(self._session.cal.use(self.params, self.stats))
             self.inputs.journal_calibration()
@@ -350,6 +352,8 @@ class GraspWeightNode(LifecycleNode):
     def _publish_diagnostics(self, periodic: bool = False) -> None:
         """The status; ``periodic`` (the timer): the next period's counts start here."""
         w = self.session
+        if periodic and self.stats.lifecycle_state == 'active':
+            self.inputs.expire_pack(time.monotonic())
         self.stats.stalled_s = w.reports.stalled_s(w.worker.pending())
         self._out.diagnostics(self.stats, self.rejections, periodic)
 

@@ -24,6 +24,12 @@ newline. Kinds:
   (:class:`CalibrationMark`). The node writes one when it configures and whenever the
   calibration changes (a parameter, a ``camera_info`` scale), only when it differs from the
   one the file already holds in force. A journal without any is under no known calibration.
+- ``pack``: a pack is done (issue 26, :class:`~trendid_ros.core.packs.PackDone`):
+  ``pack_id``, ``weight_g``, ``grasps``, ``reason`` (filled, max_topups, timeout,
+  lot_change), ``t_s`` (the stamp of its last grasp), ``nominal_g`` (Qn) and ``t1_g`` (T1)
+  in force. Written right after the grasp record that completed it (a timeout or a lot
+  change: on its own, before the lot change's record), so it belongs to the lot it was read
+  in: a detected change's cut moves grasps, never packs. An older node reads it as unknown.
 
 Lots: :func:`read_lots` is the one reader of the journal's lots (the restart refit, a model
 swap, ``trendid train`` and ``validate`` on a state_dir, the shift report are views of it).
@@ -35,7 +41,8 @@ decided (above). A lot's id is ``<cell>:<first grasp stamp>`` (`LotTracker.lot_i
 restart refits only the current (last) lot. Detected changes are journaled rather than
 detected again on a refit, so the lots a restarted node resumes are the ones it published,
 whatever its threshold or library is now. An older node reads a ``lot`` or ``calibration``
-record as unknown (kept, skipped); the version stays 1 (a new kind is not a new format).
+record (or a ``pack`` one) as unknown (kept, skipped); the version stays 1 (a new kind is
+not a new format). Each lot carries its packs (:attr:`JournaledLot.packs`).
 
 Every append is written, flushed and fsynced before it returns, so a grasp the node acts on is
 on disk. Opening a journal checks every record, streaming; a torn last line (a kill -9
@@ -60,6 +67,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
+from trendid_ros.core.packs import REASONS, PackDone
 from trendid_ros.core.session import Grasp, ImageArray
 
 JOURNAL_NAME = 'journal.jsonl'
@@ -97,6 +105,10 @@ class JournalReport:
     """Calibration records."""
     calibration: CellCalibration | None = None
     """The calibration in force at the end of the file (None: none recorded, or none known)."""
+    packs: int = 0
+    """Pack records."""
+    last_pack_id: int = 0
+    """The largest pack id in the file (0: none): a restarted node goes on from it."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +187,29 @@ class CalibrationMark:
             return CalibrationMark(cal, float(body.get('after_s', math.nan)))
         except (CalibrationError, TypeError) as e:
             raise ValueError(str(e)) from e
+
+
+def pack_body(done: PackDone) -> dict[str, Any]:
+    """The journal record of a pack that is done."""
+    return {'v': VERSION, 'kind': 'pack', **dataclasses.asdict(done)}
+
+
+def pack_of(body: dict[str, Any]) -> PackDone:
+    """The pack of a ``pack`` record (KeyError, ValueError, TypeError if malformed)."""
+    done = PackDone(
+        int(body['pack_id']),
+        float(body['weight_g']),
+        int(body['grasps']),
+        str(body['reason']),
+        float(body.get('t_s', math.nan)),
+        float(body['nominal_g']),
+        float(body['t1_g']),
+    )
+    if done.reason not in REASONS:
+        raise ValueError(f'reason {done.reason!r} is not one of {", ".join(REASONS)}')
+    if not (math.isfinite(done.weight_g) and done.grasps >= 1 and done.nominal_g > 0):
+        raise ValueError(f'weight {done.weight_g} g, {done.grasps} grasps, Qn {done.nominal_g}')
+    return done
 
 
 def _encode(body: dict[str, Any]) -> bytes:
@@ -304,6 +339,8 @@ class JournaledLot(Generic[T]):
     """Its grasps in file order."""
     onset: int = 0
     """Of them, the grasps journaled before its change record (a detected change's onset)."""
+    packs: list[PackDone] = field(default_factory=list)
+    """The packs done in it, in file order (module docstring, ``pack``)."""
 
     @property
     def start(self) -> str:
@@ -322,7 +359,9 @@ class JournaledLot(Generic[T]):
     def map(self, f: Callable[[LotGrasp[T]], U]) -> JournaledLot[U]:
         """The lot with each grasp's value ``f(grasp)``."""
         grasps = [LotGrasp(g.t_s, g.line, g.offset, g.calibration, f(g)) for g in self.grasps]
-        return JournaledLot(self.index, self.change, self.material, self.batch, grasps, self.onset)
+        return JournaledLot(
+            self.index, self.change, self.material, self.batch, grasps, self.onset, self.packs
+        )
 
     def cut(self, mark: LotMark) -> JournaledLot[T]:
         """The lot ``mark`` starts; the grasps that belong to it leave this one (the cut)."""
@@ -349,7 +388,8 @@ class BadRecord:
     """Its line (1-based)."""
     kind: str
     """``torn`` (no newline), ``damaged`` (CRC or JSON), ``grasp``, ``backwards`` (stamped
-    before the lot's previous grasp; ``ordered`` readers only), ``lot``, ``calibration``."""
+    before the lot's previous grasp; ``ordered`` readers only), ``lot``, ``calibration``,
+    ``pack``."""
     why: str
     """What is wrong with it."""
 
@@ -368,6 +408,10 @@ class JournalScan:
     """Detected lot changes (``lot``)."""
     calibrations: int = 0
     """Calibration records."""
+    packs: int = 0
+    """Pack records."""
+    last_pack_id: int = 0
+    """The largest pack id read (0: none)."""
     unknown: int = 0
     """Intact records of a kind this version does not know."""
     damaged: int = 0
@@ -465,6 +509,15 @@ def read_lots(
                 continue
             pending.append(s.calibration)
             s.calibrations += 1
+        elif kind == 'pack':
+            try:
+                done = pack_of(body)
+            except (KeyError, ValueError, TypeError) as e:
+                bad('pack', f'bad pack record: {e!r}')
+                continue
+            lot.packs.append(done)
+            s.packs += 1
+            s.last_pack_id = max(s.last_pack_id, done.pack_id)
         else:
             s.unknown += 1
     yield lot
@@ -524,6 +577,8 @@ class Journal:
             self.current.change,
             scan.calibrations,
             scan.calibration.calibration if scan.calibration is not None else None,
+            scan.packs,
+            scan.last_pack_id,
         )
 
     @property
@@ -591,6 +646,10 @@ class Journal:
         A restart refits only on the current lot's grasps (module docstring).
         """
         self._append((mark or LotMark('announced')).body())
+
+    def append_pack(self, done: PackDone) -> None:
+        """Write a pack that is done durably (module docstring, ``pack``)."""
+        self._append(pack_body(done))
 
     def note_calibration(self, calibration: CellCalibration | None, after_s: float) -> bool:
         """Journal the calibration in force if it differs from the file's (durably).

@@ -6,13 +6,20 @@ in force (cropped to the region of interest: ``roi_*``, or the newest ``depth/ro
 ``roi_*`` parameter changes; :func:`engine.decide`, never waiting for a Trend update),
 published; executed depths and weights are paired with decisions (:mod:`.grasp_cycle`) and a
 labelled grasp goes to the session's worker; ``depth/camera_info`` updates the calibration
-(journaled when it changes), ``lot/start`` and ``~/reset_trend`` start a lot. A refused
+(journaled when it changes), ``lot/start`` and ``~/reset_trend`` start a lot. Packs
+(:class:`~trendid_ros.core.packs.PackAccumulator`, on this thread): each decision is for
+the next grasp of the open pack (its aim, published on ``grasp/pack``); each labelled
+grasp's weight goes into it, and a pack done
+(filled, top-ups spent, a top-up timed out: checked at each image and each periodic status,
+or a lot change) is published and goes to the worker with the grasp (journaled after it).
+Every grasp, a top-up too, is a labelled grasp for the Trend. A refused
 message raises `InputRejectedError` (:mod:`.input_checks`), which the node's subscriptions
 count; a decision that fails is counted here.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import TYPE_CHECKING
 
@@ -23,12 +30,14 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 from trendid_interfaces.msg import LotStart
 
+from trendid_ros.core.packs import PackAccumulator, PackDone
 from trendid_ros.core.roi import Roi
 from trendid_ros.nodes import input_checks, ros_messages, topics
 from trendid_ros.nodes.engine import ImageVolumeError, decide
 from trendid_ros.nodes.grasp_cycle import GraspCycle
 from trendid_ros.nodes.journal import JournalError
 from trendid_ros.nodes.node_outputs import NodeOutputs
+from trendid_ros.nodes.params import pack_config
 from trendid_ros.nodes.ros_messages import InputRejectedError
 
 if TYPE_CHECKING:
@@ -47,6 +56,12 @@ class NodeInputs:
         """Pairs decisions with executed depths and weights (a new one per lot)."""
         self.roi_topic: Roi | None = None
         """The newest region from ``depth/roi`` (None: the parameters')."""
+        journal = node.cell.journal
+        first = journal.report.last_pack_id + 1 if journal is not None else 1
+        self.packs = PackAccumulator(pack_config(node.params), first)
+        """The open pack and the lot's packs (the next pack id goes on from the journal's)."""
+        node.stats.quantity = self.packs.config.tolerance
+        node.stats.pack_open = lambda: self.packs.open_pack
 
     def image(self, msg: Image) -> None:
         """A depth image: decide, publish, keep the decision for its weight."""
@@ -61,8 +76,10 @@ class NodeInputs:
         except InputRejectedError as e:
             n.rejections.reject(e.reason, e.detail)
             return
+        self.expire_pack(now)
+        aim = self.packs.aim()
         try:
-            d = decide(w.model, w.worker.posterior, image, stamp, p, self._rng, cal)
+            d = decide(w.model, w.worker.posterior, image, stamp, p, self._rng, cal, aim)
         except ImageVolumeError as e:
             n.rejections.reject('image_volume', str(e))
             return
@@ -104,9 +121,30 @@ class NodeInputs:
         item = self.cycle.weighed(time.monotonic(), grams, stamp, p.max_weight_g)
         if item is None:
             return
+        done = self.packs.weighed(item.weight_g, item.t_s, time.monotonic())
+        item = dataclasses.replace(item, pack=done)
         if w.worker.pending() == 0:  # idle until now: a stall counts from here
             w.reports.seen = time.monotonic()
         w.worker.submit(item)  # journaled, then counted, then applied, on the worker thread
+        if done is not None:
+            self._out.pack_done(done, p)
+
+    def expire_pack(self, now: float) -> None:
+        """A pack whose top-up is over ``pack_timeout_s`` late is done (``timeout``)."""
+        done = self.packs.expire(now)
+        if done is not None:
+            self._pack_done(done)
+
+    def use_params(self) -> None:
+        """The pack rule of the parameters in force (the open pack and the lot's packs stay)."""
+        n = self._node
+        self.packs.config = pack_config(n.params)
+        n.stats.quantity = self.packs.config.tolerance
+
+    def _pack_done(self, done: PackDone) -> None:
+        """A pack done without a grasp: to the worker (journaled in order), published."""
+        self._node.session.worker.submit_pack(done)
+        self._out.pack_done(done, self._node.params)
 
     def lot_start(self, msg: LotStart) -> None:
         """An announced lot change with its facts: as ``~/reset_trend``, plus the batch start."""
@@ -126,6 +164,9 @@ class NodeInputs:
     def _new_lot(self, t_s: float, material: str = '', batch: str = '') -> None:
         n = self._node
         self.cycle = GraspCycle.of(n.params, n.rejections.reject)
+        done = self.packs.new_lot()
+        if done is not None:
+            self._pack_done(done)  # queued before the reset: journaled in the old lot
         n.session.worker.reset(t_s, material, batch)
         n.stats.resets += 1
 

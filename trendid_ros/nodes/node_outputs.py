@@ -3,7 +3,8 @@
 
 :class:`NodeOutputs` is made at configure and destroyed at cleanup (``owned``): the lifecycle
 publishers of ``grasp/prediction``, ``grasp/weight_prediction``, ``grasp/insertion_depth``,
-``trend/state``, ``trend/stamped`` and ``trend/lot_change`` (enabled while active), and
+``grasp/pack``, ``trend/state``, ``trend/stamped`` and ``trend/lot_change`` (enabled while
+active), and
 ``/diagnostics`` (published in every configured state). A lot change published while inactive
 (one the journal refit detected at configure) is sent on activation.
 """
@@ -16,12 +17,13 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.lifecycle import LifecycleNode
 from std_msgs.msg import Float64, Float64MultiArray, Header
-from trendid_interfaces.msg import GraspPrediction, LotChange, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, PackStatus, TrendState
 
+from trendid_ros.core.packs import PackDone
 from trendid_ros.nodes import ros_messages, topics
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections, since, status_array
 from trendid_ros.nodes.engine import Decision, LotChanged, TrendWorker
-from trendid_ros.nodes.params import NodeParams
+from trendid_ros.nodes.params import NodeParams, pack_config
 
 
 class NodeOutputs:
@@ -40,6 +42,7 @@ class NodeOutputs:
         self._grasp = pub(GraspPrediction, topics.GRASP_PREDICTION, event)
         self._rows = pub(Float64MultiArray, topics.PREDICTION, event)
         self._depth = pub(Float64, topics.INSERTION_DEPTH, event)
+        self._pack = pub(PackStatus, topics.PACK, event)
         self._trend = pub(Float64MultiArray, topics.TREND, trend)
         self._trend_stamped = pub(TrendState, topics.TREND_STAMPED, trend)
         self._lot = pub(LotChange, topics.LOT_CHANGE, topics.LOT_QOS)
@@ -51,13 +54,26 @@ class NodeOutputs:
         self._period_start: dict[str, int] = {}  # rejection counts at the last periodic status
 
     def decision(self, d: Decision, header: Header, p: NodeParams) -> None:
-        """``grasp/prediction``, then ``grasp/weight_prediction``, ``grasp/insertion_depth``."""
-        grasp, rows, depth = ros_messages.decision_msgs(
-            d, header, p.target_weight_g, p.tolerance_g
-        )
+        """The decision's topics, then ``grasp/pack`` (its pack).
+
+        ``grasp/prediction``, ``grasp/weight_prediction``, ``grasp/insertion_depth``; the
+        target of a top-up is the pack's deficit.
+        """
+        target = d.target_g if d.aim is not None else p.target_weight_g
+        grasp, rows, depth = ros_messages.decision_msgs(d, header, target, p.tolerance_g)
         self._grasp.publish(grasp)
         self._rows.publish(rows)
         self._depth.publish(depth)
+        if d.aim is not None:
+            tol = pack_config(p).tolerance
+            msg = ros_messages.pack_grasp_to_msg(
+                header, d.aim, p.pack_max_topups, tol.nominal_g, tol.t1_g
+            )
+            self._pack.publish(msg)
+
+    def pack_done(self, done: PackDone, p: NodeParams) -> None:
+        """``grasp/pack``: a pack is done."""
+        self._pack.publish(ros_messages.pack_done_to_msg(done, p.pack_max_topups))
 
     def trend(self, worker: TrendWorker) -> None:
         """``trend/state`` and ``trend/stamped`` of ``worker``'s newest posterior."""

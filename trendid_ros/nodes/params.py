@@ -17,8 +17,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from trendid_ros.core.average_quantity import tolerable_negative_error
 from trendid_ros.core.calibration import SURFACE_REFS
 from trendid_ros.core.lots import LotConfig
+from trendid_ros.core.packs import PackConfig
 from trendid_ros.core.policy import POLICIES
 from trendid_ros.core.roi import Roi, scale_problem
 from trendid_ros.core.scale import SettleConfig, SettleConfigError
@@ -100,8 +102,55 @@ class NodeParams:
         default='max_in_tolerance',
         metadata=_spec(
             'max_in_tolerance: the depth maximising P(|w - target| <= tolerance); explore: a '
-            'uniformly random depth in range (data collection).',
+            'uniformly random depth in range (data collection); average_quantity: the '
+            'lightest depth with P(pack < Qn - T1) <= quantity_tail_bound and a mean that '
+            'keeps the lot at or above Qn (the e-mark; Qn = target_weight_g).',
             choices=POLICIES,
+        ),
+    )
+    quantity_tail_bound: float = field(
+        default=0.005,
+        metadata=_spec(
+            'average_quantity: the bound on P(pack < Qn - T1) of a grasp that ends a pack, '
+            'well inside the 2.5 % the law allows.',
+            1e-6,
+            0.02,
+        ),
+    )
+    tolerable_negative_error_g: float = field(
+        default=0.0,
+        metadata=_spec(
+            'T1, grams (< target_weight_g). 0: from the Annex I table of Directive '
+            '76/211/EEC by Qn = target_weight_g (below 5 g, outside the table: 9 % of Qn, '
+            'extrapolated).',
+            0.0,
+            10000.0,
+        ),
+    )
+    pack_max_topups: int = field(
+        default=0,
+        metadata=_spec(
+            'Top-up grasps allowed per pack (0: one grasp a pack). A pack weighed below '
+            'Qn - pack_topup_t1_fraction x T1 gets the next grasp, aimed at its deficit.',
+            0,
+            10,
+        ),
+    )
+    pack_topup_t1_fraction: float = field(
+        default=1.0,
+        metadata=_spec(
+            'The top-up threshold Qn - f x T1: 1 tops up packs below Qn - T1, 0 those below Qn.',
+            0.0,
+            1.0,
+        ),
+    )
+    pack_timeout_s: float = field(
+        default=30.0,
+        metadata=_spec(
+            'A pack waiting longer than this for its top-up is done as it is (reason '
+            'timeout); the next grasp starts a new pack, seconds.',
+            0.1,
+            3600.0,
         ),
     )
     state_dir: str = field(
@@ -350,8 +399,26 @@ FIELDS = {f.name: f for f in dataclasses.fields(NodeParams)}
 """Field of each parameter name."""
 
 
+PACK_PARAMETERS = (
+    'target_weight_g',
+    'quantity_tail_bound',
+    'tolerable_negative_error_g',
+    'pack_max_topups',
+    'pack_topup_t1_fraction',
+    'pack_timeout_s',
+)
+"""The parameters of the pack rule (:func:`pack_config`; a change replaces the rule)."""
+
 ROI_FIELDS = ('roi_x', 'roi_y', 'roi_width', 'roi_height')
 """The parameters of the region of interest (a change of any replaces a topic's region)."""
+
+
+def pack_config(p: NodeParams) -> PackConfig:
+    """The pack rule of the parameters (checked by :func:`problems` first)."""
+    tol = tolerable_negative_error(p.target_weight_g, p.tolerable_negative_error_g)
+    return PackConfig(
+        tol, p.quantity_tail_bound, p.pack_max_topups, p.pack_topup_t1_fraction, p.pack_timeout_s
+    )
 
 
 def settle_config(p: NodeParams) -> SettleConfig:
@@ -408,6 +475,15 @@ def problems(
             settle_config(p)
         except SettleConfigError as e:
             out['scale_min_step_g'] = str(e)
+    if (
+        'tolerable_negative_error_g' not in out
+        and 'target_weight_g' not in out
+        and p.tolerable_negative_error_g >= p.target_weight_g
+    ):
+        out['tolerable_negative_error_g'] = (
+            f'tolerable_negative_error_g ({p.tolerable_negative_error_g}) must be < '
+            f'target_weight_g ({p.target_weight_g}), or 0 for the Annex I table'
+        )
     if p.fleet_topic and not _TOPIC.fullmatch(p.fleet_topic):
         out['fleet_topic'] = (
             f"fleet_topic = {p.fleet_topic!r} is not an absolute topic name ('/fleet/lots') or ''"

@@ -18,6 +18,8 @@ Arrays on the wire (``std_msgs/Float64MultiArray``, labels as INTERFACE.md says)
 SI units: m = mm / 1000, kg = g / 1000. ``trend/lot_change`` (``LotChange``) is the worker's
 :class:`~trendid_ros.nodes.engine.LotChanged`, stamped with the change's time. A
 ``sensor_msgs/CameraInfo`` gives the camera's focal length in pixels (`focal_px_of`).
+``grasp/pack`` (``PackStatus``): a decision's pack (`pack_grasp_to_msg`) and a pack done
+(`pack_done_to_msg`), kg.
 """
 
 from __future__ import annotations
@@ -31,8 +33,9 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
-from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, TrendState
+from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, PackStatus, TrendState
 
+from trendid_ros.core.packs import GraspAim, PackDone
 from trendid_ros.core.policy import in_tolerance_probability
 from trendid_ros.core.session import ImageArray
 
@@ -194,6 +197,43 @@ def grasp_prediction_to_msg(
         tolerance_kg=tol_g / 1000.0,
         chosen_depth_m=float(depths_mm[index]) / 1000.0,
         chosen_index=int(index),
+    )
+
+
+def pack_grasp_to_msg(
+    header: Header, aim: GraspAim, max_topups: int, nominal_g: float, t1_g: float
+) -> PackStatus:
+    """``grasp/pack`` with a decision: the pack its grasp goes into (event ``grasp``)."""
+    return PackStatus(
+        header=header,
+        event=PackStatus.EVENT_GRASP,
+        pack_id=aim.pack_id,
+        grasp=aim.grasp,
+        max_topups=max_topups,
+        weight=aim.held_g / 1000.0,
+        aim=aim.target_g / 1000.0,
+        reason='',
+        nominal=nominal_g / 1000.0,
+        tolerable_negative_error=t1_g / 1000.0,
+    )
+
+
+def pack_done_to_msg(done: PackDone, max_topups: int) -> PackStatus:
+    """``grasp/pack`` for a pack that is done (event ``done``, stamped its last grasp's)."""
+    header = Header()
+    if math.isfinite(done.t_s) and done.t_s >= 0:
+        header.stamp = s_to_stamp(done.t_s)
+    return PackStatus(
+        header=header,
+        event=PackStatus.EVENT_DONE,
+        pack_id=done.pack_id,
+        grasp=done.grasps,
+        max_topups=max_topups,
+        weight=done.weight_g / 1000.0,
+        aim=0.0,
+        reason=done.reason,
+        nominal=done.nominal_g / 1000.0,
+        tolerable_negative_error=done.t1_g / 1000.0,
     )
 
 

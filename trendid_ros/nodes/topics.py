@@ -29,6 +29,8 @@ PREDICTION = 'grasp/weight_prediction'
 """Out: ``std_msgs/msg/Float64MultiArray`` K x 3 (depth_mm, mean_g, std_g)."""
 GRASP_PREDICTION = 'grasp/prediction'
 """Out: ``trendid_interfaces/msg/GraspPrediction``, header = the image's, SI units."""
+PACK = 'grasp/pack'
+"""Out: ``trendid_interfaces/msg/PackStatus``: each decision's pack, and each pack done."""
 TREND = 'trend/state'
 """Out: ``std_msgs/msg/Float64MultiArray`` 2 x d (z, z_dot)."""
 TREND_STAMPED = 'trend/stamped'

@@ -7,7 +7,8 @@ counts into the node's :class:`NodeStats` and logs; what goes out on a topic it 
 ``on_lot(change)`` on each lot change (``trend/lot_change``), after which the lot that ended
 goes to the fleet link. A grasp counts in ``labelled_grasps_total`` once it is journaled
 (so the count is of grasps on disk; a failed append sets ``journal_failing`` until the next
-one succeeds). The mean NLL is over the grasps since the start or the last lot change. A
+one succeeds). The mean NLL is over the grasps since the start or the last lot change, and
+so are the packs of ``lot_pack*`` (a pack counts once journaled, in the journal's order). A
 changed library is saved to ``lots.json`` (a failure is counted as ``library_write_failed``
 and sets ``library_failing`` until a save succeeds). Failures are counted by kind:
 ``trend_update_rolled_back``, ``journal_write_failed``, else ``internal_error``.
@@ -23,6 +24,7 @@ from rclpy.clock import Clock
 from rclpy.impl.rcutils_logger import RcutilsLogger
 
 from trendid_ros.core.model.errors import TrendDivergedError
+from trendid_ros.core.packs import PackDone
 from trendid_ros.nodes.diagnostics import NodeStats, Rejections
 from trendid_ros.nodes.engine import LotChanged, Update
 from trendid_ros.nodes.fleet_link import FleetLink
@@ -102,6 +104,7 @@ class NodeReports:
         s.component = change.component
         s.library_lots = change.library_lots
         self._nll_sum, self._nll_n = 0.0, 0  # the firing grasp opens the new lot's mean
+        s.lot_packs = []  # its packs are the old lot's (journaled before the change)
         ended = e.ended.lot_id if e.ended is not None else ''
         self._logger.info(
             f'lot change {change.changes} ({e.reason}'
@@ -113,6 +116,13 @@ class NodeReports:
         self._on_lot(change)
         if self.fleet is not None and e.ended is not None:
             self.fleet.publish(e.ended)
+
+    def packed(self, done: PackDone) -> None:
+        """Count a pack that is done into the current lot's."""
+        s = self._stats
+        s.lot_packs.append(done)  # one writer (this thread); readers copy it
+        s.packs_total += 1
+        s.packs_timed_out += done.reason == 'timeout'
 
     def library_changed(self) -> None:
         """Save the library; a failure is counted (the cell goes on)."""
