@@ -21,6 +21,9 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from trendid_ros.bagio import TopicConfig
 from trendid_ros.bagio.layout import TYPESTORE
 from trendid_ros.cli.main import main
+from trendid_ros.core.average_quantity import compliance
+from trendid_ros.core.packs import PackDone
+from trendid_ros.nodes.journal import Journal, LotMark
 from trendid_ros.shift_report import (
     ReportSourceError,
     ShiftData,
@@ -156,7 +159,14 @@ def test_the_journal_is_read_only_and_a_torn_tail_is_counted(
 
 def test_the_page_holds_every_figure_and_the_numbers(state_dir: Path) -> None:
     report = build_report(state_dir, OPTIONS)
-    assert [p.key for p in report.plots] == ['weight', 'success', 'cv', 'giveaway', 'trend']
+    assert [p.key for p in report.plots] == [
+        'weight',
+        'packs',
+        'success',
+        'cv',
+        'giveaway',
+        'trend',
+    ]
     page = report.html
     for p in report.plots:
         assert f'id="fig-{p.key}"' in page
@@ -258,3 +268,56 @@ def test_the_bag_reader_knows_the_node_topic_names() -> None:
         topics.TREND_STAMPED,
         topics.TREND,
     }
+
+
+def test_the_compliance_of_recorded_packs_per_lot_and_shift(tmp_path: Path) -> None:
+    """Ground truth: the packs written, judged here by `compliance` on each lot's own list.
+
+    Lot 1: packs of one grasp at Qn 6 g; lot 2: packs of two grasps at Qn 12 g (T1 1.1 g:
+    9 % = 1.08, rounded up), so the shift has no single verdict.
+    """
+    shift = sd.simulate()
+    journal = Journal(tmp_path)
+    lot1, lot2, pair = [], [], 0.0
+    for i, g in enumerate(shift.grasps[:40]):
+        if i == 20:
+            journal.append_reset(LotMark('announced', t_s=g.t_s - 1.0))
+        journal.append_grasp(g, g.depth_mm)
+        if i < 20:
+            lot1.append(g.weight_g)
+            journal.append_pack(PackDone(i + 1, g.weight_g, 1, 'filled', g.t_s, 6.0, 0.6))
+        elif i % 2:
+            lot2.append(pair + g.weight_g)
+            journal.append_pack(PackDone(i + 1, lot2[-1], 2, 'filled', g.t_s, 12.0, 1.1))
+        else:
+            pair = g.weight_g
+    journal.close()
+    report = build_report(tmp_path, OPTIONS)
+    numbers = report_dict(report.data, report.stats)
+    assert numbers['packs'] == 30 and numbers['packs_recorded'] is True
+    assert numbers['compliance'] is None  # two Qn: a verdict per lot only
+    first, second = (lot['compliance'] for lot in numbers['lots'])
+    for got, want in ((first, compliance(lot1, 6.0, 0.6)), (second, compliance(lot2, 12.0, 1.1))):
+        assert got['packs'] == want.packs and got['rejects'] == want.rejects
+        assert got['below_t1'] == want.below_t1 and got['verdict'] == want.verdict
+        assert got['mean_g'] == pytest.approx(want.mean_g, abs=1e-6)
+        assert got['giveaway_pct'] == pytest.approx(want.giveaway_pct, abs=1e-6)
+    assert second['grasps_per_pack'] == 2.0
+    page = report.html
+    assert '<table id="compliance">' in page and 'several Qn: see each lot' in page
+    assert 'id="fig-packs"' in page
+
+
+def test_a_source_without_pack_records_counts_each_grasp_a_pack(
+    shift: sd.SimShift, state_dir: Path
+) -> None:
+    report = build_report(state_dir, OPTIONS)
+    numbers = report_dict(report.data, report.stats)
+    assert numbers['packs'] == 80 and numbers['packs_recorded'] is False
+    want = compliance(shift.weights, 6.0, 0.6)  # Qn = the target, T1 by Annex I
+    got = numbers['compliance']
+    assert got is not None and got['verdict'] == want.verdict
+    assert got['below_t1'] == want.below_t1 and got['rejects'] == want.rejects
+    lots = numbers['lots']
+    assert sum(lot['compliance']['packs'] for lot in lots) == 80
+    assert 'each grasp is counted as a pack of one' in report.html

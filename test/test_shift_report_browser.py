@@ -79,11 +79,13 @@ def test_the_page_and_every_figure_load_in_chromium(
     assert console == [], console
     body = re.search(r'<body[^>]*>', dom)
     assert body is not None
-    assert 'data-figures="5"' in body.group(0)
-    assert 'data-figures-loaded="5/5"' in body.group(0), body.group(0)
-    for key in ('weight', 'success', 'cv', 'giveaway', 'trend'):
+    assert 'data-figures="6"' in body.group(0)
+    assert 'data-figures-loaded="6/6"' in body.group(0), body.group(0)
+    for key in ('weight', 'packs', 'success', 'cv', 'giveaway', 'trend'):
         assert f'id="fig-{key}"' in dom
     assert '87.5 % (70 of 80)' in dom
+    assert '<table id="compliance">' in dom
+    assert re.search(r'<tr data-lot="shift">.*?data-verdict="(complies|fails)"', dom)
 
 
 def test_a_broken_figure_is_seen(pages: dict[str, Path], tmp_path: Path) -> None:
@@ -92,4 +94,4 @@ def test_a_broken_figure_is_seen(pages: dict[str, Path], tmp_path: Path) -> None
     broken = tmp_path / 'broken.html'
     broken.write_text(html[:start] + 'bm90IGFuIFNWRw==' + html[html.index('"', start) :])
     dom, _ = _load(broken, tmp_path / 'profile')
-    assert 'data-figures-loaded="4/5"' in dom
+    assert 'data-figures-loaded="5/6"' in dom

@@ -16,6 +16,7 @@ from typing import Literal
 
 import numpy as np
 
+from trendid_ros.core.packs import PackDone
 from trendid_ros.core.session import FloatArray
 from trendid_ros.nodes.journal import LotMark, lot_cut
 
@@ -109,6 +110,11 @@ class ShiftData:
     """The Trend over time; None when the source records none."""
     notes: tuple[str, ...] = ()
     """What reading the source found that the reader should know (skipped records, ...)."""
+    packs: tuple[PackDone, ...] = ()
+    """The packs the node journaled, in order (empty: none recorded; the report then counts
+    each grasp a pack of one, :mod:`.stats`)."""
+    pack_lot_first: tuple[int, ...] = ()
+    """For each pack, the index of the first grasp of the lot it was journaled in."""
 
     def __len__(self) -> int:
         return len(self.t_s)

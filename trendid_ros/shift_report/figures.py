@@ -49,7 +49,7 @@ class Plot:
     """One drawn figure."""
 
     key: str
-    """Short id (``weight``, ``success``, ``cv``, ``giveaway``, ``trend``)."""
+    """Short id (``weight``, ``packs``, ``success``, ``cv``, ``giveaway``, ``trend``)."""
     title: str
     """Heading on the page."""
     caption: str
@@ -93,6 +93,11 @@ def draw_all(data: ShiftData, stats: ShiftStats) -> list[Plot]:
     ax = _axis(data.t_s)
     plots = [
         _weight(data, stats, ax),
+        *(
+            [_packs(data, stats, ax)]
+            if stats.packs is not None and len(stats.packs.weight_g)
+            else []
+        ),
         _success(data, stats, ax),
         _cv(data, stats, ax),
         _giveaway(data, stats, ax),
@@ -193,6 +198,67 @@ def _weight(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
         'Delivered weight against the target',
         'Each dot is one labelled grasp: its weight on the scale, at the time of its image. '
         'The black line is the target T, the green band T - tol .. T + tol.',
+        _render(draw, 3.4),
+    )
+
+
+def _packs(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
+    p = stats.packs
+    assert p is not None
+    t = np.array([x.t_s for x in data.packs] if p.recorded else data.t_s, dtype=np.float64)
+    x = ax.at(t)
+    w, qn, t1 = p.weight_g, p.nominal_g, p.t1_g
+    reject, below = w < qn - 2 * t1, (w < qn - t1) & (w >= qn - 2 * t1)
+    dense = len(w) > DENSE_GRASPS
+
+    def draw(fig: Figure) -> None:
+        a = fig.add_subplot()
+        for y, style, label in (
+            (qn, '-', 'Qn'),
+            (qn - t1, '--', 'Qn - T1'),
+            (qn - 2 * t1, ':', 'Qn - T2'),
+        ):
+            a.plot(
+                x,
+                y,
+                drawstyle='steps-mid',
+                color=COLOURS['target'],
+                ls=style,
+                lw=1.1,
+                label=label,
+                zorder=4,
+            )
+        for mask, key, label in (
+            (~(reject | below), 'in', 'at or above Qn - T1'),
+            (below, 'below', 'below Qn - T1'),
+            (reject, 'above', 'below Qn - T2 (reject)'),
+        ):
+            if np.any(mask):
+                a.scatter(
+                    x[mask],
+                    w[mask],
+                    s=4 if dense else 9,
+                    color=COLOURS[key],
+                    label=label,
+                    zorder=3,
+                    rasterized=dense,
+                )
+        a.set_ylabel('pack weight, g')
+        a.set_xlabel(ax.label)
+        _decorate(a, data, ax)
+        _legend(a)
+
+    what = (
+        'one pack the node journaled (one grasp or more), at the time of its last grasp'
+        if p.recorded
+        else 'one grasp counted as a pack of one (the source records no packs)'
+    )
+    return Plot(
+        'packs',
+        'Pack weights against Qn, Qn - T1 and Qn - T2',
+        f'Each dot is {what}. Lines: the nominal quantity Qn, Qn - T1 (at most 2.5 % of '
+        'packs may be below it) and Qn - T2 (no pack may be below it: a reject); T1 from '
+        'Annex I of Directive 76/211/EEC.',
         _render(draw, 3.4),
     )
 

@@ -3,7 +3,8 @@
 Read only (the journal is never opened for appending, a torn tail never cut, nothing created):
 the node may be running. The journal (``journal.jsonl``, :mod:`trendid_ros.nodes.journal`)
 gives every labelled grasp (image stamp, weight; images are not decoded) and every lot change
-in file order, its lots those of `journal.read_lots` (as a restart cuts them). Damaged, torn
+in file order, its lots those of `journal.read_lots` (as a restart cuts them), and every
+pack done (``pack`` records, each in the lot it was journaled in). Damaged, torn
 or unknown records are skipped and counted in the notes; the calibration is not drawn.
 
 The journal records no Trend state and no target: the Trend comes from the lot library
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError
+from trendid_ros.core.packs import PackDone
 from trendid_ros.nodes.journal import JOURNAL_NAME, JournalScan, read_lots
 from trendid_ros.shift_report.data import (
     LotStart,
@@ -39,6 +41,8 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
     t_s: list[float] = []
     weight_g: list[float] = []
     starts: list[LotStart] = []
+    packs: list[PackDone] = []
+    pack_lot_first: list[int] = []
     scan = JournalScan()
     try:
         with open(path, 'rb') as f:
@@ -46,6 +50,8 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
                 m = lot.change
                 if m is not None:
                     starts.append(LotStart(len(t_s), m.reason, m.score, m.material, m.batch))
+                packs += lot.packs
+                pack_lot_first += [len(t_s)] * len(lot.packs)
                 t_s += [g.t_s for g in lot.grasps]
                 weight_g += [g.value for g in lot.grasps]
     except OSError as e:
@@ -77,6 +83,8 @@ def load_journal(state_dir: Path, options: TargetOptions) -> ShiftData:
         lot_starts=tuple(starts),
         trend=trend,
         notes=tuple(notes),
+        packs=tuple(packs),
+        pack_lot_first=tuple(pack_lot_first),
     )
 
 

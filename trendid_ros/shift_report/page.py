@@ -85,6 +85,18 @@ DEFINITIONS = (
         'next; a change is drawn at the first grasp of its new lot.',
     ),
     (
+        'Pack, Qn, T1, T2',
+        'a pack is one grasp or more (top-ups) the node counted as one; Qn its nominal quantity '
+        '(the target), T1 the tolerable negative error of Annex I of Directive 76/211/EEC '
+        '(5-50 g: 9 % of Qn rounded up to 0.1 g; 50-100 g: 4.5 g; ...), T2 = 2 T1.',
+    ),
+    (
+        'Complies',
+        'the average-quantity rules: mean pack weight >= Qn (rule "mean"); at most 2.5 % of '
+        'packs below Qn - T1 ("tail"); no pack below Qn - T2 ("reject": such packs must be '
+        'rejected). Give-away: mean - Qn, in g and in % of Qn.',
+    ),
+    (
         'Trend z',
         "the node's latent estimate of the material's state, re-estimated after every "
         'weighed grasp; a jump or drift means the material changed.',
@@ -207,6 +219,47 @@ def _lot_table(data: ShiftData, stats: ShiftStats) -> str:
     return f'<table id="lots">{head}{"".join(rows)}</table>'
 
 
+def _compliance_table(stats: ShiftStats) -> str:
+    head = (
+        '<tr><th>lot</th><th>packs</th><th>grasps per pack</th><th>mean, g</th><th>Qn, g</th>'
+        '<th>T1, g</th><th>below Qn - T1</th><th>rejects (below Qn - T2)</th>'
+        '<th>give-away, g</th><th>give-away, % of Qn</th><th>verdict</th></tr>'
+    )
+    rows = [(str(lot.number), lot.compliance) for lot in stats.lots]
+    p = stats.packs
+    shift = p.overall if p is not None else None
+    rows.append(('shift', shift))
+    out = []
+    for name, c in rows:
+        if c is None:
+            cells = [f'<td>{name}</td>'] + ['<td class="n">-</td>'] * 9
+            why = 'several Qn: see each lot' if name == 'shift' and p is not None else 'no packs'
+            cells.append(f'<td>{why}</td>')
+        else:
+            cells = [
+                f'<td>{name}</td>',
+                f'<td class="n">{c.packs}</td>',
+                f'<td class="n">{_f(c.grasps_per_pack, ".2f")}</td>',
+                f'<td class="n">{_f(c.mean_g, ".3f")}</td>',
+                f'<td class="n">{c.nominal_g:g}</td>',
+                f'<td class="n">{c.t1_g:g}</td>',
+                f'<td class="n">{c.below_t1} ({_pct(c.below_t1_fraction)})</td>',
+                f'<td class="n">{c.rejects}</td>',
+                f'<td class="n">{_f(c.giveaway_g, ".3f")}</td>',
+                f'<td class="n">{_f(c.giveaway_pct, ".2f", " %")}</td>',
+                f'<td data-verdict="{"complies" if c.complies else "fails"}">'
+                f'{html.escape(c.verdict)}</td>',
+            ]
+        out.append(f'<tr data-lot="{name}">{"".join(cells)}</tr>')
+    note = ''
+    if p is not None and not p.recorded:
+        note = (
+            '<p class="sub">The source records no packs: each grasp is counted as a pack of '
+            'one, Qn its target, T1 from Annex I.</p>'
+        )
+    return f'{note}<table id="compliance">{head}{"".join(out)}</table>'
+
+
 def _figure(p: Plot) -> str:
     src = 'data:image/svg+xml;base64,' + base64.b64encode(p.svg).decode('ascii')
     return (
@@ -263,6 +316,8 @@ def render_page(
 <table id="summary">{summary}</table>
 <h2>Lots</h2>
 {_lot_table(data, stats)}
+<h2>Compliance (average-quantity system, e-mark)</h2>
+{_compliance_table(stats)}
 {''.join(_figure(p) for p in plots)}
 {notes_html}
 <h2>Definitions</h2>

@@ -12,7 +12,14 @@
   the first W - 1 use the grasps so far; the CV from 2 grasps on).
 
 Lots: the grasps from one lot change (or the start of the record) to the next; lots without
-a grasp are left out. ROS-free.
+a grasp are left out.
+
+Packs (the average-quantity system, `core.average_quantity.compliance`, the node's rule): the
+packs the node journaled, each in its lot; a source without pack records (an older journal,
+a bag) counts each grasp a pack of one, Qn its target and T1 from Annex I. Per lot and for
+the shift: packs, mean vs Qn, below Qn - T1 vs 2.5 %, rejects below Qn - T2, give-away
+(mean - Qn) in g and % of Qn, grasps per pack, the verdict; a shift of several Qn has no
+overall verdict (each lot has its own). ROS-free.
 """
 
 from __future__ import annotations
@@ -23,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.average_quantity import Compliance, compliance, tolerable_negative_error
+from trendid_ros.core.packs import PackDone
 from trendid_ros.core.session import FloatArray
 from trendid_ros.shift_report.data import ShiftData
 
@@ -92,6 +101,28 @@ class LotSummary:
     """The announced batch code (empty: none)."""
     summary: Summary
     """Its figures."""
+    compliance: Compliance | None = None
+    """Its packs against the average-quantity rules (None: no pack in it)."""
+
+
+@dataclass(frozen=True)
+class PackSeries:
+    """The shift's packs in order (module docstring), for the compliance table and figure."""
+
+    weight_g: FloatArray
+    """(P,) pack weights, g."""
+    nominal_g: FloatArray
+    """(P,) Qn of each, g."""
+    t1_g: FloatArray
+    """(P,) T1 of each, g."""
+    grasps: npt.NDArray[np.int64]
+    """(P,) grasps in each."""
+    lot_first: npt.NDArray[np.int64]
+    """(P,) the first grasp index of each pack's lot."""
+    recorded: bool
+    """True: the node's pack records; False: each grasp counted a pack of one."""
+    overall: Compliance | None
+    """The shift's packs against the rules (None: no packs, or several Qn)."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +145,8 @@ class ShiftStats:
     """(N,) CV over the window ending at each grasp (NaN for the first grasp)."""
     window: int
     """W, grasps."""
+    packs: PackSeries | None = None
+    """The packs (None: not computed)."""
 
 
 def summarise(weight_g: FloatArray, target_g: FloatArray, tolerance_g: FloatArray) -> Summary:
@@ -147,19 +180,62 @@ def shift_stats(data: ShiftData, window: int = DEFAULT_WINDOW) -> ShiftStats:
         if i > lo:
             m = np.mean(w[lo : i + 1])
             cv[i] = np.std(w[lo : i + 1], ddof=1) / m if m else np.nan
+    packs = pack_series(data)
     return ShiftStats(
         overall=summarise(w, t, tol),
-        lots=_lots(data),
+        lots=_lots(data, packs),
         success=success,
         give_away_g=np.maximum(w - t, 0.0),
         under_fill_g=np.maximum(t - w, 0.0),
         rolling_success=rate,
         rolling_cv=cv,
         window=window,
+        packs=packs,
     )
 
 
-def _lots(data: ShiftData) -> tuple[LotSummary, ...]:
+def pack_series(data: ShiftData) -> PackSeries:
+    """The shift's packs: the journaled ones, else each grasp a pack of one (module doc)."""
+    recorded = bool(data.packs)
+    if recorded:
+        packs = list(data.packs)
+        first = np.asarray(data.pack_lot_first, dtype=np.int64)
+    else:
+        n = len(data)
+        firsts = [0] + [min(s.index, n) for s in data.lot_starts]
+        lot_of = np.zeros(n, dtype=np.int64)
+        for f in firsts[1:]:
+            lot_of[f:] = f
+        packs = [
+            PackDone(
+                i + 1,
+                float(data.weight_g[i]),
+                1,
+                'filled',
+                float(data.t_s[i]),
+                float(data.target_g[i]),
+                tolerable_negative_error(float(data.target_g[i])).t1_g,
+            )
+            for i in range(n)
+        ]
+        first = lot_of
+    w = np.array([p.weight_g for p in packs], dtype=np.float64)
+    qn = np.array([p.nominal_g for p in packs], dtype=np.float64)
+    t1 = np.array([p.t1_g for p in packs], dtype=np.float64)
+    g = np.array([p.grasps for p in packs], dtype=np.int64)
+    return PackSeries(w, qn, t1, g, first, recorded, _judge(w, qn, t1, g))
+
+
+def _judge(
+    w: FloatArray, qn: FloatArray, t1: FloatArray, g: npt.NDArray[np.int64]
+) -> Compliance | None:
+    """These packs against the rules; None without packs or with several Qn or T1."""
+    if not len(w) or len(set(qn.tolist())) > 1 or len(set(t1.tolist())) > 1:
+        return None
+    return compliance(w.tolist(), float(qn[0]), float(t1[0]), g.tolist())
+
+
+def _lots(data: ShiftData, packs: PackSeries) -> tuple[LotSummary, ...]:
     n = len(data)
     firsts = [0] + [min(s.index, n) for s in data.lot_starts]
     ends = [*firsts[1:], n]
@@ -178,9 +254,24 @@ def _lots(data: ShiftData) -> tuple[LotSummary, ...]:
                 material=start.material if start is not None else '',
                 batch=start.batch if start is not None else '',
                 summary=summarise(data.weight_g[sl], data.target_g[sl], data.tolerance_g[sl]),
+                compliance=_judge(*_in_lot(packs, first)),
             )
         )
     return tuple(lots)
+
+
+def _in_lot(
+    p: PackSeries, first: int
+) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    m = p.lot_first == first
+    return p.weight_g[m], p.nominal_g[m], p.t1_g[m], p.grasps[m]
+
+
+def compliance_dict(c: Compliance | None) -> dict[str, object] | None:
+    """A compliance's figures as JSON values (NaN as null; None: no verdict)."""
+    if c is None:
+        return None
+    return {k: _num(v) if isinstance(v, float) else v for k, v in c.as_dict().items()}
 
 
 def _num(v: float) -> float | None:
@@ -224,6 +315,9 @@ def report_dict(data: ShiftData, stats: ShiftStats) -> dict[str, object]:
             'announced': sum(s.reason != 'detected' for s in data.lot_starts),
         },
         'trend_states': 0 if data.trend is None else len(data.trend.t_s),
+        'packs': len(stats.packs.weight_g) if stats.packs is not None else 0,
+        'packs_recorded': stats.packs.recorded if stats.packs is not None else False,
+        'compliance': compliance_dict(stats.packs.overall if stats.packs is not None else None),
         **summary_dict(stats.overall),
         'lots': [
             {
@@ -234,6 +328,7 @@ def report_dict(data: ShiftData, stats: ShiftStats) -> dict[str, object]:
                 'first_s': float(t[lot.first]),
                 'last_s': float(t[lot.end - 1]),
                 **summary_dict(lot.summary),
+                'compliance': compliance_dict(lot.compliance),
             }
             for lot in stats.lots
         ],
