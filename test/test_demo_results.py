@@ -10,7 +10,15 @@ import pytest
 
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
-from trendid_ros.demo.results import LotNote, Run, Scores, lot_table, table
+from trendid_ros.demo.results import (
+    LotNote,
+    Run,
+    Scores,
+    lot_table,
+    pack_table,
+    run_compliance,
+    table,
+)
 from trendid_ros.demo.sim_check import first_mismatch, replay
 
 ENV_A = Environment('f1', 'green_onion', 1)
@@ -117,3 +125,20 @@ def test_lot_table_marks_detections_and_whether_a_recurring_lot_was_recognised()
     other = replace(runs[2], lots=(replace(back, component='population'),))
     assert lot_table([runs[0], runs[1], other]).splitlines()[3].endswith(', not the lot of env 1')
     assert lot_table(runs[:1]) == ''  # one environment: no lot change to show
+
+
+def test_pack_table_judges_each_run_by_the_average_quantity_rules() -> None:
+    # Qn 6 g, T1 0.6 g, T2 1.2 g: [6.5, 6.5, 6.5] complies (give-away 8.3 %); [6.2, 5.3, 4.7]
+    # has a mean of 5.4 g, two of three below 5.4 g, one below 4.8 g: fails every rule.
+    runs = [
+        _run(ENV_A, 'trend', [6.5, 6.5, 6.5], [6.0, 6.0, 6.0]),
+        _run(ENV_A, 'no_trend', [6.2, 5.3, 4.7], [6.0, 6.0, 6.0]),
+    ]
+    lines = pack_table(runs, 6.0, 0.75).splitlines()
+    assert 'T1 0.6 g, T2 1.2 g' in lines[0]
+    width = lines[1].index('model')
+    assert lines[2][width:].split() == ['Trend', '1.00', '3', '0', '0', '6.50', '8.3%', 'complies']
+    assert lines[3][width:].split()[:8] == ['no', 'Trend', '0.67', '3', '2', '1', '5.40', '-10.0%']
+    assert lines[3].endswith('does not comply: mean, tail, reject')
+    c = run_compliance(runs[1], 6.0)
+    assert (c.packs, c.below_t1, c.rejects, c.failed) == (3, 2, 1, ('mean', 'tail', 'reject'))

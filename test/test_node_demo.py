@@ -17,6 +17,7 @@ import pytest
 from node_harness import BIN
 
 from helpers import alive, as_from_a_shell, note_children, run_watching
+from trendid_ros.core.average_quantity import compliance, tolerable_negative_error
 from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.sim import SimConfig
@@ -141,6 +142,16 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
     pooled_row = re.search(r'^all 2 environments +Trend +([\d. ]+)$', table, re.M)
     assert pooled_row is not None
     assert float(pooled_row.group(1).split()[2]) == pytest.approx(pooled['success'], abs=0.005)
+
+    # the pack table: each run judged by the e-mark's rules, one grasp a pack
+    packs = out[out.index('packs (one grasp a pack') :]
+    for k, r in enumerate(runs):
+        c = compliance(r['grasps']['weight_g'], TARGET, tolerable_negative_error(TARGET).t1_g)
+        assert r['compliance']['verdict'] == c.verdict
+        assert r['compliance']['packs'] == GRASPS and r['compliance']['rejects'] == c.rejects
+        if k % 2 == 0:
+            row = rf'^{r["environment"]} +Trend +[\d.]+ +{GRASPS} +{c.below_t1} +{c.rejects} '
+            assert re.search(row, packs, re.M), packs
 
     # the lot table: the second environment came unannounced; what the node saw of it
     lots = out[out.index('lot changes (') :]

@@ -6,6 +6,9 @@ table pools the first ``shots`` grasps of every environment ("first") and the re
 The lot table lists, for each environment after the first (an unannounced lot change), the
 Trend node's `LotChange` s within it: detected at which grasp, and the library component the
 new lot started from (for a recurring lot: whether it is the lot of the earlier environment).
+The pack table judges each run by the average-quantity rules (the e-mark:
+`core.average_quantity.compliance`, the node's own rule): the demo's nodes fill one grasp a
+pack (``pack_max_topups`` 0), Qn the target, T1 from Annex I; give-away = mean - Qn in % of Qn.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from trendid_ros.core.average_quantity import Compliance, compliance, tolerable_negative_error
 from trendid_ros.core.session import FloatArray
 from trendid_ros.demo.config import LABELS, METHODS, DemoError, Environment
 
@@ -148,6 +152,40 @@ def table(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> str
     return '\n'.join(lines)
 
 
+def run_compliance(r: Run, target_g: float) -> Compliance:
+    """A run's grasps as packs of one against the average-quantity rules (module docstring)."""
+    t1 = tolerable_negative_error(target_g).t1_g
+    return compliance(np.asarray(r.weight_g, dtype=np.float64).tolist(), target_g, t1)
+
+
+def pack_table(runs: Sequence[Run], target_g: float, tol_g: float) -> str:
+    """Per environment and model: success rate beside the packs, give-away and the verdict."""
+    t1 = tolerable_negative_error(target_g).t1_g
+    width = 2 + max(len(r.env.name) for r in runs)
+    lines = [
+        f'packs (one grasp a pack; Qn {target_g:g} g, T1 {t1:g} g, T2 {2 * t1:g} g by Annex I '
+        'of Directive 76/211/EEC):',
+        f'{"environment":{width}s}{"model":10s}{"success":>8s}{"packs":>7s}{"< Qn-T1":>9s}'
+        f'{"< Qn-T2":>9s}{"mean g":>8s}{"give-away":>11s}  verdict',
+    ]
+    envs = list(dict.fromkeys(r.env for r in runs))
+    for e in envs:
+        for k, method in enumerate(METHODS):
+            for r in (x for x in runs if x.env == e and x.method == method):
+                c = run_compliance(r, target_g)
+                ok = float(np.mean(np.abs(r.weight_g - target_g) <= tol_g)) if len(r) else math.nan
+                lines.append(
+                    f'{e.name if k == 0 else "":{width}s}{LABELS[method]:10s}{ok:8.2f}'
+                    f'{c.packs:7d}{c.below_t1:9d}{c.rejects:9d}{c.mean_g:8.2f}'
+                    f'{c.giveaway_pct:10.1f}%  {c.verdict}'
+                )
+    lines.append(
+        'complies: mean >= Qn, at most 2.5 % of packs below Qn - T1, none below Qn - T2 '
+        '(a reject). give-away: (mean - Qn) / Qn.'
+    )
+    return '\n'.join(lines)
+
+
 def lot_table(runs: Sequence[Run]) -> str:
     """The Trend node's lot changes per environment (module docstring); empty if one env."""
     trend = [r for r in runs if r.method == 'trend']
@@ -214,6 +252,10 @@ def summary(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> d
                 'method': r.method,
                 'lot_changes': [vars(n) for n in r.lots],
                 'scores': scores([r]),
+                'compliance': {
+                    k: _plain(v) if isinstance(v, float) else v
+                    for k, v in run_compliance(r, target_g).as_dict().items()
+                },
                 'grasps': {name: np.asarray(getattr(r, name)).tolist() for name in GRASP_FIELDS},
             }
             for r in runs

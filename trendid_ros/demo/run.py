@@ -12,7 +12,7 @@ from trendid_ros.demo import figures
 from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
 from trendid_ros.demo.loop import run_loops
 from trendid_ros.demo.models import demo_models
-from trendid_ros.demo.results import Run, lot_table, summary, table, write_summary
+from trendid_ros.demo.results import Run, lot_table, pack_table, summary, table, write_summary
 from trendid_ros.evaluation.report import ReportError
 
 
@@ -50,6 +50,7 @@ def run_demo(
     runs = run_loops(cfg, paths, out, log)
     sim = cfg.sim
     text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots)
+    text += '\n\n' + pack_table(runs, sim.target_weight_g, sim.tolerance_g)
     lots_text = lot_table(runs)
     if lots_text:
         text += '\n\n' + lots_text
