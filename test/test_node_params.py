@@ -41,6 +41,23 @@ def test_problems_checks_ranges_choices_and_depth_order() -> None:
     assert problems(ok.replace(lot_change_threshold=3.0, lot_detection=False)) == {}
 
 
+def test_problems_refuses_pack_parameters_with_reasons() -> None:
+    ok = NodeParams(policy='average_quantity', pack_max_topups=2, tolerable_negative_error_g=0.5)
+    assert problems(ok) == {}
+    bad = problems(NodeParams(tolerable_negative_error_g=6.0))
+    assert (
+        'must be < target_weight_g (6.0), or 0 for the Annex I table'
+        in bad['tolerable_negative_error_g']
+    )
+    assert (
+        'outside [1e-06, 0.02]'
+        in problems(NodeParams(quantity_tail_bound=0.025))['quantity_tail_bound']
+    )
+    assert 'pack_max_topups' in problems(NodeParams(pack_max_topups=11))
+    assert 'pack_topup_t1_fraction' in problems(NodeParams(pack_topup_t1_fraction=1.5))
+    assert 'pack_timeout_s' in problems(NodeParams(pack_timeout_s=0.0))
+
+
 def test_params_yaml_matches_the_declared_parameters() -> None:
     raw = yaml.safe_load((REPO / 'config' / 'params.yaml').read_text())
     node = raw['/**/grasp_weight_predictor']['ros__parameters']
