@@ -33,7 +33,7 @@
   <!-- pip only (no rosdep key that gives these versions), installed by
        `pip install .` from setup.py's install_requires, not by rosdep:
        torch==2.13.0 (CPU build; a bare torch requirement pulls CUDA), rosbags>=0.11,
-       mcap>=1.1 -->
+       mcap>=1.1, mujoco==4.2.0 (the MuJoCo world, docs/WORLD.md) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
