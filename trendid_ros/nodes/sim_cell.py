@@ -1,8 +1,14 @@
 # mypy: disable-error-code="no-untyped-call"
-"""``sim_cell``: the simulated SCARA cell (:class:`SimCell`) as a live cell over ROS topics.
+"""``sim_cell``: a simulated SCARA cell as a live cell over ROS topics.
+
+The cell is any :class:`~trendid_ros.core.cell_protocol.GraspCell`: the closed-form
+:class:`SimCell` (``world_file`` empty) or the MuJoCo :class:`WorldCell` of a world file
+(``world_file``: config/worlds/*.yaml, docs/WORLD.md); its calibration is the cell's
+(``cell.calibration``), the depth range it clips to the simulator's (``SimConfig`` or the world
+file's ``session``), the image size the world file's camera (``image_px`` is then ignored).
 
 First (``calibrate_node``) it sets the node's cell calibration parameters to its factory's
-(``SimConfig.calibration``: scale, floor, footprint, surface reference) in one atomic
+(``cell.calibration``: scale, floor, footprint, surface reference) in one atomic
 ``set_parameters_atomically`` call and waits until the node accepts them, so a node that serves
 cells of several factories in turn (the demo's) computes each one's footprint volumes with its
 own gripper. One cycle: observe the next candidate region and publish its ``depth/camera_info``
@@ -52,6 +58,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64, Float64MultiArray
 
 from trendid_ros import rosenv
+from trendid_ros.core.cell_protocol import GraspCell
 from trendid_ros.core.sim import SimCell, SimConfig, SimConfigError
 from trendid_ros.core.sim.load_cell import LoadCell, LoadCellConfig
 from trendid_ros.nodes import ros_messages, topics
@@ -60,7 +67,12 @@ from trendid_ros.nodes.cell_calibration import as_params
 _LOAD_CELL = LoadCellConfig()
 
 PARAMETERS: dict[str, tuple[Any, str]] = {
-    'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3.'),
+    'world_file': (
+        '',
+        'World file (YAML, docs/WORLD.md): the MuJoCo granular cell; empty: the closed-form '
+        'simulator.',
+    ),
+    'factory': ('f1', 'Factory (robot and gripper): f1, f2 or f3 (a world file: its grippers).'),
     'material': ('green_onion', 'Material: green_onion or chili.'),
     'seed': (1000, 'Seed of the environment (tray, latent drift, noise, timing).'),
     'condition': (-1, "Index of the material's latent condition; -1: drawn from the seed."),
@@ -79,7 +91,11 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
         'after the weight.',
     ),
     'image_encoding': ('16UC1', 'Depth image encoding: 16UC1 (mm) or 32FC1 (m).'),
-    'image_px': (64, 'Side of the simulated depth image, pixels.'),
+    'image_px': (
+        64,
+        'Side of the simulated depth image, pixels (closed-form only: a world file states its '
+        "camera's).",
+    ),
     'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
     'publish_executed_depth': (True, 'Publish grasp/executed_depth before each weight.'),
     'scale_mode': (
@@ -132,18 +148,11 @@ class SimCellNode(Node):
             raise SimConfigError(f'scale_msg_type {p["scale_msg_type"]!r}: float64 or wrench')
         if p['scale_mode'] not in ('per_grasp', 'stream'):
             raise SimConfigError(f'scale_mode {p["scale_mode"]!r}: per_grasp or stream')
-        self.cfg = SimConfig(image_px=int(p['image_px']))
-        self.cell = SimCell(
-            self.cfg,
-            p['factory'],
-            p['material'],
-            int(p['seed']),
-            None if p['condition'] < 0 else int(p['condition']),
-            p['date'] or None,
-        )
+        self.cell, self.depth_range = build_cell(p)
+        """The simulated cell, and the insertion depths it clips to (mm)."""
         if p['start_s'] > 0:
             self.cell.t_s = float(p['start_s'])  # the first observation is stamped with it
-        self.calibration = self.cfg.calibration(p['factory'])
+        self.calibration = self.cell.calibration
         """The factory's cell calibration (at this image size)."""
         self._pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self._pub_camera = self.create_publisher(
@@ -192,7 +201,8 @@ class SimCellNode(Node):
             )
         self.create_timer(0.01, self._tick)
         self.get_logger().info(
-            f'cell {p["factory"]} {p["material"]} seed {p["seed"]} condition '
+            f'cell {p["world_file"] or "closed-form"} {p["factory"]} {p["material"]} '
+            f'seed {p["seed"]} condition '
             f'{self.cell.condition}: {p["grasps"] or "unlimited"} grasps, waiting for the node'
         )
 
@@ -332,7 +342,7 @@ class SimCellNode(Node):
         if not math.isfinite(depth):
             self.get_logger().warning(f'ignoring insertion depth {depth}')
             return
-        depth = float(np.clip(depth, self.cfg.depth_min_mm, self.cfg.depth_max_mm))
+        depth = float(np.clip(depth, *self.depth_range))
         weight = self.cell.grasp(depth)
         stamp = self._image.header.stamp
         self._image = None
@@ -355,6 +365,25 @@ class SimCellNode(Node):
         self._next_at = time.monotonic() + self.p['period_s']
         if self.p['grasps'] and self.done >= self.p['grasps']:
             self._finish()
+
+
+def build_cell(p: dict[str, Any]) -> tuple[GraspCell, tuple[float, float]]:
+    """The cell the parameters describe (`PARAMETERS`) and its depth range, mm.
+
+    A ``world_file``: a :class:`WorldCell` of that world (its file and field named in a
+    ``WorldFileError`` on a bad file, factory or material); else a :class:`SimCell`.
+    """
+    condition = None if p['condition'] < 0 else int(p['condition'])
+    date = p['date'] or None
+    if p['world_file']:
+        from trendid_ros.core.world import WorldCell, load_world  # mujoco only when asked
+
+        world = load_world(p['world_file'])
+        cell = WorldCell(world, p['factory'], p['material'], int(p['seed']), condition, date)
+        return cell, (world.session.depth_min_mm, world.session.depth_max_mm)
+    cfg = SimConfig(image_px=int(p['image_px']))
+    sim = SimCell(cfg, p['factory'], p['material'], int(p['seed']), condition, date)
+    return sim, (cfg.depth_min_mm, cfg.depth_max_mm)
 
 
 def _describe(doc: str) -> ParameterDescriptor:
