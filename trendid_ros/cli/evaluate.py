@@ -1,5 +1,12 @@
 """`trendid evaluate`: reproduce the paper's experiment on the simulator, write a JSON report.
 
+``--world FILE``: the same experiment on the MuJoCo world of a world file
+(`evaluation.world_backend`): its sessions (the world file's ``session`` section: sizes,
+depths, target; ``--jobs`` processes, ``--cache``), its cells in the closed loop; no
+``physics_oracle`` (the world has no closed-form E[w]: the report's ``world`` says why).
+``--quick`` with ``--world`` keeps the world file's sizes (a tiny world is the smoke run) and
+runs one split with short training, closed-loop runs as long as a session.
+
 Prints each split's table as it finishes and the summary (mean +- std over splits); writes
 the report (keys in INTERFACE.md "Reports") and the figures (PNG) next to it.
 """
@@ -13,9 +20,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from trendid_ros.cli import options
-from trendid_ros.cli.errors import failed, refused
+from trendid_ros.cli.errors import failed, refused, usage
 
 if TYPE_CHECKING:
+    from trendid_ros.core.world import WorldConfig
     from trendid_ros.evaluation.config import EvalConfig
 
 HELP = (
@@ -63,19 +71,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='grasp physics of the simulated dataset and closed-loop cells (default '
         '%(default)s; the others are cells the calibration does not describe exactly)',
     )
+    options.add_world(
+        parser,
+        'its sessions and closed-loop cells (--sim-seed and --physics-variant are then the '
+        "world file's; no physics_oracle)",
+    )
     options.add_threads(parser)
     parser.add_argument('--progress', action='store_true', help='training progress bars')
 
 
-def config_from(args: argparse.Namespace) -> EvalConfig:
-    """The evaluation config the arguments describe."""
+def config_from(args: argparse.Namespace, world: WorldConfig | None = None) -> EvalConfig:
+    """The evaluation config the arguments describe (on ``world``: its sizes and depths)."""
     from trendid_ros.evaluation.config import EvalConfig
 
     defaults = EvalConfig()
-    sim = replace(defaults.sim, seed=args.sim_seed, physics_variant=args.physics_variant)
-    cfg = replace(defaults, seed=args.seed, sim=sim)
-    if args.quick:
-        cfg = cfg.quick()
+    if world is not None:
+        from trendid_ros.evaluation.world_backend import world_sim
+
+        cfg = replace(defaults, seed=args.seed, sim=world_sim(world, defaults.sim))
+        if args.quick:  # the world file's sizes: the other shrinking of quick
+            quick = cfg.quick()
+            cfg = replace(quick, sim=cfg.sim, closed_loop_grasps=cfg.sim.grasps_per_session)
+    else:
+        sim = replace(defaults.sim, seed=args.sim_seed, physics_variant=args.physics_variant)
+        cfg = replace(defaults, seed=args.seed, sim=sim)
+        if args.quick:
+            cfg = cfg.quick()
     return replace(
         cfg,
         splits=cfg.splits if args.splits is None else args.splits,
@@ -91,18 +112,33 @@ def run(args: argparse.Namespace) -> int:
     from trendid_ros.core.model.errors import ModelError
     from trendid_ros.core.sim import SimConfigError
     from trendid_ros.evaluation.config import EvalConfigError
+    from trendid_ros.evaluation.harness import Harness
     from trendid_ros.evaluation.report import ReportError, ensure_writable, write_report
     from trendid_ros.evaluation.run import run_evaluation
 
+    world, harness = None, Harness(progress=args.progress)
+    if args.world is not None:
+        from trendid_ros.core.world import WorldFileError, load_world
+        from trendid_ros.evaluation.world_backend import mujoco_world
+
+        if args.jobs < 1:
+            raise usage('--jobs must be >= 1')
+        with refused(WorldFileError):
+            world = load_world(args.world)
+        harness = Harness(mujoco_world(world, args.jobs, args.cache, _progress), args.progress)
     with refused(EvalConfigError, SimConfigError):
-        cfg = config_from(args)
+        cfg = config_from(args, world)
     options.apply_threads(args)
     out: Path = args.out
     figures = args.figures or out.with_name(f'{out.stem}_figures')
     with failed(ReportError), failed(ModelError, prefix='model failed: '):
         ensure_writable(out)
         ensure_writable(figures / 'adaptation.png')
-        report = run_evaluation(cfg, sys.stdout, figures, progress=args.progress)
+        report = run_evaluation(cfg, sys.stdout, figures, args.progress, harness)
         write_report(out, report)
     print(f'\nreport: {out}\nfigures: {figures}')
     return 0
+
+
+def _progress(done: int, total: int) -> None:
+    print(f'  world sessions: {done} / {total}', file=sys.stderr, flush=True)

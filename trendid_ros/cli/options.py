@@ -1,6 +1,8 @@
 """The options several subcommands share, each defined once, with one behaviour.
 
-``--out``, ``--quick``, ``--seed`` / ``--sim-seed`` / ``--train-seed``, ``--threads``, ``--roi``.
+``--out``, ``--quick``, ``--seed`` / ``--sim-seed`` / ``--train-seed``, ``--threads``, ``--roi``,
+``--world`` / ``--jobs`` / ``--cache`` (the MuJoCo world of a world file instead of the
+closed-form simulator).
 
 Building the parser imports nothing beyond the standard library (``trendid --help`` answers
 without loading torch, numpy, rclpy or the evaluation): a default that a config dataclass
@@ -56,6 +58,33 @@ def add_seed(
     shown = '' if default is None else ' (default %(default)s)'
     parser.add_argument(
         flag, type=int, default=default, metavar='N', help=f'seed of {what}{shown}'
+    )
+
+
+def add_world(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--world FILE`` (``what``: what the world replaces), ``--jobs``, ``--cache``.
+
+    The last two: how its data set is simulated (`core.world.generate_world_dataset`).
+    """
+    parser.add_argument(
+        '--world',
+        type=Path,
+        metavar='FILE',
+        help=f'the MuJoCo granular cell of this world file (docs/WORLD.md): {what}',
+    )
+    parser.add_argument(
+        '--jobs',
+        type=int,
+        default=1,
+        metavar='N',
+        help='with --world: sessions simulated in N processes at once (default 1)',
+    )
+    parser.add_argument(
+        '--cache',
+        type=Path,
+        metavar='DIR',
+        help='with --world: keep each simulated session under DIR (keyed by the world file '
+        'and seed) and reuse it on the next run',
     )
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, TextIO
+from typing import Protocol, TextIO, cast
 
 import numpy as np
 
@@ -51,7 +51,7 @@ from trendid_ros.core.metrics import (
 from trendid_ros.core.model import EstimatorConfig, GraspModel, TrainConfig
 from trendid_ros.core.model.selection import ModelSelection
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import SimConfig, noise_std_g, session_plans
+from trendid_ros.core.sim import SimConfig, noise_std_g
 from trendid_ros.evaluation.adapters import (
     FeatureCache,
     FinetuneAdapter,
@@ -60,7 +60,12 @@ from trendid_ros.evaluation.adapters import (
     TrendAdapter,
     TrendGainAdapter,
 )
-from trendid_ros.evaluation.baselines import CellOracle, SessionOracle, best_fixed_depth
+from trendid_ros.evaluation.baselines import (
+    CellOracle,
+    OracleCell,
+    SessionOracle,
+    best_fixed_depth,
+)
 from trendid_ros.evaluation.closed_loop import (
     Chooser,
     ClosedLoopRun,
@@ -78,7 +83,6 @@ from trendid_ros.evaluation.competitors import (
 )
 from trendid_ros.evaluation.config import ABLATIONS, EvalConfig
 from trendid_ros.evaluation.harness import Fold, Split
-from trendid_ros.evaluation.lot_envs import plan_environment
 from trendid_ros.evaluation.prequential import (
     Adapter,
     MethodFactory,
@@ -131,6 +135,9 @@ METHODS = (*PREQUENTIAL_METHODS, 'hindsight_trend', 'physics_oracle')
 ADAPTIVE_POLICIES = tuple(m for m in PREQUENTIAL_METHODS if m != 'static_trend')
 """Closed-loop policies that predict with a method's adapter."""
 POLICIES = (*ADAPTIVE_POLICIES, 'fixed_depth', 'physics_oracle')
+
+ABSENT = Scores(float('nan'), float('nan'), float('nan'))
+"""The scores of a method the world cannot run (``physics_oracle`` without an oracle)."""
 """Closed-loop policies."""
 DEPTH_BINS = 3
 """Equal bins of the simulator's depth range for the MAE by executed depth (``by_depth``)."""
@@ -336,8 +343,10 @@ class SplitRunner:
             run_hindsight(_given(a), s, 0) for a, s in zip(fits, self.unseen, strict=True)
         ]
         self._refused('hindsight_trend', fits)
+        has_oracle = not self.fold.world.no_oracle
         oracle = [
-            run_prequential(lambda u: SessionOracle(u, self._noise), s, 0) for s in self.unseen
+            run_prequential(lambda u: SessionOracle(u, self._noise), s, 0)
+            for s in (self.unseen if has_oracle else ())
         ]
         window = max(cfg.sweep)
         for m in cfg.sweep:
@@ -353,9 +362,9 @@ class SplitRunner:
                 parts = [run_prequential(frozen(factory), s, m) for s in self.unseen]
                 few[name] = _after(parts, window).scores()
             scores['hindsight_trend'] = _after(hindsight, m).scores()
-            scores['physics_oracle'] = _after(oracle, m).scores()
+            scores['physics_oracle'] = _after(oracle, m).scores() if has_oracle else ABSENT
             few['hindsight_trend'] = _after(hindsight, window).scores()
-            few['physics_oracle'] = _after(oracle, window).scores()
+            few['physics_oracle'] = _after(oracle, window).scores() if has_oracle else ABSENT
             self.result.scores[m] = scores
             self.result.few_shot[m] = few
             if m == cfg.shots:
@@ -458,8 +467,10 @@ class SplitRunner:
             cal = session.calibration  # the environment's cell: its calibration
             factories = self._factories(model.at(cal), base.at(cal))[0]
             unlabelled = _closed_loop_inputs(index, cal)
-            env = plan_environment(session_plans(cfg.sim)[index])
+            env = self.fold.world.environment(cfg.sim, index)
             for name in POLICIES:
+                if name == 'physics_oracle' and self.fold.world.no_oracle:
+                    continue
                 cell = self.fold.cell(env, cfg.sim)
                 policy: Policy
                 if name in factories:
@@ -467,7 +478,7 @@ class SplitRunner:
                 elif name == 'fixed_depth':
                     policy = FixedDepthPolicy(fixed)
                 else:
-                    policy = PredictivePolicy(CellOracle(cell), self.choose)
+                    policy = PredictivePolicy(CellOracle(cast(OracleCell, cell)), self.choose)
                 runs[name].append(
                     run_closed_loop(
                         cell,
@@ -480,6 +491,11 @@ class SplitRunner:
                     )
                 )
         for name, rs in runs.items():
+            if not rs:  # a policy the world cannot run (no oracle): NaN, null in the report
+                nan = float('nan')
+                self.result.closed_loop[name] = self.result.closed_loop_mae_to_target_g[name] = nan
+                self.result.plant[name] = {k: nan for k in ('cv', 'giveaway_g', 'underfill_rate')}
+                continue
             self.result.closed_loop[name] = ClosedLoopRun.pooled_rate(rs)
             w = np.concatenate([r.weights_g[r.warmup :] for r in rs])
             self.result.closed_loop_mae_to_target_g[name] = float(np.abs(w - cfg.target).mean())

@@ -13,9 +13,11 @@ The scenarios over the folds: ``prequential`` and ``closed_loop`` (`experiment`,
 (`fleet_cold_start`), ``generalisation`` (`generalisation`), ``spread`` (`spread`), and
 ``promotion`` (`promotion`: recorded lots, two given checkpoints, no split).
 
-The world (`World`) says which simulator builds the datasets and the cells a closed loop
-grasps in: the one seam for another world with `core.sim.SimCell`'s cycle (observe an
-image, grasp at a depth, weigh; `WorldCell`).
+The world (`World`) says which simulator builds the datasets, which environment a dataset
+session is, and the cells a closed loop grasps in: the one seam for another world with
+`core.sim.SimCell`'s cycle (observe an image, grasp at a depth, weigh): the MuJoCo world's is
+`evaluation.world_backend.mujoco_world`. A world without a closed-form oracle (``no_oracle``)
+scores no ``physics_oracle`` (NaN in the tables, null in the report, the reason beside).
 """
 
 from __future__ import annotations
@@ -28,11 +30,12 @@ import numpy as np
 
 from trendid_ros.core.model import GraspModel, TrainConfig, select_and_train
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import SimConfig, generate_dataset
+from trendid_ros.core.sim import SimConfig, generate_dataset, session_plans
 from trendid_ros.evaluation.baselines import OracleCell
 from trendid_ros.evaluation.closed_loop import Cell
 from trendid_ros.evaluation.config import EvalConfig
-from trendid_ros.evaluation.lot_envs import Environment
+from trendid_ros.evaluation.lot_envs import Environment, plan_environment
+from trendid_ros.evaluation.report import JsonValue
 from trendid_ros.evaluation.tuning import inner_split
 
 
@@ -80,14 +83,28 @@ def _sim_cell(env: Environment, sim: SimConfig) -> WorldCell:
     return env.cell(sim)
 
 
+def _sim_environment(sim: SimConfig, index: int) -> Environment:
+    return plan_environment(session_plans(sim)[index])
+
+
 @dataclass(frozen=True)
 class World:
     """Which simulator builds the experiments' datasets and closed-loop cells."""
 
     dataset: Callable[[SimConfig], list[Session]] = generate_dataset
     """The recorded sessions of a dataset config."""
-    cell: Callable[[Environment, SimConfig], WorldCell] = _sim_cell
-    """A fresh cell of an environment (a lot), its first grasp next."""
+    cell: Callable[[Environment, SimConfig], Cell] = _sim_cell
+    """A fresh cell of an environment (a lot), its first grasp next; an `OracleCell` too
+    unless ``no_oracle``."""
+    environment: Callable[[SimConfig, int], Environment] = _sim_environment
+    """The environment (factory, material, condition, seed, date) of the dataset's session i."""
+    name: str = 'closed-form simulator (core.sim)'
+    """What the world is, for the report (a world file: its name, path and digest)."""
+    no_oracle: str = ''
+    """Why this world has no physics oracle (no closed-form E[w] and noise); '': it has one."""
+    noise_floor: Callable[[Sequence[Session]], dict[str, JsonValue]] | None = None
+    """The measured noise floor on these (unseen) sessions, where there is no oracle (the
+    report's ``world.noise_floor``); None: not measured."""
 
 
 SIMULATOR = World()
@@ -148,7 +165,7 @@ class Fold:
         base = self.base(itc, model, inner) if with_base else None
         return model, base, [self.train[i] for i in inner], [self.train[i] for i in held]
 
-    def cell(self, env: Environment, sim: SimConfig) -> WorldCell:
+    def cell(self, env: Environment, sim: SimConfig) -> Cell:
         """A fresh cell of the environment in this fold's world."""
         return self.world.cell(env, sim)
 

@@ -64,7 +64,7 @@ from trendid_ros.evaluation.experiment import (
     print_summary,
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
-from trendid_ros.evaluation.harness import Harness
+from trendid_ros.evaluation.harness import SIMULATOR, Harness
 from trendid_ros.evaluation.report import JsonValue, goal, machine_info, plain
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
@@ -340,6 +340,9 @@ def run_evaluation(
     """Run every split, print each split's table and the summary, return the report."""
     start = time.perf_counter()
     harness = harness or Harness(progress=progress)
+    world = harness.world.name
+    if harness.world == SIMULATOR:
+        world = f'physics {cfg.sim.physics_variant}'
     folds = harness.splits(cfg)
     n_data = len(harness.dataset(cfg.sim))
     n_train = n_data - cfg.unseen_per_split
@@ -347,7 +350,8 @@ def run_evaluation(
         f'trendid evaluate: {n_data} sessions x {cfg.sim.grasps_per_session} grasps, '
         f'{len(folds)} split(s) of {n_train} train / {cfg.unseen_per_split} unseen, '
         f'M = {cfg.shots}, sweep {list(cfg.sweep)}, closed loop target '
-        f'{cfg.target:g} +- {cfg.tolerance:g} g, physics {cfg.sim.physics_variant} '
+        f'{cfg.target:g} +- {cfg.tolerance:g} g, '
+        f'{world} '
         f'({time.perf_counter() - start:.1f} s)',
         file=out,
         flush=True,
@@ -363,6 +367,24 @@ def run_evaluation(
     print_summary(results, cfg.shots, out)
     paths = write_figures(cfg, results, figures) if figures is not None else {}
     report = build_report(cfg, results, time.perf_counter() - start, paths)
+    if harness.world != SIMULATOR:
+        w = harness.world
+        about: dict[str, JsonValue] = {
+            'name': w.name,
+            'physics_oracle': f'absent: {w.no_oracle}' if w.no_oracle else "the world's own",
+        }
+        if w.noise_floor is not None:
+            t0 = time.perf_counter()
+            unseen = {s.name: s for f in folds for s in f.unseen}
+            about['noise_floor'] = floor = w.noise_floor(list(unseen.values()))
+            print(
+                f'\nnoise floor (in place of the physics oracle): {floor["noise_floor_g"]} g '
+                f'over {floor["grasps"]} grasps x {floor["repeats"]} re-runs; mean |w - E[w]| '
+                f'{floor["weight_to_mean_mae_g"]} g ({time.perf_counter() - t0:.1f} s)',
+                file=out,
+                flush=True,
+            )
+        report['world'] = about
     print_targets(cast(dict[str, dict[str, JsonValue]], report['targets']), out)
     if cfg.smoke:
         print(f'\n{SMOKE_NOTE}', file=out, flush=True)
