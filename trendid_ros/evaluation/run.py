@@ -84,7 +84,7 @@ FLOORS = ('hindsight_trend', 'physics_oracle')
 
 
 SMOKE_NOTE = (
-    'SMOKE RUN (--quick: 8 sessions x 25 grasps, 1 split, short training): it checks that '
+    'SMOKE RUN (--quick: few sessions and grasps, 1 split, short training): it checks that '
     'everything runs; its figures and the ordering of the methods are not those of the full '
     'run, and its targets mean nothing'
 )
