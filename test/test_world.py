@@ -7,6 +7,7 @@ this file cheap; the world's own figures are `trendid world-check`'s (docs/WORLD
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,8 @@ from trendid_ros.core.world import (
     run_world_session,
     world_session_plans,
 )
+from trendid_ros.core.world.check import CheckConfig, check_depths
+from trendid_ros.core.world.model import draw_pieces
 
 WORLDS = REPO / 'config' / 'worlds'
 TINY = WORLDS / 'tiny.yaml'
@@ -71,6 +74,40 @@ def test_a_bad_world_file_names_the_file_and_field(text: str, message: str) -> N
     with pytest.raises(WorldFileError) as e:
         parse_world(text, 'w.yaml')
     assert message in str(e.value)
+
+
+def test_the_piece_count_fills_the_layer_at_the_packing_the_pour_reaches() -> None:
+    world = load_world(WORLDS / 'default.yaml')
+    spec = world.material('green_onion')
+    assert spec.packing < spec.pour_packing  # soft contacts pack denser than stated
+    cond = spec.conditions[0]
+    n = len(draw_pieces(world, spec, cond, np.random.default_rng(0)))
+    stated = replace(spec, pour_packing=0.0)  # 0: the count from the stated packing
+    n_stated = len(draw_pieces(world, stated, cond, np.random.default_rng(0)))
+    assert n == pytest.approx(n_stated * spec.pour_packing / spec.packing, abs=1)
+    with pytest.raises(WorldFileError, match=r'materials\.a\.pour_packing: must be in \[0, 1\)'):
+        parse_world(
+            'materials: {a: {pour_packing: 1.5, conditions: [{moisture: 0, rate_per_h: 0}]}}',
+            'w.yaml',
+        )
+
+
+def test_the_published_world_check_is_of_the_shipped_world_file() -> None:
+    # docs/WORLD.md's figures come from this report: re-run world-check when the file changes
+    report = json.loads((REPO / 'docs' / 'results' / 'world_check.json').read_text())
+    world = load_world(WORLDS / 'default.yaml')
+    assert report['world_digest'] == world.digest
+    assert len(report['cells']) == len(world.factories) * len(world.materials)
+    assert report['warnings'] == 0
+
+
+def test_the_check_measures_across_the_world_files_depth_range() -> None:
+    world = load_world(WORLDS / 'default.yaml')
+    s = world.session
+    depths = check_depths(world, CheckConfig())
+    assert s.depth_min_mm < depths[0] and depths[-1] < s.depth_max_mm
+    assert list(depths) == sorted(depths) and len(depths) == 4
+    assert check_depths(world, CheckConfig(depths_mm=(5.0, 9.0))) == (5.0, 9.0)
 
 
 def test_an_unreadable_world_file_is_named(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ solver:            # pinned: held mass depends on the solver and the motion prof
 patch:             # the local patch of the tray under the gripper
   size_mm: [42.0, 42.0]
   wall_mm: 300.0
-  layer_mm: 46.0   # piece count = layer x area x packing / mean piece volume
+  layer_mm: 42.0   # piece count = layer x area x pour_packing / mean piece volume
   pour_s: 2.4
   settle_s: 0.24
   eject_margin_mm: 5.0
@@ -43,8 +43,8 @@ session:
   grasps_per_session: 45
   start_date: '2026-03-02'
   max_days_between: 3
-  depth_min_mm: 6.0
-  depth_max_mm: 30.0
+  depth_min_mm: 10.0
+  depth_max_mm: 38.0
   target_weight_g: 6.0
   tolerance_g: 0.75
   cycle_s: 15.0
@@ -68,6 +68,7 @@ materials:
     density_kg_m3: 950.0
     friction: 0.6
     packing: 0.6
+    pour_packing: 0.76   # what the pour reaches (world-check: bulk 1.27x the stated)
     repose_deg: 40.0
     friction_per_moisture: 1.5
     density_per_moisture: 1.0
@@ -83,6 +84,7 @@ materials:
     density_kg_m3: 1050.0
     friction: 0.5
     packing: 0.6
+    pour_packing: 0.70   # what the pour reaches (world-check: bulk 1.17x the stated)
     repose_deg: 35.0
     friction_per_moisture: 1.2
     density_per_moisture: 1.0
@@ -96,5 +98,5 @@ grippers:          # closing along x; footprint = gap_mm x width_mm
   f1: {gap_mm: 20.0, width_mm: 24.0, stroke_mm: 7.0, close_force_n: 4.0, close_s: 0.15}
   f2: {gap_mm: 22.0, width_mm: 26.0, stroke_mm: 7.0, close_force_n: 2.5, close_s: 0.10,
        descend_mm_s: 200.0}
-  f3: {gap_mm: 18.0, width_mm: 24.0, stroke_mm: 7.0, close_force_n: 6.0, close_s: 0.20,
+  f3: {gap_mm: 20.0, width_mm: 26.0, stroke_mm: 7.0, close_force_n: 6.0, close_s: 0.20,
        lift_mm_s: 150.0}

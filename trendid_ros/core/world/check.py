@@ -3,7 +3,9 @@
 For each factory x material of a world, one cell (seed ``seed``) is poured and measured:
 
 - **bulk density** of the pour: piece mass / (patch area x mean surface height of the
-  ray-cast patch), against the material's stated density x packing;
+  ray-cast patch), against the material's stated density x packing; the packing it implies
+  (bulk / piece density: what a world file's ``pour_packing`` states) and the layer against
+  ``layer_mm``;
 - **held mass vs depth and the noise floor**: at each depth of ``depths_mm`` the cell is
   observed (a new state of the session), its physics state saved, and the grasp re-run
   ``repeats`` times from that state under small perturbations (every piece moved by
@@ -17,7 +19,7 @@ For each factory x material of a world, one cell (seed ``seed``) is poured and m
 - **energy and penetration bounds**: largest piece speed, deepest penetration, pieces thrown
   out of the patch, MuJoCo warnings over every grasp;
 - **target mid-range**: the depth where E[w] crosses the target (linear interpolation) as a
-  fraction of [depth_min_mm, depth_max_mm]; mid-range is 0.25..0.75;
+  fraction of [depth_min_mm, depth_max_mm]; mid-range is 0.35..0.65;
 - **angle of repose** of a heap poured through a column (`angle_of_repose`), against the
   material's stated value;
 - **cost**: CPU and wall seconds per grasp (the session's grasps, re-settle included).
@@ -37,13 +39,17 @@ from trendid_ros.core.session import FloatArray
 from trendid_ros.core.world.cell import WorldCell
 from trendid_ros.core.world.config import WorldConfig
 
+DEPTH_FRACTIONS = (1 / 12, 4 / 12, 7 / 12, 10 / 12)
+"""Where in the depth range the check's depths lie by default (8 / 14 / 20 / 26 of 6..30 mm)."""
+
 
 @dataclass(frozen=True)
 class CheckConfig:
     """What `check_world` measures and how often."""
 
-    depths_mm: tuple[float, ...] = (8.0, 14.0, 20.0, 26.0)
-    """Insertion depths measured (one saved state each)."""
+    depths_mm: tuple[float, ...] = ()
+    """Insertion depths measured (one saved state each); empty: `DEPTH_FRACTIONS` of the world
+    file's depth range."""
     repeats: int = 3
     """Perturbed re-runs per saved state."""
     pour_jitter_mm: float = 0.2
@@ -54,7 +60,7 @@ class CheckConfig:
     """Steps re-settled after the pour perturbation."""
     seed: int = 1
     """The cells' seed."""
-    mid_range: tuple[float, float] = (0.25, 0.75)
+    mid_range: tuple[float, float] = (0.35, 0.65)
     """Where in the depth range the target must fall to be mid-range."""
 
 
@@ -135,10 +141,20 @@ def angle_of_repose(world: WorldConfig, material: str, seed: int) -> dict[str, A
     }
 
 
+def check_depths(world: WorldConfig, cfg: CheckConfig) -> tuple[float, ...]:
+    """The depths the check measures: ``cfg.depths_mm``, or `DEPTH_FRACTIONS` of the range."""
+    if cfg.depths_mm:
+        return cfg.depths_mm
+    s = world.session
+    span = s.depth_max_mm - s.depth_min_mm
+    return tuple(round(s.depth_min_mm + f * span, 3) for f in DEPTH_FRACTIONS)
+
+
 def check_cell(
     world: WorldConfig, factory: str, material: str, cfg: CheckConfig
 ) -> dict[str, Any]:
     """The figures of one factory x material (module docstring)."""
+    cfg = replace(cfg, depths_mm=check_depths(world, cfg))
     t0, c0 = time.perf_counter(), time.process_time()
     cell = WorldCell(world, factory, material, cfg.seed)
     pour_wall, pour_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -210,6 +226,8 @@ def check_cell(
         'bulk_density_g_cm3': bulk,
         'stated_bulk_density_g_cm3': stated,
         'layer_mm': mean_h,
+        'stated_layer_mm': world.patch.layer_mm,
+        'measured_packing': bulk * spec.packing / stated,
         'depths': rows,
         'monotone': bool(np.all(np.diff(means) > 0)),
         'noise_floor_g': floor,
@@ -233,6 +251,7 @@ def check_world(
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Every factory x material of the world (`check_cell`), into one report."""
+    cfg = replace(cfg, depths_mm=check_depths(world, cfg))
     cells = []
     for material in world.materials:
         for factory in world.factories:
@@ -261,6 +280,7 @@ def check_world(
             'pour_jitter_mm': cfg.pour_jitter_mm,
             'placement_jitter_mm': cfg.placement_jitter_mm,
             'seed': cfg.seed,
+            'mid_range': list(cfg.mid_range),
         },
         'cells': cells,
         'all_monotone': all(c['monotone'] for c in cells),

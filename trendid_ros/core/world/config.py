@@ -115,7 +115,7 @@ class PatchConfig:
     """Height of the patch's walls, mm (invisible to the camera; above the pour's top)."""
     layer_mm: float = 42.0
     """Target food layer after the pour, mm: the piece count is layer x area x packing /
-    mean piece volume (the material's stated packing)."""
+    mean piece volume (the material's ``pour_packing``, else its stated packing)."""
     pour_s: float = 2.4
     """Settle time of the initial pour, s."""
     settle_s: float = 0.24
@@ -295,6 +295,10 @@ class MaterialConfig:
     """Sliding friction of dry pieces (piece-piece and piece-gripper)."""
     packing: float = 0.55
     """Stated solid fraction of the poured bulk (bulk density = density x packing)."""
+    pour_packing: float = 0.0
+    """Solid fraction the world's pour actually reaches (``trendid world-check``'s bulk density /
+    piece density: soft contacts pack denser than stated); the piece count fills the patch's
+    ``layer_mm`` at it. 0: the stated ``packing``."""
     repose_deg: float = 35.0
     """Stated angle of repose of a poured pile, degrees (checked by `trendid world-check`)."""
     friction_per_moisture: float = 1.5
@@ -317,6 +321,11 @@ class MaterialConfig:
         _need(self.density_kg_m3 > 0, 'density_kg_m3', 'must be > 0')
         _need(self.friction > 0, 'friction', 'must be > 0')
         _need(0 < self.packing < 1, 'packing', f'must be in (0, 1), got {self.packing}')
+        _need(
+            0 <= self.pour_packing < 1,
+            'pour_packing',
+            f'must be in [0, 1), got {self.pour_packing}',
+        )
         _need(len(self.conditions) >= 1, 'conditions', 'need at least one condition')
 
     def friction_at(self, moisture: float) -> float:

@@ -59,10 +59,15 @@ def draw_pieces(
     condition: ConditionConfig,
     rng: np.random.Generator,
 ) -> Pieces:
-    """Piece sizes filling the patch to ``layer_mm`` at the material's stated packing."""
+    """Piece sizes filling the patch to ``layer_mm`` at the packing the pour reaches.
+
+    That is the material's ``pour_packing`` (measured by ``trendid world-check``), else its
+    stated ``packing``.
+    """
     k = condition.size_scale
     px, py = world.patch.size_mm
-    n = round(world.patch.layer_mm * px * py * material.packing / material.mean_piece_mm3(k))
+    packing = material.pour_packing or material.packing
+    n = round(world.patch.layer_mm * px * py * packing / material.mean_piece_mm3(k))
     r = rng.uniform(*material.radius_mm, size=n) * k
     ln = rng.uniform(*material.length_mm, size=n) * k
     t = rng.uniform(*material.thickness_mm, size=n) * k
