@@ -79,6 +79,7 @@ def _report(**changes: float) -> dict:
         'node': {'rss_mb': 300.0},
         'fleet': {'rss_ratio': 1.1, 'p99_ratio': 1.2},
         'cli': {'help_s': 0.3},
+        'world': {'grasp_cpu_s': 1.0, 'dataset_min_2_cores': 15.0},
         'machine': {
             'cpu_model': 'cpu',
             'cores': 2.0,
@@ -117,6 +118,8 @@ def test_all_targets_met() -> None:
         ({'fleet__rss_ratio': 1.6}, 'fleet RSS N cells / 1 cell'),
         ({'fleet__p99_ratio': 2.1}, 'fleet cell p99 among N / alone'),
         ({'cli__help_s': 0.51}, 'trendid --help (slowest command)'),
+        ({'world__grasp_cpu_s': 1.51}, 'world grasp CPU (MuJoCo, re-settle incl.)'),
+        ({'world__dataset_min_2_cores': 20.5}, 'world 20 x 45 data set on 2 cores (est.)'),
     ],
 )
 def test_a_missed_target_is_the_only_miss(change: dict, name: str) -> None:

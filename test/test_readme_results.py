@@ -34,7 +34,9 @@ def test_readme_summary_is_rendered_from_the_reports() -> None:
 
 
 def test_every_report_is_shown() -> None:
-    shown = {file for file, _ in KINDS} | {'delivery.json'}  # delivery: a row of the summary
+    # delivery: a row of the summary; world_check: docs/WORLD.md's tables (test_world.py holds
+    # the report to the shipped world file)
+    shown = {file for file, _ in KINDS} | {'delivery.json', 'world_check.json'}
     assert shown == {p.name for p in RESULTS.glob('*.json')}
 
 
