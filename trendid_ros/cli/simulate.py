@@ -9,7 +9,6 @@ then override the world file's ``session`` section).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from trendid_ros.cli import options
 from trendid_ros.cli.errors import CliError, failed, refused
@@ -73,27 +72,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='grasp physics (default %(default)s; the others are cells the calibration does '
         'not describe exactly: rounded jaws, compaction, depth from the highest point)',
     )
-    parser.add_argument(
-        '--world',
-        type=Path,
-        metavar='FILE',
-        help='simulate the MuJoCo granular cell of this world file (docs/WORLD.md) instead of '
-        'the closed-form simulator; --materials, --factories, --image-size and '
-        "--physics-variant are then the world file's",
-    )
-    parser.add_argument(
-        '--jobs',
-        type=int,
-        default=1,
-        metavar='N',
-        help='with --world: sessions simulated in N processes at once (default 1)',
-    )
-    parser.add_argument(
-        '--cache',
-        type=Path,
-        metavar='DIR',
-        help='with --world: keep each simulated session under DIR (keyed by the world file '
-        'and seed) and reuse it on the next run',
+    options.add_world(
+        parser,
+        'simulated instead of the closed-form simulator; --materials, --factories, '
+        "--image-size and --physics-variant are then the world file's",
     )
 
 
