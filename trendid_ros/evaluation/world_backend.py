@@ -28,8 +28,7 @@ from trendid_ros.core.world import (
     generate_world_dataset,
     world_session_plans,
 )
-from trendid_ros.core.world.check import CheckConfig
-from trendid_ros.core.world.check import _perturbed as perturb
+from trendid_ros.core.world.check import CheckConfig, perturb
 from trendid_ros.evaluation.harness import World
 from trendid_ros.evaluation.lot_envs import Environment
 from trendid_ros.evaluation.report import JsonValue

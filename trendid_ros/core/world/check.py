@@ -94,7 +94,12 @@ def fit_law(volume_mm3: FloatArray, weight_g: FloatArray) -> tuple[float, float,
     return best
 
 
-def _perturbed(cell: WorldCell, cfg: CheckConfig, rng: np.random.Generator) -> None:
+def perturb(cell: WorldCell, cfg: CheckConfig, rng: np.random.Generator) -> None:
+    """Jitter a restored state as a re-run of the same grasp would meet it (the noise floor).
+
+    Every piece moves N(0, ``cfg.pour_jitter_mm``) in x and y, then ``cfg.settle_steps``
+    re-settle it; world-check and the evaluation's noise floor both call this one function.
+    """
     q = cell.data.qpos
     for a in cell._qadr:
         q[a : a + 2] += rng.normal(0.0, cfg.pour_jitter_mm * 1e-3, size=2)
@@ -179,7 +184,7 @@ def check_cell(
         held = []
         for _ in range(cfg.repeats):
             cell.restore(state)
-            _perturbed(cell, cfg, rng)
+            perturb(cell, cfg, rng)
             off = rng.normal(0.0, cfg.placement_jitter_mm, size=2)
             out = cell.run_grasp(surface, depth, (float(off[0]), float(off[1])))
             held.append(out.held_g)
