@@ -39,20 +39,17 @@ SCALE_MODES = ('per_grasp', 'stream')
 RELIABILITIES = ('best_effort', 'reliable')
 
 
-def _spec(
+def _param(
+    default: Any,
     description: str,
-    low: float | None = None,
-    high: float | None = None,
+    span: tuple[float, float] | None = None,
     choices: tuple[str, ...] = (),
     read_only: bool = False,
-) -> dict[str, Any]:
-    return {
-        'description': description,
-        'low': low,
-        'high': high,
-        'choices': choices,
-        'read_only': read_only,
-    }
+) -> Any:
+    """A parameter's field: its default; description, ``span`` (low, high), choices as metadata."""
+    low, high = span or (None, None)
+    meta = {'description': description, 'low': low, 'high': high, 'choices': choices}
+    return field(default=default, metadata={**meta, 'read_only': read_only})
 
 
 @dataclass(frozen=True)
@@ -62,322 +59,228 @@ class NodeParams:
     Defaults live here only, except the depth range: unset, it is the model's trained range.
     """
 
-    model_path: str = field(
-        default='',
-        metadata=_spec(
-            'Checkpoint file of the trained model (trendid train). Set while unconfigured '
-            '(configure loads it); while configured, ~/load_model swaps it.'
-        ),
+    model_path: str = _param(
+        '',
+        'Checkpoint file of the trained model (trendid train). Set while unconfigured '
+        '(configure loads it); while configured, ~/load_model swaps it.',
     )
-    target_weight_g: float = field(
-        default=6.0, metadata=_spec('Target grasp weight, grams.', 0.01, 10000.0)
+    target_weight_g: float = _param(6.0, 'Target grasp weight, grams.', (0.01, 10000.0))
+    tolerance_g: float = _param(
+        0.75, 'Half-width of the accepted band around the target, grams.', (0.01, 1000.0)
     )
-    tolerance_g: float = field(
-        default=0.75,
-        metadata=_spec('Half-width of the accepted band around the target, grams.', 0.01, 1000.0),
+    depth_min_mm: float = _param(
+        10.0,
+        'Smallest candidate insertion depth, mm (within the model trained range; '
+        'default: its lower end).',
+        (0.0, 1000.0),
     )
-    depth_min_mm: float = field(
-        default=10.0,
-        metadata=_spec(
-            'Smallest candidate insertion depth, mm (within the model trained range; '
-            'default: its lower end).',
-            0.0,
-            1000.0,
-        ),
+    depth_max_mm: float = _param(
+        50.0,
+        'Largest candidate insertion depth, mm (> depth_min_mm, within the model '
+        'trained range; default: its upper end).',
+        (0.0, 1000.0),
     )
-    depth_max_mm: float = field(
-        default=50.0,
-        metadata=_spec(
-            'Largest candidate insertion depth, mm (> depth_min_mm, within the model '
-            'trained range; default: its upper end).',
-            0.0,
-            1000.0,
-        ),
+    num_candidates: int = _param(
+        64, 'Number K of candidate depths, evenly spaced in the range.', (2, 1024)
     )
-    num_candidates: int = field(
-        default=64,
-        metadata=_spec('Number K of candidate depths, evenly spaced in the range.', 2, 1024),
+    policy: str = _param(
+        'max_in_tolerance',
+        'max_in_tolerance: the depth maximising P(|w - target| <= tolerance); explore: a '
+        'uniformly random depth in range (data collection); average_quantity: the '
+        'lightest depth with P(pack < Qn - T1) <= quantity_tail_bound and a mean that '
+        'keeps the lot at or above Qn (the e-mark; Qn = target_weight_g).',
+        choices=POLICIES,
     )
-    policy: str = field(
-        default='max_in_tolerance',
-        metadata=_spec(
-            'max_in_tolerance: the depth maximising P(|w - target| <= tolerance); explore: a '
-            'uniformly random depth in range (data collection); average_quantity: the '
-            'lightest depth with P(pack < Qn - T1) <= quantity_tail_bound and a mean that '
-            'keeps the lot at or above Qn (the e-mark; Qn = target_weight_g).',
-            choices=POLICIES,
-        ),
+    quantity_tail_bound: float = _param(
+        0.005,
+        'average_quantity: the bound on P(pack < Qn - T1) of a grasp that ends a pack, '
+        'well inside the 2.5 % the law allows.',
+        (1e-6, 0.02),
     )
-    quantity_tail_bound: float = field(
-        default=0.005,
-        metadata=_spec(
-            'average_quantity: the bound on P(pack < Qn - T1) of a grasp that ends a pack, '
-            'well inside the 2.5 % the law allows.',
-            1e-6,
-            0.02,
-        ),
+    tolerable_negative_error_g: float = _param(
+        0.0,
+        'T1, grams (< target_weight_g). 0: from the Annex I table of Directive '
+        '76/211/EEC by Qn = target_weight_g (below 5 g, outside the table: 9 % of Qn, '
+        'extrapolated).',
+        (0.0, 10000.0),
     )
-    tolerable_negative_error_g: float = field(
-        default=0.0,
-        metadata=_spec(
-            'T1, grams (< target_weight_g). 0: from the Annex I table of Directive '
-            '76/211/EEC by Qn = target_weight_g (below 5 g, outside the table: 9 % of Qn, '
-            'extrapolated).',
-            0.0,
-            10000.0,
-        ),
+    pack_max_topups: int = _param(
+        0,
+        'Top-up grasps allowed per pack (0: one grasp a pack). A pack weighed below '
+        'Qn - pack_topup_t1_fraction x T1 gets the next grasp, aimed at its deficit.',
+        (0, 10),
     )
-    pack_max_topups: int = field(
-        default=0,
-        metadata=_spec(
-            'Top-up grasps allowed per pack (0: one grasp a pack). A pack weighed below '
-            'Qn - pack_topup_t1_fraction x T1 gets the next grasp, aimed at its deficit.',
-            0,
-            10,
-        ),
+    pack_topup_t1_fraction: float = _param(
+        1.0,
+        'The top-up threshold Qn - f x T1: 1 tops up packs below Qn - T1, 0 those below Qn.',
+        (0.0, 1.0),
     )
-    pack_topup_t1_fraction: float = field(
-        default=1.0,
-        metadata=_spec(
-            'The top-up threshold Qn - f x T1: 1 tops up packs below Qn - T1, 0 those below Qn.',
-            0.0,
-            1.0,
-        ),
+    pack_timeout_s: float = _param(
+        30.0,
+        'A pack waiting longer than this for its top-up is done as it is (reason '
+        'timeout); the next grasp starts a new pack, seconds.',
+        (0.1, 3600.0),
     )
-    pack_timeout_s: float = field(
-        default=30.0,
-        metadata=_spec(
-            'A pack waiting longer than this for its top-up is done as it is (reason '
-            'timeout); the next grasp starts a new pack, seconds.',
-            0.1,
-            3600.0,
-        ),
+    state_dir: str = _param(
+        '',
+        'Directory of the journal of labelled grasps; a restart resumes the Trend state '
+        'from it. Empty: in memory only.',
+        read_only=True,
     )
-    state_dir: str = field(
-        default='',
-        metadata=_spec(
-            'Directory of the journal of labelled grasps; a restart resumes the Trend state '
-            'from it. Empty: in memory only.',
-            read_only=True,
-        ),
+    scale_msg_type: str = _param(
+        'float64',
+        'Message type on scale/weight: float64 (std_msgs/Float64, grams) or wrench '
+        '(geometry_msgs/WrenchStamped, force.z in N).',
+        choices=SCALE_MSG_TYPES,
+        read_only=True,
     )
-    scale_msg_type: str = field(
-        default='float64',
-        metadata=_spec(
-            'Message type on scale/weight: float64 (std_msgs/Float64, grams) or wrench '
-            '(geometry_msgs/WrenchStamped, force.z in N).',
-            choices=SCALE_MSG_TYPES,
-            read_only=True,
-        ),
+    scale_mode: str = _param(
+        'per_grasp',
+        'What scale/weight carries: per_grasp (one weight per grasp) or stream (a load '
+        "cell's continuous reading; each grasp's weight is its settled step).",
+        choices=SCALE_MODES,
+        read_only=True,
     )
-    scale_mode: str = field(
-        default='per_grasp',
-        metadata=_spec(
-            'What scale/weight carries: per_grasp (one weight per grasp) or stream (a load '
-            "cell's continuous reading; each grasp's weight is its settled step).",
-            choices=SCALE_MODES,
-            read_only=True,
-        ),
+    scale_settle_tolerance_g: float = _param(
+        SettleConfig.tolerance_g,
+        'Stream mode: the band the reading must stay within to be settled, grams.',
+        (0.001, 1e4),
+        read_only=True,
     )
-    scale_settle_tolerance_g: float = field(
-        default=SettleConfig.tolerance_g,
-        metadata=_spec(
-            'Stream mode: the band the reading must stay within to be settled, grams.',
-            0.001,
-            1e4,
-            read_only=True,
-        ),
+    scale_settle_s: float = _param(
+        SettleConfig.settle_s,
+        'Stream mode: how long the reading must stay within the band, seconds.',
+        (0.01, 60.0),
+        read_only=True,
     )
-    scale_settle_s: float = field(
-        default=SettleConfig.settle_s,
-        metadata=_spec(
-            'Stream mode: how long the reading must stay within the band, seconds.',
-            0.01,
-            60.0,
-            read_only=True,
-        ),
+    scale_min_step_g: float = _param(
+        SettleConfig.min_step_g,
+        'Stream mode: the smallest settled change that is a grasp (negative: material '
+        'removed), grams; must exceed scale_settle_tolerance_g.',
+        (0.001, 1e4),
+        read_only=True,
     )
-    scale_min_step_g: float = field(
-        default=SettleConfig.min_step_g,
-        metadata=_spec(
-            'Stream mode: the smallest settled change that is a grasp (negative: material '
-            'removed), grams; must exceed scale_settle_tolerance_g.',
-            0.001,
-            1e4,
-            read_only=True,
-        ),
+    image_reliability: str = _param(
+        'best_effort',
+        'QoS reliability of the depth/image_raw subscription: best_effort or reliable.',
+        choices=RELIABILITIES,
+        read_only=True,
     )
-    image_reliability: str = field(
-        default='best_effort',
-        metadata=_spec(
-            'QoS reliability of the depth/image_raw subscription: best_effort or reliable.',
-            choices=RELIABILITIES,
-            read_only=True,
-        ),
+    max_weight_g: float = _param(
+        1000.0, 'Weights above this are rejected as absurd, grams.', (0.01, 1e6)
     )
-    max_weight_g: float = field(
-        default=1000.0,
-        metadata=_spec('Weights above this are rejected as absurd, grams.', 0.01, 1e6),
+    min_valid_fraction: float = _param(
+        0.05, 'Images with fewer valid pixels than this fraction are rejected.', (0.0, 1.0)
     )
-    min_valid_fraction: float = field(
-        default=0.05,
-        metadata=_spec(
-            'Images with fewer valid pixels than this fraction are rejected.', 0.0, 1.0
-        ),
+    roi_x: int = _param(
+        0, 'Region of interest in the camera frame: first column, pixels.', (0, 65535)
     )
-    roi_x: int = field(
-        default=0,
-        metadata=_spec('Region of interest in the camera frame: first column, pixels.', 0, 65535),
+    roi_y: int = _param(0, 'Region of interest: first row, pixels.', (0, 65535))
+    roi_width: int = _param(
+        0, 'Region of interest: columns, pixels (0: to the right edge).', (0, 65535)
     )
-    roi_y: int = field(
-        default=0,
-        metadata=_spec('Region of interest: first row, pixels.', 0, 65535),
+    roi_height: int = _param(
+        0, 'Region of interest: rows, pixels (0: to the bottom edge).', (0, 65535)
     )
-    roi_width: int = field(
-        default=0,
-        metadata=_spec('Region of interest: columns, pixels (0: to the right edge).', 0, 65535),
+    roi_mm_per_px: float = _param(
+        0.0,
+        "The camera's scale at the tray, mm per pixel: the cell calibration's mm_per_px "
+        '(a camera_info message wins over it), and with it the region (shorter side x '
+        "mm_per_px) must match the model's trained region size. 0: not stated (the "
+        "scale from camera_info, else the model's; the region is not checked).",
+        (0.0, 1000.0),
     )
-    roi_height: int = field(
-        default=0,
-        metadata=_spec('Region of interest: rows, pixels (0: to the bottom edge).', 0, 65535),
+    roi_scale_tolerance: float = _param(
+        0.2,
+        "Accepted relative difference between the region's size in mm and the model's "
+        'trained region size.',
+        (0.01, 1.0),
     )
-    roi_mm_per_px: float = field(
-        default=0.0,
-        metadata=_spec(
-            "The camera's scale at the tray, mm per pixel: the cell calibration's mm_per_px "
-            '(a camera_info message wins over it), and with it the region (shorter side x '
-            "mm_per_px) must match the model's trained region size. 0: not stated (the "
-            "scale from camera_info, else the model's; the region is not checked).",
-            0.0,
-            1000.0,
-        ),
+    calibration_floor_mm: float = _param(
+        0.0,
+        "Cell calibration: distance from the camera to the empty tray's floor, mm. 0: the "
+        "model's training calibration.",
+        (0.0, 100000.0),
     )
-    roi_scale_tolerance: float = field(
-        default=0.2,
-        metadata=_spec(
-            "Accepted relative difference between the region's size in mm and the model's "
-            'trained region size.',
-            0.01,
-            1.0,
-        ),
+    calibration_footprint_length_mm: float = _param(
+        0.0,
+        "Cell calibration: length of the gripper's footprint, mm (with "
+        "calibration_footprint_width_mm). 0: the model's footprint (length, width, angle).",
+        (0.0, 10000.0),
     )
-    calibration_floor_mm: float = field(
-        default=0.0,
-        metadata=_spec(
-            "Cell calibration: distance from the camera to the empty tray's floor, mm. 0: the "
-            "model's training calibration.",
-            0.0,
-            100000.0,
-        ),
+    calibration_footprint_width_mm: float = _param(
+        0.0,
+        "Cell calibration: width of the gripper's footprint, mm (with "
+        "calibration_footprint_length_mm). 0: the model's footprint.",
+        (0.0, 10000.0),
     )
-    calibration_footprint_length_mm: float = field(
-        default=0.0,
-        metadata=_spec(
-            "Cell calibration: length of the gripper's footprint, mm (with "
-            "calibration_footprint_width_mm). 0: the model's footprint (length, width, angle).",
-            0.0,
-            10000.0,
-        ),
+    calibration_footprint_angle_deg: float = _param(
+        0.0,
+        "Cell calibration: angle of the footprint's length from the image x axis, degrees "
+        'counter-clockwise on screen; used with a footprint given by the two parameters '
+        "above (with the model's footprint it must stay 0).",
+        (-360.0, 360.0),
     )
-    calibration_footprint_width_mm: float = field(
-        default=0.0,
-        metadata=_spec(
-            "Cell calibration: width of the gripper's footprint, mm (with "
-            "calibration_footprint_length_mm). 0: the model's footprint.",
-            0.0,
-            10000.0,
-        ),
+    calibration_surface_patch_mm: float = _param(
+        0.0,
+        'Cell calibration: side of the centre patch the robot measures its insertion depth '
+        "from, mm. 0: the model's training calibration.",
+        (0.0, 10000.0),
     )
-    calibration_footprint_angle_deg: float = field(
-        default=0.0,
-        metadata=_spec(
-            "Cell calibration: angle of the footprint's length from the image x axis, degrees "
-            'counter-clockwise on screen; used with a footprint given by the two parameters '
-            "above (with the model's footprint it must stay 0).",
-            -360.0,
-            360.0,
-        ),
+    calibration_surface_ref: str = _param(
+        '',
+        'Cell calibration: how the robot reads that patch, mean or median of its heights. '
+        "'': the model's training calibration.",
+        choices=('', *SURFACE_REFS),
     )
-    calibration_surface_patch_mm: float = field(
-        default=0.0,
-        metadata=_spec(
-            'Cell calibration: side of the centre patch the robot measures its insertion depth '
-            "from, mm. 0: the model's training calibration.",
-            0.0,
-            10000.0,
-        ),
+    seed: int = _param(
+        0, 'Seed of the explore policy random depth.', (0, 2**31 - 1), read_only=True
     )
-    calibration_surface_ref: str = field(
-        default='',
-        metadata=_spec(
-            'Cell calibration: how the robot reads that patch, mean or median of its heights. '
-            "'': the model's training calibration.",
-            choices=('', *SURFACE_REFS),
-        ),
+    autostart: bool = _param(
+        True,
+        'Configure and activate at start (an unmanaged node); false: wait for the '
+        'lifecycle transitions (~/change_state).',
+        read_only=True,
     )
-    seed: int = field(
-        default=0,
-        metadata=_spec('Seed of the explore policy random depth.', 0, 2**31 - 1, read_only=True),
+    lot_detection: bool = _param(
+        LotConfig.detect,
+        'Detect lot changes from the weights (the lot-change detector on the standardised '
+        'predictive residuals): on a change the Trend state starts a new lot, published on '
+        'trend/lot_change. false: only ~/reset_trend starts a lot.',
+        read_only=True,
     )
-    autostart: bool = field(
-        default=True,
-        metadata=_spec(
-            'Configure and activate at start (an unmanaged node); false: wait for the '
-            'lifecycle transitions (~/change_state).',
-            read_only=True,
-        ),
+    lot_change_threshold: float = _param(
+        LotConfig.threshold,
+        'Sensitivity of the lot-change detector: its threshold (LotConfig.threshold); '
+        'lower detects a change after fewer grasps and raises more false alarms.',
+        THRESHOLD_RANGE,
+        read_only=True,
     )
-    lot_detection: bool = field(
-        default=LotConfig.detect,
-        metadata=_spec(
-            'Detect lot changes from the weights (the lot-change detector on the standardised '
-            'predictive residuals): on a change the Trend state starts a new lot, published on '
-            'trend/lot_change. false: only ~/reset_trend starts a lot.',
-            read_only=True,
-        ),
+    lot_library: bool = _param(
+        LotConfig.library,
+        'Keep a library of past lots (state_dir/lots.json, seeded by the training '
+        'sessions) and start a new lot from the mixture over it and the population; false: '
+        'every lot starts from the population prior, no library is read or written.',
+        read_only=True,
     )
-    lot_change_threshold: float = field(
-        default=LotConfig.threshold,
-        metadata=_spec(
-            'Sensitivity of the lot-change detector: its threshold (LotConfig.threshold); '
-            'lower detects a change after fewer grasps and raises more false alarms.',
-            *THRESHOLD_RANGE,
-            read_only=True,
-        ),
+    fleet_topic: str = _param(
+        '/fleet/lots',
+        'Absolute topic on which the cells of a plant share closed lots '
+        '(trendid_interfaces/LotRecord; needs lot_library and a Trend model): every lot '
+        'this cell closes is published, every valid lot heard of the same model joins the '
+        "library. '' : not shared.",
+        read_only=True,
     )
-    lot_library: bool = field(
-        default=LotConfig.library,
-        metadata=_spec(
-            'Keep a library of past lots (state_dir/lots.json, seeded by the training '
-            'sessions) and start a new lot from the mixture over it and the population; false: '
-            'every lot starts from the population prior, no library is read or written.',
-            read_only=True,
-        ),
+    fleet_min_grasps: int = _param(
+        10,
+        'Shortest lot shared on fleet_topic, weighed grasps: shorter lots (mostly false '
+        'alarms of the detector, little Trend information) are neither published nor '
+        'added when heard (counted as fleet_lots_short).',
+        (1, 100000),
+        read_only=True,
     )
-    fleet_topic: str = field(
-        default='/fleet/lots',
-        metadata=_spec(
-            'Absolute topic on which the cells of a plant share closed lots '
-            '(trendid_interfaces/LotRecord; needs lot_library and a Trend model): every lot '
-            'this cell closes is published, every valid lot heard of the same model joins the '
-            "library. '' : not shared.",
-            read_only=True,
-        ),
-    )
-    fleet_min_grasps: int = field(
-        default=10,
-        metadata=_spec(
-            'Shortest lot shared on fleet_topic, weighed grasps: shorter lots (mostly false '
-            'alarms of the detector, little Trend information) are neither published nor '
-            'added when heard (counted as fleet_lots_short).',
-            1,
-            100000,
-            read_only=True,
-        ),
-    )
-    diagnostics_period_s: float = field(
-        default=1.0,
-        metadata=_spec('Period of /diagnostics, seconds.', 0.1, 60.0, read_only=True),
+    diagnostics_period_s: float = _param(
+        1.0, 'Period of /diagnostics, seconds.', (0.1, 60.0), read_only=True
     )
 
     @property

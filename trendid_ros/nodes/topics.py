@@ -49,67 +49,44 @@ RESET_TREND_SERVICE = f'/{NODE_NAME}/reset_trend'
 """Full name of the reset service of a node in the root namespace."""
 
 
-def image_qos(reliable: bool = False) -> QoSProfile:
-    """Sensor data: keep last 1, best effort (reliable when asked)."""
+def _qos(depth: int, reliable: bool = True, transient_local: bool = False) -> QoSProfile:
+    """Keep last ``depth``; reliable or best effort; transient local or volatile."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=1,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL
+        if transient_local
+        else DurabilityPolicy.VOLATILE,
     )
 
 
-EVENT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+def image_qos(reliable: bool = False) -> QoSProfile:
+    """Sensor data: keep last 1, best effort (reliable when asked)."""
+    return _qos(1, reliable)
+
+
+EVENT_QOS = _qos(10)
 """Weights, depths, predictions: reliable, keep last 10."""
 
-TREND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+TREND_QOS = _qos(1, transient_local=True)
 """Trend state: reliable, keep last 1, transient local (a late joiner gets the latest)."""
 
-TREND_LISTENER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+TREND_LISTENER_QOS = _qos(100, transient_local=True)
 """How this project's listeners take ``trend/state`` (matches TREND_QOS): a reader's history
 deeper than one, so updates that arrive together on a busy machine are each counted."""
 
-EVENT_LISTENER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+EVENT_LISTENER_QOS = _qos(100)
 """How this project's listeners (monitor, demo, tests) take the node's event topics (matches
 EVENT_QOS): a reader's history deeper than the writer's 10, so a burst that a starved
 listener takes late is still seen whole."""
 
-LOT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LOT_QOS = _qos(10, transient_local=True)
 """Lot changes: reliable, keep last 10, transient local: a late joiner (a dashboard, a fleet
 sync) gets this process's last 10 changes; a volatile reader matches too. The durable record
 is the journal (a restarted node does not publish the changes of its previous life again)."""
 
-SCALE_STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+SCALE_STREAM_QOS = _qos(1000)
 """A load cell's stream on ``scale/weight`` (scale_mode ``stream``): reliable, keep last 1000
 (a second at 1000 Hz), for its publishers (sim_cell, replay) and the node's subscription, so a
 busy moment drops no sample; it matches EVENT_QOS either way."""
