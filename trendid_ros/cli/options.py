@@ -2,7 +2,8 @@
 
 ``--out``, ``--quick``, ``--seed`` / ``--sim-seed`` / ``--train-seed``, ``--threads``, ``--roi``,
 ``--world`` / ``--jobs`` / ``--cache`` (the MuJoCo world of a world file instead of the
-closed-form simulator).
+closed-form simulator), and how recorded inputs are read (``--calibration``, ``--strict``,
+``--min-grasps``, ``--roi``: `trendid train` and `validate`).
 
 Building the parser imports nothing beyond the standard library (``trendid --help`` answers
 without loading torch, numpy, rclpy or the evaluation): a default that a config dataclass
@@ -129,3 +130,39 @@ def add_roi(parser: argparse.ArgumentParser, help: str) -> None:
     """``--roi X,Y,W,H``: a region of interest, pixels (default: the whole frame)."""
     # A string default: argparse converts it only when it parses, so --help needs no numpy.
     parser.add_argument('--roi', type=parse_roi, default='0,0,0,0', metavar='X,Y,W,H', help=help)
+
+
+MIN_GRASPS = 1
+"""`record_inputs.ReadOptions.min_grasps`, as the options show it (test/test_cli_options.py)."""
+
+
+def add_reading(parser: argparse.ArgumentParser, use: str) -> None:
+    """How recorded inputs are read (`record_inputs.read_options`); ``use``: what of a lot."""
+    parser.add_argument(
+        '--calibration',
+        type=Path,
+        metavar='FILE',
+        help='the cell calibration (YAML or JSON: camera mm per pixel, floor distance, gripper '
+        'footprint, depth reference; docs/INTERFACE.md) of bags that record none; a bag that '
+        'records one keeps its own (a volume model needs one per session)',
+    )
+    parser.add_argument(
+        '--strict',
+        action='store_true',
+        help='fail on the first bag that cannot be used or bad journal record instead of '
+        'skipping it',
+    )
+    parser.add_argument(
+        '--min-grasps',
+        type=int,
+        default=MIN_GRASPS,
+        metavar='N',
+        help=f'fewest labelled grasps of a journal lot to {use} (fewer: reported and skipped; '
+        'default %(default)s)',
+    )
+    add_roi(
+        parser,
+        "crop every bag image to this region, pixels, as the node's roi_* parameters do (0 "
+        'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
+        "(default: the whole frame); journal images are the node's region already, uncropped",
+    )

@@ -12,6 +12,7 @@ with a summary line on stderr. Shared by `trendid train` and `trendid validate`.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -47,6 +48,20 @@ class ReadOptions:
     """Fail on the first unusable bag or bad journal record instead of skipping it."""
     min_grasps: int = 1
     """Fewest labelled grasps of a journal lot's session (fewer: skipped and reported)."""
+
+
+def read_options(args: argparse.Namespace) -> ReadOptions:
+    """How `options.add_reading`'s options, the bag topics and the scale options read."""
+    from trendid_ros.cli import bag_topics, scale_options
+    from trendid_ros.cli.calibration_file import load_calibration
+
+    config = ReadConfig(
+        roi=args.roi,
+        scale_mode=args.scale_mode,
+        settle=scale_options.settle_config(args),
+        calibration=load_calibration(args.calibration) if args.calibration is not None else None,
+    )
+    return ReadOptions(bag_topics.topic_config(args), config, args.strict, args.min_grasps)
 
 
 def bag_paths(root: Path) -> list[Path]:

@@ -36,7 +36,7 @@ DEFAULTS = {
     'stage1_epochs': 40,
     'stage2_epochs': 1000,
     'train_seed': 0,
-    'min_grasps': 1,
+    'min_grasps': options.MIN_GRASPS,
 }
 """`SimConfig`'s, `TrainConfig`'s and `ReadOptions`' defaults, as the options show them
 (test/test_cli_options.py checks)."""
@@ -125,37 +125,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='MM',
         help="mm of tray per image pixel, for sessions whose bags lack the 'mm_per_px' fact "
         "(the checkpoint records image side x it as the model's region_mm, which the node "
-        'checks a camera region against; simulated sessions state it)',
+        "checks a camera region against; simulated sessions state it; default: --calibration's)",
     )
-    parser.add_argument(
-        '--calibration',
-        type=Path,
-        metavar='FILE',
-        help='the cell calibration (YAML or JSON: camera mm per pixel, floor distance, gripper '
-        'footprint, depth reference; docs/INTERFACE.md) of bags that record none; a bag that '
-        'records one keeps its own. A volume model (--inputs both or volume) needs one per '
-        'session; its mm_per_px also serves as --mm-per-px',
-    )
-    parser.add_argument(
-        '--strict',
-        action='store_true',
-        help='fail on the first bag that cannot be used or bad journal record instead of '
-        'skipping it',
-    )
-    parser.add_argument(
-        '--min-grasps',
-        type=int,
-        default=DEFAULTS['min_grasps'],
-        metavar='N',
-        help='fewest labelled grasps of a journal lot to train on (fewer: reported and skipped; '
-        'default %(default)s)',
-    )
-    options.add_roi(
-        parser,
-        "crop every bag image to this region, pixels, as the node's roi_* parameters do (0 "
-        'sizes reach the edge); a depth/roi topic in a bag overrides it from its first message '
-        "(default: the whole frame); journal images are the node's region already, uncropped",
-    )
+    options.add_reading(parser, 'train on')
     options.add_quick(parser, 'a few epochs, and auto without the CNN-noise grid')
     options.add_threads(parser)
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -235,9 +207,7 @@ def _prepared(
 
 def _sessions(args: argparse.Namespace) -> Iterator[Session]:
     """The training sessions the arguments name, one at a time (bags are read per session)."""
-    from trendid_ros.bagio.reader import ReadConfig
     from trendid_ros.cli import record_inputs
-    from trendid_ros.cli.calibration_file import load_calibration
     from trendid_ros.core.sim import SimConfig, generate_dataset
 
     if args.sim:
@@ -248,15 +218,7 @@ def _sessions(args: argparse.Namespace) -> Iterator[Session]:
         )
         yield from generate_dataset(sim)
         return
-    config = ReadConfig(
-        roi=args.roi,
-        scale_mode=args.scale_mode,
-        settle=scale_options.settle_config(args),
-        calibration=load_calibration(args.calibration) if args.calibration is not None else None,
-    )
-    read = record_inputs.ReadOptions(
-        bag_topics.topic_config(args), config, args.strict, args.min_grasps
-    )
+    read = record_inputs.read_options(args)
     if args.bags is not None:
         yield from record_inputs.bag_folder(args.bags, read)
     yield from record_inputs.iter_inputs(args.records, read)

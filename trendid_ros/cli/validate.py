@@ -25,7 +25,13 @@ KEEP = 3
 NOTHING = 4
 """Exit code: no fresh lot to validate on."""
 
-DEFAULTS = {'last': 10, 'target_g': 6.0, 'tol_g': 0.75, 'candidates': 64, 'min_grasps': 1}
+DEFAULTS = {
+    'last': 10,
+    'target_g': 6.0,
+    'tol_g': 0.75,
+    'candidates': 64,
+    'min_grasps': options.MIN_GRASPS,
+}
 """`ValidateConfig`'s, `NodeParams`' and `ReadOptions`' defaults, as the options show them
 (test/test_cli_options.py checks)."""
 
@@ -76,25 +82,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='K',
         help="candidate depths of the policy (the node's num_candidates; default %(default)s)",
     )
-    parser.add_argument(
-        '--calibration',
-        type=Path,
-        metavar='FILE',
-        help='the cell calibration of lots that record none (as trendid train --calibration)',
-    )
-    parser.add_argument(
-        '--strict',
-        action='store_true',
-        help='fail on the first bag that cannot be used or bad journal record',
-    )
-    parser.add_argument(
-        '--min-grasps',
-        type=int,
-        default=DEFAULTS['min_grasps'],
-        metavar='N',
-        help='fewest labelled grasps of a journal lot to score (default %(default)s)',
-    )
-    options.add_roi(parser, 'crop every bag image to this region, pixels (as trendid train --roi)')
+    options.add_reading(parser, 'score')
     options.add_threads(parser)
     bag_topics.configure(parser)
     scale_options.configure(parser)
@@ -103,9 +91,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run `trendid validate`: read the lots, score both models, print, write, decide."""
     from trendid_ros.bagio import BagError
-    from trendid_ros.bagio.reader import ReadConfig
     from trendid_ros.cli import record_inputs
-    from trendid_ros.cli.calibration_file import load_calibration
     from trendid_ros.cli.train import give_calibration
     from trendid_ros.core.calibration import CalibrationError
     from trendid_ros.core.model import GraspModel, ModelError
@@ -145,19 +131,10 @@ def run(args: argparse.Namespace) -> int:
             'candidate': GraspModel.load(args.candidate),
             'current': GraspModel.load(args.current),
         }
-        calibration = load_calibration(args.calibration) if args.calibration else None
-        config = ReadConfig(
-            roi=args.roi,
-            scale_mode=args.scale_mode,
-            settle=scale_options.settle_config(args),
-            calibration=calibration,
-        )
-        read = record_inputs.ReadOptions(
-            bag_topics.topic_config(args), config, args.strict, args.min_grasps
-        )
+        read = record_inputs.read_options(args)
         sessions = record_inputs.read_inputs(args.records, read)
-        if calibration is not None:
-            give_calibration(sessions, calibration)
+        if read.bags.calibration is not None:
+            give_calibration(sessions, read.bags.calibration)
         try:
             result = validate(models, sessions, cfg)
         except NothingToValidateError as e:
