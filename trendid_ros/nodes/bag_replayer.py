@@ -181,8 +181,6 @@ class ReplayReport:
     """Labelled grasps the node reported (diagnostics) during the replay."""
     trend_updates_seen: int = 0
     """Trend updates the node reported during the replay."""
-    trend_messages: int = 0
-    """``trend/state`` messages received."""
     bag_seconds: float = 0.0
     """Recorded duration replayed (log time, all passes), s."""
     wall_seconds: float = 0.0
@@ -621,7 +619,6 @@ class Replayer(Node):
         self.wait_for_predictor()
         seen0 = self._counter('labelled_grasps_total')
         updates0 = self._counter('trend_updates')
-        trend0 = self._trend_count
         wall0 = time.monotonic()
         self._lag_s = 0.0
         self._rejected_run = 0
@@ -651,7 +648,6 @@ class Replayer(Node):
         report.wall_seconds = time.monotonic() - wall0
         report.labelled_grasps_seen = self._counter('labelled_grasps_total') - seen0
         report.trend_updates_seen = self._counter('trend_updates') - updates0
-        report.trend_messages = self._trend_count - trend0
         return report
 
     def _keep_schedule(self, wall0: float, played_s: float) -> None:

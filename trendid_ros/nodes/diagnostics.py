@@ -351,7 +351,5 @@ def status_of(arr: DiagnosticArray, node_name: str) -> DiagnosticStatus | None:
 
 def values_of(arr: DiagnosticArray, node_name: str) -> dict[str, str] | None:
     """Key/values of this node's status in a DiagnosticArray (None if it holds none)."""
-    for s in arr.status:
-        if s.name.startswith(f'{node_name}:'):
-            return {kv.key: kv.value for kv in s.values}
-    return None
+    s = status_of(arr, node_name)
+    return None if s is None else {kv.key: kv.value for kv in s.values}
