@@ -156,11 +156,6 @@ def iter_inputs(inputs: Sequence[Path], options: ReadOptions) -> Iterator[Sessio
             yield s
 
 
-def read_inputs(inputs: Sequence[Path], options: ReadOptions) -> list[Session]:
-    """`iter_inputs` as a list."""
-    return list(iter_inputs(inputs, options))
-
-
 def _one_input(root: Path, options: ReadOptions) -> Iterator[Session]:
     if not root.exists():
         raise RecordInputError(f'{root}: no such file or directory')

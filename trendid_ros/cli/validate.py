@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
             'current': GraspModel.load(args.current),
         }
         read = record_inputs.read_options(args)
-        sessions = record_inputs.read_inputs(args.records, read)
+        sessions = list(record_inputs.iter_inputs(args.records, read))
         if read.bags.calibration is not None:
             give_calibration(sessions, read.bags.calibration)
         try:

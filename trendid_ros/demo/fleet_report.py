@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from trendid_ros.evaluation.report import plain
+
 ROLES = {'receiver': 'heard the fleet', 'deaf': 'heard nothing'}
 """The compared cells and what they are."""
 NOTE = (
@@ -169,18 +171,8 @@ def build(
 
 
 def write(report: dict[str, Any], path: Path) -> None:
-    """The report as indented JSON (NaN as null)."""
-
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [clean(v) for v in x]
-        return x
-
-    path.write_text(json.dumps(clean(report), indent=1) + '\n')
+    """The report as indented JSON (NaN as null: `evaluation.report.plain`)."""
+    path.write_text(json.dumps(plain(report), indent=1) + '\n')
 
 
 def plot(report: dict[str, Any], path: Path) -> None:
