@@ -122,8 +122,3 @@ def weight_g(msg: Any, kind: ScaleMsgType) -> float:
     if kind == 'float64':
         return float(msg.data)
     return float(msg.wrench.force.z) * 1000.0 / STANDARD_GRAVITY
-
-
-def msgtype_of(kind: ScaleMsgType) -> str:
-    """ROS type name of a scale message kind."""
-    return FLOAT64_TYPE if kind == 'float64' else WRENCH_TYPE

@@ -106,6 +106,20 @@ class TopicConfig:
     """Optional: ``sensor_msgs/msg/RegionOfInterest`` of the images, as the node takes it on
     ``depth/roi`` (the reader crops each image to the newest one before it)."""
 
+    @property
+    def weight_type(self) -> str:
+        """ROS type name of the weight topic's messages (of ``scale_msg_type``)."""
+        return FLOAT64_TYPE if self.scale_msg_type == 'float64' else WRENCH_TYPE
+
+    def cycle_topics(self) -> dict[str, tuple[str, str]]:
+        """The cycle's inputs: topic -> (kind: image, executed, weight or roi; type name)."""
+        return {
+            self.image: ('image', IMAGE_TYPE),
+            self.executed_depth: ('executed', FLOAT64_TYPE),
+            self.weight: ('weight', self.weight_type),
+            self.roi: ('roi', ROI_TYPE),
+        }
+
 
 @dataclass(frozen=True)
 class CellTiming:

@@ -31,7 +31,7 @@ from rosbags.rosbag2.errors import ReaderError
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
 
-from trendid_ros.bagio.bag_messages import image_mm, msgtype_of, ns_to_seconds, stamp_ns, weight_g
+from trendid_ros.bagio.bag_messages import image_mm, ns_to_seconds, stamp_ns, weight_g
 from trendid_ros.bagio.errors import (
     BagDamagedError,
     BagError,
@@ -44,7 +44,6 @@ from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
     IMAGE_TYPE,
     RESERVED_KEYS,
-    ROI_TYPE,
     TYPESTORE,
     WRENCH_TYPE,
     TopicConfig,
@@ -288,12 +287,7 @@ def read_session(
 
 
 def _read(reader: Reader, path: Path, topics: TopicConfig, config: ReadConfig) -> ReadResult:
-    by_topic = {
-        topics.image: ('image', IMAGE_TYPE),
-        topics.executed_depth: ('executed', FLOAT64_TYPE),
-        topics.weight: ('weight', msgtype_of(topics.scale_msg_type)),
-        topics.roi: ('roi', ROI_TYPE),
-    }
+    by_topic = topics.cycle_topics()
     problems = topic_problems(
         reader, {t: m for t, (_, m) in by_topic.items()}, optional={topics.roi}
     )

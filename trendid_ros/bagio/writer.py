@@ -24,7 +24,6 @@ from rosbags.rosbag2.errors import WriterError
 from trendid_ros.bagio.bag_messages import (
     float64_msg,
     image_msg,
-    msgtype_of,
     seconds_to_ns,
     weight_msg,
 )
@@ -87,7 +86,7 @@ def write_session(
     if path.exists():
         raise BagExistsError(f'{path}: exists already, not overwriting')
     path.parent.mkdir(parents=True, exist_ok=True)
-    weight_type = msgtype_of(topics.scale_msg_type)
+    weight_type = topics.weight_type
     writer = JazzyWriter(path)
     try:
         with writer:

@@ -38,7 +38,6 @@ from std_srvs.srv import Trigger
 
 from trendid_ros import rosenv
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
-from trendid_ros.bagio.bag_messages import msgtype_of
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
@@ -271,31 +270,19 @@ class BagSource:
         self.path = Path(path)
         self.name = self.path.name.removesuffix('.mcap').removesuffix('.db3')
         """Bag name."""
-        self._kinds = {
-            tc.image: 'image',
-            tc.executed_depth: 'executed',
-            tc.weight: 'weight',
-            tc.roi: 'roi',
-        }
+        cycle = tc.cycle_topics()
+        self._kinds = {topic: kind for topic, (kind, _) in cycle.items()}
         reader = open_bag(self.path)
         try:
-            problems = topic_problems(
-                reader,
-                {
-                    tc.image: IMAGE_TYPE,
-                    tc.weight: msgtype_of(tc.scale_msg_type),
-                    tc.executed_depth: FLOAT64_TYPE,
-                    tc.roi: ROI_TYPE,
-                },
-                optional={tc.executed_depth, tc.roi},
-            )
+            wanted = {topic: msgtype for topic, (_, msgtype) in cycle.items()}
+            problems = topic_problems(reader, wanted, optional={tc.executed_depth, tc.roi})
             self.duration_s = reader.duration / 1e9 if reader.message_count else 0.0
             """Recorded span, s."""
         finally:
             reader.close()
         if problems:
             raise BagTopicError(f'{self.path}: {"; ".join(problems)}')
-        self.weight_type = msgtype_of(tc.scale_msg_type)
+        self.weight_type = tc.weight_type
         """Message type name on the weight topic."""
 
     def messages(self) -> Iterator[BagMessage]:

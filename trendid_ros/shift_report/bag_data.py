@@ -28,7 +28,7 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader
 
 from trendid_ros.bagio import BagError, TopicConfig
-from trendid_ros.bagio.bag_messages import msgtype_of, ns_to_seconds, stamp_ns, weight_g
+from trendid_ros.bagio.bag_messages import ns_to_seconds, stamp_ns, weight_g
 from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
     GRASP_PREDICTION_TYPE,
@@ -84,7 +84,7 @@ def _kinds(reader: Reader, path: Path, topics: TopicConfig) -> dict[int, str]:
     cell = (
         ('image', topics.image, IMAGE_TYPE),
         ('executed', topics.executed_depth, FLOAT64_TYPE),
-        ('weight', topics.weight, msgtype_of(topics.scale_msg_type)),
+        ('weight', topics.weight, topics.weight_type),
     )
     for kind, topic, msgtype in cell:
         found = [c for c in conns if c.topic == topic]
