@@ -36,7 +36,6 @@ from trendid_ros.core.session import Session
 from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.spinner import background_spinner
 
-FLEET_HOST_MODULE = 'trendid_ros.nodes.fleet_host'
 START_TIMEOUT_S = 120.0
 """Longest wait for every cell to answer its first image, s."""
 WARMUP = 5
@@ -54,19 +53,9 @@ def host_command(
     model_path: Path, cells: list[str], executor: str = 'per_cell', extra: tuple[str, ...] = ()
 ) -> list[str]:
     """``python -m trendid_ros.nodes.fleet_host --ros-args ...`` for these cells."""
-    return [
-        sys.executable,
-        '-m',
-        FLEET_HOST_MODULE,
-        '--ros-args',
-        '-p',
-        f'model_path:={model_path}',
-        '-p',
-        f'cells:=[{",".join(cells)}]',
-        '-p',
-        f'executor:={executor}',
-        *extra,
-    ]
+    cmd = [sys.executable, '-m', process.FLEET_HOST_MODULE]
+    cmd += process.ros_args({'model_path': str(model_path), 'executor': executor})
+    return [*cmd, '-p', f'cells:=[{",".join(cells)}]', *extra]
 
 
 @dataclass
