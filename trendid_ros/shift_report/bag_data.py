@@ -32,7 +32,6 @@ from trendid_ros.bagio.bag_messages import ns_to_seconds, stamp_ns, weight_g
 from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
     GRASP_PREDICTION_TYPE,
-    IMAGE_TYPE,
     LOT_CHANGE_TYPE,
     TREND_STATE_TYPE,
 )
@@ -81,12 +80,9 @@ def _kinds(reader: Reader, path: Path, topics: TopicConfig) -> dict[int, str]:
     conns = list(reader.connections)
     kinds: dict[int, str] = {}
     missing = []
-    cell = (
-        ('image', topics.image, IMAGE_TYPE),
-        ('executed', topics.executed_depth, FLOAT64_TYPE),
-        ('weight', topics.weight, topics.weight_type),
-    )
-    for kind, topic, msgtype in cell:
+    for topic, (kind, msgtype) in topics.cycle_topics().items():
+        if kind == 'roi':  # not read: the report uses the images' stamps only
+            continue
         found = [c for c in conns if c.topic == topic]
         wrong = sorted({c.msgtype for c in found if c.msgtype != msgtype})
         if wrong:
