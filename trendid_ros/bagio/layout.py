@@ -70,6 +70,8 @@ LOT_CHANGE_TYPE = 'trendid_interfaces/msg/LotChange'
 LOT_RECORD_TYPE = 'trendid_interfaces/msg/LotRecord'
 LOT_START_TYPE = 'trendid_interfaces/msg/LotStart'
 PACK_STATUS_TYPE = 'trendid_interfaces/msg/PackStatus'
+MULTIARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 
 STANDARD_GRAVITY = 9.80665
 """g in m/s^2: grams = 1000 * force_z_N / g."""

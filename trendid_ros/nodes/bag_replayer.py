@@ -40,8 +40,10 @@ from trendid_ros import rosenv
 from trendid_ros.bagio import BagDamagedError, BagExistsError, BagTopicError
 from trendid_ros.bagio.jazzy_writer import JazzyWriter
 from trendid_ros.bagio.layout import (
+    DIAGNOSTICS_TYPE,
     FLOAT64_TYPE,
     IMAGE_TYPE,
+    MULTIARRAY_TYPE,
     ROI_TYPE,
     TYPESTORE,
     WRENCH_TYPE,
@@ -65,20 +67,10 @@ _TYPES: dict[str, Any] = {
 }
 
 RECORDED = (
-    (topics.PREDICTION, Float64MultiArray, 'std_msgs/msg/Float64MultiArray', topics.EVENT_QOS),
+    (topics.PREDICTION, Float64MultiArray, MULTIARRAY_TYPE, topics.EVENT_QOS),
     (topics.INSERTION_DEPTH, Float64, FLOAT64_TYPE, topics.EVENT_QOS),
-    (
-        topics.TREND,
-        Float64MultiArray,
-        'std_msgs/msg/Float64MultiArray',
-        topics.TREND_LISTENER_QOS,
-    ),
-    (
-        topics.DIAGNOSTICS,
-        DiagnosticArray,
-        'diagnostic_msgs/msg/DiagnosticArray',
-        topics.DIAGNOSTICS_QOS,
-    ),
+    (topics.TREND, Float64MultiArray, MULTIARRAY_TYPE, topics.TREND_LISTENER_QOS),
+    (topics.DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_TYPE, topics.DIAGNOSTICS_QOS),
 )
 """What ``--record`` records of the node's output: topic, type, type name, QoS."""
 

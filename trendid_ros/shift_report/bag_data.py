@@ -33,6 +33,7 @@ from trendid_ros.bagio.layout import (
     FLOAT64_TYPE,
     GRASP_PREDICTION_TYPE,
     LOT_CHANGE_TYPE,
+    MULTIARRAY_TYPE,
     TREND_STATE_TYPE,
 )
 from trendid_ros.bagio.reader import deserialize, open_bag
@@ -48,8 +49,6 @@ from trendid_ros.shift_report.data import (
     no_grasps,
     resolve_target,
 )
-
-MULTIARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
 
 NODE_TOPICS = {
     'insertion': ('grasp/insertion_depth', FLOAT64_TYPE),
