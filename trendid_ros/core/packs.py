@@ -18,10 +18,14 @@ The aim of the next grasp (:meth:`PackAccumulator.aim`): ``target_g`` = Qn less 
 holds (what ``max_in_tolerance`` aims at: the deficit for a top-up); for ``average_quantity``
 (:class:`~trendid_ros.core.policy.QuantityAim`) ``need_g`` = the pack's aim less what it holds,
 where the pack's aim is Qn + min(max(D, 0), T1) with D = sum over the lot's closed packs of
-(Qn - w), the grams the lot's running mean is short (the controller: a short lot's next pack
-aims above Qn by what is missing, at most T1 at a time); ``floor_g`` = Qn - T1 less what the
-pack holds, with the tail bound, when no top-up can follow (-inf: a top-up still may, and
-guards the tail). ROS-free.
+(Qn - w) + b T1 (``mean_buffer_t1`` b): the running-mean controller keeps the lot's total at
+least b T1 above n Qn (a short lot's next pack aims above Qn by what is missing, at most T1 at
+a time; the buffer costs b T1 / n a pack and keeps the lot's mean at or above Qn when its last
+packs come out light). When no top-up can follow, ``floor_g`` = Qn - T1 less what the pack
+holds, with the tail bound; when one can, ``topup_below_g`` = the top-up threshold less what
+the pack holds, ``topup_floor_g`` = the floor the top-up would have if it ended the pack (else
+-inf) and ``topup_probability``: the policy then weighs the grasp with its top-up (the chance
+and the weight of a top-up: `core.policy`). ROS-free.
 """
 
 from __future__ import annotations
@@ -50,6 +54,12 @@ class PackConfig:
     """f: a pack below Qn - f T1 gets a top-up (1: Qn - T1, 0: Qn)."""
     timeout_s: float = 30.0
     """A pack waiting this long for its top-up is done (``timeout``), s."""
+    topup_probability: float = 0.2
+    """Largest accepted P(top-up) of a grasp a top-up may follow (the policy's bound on the
+    grasps a pack: about 1 + this)."""
+    mean_buffer_t1: float = 1.0
+    """The running-mean controller keeps the lot's packs this many T1 above n Qn in total
+    (a margin, so that the lot's mean ends at or above Qn; its cost is b T1 / n a pack)."""
 
     @property
     def threshold_g(self) -> float:
@@ -126,11 +136,22 @@ class PackAccumulator:
             self._open = _Open(self.next_id)
             self.next_id += 1
         o = self._open
-        short = sum(tol.nominal_g - p.weight_g for p in self.lot)
+        short = sum(tol.nominal_g - p.weight_g for p in self.lot) + c.mean_buffer_t1 * tol.t1_g
         pack_aim = tol.nominal_g + min(max(short, 0.0), tol.t1_g)
-        final = o.grasps >= c.max_topups  # no top-up can follow this grasp
-        floor = tol.lower_t1_g - o.weight_g if final else -math.inf
-        q = QuantityAim(pack_aim - o.weight_g, floor, c.tail_bound)
+        need, floor = pack_aim - o.weight_g, tol.lower_t1_g - o.weight_g
+        if o.grasps >= c.max_topups:  # no top-up can follow this grasp
+            q = QuantityAim(need, floor, c.tail_bound)
+        else:
+            last = o.grasps + 1 >= c.max_topups  # its top-up would end the pack
+            below = c.threshold_g - o.weight_g
+            q = QuantityAim(
+                need,
+                -math.inf,
+                c.tail_bound,
+                below,
+                floor if last else -math.inf,
+                c.topup_probability,
+            )
         return GraspAim(o.pack_id, o.grasps + 1, o.weight_g, tol.nominal_g - o.weight_g, q)
 
     @property

@@ -3,6 +3,10 @@
 Per grasp j: observe the next image, the policy picks one of K candidate depths, the cell
 grasps there and returns the weight w_j, the policy learns (image, depth, w_j, t_j). A grasp
 succeeds when |w_j - target| <= tol; the success rate counts grasps j >= warm-up.
+
+Packs (`run_packs`): the same cycle under the node's ``average_quantity`` policy and pack rule
+(`core.policy`, `core.packs`: one rule, the node's), a lot of packs of one grasp or more, and
+the lot's compliance with the average-quantity rules (`core.average_quantity`).
 """
 
 from __future__ import annotations
@@ -14,7 +18,10 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from trendid_ros.core.average_quantity import Compliance
 from trendid_ros.core.metrics import FloatArray
+from trendid_ros.core.packs import PackAccumulator, PackConfig
+from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import Grasp, ImageArray
 from trendid_ros.evaluation.prequential import Adapter, Query
 
@@ -125,3 +132,82 @@ def run_closed_loop(
         policy.learn(Grasp(image, depth, w, float(t_s)))
     success = np.abs(weights - target_g) <= tol_g
     return ClosedLoopRun(depths, weights, success, warmup)
+
+
+@dataclass(frozen=True)
+class PackRun:
+    """The packs of one lot filled under the average-quantity policy (`run_packs`)."""
+
+    weights_g: FloatArray
+    """(P,) weight of each pack of the lot, grams."""
+    grasps: npt.NDArray[np.int64]
+    """(P,) grasps in each pack (1 + top-ups)."""
+    mu_g: FloatArray
+    """(G,) predicted mean of each counted grasp at its executed depth, grams."""
+    sigma_g: FloatArray
+    """(G,) predicted std of each counted grasp, grams."""
+    grasp_weights_g: FloatArray
+    """(G,) weighed result of each counted grasp, grams."""
+    compliance: Compliance
+    """The lot's packs against the average-quantity rules."""
+
+
+def run_packs(
+    cell: Cell,
+    adapter: Adapter,
+    candidates_mm: FloatArray,
+    config: PackConfig,
+    lot_packs: int,
+    warmup: int = 0,
+) -> PackRun:
+    """Fill `lot_packs` packs from `cell` under the node's ``average_quantity`` policy.
+
+    Each grasp as in the node: the pack accumulator's aim (`PackAccumulator.aim`), the
+    adapter's N(mu_k, sigma_k^2) at every candidate, `choose_depth` with that aim; the weight
+    goes into the pack (`PackAccumulator.weighed`) and to the adapter as a labelled grasp (a
+    top-up too). The first ``warmup`` grasps (the shots) fill packs that are not counted: the
+    lot starts at the first new pack after them (`PackAccumulator.new_lot`), its running-mean
+    controller from there.
+    """
+    if lot_packs < 1 or warmup < 0:
+        raise ValueError(f'need lot_packs >= 1 and warmup >= 0, got {lot_packs}, {warmup}')
+    packs = PackAccumulator(config)
+    counted = warmup == 0
+    mus: list[float] = []
+    sigmas: list[float] = []
+    ws: list[float] = []
+    j = 0
+    while len(packs.lot) < lot_packs or not counted:
+        if not counted and j >= warmup and packs.open_pack is None:
+            packs.new_lot()
+            counted = True
+        aim = packs.aim()
+        image, t_s = cell.observe()
+        mu, sigma = adapter.predict(Query(j, image, float(t_s), candidates_mm))
+        k = choose_depth(
+            candidates_mm,
+            mu,
+            sigma,
+            aim.target_g,
+            config.tolerance.t1_g,
+            'average_quantity',
+            aim=aim.quantity,
+        )
+        depth = float(candidates_mm[k])
+        w = float(cell.grasp(depth))
+        adapter.learn([Grasp(image, depth, w, float(t_s))])
+        packs.weighed(w, float(t_s), float(t_s))
+        if counted:
+            mus.append(float(mu[k]))
+            sigmas.append(float(sigma[k]))
+            ws.append(w)
+        j += 1
+    lot = packs.lot
+    return PackRun(
+        np.array([p.weight_g for p in lot]),
+        np.array([p.grasps for p in lot], dtype=np.int64),
+        np.array(mus),
+        np.array(sigmas),
+        np.array(ws),
+        packs.compliance(),
+    )

@@ -10,8 +10,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from trendid_ros.core.average_quantity import tolerable_negative_error
 from trendid_ros.core.model import TrackerConfig, TrainConfig, TrendLossConfig
 from trendid_ros.core.model.config import INPUT_CHOICES
+from trendid_ros.core.packs import PackConfig
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.evaluation.adapters import FinetuneConfig
 
@@ -78,6 +80,13 @@ class EvalConfig:
     """K candidate depths, evenly spaced over the simulator's depth range."""
     closed_loop_grasps: int = 45
     """Grasps per closed-loop run (one run per unseen environment and policy)."""
+    lot_packs: int = 40
+    """Packs of one lot (one per unseen environment) under the ``average_quantity`` policy
+    (counted after the ``shots`` warm-up grasps; a lot of 40 may have one pack below Qn - T1)."""
+    pack_topups: int = 2
+    """Top-ups allowed per pack in the packs' ``topup`` mode (``no_topup``: none)."""
+    pack_candidates: int = 64
+    """K candidate depths of the packs' runs: the node's default ``num_candidates``."""
     target_g: float | None = None
     """Closed-loop target weight, g (None: the simulator's recommended target)."""
     tol_g: float | None = None
@@ -105,6 +114,8 @@ class EvalConfig:
             raise EvalConfigError(f'unknown model inputs {bad}; known: {list(INPUT_CHOICES)}')
         if self.num_candidates < 2 or self.closed_loop_grasps <= self.shots:
             raise EvalConfigError('need num_candidates >= 2 and closed_loop_grasps > shots')
+        if self.lot_packs < 1 or self.pack_topups < 1 or self.pack_candidates < 2:
+            raise EvalConfigError('need lot_packs >= 1, pack_topups >= 1, pack_candidates >= 2')
         if self.tol_g is not None and self.tol_g <= 0:
             raise EvalConfigError(f'tolerance must be > 0 g, got {self.tol_g}')
 
@@ -117,6 +128,15 @@ class EvalConfig:
     def tolerance(self) -> float:
         """Closed-loop tolerance, g."""
         return self.sim.tolerance_g if self.tol_g is None else self.tol_g
+
+    def pack_config(self, topups: bool) -> PackConfig:
+        """The node's pack rule at Qn = ``target`` (its defaults: T1 by Annex I, the tail bound).
+
+        ``topups``: `pack_topups` top-ups a pack; else one grasp a pack.
+        """
+        return PackConfig(
+            tolerable_negative_error(self.target), max_topups=self.pack_topups if topups else 0
+        )
 
     @property
     def sweep(self) -> tuple[int, ...]:
@@ -134,5 +154,6 @@ class EvalConfig:
             tune_unseen=2,
             ablation_splits=min(self.ablation_splits, 1),
             closed_loop_grasps=25,
+            lot_packs=12,
             smoke=True,
         )

@@ -70,9 +70,11 @@ from trendid_ros.evaluation.closed_loop import (
     Chooser,
     ClosedLoopRun,
     FixedDepthPolicy,
+    PackRun,
     Policy,
     PredictivePolicy,
     run_closed_loop,
+    run_packs,
 )
 from trendid_ros.evaluation.competitors import (
     ContextOnlyAdapter,
@@ -83,6 +85,7 @@ from trendid_ros.evaluation.competitors import (
 )
 from trendid_ros.evaluation.config import ABLATIONS, EvalConfig
 from trendid_ros.evaluation.harness import Fold, Split
+from trendid_ros.evaluation.lot_envs import Environment
 from trendid_ros.evaluation.prequential import (
     Adapter,
     MethodFactory,
@@ -136,6 +139,18 @@ ADAPTIVE_POLICIES = tuple(m for m in PREQUENTIAL_METHODS if m != 'static_trend')
 """Closed-loop policies that predict with a method's adapter."""
 POLICIES = (*ADAPTIVE_POLICIES, 'fixed_depth', 'physics_oracle')
 
+PACK_METHODS = (
+    'trend',
+    'volume_density_sat',
+    'volume_density',
+    'autotune',
+    'finetune',
+    'physics_oracle',
+)
+"""Methods that fill lots of packs under the node's ``average_quantity`` policy."""
+PACK_MODES = ('no_topup', 'topup')
+"""One grasp a pack; up to `EvalConfig.pack_topups` top-ups a pack."""
+
 ABSENT = Scores(float('nan'), float('nan'), float('nan'))
 """The scores of a method the world cannot run (``physics_oracle`` without an oracle)."""
 """Closed-loop policies."""
@@ -175,6 +190,10 @@ class SplitResult:
     """Mean |w - target| per policy over the counted closed-loop grasps, g."""
     plant: dict[str, dict[str, float]] = field(default_factory=dict)
     """Plant metrics per policy over the counted grasps (`plant_metrics`)."""
+    packs: dict[str, dict[str, list[PackRun]]] = field(default_factory=dict)
+    """packs[mode][method]: one lot of packs per unseen environment under the node's
+    ``average_quantity`` policy (`run_packs`), mode ``no_topup`` or ``topup``
+    (`PACK_MODES`)."""
     by_depth: dict[str, list[float]] = field(default_factory=dict)
     """Prequential MAE at M = shots per method in each depth bin (`DEPTH_BINS`), g."""
     picked: Picked = field(default_factory=Picked)
@@ -490,6 +509,7 @@ class SplitRunner:
                         warmup=cfg.shots,
                     )
                 )
+            self._packs(env, factories, unlabelled)
         for name, rs in runs.items():
             if not rs:  # a policy the world cannot run (no oracle): NaN, null in the report
                 nan = float('nan')
@@ -500,6 +520,27 @@ class SplitRunner:
             w = np.concatenate([r.weights_g[r.warmup :] for r in rs])
             self.result.closed_loop_mae_to_target_g[name] = float(np.abs(w - cfg.target).mean())
             self.result.plant[name] = plant_metrics(w, cfg.target, cfg.tolerance)
+
+    def _packs(
+        self, env: Environment, factories: dict[str, MethodFactory], unlabelled: Unlabelled
+    ) -> None:
+        """One lot of packs per `PACK_METHODS` method and `PACK_MODES` mode in ``env``."""
+        cfg = self.cfg
+        candidates = np.linspace(cfg.sim.depth_min_mm, cfg.sim.depth_max_mm, cfg.pack_candidates)
+        for mode in PACK_MODES:
+            rule = cfg.pack_config(topups=mode == 'topup')
+            got = self.result.packs.setdefault(mode, {})
+            for name in PACK_METHODS:
+                if name == 'physics_oracle' and self.fold.world.no_oracle:
+                    continue
+                cell = self.fold.cell(env, cfg.sim)
+                adapter: Adapter
+                if name == 'physics_oracle':
+                    adapter = CellOracle(cast(OracleCell, cell))
+                else:
+                    adapter = factories[name](unlabelled)
+                run = run_packs(cell, adapter, candidates, rule, cfg.lot_packs, cfg.shots)
+                got.setdefault(name, []).append(run)
 
     def _latent(self, model: GraspModel) -> None:
         d = model.trend_dim

@@ -32,6 +32,14 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
   (``<method>_vs_competitors.*`` for trend and trend_gain against the best of `COMPETITORS`);
 - ``by_depth``: prequential MAE at M = shots per method in equal bins of the executed depth
   (``edges_mm``), mean over splits: where a method's errors sit;
+- ``average_quantity``: the node's ``average_quantity`` policy and pack rule in the closed
+  loop (`packs_report`): ``rule`` (Qn, T1, tail bound, top-ups, lot size, K) and
+  ``<no_topup|topup>.<method>`` per `PACK_METHODS` method (``null`` where the world has no
+  oracle): ``lots``, ``lots_comply``, ``failed`` (lots failing each rule), ``packs``,
+  ``mean_g``, ``giveaway_g``, ``giveaway_pct`` (with ``giveaway_pct_min``/``_max`` over
+  lots), ``below_t1_fraction``, ``rejects``, ``grasps_per_pack``, ``lower_tail_coverage``
+  (observed P(w < q_0.025) of each counted grasp's predictive distribution; calibrated:
+  0.025); issue 26's targets in ``targets.average_quantity.*``;
 - ``smoke_run``: the smoke-run note for ``--quick`` (empty for a real run);
 - ``machine``, ``timings``, ``config``, ``split_sessions``, ``figures``.
 """
@@ -47,6 +55,7 @@ from typing import TextIO, cast
 
 import numpy as np
 
+from trendid_ros.core.average_quantity import RULES, compliance
 from trendid_ros.core.metrics import FloatArray, Scores, mean_std
 from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.sim import LATENT_NAMES
@@ -56,6 +65,8 @@ from trendid_ros.evaluation.experiment import (
     COMPETITORS,
     DEPTH_BINS,
     METHODS,
+    PACK_METHODS,
+    PACK_MODES,
     POLICIES,
     PREQUENTIAL_METHODS,
     SplitResult,
@@ -65,7 +76,7 @@ from trendid_ros.evaluation.experiment import (
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
 from trendid_ros.evaluation.harness import SIMULATOR, Harness
-from trendid_ros.evaluation.report import JsonValue, goal, machine_info, plain
+from trendid_ros.evaluation.report import JsonValue, Table, goal, machine_info, plain
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""
@@ -194,6 +205,8 @@ def build_report(
     }
     for name in OURS:
         targets.update(competitor_targets(name, methods, closed))
+    packs = packs_report(cfg, results)
+    targets.update(pack_targets(packs))
     timings: dict[str, float] = {'total_s': seconds}
     for r in results:
         for phase, s in r.seconds.items():
@@ -206,6 +219,7 @@ def build_report(
             'finetune_train_mae_change_g_std': ft_std,
         },
         'closed_loop': closed,
+        'average_quantity': packs,
         'splits': len(results),
         'shots': m,
         'sweep': sweep,
@@ -235,6 +249,106 @@ def build_report(
         'config': plain(dataclasses.asdict(cfg)),
         'figures': figures or {},
     }
+
+
+LOWER_TAIL_Z = 1.959963984540054
+"""q_0.025 of N(mu, sigma^2) is mu - LOWER_TAIL_Z sigma."""
+
+
+def packs_report(cfg: EvalConfig, results: Sequence[SplitResult]) -> dict[str, JsonValue]:
+    """The ``average_quantity`` section: each mode and method pooled over every lot."""
+    rule = cfg.pack_config(topups=True)
+    tol = rule.tolerance
+    out: dict[str, JsonValue] = {
+        'rule': {
+            'nominal_g': tol.nominal_g,
+            't1_g': tol.t1_g,
+            't1_source': tol.source,
+            'tail_bound': rule.tail_bound,
+            'topups': cfg.pack_topups,
+            'topup_below_g': rule.threshold_g,
+            'lot_packs': cfg.lot_packs,
+            'warmup_grasps': cfg.shots,
+            'candidates': cfg.pack_candidates,
+            'lots_per_method': sum(len(r.split.unseen) for r in results),
+        }
+    }
+    for mode in PACK_MODES:
+        section: dict[str, JsonValue] = {}
+        for name in PACK_METHODS:
+            runs = [run for r in results for run in r.packs.get(mode, {}).get(name, [])]
+            if not runs:
+                section[name] = None
+                continue
+            lots = [run.compliance for run in runs]
+            pooled = compliance(
+                np.concatenate([run.weights_g for run in runs]).tolist(),
+                tol.nominal_g,
+                tol.t1_g,
+                np.concatenate([run.grasps for run in runs]).tolist(),
+            )
+            w = np.concatenate([run.grasp_weights_g for run in runs])
+            q = np.concatenate([run.mu_g - LOWER_TAIL_Z * run.sigma_g for run in runs])
+            pcts = [c.giveaway_pct for c in lots]
+            section[name] = {
+                'lots': len(lots),
+                'lots_comply': sum(c.complies for c in lots),
+                'failed': {rule: sum(rule in c.failed for c in lots) for rule in RULES},
+                'packs': pooled.packs,
+                'mean_g': pooled.mean_g,
+                'giveaway_g': pooled.giveaway_g,
+                'giveaway_pct': pooled.giveaway_pct,
+                'giveaway_pct_min': min(pcts),
+                'giveaway_pct_max': max(pcts),
+                'below_t1_fraction': pooled.below_t1_fraction,
+                'rejects': pooled.rejects,
+                'grasps_per_pack': pooled.grasps_per_pack,
+                'lower_tail_coverage': float(np.mean(w < q)),
+            }
+        out[mode] = section
+    return out
+
+
+def pack_targets(packs: dict[str, JsonValue]) -> dict[str, JsonValue]:
+    """Issue 26's targets for ``trend`` on the ``average_quantity`` section.
+
+    With top-up: every lot complies, give-away <= 2 % of Qn, <= 1.3 grasps a pack. Without:
+    give-away <= 1.2 x the physics oracle's; in both modes <= 0.9 x ``volume_density_sat``'s;
+    a ratio is met only at equal compliance (the trend's lots that comply at least the
+    other's).
+    """
+    sections = cast(dict[str, dict[str, dict[str, float] | None]], packs)
+    top = sections['topup']['trend']
+    if top is None:
+        return {}
+    key = 'average_quantity'
+    out: dict[str, JsonValue] = {
+        f'{key}.topup_lots_comply': goal(
+            top['lots_comply'] / top['lots'], top['lots_comply'] == top['lots'], at_least=1.0
+        ),
+        f'{key}.topup_giveaway_pct': goal(
+            top['giveaway_pct'], top['giveaway_pct'] <= 2.0, at_most=2.0
+        ),
+        f'{key}.topup_grasps_per_pack': goal(
+            top['grasps_per_pack'], top['grasps_per_pack'] <= 1.3, at_most=1.3
+        ),
+    }
+    ratios = [('no_topup', 'physics_oracle', 1.2)] + [
+        (mode, 'volume_density_sat', 0.9) for mode in PACK_MODES
+    ]
+    for mode, other, bound in ratios:
+        ours, theirs = sections[mode]['trend'], sections[mode][other]
+        if ours is None or theirs is None:
+            continue
+        ratio = ours['giveaway_g'] / theirs['giveaway_g'] if theirs['giveaway_g'] else math.inf
+        equal = ours['lots_comply'] >= theirs['lots_comply']
+        out[f'{key}.{mode}_giveaway_over_{other}'] = goal(
+            ratio,
+            ratio <= bound and equal,
+            at_most=bound,
+            lots_comply=[ours['lots_comply'], theirs['lots_comply']],
+        )
+    return out
 
 
 def tuning_report(result: SplitResult) -> dict[str, dict[str, float]]:
@@ -385,10 +499,41 @@ def run_evaluation(
                 flush=True,
             )
         report['world'] = about
+    print_packs(cast(dict[str, JsonValue], report['average_quantity']), out)
     print_targets(cast(dict[str, dict[str, JsonValue]], report['targets']), out)
     if cfg.smoke:
         print(f'\n{SMOKE_NOTE}', file=out, flush=True)
     return report
+
+
+def print_packs(packs: dict[str, JsonValue], out: TextIO) -> None:
+    """The ``average_quantity`` section as one table per mode."""
+    rule = cast(dict[str, float], packs['rule'])
+    for mode in PACK_MODES:
+        table = Table(
+            f'average quantity, {mode} (Qn {rule["nominal_g"]:g} g, T1 {rule["t1_g"]:g} g, '
+            f'{rule["lot_packs"]:g} packs a lot, pooled over lots; tail = observed '
+            'P(w < q_0.025), 0.025 if calibrated)',
+            ('lots comply', 'give-away %', 'below T1', 'rejects', 'grasps/pack', 'tail'),
+            out,
+            width=14,
+        )
+        for name, row in cast(dict[str, dict[str, float] | None], packs[mode]).items():
+            if row is None:
+                table.row(name, ['n/a'] * 6)
+                continue
+            table.row(
+                name,
+                [
+                    f'{row["lots_comply"]:g}/{row["lots"]:g}',
+                    f'{row["giveaway_pct"]:.2f}',
+                    f'{row["below_t1_fraction"]:.3f}',
+                    f'{row["rejects"]:g}',
+                    f'{row["grasps_per_pack"]:.2f}',
+                    f'{row["lower_tail_coverage"]:.3f}',
+                ],
+            )
+    out.flush()
 
 
 def print_targets(targets: dict[str, dict[str, JsonValue]], out: TextIO) -> None:
