@@ -160,6 +160,27 @@ def render(report: dict[str, Any], kind: str) -> str:
                 f'{c["underfill_rate"]:.3f}',
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    elif kind == 'average_quantity':
+        rows = [
+            '| mode | method | lots comply | give-away % (lots min..max) | below T1 | rejects '
+            '| grasps/pack | P(w < q_0.025) |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for mode in ('no_topup', 'topup'):
+            for name, a in report['average_quantity'][mode].items():
+                if a is None:
+                    rows.append(f'| {mode} | `{name}` |' + ' n/a |' * 6)
+                    continue
+                cells = [
+                    f'{a["lots_comply"]}/{a["lots"]}',
+                    f'{a["giveaway_pct"]:.2f} ({a["giveaway_pct_min"]:.1f}..'
+                    f'{a["giveaway_pct_max"]:.1f})',
+                    f'{a["below_t1_fraction"]:.3f}',
+                    f'{a["rejects"]}',
+                    f'{a["grasps_per_pack"]:.3f}',
+                    f'{a["lower_tail_coverage"]:.3f}',
+                ]
+                rows.append(f'| {mode} | `{name}` | ' + ' | '.join(cells) + ' |')
     elif kind == 'targets':
         rows = ['| target | measured | goal | met |', '| --- | --- | --- | --- |']
         for name, t in report['targets'].items():
