@@ -20,7 +20,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from trendid_ros.cli import options
-from trendid_ros.cli.errors import failed, usage
+from trendid_ros.cli.errors import failed, refused, usage
 
 if TYPE_CHECKING:
     from trendid_ros.demo.fleet_show import FleetDemoResult
@@ -118,6 +118,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         f"--cells: of the first lot, default {_FLEET['seed']}; with --plant: of cell 1's first "
         f'lot, default {_PLANT["seed"]})',
     )
+    options.add_world(
+        parser,
+        "the cells the nodes grasp in, and the models' training data when they are trained "
+        '(not with --cells or --plant)',
+    )
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
@@ -132,20 +137,41 @@ def _given(**fields: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid demo`."""
+    if args.world is not None and (args.plant or args.cells is not None):
+        raise usage(
+            '--world goes with the two-model demo only: the fleet and plant demos run the '
+            'closed-form cells (their lots are its condition tables)'
+        )
     if args.plant:
         return _plant(args)
     if args.after is not None or args.quick_train:
         raise usage('--after and --quick-train go with --plant')
     if args.cells is not None:
         return _fleet(args)
+    if args.jobs < 1:
+        raise usage('--jobs must be >= 1')
 
     def demo() -> DemoOutcome:
-        from trendid_ros.demo.config import DemoConfig
+        from trendid_ros.demo.config import WORLD_GRASP_TIMEOUT_S, DemoConfig
         from trendid_ros.demo.run import run_demo
 
-        given = _given(environments=args.environments, grasps=args.grasps, seed=args.seed)
+        given: dict[str, Any] = _given(
+            environments=args.environments, grasps=args.grasps, seed=args.seed
+        )
+        load = None
+        if args.world is not None:
+            from trendid_ros.core.sim import SimConfig, SimConfigError
+            from trendid_ros.core.world import WorldFileError, load_world
+            from trendid_ros.demo.models import world_sessions
+            from trendid_ros.evaluation.world_backend import world_sim
+
+            with refused(WorldFileError, SimConfigError):
+                world = load_world(args.world)
+                sim = world_sim(world, SimConfig())
+            given.update(world=world, sim=sim, grasp_timeout_s=WORLD_GRASP_TIMEOUT_S)
+            load = world_sessions(world, args.jobs, args.cache)
         cfg = DemoConfig(period_s=args.period, **given)
-        return run_demo(cfg, args.out, print, args.model, args.no_trend_model)
+        return run_demo(cfg, args.out, print, args.model, args.no_trend_model, load)
 
     return _guarded(demo, 'demo')
 

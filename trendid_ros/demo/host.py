@@ -25,7 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
 import numpy as np
 from rclpy.context import Context
@@ -39,6 +39,9 @@ from trendid_ros.demo.sim_check import first_mismatch, replay
 from trendid_ros.nodes import process
 from trendid_ros.nodes.monitor import CellMonitor, CycleRecord
 from trendid_ros.nodes.spinner import BackgroundSpinner
+
+if TYPE_CHECKING:
+    from trendid_ros.core.world import WorldConfig
 
 CLI = 'trendid_ros.cli.main'
 """The ``trendid`` command, run as ``python -m`` with this interpreter."""
@@ -101,14 +104,17 @@ def start_sim_cell(
     log_path: Path,
     child_env: Mapping[str, str],
     min_subscribers: int = 2,
+    world: WorldConfig | None = None,
 ) -> process.RosProcess:
     """A ``sim_cell`` of ``env`` in ``namespace`` for ``grasps`` grasps.
 
-    ``min_subscribers``: listeners on its weight before it starts (the node and a monitor).
+    ``min_subscribers``: listeners on its weight before it starts (the node and a monitor);
+    ``world``: the cell of that world file (``world_file``), not the closed-form one.
     """
     return process.RosProcess.module(
         process.SIM_CELL_MODULE,
         {
+            'world_file': world.source if world is not None else '',
             'factory': env.factory,
             'material': env.material,
             'seed': env.seed,
@@ -186,6 +192,10 @@ class HostConfig:
     """The host's log, ``OUT/<log_name>.log``."""
     listeners: Sequence[Callable[[Context], Node]] = field(default_factory=tuple)
     """Further nodes of this process to spin beside the monitors (made with its context)."""
+    world: WorldConfig | None = None
+    """The MuJoCo world the ``sim_cell`` s run (its file; None: the closed-form simulator)."""
+    grasp_timeout_s: float = 2.0
+    """Longest a cell may take for one grasp beyond ``period_s``, s."""
 
 
 @dataclass
@@ -352,12 +362,19 @@ class CellHost(ChildOwner):
             log_path = self.out / f'sim_cell_{m.cell}_{m.label}.log'
             sims.append(
                 start_sim_cell(
-                    m.env, cfg.sim, cfg.grasps, cfg.period_s, f'/{m.cell}', log_path, self._env
+                    m.env,
+                    cfg.sim,
+                    cfg.grasps,
+                    cfg.period_s,
+                    f'/{m.cell}',
+                    log_path,
+                    self._env,
+                    world=cfg.world,
                 )
             )
             self._children.append(sims[-1])
         assert self._host is not None
-        limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + 2.0)
+        limit = cfg.start_timeout_s + cfg.grasps * (cfg.period_s + cfg.grasp_timeout_s)
         finish_sim_cells(sims, limit, [self._host])
         out = []
         for m in group:
@@ -366,7 +383,8 @@ class CellHost(ChildOwner):
             recs = list(c.monitor.records[c.start : c.start + cfg.grasps])
             c.grasps += len(recs)
             weights = np.array([r.weight_g for r in recs])
-            replayed, _ = replay(m.env, cfg.sim, np.array([r.executed_mm for r in recs]))
+            depths = np.array([r.executed_mm for r in recs])
+            replayed, _ = replay(m.env, cfg.sim, depths, cfg.world)
             bad = first_mismatch(weights, replayed)
             if bad is not None:
                 raise DemoError(

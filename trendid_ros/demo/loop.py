@@ -30,7 +30,7 @@ from std_msgs.msg import Float64MultiArray
 from trendid_interfaces.msg import LotChange
 
 from trendid_ros.core.lots import LotConfig
-from trendid_ros.demo.config import ENVIRONMENTS, LABELS, DemoConfig, DemoError, Environment
+from trendid_ros.demo.config import LABELS, DemoConfig, DemoError, Environment
 from trendid_ros.demo.host import CellHost, HostConfig, Meeting
 from trendid_ros.demo.results import LotNote, Run
 from trendid_ros.demo.sim_check import replay, stamps
@@ -94,6 +94,9 @@ def run_loops(
 ) -> list[Run]:
     """Every environment on every station (module docstring), in order; one `Run` each."""
     sim = cfg.sim
+    envs = cfg.envs()  # on a world: a pour per environment, so once
+    first = envs[0].factory
+    calibration = sim.calibration(first) if cfg.world is None else cfg.world.calibration(first)
     with ExitStack() as stack:
         hosts: dict[str, CellHost] = {}
         for method, path in models.items():
@@ -103,7 +106,7 @@ def run_loops(
                 model=path,
                 params={
                     'lot_detection': LotConfig.detect,
-                    **as_params(sim.calibration(ENVIRONMENTS[0][0])),  # each sim_cell its own
+                    **as_params(calibration),  # each sim_cell then sets its own
                 },
                 cell_params={},
                 sim=sim,
@@ -114,6 +117,8 @@ def run_loops(
                 show_cell=False,
                 log_name=f'fleet_host_{method}',
                 listeners=listeners,
+                world=cfg.world,
+                grasp_timeout_s=cfg.grasp_timeout_s,
             )
             hosts[method] = stack.enter_context(CellHost(host, out, out / f'state_{method}', log))
         for method, h in hosts.items():
@@ -125,7 +130,6 @@ def run_loops(
                 assert isinstance(trend, TrendLog)
                 h.wait(partial(trend.has, 1), f'{topics.TREND} of the Trend node', 10.0)
         runs = []
-        envs = cfg.envs()
         for k, env in enumerate(envs):
             log(
                 f'environment {k + 1}/{len(envs)}: factory {env.factory}, {env.material}, seed '
@@ -151,7 +155,7 @@ def _run_cell(cfg: DemoConfig, h: CellHost, method: str, label: str, env: Enviro
     run = _to_run(cfg, env, method, records, z)
     if trend is None:
         return run
-    lots = trend.lots(stamps(env, cfg.sim, len(records)))
+    lots = trend.lots(stamps(env, cfg.sim, len(records), cfg.world))
     for n in lots:
         h.log(
             f'  lot change {n.reason} at grasp {n.grasp} (score {n.score:.1f}, onset '
@@ -167,9 +171,15 @@ def _to_run(
     records: list[CycleRecord],
     trend_z: np.ndarray | None,
 ) -> Run:
-    """The records as arrays, with the simulator's expected weights at their depths."""
+    """The records as arrays, with the simulator's expected weights at their depths.
+
+    On a world: NaN (no E[w]; the run's weights were already checked against a replay).
+    """
     depth = np.array([r.executed_mm for r in records])
-    _, expected = replay(env, cfg.sim, depth)
+    if cfg.world is None:
+        _, expected = replay(env, cfg.sim, depth)
+    else:
+        expected = np.full(len(depth), np.nan)
     return Run(
         env=env,
         method=method,

@@ -6,6 +6,11 @@ writes (models/README.md). A checkpoint is used when it loads with this code and
 right Trend dimension; the no-Trend one must also share the Trend model's F (else it was made
 for another Trend model). Otherwise the model is trained exactly as ``trendid train --sim``
 with its defaults trains it (with a progress bar) and cached in the output directory.
+
+On a MuJoCo world (``trendid demo --world``) the shipped checkpoints are the closed-form
+simulator's (other regions, depths and calibration: the node refuses them there), so the
+models are trained on the world's own data set (`core.world.generate_world_dataset`, cached
+per world digest with ``--cache``) and cached as ``*_world_<name>_<digest>.pt``.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -20,6 +26,9 @@ from trendid_ros.core.model import GraspModel, ModelError, TrainConfig, select_a
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, generate_dataset
 from trendid_ros.demo.config import DemoError
+
+if TYPE_CHECKING:
+    from trendid_ros.core.world import WorldConfig
 
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / 'models'
 """``models/`` of the source tree (what ``make demo`` runs from)."""
@@ -66,15 +75,29 @@ def same_extractor(a: GraspModel, b: GraspModel) -> bool:
 
 
 class _Sessions:
-    """The default simulated training data, generated on first use only."""
+    """The training data, generated on first use only (default: the simulator's default)."""
 
-    def __init__(self) -> None:
+    def __init__(self, load: Callable[[], list[Session]] | None = None) -> None:
+        self._load = load or (lambda: generate_dataset(SimConfig()))
         self._sessions: list[Session] | None = None
 
     def get(self) -> list[Session]:
         if self._sessions is None:
-            self._sessions = generate_dataset(SimConfig())
+            self._sessions = self._load()
         return self._sessions
+
+
+def world_sessions(
+    world: WorldConfig, jobs: int = 1, cache: Path | None = None
+) -> Callable[[], list[Session]]:
+    """The world's data set (its ``session`` section), ``jobs`` processes, cached in ``cache``."""
+
+    def load() -> list[Session]:
+        from trendid_ros.core.world import generate_world_dataset
+
+        return generate_world_dataset(world, jobs, cache)
+
+    return load
 
 
 def _train(
@@ -119,23 +142,33 @@ def _first_usable(
     return None
 
 
+def _suffix(world: WorldConfig | None) -> str:
+    """The cached checkpoints' name suffix: '' (simulator) or ``_world_<name>_<digest>``."""
+    return '' if world is None else f'_world_{world.name}_{world.digest[:8]}'
+
+
 def trend_model(
     out: Path,
     log: Callable[[str], None],
     trend_path: Path | None = None,
     data: _Sessions | None = None,
+    world: WorldConfig | None = None,
 ) -> tuple[Path, GraspModel]:
-    """The given, shipped, cached or freshly trained Trend checkpoint, and the model."""
+    """The given, shipped, cached or freshly trained Trend checkpoint, and the model.
+
+    ``world``: not the shipped one; cached and trained on ``data`` (the world's sessions).
+    """
     if trend_path is not None:
         trend, why = _try_load(trend_path, trend=True)
         if trend is None:
             raise DemoError(f'--model {trend_path}: {why}')
         return trend_path, trend
-    found = _first_usable((SHIPPED_TREND, out / 'trend_model.pt'), True, log)
+    cached = out / f'trend_model{_suffix(world)}.pt'
+    shipped = (SHIPPED_TREND,) if world is None else ()
+    found = _first_usable((*shipped, cached), True, log)
     if found is not None:
         return found
-    trend_path = out / 'trend_model.pt'
-    return trend_path, _train(trend_path, data or _Sessions(), None, log)
+    return cached, _train(cached, data or _Sessions(), None, log)
 
 
 def demo_models(
@@ -143,17 +176,23 @@ def demo_models(
     log: Callable[[str], None],
     trend_path: Path | None = None,
     no_trend_path: Path | None = None,
+    world: WorldConfig | None = None,
+    load: Callable[[], list[Session]] | None = None,
 ) -> DemoModels:
-    """Given, shipped, cached or freshly trained checkpoints (module docstring)."""
-    data = _Sessions()
-    trend_path, trend = trend_model(out, log, trend_path, data)
+    """Given, shipped, cached or freshly trained checkpoints (module docstring).
+
+    On a ``world``, ``load`` gives its training sessions (`world_sessions`).
+    """
+    data = _Sessions(load)
+    trend_path, trend = trend_model(out, log, trend_path, data, world)
     if no_trend_path is not None:
         base, why = _try_load(no_trend_path, trend=False)
         if base is None:
             raise DemoError(f'--no-trend-model {no_trend_path}: {why}')
         return DemoModels(trend_path, no_trend_path, trend)
-    cached = out / 'no_trend_model.pt'
-    found_base = _first_usable((SHIPPED_NO_TREND, cached), False, log, base_of=trend)
+    cached = out / f'no_trend_model{_suffix(world)}.pt'
+    shipped = (SHIPPED_NO_TREND,) if world is None else ()
+    found_base = _first_usable((*shipped, cached), False, log, base_of=trend)
     if found_base is None:
         _train(cached, data, trend, log)
         return DemoModels(trend_path, cached, trend)

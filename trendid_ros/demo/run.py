@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from trendid_ros.core.lots import LIBRARY_NAME, LotLibrary, LotLibraryError, model_fingerprint
+from trendid_ros.core.session import Session
 from trendid_ros.demo import figures
 from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
 from trendid_ros.demo.loop import run_loops
@@ -36,16 +37,22 @@ def run_demo(
     log: Callable[[str], None] = print,
     model: Path | None = None,
     no_trend_model: Path | None = None,
+    load: Callable[[], list[Session]] | None = None,
 ) -> DemoOutcome:
-    """Run the demo into ``out`` (DemoError with the reason if it cannot)."""
+    """Run the demo into ``out`` (DemoError with the reason if it cannot).
+
+    ``load``: the training sessions of models to train (default: the simulator's; on
+    ``cfg.world``: `models.world_sessions`).
+    """
     t0 = time.monotonic()
     make_out_dir(out)
-    models = demo_models(out, log, model, no_trend_model)
+    models = demo_models(out, log, model, no_trend_model, cfg.world, load)
     paths = {'trend': models.trend_path, 'no_trend': models.no_trend_path}
+    where = 'the simulator' if cfg.world is None else f'the MuJoCo world {cfg.world.where}'
     log(
         f'Trend model {models.trend_path} vs no-Trend model {models.no_trend_path}: '
-        f'{cfg.environments} unseen environments x {cfg.grasps} grasps each, a grasp every '
-        f'{cfg.period_s:g} s + compute; node and cell logs in {out}'
+        f'{cfg.environments} unseen environments of {where} x {cfg.grasps} grasps each, a '
+        f'grasp every {cfg.period_s:g} s + compute; node and cell logs in {out}'
     )
     runs = run_loops(cfg, paths, out, log)
     sim = cfg.sim

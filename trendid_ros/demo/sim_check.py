@@ -3,38 +3,51 @@
 `SimCell` is deterministic given its seed and the depths it is sent (times, regions and drift
 do not depend on the depths), so replaying ``observe(); grasp(depth_i)`` reproduces every
 weight ``sim_cell`` published: a check that the topics were joined grasp by grasp without a
-slip, and the physics oracle's E[w] at each executed depth (the MAE's noise floor).
+slip, and the physics oracle's E[w] at each executed depth (the MAE's noise floor). A MuJoCo
+world's cell (``world``) is deterministic the same way (one thread, same seed and depths) but
+has no E[w]: its expected weights are NaN.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from trendid_ros.core.session import FloatArray
-from trendid_ros.core.sim import SimConfig
+from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.config import Environment
 from trendid_ros.nodes import ros_messages
+
+if TYPE_CHECKING:
+    from trendid_ros.core.world import WorldConfig
 
 WEIGHT_ATOL_G = 1e-9
 """Largest difference between a published and a replayed weight that counts as equal, g."""
 
 
 def replay(
-    env: Environment, sim: SimConfig, depths_mm: FloatArray
+    env: Environment, sim: SimConfig, depths_mm: FloatArray, world: WorldConfig | None = None
 ) -> tuple[FloatArray, FloatArray]:
-    """(weights, expected weights) (n,) of the environment grasped at ``depths_mm``."""
-    cell = env.cell(sim)
-    weights, expected = np.empty(len(depths_mm)), np.empty(len(depths_mm))
+    """(weights, expected weights) (n,) of the environment grasped at ``depths_mm``.
+
+    ``world``: the environment's MuJoCo cell (expected weights NaN: no E[w] there).
+    """
+    cell = env.cell(sim, world)
+    weights, expected = np.empty(len(depths_mm)), np.full(len(depths_mm), np.nan)
     for i, depth in enumerate(depths_mm):
         cell.observe()
-        expected[i] = cell.expected_weight([depth])[0]
+        if isinstance(cell, SimCell):
+            expected[i] = cell.expected_weight([depth])[0]
         weights[i] = cell.grasp(float(depth))
     return weights, expected
 
 
-def stamps(env: Environment, sim: SimConfig, n: int) -> FloatArray:
+def stamps(
+    env: Environment, sim: SimConfig, n: int, world: WorldConfig | None = None
+) -> FloatArray:
     """(n,) image stamps of the environment's first n grasps, as sent on the wire, s."""
-    cell = env.cell(sim)
+    cell = env.cell(sim, world)
     return np.array(
         [ros_messages.stamp_to_s(ros_messages.s_to_stamp(cell.observe()[1])) for _ in range(n)]
     )
