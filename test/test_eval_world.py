@@ -20,7 +20,7 @@ from helpers import REPO
 from trendid_ros.cli.main import main
 from trendid_ros.core.world import load_world
 from trendid_ros.evaluation.config import EvalConfig
-from trendid_ros.evaluation.experiment import METHODS, POLICIES
+from trendid_ros.evaluation.experiment import METHODS, POLICIES, runs_closed_loop
 from trendid_ros.evaluation.harness import Harness
 from trendid_ros.evaluation.report import plain
 from trendid_ros.evaluation.run import run_evaluation
@@ -106,4 +106,39 @@ def test_evaluate_world_options_are_checked(
     assert main(['evaluate', '--world', str(bad), '--out', str(out)]) == 2
     assert 'bad.yaml.patch' in capsys.readouterr().err
     assert main(['evaluate', '--world', str(TINY), '--jobs', '0', '--out', str(out)]) == 2
+    capsys.readouterr()
+    # the closed loop's subset: unknown policies and no split refused
+    (tmp_path / 'ok').mkdir()
+    args = [
+        'evaluate',
+        '--world',
+        str(_tiny_world_file(tmp_path / 'ok', 4, 12)),
+        '--out',
+        str(out),
+    ]
+    assert main([*args, '--closed-loop-policies', 'trend,nope']) == 2
+    assert "--closed-loop-policies: unknown ['nope']" in capsys.readouterr().err
+    assert main([*args, '--closed-loop-splits', '0']) == 2
+    assert 'closed-loop splits must be >= 1' in capsys.readouterr().err
+    # the paths not wired to a world refuse it and say why
+    for command in ('evaluate-lots', 'evaluate-generalisation'):
+        assert main([command, '--world', str(TINY), '--out', str(out)]) == 2
+        err = capsys.readouterr().err
+        assert '--world: refused' in err and "closed-form simulator's" in err, err
     assert not out.exists()
+
+
+def test_the_closed_loop_subset_reaches_the_config(tmp_path: Path) -> None:
+    from trendid_ros.cli import evaluate
+    from trendid_ros.cli.main import build_parser
+
+    world = load_world(_tiny_world_file(tmp_path, 4, 12))
+    flags = ['--closed-loop-splits', '2', '--closed-loop-policies', 'trend, fixed_depth']
+    args = build_parser().parse_args(
+        ['evaluate', '--world', str(TINY), '--out', str(tmp_path / 'r.json'), *flags]
+    )
+    cfg = evaluate.config_from(args, world)
+    assert cfg.closed_loop_splits == 2
+    assert cfg.closed_loop_policies == ('trend', 'fixed_depth')
+    assert (runs_closed_loop(cfg, 1), runs_closed_loop(cfg, 2)) == (True, False)
+    assert runs_closed_loop(replace(cfg, closed_loop_splits=None), 4)  # default: every split

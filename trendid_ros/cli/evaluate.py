@@ -62,6 +62,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar='N',
         help=f'splits that also train the ablation models (default {DEFAULTS["ablation_splits"]})',
     )
+    parser.add_argument(
+        '--closed-loop-splits',
+        type=int,
+        metavar='N',
+        help='only the first N splits also run the closed loop (default: every split; the '
+        "MuJoCo world's grasps cost seconds each)",
+    )
+    parser.add_argument(
+        '--closed-loop-policies',
+        type=_names,
+        metavar='A,B,...',
+        help='only these closed-loop policies (default: every one; the others are null in the '
+        'report)',
+    )
     options.add_seed(parser, DEFAULTS['seed'], 'the splits')
     options.add_seed(parser, DEFAULTS['sim_seed'], 'the simulated dataset', '--sim-seed')
     parser.add_argument(
@@ -97,8 +111,16 @@ def config_from(args: argparse.Namespace, world: WorldConfig | None = None) -> E
         cfg = replace(defaults, seed=args.seed, sim=sim)
         if args.quick:
             cfg = cfg.quick()
+    if args.closed_loop_policies is not None:
+        from trendid_ros.evaluation.experiment import POLICIES
+
+        unknown = sorted(set(args.closed_loop_policies) - set(POLICIES))
+        if unknown:
+            raise usage(f'--closed-loop-policies: unknown {unknown}; known: {list(POLICIES)}')
     return replace(
         cfg,
+        closed_loop_splits=args.closed_loop_splits,
+        closed_loop_policies=args.closed_loop_policies,
         splits=cfg.splits if args.splits is None else args.splits,
         shots=cfg.shots if args.shots is None else args.shots,
         ablation_splits=cfg.ablation_splits
@@ -138,6 +160,14 @@ def run(args: argparse.Namespace) -> int:
         write_report(out, report)
     print(f'\nreport: {out}\nfigures: {figures}')
     return 0
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """``a,b,c`` as a tuple of non-empty names."""
+    names = tuple(n.strip() for n in text.split(',') if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f'{text!r}: expected names separated by commas')
+    return names
 
 
 def _progress(done: int, total: int) -> None:

@@ -13,7 +13,7 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from trendid_ros.cli import options
-from trendid_ros.cli.errors import failed, refused
+from trendid_ros.cli.errors import failed, refused, usage
 from trendid_ros.cli.evaluate_lots import write_tables
 
 if TYPE_CHECKING:
@@ -26,6 +26,12 @@ HELP = (
     'write a JSON report'
 )
 
+NO_WORLD = (
+    "refused: its sections are the closed-form simulator's (physics variants of its law, its "
+    'condition tables, its calibration); none is wired to a world file yet (docs/WORLD.md)'
+)
+"""Why ``--world`` is refused here."""
+
 DEFAULTS = {'seed': 0, 'sim_seed': 0}
 """`GeneralisationConfig`'s defaults, as the options show them (test/test_cli_options.py)."""
 
@@ -36,6 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     options.add_quick(parser, '8 sessions, short training: checks that it runs')
     options.add_seed(parser, DEFAULTS['seed'], 'the splits')
     options.add_seed(parser, DEFAULTS['sim_seed'], 'the simulated datasets', '--sim-seed')
+    options.add_world(parser, f'not here: {NO_WORLD}')
     options.add_threads(parser)
 
 
@@ -58,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
     )
     from trendid_ros.evaluation.volume_density import VolumeDensityError
 
+    if args.world is not None:
+        raise usage(f'--world: {NO_WORLD}')
     with refused(GeneralisationConfigError, SimConfigError):
         cfg = config_from(args)
     options.apply_threads(args)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trendid_ros.cli import options
-from trendid_ros.cli.errors import CliError, failed, refused
+from trendid_ros.cli.errors import CliError, failed, refused, usage
 
 if TYPE_CHECKING:
     from trendid_ros.evaluation.lot_changes import LotEvalConfig
@@ -24,6 +24,13 @@ HELP = (
     'evaluate lot-change detection and the library of past lots on back-to-back held-out '
     'simulated lots and in closed loop from the first grasp; write a JSON report'
 )
+
+NO_WORLD = (
+    "refused: its held-out and recurring lots are the closed-form simulator's session plans "
+    'and condition tables, its novel lots conditions away from its prototypes; not wired to a '
+    'world file yet (docs/WORLD.md)'
+)
+"""Why ``--world`` is refused here."""
 
 DEFAULTS = {'splits': 5, 'seed': 0, 'sim_seed': 0, 'threshold': 8.0}
 """`LotEvalConfig`'s defaults, as the options show them (test/test_cli_options.py checks)."""
@@ -57,6 +64,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=DEFAULTS['threshold'],
         help='detector threshold, nats (default %(default)s; lower = earlier, more false alarms)',
     )
+    options.add_world(parser, f'not here: {NO_WORLD}')
     options.add_threads(parser)
 
 
@@ -107,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
     from trendid_ros.evaluation.config import EvalConfigError
     from trendid_ros.evaluation.lot_changes import run_lot_evaluation
 
+    if args.world is not None:
+        raise usage(f'--world: {NO_WORLD}')
     with refused(EvalConfigError, SimConfigError, LotConfigError):
         cfg = config_from(args)
     options.apply_threads(args)

@@ -278,9 +278,10 @@ class SplitRunner:
                 self._timed('prequential_ablations', t0)
             for name in cfg.inputs_ablation:
                 self._inputs_row(name, tc, model, trend_f)
-        t0 = time.perf_counter()
-        self._closed_loop(trend_f, base_f)
-        self._timed('closed_loop', t0)
+        if runs_closed_loop(cfg, self.split.index):
+            t0 = time.perf_counter()
+            self._closed_loop(trend_f, base_f)
+            self._timed('closed_loop', t0)
         after = _train_predictions(model, self.train)
         change = np.maximum(np.abs(after.mu - before.mu), np.abs(after.sigma - before.sigma))
         self.result.trend_max_abs_change_g = float(np.max(change))
@@ -471,6 +472,8 @@ class SplitRunner:
             for name in POLICIES:
                 if name == 'physics_oracle' and self.fold.world.no_oracle:
                     continue
+                if cfg.closed_loop_policies is not None and name not in cfg.closed_loop_policies:
+                    continue
                 cell = self.fold.cell(env, cfg.sim)
                 policy: Policy
                 if name in factories:
@@ -491,7 +494,7 @@ class SplitRunner:
                     )
                 )
         for name, rs in runs.items():
-            if not rs:  # a policy the world cannot run (no oracle): NaN, null in the report
+            if not rs:  # no oracle in the world, or not asked for: NaN, null in the report
                 nan = float('nan')
                 self.result.closed_loop[name] = self.result.closed_loop_mae_to_target_g[name] = nan
                 self.result.plant[name] = {k: nan for k in ('cv', 'giveaway_g', 'underfill_rate')}
@@ -543,6 +546,16 @@ def mae_by_depth(
     return [
         float(err[k == b].mean()) if np.any(k == b) else float('nan') for b in range(DEPTH_BINS)
     ]
+
+
+def runs_closed_loop(cfg: EvalConfig, split: int) -> bool:
+    """True if split ``split`` (0-based) runs the closed loop (`EvalConfig.closed_loop_splits`)."""
+    return cfg.closed_loop_splits is None or split < cfg.closed_loop_splits
+
+
+def with_closed_loop(results: Sequence[SplitResult]) -> list[SplitResult]:
+    """The splits that ran the closed loop (all but those past `closed_loop_splits`)."""
+    return [r for r in results if r.closed_loop]
 
 
 def plant_metrics(weights_g: FloatArray, target_g: float, tol_g: float) -> dict[str, float]:
@@ -730,13 +743,14 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
         out,
         width=16,
     )
+    closed = with_closed_loop(results)
     for name in POLICIES:
-        plant = [r.plant[name] for r in results]
+        plant = [r.plant[name] for r in closed]
         cl.row(
             name,
             [
-                format_pm([r.closed_loop[name] for r in results]),
-                format_pm([r.closed_loop_mae_to_target_g[name] for r in results]),
+                format_pm([r.closed_loop[name] for r in closed]),
+                format_pm([r.closed_loop_mae_to_target_g[name] for r in closed]),
                 f'{np.mean([p["cv"] for p in plant]):.3f}',
                 f'{np.mean([p["giveaway_g"] for p in plant]):.3f}',
                 f'{np.mean([p["underfill_rate"] for p in plant]):.3f}',

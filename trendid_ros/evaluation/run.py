@@ -7,7 +7,9 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
   also ``{rejected_updates, refused_fraction, diverged}`` (`refusals`);
 - ``forgetting.{trend_max_abs_change_g, finetune_train_mae_change_g}``;
 - ``closed_loop.<policy>.success_rate`` (+ ``success_rate_std``, ``mae_to_target_g`` and
-  the plant metrics ``cv``, ``giveaway_g``, ``underfill_rate``, means over splits);
+  the plant metrics ``cv``, ``giveaway_g``, ``underfill_rate``, means over the
+  ``closed_loop_splits`` splits that ran it: `EvalConfig.closed_loop_splits`; a policy not
+  run, `EvalConfig.closed_loop_policies` or no oracle, is null);
 - ``tuning.<split>.<method>``: the hyperparameters picked on the inner split of the training
   sessions (and their inner NLL); for the volume x density methods also their population
   prior from the split's training sessions (`DensityPrior.describe`);
@@ -62,6 +64,8 @@ from trendid_ros.evaluation.experiment import (
     SplitRunner,
     print_split,
     print_summary,
+    runs_closed_loop,
+    with_closed_loop,
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
 from trendid_ros.evaluation.harness import SIMULATOR, Harness
@@ -162,20 +166,21 @@ def build_report(
             }
     for name in REFUSING:
         methods[name].update(refusals(results, name))
-    rates = {name: mean_std([r.closed_loop[name] for r in results]) for name in POLICIES}
+    looped = with_closed_loop(results)
+    rates = {name: mean_std([r.closed_loop[name] for r in looped]) for name in POLICIES}
     closed: dict[str, dict[str, float]] = {
         name: {
             'success_rate': rates[name][0],
             'success_rate_std': rates[name][1],
-            'mae_to_target_g': mean_std([r.closed_loop_mae_to_target_g[name] for r in results])[0],
+            'mae_to_target_g': mean_std([r.closed_loop_mae_to_target_g[name] for r in looped])[0],
             **{
-                key: mean_std([r.plant[name][key] for r in results])[0]
+                key: mean_std([r.plant[name][key] for r in looped])[0]
                 for key in ('cv', 'giveaway_g', 'underfill_rate')
             },
         }
         for name in POLICIES
     }
-    closed['fixed_depth']['depth_mm'] = mean_std([r.fixed_depth_mm for r in results])[0]
+    closed['fixed_depth']['depth_mm'] = mean_std([r.fixed_depth_mm for r in looped])[0]
     trend_change = max(r.trend_max_abs_change_g for r in results)
     ft_change, ft_std = _mean([r.finetune_train_mae_change_g for r in results])
     t, nt, hs = methods['trend'], methods['no_trend'], methods['hindsight_trend']
@@ -206,6 +211,7 @@ def build_report(
             'finetune_train_mae_change_g_std': ft_std,
         },
         'closed_loop': closed,
+        'closed_loop_splits': len(looped),
         'splits': len(results),
         'shots': m,
         'sweep': sweep,
@@ -375,7 +381,9 @@ def run_evaluation(
         }
         if w.noise_floor is not None:
             t0 = time.perf_counter()
-            unseen = {s.name: s for f in folds for s in f.unseen}
+            # the sessions the closed loop also ran on (each re-run costs seconds a grasp)
+            looped = [f for f in folds if runs_closed_loop(cfg, f.split.index)]
+            unseen = {s.name: s for f in looped for s in f.unseen}
             about['noise_floor'] = floor = w.noise_floor(list(unseen.values()))
             print(
                 f'\nnoise floor (in place of the physics oracle): {floor["noise_floor_g"]} g '
