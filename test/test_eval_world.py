@@ -1,8 +1,9 @@
 """`trendid evaluate --world`: the experiment on the MuJoCo world (evaluation/world_backend).
 
 A smoke run on the tiny world (4 sessions x 12 grasps, one split, no ablations, closed-loop
-runs of 5 grasps): every method and policy of the report is there, finite, except the
-physics oracle the world does not have (null, and the report says why). The figures of the
+runs of 5 grasps, every policy but ``fixed_depth``):
+every method and policy of the report is there, finite, except the physics oracle the world
+does not have and the policy not asked for (null, and the report says why). The figures of the
 world are the full run's (docs/WORLD.md "What is left"), never this test's.
 """
 
@@ -53,6 +54,8 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
         ablation_splits=0,
         num_candidates=5,
         closed_loop_grasps=5,
+        closed_loop_splits=1,
+        closed_loop_policies=tuple(p for p in POLICIES if p != 'fixed_depth'),
     )
     assert (cfg.sim.depth_min_mm, cfg.sim.depth_max_mm) == (3.0, 10.0)  # the world's range
     out = io.StringIO()
@@ -62,6 +65,7 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
     assert isinstance(report, dict)
     assert report['world']['physics_oracle'] == f'absent: {NO_ORACLE}'  # type: ignore[index]
     assert 'tiny' in report['world']['name']  # type: ignore[index]
+    assert (report['splits'], report['closed_loop_splits']) == (1, 1)
     floor = report['world']['noise_floor']  # type: ignore[index]
     assert (floor['sessions'], floor['grasps'], floor['repeats']) == (1, 2, 3)
     assert len(floor['mean_g']) == len(floor['spread_g']) == 2
@@ -80,8 +84,8 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
     assert isinstance(closed, dict) and set(closed) >= set(POLICIES)
     for name in POLICIES:
         rate = closed[name]['success_rate']
-        if name == 'physics_oracle':
-            assert rate is None
+        if name in ('physics_oracle', 'fixed_depth'):
+            assert rate is None, name
         else:
             assert isinstance(rate, float) and 0.0 <= rate <= 1.0, name
             assert math.isfinite(closed[name]['mae_to_target_g']), name
