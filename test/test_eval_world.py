@@ -122,8 +122,8 @@ def test_evaluate_world_options_are_checked(
     ]
     assert main([*args, '--closed-loop-policies', 'trend,nope']) == 2
     assert "--closed-loop-policies: unknown ['nope']" in capsys.readouterr().err
-    assert main([*args, '--closed-loop-splits', '0']) == 2
-    assert 'closed-loop splits must be >= 1' in capsys.readouterr().err
+    assert main([*args, '--closed-loop-splits', '-1']) == 2
+    assert 'closed-loop splits must be >= 0' in capsys.readouterr().err
     # the paths not wired to a world refuse it and say why
     for command in ('evaluate-lots', 'evaluate-generalisation'):
         assert main([command, '--world', str(TINY), '--out', str(out)]) == 2
@@ -146,3 +146,4 @@ def test_the_closed_loop_subset_reaches_the_config(tmp_path: Path) -> None:
     assert cfg.closed_loop_policies == ('trend', 'fixed_depth')
     assert (runs_closed_loop(cfg, 1), runs_closed_loop(cfg, 2)) == (True, False)
     assert runs_closed_loop(replace(cfg, closed_loop_splits=None), 4)  # default: every split
+    assert not runs_closed_loop(replace(cfg, closed_loop_splits=0), 0)  # prequential only

@@ -66,8 +66,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--closed-loop-splits',
         type=int,
         metavar='N',
-        help='only the first N splits also run the closed loop (default: every split; the '
-        "MuJoCo world's grasps cost seconds each)",
+        help='only the first N splits also run the closed loop (default: every split; 0: none; '
+        "the MuJoCo world's grasps cost seconds each)",
     )
     parser.add_argument(
         '--closed-loop-policies',

@@ -114,7 +114,7 @@ def start_sim_cell(
     return process.RosProcess.module(
         process.SIM_CELL_MODULE,
         {
-            'world_file': world.source if world is not None else '',
+            'world_file': str(Path(world.source).resolve()) if world is not None else '',
             'factory': env.factory,
             'material': env.material,
             'seed': env.seed,

@@ -79,8 +79,9 @@ class EvalConfig:
     closed_loop_grasps: int = 45
     """Grasps per closed-loop run (one run per unseen environment and policy)."""
     closed_loop_splits: int | None = None
-    """Splits that also run the closed loop, the first this many (None: every split). A world
-    whose grasps cost seconds (the MuJoCo world) runs it on fewer; the report says how many."""
+    """Splits that also run the closed loop, the first this many (None: every split; 0: none,
+    prequential only). A world whose grasps cost seconds (the MuJoCo world) runs it on fewer;
+    the report says how many."""
     closed_loop_policies: tuple[str, ...] | None = None
     """Policies the closed loop runs (`experiment.POLICIES` names; None: every one); the
     others are null in the report."""
@@ -111,9 +112,9 @@ class EvalConfig:
             raise EvalConfigError(f'unknown model inputs {bad}; known: {list(INPUT_CHOICES)}')
         if self.num_candidates < 2 or self.closed_loop_grasps <= self.shots:
             raise EvalConfigError('need num_candidates >= 2 and closed_loop_grasps > shots')
-        if self.closed_loop_splits is not None and self.closed_loop_splits < 1:
+        if self.closed_loop_splits is not None and self.closed_loop_splits < 0:
             raise EvalConfigError(
-                f'closed-loop splits must be >= 1, got {self.closed_loop_splits}'
+                f'closed-loop splits must be >= 0, got {self.closed_loop_splits}'
             )
         if self.tol_g is not None and self.tol_g <= 0:
             raise EvalConfigError(f'tolerance must be > 0 g, got {self.tol_g}')

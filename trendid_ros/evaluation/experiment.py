@@ -736,6 +736,10 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
         for name in rows
     }
     print_inputs(rows, train_s, out)
+    closed = with_closed_loop(results)
+    if not closed:
+        print('\nclosed loop: not run (closed_loop_splits 0)', file=out, flush=True)
+        return
     cl = Table(
         'closed loop (grasps after the shots; plant: cv = std/mean, give-away = mean g above '
         'target, under-fill = fraction below target - tol)',
@@ -743,7 +747,6 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
         out,
         width=16,
     )
-    closed = with_closed_loop(results)
     for name in POLICIES:
         plant = [r.plant[name] for r in closed]
         cl.row(

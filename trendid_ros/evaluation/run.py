@@ -117,6 +117,11 @@ def _mean(values: Sequence[float]) -> tuple[float, float]:
     return mean_std(finite) if finite else (float('nan'), float('nan'))
 
 
+def _or_nan(values: list[float]) -> tuple[float, float]:
+    """`mean_std`, or NaN twice where no split ran it (``closed_loop_splits`` 0)."""
+    return mean_std(values) if values else (float('nan'), float('nan'))
+
+
 def _r2(results: Sequence[SplitResult], attr: str) -> dict[str, float]:
     rows = [getattr(r, attr) for r in results if len(getattr(r, attr))]
     if not rows:
@@ -167,20 +172,20 @@ def build_report(
     for name in REFUSING:
         methods[name].update(refusals(results, name))
     looped = with_closed_loop(results)
-    rates = {name: mean_std([r.closed_loop[name] for r in looped]) for name in POLICIES}
+    rates = {name: _or_nan([r.closed_loop[name] for r in looped]) for name in POLICIES}
     closed: dict[str, dict[str, float]] = {
         name: {
             'success_rate': rates[name][0],
             'success_rate_std': rates[name][1],
-            'mae_to_target_g': mean_std([r.closed_loop_mae_to_target_g[name] for r in looped])[0],
+            'mae_to_target_g': _or_nan([r.closed_loop_mae_to_target_g[name] for r in looped])[0],
             **{
-                key: mean_std([r.plant[name][key] for r in looped])[0]
+                key: _or_nan([r.plant[name][key] for r in looped])[0]
                 for key in ('cv', 'giveaway_g', 'underfill_rate')
             },
         }
         for name in POLICIES
     }
-    closed['fixed_depth']['depth_mm'] = mean_std([r.fixed_depth_mm for r in looped])[0]
+    closed['fixed_depth']['depth_mm'] = _or_nan([r.fixed_depth_mm for r in looped])[0]
     trend_change = max(r.trend_max_abs_change_g for r in results)
     ft_change, ft_std = _mean([r.finetune_train_mae_change_g for r in results])
     t, nt, hs = methods['trend'], methods['no_trend'], methods['hindsight_trend']
@@ -379,10 +384,10 @@ def run_evaluation(
             'name': w.name,
             'physics_oracle': f'absent: {w.no_oracle}' if w.no_oracle else "the world's own",
         }
-        if w.noise_floor is not None:
+        # the sessions the closed loop also ran on (each re-run costs seconds a grasp)
+        looped = [f for f in folds if runs_closed_loop(cfg, f.split.index)]
+        if w.noise_floor is not None and looped:
             t0 = time.perf_counter()
-            # the sessions the closed loop also ran on (each re-run costs seconds a grasp)
-            looped = [f for f in folds if runs_closed_loop(cfg, f.split.index)]
             unseen = {s.name: s for f in looped for s in f.unseen}
             about['noise_floor'] = floor = w.noise_floor(list(unseen.values()))
             print(
