@@ -68,7 +68,13 @@ TARGETS_OF = ('trend_vs_', 'trend_ekf_gain_vs_')
 
 
 def _pm(d: dict[str, float], key: str) -> str:
+    if d[key] is None:  # a row the world cannot score (no oracle) or a policy not run
+        return '-'
     return f'{d[key]:.3f} +- {d[key + "_std"]:.3f}'
+
+
+def _num(d: dict[str, float], key: str) -> str:
+    return '-' if d[key] is None else f'{d[key]:.3f}'
 
 
 def _seed_pm(d: dict[str, Any], key: str) -> str:
@@ -152,12 +158,9 @@ def render(report: dict[str, Any], kind: str) -> str:
             '| --- | --- | --- | --- | --- | --- |',
         ]
         for name, c in report['closed_loop'].items():
-            cells = [
-                _pm(c, 'success_rate'),
-                f'{c["mae_to_target_g"]:.3f}',
-                f'{c["cv"]:.3f}',
-                f'{c["giveaway_g"]:.3f}',
-                f'{c["underfill_rate"]:.3f}',
+            cells = [_pm(c, 'success_rate')]
+            cells += [
+                _num(c, k) for k in ('mae_to_target_g', 'cv', 'giveaway_g', 'underfill_rate')
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
     elif kind == 'targets':
