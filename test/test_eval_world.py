@@ -1,8 +1,9 @@
 """`trendid evaluate --world`: the experiment on the MuJoCo world (evaluation/world_backend).
 
 A smoke run on the tiny world (4 sessions x 12 grasps, one split, no ablations, closed-loop
-runs of 5 grasps): every method and policy of the report is there, finite, except the
-physics oracle the world does not have (null, and the report says why). The figures of the
+runs of 5 grasps, every policy but ``fixed_depth``):
+every method and policy of the report is there, finite, except the physics oracle the world
+does not have and the policy not asked for (null, and the report says why). The figures of the
 world are the full run's (docs/WORLD.md "What is left"), never this test's.
 """
 
@@ -20,7 +21,7 @@ from helpers import REPO
 from trendid_ros.cli.main import main
 from trendid_ros.core.world import load_world
 from trendid_ros.evaluation.config import EvalConfig
-from trendid_ros.evaluation.experiment import METHODS, POLICIES
+from trendid_ros.evaluation.experiment import METHODS, POLICIES, runs_closed_loop
 from trendid_ros.evaluation.harness import Harness
 from trendid_ros.evaluation.report import plain
 from trendid_ros.evaluation.run import run_evaluation
@@ -53,6 +54,8 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
         ablation_splits=0,
         num_candidates=5,
         closed_loop_grasps=5,
+        closed_loop_splits=1,
+        closed_loop_policies=tuple(p for p in POLICIES if p != 'fixed_depth'),
     )
     assert (cfg.sim.depth_min_mm, cfg.sim.depth_max_mm) == (3.0, 10.0)  # the world's range
     out = io.StringIO()
@@ -62,6 +65,7 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
     assert isinstance(report, dict)
     assert report['world']['physics_oracle'] == f'absent: {NO_ORACLE}'  # type: ignore[index]
     assert 'tiny' in report['world']['name']  # type: ignore[index]
+    assert (report['splits'], report['closed_loop_splits']) == (1, 1)
     floor = report['world']['noise_floor']  # type: ignore[index]
     assert (floor['sessions'], floor['grasps'], floor['repeats']) == (1, 2, 3)
     assert len(floor['mean_g']) == len(floor['spread_g']) == 2
@@ -80,8 +84,8 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
     assert isinstance(closed, dict) and set(closed) >= set(POLICIES)
     for name in POLICIES:
         rate = closed[name]['success_rate']
-        if name == 'physics_oracle':
-            assert rate is None
+        if name in ('physics_oracle', 'fixed_depth'):
+            assert rate is None, name
         else:
             assert isinstance(rate, float) and 0.0 <= rate <= 1.0, name
             assert math.isfinite(closed[name]['mae_to_target_g']), name
@@ -106,4 +110,40 @@ def test_evaluate_world_options_are_checked(
     assert main(['evaluate', '--world', str(bad), '--out', str(out)]) == 2
     assert 'bad.yaml.patch' in capsys.readouterr().err
     assert main(['evaluate', '--world', str(TINY), '--jobs', '0', '--out', str(out)]) == 2
+    capsys.readouterr()
+    # the closed loop's subset: unknown policies and no split refused
+    (tmp_path / 'ok').mkdir()
+    args = [
+        'evaluate',
+        '--world',
+        str(_tiny_world_file(tmp_path / 'ok', 4, 12)),
+        '--out',
+        str(out),
+    ]
+    assert main([*args, '--closed-loop-policies', 'trend,nope']) == 2
+    assert "--closed-loop-policies: unknown ['nope']" in capsys.readouterr().err
+    assert main([*args, '--closed-loop-splits', '-1']) == 2
+    assert 'closed-loop splits must be >= 0' in capsys.readouterr().err
+    # the paths not wired to a world refuse it and say why
+    for command in ('evaluate-lots', 'evaluate-generalisation'):
+        assert main([command, '--world', str(TINY), '--out', str(out)]) == 2
+        err = capsys.readouterr().err
+        assert '--world: refused' in err and "closed-form simulator's" in err, err
     assert not out.exists()
+
+
+def test_the_closed_loop_subset_reaches_the_config(tmp_path: Path) -> None:
+    from trendid_ros.cli import evaluate
+    from trendid_ros.cli.main import build_parser
+
+    world = load_world(_tiny_world_file(tmp_path, 4, 12))
+    flags = ['--closed-loop-splits', '2', '--closed-loop-policies', 'trend, fixed_depth']
+    args = build_parser().parse_args(
+        ['evaluate', '--world', str(TINY), '--out', str(tmp_path / 'r.json'), *flags]
+    )
+    cfg = evaluate.config_from(args, world)
+    assert cfg.closed_loop_splits == 2
+    assert cfg.closed_loop_policies == ('trend', 'fixed_depth')
+    assert (runs_closed_loop(cfg, 1), runs_closed_loop(cfg, 2)) == (True, False)
+    assert runs_closed_loop(replace(cfg, closed_loop_splits=None), 4)  # default: every split
+    assert not runs_closed_loop(replace(cfg, closed_loop_splits=0), 0)  # prequential only

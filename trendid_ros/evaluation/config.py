@@ -87,6 +87,13 @@ class EvalConfig:
     """Top-ups allowed per pack in the packs' ``topup`` mode (``no_topup``: none)."""
     pack_candidates: int = 64
     """K candidate depths of the packs' runs: the node's default ``num_candidates``."""
+    closed_loop_splits: int | None = None
+    """Splits that also run the closed loop, the first this many (None: every split; 0: none,
+    prequential only). A world whose grasps cost seconds (the MuJoCo world) runs it on fewer;
+    the report says how many."""
+    closed_loop_policies: tuple[str, ...] | None = None
+    """Policies the closed loop runs (`experiment.POLICIES` names; None: every one); the
+    others are null in the report."""
     target_g: float | None = None
     """Closed-loop target weight, g (None: the simulator's recommended target)."""
     tol_g: float | None = None
@@ -116,6 +123,10 @@ class EvalConfig:
             raise EvalConfigError('need num_candidates >= 2 and closed_loop_grasps > shots')
         if self.lot_packs < 1 or self.pack_topups < 1 or self.pack_candidates < 2:
             raise EvalConfigError('need lot_packs >= 1, pack_topups >= 1, pack_candidates >= 2')
+        if self.closed_loop_splits is not None and self.closed_loop_splits < 0:
+            raise EvalConfigError(
+                f'closed-loop splits must be >= 0, got {self.closed_loop_splits}'
+            )
         if self.tol_g is not None and self.tol_g <= 0:
             raise EvalConfigError(f'tolerance must be > 0 g, got {self.tol_g}')
 
