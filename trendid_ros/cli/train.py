@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 HELP = 'train the grasp-weight model (F, G and the Trend trajectories) and write a checkpoint'
 
-INPUT_CHOICES = ('auto', 'both', 'volume', 'cnn')
+INPUT_CHOICES = ('auto', 'both', 'volume', 'cnn', 'law')
 """`core.model.config.INPUT_CHOICES`, the first the default (test/test_cli_options.py checks)."""
 DEFAULTS = {
     'seed': 0,
@@ -94,8 +94,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help='what the model sees of an image: auto (pick volume or both, and the CNN-feature '
         'noise, by online NLL on held-out training sessions, then train the pick on all), '
         "both (CNN features and footprint volumes, which need each session's cell calibration, "
-        'as bags from `trendid simulate` carry), volume, or cnn (the CNN only; for bags without '
-        'a calibration) (default %(default)s)',
+        'as bags from `trendid simulate` carry), volume, cnn (the CNN only; for bags without '
+        'a calibration), or law (the volumes through the volume law with a learned gain, '
+        'capacity and bounded residual) (default %(default)s)',
     )
     parser.add_argument(
         '--stage1-epochs',

@@ -10,6 +10,11 @@ The raw feature vector of an image, by ``inputs`` (K = ``knots``, a_k the head's
     cnn:    [F(x); level]                                    feature_dim + 1 values
     volume: [level; V(a_k) / s_V; V_cut(a_k) / s_V]          1 + 2 K values
     both:   [F(x); level; V(a_k) / s_V; V_cut(a_k) / s_V]    feature_dim + 1 + 2 K values
+    law:    [level; V(a_k) / s_V; V_cut(a_k) / s_V]          1 + 2 K values (as volume)
+
+With ``law`` G is the volume law with the Trend inside it (`head` docstring): the MLP on
+[f; z] gives a gain g and a capacity c of mu_k = g c (1 - exp(-v_k / c)) (v_k = V(a_k) / s_V
+before the normalisation), a bounded residual on it and sigma.
 
 (V, V_cut: `trendid_ros.core.volume`, from the native-resolution image and the cell
 calibration; s_V = ``volume_scale_mm3``).
@@ -23,9 +28,12 @@ from typing import Any
 
 from trendid_ros.core.model.errors import ModelConfigError
 
-MODEL_INPUTS = ('both', 'volume', 'cnn')
+MODEL_INPUTS = ('both', 'volume', 'cnn', 'law')
 """What G sees of an image besides z (module docstring): the CNN's features and the footprint
-volumes, the volumes alone, or the CNN's features alone (the model before volumes)."""
+volumes, the volumes alone, the CNN's features alone (the model before volumes), or the
+volumes alone through the volume law (`head`)."""
+LAW_INPUTS = 'law'
+"""The `MODEL_INPUTS` value whose G is the volume law (`ModelConfig.uses_law`)."""
 AUTO_INPUTS = 'auto'
 """``ModelConfig.inputs`` of a training request that lets training pick the inputs on the
 training sessions (`selection`); a trained model's config never holds it."""
@@ -96,10 +104,11 @@ class ModelConfig:
     """What G sees of an image (`MODEL_INPUTS`, module docstring): ``both`` (CNN features and
     footprint volumes), ``volume`` (volumes and the surface level, no CNN: F is kept untrained
     so that every checkpoint has the same layout), ``cnn`` (CNN features and level only; what
-    a checkpoint from before this field is). ``auto`` (`AUTO_INPUTS`) is a training request,
-    the default of `TrainConfig.model`: training picks one of the others on held-out training
-    sessions (`selection`); a model (and so a checkpoint) always has one of the three, and
-    the properties below refuse ``auto``."""
+    a checkpoint from before this field is), ``law`` (the volume features of ``volume``, G
+    the volume law with a learned gain, capacity and bounded residual: `head`). ``auto``
+    (`AUTO_INPUTS`) is a training request, the default of `TrainConfig.model`: training picks
+    one of the others on held-out training sessions (`selection`); a model (and so a
+    checkpoint) always has one of the four, and the properties below refuse ``auto``."""
     volume_scale_mm3: float = 30000.0
     """Volume unit s_V, mm^3 (set at training to the training images' mean V at the deepest
     knot, so that the volume features are ~0..1 before the feature normalisation)."""
@@ -129,6 +138,10 @@ class ModelConfig:
     """Dimension d of the Trend ID z (0: no Trend input, the no-trend baseline)."""
     hidden: int = 64
     """Width of the two hidden layers of G."""
+    law_residual: float = 0.3
+    """Bound b of the law head's residual (inputs ``law``, `head`): each knot increment of
+    the law is scaled by 1 + b tanh(u), so mu stays within (1 -+ b) of the law's value
+    (0: the bare law, the no-residual ablation); unused by the other inputs."""
     knots: int = 9
     """Number of depth knots of G's piecewise-linear mean and std curves."""
     depth_min_mm: float = 10.0
@@ -177,18 +190,25 @@ class ModelConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ModelConfigError(f'{name} must be > 0')
+        if not 0 <= self.law_residual < 1:
+            raise ModelConfigError(f'law_residual must be in [0, 1), got {self.law_residual}')
         if not self.region_mm >= 0:
             raise ModelConfigError(f'region_mm must be >= 0 (0: unknown), got {self.region_mm}')
 
     @property
     def uses_cnn(self) -> bool:
         """Whether f holds the CNN's features F(x)."""
-        return self._concrete() != 'volume'
+        return self._concrete() not in ('volume', LAW_INPUTS)
 
     @property
     def uses_volume(self) -> bool:
         """Whether f holds the footprint volumes (and so needs a cell calibration)."""
         return self._concrete() != 'cnn'
+
+    @property
+    def uses_law(self) -> bool:
+        """Whether G is the volume law (inputs ``law``, `head`)."""
+        return self._concrete() == LAW_INPUTS
 
     def _concrete(self) -> str:
         """``inputs``; ModelConfigError for the training request ``auto``."""

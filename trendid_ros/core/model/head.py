@@ -11,6 +11,21 @@ evenly over [depth_min_mm, depth_max_mm]:
 and mu(a), sigma(a) interpolate linearly between knots (a clamped to the knot range), so
 mu is non-decreasing in a and sigma stays within its bounds. All in weight units
 (grams / weight_scale_g). One pass gives every candidate depth.
+
+The law head (inputs ``law``, `ModelConfig.uses_law`): the MLP gives 2 n + 2 values
+(u_k, s_k, g~, c~) and
+
+    h_k     = c (1 - exp(-v_k / c)),   v_k = cummax_j<=k (m_k + s_k' x_k)      (volume units)
+    mu_k    = g sum_{j <= k} (h_j - h_{j-1}) (1 + b tanh(u_j)),   h_{-1} = 0
+    g       = softplus(g~),   c = softplus(c~) + C_MIN,   sigma_k as above
+
+with x_k the (normalised) V(a_k) / s_V entries of the input, m, s' their normalisation
+(buffers ``vol_mean``, ``vol_std``: 0 and 1 on raw features, the feature mean and std once
+`WeightHead.normalise` folds them in), b = ``law_residual``. So mu_k is the volume law
+g c (1 - exp(-V / C)) (gain g in weight units per volume unit, capacity c in volume units,
+both functions of [f; z], so the Trend moves them) with each increment of the law scaled
+within (1 -+ b): mu >= 0, non-decreasing in depth, within (1 -+ b) of the law's value; b = 0
+is the bare law. The cummax makes v non-decreasing even where rounding is not (V(a) is).
 """
 
 from __future__ import annotations
@@ -29,38 +44,89 @@ from trendid_ros.core.session import FloatArray
 
 INIT_SIGMA = 0.3
 """Initial sigma in weight units (bias of the s outputs)."""
+INIT_GAIN = 1.5
+"""Initial gain g of the law head, weight units per volume unit (s_V is the mean V at the
+deepest knot, the weight unit the mean weight)."""
+INIT_CAPACITY = 1.0
+"""Initial capacity c of the law head, volume units."""
+C_MIN = 1e-3
+"""Smallest capacity c of the law head, volume units (keeps v / c finite)."""
+
+
+def _inv_softplus(x: float) -> float:
+    return math.log(math.expm1(x))
 
 
 class WeightHead(nn.Module):
     """G: (B, in_dim) inputs -> knot curves (mu_k, sigma_k), each (B, knots)."""
 
+    vol_mean: torch.Tensor
+    """(n,) law head: m of the volume read-out v = m + s' x (module docstring)."""
+    vol_std: torch.Tensor
+    """(n,) law head: s' of the volume read-out."""
+
     def __init__(self, cfg: ModelConfig, in_dim: int) -> None:
         super().__init__()
         self.cfg = cfg
+        self.law = cfg.uses_law
+        """Whether this is the law head (module docstring)."""
+        n = cfg.knots
         self.mlp = nn.Sequential(
             nn.Linear(in_dim, cfg.hidden),
             nn.SiLU(),
             nn.Linear(cfg.hidden, cfg.hidden),
             nn.SiLU(),
-            nn.Linear(cfg.hidden, 2 * cfg.knots),
+            nn.Linear(cfg.hidden, 2 * n + (2 if self.law else 0)),
         )
         last = self.mlp[-1]
         assert isinstance(last, nn.Linear)
         with torch.no_grad():
             last.weight.mul_(0.1)
-            step = 2.0 / cfg.knots
             frac = (INIT_SIGMA - cfg.sigma_min) / (cfg.sigma_max - cfg.sigma_min)
-            last.bias[: cfg.knots] = math.log(math.expm1(step))
-            last.bias[cfg.knots :] = math.log(frac / (1.0 - frac))
-        self.register_buffer(
-            'knot_mm', torch.linspace(cfg.depth_min_mm, cfg.depth_max_mm, cfg.knots)
-        )
+            last.bias[:n] = 0.0 if self.law else _inv_softplus(2.0 / n)
+            last.bias[n : 2 * n] = math.log(frac / (1.0 - frac))
+            if self.law:
+                last.bias[2 * n] = _inv_softplus(INIT_GAIN)
+                last.bias[2 * n + 1] = _inv_softplus(INIT_CAPACITY - C_MIN)
+        self.register_buffer('knot_mm', torch.linspace(cfg.depth_min_mm, cfg.depth_max_mm, n))
+        self.vol_start = cfg.feature_size - 2 * n if self.law else 0
+        """Index of V(a_0) / s_V in the input (law head)."""
+        if self.law:
+            self.register_buffer('vol_mean', torch.zeros(n))
+            self.register_buffer('vol_std', torch.ones(n))
+
+    def normalise(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Take inputs (raw - mean) / std (mean, std (Df,)) where it took raw ones.
+
+        Only the law head's volume read-out (``vol_mean``, ``vol_std``) changes; the MLP's
+        first layer is the caller's (`training`). A no-op for the other heads.
+        """
+        if not self.law:
+            return
+        sl = slice(self.vol_start, self.vol_start + self.cfg.knots)
+        with torch.no_grad():
+            m, s = self.vol_mean.clone(), self.vol_std.clone()
+            self.vol_mean.copy_(m + s * mean[sl].to(m.dtype))
+            self.vol_std.copy_(s * std[sl].to(s.dtype))
+
+    def law_volumes(self, inputs: torch.Tensor) -> torch.Tensor:
+        """(B, n) raw knot volumes v_k of the law head (module docstring)."""
+        x = inputs[:, self.vol_start : self.vol_start + self.cfg.knots]
+        return torch.cummax(self.vol_mean + self.vol_std * x, dim=-1).values
 
     def knots(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mu_k, sigma_k), each (B, knots), from inputs (B, in_dim) (module formulas)."""
-        u, s = self.mlp(inputs).split(self.cfg.knots, dim=-1)
-        mu = torch.cumsum(nnf.softplus(u), dim=-1)
-        cfg = self.cfg
+        cfg, n = self.cfg, self.cfg.knots
+        out = self.mlp(inputs)
+        u, s = out[:, :n], out[:, n : 2 * n]
+        if self.law:
+            g = nnf.softplus(out[:, 2 * n : 2 * n + 1])
+            c = nnf.softplus(out[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
+            h = c * -torch.expm1(-self.law_volumes(inputs) / c)
+            dh = torch.diff(h, dim=-1, prepend=torch.zeros_like(h[:, :1]))
+            mu = g * torch.cumsum(dh * (1.0 + cfg.law_residual * torch.tanh(u)), dim=-1)
+        else:
+            mu = torch.cumsum(nnf.softplus(u), dim=-1)
         sigma = cfg.sigma_scale * (
             cfg.sigma_min + (cfg.sigma_max - cfg.sigma_min) * torch.sigmoid(s)
         )
@@ -109,7 +175,13 @@ class HeadArrays:
     Same function as `WeightHead` (a test holds them equal); Jacobians by hand:
     d mu / d u_j = sigmoid(u_j) sum_{k >= j} w_k and d sigma / d s_j = c (sigma_max -
     sigma_min) sigmoid'(s_j) w_j for interpolation weights w, then back through the MLP
-    (silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))).
+    (silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))). The law head (module docstring), with
+    W_j = sum_{k >= j} w_k, t_j = 1 + b tanh(u_j), dh_j = h_j - h_{j-1}:
+
+        mu = g sum_j dh_j t_j W_j,   d mu / d u_j = g dh_j b (1 - tanh^2 u_j) W_j,
+        d mu / d g~ = sigmoid(g~) sum_j dh_j t_j W_j,
+        d mu / d c~ = sigmoid(c~) g sum_j (dh/dc)_j t_j W_j,
+        d h_k / d c = 1 - e_k - (v_k / c) e_k,   e_k = exp(-v_k / c).
     """
 
     layers: tuple[tuple[FloatArray, FloatArray], ...]
@@ -120,6 +192,9 @@ class HeadArrays:
     """Lower bound of sigma, c sigma_min."""
     sigma_span: float
     """c (sigma_max - sigma_min)."""
+    law: tuple[int, float, FloatArray, FloatArray] | None = None
+    """The law head's (vol_start, b, vol_mean, vol_std) (module docstring); None: the knot
+    head."""
 
     @staticmethod
     def of(head: WeightHead) -> HeadArrays:
@@ -134,9 +209,39 @@ class HeadArrays:
                 layers.append((w, b))
         cfg = head.cfg
         c = cfg.sigma_scale
+        law = None
+        if head.law:
+            mean = head.vol_mean.detach().double().numpy().copy()
+            std = head.vol_std.detach().double().numpy().copy()
+            mean.setflags(write=False)
+            std.setflags(write=False)
+            law = (head.vol_start, cfg.law_residual, mean, std)
         return HeadArrays(
-            tuple(layers), cfg.knots, c * cfg.sigma_min, c * (cfg.sigma_max - cfg.sigma_min)
+            tuple(layers), cfg.knots, c * cfg.sigma_min, c * (cfg.sigma_max - cfg.sigma_min), law
         )
+
+    def _law(
+        self, inputs: FloatArray, out: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The law head's g, c (B, 1), v, h (B, n) and tanh(u) (B, n)."""
+        assert self.law is not None
+        start, _, mean, std = self.law
+        n = self.knots
+        v = np.maximum.accumulate(mean + std * inputs[:, start : start + n], axis=1)
+        g = np.logaddexp(0.0, out[:, 2 * n : 2 * n + 1])
+        c = np.logaddexp(0.0, out[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
+        h = -c * np.expm1(-v / c)
+        return g, c, v, h, np.tanh(out[:, :n])
+
+    def _mu_knots(self, inputs: FloatArray, out: FloatArray) -> FloatArray:
+        """(B, n) mu_k of the MLP outputs (module formulas)."""
+        if self.law is None:
+            mu_k: FloatArray = np.cumsum(np.logaddexp(0.0, out[:, : self.knots]), axis=1)
+            return mu_k
+        g, _, _, h, th = self._law(inputs, out)
+        dh = np.diff(h, axis=1, prepend=0.0)
+        law_k: FloatArray = g * np.cumsum(dh * (1.0 + self.law[1] * th), axis=1)
+        return law_k
 
     def _hidden(
         self, inputs: FloatArray
@@ -154,9 +259,8 @@ class HeadArrays:
     def curves(self, inputs: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Knot curves (mu_k, sigma_k), each (B, n), of inputs (B, in_dim)."""
         _, out = self._hidden(inputs)
-        u, s = out[:, : self.knots], out[:, self.knots :]
-        mu_k: FloatArray = np.cumsum(np.logaddexp(0.0, u), axis=1)
-        return mu_k, self.sigma_min + self.sigma_span * _sigmoid(s)
+        s = out[:, self.knots : 2 * self.knots]
+        return self._mu_knots(inputs, out), self.sigma_min + self.sigma_span * _sigmoid(s)
 
     def with_jacobian(
         self, inputs: FloatArray, weights: FloatArray, d: int
@@ -167,14 +271,26 @@ class HeadArrays:
         """
         pre, out = self._hidden(inputs)
         n = self.knots
-        u, s = out[:, :n], out[:, n:]
-        mu = (np.cumsum(np.logaddexp(0.0, u), axis=1) * weights).sum(1)
+        u, s = out[:, :n], out[:, n : 2 * n]
         sg = _sigmoid(s)
         sigma = ((self.sigma_min + self.sigma_span * sg) * weights).sum(1)
         tail = np.cumsum(weights[:, ::-1], axis=1)[:, ::-1]
-        g_out = np.zeros((2, len(inputs), 2 * n))
-        g_out[0, :, :n] = _sigmoid(u) * tail
-        g_out[1, :, n:] = self.sigma_span * sg * (1.0 - sg) * weights
+        g_out = np.zeros((2, len(inputs), out.shape[1]))
+        g_out[1, :, n : 2 * n] = self.sigma_span * sg * (1.0 - sg) * weights
+        if self.law is None:
+            mu = (np.cumsum(np.logaddexp(0.0, u), axis=1) * weights).sum(1)
+            g_out[0, :, :n] = _sigmoid(u) * tail
+        else:
+            b = self.law[1]
+            g, c, v, h, th = self._law(inputs, out)
+            e = np.exp(-v / c)
+            dh = np.diff(h, axis=1, prepend=0.0)
+            dhc = np.diff(1.0 - e - (v / c) * e, axis=1, prepend=0.0)
+            tw = (1.0 + b * th) * tail
+            mu = g[:, 0] * (dh * tw).sum(1)
+            g_out[0, :, :n] = g * dh * b * (1.0 - th * th) * tail
+            g_out[0, :, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(1)
+            g_out[0, :, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(1)
         g = g_out @ self.layers[-1][0]
         for k in range(len(pre) - 1, -1, -1):
             x, sx = pre[k]

@@ -98,7 +98,7 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=lambda: ModelConfig(inputs=AUTO_INPUTS))
     """Architecture and loss weights (unit and range fields are set from the data). Its
     ``inputs`` default here is ``auto``: the inputs are picked on held-out training sessions
-    (`selection`); give ``both``, ``volume`` or ``cnn`` to train that layout alone."""
+    (`selection`); give ``both``, ``volume``, ``cnn`` or ``law`` to train that layout alone."""
     seed: int = 0
     """Seed of the initialisation, the z noise and the augmentation."""
     stage1_epochs: int = 40
@@ -448,6 +448,7 @@ def _population_prior(states0: torch.Tensor, ridge: float) -> TrendPrior:
 def _fold(head: WeightHead, mean: torch.Tensor, std: torch.Tensor) -> WeightHead:
     """G with inputs ([f] - mean) / std that computes what G_1 computed on raw [f]."""
     out = copy.deepcopy(head)
+    out.normalise(mean, std)
     first = out.mlp[0]
     assert isinstance(first, nn.Linear)
     df = len(mean)
@@ -540,6 +541,7 @@ def stage1(
         extractor, mean, std = copy.deepcopy(base.extractor), base.feature_mean, base.feature_std
         raw = raw_features(extractor, data, cfg, sessions, run.cache)
         head = WeightHead(cfg, cfg.feature_size + d)
+        head.normalise(mean, std)
         emb = data.mine(tc.z_noise_std * torch.randn(len(sessions), d, generator=gen))
     elif (phase := run.checkpoint.begin()).result is not None:  # recorded (`resume`)
         r = phase.result
@@ -640,6 +642,14 @@ def stage2(
     )
 
 
-_OWN_FIELDS = ('trend_dim', 'hidden', 'sigma_min', 'sigma_max', 'sigma_scale', 'trend_loss')
+_OWN_FIELDS = (
+    'trend_dim',
+    'hidden',
+    'sigma_min',
+    'sigma_max',
+    'sigma_scale',
+    'law_residual',
+    'trend_loss',
+)
 """ModelConfig fields (G's and the Trend's) that a model over a base model's F sets itself;
 it takes every other field (F's, its inputs, the units) from the base."""
