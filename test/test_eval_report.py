@@ -82,7 +82,7 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
         'no_zeta',
         'no_z_noise',
     }
-    assert set(report['inputs']) == {'auto', 'cnn', 'volume', 'both'}
+    assert set(report['inputs']) == {'auto', 'cnn', 'volume', 'both', 'law'}
     for name, row in report['inputs'].items():
         for key in ('mae_g', 'nll', 'coverage90', 'hindsight_mae_g', 'hindsight_nll'):
             assert _finite(row[key]) and _finite(row[f'{key}_std']), (name, key)

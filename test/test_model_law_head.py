@@ -19,7 +19,7 @@ from trendid_ros.core.model import (
     TrendTracker,
     select_and_train,
 )
-from trendid_ros.core.model.head import C_MIN, interp_weights
+from trendid_ros.core.model.head import C_MIN, LAW_REL_MAX, interp_weights
 from trendid_ros.core.model.inputs import knot_depths
 
 LAW = ModelConfig(inputs='law')
@@ -73,8 +73,8 @@ def test_law_mean_is_monotone_nonnegative_and_within_the_residual_bound() -> Non
     assert mu_k.shape == sigma_k.shape == (64, LAW.knots)
     assert bool((mu_k >= 0).all()) and bool((torch.diff(mu_k, dim=1) >= -1e-6).all())
     cfg = LAW
-    assert bool((sigma_k >= cfg.sigma_min - 1e-6).all())
-    assert bool((sigma_k <= cfg.sigma_max + 1e-6).all())
+    assert bool((sigma_k >= cfg.sigma_min - 1e-6).all())  # a floor plus a share of the mean
+    assert bool((sigma_k <= cfg.sigma_min + LAW_REL_MAX * mu_k + 1e-6).all())
     # the bare law of the same MLP outputs: mu within (1 -+ b) of it
     out = model.head.mlp(x)
     n = cfg.knots

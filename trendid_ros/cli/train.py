@@ -91,8 +91,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         '--inputs',
         choices=INPUT_CHOICES,
         default=INPUT_CHOICES[0],
-        help='what the model sees of an image: auto (pick volume or both, and the CNN-feature '
-        'noise, by online NLL on held-out training sessions, then train the pick on all), '
+        help='what the model sees of an image: auto (pick volume, both or law, and the CNN-'
+        'feature noise, by online NLL on held-out training sessions, then train the pick on all), '
         "both (CNN features and footprint volumes, which need each session's cell calibration, "
         'as bags from `trendid simulate` carry), volume, cnn (the CNN only; for bags without '
         'a calibration), or law (the volumes through the volume law with a learned gain, '

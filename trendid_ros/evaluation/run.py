@@ -17,7 +17,7 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
 - ``ablation.<name>.{mae_g, nll, coverage90, splits, rejected_updates, refused_fraction,
   diverged}`` (over the first ``ablation_splits`` splits; ``diverged``: some Trend update of
   the row was refused, so its figures are those of the posteriors kept, not of the fit);
-- ``inputs.<auto|both|volume|cnn>.{mae_g, nll, coverage90, hindsight_mae_g, hindsight_nll,
+- ``inputs.<auto|both|volume|cnn|law>.{mae_g, nll, coverage90, hindsight_mae_g, hindsight_nll,
   hindsight_coverage90}`` (each with ``_std``) and ``train_s``, ``splits``,
   ``rejected_updates``: the Trend model per model input (`ModelConfig.inputs`; ``auto``: the
   main model, its inputs picked on the split's training sessions), online (``trend``) and in

@@ -17,7 +17,8 @@ The law head (inputs ``law``, `ModelConfig.uses_law`): the MLP gives 2 n + 2 val
 
     h_k     = c (1 - exp(-v_k / c)),   v_k = cummax_j<=k (m_k + s_k' x_k)      (volume units)
     mu_k    = g sum_{j <= k} (h_j - h_{j-1}) (1 + b tanh(u_j)),   h_{-1} = 0
-    g       = softplus(g~),   c = softplus(c~) + C_MIN,   sigma_k as above
+    g       = softplus(g~),   c = softplus(c~) + C_MIN
+    sigma_k = c_s (sigma_min + LAW_REL_MAX sigmoid(s_k) mu_k)         (c_s = sigma_scale)
 
 with x_k the (normalised) V(a_k) / s_V entries of the input, m, s' their normalisation
 (buffers ``vol_mean``, ``vol_std``: 0 and 1 on raw features, the feature mean and std once
@@ -26,6 +27,10 @@ g c (1 - exp(-V / C)) (gain g in weight units per volume unit, capacity c in vol
 both functions of [f; z], so the Trend moves them) with each increment of the law scaled
 within (1 -+ b): mu >= 0, non-decreasing in depth, within (1 -+ b) of the law's value; b = 0
 is the bare law. The cummax makes v non-decreasing even where rounding is not (V(a) is).
+sigma is a floor plus a share of the mean (as a scale's noise is): a Trend estimate cannot
+explain heavy grasps by a low mean with a wide sigma, which a free sigma(z) allows (seen
+on a held-out session: z ran to where mu was a tenth of the weights and sigma 4 g);
+``sigma_max`` is unused by this head.
 """
 
 from __future__ import annotations
@@ -51,6 +56,8 @@ INIT_CAPACITY = 1.0
 """Initial capacity c of the law head, volume units."""
 C_MIN = 1e-3
 """Smallest capacity c of the law head, volume units (keeps v / c finite)."""
+LAW_REL_MAX = 0.5
+"""Largest share of the mean in the law head's sigma (module docstring)."""
 
 
 def _inv_softplus(x: float) -> float:
@@ -84,6 +91,8 @@ class WeightHead(nn.Module):
             last.weight.mul_(0.1)
             frac = (INIT_SIGMA - cfg.sigma_min) / (cfg.sigma_max - cfg.sigma_min)
             last.bias[:n] = 0.0 if self.law else _inv_softplus(2.0 / n)
+            if self.law:  # sigma ~ 10% of the mean at first
+                frac = 0.1 / LAW_REL_MAX
             last.bias[n : 2 * n] = math.log(frac / (1.0 - frac))
             if self.law:
                 last.bias[2 * n] = _inv_softplus(INIT_GAIN)
@@ -125,8 +134,9 @@ class WeightHead(nn.Module):
             h = c * -torch.expm1(-self.law_volumes(inputs) / c)
             dh = torch.diff(h, dim=-1, prepend=torch.zeros_like(h[:, :1]))
             mu = g * torch.cumsum(dh * (1.0 + cfg.law_residual * torch.tanh(u)), dim=-1)
-        else:
-            mu = torch.cumsum(nnf.softplus(u), dim=-1)
+            share = LAW_REL_MAX * torch.sigmoid(s) * mu
+            return mu, cfg.sigma_scale * (cfg.sigma_min + share)
+        mu = torch.cumsum(nnf.softplus(u), dim=-1)
         sigma = cfg.sigma_scale * (
             cfg.sigma_min + (cfg.sigma_max - cfg.sigma_min) * torch.sigmoid(s)
         )
@@ -192,9 +202,9 @@ class HeadArrays:
     """Lower bound of sigma, c sigma_min."""
     sigma_span: float
     """c (sigma_max - sigma_min)."""
-    law: tuple[int, float, FloatArray, FloatArray] | None = None
-    """The law head's (vol_start, b, vol_mean, vol_std) (module docstring); None: the knot
-    head."""
+    law: tuple[int, float, FloatArray, FloatArray, float] | None = None
+    """The law head's (vol_start, b, vol_mean, vol_std, c_s LAW_REL_MAX) (module docstring);
+    None: the knot head."""
 
     @staticmethod
     def of(head: WeightHead) -> HeadArrays:
@@ -215,7 +225,7 @@ class HeadArrays:
             std = head.vol_std.detach().double().numpy().copy()
             mean.setflags(write=False)
             std.setflags(write=False)
-            law = (head.vol_start, cfg.law_residual, mean, std)
+            law = (head.vol_start, cfg.law_residual, mean, std, c * LAW_REL_MAX)
         return HeadArrays(
             tuple(layers), cfg.knots, c * cfg.sigma_min, c * (cfg.sigma_max - cfg.sigma_min), law
         )
@@ -225,13 +235,32 @@ class HeadArrays:
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """The law head's g, c (B, 1), v, h (B, n) and tanh(u) (B, n)."""
         assert self.law is not None
-        start, _, mean, std = self.law
+        start, _, mean, std, _ = self.law
         n = self.knots
         v = np.maximum.accumulate(mean + std * inputs[:, start : start + n], axis=1)
         g = np.logaddexp(0.0, out[:, 2 * n : 2 * n + 1])
         c = np.logaddexp(0.0, out[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
         h = -c * np.expm1(-v / c)
         return g, c, v, h, np.tanh(out[:, :n])
+
+    def _law_mu(
+        self, inputs: FloatArray, out: FloatArray, weights: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """sum_k weights_k mu_k (B,) of the law head and its gradient in the outputs (B, 2n+2)."""
+        assert self.law is not None
+        n, b = self.knots, self.law[1]
+        g, c, v, h, th = self._law(inputs, out)
+        tail = np.cumsum(weights[:, ::-1], axis=1)[:, ::-1]
+        e = np.exp(-v / c)
+        dh = np.diff(h, axis=1, prepend=0.0)
+        dhc = np.diff(1.0 - e - (v / c) * e, axis=1, prepend=0.0)
+        tw = (1.0 + b * th) * tail
+        grad = np.zeros_like(out)
+        value = g[:, 0] * (dh * tw).sum(1)
+        grad[:, :n] = g * dh * b * (1.0 - th * th) * tail
+        grad[:, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(1)
+        grad[:, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(1)
+        return value, grad
 
     def _mu_knots(self, inputs: FloatArray, out: FloatArray) -> FloatArray:
         """(B, n) mu_k of the MLP outputs (module formulas)."""
@@ -260,7 +289,10 @@ class HeadArrays:
         """Knot curves (mu_k, sigma_k), each (B, n), of inputs (B, in_dim)."""
         _, out = self._hidden(inputs)
         s = out[:, self.knots : 2 * self.knots]
-        return self._mu_knots(inputs, out), self.sigma_min + self.sigma_span * _sigmoid(s)
+        mu_k = self._mu_knots(inputs, out)
+        if self.law is not None:
+            return mu_k, self.sigma_min + self.law[4] * _sigmoid(s) * mu_k
+        return mu_k, self.sigma_min + self.sigma_span * _sigmoid(s)
 
     def with_jacobian(
         self, inputs: FloatArray, weights: FloatArray, d: int
@@ -273,24 +305,21 @@ class HeadArrays:
         n = self.knots
         u, s = out[:, :n], out[:, n : 2 * n]
         sg = _sigmoid(s)
-        sigma = ((self.sigma_min + self.sigma_span * sg) * weights).sum(1)
         tail = np.cumsum(weights[:, ::-1], axis=1)[:, ::-1]
         g_out = np.zeros((2, len(inputs), out.shape[1]))
-        g_out[1, :, n : 2 * n] = self.sigma_span * sg * (1.0 - sg) * weights
         if self.law is None:
+            sigma = ((self.sigma_min + self.sigma_span * sg) * weights).sum(1)
+            g_out[1, :, n : 2 * n] = self.sigma_span * sg * (1.0 - sg) * weights
             mu = (np.cumsum(np.logaddexp(0.0, u), axis=1) * weights).sum(1)
             g_out[0, :, :n] = _sigmoid(u) * tail
-        else:
-            b = self.law[1]
-            g, c, v, h, th = self._law(inputs, out)
-            e = np.exp(-v / c)
-            dh = np.diff(h, axis=1, prepend=0.0)
-            dhc = np.diff(1.0 - e - (v / c) * e, axis=1, prepend=0.0)
-            tw = (1.0 + b * th) * tail
-            mu = g[:, 0] * (dh * tw).sum(1)
-            g_out[0, :, :n] = g * dh * b * (1.0 - th * th) * tail
-            g_out[0, :, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(1)
-            g_out[0, :, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(1)
+        else:  # sigma = sigma_min + r sum_k w_k sg_k mu_k: mu's Jacobian at weights w sg
+            r = self.law[4]
+            mu, g_out[0] = self._law_mu(inputs, out, weights)
+            share, g_out[1] = self._law_mu(inputs, out, weights * sg)
+            sigma = self.sigma_min + r * share
+            g_out[1] *= r
+            mu_k = self._mu_knots(inputs, out)
+            g_out[1, :, n : 2 * n] += r * sg * (1.0 - sg) * mu_k * weights
         g = g_out @ self.layers[-1][0]
         for k in range(len(pre) - 1, -1, -1):
             x, sx = pre[k]

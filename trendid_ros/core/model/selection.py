@@ -36,8 +36,9 @@ RULE = 'lowest pooled online NLL on held-out training sessions'
 class SelectionConfig:
     """Candidates and held-out sessions of inputs ``auto`` (module docstring)."""
 
-    inputs: tuple[str, ...] = ('volume', 'both')
-    """Candidate inputs (`MODEL_INPUTS` values), in tie-break order. ``cnn`` is not a default
+    inputs: tuple[str, ...] = ('volume', 'both', 'law')
+    """Candidate inputs (`MODEL_INPUTS` values), in tie-break order (``law``, the newest, last:
+    it wins only by a lower NLL). ``cnn`` is not a default
     candidate: it sees a part of what ``both`` sees, less the volume the weight follows, and
     it would add a third CNN training (~4 s); it remains the layout for sessions without a
     cell calibration (give it, or add it here)."""
