@@ -243,24 +243,30 @@ class HeadArrays:
         h = -c * np.expm1(-v / c)
         return g, c, v, h, np.tanh(out[:, :n])
 
-    def _law_mu(
+    def _law_jacobian(
         self, inputs: FloatArray, out: FloatArray, weights: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """sum_k weights_k mu_k (B,) of the law head and its gradient in the outputs (B, 2n+2)."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The law head's mu (B,), mu_k (B, n) and the output gradients (2, B, 2n+2).
+
+        The gradients of sum_k weights_k mu_k and of sum_k weights_k sigmoid(s_k) mu_k
+        (class docstring).
+        """
         assert self.law is not None
         n, b = self.knots, self.law[1]
         g, c, v, h, th = self._law(inputs, out)
-        tail = np.cumsum(weights[:, ::-1], axis=1)[:, ::-1]
         e = np.exp(-v / c)
         dh = np.diff(h, axis=1, prepend=0.0)
         dhc = np.diff(1.0 - e - (v / c) * e, axis=1, prepend=0.0)
-        tw = (1.0 + b * th) * tail
-        grad = np.zeros_like(out)
-        value = g[:, 0] * (dh * tw).sum(1)
-        grad[:, :n] = g * dh * b * (1.0 - th * th) * tail
-        grad[:, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(1)
-        grad[:, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(1)
-        return value, grad
+        t = 1.0 + b * th
+        mu_k = g * np.cumsum(dh * t, axis=1)
+        both = np.stack([weights, weights * _sigmoid(out[:, n : 2 * n])])
+        tail = np.cumsum(both[:, :, ::-1], axis=2)[:, :, ::-1]
+        tw = t * tail
+        grad = np.zeros((2, *out.shape))
+        grad[:, :, :n] = g * dh * b * (1.0 - th * th) * tail
+        grad[:, :, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(2)
+        grad[:, :, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(2)
+        return (mu_k * weights).sum(1), mu_k, grad
 
     def _mu_knots(self, inputs: FloatArray, out: FloatArray) -> FloatArray:
         """(B, n) mu_k of the MLP outputs (module formulas)."""
@@ -306,19 +312,17 @@ class HeadArrays:
         u, s = out[:, :n], out[:, n : 2 * n]
         sg = _sigmoid(s)
         tail = np.cumsum(weights[:, ::-1], axis=1)[:, ::-1]
-        g_out = np.zeros((2, len(inputs), out.shape[1]))
         if self.law is None:
+            g_out = np.zeros((2, len(inputs), out.shape[1]))
             sigma = ((self.sigma_min + self.sigma_span * sg) * weights).sum(1)
             g_out[1, :, n : 2 * n] = self.sigma_span * sg * (1.0 - sg) * weights
             mu = (np.cumsum(np.logaddexp(0.0, u), axis=1) * weights).sum(1)
             g_out[0, :, :n] = _sigmoid(u) * tail
         else:  # sigma = sigma_min + r sum_k w_k sg_k mu_k: mu's Jacobian at weights w sg
             r = self.law[4]
-            mu, g_out[0] = self._law_mu(inputs, out, weights)
-            share, g_out[1] = self._law_mu(inputs, out, weights * sg)
-            sigma = self.sigma_min + r * share
+            mu, mu_k, g_out = self._law_jacobian(inputs, out, weights)
+            sigma = self.sigma_min + r * (sg * mu_k * weights).sum(1)
             g_out[1] *= r
-            mu_k = self._mu_knots(inputs, out)
             g_out[1, :, n : 2 * n] += r * sg * (1.0 - sg) * mu_k * weights
         g = g_out @ self.layers[-1][0]
         for k in range(len(pre) - 1, -1, -1):
