@@ -178,3 +178,18 @@ def test_trained_law_tracks_the_simulators_expected_weight_on_unseen_sessions() 
     mae = float(np.mean(errors))
     assert mae < 0.4, mae
     assert all(rising)
+
+
+@pytest.mark.slow
+def test_law_model_over_a_base_reads_the_raw_volumes_back() -> None:
+    """A no-trend law model over a law base (the evaluation's ``no_trend``): its fresh head
+    takes the base's normalisation, so it reads the same raw volumes as the base's head."""
+    base = _trained_law()
+    tc = TrainConfig(model=replace(LAW, trend_dim=0), stage1_epochs=0, stage2_epochs=150, seed=2)
+    flat = select_and_train(small_sessions()[:TRAIN_SESSIONS], tc, base=base)
+    assert flat.config.inputs == 'law' and flat.trend_dim == 0
+    assert torch.equal(flat.head.vol_mean, base.head.vol_mean)
+    assert torch.equal(flat.head.vol_std, base.head.vol_std)
+    s = small_sessions()[0]
+    f = torch.as_tensor(base.features(s.images_mm, s.calibration))
+    assert torch.allclose(flat.head.law_volumes(f), base.head.law_volumes(f))
