@@ -93,7 +93,7 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
     selection = report['selection']['0']
     pick = selection['candidates'][selection['chosen']]
     nll = [c['held_out_nll'] for c in selection['candidates']]
-    assert pick['held_out_nll'] == min(nll) and len(nll) == 2  # quick: volume, both
+    assert pick['held_out_nll'] == min(nll) and len(nll) == 3  # quick: volume, both, law
     assert selection['inner_sessions'] + len(selection['held_out']) == 6  # 8 less 2 unseen
     assert 'model inputs: selected inputs' in result.stdout
     if pick['cnn_noise_std'] == 0.0:  # the pick is that fixed row, trained again: the same
@@ -102,8 +102,11 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
     assert report['machine']['cores'] >= 1 and report['timings']['total_s'] > 0
     # the oracle knows the truth: it must beat every learnt method; volume x density computes
     # the base cell's own volume, so over the smoke run's 40 grasps it is within their noise
+    # the same holds for the law head (inputs law) fitted in hindsight to the scored grasps
     oracle = report['methods']['physics_oracle']['mae_g']
     volume = ('volume_density', 'volume_density_sat')
+    if pick['inputs'] == 'law':
+        volume = (*volume, 'hindsight_trend')
     assert all(oracle < report['methods'][m]['mae_g'] for m in METHODS[:-1] if m not in volume)
     assert all(oracle < 1.2 * report['methods'][m]['mae_g'] for m in volume)
     for figure in report['figures'].values():  # as given on the command line: from its cwd
