@@ -20,13 +20,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from node_in_process import InProcessNode
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
@@ -39,6 +38,9 @@ from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, PackSta
 from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.diagnostics import status_of, values_of
 from trendid_ros.nodes.spinner import background_spinner
+
+if TYPE_CHECKING:  # the node module imports torch: a client-only process does without it
+    from node_in_process import InProcessNode
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -105,6 +107,8 @@ def node_in_process(
     For the tests whose subject is the node's behaviour rather than crossing processes; the
     client joins its Context (``cell_client(beside=node)``). test/node_in_process.py says how.
     """
+    from node_in_process import InProcessNode
+
     p = {'model_path': str(tiny_model()), **(params or {})}
     args = [*process.ros_args(p), *(extra or [])]
     return InProcessNode(args, log_dir / f'node_{time.monotonic_ns()}.log')

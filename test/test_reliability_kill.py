@@ -24,32 +24,33 @@ executed depth, weight and stamp, in order, none twice; and the restarted node's
 (the node's ``LotTracker``: lot detection on, the seeded library; fed in journal order, as a
 fresh process would; tolerance 1e-9, both sides use one torch thread and the same float32
 features).
+
+The cell's side of each life (the DDS client) runs in a process of its own,
+test/peers/kill_client.py, which reports what it published, saw acknowledged and observed to
+this test, and the test asserts on that. Tearing an rclpy client down right after its peer
+died by SIGKILL can crash inside rmw/Fast DDS (a segfault in ``destroy_node``, 1 of 3 CI
+runs); out of the pytest worker, such a crash is counted (and printed), never a failure, but
+only when it comes after the client's complete report: a client that dies before it, reports
+an error, or exits otherwise fails the test.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
-from node_harness import (
-    BAGS,
-    SOAK,
-    WAIT_S,
-    CellClient,
-    cell_client,
-    start_node,
-    tiny_model,
-    wait_until,
-)
-from std_msgs.msg import Float64
+from node_harness import BAGS, SOAK, start_node, tiny_model
 
 from trendid_ros.bagio.reader import read_session
 from trendid_ros.core.lots import LotConfig, LotTracker, library_from_model
@@ -64,6 +65,8 @@ KILLS = 20
 """Lives ended by SIGKILL (one more life runs to the end and stops cleanly)."""
 STARTUP_EVERY = 2
 """Every other life is killed during start-up, 0.3-3.5 s after spawning."""
+CLIENT_S = 600.0
+"""A life's client ends long before this (it waits on events, each bounded by WAIT_S)."""
 
 
 def _replayed_session() -> Session:
@@ -103,8 +106,6 @@ class Scale:
     """Session indices of acknowledged grasps."""
     next_i: int = 0
     """Next grasp of the session to play."""
-    next_i_at_start: int = 0
-    """next_i when the current life started."""
     in_flight_at_kill: list[int] = field(default_factory=list)
     """Published but unacknowledged when the node died."""
 
@@ -137,77 +138,62 @@ def _journal_copy(state: Path, scratch: Path) -> tuple[list[Grasp], int, int]:
     return grasps, j.report.torn_bytes, j.count_since_reset
 
 
-def _alive(node: process.RosProcess) -> bool:
-    return node.poll() is None
+CLIENT = Path(__file__).parent / 'peers' / 'kill_client.py'
+"""The cell's side of one life, in a process of its own (its docstring says why and how)."""
+
+CRASHES = (-signal.SIGSEGV, -signal.SIGABRT)
+"""Exit codes of a client that crashed (in rmw/Fast DDS): accepted only after its report."""
 
 
-def _wait(pred, node: process.RosProcess, timeout_s: float = 15.0) -> bool:
-    """True once pred holds; False if the node died first."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if not _alive(node):
-            return pred()
-        if time.monotonic() > deadline:
-            raise AssertionError(f'live node did not answer in {timeout_s} s:\n{node.log_text()}')
-        time.sleep(0.005)
-    return True
+@dataclass
+class ClientLife:
+    """What one life's client process reported, and how it ended."""
+
+    report: dict[str, Any]
+    teardown_crashed: bool
+    """It crashed tearing down (after its complete report): counted, not a failure."""
 
 
-def _ready(c: CellClient, node: process.RosProcess) -> bool:
-    return _wait(
-        lambda: (
-            c.pub_image.get_subscription_count() > 0
-            and c.pub_weight.get_subscription_count() > 0
-            and bool(c.trends)
-            and bool(c.diag)
-        ),
-        node,
-        30.0,
+def _client_life(tmp_path: Path, life: int, node: process.RosProcess, spec: dict[str, Any]):
+    """Run one life's client (test/peers/kill_client.py) against ``node``; its report."""
+    folder = tmp_path / f'client_{life}'
+    folder.mkdir()
+    (folder / 'life.json').write_text(
+        json.dumps({'pid': node.pid, 'log': str(node.log_path)} | spec)
     )
-
-
-def _cycles(c: CellClient, node: process.RosProcess, scale: Scale, base: int, rng) -> None:
-    """Play grasps until the node dies or the session ends; ``base``: grasps it resumed."""
-    s = scale.session
-    sent_here = 0
-    while scale.next_i < len(s) and _alive(node):
-        i = scale.next_i
-        msg = c.image(s.images_mm[i], s.times_s[i])
-        n = len(c.depths)
-        for _ in range(3):  # images are best effort: resend if lost
-            c.pub_image.publish(msg)
-            try:
-                if not _wait(lambda n=n: len(c.depths) > n, node, 2.0):
-                    return
-                break
-            except AssertionError:
-                continue
-        else:
-            raise AssertionError(f'no decision for grasp {i}:\n{node.log_text()}')
-        scale.next_i += 1
-        time.sleep(rng.uniform(0, 0.02))
-        c.pub_exec.publish(Float64(data=float(s.depths_mm[i])))
-        time.sleep(rng.uniform(0, 0.02))
-        c.weigh(float(s.weights_g[i]))
-        scale.published[_wire_stamp(s.times_s[i])] = i
-        sent_here += 1
-        want = base + sent_here
-        if not _wait(lambda w=want: c.counter('labelled_grasps_total') >= w, node):
-            scale.in_flight_at_kill.append(i)
-            return
-        scale.acked.add(i)
+    out = folder / 'report.json'
+    cmd = [sys.executable, str(CLIENT), str(folder / 'life.json'), str(out)]
+    with process.RosProcess(cmd, folder / 'client.log') as client:
+        code = client.wait(CLIENT_S)
+        log = client.log_text()
+        assert code is not None, f'life {life}: the client did not finish in {CLIENT_S} s:\n{log}'
+    report = json.loads(out.read_text()) if out.is_file() else None
+    assert report is not None, f'life {life}: the client exited {code} without a report:\n{log}'
+    assert report['complete'], f'life {life}: {report.get("error")}\n{node.log_text()[-4000:]}'
+    crashed = code in CRASHES and 'REPORTED' in log.splitlines()
+    assert code == 0 or crashed, f'life {life}: the client exited {code}:\n{log}'
+    return ClientLife(report, crashed)
 
 
 def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     model = GraspModel.load(tiny_model())
     scale = Scale(_replayed_session())
+    s = scale.session
+    session = tmp_path / 'session.npz'
+    np.savez(
+        session,
+        images_mm=s.images_mm,
+        depths_mm=s.depths_mm,
+        weights_g=s.weights_g,
+        times_s=s.times_s,
+    )
     rng = np.random.default_rng(20260307)
     state = tmp_path / 'state'
     params = {'state_dir': str(state), 'diagnostics_period_s': 0.2}
     reference = _tracker(model)
     fed = 0
-    killed_in_startup = torn_restarts = 0
+    killed_in_startup = torn_restarts = teardown_crashes = 0
     t_start = time.monotonic()
     for life in range(KILLS + 1):
         grasps, torn, in_lot = _journal_copy(state, tmp_path / f'journal_after_{life}')
@@ -217,7 +203,7 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             reference.add(model.features(g.image_mm[None])[0], g.depth_mm, g.weight_g, g.t_s)
         fed = len(grasps)
         last = life == KILLS
-        with start_node(tmp_path, params) as node, cell_client() as c:
+        with start_node(tmp_path, params) as node:
             timer: threading.Timer | None = None
 
             def kill(pid: int = node.pid) -> None:
@@ -226,26 +212,32 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             if not last and life % STARTUP_EVERY == 0:
                 timer = threading.Timer(rng.uniform(0.3, 3.5), kill)
                 timer.start()
-            scale.next_i_at_start = scale.next_i
-            if _ready(c, node):
-                z = reference.posterior.Z
-                np.testing.assert_allclose(c.trends[-1].ravel(), z, rtol=0, atol=1e-9)
-                assert c.counter('labelled_grasps_resumed') == in_lot  # the current lot's
-                if timer is None and not last:
-                    timer = threading.Timer(rng.uniform(0.05, 1.0), kill)
-                    timer.start()
-                _cycles(c, node, scale, in_lot, rng)
+            after_ready = rng.uniform(0.05, 1.0) if timer is None and not last else None
+            spec = {'session': str(session), 'next_i': scale.next_i, 'base': in_lot}
+            spec |= {'seed': int(rng.integers(2**32)), 'kill_after_ready_s': after_ready}
+            spec |= {'last': last}
+            run = _client_life(tmp_path, life, node, spec)
+            r = run.report
+            teardown_crashes += run.teardown_crashed
+            start = scale.next_i
+            if r['ready']:
+                np.testing.assert_allclose(r['trend'], reference.posterior.Z, rtol=0, atol=1e-9)
+                assert r['resumed'] == in_lot  # the current lot's
             else:
                 killed_in_startup += 1
+            scale.published |= {stamp: i for stamp, i in r['published']}
+            scale.acked |= set(r['acked'])
+            scale.in_flight_at_kill += r['in_flight']
+            scale.next_i = r['next_i']
             if last:
-                assert scale.next_i == len(scale.session), 'the last life must finish'
-                live = len(scale.session) - scale.next_i_at_start
-                wait_until(lambda n=live: len(c.trends) == 1 + n, WAIT_S, 'every Trend update')
-                final_state = c.trends[-1].ravel().copy()
+                assert r['ready'] and scale.next_i == len(s), 'the last life must finish'
+                assert r['trends'] == 1 + len(s) - start, 'every Trend update'
+                final_state = np.array(r['final_state'])
                 assert node.stop() == 0, node.log_text()
             else:
-                assert timer is not None
-                timer.join()
+                assert timer is not None or r['killed']
+                if timer is not None:
+                    timer.join()
                 assert node.wait(10.0) == -signal.SIGKILL
     elapsed = time.monotonic() - t_start
 
@@ -262,5 +254,6 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
         f'{len(scale.published)} grasps published, {len(scale.acked)} acknowledged, '
         f'{len(final)} journaled, {len(scale.in_flight_at_kill)} in flight at a kill '
         f'({in_flight_kept} of them journaled), {torn_restarts} restarts found a torn tail, '
-        f'0 lost, 0 duplicated; {elapsed:.0f} s'
+        f'0 lost, 0 duplicated; {teardown_crashes} client teardowns crashed after their '
+        f'complete report; {elapsed:.0f} s'
     )
