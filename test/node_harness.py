@@ -159,6 +159,8 @@ class CellClient(Node):
         self.diag_level = b''
         """Level of the newest status (DiagnosticStatus.OK/WARN/ERROR)."""
         self._lock = threading.Lock()
+        self._leave: Callable[[], None] | None = None
+        """Closes the client's own spinner (set by :func:`cell_client`)."""
         self.pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self.pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
         self.pub_weight = self.create_publisher(
@@ -226,6 +228,18 @@ class CellClient(Node):
             with self._lock:
                 self.diag = values
                 self.diag_level = status.level
+
+    def leave(self) -> None:
+        """Leave DDS now, before the test kills the node by SIGKILL.
+
+        The client's node, and with it (the last node of its Context) its DDS participant, is
+        destroyed while the node is still alive; the ``cell_client`` block's exit then has
+        nothing left to do, and the client must not be used any more. Tearing a client down
+        right after its peer died by SIGKILL can crash inside rmw/Fast DDS (a segfault in
+        ``destroy_node``: test/peers/kill_client.py), which takes the pytest worker with it.
+        """
+        assert self._leave is not None, 'leave() needs a client with a Context of its own'
+        self._leave()
 
     def counter(self, key: str) -> int:
         with self._lock:
@@ -355,6 +369,7 @@ def cell_client(wrench: bool = False, beside: InProcessNode | None = None) -> It
         return
     with background_spinner() as spinner:
         client = CellClient(spinner.context, wrench)
+        client._leave = spinner.close
         spinner.add(client)
         spinner.start()
         yield client

@@ -110,6 +110,7 @@ def test_an_unannounced_lot_change_is_detected_published_and_survives_kill_9(
         assert c.counter('lot_changes_detected') == 1
         component = c.diag['lot_component']  # chosen again over the new lot's first grasps
         before = c.trends[-1].copy()
+        c.leave()  # before the kill (CellClient.leave says why)
         node.popen.send_signal(signal.SIGKILL)
         assert node.wait(10.0) == -signal.SIGKILL
 
@@ -203,6 +204,7 @@ def test_a_lot_announced_with_a_known_batch_starts_from_its_record_and_resumes(
         assert m.reason == LotChange.REASON_ANNOUNCED and m.component == record.lot_id
         wait_until(lambda: c.diag.get('lot_component') == record.lot_id, WAIT_S, 'diagnostics')
         np.testing.assert_allclose(c.trends[-1], start, rtol=0, atol=1e-9)
+        c.leave()  # before the kill (CellClient.leave says why)
         node.popen.send_signal(signal.SIGKILL)
         assert node.wait(10.0) == -signal.SIGKILL
     with start_node(tmp_path, params) as node, cell_client() as c, log_on_failure(node):

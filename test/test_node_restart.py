@@ -28,6 +28,7 @@ def test_kill_9_then_restart_resumes_the_same_trend_state(tmp_path: Path) -> Non
         with cell_client() as late:  # transient local: a late joiner gets the newest state
             late.wait_ready()
             before = late.trends[-1].copy()
+        c.leave()  # before the kill (CellClient.leave says why)
         node.popen.send_signal(signal.SIGKILL)
         assert node.wait(10.0) == -signal.SIGKILL
     assert not np.allclose(before, prior)

@@ -164,6 +164,7 @@ def test_node_counts_the_rollback_keeps_serving_and_restarts_to_the_same_state(
         assert c.counter('trend_updates') == 5
         rows, _ = c.decide(c.image(s.images_mm[6], s.times_s[6]))
         assert np.isfinite(rows).all() and rows[:, 1].max() < 100.0
+        c.leave()  # before the kill (CellClient.leave says why)
         node.popen.send_signal(signal.SIGKILL)
         node.wait(10.0)
     with start_node(tmp_path, params) as node, cell_client() as c:
