@@ -7,7 +7,13 @@ away from the grasps): a decision answered the frame whose stamp its ``grasp/pre
 carries (every frame's stamp is distinct), latency = its arrival - that frame's sending.
 Asserted, with generous bounds (the figures themselves go to docs/RELIABILITY.md):
 
-- latency stays flat: p99 of the second half <= 2 x p99 of the first half + 25 ms;
+- latency stays flat: the typical second's worst probe (the median over the seconds of a
+  half of each second's slowest probe latency) of the second half <= 2 x that of the first
+  half + 25 ms. A half holds ~95 probes, so its p99 is its slowest probe or two: one stall of
+  the machine (another process's burst) decides it, and a p99 of halves failed beside a busy
+  process with nothing wrong in the node. A drift (a growing backlog, a leak slowing every
+  decision) moves most seconds and is caught; a burst of up to ~10 s of foreign load is not a
+  drift and is not. The p50/p99 of the halves are reported as before;
 - resident memory stays flat: median RSS of the second half <= first half + 50 MB;
 - no backlog (newest image wins): at most one decision arrives more than 0.3 s after the
   last image was sent, and the node never answers more images than were sent (as many on a
@@ -58,6 +64,14 @@ def _rolled_back(diag: dict[str, str]) -> int:
 
 def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float('nan')
+
+
+def _typical_second_ms(latencies: list[tuple[float, float]]) -> float:
+    """Median over whole seconds of send time of each second's slowest (send, latency ms)."""
+    slowest: dict[int, float] = {}
+    for sent, ms in latencies:
+        slowest[int(sent)] = max(ms, slowest.get(int(sent), 0.0))
+    return float(np.median(list(slowest.values()))) if slowest else float('nan')
 
 
 def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
@@ -128,8 +142,9 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     soak = [(r, by_stamp[stamp]) for r, stamp in received if stamp in by_stamp]
     latencies = [(sent, r - sent) for r, (kind, sent) in soak if kind in PROBES]
     mid = t0 + SOAK_S / 2
-    first = [1e3 * lat for s, lat in latencies if s < mid]
-    second = [1e3 * lat for s, lat in latencies if s >= mid]
+    first_at = [(s - t0, 1e3 * lat) for s, lat in latencies if s < mid]
+    second_at = [(s - t0, 1e3 * lat) for s, lat in latencies if s >= mid]
+    first, second = [ms for _, ms in first_at], [ms for _, ms in second_at]
     rss_first = [m for t, m in rss if t0 + 5 <= t < mid]
     rss_second = [m for t, m in rss if mid <= t <= last_send]
     late = [r for r, _ in soak if r > last_send + 0.3]
@@ -150,6 +165,10 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
         'probes_answered': len(latencies),
         'latency_ms_first_half': {'p50': _p(first, 50), 'p99': _p(first, 99), 'n': len(first)},
         'latency_ms_second_half': {'p50': _p(second, 50), 'p99': _p(second, 99), 'n': len(second)},
+        'typical_second_worst_ms': {
+            'first_half': _typical_second_ms(first_at),
+            'second_half': _typical_second_ms(second_at),
+        },
         'node_decision_ms': {'p50': _p(node_ms, 50), 'p99': _p(node_ms, 99)},
         'rss_mb_first_half_median': float(np.median(rss_first)),
         'rss_mb_second_half_median': float(np.median(rss_second)),
@@ -163,7 +182,8 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
     }
     print('\nRELIABILITY load:', json.dumps(figures, indent=1))
     assert len(first) >= 30 and len(second) >= 30, figures
-    assert _p(second, 99) <= 2 * _p(first, 99) + 25.0, figures
+    typical = figures['typical_second_worst_ms']
+    assert typical['second_half'] <= 2 * typical['first_half'] + 25.0, figures
     assert figures['rss_mb_second_half_median'] <= figures['rss_mb_first_half_median'] + 50
     assert len(late) <= 1, figures
     # A machine that keeps up answers every frame (with the shipped profile an idle one does);
