@@ -39,6 +39,11 @@ from std_msgs.msg import Float64
 
 from trendid_ros.nodes import ros_messages
 
+RESEND_IMAGE_S = 2.0
+"""An image unanswered this long is sent again (until WAIT_S): a lost best-effort image, not
+a failure. Every other wait is on its event, bounded by WAIT_S (generous for a loaded machine:
+a node starting beside 20 runnable processes took over 30 s to log its first line)."""
+
 
 def _alive(pid: int) -> bool:
     """The node (the test's child, not ours: it stays a zombie until the test reaps it)."""
@@ -69,8 +74,8 @@ class Life:
     def _node_log(self) -> str:
         return self.log.read_text(errors='replace')[-4000:]
 
-    def _wait(self, pred: Any, timeout_s: float = 15.0) -> bool:
-        """True once pred holds; False if the node died first."""
+    def _wait(self, pred: Any, timeout_s: float = WAIT_S) -> bool:
+        """True once pred holds; False if the node died first (a live node has ``timeout_s``)."""
         deadline = time.monotonic() + timeout_s
         while not pred():
             if not _alive(self.pid):
@@ -95,7 +100,6 @@ class Life:
                 and bool(c.trends)
                 and bool(c.diag)
             ),
-            30.0,
         )
         r['ready'] = ready
         timer: threading.Timer | None = None
@@ -124,16 +128,18 @@ class Life:
             i = self.next_i
             msg = c.image(self.images[i], float(self.times[i]))
             n = len(c.depths)
-            for _ in range(3):  # images are best effort: resend if lost
+            deadline = time.monotonic() + WAIT_S
+            while True:  # images are best effort: resend every RESEND_IMAGE_S if lost
                 c.pub_image.publish(msg)
                 try:
-                    if not self._wait(lambda n=n: len(c.depths) > n, 2.0):
+                    if not self._wait(lambda n=n: len(c.depths) > n, RESEND_IMAGE_S):
                         return
                     break
                 except AssertionError:
-                    continue
-            else:
-                raise AssertionError(f'no decision for grasp {i}:\n{self._node_log()}')
+                    if time.monotonic() > deadline:
+                        raise AssertionError(
+                            f'no decision for grasp {i} in {WAIT_S} s:\n{self._node_log()}'
+                        ) from None
             self.next_i += 1
             time.sleep(self.rng.uniform(0, 0.02))
             c.pub_exec.publish(Float64(data=float(self.depths[i])))
