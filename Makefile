@@ -3,16 +3,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PIP_STAMP := $(VENV)/.pip-installed
 MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg msg_schemas/trendid_interfaces/srv/*.srv)
 
 .PHONY: demo test test-stress lint typecheck lock bags model clean
 
 # The venv from the lock, then the interface package built into it (msg_schemas/README.md).
-$(STAMP): requirements.lock setup.py msg_schemas/build_into_venv.sh \
-		msg_schemas/trendid_interfaces/CMakeLists.txt msg_schemas/trendid_interfaces/package.xml $(MSGS)
+# lint and typecheck need only the first step: under `make -j2 test` (.ci/run) they run while
+# the interface package compiles.
+$(PIP_STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --no-deps -r requirements.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(PIP_STAMP)
+
+$(STAMP): $(PIP_STAMP) msg_schemas/build_into_venv.sh \
+		msg_schemas/trendid_interfaces/CMakeLists.txt msg_schemas/trendid_interfaces/package.xml $(MSGS)
 	bash msg_schemas/build_into_venv.sh $(VENV)
 	touch $(STAMP)
 
@@ -29,11 +35,11 @@ test: $(STAMP) lint typecheck
 test-stress: $(STAMP)
 	bash .ci/stress
 
-lint: $(STAMP)
+lint: $(PIP_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-typecheck: $(STAMP)
+typecheck: $(PIP_STAMP)
 	$(BIN)/mypy
 
 lock: $(STAMP)
