@@ -328,9 +328,13 @@ def test_kill_9_right_after_a_swap_request_loses_no_grasp_and_leaves_one_whole_l
         c.decide(c.image(images[k], times[k]))  # answered while the swap runs, or after it
         c.weigh(10.5)
         wait_until(lambda: c.counter('labelled_grasps_total') == k + 1, WAIT_S, 'journaled')
+        answered = future.done() and future.result().success
+        outcome = (
+            'swap answered' if answered else 'swap unanswered (killed mid-swap or just after)'
+        )
+        c.leave()  # before the kill (CellClient.leave says why); the swap goes on meanwhile
         node.popen.send_signal(signal.SIGKILL)
         assert node.wait(10.0) == -signal.SIGKILL
-        outcome = 'swapped' if future.done() and future.result().success else 'killed mid-swap'
     assert Journal(state).report.grasps == FIRST + SECOND + 1
     fingerprint, records = read_library(state / LIBRARY_NAME)
     assert fingerprint in fps
