@@ -150,8 +150,9 @@ class ClientLife:
     """What one life's client process reported, and how it ended."""
 
     report: dict[str, Any]
-    teardown_crashed: bool
-    """It crashed tearing down (after its complete report): counted, not a failure."""
+    teardown_crash: str | None
+    """``life N: exit code`` when it crashed tearing down (after its complete report):
+    counted and printed, not a failure."""
 
 
 def _client_life(tmp_path: Path, life: int, node: process.RosProcess, spec: dict[str, Any]):
@@ -172,7 +173,7 @@ def _client_life(tmp_path: Path, life: int, node: process.RosProcess, spec: dict
     assert report['complete'], f'life {life}: {report.get("error")}\n{node.log_text()[-4000:]}'
     crashed = code in CRASHES and 'REPORTED' in log.splitlines()
     assert code == 0 or crashed, f'life {life}: the client exited {code}:\n{log}'
-    return ClientLife(report, crashed)
+    return ClientLife(report, f'life {life}: exit {code}' if crashed else None)
 
 
 def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) -> None:
@@ -193,7 +194,8 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
     params = {'state_dir': str(state), 'diagnostics_period_s': 0.2}
     reference = _tracker(model)
     fed = 0
-    killed_in_startup = torn_restarts = teardown_crashes = 0
+    killed_in_startup = torn_restarts = 0
+    teardown_crashes: list[str] = []
     t_start = time.monotonic()
     for life in range(KILLS + 1):
         grasps, torn, in_lot = _journal_copy(state, tmp_path / f'journal_after_{life}')
@@ -218,7 +220,8 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
             spec |= {'last': last}
             run = _client_life(tmp_path, life, node, spec)
             r = run.report
-            teardown_crashes += run.teardown_crashed
+            if run.teardown_crash is not None:
+                teardown_crashes.append(run.teardown_crash)
             start = scale.next_i
             if r['ready']:
                 np.testing.assert_allclose(r['trend'], reference.posterior.Z, rtol=0, atol=1e-9)
@@ -254,6 +257,6 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_grasp(tmp_path: Path) ->
         f'{len(scale.published)} grasps published, {len(scale.acked)} acknowledged, '
         f'{len(final)} journaled, {len(scale.in_flight_at_kill)} in flight at a kill '
         f'({in_flight_kept} of them journaled), {torn_restarts} restarts found a torn tail, '
-        f'0 lost, 0 duplicated; {teardown_crashes} client teardowns crashed after their '
-        f'complete report; {elapsed:.0f} s'
+        f'0 lost, 0 duplicated; {len(teardown_crashes)} client teardowns crashed after their '
+        f'complete report {teardown_crashes}; {elapsed:.0f} s'
     )
