@@ -20,13 +20,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from node_in_process import InProcessNode
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
@@ -39,6 +38,9 @@ from trendid_interfaces.msg import GraspPrediction, LotChange, LotStart, PackSta
 from trendid_ros.nodes import process, ros_messages, topics
 from trendid_ros.nodes.diagnostics import status_of, values_of
 from trendid_ros.nodes.spinner import background_spinner
+
+if TYPE_CHECKING:  # the node module imports torch: a client-only process does without it
+    from node_in_process import InProcessNode
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -105,6 +107,8 @@ def node_in_process(
     For the tests whose subject is the node's behaviour rather than crossing processes; the
     client joins its Context (``cell_client(beside=node)``). test/node_in_process.py says how.
     """
+    from node_in_process import InProcessNode
+
     p = {'model_path': str(tiny_model()), **(params or {})}
     args = [*process.ros_args(p), *(extra or [])]
     return InProcessNode(args, log_dir / f'node_{time.monotonic_ns()}.log')
@@ -155,6 +159,8 @@ class CellClient(Node):
         self.diag_level = b''
         """Level of the newest status (DiagnosticStatus.OK/WARN/ERROR)."""
         self._lock = threading.Lock()
+        self._leave: Callable[[], None] | None = None
+        """Closes the client's own spinner (set by :func:`cell_client`)."""
         self.pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
         self.pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
         self.pub_weight = self.create_publisher(
@@ -222,6 +228,18 @@ class CellClient(Node):
             with self._lock:
                 self.diag = values
                 self.diag_level = status.level
+
+    def leave(self) -> None:
+        """Leave DDS now, before the test kills the node by SIGKILL.
+
+        The client's node, and with it (the last node of its Context) its DDS participant, is
+        destroyed while the node is still alive; the ``cell_client`` block's exit then has
+        nothing left to do, and the client must not be used any more. Tearing a client down
+        right after its peer died by SIGKILL can crash inside rmw/Fast DDS (a segfault in
+        ``destroy_node``: test/peers/kill_client.py), which takes the pytest worker with it.
+        """
+        assert self._leave is not None, 'leave() needs a client with a Context of its own'
+        self._leave()
 
     def counter(self, key: str) -> int:
         with self._lock:
@@ -351,6 +369,7 @@ def cell_client(wrench: bool = False, beside: InProcessNode | None = None) -> It
         return
     with background_spinner() as spinner:
         client = CellClient(spinner.context, wrench)
+        client._leave = spinner.close
         spinner.add(client)
         spinner.start()
         yield client
