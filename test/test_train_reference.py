@@ -37,9 +37,10 @@ TRAIN = TrainConfig(
     stage1_epochs=2,
     stage2_epochs=20,
     val_every=5,
-    selection=SelectionConfig(cnn_noise=(0.0,)),
+    selection=SelectionConfig(inputs=('volume', 'both'), cnn_noise=(0.0,)),
 )
-"""Inputs auto over volume and both, two stage-1 epochs, 20 stage-2 epochs."""
+"""Inputs auto over volume and both (the candidates a4f3c7d had: ``law`` came later and has
+its own tests, test_model_law_head.py), two stage-1 epochs, 20 stage-2 epochs."""
 REL = 0.05
 """Bound on max |trained - reference| of a tensor on another CPU, as a share of the tensor's
 largest |entry|. Measured on the recording machine (AMD EPYC, AVX-512), its scalar kernels
