@@ -72,6 +72,13 @@ def claim_domain_id() -> int:
     )
 
 
+def release_domain_id(domain: int) -> None:
+    """Give back a domain id this process claimed (`claim_domain_id`); others may claim it."""
+    f = _held.pop(domain, None)
+    if f is not None:
+        f.close()
+
+
 PROFILE_CHOICE = 'TRENDID_DDS_PROFILE'
 """``localhost``: the shipped profile whatever the discovery range; ``stock``: never; unset,
 empty or ``auto``: follow the ROS environment (:func:`localhost_profile_wanted`)."""
