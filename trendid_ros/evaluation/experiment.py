@@ -489,9 +489,7 @@ class SplitRunner:
             unlabelled = _closed_loop_inputs(index, cal)
             env = self.fold.world.environment(cfg.sim, index)
             for name in POLICIES:
-                if name == 'physics_oracle' and self.fold.world.no_oracle:
-                    continue
-                if cfg.closed_loop_policies is not None and name not in cfg.closed_loop_policies:
+                if not self._runs(name):
                     continue
                 cell = self.fold.cell(env, cfg.sim)
                 policy: Policy
@@ -524,6 +522,17 @@ class SplitRunner:
             self.result.closed_loop_mae_to_target_g[name] = float(np.abs(w - cfg.target).mean())
             self.result.plant[name] = plant_metrics(w, cfg.target, cfg.tolerance)
 
+    def _runs(self, name: str) -> bool:
+        """Whether the closed loop and the packs run policy ``name``.
+
+        Not the oracle in a world without one; only ``EvalConfig.closed_loop_policies`` where
+        those are given.
+        """
+        if name == 'physics_oracle' and self.fold.world.no_oracle:
+            return False
+        wanted = self.cfg.closed_loop_policies
+        return wanted is None or name in wanted
+
     def _packs(
         self, env: Environment, factories: dict[str, MethodFactory], unlabelled: Unlabelled
     ) -> None:
@@ -534,10 +543,8 @@ class SplitRunner:
             rule = cfg.pack_config(topups=mode == 'topup')
             got = self.result.packs.setdefault(mode, {})
             for name in PACK_METHODS:
-                if name == 'physics_oracle' and self.fold.world.no_oracle:
+                if not self._runs(name):
                     continue
-                if cfg.closed_loop_policies is not None and name not in cfg.closed_loop_policies:
-                    continue  # the closed loop's choice of methods holds for the packs too
                 cell = self.fold.cell(env, cfg.sim)
                 adapter: Adapter
                 if name == 'physics_oracle':
