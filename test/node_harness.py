@@ -298,6 +298,23 @@ class CellClient(Node):
         else:
             self.pub_weight.publish(Float64(data=grams))
 
+    def weigh_paired(self, grams: float, timeout_s: float = WAIT_S) -> None:
+        """Publish a weight; return once the node has paired it with its decision.
+
+        The sign is the pack the weight closed on ``grasp/pack`` (one grasp a pack: the
+        default ``pack_max_topups`` 0), published as the node hands the grasp to its Trend
+        worker, so the update itself may still be queued. Orders a weight (a topic) before a
+        service call that follows it, such as ``~/reset_trend``: nothing else does.
+        """
+        with self._lock:
+            n = sum(m.event == PackStatus.EVENT_DONE for m in self.packs)
+        self.weigh(grams)
+        wait_until(
+            lambda: sum(m.event == PackStatus.EVENT_DONE for m in self.packs) > n,
+            timeout_s,
+            'the weight paired (its pack done on grasp/pack)',
+        )
+
     def _call(
         self, client: Any, request: Any, timeout_s: float = WAIT_S, resend_s: float = 0.0
     ) -> Any:

@@ -27,7 +27,9 @@ def test_a_decision_after_the_reset_reply_uses_the_prior(tmp_path: Path) -> None
         for rounds in range(2):  # the second round checks the state after a reset too
             for img, t in zip(images[1:], times[1:], strict=True):
                 c.decide(c.image(img, t + 100.0 * rounds))
-                c.weigh(6.0)  # updates queue up behind the journal's fsync on the worker
+                # paired before the reset (a topic and a service call are not ordered), the
+                # updates still queued behind the journal's fsync on the worker
+                c.weigh_paired(6.0)
             assert c.reset().success
             rows, _ = c.decide(probe)  # same image, same stamp: same features and time
             np.testing.assert_allclose(rows, prior_rows, rtol=0, atol=1e-9)
