@@ -15,6 +15,8 @@
     tolerable_negative_error_g: 0.0  # T1; 0: Annex I of Directive 76/211/EEC by Qn
     pack_max_topups: 0             # top-up grasps per pack (0: one grasp a pack)
     pack_topup_t1_fraction: 1.0    # top up a pack below Qn - f x T1
+    pack_topup_probability: 0.2    # the largest P(top-up) of a first grasp (packs of ~1.2)
+    pack_mean_buffer_t1: 1.0       # the lot's packs kept this many T1 above n x Qn
     pack_timeout_s: 30.0           # a top-up not come by then: the pack is done as it is
     state_dir: ''                  # a directory: the journal survives restarts
     scale_msg_type: float64        # or wrench (geometry_msgs/WrenchStamped, force.z in N)

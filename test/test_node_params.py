@@ -19,7 +19,9 @@ from node_harness import (
     tiny_model,
 )
 
-from trendid_ros.nodes.params import FIELDS, NodeParams, problems
+from trendid_ros.core.average_quantity import tolerable_negative_error
+from trendid_ros.core.packs import PackConfig
+from trendid_ros.nodes.params import FIELDS, NodeParams, pack_config, problems
 
 MODEL_RANGE = (10.0, 50.0)
 
@@ -56,6 +58,24 @@ def test_problems_refuses_pack_parameters_with_reasons() -> None:
     assert 'pack_max_topups' in problems(NodeParams(pack_max_topups=11))
     assert 'pack_topup_t1_fraction' in problems(NodeParams(pack_topup_t1_fraction=1.5))
     assert 'pack_timeout_s' in problems(NodeParams(pack_timeout_s=0.0))
+    assert 'pack_topup_probability' in problems(NodeParams(pack_topup_probability=0.0))
+    assert 'pack_mean_buffer_t1' in problems(NodeParams(pack_mean_buffer_t1=-0.1))
+
+
+def test_the_pack_rule_is_the_pack_parameters() -> None:
+    """Every pack parameter reaches the rule; the defaults are the rule's own."""
+    assert pack_config(NodeParams()) == PackConfig(tolerable_negative_error(6.0, 0.0))
+    p = NodeParams(
+        quantity_tail_bound=0.01,
+        pack_max_topups=2,
+        pack_topup_t1_fraction=0.5,
+        pack_topup_probability=0.1,
+        pack_mean_buffer_t1=0.0,
+        pack_timeout_s=12.0,
+    )
+    c = pack_config(p)
+    assert (c.tail_bound, c.max_topups, c.topup_t1_fraction) == (0.01, 2, 0.5)
+    assert (c.topup_probability, c.mean_buffer_t1, c.timeout_s) == (0.1, 0.0, 12.0)
 
 
 def test_params_yaml_matches_the_declared_parameters() -> None:

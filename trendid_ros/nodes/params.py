@@ -92,7 +92,7 @@ class NodeParams:
         choices=POLICIES,
     )
     quantity_tail_bound: float = _param(
-        0.005,
+        PackConfig.tail_bound,
         'average_quantity: the bound on P(pack < Qn - T1) of a grasp that ends a pack, '
         'well inside the 2.5 % the law allows.',
         (1e-6, 0.02),
@@ -105,18 +105,32 @@ class NodeParams:
         (0.0, 10000.0),
     )
     pack_max_topups: int = _param(
-        0,
+        PackConfig.max_topups,
         'Top-up grasps allowed per pack (0: one grasp a pack). A pack weighed below '
         'Qn - pack_topup_t1_fraction x T1 gets the next grasp, aimed at its deficit.',
         (0, 10),
     )
     pack_topup_t1_fraction: float = _param(
-        1.0,
+        PackConfig.topup_t1_fraction,
         'The top-up threshold Qn - f x T1: 1 tops up packs below Qn - T1, 0 those below Qn.',
         (0.0, 1.0),
     )
+    pack_topup_probability: float = _param(
+        PackConfig.topup_probability,
+        'average_quantity with top-ups: the largest accepted chance that a first grasp needs '
+        'a top-up (grasps a pack: about 1 + this); among the depths within it, the least '
+        'expected pack weight that reaches the aim wins.',
+        (0.01, 1.0),
+    )
+    pack_mean_buffer_t1: float = _param(
+        PackConfig.mean_buffer_t1,
+        'average_quantity: the running-mean controller keeps the lot\'s packs this many T1 '
+        'above n x Qn in total, so that the lot\'s mean ends at or above Qn (its cost: '
+        'this x T1 / n grams a pack).',
+        (0.0, 5.0),
+    )
     pack_timeout_s: float = _param(
-        30.0,
+        PackConfig.timeout_s,
         'A pack waiting longer than this for its top-up is done as it is (reason '
         'timeout); the next grasp starts a new pack, seconds.',
         (0.1, 3600.0),
@@ -308,6 +322,8 @@ PACK_PARAMETERS = (
     'tolerable_negative_error_g',
     'pack_max_topups',
     'pack_topup_t1_fraction',
+    'pack_topup_probability',
+    'pack_mean_buffer_t1',
     'pack_timeout_s',
 )
 """The parameters of the pack rule (:func:`pack_config`; a change replaces the rule)."""
@@ -320,7 +336,13 @@ def pack_config(p: NodeParams) -> PackConfig:
     """The pack rule of the parameters (checked by :func:`problems` first)."""
     tol = tolerable_negative_error(p.target_weight_g, p.tolerable_negative_error_g)
     return PackConfig(
-        tol, p.quantity_tail_bound, p.pack_max_topups, p.pack_topup_t1_fraction, p.pack_timeout_s
+        tol,
+        tail_bound=p.quantity_tail_bound,
+        max_topups=p.pack_max_topups,
+        topup_t1_fraction=p.pack_topup_t1_fraction,
+        timeout_s=p.pack_timeout_s,
+        topup_probability=p.pack_topup_probability,
+        mean_buffer_t1=p.pack_mean_buffer_t1,
     )
 
 
