@@ -34,6 +34,10 @@ def test_a_decision_after_the_reset_reply_uses_the_prior(tmp_path: Path) -> None
             rows, _ = c.decide(probe)  # same image, same stamp: same features and time
             np.testing.assert_allclose(rows, prior_rows, rtol=0, atol=1e-9)
         n = 2 * (len(images) - 1)
-        wait_until(lambda: c.counter('labelled_grasps_total') == n, WAIT_S, 'every grasp')
-        assert c.counter('trend_resets') == 2
+        # /diagnostics is periodic: one status can count every grasp before the second reset
+        wait_until(
+            lambda: c.counter('labelled_grasps_total') == n and c.counter('trend_resets') == 2,
+            WAIT_S,
+            'every grasp and both resets in /diagnostics',
+        )
         assert node.poll() is None
