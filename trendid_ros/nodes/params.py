@@ -124,8 +124,8 @@ class NodeParams:
     )
     pack_mean_buffer_t1: float = _param(
         PackConfig.mean_buffer_t1,
-        'average_quantity: the running-mean controller keeps the lot\'s packs this many T1 '
-        'above n x Qn in total, so that the lot\'s mean ends at or above Qn (its cost: '
+        "average_quantity: the running-mean controller keeps the lot's packs this many T1 "
+        "above n x Qn in total, so that the lot's mean ends at or above Qn (its cost: "
         'this x T1 / n grams a pack).',
         (0.0, 5.0),
     )
