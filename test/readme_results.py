@@ -1,7 +1,7 @@
 """The result tables of docs/RESULTS.md and the README's summary, rendered from docs/results/.
 
-A table in docs/RESULTS.md is preceded by ``<!-- table: FILE KIND -->``; `render` gives the
-text the table must have for that report. The README's summary table follows
+A table in docs/RESULTS.md or docs/BENCHMARKS.md is preceded by ``<!-- table: FILE KIND -->``;
+`render` gives the text the table must have for that report. The README's summary table follows
 ``<!-- summary -->``; `summary` renders it from every report at once. `test_readme_results`
 holds both equal to what these give. After a new run, ``python test/readme_results.py
 FILE:KIND ...`` prints those tables, ``python test/readme_results.py summary`` the summary.
@@ -297,6 +297,8 @@ def render(report: dict[str, Any], kind: str) -> str:
         rows = _speed(report)
     elif kind == 'fleet_host':
         rows = _fleet_host(report)
+    elif kind in ('node_packs', 'node_packs_lots'):
+        rows = _node_packs(report, kind)
     elif kind == 'seeds':
         sd = report['seeds']
         rows = [
@@ -479,6 +481,59 @@ DOC = 'docs/RESULTS.md'
 """Where the README's summary links to: the full tables and what they show."""
 SHAPE_GOAL = 0.9
 """The shape-shift test is held to the competitors' MAE target: at most 0.9x the best."""
+
+
+def _span(values: list[float], fmt: str) -> str:
+    return f'{min(values):{fmt}}..{max(values):{fmt}}'
+
+
+def _node_packs(report: dict[str, Any], kind: str) -> list[str]:
+    """node_packs.json: per variant (pooled, the lots' spans), or per variant and lot."""
+    if kind == 'node_packs':
+        rows = [
+            '| variant | lots comply | packs | mean g (lots) | below Qn - T1 (lots) '
+            '| below Qn - T2 | give-away % (lots) | grasps/pack | from grasp '
+            f'{report["config"]["shots"] + 1}: below T1, below T2, mean g '
+            '| within +-tolerance | wall s |',
+            '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+        ]
+        for name, v in report['variants'].items():
+            p, a, lots = v['pooled'], v['pooled_after_shots'], [r['node'] for r in v['runs']]
+            cells = [
+                f'{v["lots_comply"]}/{v["lots"]}',
+                f'{p["packs"]}',
+                f'{p["mean_g"]:.3f} ({_span([n["mean_g"] for n in lots], ".2f")})',
+                f'{100 * p["below_t1_fraction"]:.1f} % '
+                f'({_span([100 * n["below_t1_fraction"] for n in lots], ".1f")})',
+                f'{p["rejects"]}',
+                f'{p["giveaway_pct"]:.2f} ({_span([n["giveaway_pct"] for n in lots], ".1f")})',
+                f'{p["grasps_per_pack"]:.3f}',
+                f'{100 * a["below_t1_fraction"]:.1f} %, {a["rejects"]}, {a["mean_g"]:.3f}',
+                f'{100 * v["in_tolerance_rate"]:.1f} %',
+                f'{v["wall_s"]:.0f}',
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+        return rows
+    rows = [
+        '| variant | environment | packs | mean g | below Qn - T1 | below Qn - T2 | give-away % '
+        "| grasps/pack | verdict (the node's `lot_compliance`) |",
+        '| --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+    ]
+    for name, v in report['variants'].items():
+        for r in v['runs']:
+            e, n = r['environment'], r['node']
+            cells = [
+                f'{e["factory"]} {e["material"]} seed {e["seed"]}',
+                f'{n["packs"]}',
+                f'{n["mean_g"]:.3f}',
+                f'{n["below_t1"]} ({100 * n["below_t1_fraction"]:.1f} %)',
+                f'{n["rejects"]}',
+                f'{n["giveaway_pct"]:.2f}',
+                f'{n["grasps_per_pack"]:.3f}',
+                n['verdict'],
+            ]
+            rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')
+    return rows
 
 
 def _goal(t: dict[str, Any]) -> str:

@@ -1,6 +1,7 @@
 """The result figures are the committed reports' (docs/results/*.json), to the digit.
 
-The full tables live in docs/RESULTS.md, each after its ``<!-- table: FILE KIND -->`` line;
+The full tables live in docs/RESULTS.md (the live-node pack run: docs/BENCHMARKS.md), each after
+its ``<!-- table: FILE KIND -->`` line;
 the README keeps a summary table rendered from the same reports (`readme_results.summary`).
 """
 
@@ -10,7 +11,8 @@ from readme_results import MARK, REPO, RESULTS, SUMMARY_MARK, load, render, summ
 
 README = (REPO / 'README.md').read_text()
 RESULTS_MD = (REPO / 'docs' / 'RESULTS.md').read_text()
-TABLES = MARK.findall(RESULTS_MD)
+BENCHMARKS_MD = (REPO / 'docs' / 'BENCHMARKS.md').read_text()
+TABLES = MARK.findall(RESULTS_MD) + MARK.findall(BENCHMARKS_MD)
 KINDS = {(file, kind) for file, kind, _ in TABLES}
 
 
@@ -18,7 +20,7 @@ def test_every_result_table_matches_its_report() -> None:
     assert ('evaluate.json', 'methods') in KINDS and ('evaluate.json', 'closed_loop') in KINDS
     assert ('evaluate_seed1.json', 'methods') in KINDS
     for file, kind, text in TABLES:
-        assert text == render(load(file), kind), f'docs/RESULTS.md table {file} {kind} is stale'
+        assert text == render(load(file), kind), f'docs table {file} {kind} is stale'
 
 
 def test_readme_summary_is_rendered_from_the_reports() -> None:

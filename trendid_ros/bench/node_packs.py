@@ -234,6 +234,8 @@ def _node_figures(d: dict[str, str]) -> dict[str, Any]:
     out['pack_open_grasps'] = int(d['pack_open_grasps'])
     out['decision_ms_p50'] = float(d['decision_ms_p50'])
     out['labelled_grasps_total'] = int(d['labelled_grasps_total'])
+    out['model_fingerprint'] = d.get('model_fingerprint', '')
+    out['model_info'] = d.get('model_info', '')
     return out
 
 
@@ -385,7 +387,7 @@ def run_node_packs(cfg: NodePacksConfig, log: Callable[[str], None] = print) -> 
     report: dict[str, Any] = {
         'kind': 'node_packs',
         'machine': machine,
-        'model': str(cfg.model),
+        'model': _shown(cfg.model),
         'config': {
             'environments': cfg.environments,
             'grasps': cfg.grasps,
@@ -433,12 +435,21 @@ def run_node_packs(cfg: NodePacksConfig, log: Callable[[str], None] = print) -> 
                 'in_tolerance_rate': sum(r['in_tolerance_rate'] * r['grasps'] for r in runs)
                 / max(sum(r['grasps'] for r in runs), 1),
                 'cross_check_ok': all(all(r['cross_check'].values()) for r in runs),
+                'model_fingerprints': sorted({r['node']['model_fingerprint'] for r in runs}),
                 'wall_s': time.monotonic() - t0,
                 'runs': [{k: v for k, v in r.items() if k != '_packs'} for r in runs],
             }
     machine['load_average_end'] = load_average()
     machine['seconds'] = time.monotonic() - start
     return report
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the source checkout when inside it (the report's model)."""
+    try:
+        return str(path.resolve().relative_to(DEFAULT_MODEL.parents[1]))
+    except ValueError:
+        return str(path)
 
 
 def _start_listener(spin: BackgroundSpinner) -> _Listener:
