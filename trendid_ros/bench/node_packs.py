@@ -22,8 +22,10 @@ the packs whose first grasp is grasp ``shots`` + 1 or later (``after_shots``: th
 Per variant: the lots that comply, and every lot's packs pooled as one batch (``pooled``,
 ``pooled_after_shots``; a figure, not a lot's verdict). Machine facts and wall times beside.
 
-``python -m trendid_ros.bench.node_packs --model FILE --out FILE`` (the committed run:
-docs/results/node_packs.json; docs/BENCHMARKS.md, "Packs through the live node").
+``trendid bench --packs --out FILE`` (``--model FILE``; ``--quick``: 1 environment x 10
+grasps), or ``python -m trendid_ros.bench.node_packs --out FILE`` with ``--variants``,
+``--environments``, ``--grasps`` (the committed run: docs/results/node_packs.json;
+docs/BENCHMARKS.md, "Packs through the live node").
 """
 
 from __future__ import annotations
