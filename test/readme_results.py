@@ -492,7 +492,7 @@ def _node_packs(report: dict[str, Any], kind: str) -> list[str]:
     if kind == 'node_packs':
         rows = [
             '| variant | lots comply | packs | mean g (lots) | below Qn - T1 (lots) '
-            '| below Qn - T2 | give-away % (lots) | grasps/pack | from grasp '
+            '| below Qn - T2 | give-away (lots, %) | grasps/pack | from grasp '
             f'{report["config"]["shots"] + 1}: below T1, below T2, mean g '
             '| within +-tolerance | wall s |',
             '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
@@ -506,7 +506,8 @@ def _node_packs(report: dict[str, Any], kind: str) -> list[str]:
                 f'{100 * p["below_t1_fraction"]:.1f} % '
                 f'({_span([100 * n["below_t1_fraction"] for n in lots], ".1f")})',
                 f'{p["rejects"]}',
-                f'{p["giveaway_pct"]:.2f} ({_span([n["giveaway_pct"] for n in lots], ".1f")})',
+                f'{p["giveaway_g"]:.3f} g, {p["giveaway_pct"]:.2f} % '
+                f'({_span([n["giveaway_pct"] for n in lots], ".1f")})',
                 f'{p["grasps_per_pack"]:.3f}',
                 f'{100 * a["below_t1_fraction"]:.1f} %, {a["rejects"]}, {a["mean_g"]:.3f}',
                 f'{100 * v["in_tolerance_rate"]:.1f} %',
@@ -516,8 +517,8 @@ def _node_packs(report: dict[str, Any], kind: str) -> list[str]:
         return rows
     rows = [
         '| variant | environment | packs | mean g | below Qn - T1 | below Qn - T2 | give-away % '
-        "| grasps/pack | verdict (the node's `lot_compliance`) |",
-        '| --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+        "| grasps/pack | decided at the deepest | verdict (the node's `lot_compliance`) |",
+        '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
     ]
     for name, v in report['variants'].items():
         for r in v['runs']:
@@ -530,6 +531,7 @@ def _node_packs(report: dict[str, Any], kind: str) -> list[str]:
                 f'{n["rejects"]}',
                 f'{n["giveaway_pct"]:.2f}',
                 f'{n["grasps_per_pack"]:.3f}',
+                f'{r["decided_at_deepest"]}',
                 n['verdict'],
             ]
             rows.append(f'| `{name}` | ' + ' | '.join(cells) + ' |')

@@ -44,6 +44,7 @@ def test_small_run_reports_the_nodes_pack_figures() -> None:
         assert node['giveaway_pct'] == pytest.approx(journal['giveaway_pct'], rel=1e-3)  # .4g
         assert node['verdict'] == journal['verdict'] == v['pooled']['verdict']
         assert journal['grasps'] + run['packs_open_grasps'] == GRASPS
+        assert 0 <= run['decided_at_deepest'] <= GRASPS
         assert v['pooled']['packs'] == node['packs']  # one lot: the pool is that lot
         assert v['lots'] == 1 and v['lots_comply'] == (node['verdict'] == 'complies')
         assert v['wall_s'] > 0

@@ -18,7 +18,9 @@ Per run: the node's figures (``node``); the same rule (`core.average_quantity.co
 over the journal's pack records (``journal``: must equal ``node``, ``cross_check``), and over
 the packs whose first grasp is grasp ``shots`` + 1 or later (``after_shots``: the issue's
 "grasps 6 on"); each pack's weight against the sum of the journal's grasp weights it holds
-(``cross_check.packs_equal_grasp_sums``: the raw weights); the grasps within +-tolerance.
+(``cross_check.packs_equal_grasp_sums``: the raw weights); the grasps within +-tolerance; the
+decisions at the cell's deepest insertion (``decided_at_deepest``: where no deeper grasp can
+add weight).
 Per variant: the lots that comply, and every lot's packs pooled as one batch (``pooled``,
 ``pooled_after_shots``; a figure, not a lot's verdict). Machine facts and wall times beside.
 
@@ -63,6 +65,8 @@ from trendid_ros.nodes.journal import JOURNAL_NAME, JournaledLot, read_lots
 from trendid_ros.nodes.spinner import BackgroundSpinner, background_spinner
 
 MODULE = 'trendid_ros.bench.node_packs'
+DEEPEST_MM = 0.05
+"""``decided_at_deepest``: decisions within this of the cell's deepest insertion, mm."""
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / 'models' / 'default.pt'
 """The shipped model (a source checkout's)."""
 
@@ -261,9 +265,14 @@ def _node_equals_journal(status: dict[str, str], packs: list[PackDone], tol: Tol
     return all(status.get(k) == v for k, v in again.items() if k.startswith('lot_'))
 
 
-def _read_journal(state: Path) -> JournaledLot[float]:
+def _weight_and_decision(body: dict[str, Any]) -> tuple[float, float]:
+    """A grasp record's weight and the depth the node decided, g and mm."""
+    return float(body['weight_g']), float(body.get('decided_depth_mm', math.nan))
+
+
+def _read_journal(state: Path) -> JournaledLot[tuple[float, float]]:
     with open(state / JOURNAL_NAME, 'rb') as f:
-        lots = list(read_lots(f, lambda body: float(body['weight_g'])))
+        lots = list(read_lots(f, _weight_and_decision))
     if len(lots) != 1:
         raise BenchError(f'{state}: {len(lots)} lots in the journal, expected 1')
     return lots[0]
@@ -329,7 +338,8 @@ def _run_one(
         if code != 0:
             raise BenchError(node.exit_reason() or f'the node exited with {code}')
     lot = _read_journal(state)
-    weights = [g.value for g in lot.grasps]
+    weights = [g.value[0] for g in lot.grasps]
+    decided = [g.value[1] for g in lot.grasps]
     tol = tolerable_negative_error(cfg.target_g)
     packs = lot.packs
     node_fig = _node_figures(status)
@@ -350,6 +360,7 @@ def _run_one(
         'grasps': len(weights),
         'in_tolerance_rate': in_tol / len(weights) if weights else None,
         'packs_open_grasps': len(weights) - first,
+        'decided_at_deepest': sum(d >= sim.depth_max_mm - DEEPEST_MM for d in decided),
         'node': node_fig,
         'journal': journal_fig,
         'after_shots': _figures(_judge(late, cfg.target_g, tol.t1_g)),
@@ -436,6 +447,7 @@ def run_node_packs(cfg: NodePacksConfig, log: Callable[[str], None] = print) -> 
                 'pooled_after_shots': _pooled(runs, cfg, True),
                 'in_tolerance_rate': sum(r['in_tolerance_rate'] * r['grasps'] for r in runs)
                 / max(sum(r['grasps'] for r in runs), 1),
+                'decided_at_deepest': sum(r['decided_at_deepest'] for r in runs),
                 'cross_check_ok': all(all(r['cross_check'].values()) for r in runs),
                 'model_fingerprints': sorted({r['node']['model_fingerprint'] for r in runs}),
                 'wall_s': time.monotonic() - t0,
