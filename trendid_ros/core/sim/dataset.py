@@ -13,6 +13,7 @@ of its own.
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,8 +24,8 @@ from trendid_ros.core.sim.config import LATENT_NAMES, SimConfig
 
 
 @dataclass(frozen=True)
-class SessionPlan:
-    """What defines one simulated session's environment."""
+class PlannedSession:
+    """What defines one planned session's environment (`SessionPlan`, the world's plan)."""
 
     index: int
     """Position in the dataset."""
@@ -35,16 +36,36 @@ class SessionPlan:
     date: str
     """ISO date."""
     condition: int
-    """Index of the material's prototype condition."""
+    """Index of the material's condition (the simulator's prototype condition)."""
     seed: int
     """The cell's seed (32 bits)."""
-    dataset_seed: int
-    """The master seed of the dataset (`SimConfig.seed`)."""
 
     @property
     def name(self) -> str:
         """Session name ``<factory>_<material>_<date>``."""
         return f'{self.factory}_{self.material}_{self.date}'
+
+    def _facts(self, dataset_seed: int, latent_names: Sequence[str]) -> dict[str, str]:
+        """The facts every planned session records (strings, for bag metadata)."""
+        return {
+            'factory': self.factory,
+            'material': self.material,
+            'date': self.date,
+            'seed': str(self.seed),
+            'dataset_seed': str(dataset_seed),
+            'session_index': str(self.index),
+            'condition': str(self.condition),
+            'latent_names': ','.join(latent_names),
+            'simulated': 'true',
+        }
+
+
+@dataclass(frozen=True)
+class SessionPlan(PlannedSession):
+    """What defines one simulated session's environment."""
+
+    dataset_seed: int
+    """The master seed of the dataset (`SimConfig.seed`)."""
 
     def cell(self, cfg: SimConfig) -> SimCell:
         """A fresh cell for this session's environment."""
@@ -52,17 +73,7 @@ class SessionPlan:
 
     def facts(self) -> dict[str, str]:
         """Session facts (strings, for bag metadata)."""
-        return {
-            'factory': self.factory,
-            'material': self.material,
-            'date': self.date,
-            'seed': str(self.seed),
-            'dataset_seed': str(self.dataset_seed),
-            'session_index': str(self.index),
-            'condition': str(self.condition),
-            'latent_names': ','.join(LATENT_NAMES),
-            'simulated': 'true',
-        }
+        return self._facts(self.dataset_seed, LATENT_NAMES)
 
 
 def _balanced(n: int, k: int, rng: np.random.Generator) -> list[int]:
@@ -73,33 +84,48 @@ def _balanced(n: int, k: int, rng: np.random.Generator) -> list[int]:
     return out[:n]
 
 
+def deal_sessions(
+    seed: int,
+    materials: Sequence[str],
+    per_material: int,
+    factories: Sequence[str],
+    conditions: Callable[[str], int],
+    start_date: str,
+    max_days_between: int,
+) -> list[tuple[int, str, str, str, int, int]]:
+    """(index, factory, material, date, condition, cell seed) of every session (module doc).
+
+    ``conditions(material)``: how many conditions the material has. The world's data set
+    (`core.world.dataset`) deals its sessions with this same rule.
+    """
+    children = np.random.SeedSequence(seed).spawn(len(materials) * per_material + 1)
+    rng = np.random.default_rng(children[-1])
+    start = dt.date.fromisoformat(start_date)
+    out: list[tuple[int, str, str, str, int, int]] = []
+    for material in materials:
+        dealt = _balanced(per_material, len(factories), rng)
+        kinds = _balanced(per_material, conditions(material), rng)
+        days = np.cumsum(rng.integers(1, max_days_between + 1, size=per_material)) - 1
+        for j in range(per_material):
+            i = len(out)
+            date = (start + dt.timedelta(days=int(days[j]))).isoformat()
+            seed_i = int(children[i].generate_state(1)[0])
+            out.append((i, factories[dealt[j]], material, date, kinds[j], seed_i))
+    return out
+
+
 def session_plans(cfg: SimConfig) -> list[SessionPlan]:
     """The plan of every session of the dataset (module docstring)."""
-    n = len(cfg.materials) * cfg.sessions_per_material
-    root = np.random.SeedSequence(cfg.seed)
-    children = root.spawn(n + 1)
-    rng = np.random.default_rng(children[n])
-    start = dt.date.fromisoformat(cfg.start_date)
-    plans: list[SessionPlan] = []
-    for material in cfg.materials:
-        k = cfg.sessions_per_material
-        factories = _balanced(k, cfg.n_factories, rng)
-        conditions = _balanced(k, len(cfg.material(material).conditions), rng)
-        days = np.cumsum(rng.integers(1, cfg.max_days_between + 1, size=k)) - 1
-        for j in range(k):
-            i = len(plans)
-            plans.append(
-                SessionPlan(
-                    index=i,
-                    factory=cfg.factories[factories[j]],
-                    material=material,
-                    date=(start + dt.timedelta(days=int(days[j]))).isoformat(),
-                    condition=conditions[j],
-                    seed=int(children[i].generate_state(1)[0]),
-                    dataset_seed=cfg.seed,
-                )
-            )
-    return plans
+    dealt = deal_sessions(
+        cfg.seed,
+        cfg.materials,
+        cfg.sessions_per_material,
+        cfg.factories,
+        lambda m: len(cfg.material(m).conditions),
+        cfg.start_date,
+        cfg.max_days_between,
+    )
+    return [SessionPlan(*row, dataset_seed=cfg.seed) for row in dealt]
 
 
 def session_cell(cfg: SimConfig, index: int) -> SimCell:

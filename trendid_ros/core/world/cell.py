@@ -16,7 +16,6 @@ the moisture's trajectory do not depend on the depths chosen. Same saved state +
 
 from __future__ import annotations
 
-import datetime as dt
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ import numpy as np
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import FloatArray, ImageArray
 from trendid_ros.core.sim.camera import depth_image
+from trendid_ros.core.sim.cell import date_epoch_s  # the same shift start as SimCell
 from trendid_ros.core.world.config import (
     ConditionConfig,
     DriftConfig,
@@ -41,8 +41,6 @@ from trendid_ros.core.world.model import (
     model_xml,
 )
 
-START_HOUR_UTC = 8
-"""Shift start (as `SimCell`): the first grasp falls within the hour after it."""
 FLOOR_CLEARANCE_MM = 0.3
 """The lips never go lower than this above the floor, mm."""
 OVERCLOSE_MM = 2.0
@@ -51,12 +49,6 @@ OVERCLOSE_MM = 2.0
 
 class WorldCellError(RuntimeError):
     """The cell was driven out of its cycle (grasp without a fresh observation)."""
-
-
-def date_epoch_s(date: str) -> float:
-    """UNIX time of START_HOUR_UTC on an ISO date."""
-    d = dt.date.fromisoformat(date)
-    return dt.datetime(d.year, d.month, d.day, START_HOUR_UTC, tzinfo=dt.timezone.utc).timestamp()
 
 
 class MoistureDrift:

@@ -11,7 +11,6 @@ in ``jobs`` processes and caches each one on disk under ``cache_dir/<world diges
 
 from __future__ import annotations
 
-import datetime as dt
 import multiprocessing
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -21,31 +20,14 @@ import numpy as np
 
 from trendid_ros.core.calibration import CellCalibration
 from trendid_ros.core.session import Session
+from trendid_ros.core.sim.dataset import PlannedSession, deal_sessions
 from trendid_ros.core.world.cell import WorldCell
 from trendid_ros.core.world.config import WORLD_LATENT_NAMES, WorldConfig
 
 
 @dataclass(frozen=True)
-class WorldSessionPlan:
+class WorldSessionPlan(PlannedSession):
     """What defines one world session's environment."""
-
-    index: int
-    """Position in the data set."""
-    factory: str
-    """Factory name."""
-    material: str
-    """Material name."""
-    date: str
-    """ISO date."""
-    condition: int
-    """Index of the material's condition."""
-    seed: int
-    """The cell's seed (32 bits)."""
-
-    @property
-    def name(self) -> str:
-        """Session name ``<factory>_<material>_<date>``."""
-        return f'{self.factory}_{self.material}_{self.date}'
 
     def cell(self, world: WorldConfig) -> WorldCell:
         """A fresh cell (poured) for this session's environment."""
@@ -54,15 +36,7 @@ class WorldSessionPlan:
     def facts(self, world: WorldConfig) -> dict[str, str]:
         """Session facts (bag metadata)."""
         return {
-            'factory': self.factory,
-            'material': self.material,
-            'date': self.date,
-            'seed': str(self.seed),
-            'dataset_seed': str(world.session.seed),
-            'session_index': str(self.index),
-            'condition': str(self.condition),
-            'latent_names': ','.join(WORLD_LATENT_NAMES),
-            'simulated': 'true',
+            **self._facts(world.session.seed, WORLD_LATENT_NAMES),
             'simulator': 'mujoco_world',
             'world': world.name,
             'world_digest': world.digest[:16],
@@ -70,40 +44,19 @@ class WorldSessionPlan:
         }
 
 
-def _balanced(n: int, k: int, rng: np.random.Generator) -> list[int]:
-    out: list[int] = []
-    while len(out) < n:
-        out.extend(int(i) for i in rng.permutation(k))
-    return out[:n]
-
-
 def world_session_plans(world: WorldConfig) -> list[WorldSessionPlan]:
     """Every session of the world's data set (module docstring)."""
     s = world.session
-    materials = list(world.materials)
-    n = len(materials) * s.sessions_per_material
-    children = np.random.SeedSequence(s.seed).spawn(n + 1)
-    rng = np.random.default_rng(children[n])
-    start = dt.date.fromisoformat(s.start_date)
-    plans: list[WorldSessionPlan] = []
-    for material in materials:
-        k = s.sessions_per_material
-        factories = _balanced(k, len(world.factories), rng)
-        conditions = _balanced(k, len(world.materials[material].conditions), rng)
-        days = np.cumsum(rng.integers(1, s.max_days_between + 1, size=k)) - 1
-        for j in range(k):
-            i = len(plans)
-            plans.append(
-                WorldSessionPlan(
-                    index=i,
-                    factory=world.factories[factories[j]],
-                    material=material,
-                    date=(start + dt.timedelta(days=int(days[j]))).isoformat(),
-                    condition=conditions[j],
-                    seed=int(children[i].generate_state(1)[0]),
-                )
-            )
-    return plans
+    dealt = deal_sessions(
+        s.seed,
+        list(world.materials),
+        s.sessions_per_material,
+        world.factories,
+        lambda m: len(world.materials[m].conditions),
+        s.start_date,
+        s.max_days_between,
+    )
+    return [WorldSessionPlan(*row) for row in dealt]
 
 
 def run_world_session(world: WorldConfig, plan: WorldSessionPlan) -> Session:
