@@ -92,11 +92,6 @@ class Tolerance:
         """Qn - T1, grams."""
         return self.nominal_g - self.t1_g
 
-    @property
-    def lower_t2_g(self) -> float:
-        """Qn - T2, grams."""
-        return self.nominal_g - self.t2_g
-
 
 def _round_up_tenth(grams: float) -> float:
     """Up to the nearest 0.1 g (a tiny slack so 4.5 stays 4.5 under float error)."""

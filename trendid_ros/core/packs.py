@@ -82,11 +82,6 @@ class GraspAim:
     quantity: QuantityAim
     """The average-quantity policy's constraints for it."""
 
-    @property
-    def topup(self) -> bool:
-        """It is a top-up."""
-        return self.grasp > 1
-
 
 @dataclass(frozen=True)
 class PackDone:
