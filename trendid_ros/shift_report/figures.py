@@ -144,8 +144,28 @@ def _decorate(a: Axes, data: ShiftData, ax: _Axis) -> None:
     a.set_axisbelow(True)
 
 
-def _legend(a: Axes) -> None:
+def _finish(a: Axes, data: ShiftData, ax: _Axis, xlabel: bool = True) -> None:
+    """The time axis's label (``xlabel``), `_decorate`, the legend right of the axes."""
+    if xlabel:
+        a.set_xlabel(ax.label)
+    _decorate(a, data, ax)
     a.legend(loc='upper left', bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
+
+
+def _dots(a: Axes, x: Any, w: npt.NDArray[np.float64], groups: Any) -> None:
+    """One scatter of w per (mask, colour key, label) group that has a point (raster if dense)."""
+    dense = len(w) > DENSE_GRASPS
+    for mask, key, label in groups:
+        if np.any(mask):
+            a.scatter(
+                x[mask],
+                w[mask],
+                s=4 if dense else 9,
+                color=COLOURS[key],
+                label=label,
+                zorder=3,
+                rasterized=dense,
+            )
 
 
 def _weight(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
@@ -173,25 +193,14 @@ def _weight(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
             label='target',
             zorder=4,
         )
-        for mask, key, label in (
+        groups = (
             (stats.success, 'in', 'in tolerance'),
             (below, 'below', 'below T - tol'),
             (above, 'above', 'above T + tol'),
-        ):
-            if np.any(mask):
-                a.scatter(
-                    ax.x[mask],
-                    w[mask],
-                    s=4 if len(data) > DENSE_GRASPS else 9,
-                    color=COLOURS[key],
-                    label=label,
-                    zorder=3,
-                    rasterized=len(data) > DENSE_GRASPS,
-                )
+        )
+        _dots(a, ax.x, w, groups)
         a.set_ylabel('delivered weight, g')
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
+        _finish(a, data, ax)
 
     return Plot(
         'weight',
@@ -209,7 +218,6 @@ def _packs(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
     x = ax.at(t)
     w, qn, t1 = p.weight_g, p.nominal_g, p.t1_g
     reject, below = w < qn - 2 * t1, (w < qn - t1) & (w >= qn - 2 * t1)
-    dense = len(w) > DENSE_GRASPS
 
     def draw(fig: Figure) -> None:
         a = fig.add_subplot()
@@ -228,25 +236,14 @@ def _packs(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
                 label=label,
                 zorder=4,
             )
-        for mask, key, label in (
+        groups = (
             (~(reject | below), 'in', 'at or above Qn - T1'),
             (below, 'below', 'below Qn - T1'),
             (reject, 'above', 'below Qn - T2 (reject)'),
-        ):
-            if np.any(mask):
-                a.scatter(
-                    x[mask],
-                    w[mask],
-                    s=4 if dense else 9,
-                    color=COLOURS[key],
-                    label=label,
-                    zorder=3,
-                    rasterized=dense,
-                )
+        )
+        _dots(a, x, w, groups)
         a.set_ylabel('pack weight, g')
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
+        _finish(a, data, ax)
 
     what = (
         'one pack the node journaled (one grasp or more), at the time of its last grasp'
@@ -336,9 +333,7 @@ def _rolling_draw(
             )
         a.set_ylim(bottom=ylim[0], top=ylim[1])  # top None: as autoscaled
         a.set_ylabel(ylabel)
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
+        _finish(a, data, ax)
 
     return draw
 
@@ -374,10 +369,8 @@ def _giveaway(data: ShiftData, stats: ShiftStats, ax: _Axis) -> Plot:
             ax.x, np.cumsum(stats.under_fill_g), color=COLOURS['below'], lw=1.4, label='under-fill'
         )
         bottom.set_ylabel('cumulative, g')
-        bottom.set_xlabel(ax.label)
-        for a in (top, bottom):
-            _decorate(a, data, ax)
-            _legend(a)
+        _finish(top, data, ax, xlabel=False)
+        _finish(bottom, data, ax)
 
     return Plot(
         'giveaway',
@@ -414,9 +407,7 @@ def _trend(data: ShiftData, ax: _Axis) -> Plot:
             else:
                 a.plot(x, trend.z[:, j], color=colour, lw=1.3, label=f'z{j + 1}')
         a.set_ylabel('Trend z')
-        a.set_xlabel(ax.label)
-        _decorate(a, data, ax)
-        _legend(a)
+        _finish(a, data, ax)
 
     return Plot(
         'trend',

@@ -127,6 +127,11 @@ def _pct(v: float) -> str:
     return _f(100 * v, '.1f', ' %')
 
 
+def _n(*values: object) -> str:
+    """Right-aligned number cells."""
+    return ''.join(f'<td class="n">{v}</td>' for v in values)
+
+
 def _grams(lo: float, hi: float) -> str:
     return f'{lo:.2f} g' if lo == hi else f'{lo:.2f} .. {hi:.2f} g'
 
@@ -203,19 +208,11 @@ def _lot_table(data: ShiftData, stats: ShiftStats) -> str:
         how = lot.started + ''.join(
             f', {k} {v}' for k, v in (('material', lot.material), ('batch', lot.batch)) if v
         )
-        cells = [
-            f'<td class="n">{lot.number}</td>',
-            f'<td>{html.escape(how)}</td>',
-            f'<td>{clock(float(data.t_s[lot.first]))}</td>',
-            f'<td>{clock(float(data.t_s[lot.end - 1]))}</td>',
-            f'<td class="n">{s.grasps}</td>',
-            f'<td class="n">{_pct(s.success_rate)}</td>',
-            f'<td class="n">{_f(s.mean_g, ".2f")}</td>',
-            f'<td class="n">{_pct(s.cv)}</td>',
-            f'<td class="n">{_f(s.give_away_g, ".1f")}</td>',
-            f'<td class="n">{_f(s.under_fill_g, ".1f")}</td>',
-        ]
-        rows.append(f'<tr data-lot="{lot.number}">{"".join(cells)}</tr>')
+        first, last = clock(float(data.t_s[lot.first])), clock(float(data.t_s[lot.end - 1]))
+        cells = _n(lot.number) + f'<td>{html.escape(how)}</td><td>{first}</td><td>{last}</td>'
+        cells += _n(s.grasps, _pct(s.success_rate), _f(s.mean_g, '.2f'), _pct(s.cv))
+        cells += _n(_f(s.give_away_g, '.1f'), _f(s.under_fill_g, '.1f'))
+        rows.append(f'<tr data-lot="{lot.number}">{cells}</tr>')
     return f'<table id="lots">{head}{"".join(rows)}</table>'
 
 
@@ -232,21 +229,15 @@ def _compliance_table(stats: ShiftStats) -> str:
     out = []
     for name, c in rows:
         if c is None:
-            cells = [f'<td>{name}</td>'] + ['<td class="n">-</td>'] * 9
+            cells = [f'<td>{name}</td>', _n(*['-'] * 9)]
             why = 'several Qn: see each lot' if name == 'shift' and p is not None else 'no packs'
             cells.append(f'<td>{why}</td>')
         else:
             cells = [
                 f'<td>{name}</td>',
-                f'<td class="n">{c.packs}</td>',
-                f'<td class="n">{_f(c.grasps_per_pack, ".2f")}</td>',
-                f'<td class="n">{_f(c.mean_g, ".3f")}</td>',
-                f'<td class="n">{c.nominal_g:g}</td>',
-                f'<td class="n">{c.t1_g:g}</td>',
-                f'<td class="n">{c.below_t1} ({_pct(c.below_t1_fraction)})</td>',
-                f'<td class="n">{c.rejects}</td>',
-                f'<td class="n">{_f(c.giveaway_g, ".3f")}</td>',
-                f'<td class="n">{_f(c.giveaway_pct, ".2f", " %")}</td>',
+                _n(c.packs, _f(c.grasps_per_pack, '.2f'), _f(c.mean_g, '.3f'), f'{c.nominal_g:g}'),
+                _n(f'{c.t1_g:g}', f'{c.below_t1} ({_pct(c.below_t1_fraction)})', c.rejects),
+                _n(_f(c.giveaway_g, '.3f'), _f(c.giveaway_pct, '.2f', ' %')),
                 f'<td data-verdict="{"complies" if c.complies else "fails"}">'
                 f'{html.escape(c.verdict)}</td>',
             ]
