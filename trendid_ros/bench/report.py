@@ -51,39 +51,26 @@ def _key(section: str, key: str) -> Callable[[Report], float]:
     return lambda r: float(r[section][key])
 
 
-def _const(x: float) -> Callable[[Report], float]:
-    return lambda r: x
+def _t(name: str, key: str, op: str, goal: float, unit: str) -> Target:
+    """A target of ``section.key`` (or of the ratio ``section.num/den``) against a constant."""
+    section, keys = key.split('.')
+    num, _, den = keys.partition('/')
+
+    def value(r: Report) -> float:
+        return float(r[section][num]) / (float(r[section][den]) if den else 1.0)
+
+    return Target(name, value, op, lambda r: goal, unit)
 
 
 TARGETS = (
-    Target('decision p99', _key('decision', 'p99_ms'), '<=', _const(3.0), 'ms'),
-    Target(
-        'decision p99 / batched p99', _key('decision', 'batched_ratio_p99'), '<=', _const(1.3), 'x'
-    ),
-    Target(
-        'decision 640x480 p99 / 64x64 p99',
-        _key('decision', 'large_ratio_p99'),
-        '<=',
-        _const(1.5),
-        'x',
-    ),
-    Target(
-        'decision naive p99 / p99',
-        lambda r: r['decision']['naive_p99_ms'] / r['decision']['p99_ms'],
-        '>=',
-        _const(20.0),
-        'x',
-    ),
-    Target('update p99', _key('update', 'p99_ms'), '<=', _const(10.0), 'ms'),
-    Target(
-        'update fine-tune p99 / p99',
-        lambda r: r['update']['finetune_p99_ms'] / r['update']['p99_ms'],
-        '>=',
-        _const(50.0),
-        'x',
-    ),
-    Target('train seconds', _key('train', 'seconds'), '<=', _const(60.0), 's'),
-    Target('replay real-time factor', _key('replay', 'realtime_factor'), '>=', _const(100.0), 'x'),
+    _t('decision p99', 'decision.p99_ms', '<=', 3.0, 'ms'),
+    _t('decision p99 / batched p99', 'decision.batched_ratio_p99', '<=', 1.3, 'x'),
+    _t('decision 640x480 p99 / 64x64 p99', 'decision.large_ratio_p99', '<=', 1.5, 'x'),
+    _t('decision naive p99 / p99', 'decision.naive_p99_ms/p99_ms', '>=', 20.0, 'x'),
+    _t('update p99', 'update.p99_ms', '<=', 10.0, 'ms'),
+    _t('update fine-tune p99 / p99', 'update.finetune_p99_ms/p99_ms', '>=', 50.0, 'x'),
+    _t('train seconds', 'train.seconds', '<=', 60.0, 's'),
+    _t('replay real-time factor', 'replay.realtime_factor', '>=', 100.0, 'x'),
     Target(
         'replay labelled grasps seen',
         _key('replay', 'labelled_grasps_seen'),
@@ -91,24 +78,12 @@ TARGETS = (
         _key('replay', 'labelled_grasps_sent'),
         '',
     ),
-    Target('node RSS', _key('node', 'rss_mb'), '<=', _const(500.0), 'MB'),
-    Target('fleet RSS N cells / 1 cell', _key('fleet', 'rss_ratio'), '<=', _const(1.5), 'x'),
-    Target('fleet cell p99 among N / alone', _key('fleet', 'p99_ratio'), '<=', _const(2.0), 'x'),
-    Target('trendid --help (slowest command)', _key('cli', 'help_s'), '<=', _const(0.5), 's'),
-    Target(
-        'world grasp CPU (MuJoCo, re-settle incl.)',
-        _key('world', 'grasp_cpu_s'),
-        '<=',
-        _const(1.5),
-        's',
-    ),
-    Target(
-        'world 20 x 45 data set on 2 cores (est.)',
-        _key('world', 'dataset_min_2_cores'),
-        '<=',
-        _const(20.0),
-        'min',
-    ),
+    _t('node RSS', 'node.rss_mb', '<=', 500.0, 'MB'),
+    _t('fleet RSS N cells / 1 cell', 'fleet.rss_ratio', '<=', 1.5, 'x'),
+    _t('fleet cell p99 among N / alone', 'fleet.p99_ratio', '<=', 2.0, 'x'),
+    _t('trendid --help (slowest command)', 'cli.help_s', '<=', 0.5, 's'),
+    _t('world grasp CPU (MuJoCo, re-settle incl.)', 'world.grasp_cpu_s', '<=', 1.5, 's'),
+    _t('world 20 x 45 data set on 2 cores (est.)', 'world.dataset_min_2_cores', '<=', 20.0, 'min'),
 )
 """The targets, in table order."""
 
@@ -119,16 +94,7 @@ def checks(report: Report) -> list[dict[str, Any]]:
     for t in TARGETS:
         value, goal = t.value(report), t.goal(report)
         passed = math.isfinite(value) and _OPS[t.op](value, goal)
-        out.append(
-            {
-                'name': t.name,
-                'value': value,
-                'op': t.op,
-                'goal': goal,
-                'unit': t.unit,
-                'passed': passed,
-            }
-        )
+        out.append(dict(name=t.name, value=value, op=t.op, goal=goal, unit=t.unit, passed=passed))
     return out
 
 
