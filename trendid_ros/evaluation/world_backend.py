@@ -28,7 +28,7 @@ from trendid_ros.core.world import (
     generate_world_dataset,
     world_session_plans,
 )
-from trendid_ros.core.world.check import CheckConfig, perturb
+from trendid_ros.core.world.check import CheckConfig, rerun
 from trendid_ros.evaluation.harness import World
 from trendid_ros.evaluation.lot_envs import Environment
 from trendid_ros.evaluation.report import JsonValue
@@ -156,16 +156,7 @@ def noise_floor(
             depth = float(s.depths_mm[j])
             if j in sample:
                 surface = cell.surface_ref_mm(cell.height_mm(c.image_px, c.image_px, c.mm_per_px))
-                state = cell.snapshot()
-                held = []
-                for _ in range(cfg.repeats):
-                    cell.restore(state)
-                    perturb(cell, cfg, rng)
-                    off = rng.normal(0.0, cfg.placement_jitter_mm, size=2)
-                    held.append(
-                        cell.run_grasp(surface, depth, (float(off[0]), float(off[1]))).held_g
-                    )
-                cell.restore(state)
+                held = [out.held_g for out in rerun(cell, cfg, rng, surface, depth)]
                 mean_g.append(float(np.mean(held)))
                 spread_g.append(float(np.std(held, ddof=1)) if len(held) > 1 else 0.0)
                 error_g.append(abs(float(s.weights_g[j]) - mean_g[-1]))

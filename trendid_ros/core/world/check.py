@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from trendid_ros.core.session import FloatArray
-from trendid_ros.core.world.cell import WorldCell
+from trendid_ros.core.world.cell import GraspOutcome, WorldCell
 from trendid_ros.core.world.config import WorldConfig
 
 DEPTH_FRACTIONS = (1 / 12, 4 / 12, 7 / 12, 10 / 12)
@@ -105,6 +105,24 @@ def perturb(cell: WorldCell, cfg: CheckConfig, rng: np.random.Generator) -> None
         q[a : a + 2] += rng.normal(0.0, cfg.pour_jitter_mm * 1e-3, size=2)
     mujoco.mj_forward(cell.model, cell.data)
     cell._run(cfg.settle_steps)
+
+
+def rerun(
+    cell: WorldCell, cfg: CheckConfig, rng: np.random.Generator, surface_mm: float, depth_mm: float
+) -> list[GraspOutcome]:
+    """``cfg.repeats`` re-runs of one grasp from the cell's state now, the state restored after.
+
+    Each re-run is `perturb`ed and the gripper placed N(0, placement_jitter_mm) off centre.
+    """
+    state = cell.snapshot()
+    out = []
+    for _ in range(cfg.repeats):
+        cell.restore(state)
+        perturb(cell, cfg, rng)
+        off = rng.normal(0.0, cfg.placement_jitter_mm, size=2)
+        out.append(cell.run_grasp(surface_mm, depth_mm, (float(off[0]), float(off[1]))))
+    cell.restore(state)
+    return out
 
 
 def angle_of_repose(world: WorldConfig, material: str, seed: int) -> dict[str, Any]:
@@ -180,16 +198,9 @@ def check_cell(
         true_h = cell.height_mm(c.image_px, c.image_px, c.mm_per_px)
         surface = cell.surface_ref_mm(true_h)
         volume = _visible_volume_mm3(cell, true_h, surface, depth)
-        state = cell.snapshot()
-        held = []
-        for _ in range(cfg.repeats):
-            cell.restore(state)
-            perturb(cell, cfg, rng)
-            off = rng.normal(0.0, cfg.placement_jitter_mm, size=2)
-            out = cell.run_grasp(surface, depth, (float(off[0]), float(off[1])))
-            held.append(out.held_g)
-            outcomes.append(out)
-        cell.restore(state)
+        reruns = rerun(cell, cfg, rng, surface, depth)
+        held = [out.held_g for out in reruns]
+        outcomes += reruns
         t, cpu = time.perf_counter(), time.process_time()
         cell.grasp(depth)
         grasp_wall.append(time.perf_counter() - t)
