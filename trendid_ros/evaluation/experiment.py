@@ -33,7 +33,8 @@ an unseen session) minus under G, averaged over unseen sessions and splits.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Protocol, TextIO, cast
 
@@ -67,6 +68,7 @@ from trendid_ros.evaluation.baselines import (
     best_fixed_depth,
 )
 from trendid_ros.evaluation.closed_loop import (
+    Cell,
     Chooser,
     ClosedLoopRun,
     FixedDepthPolicy,
@@ -95,7 +97,7 @@ from trendid_ros.evaluation.prequential import (
     run_hindsight,
     run_prequential,
 )
-from trendid_ros.evaluation.report import Table, format_pm
+from trendid_ros.evaluation.report import Table, format_pm, seconds_line
 from trendid_ros.evaluation.tuning import Picked, pick
 from trendid_ros.evaluation.volume_density import (
     METHOD_SHAPES,
@@ -263,44 +265,44 @@ class SplitRunner:
         self.result.seconds[phase] = self.result.seconds.get(phase, 0.0) + dt
         print(f'  split {self.split.index}: {phase}{what} {dt:.1f} s', file=self.out, flush=True)
 
+    @contextmanager
+    def _phase(self, phase: str, what: str = '') -> Iterator[None]:
+        """Add the block's wall time to a phase and print a progress line (`_timed`)."""
+        t0 = time.perf_counter()
+        yield
+        self._timed(phase, t0, what)
+
     def run(self) -> SplitResult:
         """Train, run every method and the closed loop, measure forgetting."""
         cfg, fold, tc = self.cfg, self.fold, replace(self.cfg.train, seed=self.split.seed)
-        t0 = time.perf_counter()
-        model = fold.model(tc)
-        self._timed('train_trend', t0)
+        with self._phase('train_trend'):
+            model = fold.model(tc)
         self.result.selection = model.selection
         fixed = tc.trained_as(model)  # the main model's inputs, picked once: no selection again
-        t0 = time.perf_counter()
-        base = fold.base(tc, model)
-        self._timed('train_no_trend', t0)
+        with self._phase('train_no_trend'):
+            base = fold.base(tc, model)
         before = _train_predictions(model, self.train)
-        t0 = time.perf_counter()
-        self.result.picked = self._tune(fixed)
-        self.result.density_priors = {
-            name: fit_density_prior(self.train, shape) for name, shape in METHOD_SHAPES.items()
-        }
-        self._timed('tune_competitors', t0)
-        t0 = time.perf_counter()
-        trend_f, base_f = self._features(model), self._features(base)
-        self._prequential(trend_f, base_f)
-        self._timed('prequential', t0)
+        with self._phase('tune_competitors'):
+            self.result.picked = self._tune(fixed)
+            self.result.density_priors = {
+                name: fit_density_prior(self.train, shape) for name, shape in METHOD_SHAPES.items()
+            }
+        with self._phase('prequential'):
+            trend_f, base_f = self._features(model), self._features(base)
+            self._prequential(trend_f, base_f)
         if self.split.index < cfg.ablation_splits:
             for name in cfg.ablations:
-                t0 = time.perf_counter()
-                abl = fold.model(ABLATIONS[name](fixed))
-                self._timed('train_ablations', t0, f' ({name})')
-                t0 = time.perf_counter()
-                parts, adapters = self._online(self._features(abl))
-                self.result.ablation[name] = Predictions.concat(parts).scores()
-                self._refused(f'ablation.{name}', adapters)
-                self._timed('prequential_ablations', t0)
+                with self._phase('train_ablations', f' ({name})'):
+                    abl = fold.model(ABLATIONS[name](fixed))
+                with self._phase('prequential_ablations'):
+                    parts, adapters = self._online(self._features(abl))
+                    self.result.ablation[name] = Predictions.concat(parts).scores()
+                    self._refused(f'ablation.{name}', adapters)
             for name in cfg.inputs_ablation:
                 self._inputs_row(name, tc, model, trend_f)
         if runs_closed_loop(cfg, self.split.index):
-            t0 = time.perf_counter()
-            self._closed_loop(trend_f, base_f)
-            self._timed('closed_loop', t0)
+            with self._phase('closed_loop'):
+                self._closed_loop(trend_f, base_f)
         after = _train_predictions(model, self.train)
         change = np.maximum(np.abs(after.mu - before.mu), np.abs(after.sigma - before.sigma))
         self.result.trend_max_abs_change_g = float(np.max(change))
@@ -322,18 +324,19 @@ class SplitRunner:
             self.result.inputs_train_s[inputs] = time.perf_counter() - t0
             self._timed('train_inputs', t0, f' ({inputs})')
             features = self._features(model)
-        t0 = time.perf_counter()
-        online, adapters = self._online(features)
-        hindsight = [
-            run_hindsight(lambda _u: HindsightAdapter(features, EstimatorConfig()), s, cfg.shots)
-            for s in self.unseen
-        ]
-        self.result.inputs[inputs] = {
-            'online': Predictions.concat(online).scores(),
-            'hindsight': Predictions.concat(hindsight).scores(),
-        }
-        self.result.rejected[f'inputs.{inputs}'] = sum(a.rejected for a in adapters)
-        self._timed('prequential_inputs', t0)
+        with self._phase('prequential_inputs'):
+            online, adapters = self._online(features)
+            hindsight = [
+                run_hindsight(
+                    lambda _u: HindsightAdapter(features, EstimatorConfig()), s, cfg.shots
+                )
+                for s in self.unseen
+            ]
+            self.result.inputs[inputs] = {
+                'online': Predictions.concat(online).scores(),
+                'hindsight': Predictions.concat(hindsight).scores(),
+            }
+            self.result.rejected[f'inputs.{inputs}'] = sum(a.rejected for a in adapters)
 
     def _online(self, features: FeatureCache) -> tuple[list[Predictions], list[TrendAdapter]]:
         """``trend`` of a model on each unseen session at M = shots; its adapters."""
@@ -492,13 +495,11 @@ class SplitRunner:
                 if not self._runs(name):
                     continue
                 cell = self.fold.cell(env, cfg.sim)
-                policy: Policy
-                if name in factories:
-                    policy = PredictivePolicy(factories[name](unlabelled), self.choose)
-                elif name == 'fixed_depth':
-                    policy = FixedDepthPolicy(fixed)
-                else:
-                    policy = PredictivePolicy(CellOracle(cast(OracleCell, cell)), self.choose)
+                policy: Policy = (
+                    FixedDepthPolicy(fixed)
+                    if name == 'fixed_depth'
+                    else PredictivePolicy(_adapter(name, factories, unlabelled, cell), self.choose)
+                )
                 runs[name].append(
                     run_closed_loop(
                         cell,
@@ -546,11 +547,7 @@ class SplitRunner:
                 if not self._runs(name):
                     continue
                 cell = self.fold.cell(env, cfg.sim)
-                adapter: Adapter
-                if name == 'physics_oracle':
-                    adapter = CellOracle(cast(OracleCell, cell))
-                else:
-                    adapter = factories[name](unlabelled)
+                adapter = _adapter(name, factories, unlabelled, cell)
                 run = run_packs(cell, adapter, candidates, rule, cfg.lot_packs, cfg.shots)
                 got.setdefault(name, []).append(run)
 
@@ -640,6 +637,15 @@ def _closed_loop_inputs(index: int, calibration: CellCalibration | None) -> Unla
     )
 
 
+def _adapter(
+    name: str, factories: dict[str, MethodFactory], unlabelled: Unlabelled, cell: Cell
+) -> Adapter:
+    """Method ``name``'s adapter in a closed-loop cell: the cell's own oracle for the oracle."""
+    if name == 'physics_oracle':
+        return CellOracle(cast(OracleCell, cell))
+    return factories[name](unlabelled)
+
+
 def _given(adapter: Adapter) -> MethodFactory:
     """A factory that hands out this one adapter."""
     return lambda _inputs: adapter
@@ -674,6 +680,18 @@ def diverged_cell(results: Sequence[SplitResult], row: str) -> str:
     return f'{refused}/{offered}' if refused else ''
 
 
+def _pm_or_value(values: list[float]) -> str:
+    """``mean +- std`` over several splits, the value of one."""
+    return format_pm(values) if len(values) > 1 else f'{values[0]:.3f}'
+
+
+def _score_cells(
+    scores: Sequence[Scores], cell: Callable[[list[float]], str] = format_pm
+) -> list[str]:
+    """The MAE, NLL and coverage90 cells of a row over ``scores`` (one per split)."""
+    return [cell([getattr(x, k) for x in scores]) for k in ('mae_g', 'nll', 'coverage90')]
+
+
 def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
     """One split's rows: the methods at M = shots, ablations, closed loop, forgetting."""
     s = result.split
@@ -685,15 +703,7 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
     )
     rows = [*result.scores[shots].items(), *((f'abl:{k}', v) for k, v in result.ablation.items())]
     for name, sc in rows:
-        table.row(
-            name,
-            [
-                f'{sc.mae_g:.3f}',
-                f'{sc.nll:.3f}',
-                f'{sc.coverage90:.3f}',
-                diverged_cell([result], name),
-            ],
-        )
+        table.row(name, [*_score_cells([sc], _pm_or_value), diverged_cell([result], name)])
     if any(result.rejected.values()):
         print(DIVERGED_NOTE, file=out)
     print_inputs({k: [v] for k, v in result.inputs.items()}, result.inputs_train_s, out)
@@ -706,8 +716,7 @@ def print_split(result: SplitResult, shots: int, out: TextIO) -> None:
         f'finetune train MAE change {result.finetune_train_mae_change_g:+.3f} g',
         file=out,
     )
-    secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
-    print(f'seconds: {secs}', file=out, flush=True)
+    print(f'seconds: {seconds_line(result.seconds)}', file=out, flush=True)
 
 
 def print_inputs(
@@ -727,21 +736,10 @@ def print_inputs(
         width=22,
     )
 
-    def cell(values: list[float]) -> str:
-        return format_pm(values) if len(values) > 1 else f'{values[0]:.3f}'
-
     for name, got in rows.items():
         on, hs = [g['online'] for g in got], [g['hindsight'] for g in got]
-        table.row(
-            f'in:{name}',
-            [
-                cell([x.mae_g for x in on]),
-                cell([x.nll for x in on]),
-                cell([x.coverage90 for x in on]),
-                cell([x.mae_g for x in hs]),
-                f'{train_s[name]:.1f}',
-            ],
-        )
+        cells = [*_score_cells(on, _pm_or_value), _pm_or_value([x.mae_g for x in hs])]
+        table.row(f'in:{name}', [*cells, f'{train_s[name]:.1f}'])
 
 
 def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> None:
@@ -754,28 +752,11 @@ def print_summary(results: Sequence[SplitResult], shots: int, out: TextIO) -> No
     )
     for name in METHODS:
         sc = [r.scores[shots][name] for r in results]
-        table.row(
-            name,
-            [
-                format_pm([x.mae_g for x in sc]),
-                format_pm([x.nll for x in sc]),
-                format_pm([x.coverage90 for x in sc]),
-                diverged_cell(results, name),
-            ],
-        )
-    names = [k for k in results[0].ablation]
-    for name in names:
+        table.row(name, [*_score_cells(sc), diverged_cell(results, name)])
+    for name in results[0].ablation:
         got = [r for r in results if name in r.ablation]
         sc = [r.ablation[name] for r in got]
-        table.row(
-            f'abl:{name}',
-            [
-                format_pm([x.mae_g for x in sc]),
-                format_pm([x.nll for x in sc]),
-                format_pm([x.coverage90 for x in sc]),
-                diverged_cell(got, f'abl:{name}'),
-            ],
-        )
+        table.row(f'abl:{name}', [*_score_cells(sc), diverged_cell(got, f'abl:{name}')])
     if any(any(r.rejected.values()) for r in results):
         print(DIVERGED_NOTE, file=out)
     rows = {

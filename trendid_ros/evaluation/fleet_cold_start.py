@@ -48,7 +48,7 @@ from trendid_ros.evaluation.lot_changes import (
     run_loop,
 )
 from trendid_ros.evaluation.lot_envs import Environment, split_environments
-from trendid_ros.evaluation.report import machine_info
+from trendid_ros.evaluation.report import machine_info, seconds_line, timed
 
 POLICIES = ('fleet', 'fleet_no_batch', 'alone', 'population')
 """The receiving cell's library and announcement (module docstring)."""
@@ -120,36 +120,32 @@ def run_split(cfg: FleetEvalConfig, fold: Fold, out: TextIO) -> FleetSplit:
     """Train the split's model, let the senders close every lot, play the receiver."""
     lc, ec, split = cfg.lots, cfg.lots.eval, fold.split
     seconds: dict[str, float] = {}
-    t0 = time.perf_counter()
-    model = fold.trend(ec.train)
-    seconds['train'] = time.perf_counter() - t0
+    with timed(seconds, 'train'):
+        model = fold.trend(ec.train)
     seeds = library_from_model(model)
     envs = split_environments(ec.sim, fold.train, split.unseen, lc.recurring, lc.novel, split.seed)
-    t0 = time.perf_counter()
     records = []
-    for i, env in enumerate(envs):
-        name = f'cell{i % cfg.senders + 1}:{env.name}'
-        rec = close_lot(model, lc, seeds, env, fold.cell(env, ec.sim), name)
-        if rec is not None:
-            records.append(rec)
-    seconds['senders'] = time.perf_counter() - t0
+    with timed(seconds, 'senders'):
+        for i, env in enumerate(envs):
+            name = f'cell{i % cfg.senders + 1}:{env.name}'
+            rec = close_lot(model, lc, seeds, env, fold.cell(env, ec.sim), name)
+            if rec is not None:
+                records.append(rec)
     heard = LotLibrary(seeds.fingerprint, [*seeds.records, *records])
-    t0 = time.perf_counter()
     loops: dict[str, list[LoopRun]] = {}
-    for policy in POLICIES:
-        library = heard if policy.startswith('fleet') else seeds
-        mode = 'population' if policy == 'population' else 'library'
-        loops[policy] = []
-        for e in envs:
-            there = receiver_env(e, split.seed)
-            batch = '' if policy == 'fleet_no_batch' else e.name
-            cell = fold.cell(there, ec.sim)
-            loops[policy].append(run_loop(model, lc, mode, library, there, cell, batch))
-    seconds['receiver'] = time.perf_counter() - t0
-    secs = '  '.join(f'{k} {v:.1f}' for k, v in seconds.items())
+    with timed(seconds, 'receiver'):
+        for policy in POLICIES:
+            library = heard if policy.startswith('fleet') else seeds
+            mode = 'population' if policy == 'population' else 'library'
+            loops[policy] = []
+            for e in envs:
+                there = receiver_env(e, split.seed)
+                batch = '' if policy == 'fleet_no_batch' else e.name
+                cell = fold.cell(there, ec.sim)
+                loops[policy].append(run_loop(model, lc, mode, library, there, cell, batch))
     print(
         f'  split {split.index}: {len(envs)} lots, {len(records)} closed by {cfg.senders} '
-        f'senders; seconds: {secs}',
+        f'senders; seconds: {seconds_line(seconds)}',
         file=out,
         flush=True,
     )

@@ -55,7 +55,13 @@ from trendid_ros.evaluation.lot_envs import (
     play_offline,
     split_environments,
 )
-from trendid_ros.evaluation.report import Table, machine_info
+from trendid_ros.evaluation.report import (
+    Table,
+    machine_info,
+    print_targets,
+    seconds_line,
+    timed,
+)
 
 MODES = ('announced', 'no_reset', 'detect', 'detect_library', 'announced_library')
 """Lot-change rows: (announce at the change, detect, library)."""
@@ -293,60 +299,44 @@ def _library_of(
 def run_split(cfg: LotEvalConfig, fold: Fold, out: TextIO) -> SplitLots:
     """Train the split's model and run the three parts (module docstring)."""
     ec, split = cfg.eval, fold.split
-    t0 = time.perf_counter()
-    model = fold.trend(ec.train)
     result = SplitLots(split, [])
-    result.seconds['train'] = time.perf_counter() - t0
+    with timed(result.seconds, 'train'):
+        model = fold.trend(ec.train)
     library = library_from_model(model)
     result.envs = split_environments(
         ec.sim, fold.train, split.unseen, cfg.recurring, cfg.novel, split.seed
     )
-    t0 = time.perf_counter()
-    lots = [play_offline(ec.sim, e, fold.cell(e, ec.sim), model, cfg.grasps) for e in result.envs]
-    pairs = pair_up(lots)
-    result.seconds['simulate'] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    with timed(result.seconds, 'simulate'):
+        envs = result.envs
+        lots = [play_offline(ec.sim, e, fold.cell(e, ec.sim), model, cfg.grasps) for e in envs]
+        pairs = pair_up(lots)
     h = cfg.lots.threshold
-    for mode in MODES:
-        result.pairs[mode] = [run_pair(model, cfg, mode, library, a, b, h) for a, b in pairs]
-    for mode in DETECTORS:
-        alarms = sum(run_alone(model, cfg, mode, library, lot, h) for lot in lots)
-        result.drift[mode] = (alarms, sum(len(lot) for lot in lots))
-    result.seconds['lot_changes'] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for th in cfg.thresholds:
-        runs = (
-            result.pairs['detect_library']
-            if th == h
-            else [run_pair(model, cfg, 'detect_library', library, a, b, th) for a, b in pairs]
-        )
-        alarms = (
-            result.drift['detect_library'][0]
-            if th == h
-            else sum(run_alone(model, cfg, 'detect_library', library, lot, th) for lot in lots)
-        )
-        result.sweep[th] = {'runs': _pair_summary(runs, cfg.skip), 'alarms': alarms}
-    result.seconds['sensitivity'] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for policy in POLICIES:
-        result.loops[policy] = [
-            (
-                e,
-                run_loop(
-                    model,
-                    cfg,
-                    policy,
-                    _library_of(fold, model, cfg, policy, library, e),
-                    e,
-                    fold.cell(e, ec.sim),
-                ),
-            )
-            for e in result.envs
-        ]
-    result.seconds['closed_loop'] = time.perf_counter() - t0
-    secs = '  '.join(f'{k} {v:.1f}' for k, v in result.seconds.items())
+    with timed(result.seconds, 'lot_changes'):
+        for mode in MODES:
+            result.pairs[mode] = [run_pair(model, cfg, mode, library, a, b, h) for a, b in pairs]
+        for mode in DETECTORS:
+            alarms = sum(run_alone(model, cfg, mode, library, lot, h) for lot in lots)
+            result.drift[mode] = (alarms, sum(len(lot) for lot in lots))
+    with timed(result.seconds, 'sensitivity'):
+        for th in cfg.thresholds:
+            if th == h:
+                runs, alarms = result.pairs['detect_library'], result.drift['detect_library'][0]
+            else:
+                runs = [
+                    run_pair(model, cfg, 'detect_library', library, a, b, th) for a, b in pairs
+                ]
+                alarms = sum(run_alone(model, cfg, 'detect_library', library, x, th) for x in lots)
+            result.sweep[th] = {'runs': _pair_summary(runs, cfg.skip), 'alarms': alarms}
+    with timed(result.seconds, 'closed_loop'):
+        for policy in POLICIES:
+            result.loops[policy] = []
+            for e in result.envs:
+                lib = _library_of(fold, model, cfg, policy, library, e)
+                run = run_loop(model, cfg, policy, lib, e, fold.cell(e, ec.sim))
+                result.loops[policy].append((e, run))
     print(
-        f'  split {split.index}: {len(lots)} lots, {len(pairs)} pairs; seconds: {secs}',
+        f'  split {split.index}: {len(lots)} lots, {len(pairs)} pairs; seconds: '
+        f'{seconds_line(result.seconds)}',
         file=out,
         flush=True,
     )
@@ -604,12 +594,4 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
                     f'{v["library_picked"]}',
                 ],
             )
-    tg = report['targets']
-    print('\ntargets', file=out)
-    for name, v in tg.items():
-        goal = ' '.join(f'{k} {g}' for k, g in v.items() if k not in ('value', 'met'))
-        print(
-            f'  {name:40s} {v["value"]:8.3f}  ({goal}): {"met" if v["met"] else "MISSED"}',
-            file=out,
-        )
-    out.flush()
+    print_targets(report['targets'], out, 'targets', width=40)

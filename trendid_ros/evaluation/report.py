@@ -12,7 +12,9 @@ import math
 import os
 import platform
 import sys
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TextIO
 
@@ -133,3 +135,30 @@ class Table:
 def goal(value: float, met: bool, **bounds: JsonValue) -> dict[str, JsonValue]:
     """An acceptance target of a report: the value measured, its bounds, whether it is met."""
     return {'value': value, **bounds, 'met': met}
+
+
+def print_targets(
+    targets: Mapping[str, Mapping[str, JsonValue]], out: TextIO, title: str, width: int = 36
+) -> None:
+    """One line per acceptance target: measured value, goal, met or missed."""
+    print(f'\n{title}', file=out)
+    for name, t in targets.items():
+        bounds = ' '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
+        print(
+            f'  {name:{width}s} {t["value"]:8.3f}  ({bounds}): {"met" if t["met"] else "MISSED"}',
+            file=out,
+        )
+    out.flush()
+
+
+@contextmanager
+def timed(seconds: dict[str, float], phase: str) -> Iterator[None]:
+    """Add the block's wall time to ``seconds[phase]``, s."""
+    t0 = time.perf_counter()
+    yield
+    seconds[phase] = seconds.get(phase, 0.0) + time.perf_counter() - t0
+
+
+def seconds_line(seconds: Mapping[str, float]) -> str:
+    """``phase 1.2  phase 3.4``: a progress line's wall times."""
+    return '  '.join(f'{k} {v:.1f}' for k, v in seconds.items())

@@ -80,7 +80,14 @@ from trendid_ros.evaluation.experiment import (
 )
 from trendid_ros.evaluation.figures import CurvePanel, plot_adaptation, plot_trend_space
 from trendid_ros.evaluation.harness import SIMULATOR, Harness
-from trendid_ros.evaluation.report import JsonValue, Table, goal, machine_info, plain
+from trendid_ros.evaluation.report import (
+    JsonValue,
+    Table,
+    goal,
+    machine_info,
+    plain,
+    print_targets,
+)
 
 OURS = ('trend', 'trend_tuned', 'trend_ekf', 'trend_ekf_gain', 'trend_gain')
 """Our method (``trend``, the paper's form, which the node runs) and its variants."""
@@ -513,7 +520,9 @@ def run_evaluation(
             )
         report['world'] = about
     print_packs(cast(dict[str, JsonValue], report['average_quantity']), out)
-    print_targets(cast(dict[str, dict[str, JsonValue]], report['targets']), out)
+    print_targets(
+        cast(dict[str, dict[str, JsonValue]], report['targets']), out, 'targets (M = shots)'
+    )
     if cfg.smoke:
         print(f'\n{SMOKE_NOTE}', file=out, flush=True)
     return report
@@ -546,16 +555,4 @@ def print_packs(packs: dict[str, JsonValue], out: TextIO) -> None:
                     f'{row["lower_tail_coverage"]:.3f}',
                 ],
             )
-    out.flush()
-
-
-def print_targets(targets: dict[str, dict[str, JsonValue]], out: TextIO) -> None:
-    """One line per acceptance target: measured value, goal, met or missed."""
-    print('\ntargets (M = shots)', file=out)
-    for name, t in targets.items():
-        goal = ' '.join(f'{k} {v}' for k, v in t.items() if k not in ('value', 'met'))
-        print(
-            f'  {name:36s} {t["value"]:8.3f}  ({goal}): {"met" if t["met"] else "MISSED"}',
-            file=out,
-        )
     out.flush()

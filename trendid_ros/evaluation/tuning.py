@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -129,17 +129,16 @@ class Picked:
 
     def describe(self) -> dict[str, dict[str, float]]:
         """Method -> picked hyperparameters (plain floats)."""
-        out: dict[str, dict[str, float]] = {
-            name: {k: float(v) for k, v in asdict(cfg).items()} for name, cfg in self.gain.items()
-        }
-        out['rls_affine'] = {k: float(v) for k, v in asdict(self.rls).items()}
-        out['context_only'] = {k: float(v) for k, v in asdict(self.context).items()}
-        out['finetune'] = {k: float(v) for k, v in asdict(self.finetune).items()}
+
+        def floats(cfg: Any) -> dict[str, float]:
+            return {k: float(v) for k, v in asdict(cfg).items()}
+
+        out = {name: floats(cfg) for name, cfg in self.gain.items()}
+        out['rls_affine'] = floats(self.rls)
+        out['context_only'] = floats(self.context)
+        out['finetune'] = floats(self.finetune)
         out['trend_tuned'] = {'noise_scale': self.noise_scale}
-        for name, jc in self.joint.items():
-            out[name] = {k: float(v) for k, v in asdict(jc).items()}
-        for name, dc in self.density.items():
-            out[name] = {k: float(v) for k, v in asdict(dc).items()}
+        out |= {name: floats(cfg) for name, cfg in [*self.joint.items(), *self.density.items()]}
         for name, nll in self.inner_nll.items():
             out.setdefault(name, {})['inner_nll'] = nll
         return out
