@@ -164,31 +164,30 @@ def _one(query: Query, out: tuple[FloatArray, FloatArray]) -> tuple[float, float
 
 def run_prequential(factory: MethodFactory, session: Session, shots: int) -> Predictions:
     """Few-shot fit on grasps 0..M-1, then predict-then-learn each grasp M..N-1."""
-    _check_shots(session, shots)
-    inputs = Unlabelled.of(session)
-    adapter = factory(inputs)
-    if shots:
-        adapter.learn([session.grasp(i) for i in range(shots)])
-    n = len(session) - shots
-    mu, sigma = np.empty(n), np.empty(n)
-    for j, i in enumerate(range(shots, len(session))):
-        q = inputs.query(i)
-        mu[j], sigma[j] = _one(q, adapter.predict(q))
-        adapter.learn([session.grasp(i)])
-    index = np.arange(shots, len(session))
-    return Predictions(index, session.weights_g[shots:].astype(np.float64), mu, sigma)
+    return _predictions(factory, session, shots, online=True)
 
 
 def run_hindsight(factory: MethodFactory, session: Session, shots: int) -> Predictions:
     """Learn the whole session first, then predict grasps M..N-1 (the method's floor)."""
+    return _predictions(factory, session, shots, online=False)
+
+
+def _predictions(
+    factory: MethodFactory, session: Session, shots: int, online: bool
+) -> Predictions:
+    """Grasps M..N-1 predicted: ``online`` after M, each learnt once predicted; else after all."""
     _check_shots(session, shots)
     inputs = Unlabelled.of(session)
     adapter = factory(inputs)
-    adapter.learn([session.grasp(i) for i in range(len(session))])
+    first = shots if online else len(session)
+    if first:
+        adapter.learn([session.grasp(i) for i in range(first)])
     n = len(session) - shots
     mu, sigma = np.empty(n), np.empty(n)
     for j, i in enumerate(range(shots, len(session))):
         q = inputs.query(i)
         mu[j], sigma[j] = _one(q, adapter.predict(q))
+        if online:
+            adapter.learn([session.grasp(i)])
     index = np.arange(shots, len(session))
     return Predictions(index, session.weights_g[shots:].astype(np.float64), mu, sigma)

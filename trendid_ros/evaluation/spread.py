@@ -42,7 +42,7 @@ import numpy as np
 from trendid_ros.core.metrics import Scores
 from trendid_ros.core.model import TrainConfig
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import GRIPPERS, GripperSpec
+from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig
 from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
 from trendid_ros.evaluation.competitors import (
     ContextOnlyAdapter,
@@ -172,6 +172,29 @@ def _scores(parts: Sequence[Predictions]) -> dict[str, float]:
     return {'mae_g': sc.mae_g, 'nll': sc.nll, 'coverage90': sc.coverage90}
 
 
+def _row(
+    methods: dict[str, MethodFactory],
+    sessions: Sequence[Session],
+    shots: int,
+    out: TextIO,
+    label: str,
+    by_depth: tuple[SimConfig, dict[str, list[list[float]]]] | None = None,
+) -> dict[str, dict[str, float]]:
+    """Each method's pooled prequential scores on ``sessions``, printed as one progress line.
+
+    ``by_depth`` (sim, bins): each method's `mae_by_depth` appended to ``bins[method]``.
+    """
+    row = {}
+    for name, f in methods.items():
+        parts = [run_prequential(f, s, shots) for s in sessions]
+        row[name] = _scores(parts)
+        if by_depth is not None:
+            by_depth[1].setdefault(name, []).append(mae_by_depth(by_depth[0], sessions, parts))
+    cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
+    print(f'  {label}: {cells}', file=out, flush=True)
+    return row
+
+
 def _summary(per_seed: list[dict[str, dict[str, float]]], methods: Sequence[str]) -> JsonValue:
     """Per method and metric: mean over seeds, std over seeds, each seed's value."""
     out: dict[str, JsonValue] = {}
@@ -201,13 +224,8 @@ def run_seeds(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
         for k in range(cfg.train_seeds):
             model = fold.model(replace(tc, seed=split.seed + SEED_STEP * k))
             methods = _factories(ev, FeatureCache.of(model, unseen), None, picked)
-            row = {
-                name: _scores([run_prequential(f, s, ev.shots) for s in unseen])
-                for name, f in methods.items()
-            }
-            scores[k].append(row)
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  seeds: split {split.index} seed {k}: {cells}', file=out, flush=True)
+            label = f'seeds: split {split.index} seed {k}'
+            scores[k].append(_row(methods, unseen, ev.shots, out, label))
         print(f'  seeds: split {split.index} {time.perf_counter() - t0:.0f} s', file=out)
     per_seed = [
         {
@@ -292,30 +310,16 @@ def run_shape(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
         model = fold.model(replace(tc, seed=seed + SEED_STEP * k))
         base = fold.base(replace(tc, seed=seed + SEED_STEP * k), model)
         for g, sessions in groups.items():
-            methods = _factories(
-                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
-            )
-            row = {}
-            for name, f in methods.items():
-                parts = [run_prequential(f, s, ev.shots) for s in sessions]
-                row[name] = _scores(parts)
-                depth[g].setdefault(name, []).append(mae_by_depth(ev.sim, sessions, parts))
-            per_seed[g].append(row)
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  shape: {g} seed {k}: {cells}', file=out, flush=True)
+            caches = FeatureCache.of(model, sessions), FeatureCache.of(base, sessions)
+            methods = _factories(ev, *caches, picked)
+            label = f'shape: {g} seed {k}'
+            binned = (ev.sim, depth[g])
+            per_seed[g].append(_row(methods, sessions, ev.shots, out, label, binned))
         for sim_seed, sessions in extra.items():
-            methods = _factories(
-                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
-            )
-            draws[sim_seed].append(
-                {
-                    name: _scores([run_prequential(f, s, ev.shots) for s in sessions])
-                    for name, f in methods.items()
-                }
-            )
-            row = draws[sim_seed][-1]
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  shape: f4 of draw {sim_seed} seed {k}: {cells}', file=out, flush=True)
+            caches = FeatureCache.of(model, sessions), FeatureCache.of(base, sessions)
+            methods = _factories(ev, *caches, picked)
+            label = f'shape: f4 of draw {sim_seed} seed {k}'
+            draws[sim_seed].append(_row(methods, sessions, ev.shots, out, label))
         print(f'  shape: seed {k} {time.perf_counter() - t0:.0f} s', file=out)
     edges = np.linspace(ev.sim.depth_min_mm, ev.sim.depth_max_mm, 4)
     return {
