@@ -33,10 +33,10 @@ an unseen session) minus under G, averaged over unseen sessions and splits.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from typing import Protocol, TextIO, cast
+from typing import Any, Protocol, TextIO, cast
 
 import numpy as np
 
@@ -410,51 +410,24 @@ class SplitRunner:
         list[ContextOnlyAdapter],
     ]:
         """The prequential methods, and lists collecting the trend/finetune/context adapters."""
-        cfg, picked = self.cfg, self.result.picked
-        static_cfg = replace(cfg.tracker, static=True)
-        tuned = replace(cfg.tracker, noise_scale=picked.noise_scale)
-        unit = model.model.config.time_unit_s
+        made = method_factories(
+            self.cfg, model, base, self.result.picked, self.result.density_priors
+        )
         trends: list[TrendAdapter] = []
         finetunes: list[FinetuneAdapter] = []
         contexts: list[ContextOnlyAdapter] = []
 
-        def trend(_inputs: Unlabelled) -> Adapter:
-            trends.append(TrendAdapter(model, cfg.tracker))
-            return trends[-1]
+        def kept(name: str, into: list[Any]) -> MethodFactory:
+            def make(u: Unlabelled) -> Adapter:
+                adapter = made[name](u)
+                into.append(adapter)
+                return adapter
 
-        def finetune(_inputs: Unlabelled) -> Adapter:
-            finetunes.append(FinetuneAdapter(base, picked.finetune))
-            return finetunes[-1]
+            return make
 
-        def context(_inputs: Unlabelled) -> Adapter:
-            contexts.append(ContextOnlyAdapter(model, picked.context))
-            return contexts[-1]
-
-        def gain(name: str, make: MethodFactory, learn_shots: bool = True) -> MethodFactory:
-            g = picked.gain.get(name, GainConfig())
-            return lambda u: GainAdapter(make(u), g, unit, learn_shots)
-
-        def density(name: str) -> MethodFactory:
-            prior = self.result.density_priors[name]
-            dc = picked.density.get(name, DensityConfig())
-            return lambda u: VolumeDensityAdapter.for_inputs(u, prior, dc, unit)
-
-        factories: dict[str, MethodFactory] = {
-            'trend': trend,
-            'trend_tuned': lambda _u: TrendAdapter(model, tuned),
-            'trend_ekf': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf']),
-            'trend_ekf_gain': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf_gain']),
-            'trend_gain': gain('trend_gain', lambda _u: TrendAdapter(model, cfg.tracker), False),
-            'no_trend': lambda _u: NoTrendAdapter(base),
-            'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),
-            'finetune': finetune,
-            'autotune': gain('autotune', lambda _u: NoTrendAdapter(base)),
-            'trend_autotune': gain('trend_autotune', lambda _u: PopulationTrendAdapter(model)),
-            'rls_affine': lambda _u: RlsAffineAdapter(NoTrendAdapter(base), picked.rls),
-            'context_only': context,
-            'volume_density': density('volume_density'),
-            'volume_density_sat': density('volume_density_sat'),
-        }
+        collected: dict[str, list[Any]] = {'trend': trends, 'finetune': finetunes}
+        collected['context_only'] = contexts
+        factories = {**made, **{name: kept(name, into) for name, into in collected.items()}}
         return factories, trends, finetunes, contexts
 
     def _finetune_forgetting(self, base: GraspModel, adapters: Sequence[FinetuneAdapter]) -> None:
@@ -577,6 +550,51 @@ class SplitRunner:
             mse = np.mean((apply_affine(w, zu) - yu) ** 2, axis=0)
             self.result.latent_r2_unseen = 1.0 - mse / y.var(axis=0)
             self.result.latent_r2_unseen_refit = linear_r2(zu, yu)
+
+
+def method_factories(
+    cfg: EvalConfig,
+    model: FeatureCache,
+    base: FeatureCache | None,
+    picked: Picked,
+    priors: Mapping[str, DensityPrior],
+) -> dict[str, MethodFactory]:
+    """The factory of each `PREQUENTIAL_METHODS` method, in that order.
+
+    Over the Trend model ``model`` and the no-trend ``base`` (None: only the methods over the
+    Trend model), with the hyperparameters ``picked``; the volume x density methods with their
+    population ``priors`` (one without a prior is left out). `trendid spread` runs a few.
+    """
+    static_cfg = replace(cfg.tracker, static=True)
+    tuned = replace(cfg.tracker, noise_scale=picked.noise_scale)
+    unit = model.model.config.time_unit_s
+
+    def gain(name: str, make: MethodFactory, learn_shots: bool = True) -> MethodFactory:
+        g = picked.gain.get(name, GainConfig())
+        return lambda u: GainAdapter(make(u), g, unit, learn_shots)
+
+    def density(prior: DensityPrior, dc: DensityConfig) -> MethodFactory:
+        return lambda u: VolumeDensityAdapter.for_inputs(u, prior, dc, unit)
+
+    out: dict[str, MethodFactory] = {
+        'trend': lambda _u: TrendAdapter(model, cfg.tracker),
+        'trend_tuned': lambda _u: TrendAdapter(model, tuned),
+        'trend_ekf': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf']),
+        'trend_ekf_gain': lambda _u: TrendGainAdapter(model, picked.joint['trend_ekf_gain']),
+        'trend_gain': gain('trend_gain', lambda _u: TrendAdapter(model, cfg.tracker), False),
+        'static_trend': lambda _u: TrendAdapter(model, static_cfg, online=False),
+        'trend_autotune': gain('trend_autotune', lambda _u: PopulationTrendAdapter(model)),
+        'context_only': lambda _u: ContextOnlyAdapter(model, picked.context),
+    }
+    if base is not None:
+        b = base
+        out['no_trend'] = lambda _u: NoTrendAdapter(b)
+        out['finetune'] = lambda _u: FinetuneAdapter(b, picked.finetune)
+        out['autotune'] = gain('autotune', lambda _u: NoTrendAdapter(b))
+        out['rls_affine'] = lambda _u: RlsAffineAdapter(NoTrendAdapter(b), picked.rls)
+    for name, prior in priors.items():
+        out[name] = density(prior, picked.density.get(name, DensityConfig()))
+    return {name: out[name] for name in PREQUENTIAL_METHODS if name in out}
 
 
 def mae_by_depth(

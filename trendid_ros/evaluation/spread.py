@@ -43,14 +43,10 @@ from trendid_ros.core.metrics import Scores
 from trendid_ros.core.model import TrainConfig
 from trendid_ros.core.session import Session
 from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig
-from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
-from trendid_ros.evaluation.competitors import (
-    ContextOnlyAdapter,
-    GainAdapter,
-    PopulationTrendAdapter,
-)
+from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter
+from trendid_ros.evaluation.competitors import PopulationTrendAdapter
 from trendid_ros.evaluation.config import EvalConfig
-from trendid_ros.evaluation.experiment import mae_by_depth
+from trendid_ros.evaluation.experiment import mae_by_depth, method_factories
 from trendid_ros.evaluation.harness import Fold, Harness, Split
 from trendid_ros.evaluation.prequential import MethodFactory, Predictions, run_prequential
 from trendid_ros.evaluation.report import JsonValue, machine_info
@@ -140,20 +136,9 @@ def _pick(
 def _factories(
     cfg: EvalConfig, trend: FeatureCache, base: FeatureCache | None, picked: Picked
 ) -> dict[str, MethodFactory]:
-    unit = trend.model.config.time_unit_s
-    out: dict[str, MethodFactory] = {
-        'trend': lambda _u: TrendAdapter(trend, cfg.tracker),
-        'trend_autotune': lambda _u: GainAdapter(
-            PopulationTrendAdapter(trend), picked.gain['trend_autotune'], unit
-        ),
-        'context_only': lambda _u: ContextOnlyAdapter(trend, picked.context),
-    }
-    if base is not None:
-        out['autotune'] = lambda _u: GainAdapter(
-            NoTrendAdapter(base), picked.gain['autotune'], unit
-        )
-        out['no_trend'] = lambda _u: NoTrendAdapter(base)
-    return out
+    """The evaluation's `SEED_METHODS` and (with ``base``) `SHAPE_METHODS`."""
+    made = method_factories(cfg, trend, base, picked, {})
+    return {m: made[m] for m in dict.fromkeys((*SEED_METHODS, *SHAPE_METHODS)) if m in made}
 
 
 def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> Picked:
