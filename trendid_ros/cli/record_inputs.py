@@ -21,9 +21,11 @@ from pathlib import Path
 from trendid_ros.bagio import BagError, TopicConfig, read_session
 from trendid_ros.bagio.errors import BagMessageError
 from trendid_ros.bagio.reader import ReadConfig
+from trendid_ros.core.calibration import CalibrationError
+from trendid_ros.core.scale import SettleConfigError
 from trendid_ros.core.session import Session
 from trendid_ros.nodes.journal import JOURNAL_NAME
-from trendid_ros.nodes.journal_sessions import JournalLots, is_state_dir
+from trendid_ros.nodes.journal_sessions import JournalLots, JournalReadError, is_state_dir
 
 BAG_SUFFIXES = ('.mcap', '.db3')
 """Loose bag files."""
@@ -31,6 +33,17 @@ BAG_SUFFIXES = ('.mcap', '.db3')
 
 class RecordInputError(ValueError):
     """An input that is none of the kinds, holds nothing usable, or repeats another's data."""
+
+
+READ_ERRORS = (
+    BagError,
+    JournalReadError,
+    RecordInputError,
+    SettleConfigError,
+    CalibrationError,
+    OSError,
+)
+"""What reading the inputs may raise, each worded for the user (`trendid train`, `validate`)."""
 
 
 @dataclass(frozen=True)

@@ -290,28 +290,15 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def _run(args: argparse.Namespace, ranks: Ranks) -> int:
-    from trendid_ros.bagio import BagError
-    from trendid_ros.cli.record_inputs import RecordInputError
-    from trendid_ros.core.calibration import CalibrationError
+    from trendid_ros.cli.record_inputs import READ_ERRORS
     from trendid_ros.core.model import GraspModel, ModelError, select_and_train
     from trendid_ros.core.model.data_cache import session_key
     from trendid_ros.core.model.resume import Checkpointer, run_key
     from trendid_ros.core.model.select_inputs import unpickable
     from trendid_ros.core.model.training import TrainRun
-    from trendid_ros.core.scale import SettleConfigError
     from trendid_ros.core.sim import SimConfigError
-    from trendid_ros.nodes.journal_sessions import JournalReadError
 
-    with failed(
-        BagError,
-        JournalReadError,
-        RecordInputError,
-        ModelError,
-        SimConfigError,
-        SettleConfigError,
-        CalibrationError,
-        OSError,
-    ):
+    with failed(*READ_ERRORS, ModelError, SimConfigError):
         sessions, cache = _load(args, ranks)
         cfg = train_config(args)
         base = GraspModel.load(args.base) if args.base is not None else None

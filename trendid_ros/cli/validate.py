@@ -90,12 +90,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `trendid validate`: read the lots, score both models, print, write, decide."""
-    from trendid_ros.bagio import BagError
     from trendid_ros.cli import record_inputs
     from trendid_ros.cli.train import give_calibration
-    from trendid_ros.core.calibration import CalibrationError
     from trendid_ros.core.model import GraspModel, ModelError
-    from trendid_ros.core.scale import SettleConfigError
     from trendid_ros.evaluation.promotion import (
         NothingToValidateError,
         ValidateConfig,
@@ -104,7 +101,6 @@ def run(args: argparse.Namespace) -> int:
         validate,
     )
     from trendid_ros.evaluation.report import ensure_writable, write_report
-    from trendid_ros.nodes.journal_sessions import JournalReadError
 
     options.apply_threads(args)
     if args.min_grasps < 1:
@@ -116,15 +112,7 @@ def run(args: argparse.Namespace) -> int:
             tolerance_g=args.tol_g,
             candidates=args.candidates,
         )
-    with failed(
-        BagError,
-        JournalReadError,
-        record_inputs.RecordInputError,
-        ModelError,
-        SettleConfigError,
-        CalibrationError,
-        OSError,
-    ):
+    with failed(*record_inputs.READ_ERRORS, ModelError):
         if args.json is not None:
             ensure_writable(args.json)
         models = {
