@@ -42,15 +42,11 @@ import numpy as np
 from trendid_ros.core.metrics import Scores
 from trendid_ros.core.model import TrainConfig
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import GRIPPERS, GripperSpec
-from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter, TrendAdapter
-from trendid_ros.evaluation.competitors import (
-    ContextOnlyAdapter,
-    GainAdapter,
-    PopulationTrendAdapter,
-)
+from trendid_ros.core.sim import GRIPPERS, GripperSpec, SimConfig
+from trendid_ros.evaluation.adapters import FeatureCache, NoTrendAdapter
+from trendid_ros.evaluation.competitors import PopulationTrendAdapter
 from trendid_ros.evaluation.config import EvalConfig
-from trendid_ros.evaluation.experiment import mae_by_depth
+from trendid_ros.evaluation.experiment import mae_by_depth, method_factories
 from trendid_ros.evaluation.harness import Fold, Harness, Split
 from trendid_ros.evaluation.prequential import MethodFactory, Predictions, run_prequential
 from trendid_ros.evaluation.report import JsonValue, machine_info
@@ -140,20 +136,9 @@ def _pick(
 def _factories(
     cfg: EvalConfig, trend: FeatureCache, base: FeatureCache | None, picked: Picked
 ) -> dict[str, MethodFactory]:
-    unit = trend.model.config.time_unit_s
-    out: dict[str, MethodFactory] = {
-        'trend': lambda _u: TrendAdapter(trend, cfg.tracker),
-        'trend_autotune': lambda _u: GainAdapter(
-            PopulationTrendAdapter(trend), picked.gain['trend_autotune'], unit
-        ),
-        'context_only': lambda _u: ContextOnlyAdapter(trend, picked.context),
-    }
-    if base is not None:
-        out['autotune'] = lambda _u: GainAdapter(
-            NoTrendAdapter(base), picked.gain['autotune'], unit
-        )
-        out['no_trend'] = lambda _u: NoTrendAdapter(base)
-    return out
+    """The evaluation's `SEED_METHODS` and (with ``base``) `SHAPE_METHODS`."""
+    made = method_factories(cfg, trend, base, picked, {})
+    return {m: made[m] for m in dict.fromkeys((*SEED_METHODS, *SHAPE_METHODS)) if m in made}
 
 
 def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> Picked:
@@ -170,6 +155,29 @@ def _tuned(fold: Fold, tc: TrainConfig, cfg: EvalConfig, with_base: bool) -> Pic
 def _scores(parts: Sequence[Predictions]) -> dict[str, float]:
     sc: Scores = Predictions.concat(parts).scores()
     return {'mae_g': sc.mae_g, 'nll': sc.nll, 'coverage90': sc.coverage90}
+
+
+def _row(
+    methods: dict[str, MethodFactory],
+    sessions: Sequence[Session],
+    shots: int,
+    out: TextIO,
+    label: str,
+    by_depth: tuple[SimConfig, dict[str, list[list[float]]]] | None = None,
+) -> dict[str, dict[str, float]]:
+    """Each method's pooled prequential scores on ``sessions``, printed as one progress line.
+
+    ``by_depth`` (sim, bins): each method's `mae_by_depth` appended to ``bins[method]``.
+    """
+    row = {}
+    for name, f in methods.items():
+        parts = [run_prequential(f, s, shots) for s in sessions]
+        row[name] = _scores(parts)
+        if by_depth is not None:
+            by_depth[1].setdefault(name, []).append(mae_by_depth(by_depth[0], sessions, parts))
+    cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
+    print(f'  {label}: {cells}', file=out, flush=True)
+    return row
 
 
 def _summary(per_seed: list[dict[str, dict[str, float]]], methods: Sequence[str]) -> JsonValue:
@@ -201,13 +209,8 @@ def run_seeds(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
         for k in range(cfg.train_seeds):
             model = fold.model(replace(tc, seed=split.seed + SEED_STEP * k))
             methods = _factories(ev, FeatureCache.of(model, unseen), None, picked)
-            row = {
-                name: _scores([run_prequential(f, s, ev.shots) for s in unseen])
-                for name, f in methods.items()
-            }
-            scores[k].append(row)
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  seeds: split {split.index} seed {k}: {cells}', file=out, flush=True)
+            label = f'seeds: split {split.index} seed {k}'
+            scores[k].append(_row(methods, unseen, ev.shots, out, label))
         print(f'  seeds: split {split.index} {time.perf_counter() - t0:.0f} s', file=out)
     per_seed = [
         {
@@ -292,30 +295,16 @@ def run_shape(cfg: SpreadConfig, out: TextIO, harness: Harness) -> JsonValue:
         model = fold.model(replace(tc, seed=seed + SEED_STEP * k))
         base = fold.base(replace(tc, seed=seed + SEED_STEP * k), model)
         for g, sessions in groups.items():
-            methods = _factories(
-                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
-            )
-            row = {}
-            for name, f in methods.items():
-                parts = [run_prequential(f, s, ev.shots) for s in sessions]
-                row[name] = _scores(parts)
-                depth[g].setdefault(name, []).append(mae_by_depth(ev.sim, sessions, parts))
-            per_seed[g].append(row)
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  shape: {g} seed {k}: {cells}', file=out, flush=True)
+            caches = FeatureCache.of(model, sessions), FeatureCache.of(base, sessions)
+            methods = _factories(ev, *caches, picked)
+            label = f'shape: {g} seed {k}'
+            binned = (ev.sim, depth[g])
+            per_seed[g].append(_row(methods, sessions, ev.shots, out, label, binned))
         for sim_seed, sessions in extra.items():
-            methods = _factories(
-                ev, FeatureCache.of(model, sessions), FeatureCache.of(base, sessions), picked
-            )
-            draws[sim_seed].append(
-                {
-                    name: _scores([run_prequential(f, s, ev.shots) for s in sessions])
-                    for name, f in methods.items()
-                }
-            )
-            row = draws[sim_seed][-1]
-            cells = '  '.join(f'{m} {row[m]["mae_g"]:.3f}/{row[m]["nll"]:.3f}' for m in row)
-            print(f'  shape: f4 of draw {sim_seed} seed {k}: {cells}', file=out, flush=True)
+            caches = FeatureCache.of(model, sessions), FeatureCache.of(base, sessions)
+            methods = _factories(ev, *caches, picked)
+            label = f'shape: f4 of draw {sim_seed} seed {k}'
+            draws[sim_seed].append(_row(methods, sessions, ev.shots, out, label))
         print(f'  shape: seed {k} {time.perf_counter() - t0:.0f} s', file=out)
     edges = np.linspace(ev.sim.depth_min_mm, ev.sim.depth_max_mm, 4)
     return {
