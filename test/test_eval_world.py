@@ -19,7 +19,7 @@ import pytest
 
 from helpers import REPO
 from trendid_ros.cli.main import main
-from trendid_ros.core.world import load_world
+from trendid_ros.core.world import WORLD_LATENT_NAMES, load_world
 from trendid_ros.evaluation.config import EvalConfig
 from trendid_ros.evaluation.experiment import METHODS, POLICIES, runs_closed_loop
 from trendid_ros.evaluation.harness import Harness
@@ -90,6 +90,9 @@ def test_the_experiment_runs_on_the_tiny_world(tmp_path: Path) -> None:
             assert isinstance(rate, float) and 0.0 <= rate <= 1.0, name
             assert math.isfinite(closed[name]['mae_to_target_g']), name
     assert 'MuJoCo world tiny' in out.getvalue()
+    for part in ('train', 'unseen', 'unseen_refit'):  # keyed by the world's own factors
+        r2 = report['latent_r2'][part]  # type: ignore[index]
+        assert tuple(r2) == WORLD_LATENT_NAMES, part
     # the sessions are cached per world digest: a second harness reads them back
     assert len(list((tmp_path / 'cache').rglob('*.npz'))) == 4
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from trendid_ros.core.model import GraspModel, TrainConfig, select_and_train
 from trendid_ros.core.session import Session
-from trendid_ros.core.sim import SimConfig, generate_dataset, session_plans
+from trendid_ros.core.sim import LATENT_NAMES, SimConfig, generate_dataset, session_plans
 from trendid_ros.evaluation.baselines import OracleCell
 from trendid_ros.evaluation.closed_loop import Cell
 from trendid_ros.evaluation.config import EvalConfig
@@ -98,6 +98,9 @@ class World:
     unless ``no_oracle``."""
     environment: Callable[[SimConfig, int], Environment] = _sim_environment
     """The environment (factory, material, condition, seed, date) of the dataset's session i."""
+    latent_names: tuple[str, ...] = LATENT_NAMES
+    """Names of the sessions' true latent factors, in column order (the report's
+    ``latent_r2`` keys)."""
     name: str = 'closed-form simulator (core.sim)'
     """What the world is, for the report (a world file: its name, path and digest)."""
     no_oracle: str = ''

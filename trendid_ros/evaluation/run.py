@@ -28,7 +28,8 @@ Report keys (the interface contract, then extensions; numbers are plain floats):
   sessions (`ModelSelection.to_dict`: ``rule``, ``chosen``, ``held_out``, ``inner_sessions``,
   ``shots``, ``seconds``, ``candidates`` with their held-out scores); absent when given;
 - ``latent_r2.{train, unseen, unseen_refit}.<factor>``: how well z explains each true latent
-  factor (`experiment` docstring);
+  factor of the world (`experiment` docstring; the simulator's moisture, packing and
+  particle_mm, the MuJoCo world's moisture, friction and density_kg_m3);
 - ``train_fit.{trend, no_trend}``: the same scores on the training grasps (generalisation gap);
 - ``targets``: each acceptance target with its measured value and whether it is met
   (``<method>_vs_competitors.*`` for trend and trend_gain against the best of `COMPETITORS`);
@@ -140,12 +141,12 @@ def _or_nan(values: list[float]) -> tuple[float, float]:
     return mean_std(values) if values else (float('nan'), float('nan'))
 
 
-def _r2(results: Sequence[SplitResult], attr: str) -> dict[str, float]:
+def _r2(results: Sequence[SplitResult], attr: str, names: Sequence[str]) -> dict[str, float]:
     rows = [getattr(r, attr) for r in results if len(getattr(r, attr))]
     if not rows:
         return {}
     mean = np.nanmean(np.stack(rows), axis=0)
-    return {name: float(v) for name, v in zip(LATENT_NAMES, mean, strict=True)}
+    return {name: float(v) for name, v in zip(names, mean, strict=True)}
 
 
 def build_report(
@@ -153,8 +154,13 @@ def build_report(
     results: Sequence[SplitResult],
     seconds: float,
     figures: dict[str, str] | None = None,
+    latent_names: Sequence[str] = LATENT_NAMES,
 ) -> dict[str, JsonValue]:
-    """The report dict of the finished splits (module docstring)."""
+    """The report dict of the finished splits (module docstring).
+
+    ``latent_names``: the world's latent factors, in its sessions' column order
+    (`World.latent_names`).
+    """
     m = cfg.shots
     methods = {name: _scores([r.scores[m][name] for r in results]) for name in METHODS}
     sweep = {
@@ -248,9 +254,9 @@ def build_report(
             name: _scores([r.train_fit[name] for r in results]) for name in ('trend', 'no_trend')
         },
         'latent_r2': {
-            'train': _r2(results, 'latent_r2_train'),
-            'unseen': _r2(results, 'latent_r2_unseen'),
-            'unseen_refit': _r2(results, 'latent_r2_unseen_refit'),
+            'train': _r2(results, 'latent_r2_train', latent_names),
+            'unseen': _r2(results, 'latent_r2_unseen', latent_names),
+            'unseen_refit': _r2(results, 'latent_r2_unseen_refit', latent_names),
         },
         'targets': targets,
         'by_depth': by_depth(cfg, results),
@@ -498,7 +504,9 @@ def run_evaluation(
         print_split(result, cfg.shots, out)
     print_summary(results, cfg.shots, out)
     paths = write_figures(cfg, results, figures) if figures is not None else {}
-    report = build_report(cfg, results, time.perf_counter() - start, paths)
+    report = build_report(
+        cfg, results, time.perf_counter() - start, paths, harness.world.latent_names
+    )
     if harness.world != SIMULATOR:
         w = harness.world
         about: dict[str, JsonValue] = {

@@ -23,6 +23,7 @@ from trendid_ros.core.session import Session
 from trendid_ros.core.sim import SimConfig, SimConfigError
 from trendid_ros.core.sim.config import MATERIALS
 from trendid_ros.core.world import (
+    WORLD_LATENT_NAMES,
     WorldCell,
     WorldConfig,
     generate_world_dataset,
@@ -113,6 +114,7 @@ def mujoco_world(
         dataset=dataset,
         cell=cell,
         environment=environment,
+        latent_names=WORLD_LATENT_NAMES,
         name=f'MuJoCo world {world.name} ({world.where}, digest {digest})',
         no_oracle=NO_ORACLE,
         noise_floor=(lambda sessions: noise_floor(world, sessions, floor_grasps))
