@@ -534,9 +534,8 @@ def summary() -> str:
         """One figure of both seeds' reports: ``0.719 / 0.766``."""
         return ' / '.join(f'{r[section][name][key]:.3f}' for r in ev)
 
-    best = {_best_competitor(r) for r in ev}
-    assert len(best) == 1, best  # the text below names one competitor for both seeds
-    (b,) = best
+    best = [_best_competitor(r) for r in ev]  # by MAE, per seed (they may differ)
+    plant = 'volume_density_sat'  # the formula issue 28's targets name, on both seeds
     won = [r['targets']['trend_vs_competitors.success_minus_best']['best'] for r in ev]
     best_success = ' / '.join(
         f'`{w}` {r["closed_loop"][w]["success_rate"]:.3f}' for w, r in zip(won, ev, strict=True)
@@ -544,8 +543,13 @@ def summary() -> str:
     nll_gap = max(r['targets']['trend_vs_competitors.nll_minus_best']['value'] for r in ev)
     verdict = 'a tie, not a win' if nll_gap <= 0.02 else 'behind it, not a win'
     hindsight = ' / '.join(
-        f'{r["methods"]["hindsight_trend"]["mae_g"] / r["methods"][b]["mae_g"]:.2f}' for r in ev
+        f'{r["methods"]["hindsight_trend"]["mae_g"] / r["methods"][plant]["mae_g"]:.2f}'
+        for r in ev
     )
+    best_mae = ' / '.join(
+        f'`{n}` {r["methods"][n]["mae_g"]:.3f}' for n, r in zip(best, ev, strict=True)
+    )
+    plant_mae = '' if set(best) == {plant} else f'; `{plant}` {both("methods", plant, "mae_g")}'
     draws = spread['shape']['draws'].values()
     shape = {
         n: sum(d['f4'][n]['mae_g'] for d in draws) / len(draws)
@@ -578,8 +582,8 @@ def summary() -> str:
         f'| MAE / no-Trend {_targets(ev, "trend_mae_over_no_trend")}; coverage90 '
         f'{_goal_met(ev, "trend_coverage90")} |',
         f'| [Against the best competitor]({DOC}#targets-and-why-they-are-missed) '
-        f'| `{b}` MAE {both("methods", b, "mae_g")} g; `hindsight_trend` '
-        f'(fitted on the whole session) is {hindsight}x it: the model is the ceiling '
+        f'| best MAE {best_mae} g{plant_mae}; `hindsight_trend` '
+        f'(fitted on the whole session) is {hindsight}x `{plant}`: the online z is the gap '
         f'| MAE / best {_targets(ev, "trend_vs_competitors.mae_over_best")}; NLL - best '
         f'{_targets(ev, "trend_vs_competitors.nll_minus_best", "{:+.3f}")}: {verdict} |',
         f'| [Closed loop]({DOC}#closed-loop), 6 +- 0.75 g '
