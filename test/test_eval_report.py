@@ -81,6 +81,7 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
         'no_gamma',
         'no_zeta',
         'no_z_noise',
+        'law_no_residual',
     }
     assert set(report['inputs']) == {'auto', 'cnn', 'volume', 'both', 'law'}
     for name, row in report['inputs'].items():

@@ -36,9 +36,14 @@ ABLATIONS: dict[str, Callable[[TrainConfig], TrainConfig]] = {
     'no_gamma': lambda tc: _loss(tc, gamma=0.0),
     'no_zeta': lambda tc: _loss(tc, zeta=0.0),
     'no_z_noise': lambda tc: replace(tc, z_noise_std=0.0),
+    'law_no_residual': lambda tc: replace(
+        tc, model=replace(tc.model, inputs='law', law_residual=0.0)
+    ),
 }
 """The paper's ID-leak ablation: per-sample Trend IDs with no regularisation (beta = gamma =
-zeta = 0, no z noise), and each loss term (or the z noise) switched off alone."""
+zeta = 0, no z noise), and each loss term (or the z noise) switched off alone; and the law
+head without its residual (``law_residual`` b = 0: mu is the bare volume law, its gain and
+capacity functions of [f; z]), whatever inputs the main model has."""
 
 
 @dataclass(frozen=True)
