@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from trendid_ros.core.sim import SimConfig
-from trendid_ros.demo.config import Environment
+from trendid_ros.core.sim import SimCell, SimConfig
+from trendid_ros.demo.config import METHODS, Environment
 from trendid_ros.demo.results import (
     LotNote,
     Run,
@@ -17,9 +17,10 @@ from trendid_ros.demo.results import (
     lot_table,
     pack_table,
     run_compliance,
+    summary,
     table,
 )
-from trendid_ros.demo.sim_check import first_mismatch, replay
+from trendid_ros.demo.sim_check import first_mismatch, oracle_success, replay
 
 ENV_A = Environment('f1', 'green_onion', 1)
 ENV_B = Environment('f2', 'chili', 2)
@@ -79,6 +80,38 @@ def test_table_rows_per_environment_and_pooled() -> None:
         ['Trend', '0.75', '1.00', '0.83', f'{(0.5 + 3.0) / 4:.2f}', '0.00', '0.10'],
         ['no', 'Trend', '0.00', '0.50', '0.17', '2.00', '1.00', '0.10'],
     ]
+
+
+def test_the_oracle_row_sits_under_each_environments_models() -> None:
+    runs = [_run(e, m, [6.0, 6.0, 6.0], [6.0, 6.0, 6.0]) for e in (ENV_A, ENV_B) for m in METHODS]
+    oracle = {ENV_A.name: np.array([True, False, True]), ENV_B.name: np.array([True, True, False])}
+    lines = table(runs, 6.0, 0.75, shots=2, oracle=oracle).splitlines()
+    rows = [line.split() for line in lines[2:11]]
+    #             success 1-2, 3-3, all (no MAE: the oracle predicts E[w] itself)
+    assert rows[2] == ['oracle', '0.50', '1.00', '0.67']
+    assert rows[5] == ['oracle', '1.00', '0.00', '0.67']
+    assert rows[8] == ['oracle', '0.75', '0.50', '0.67']  # pooled over both environments
+    plain = table(runs, 6.0, 0.75, shots=2).splitlines()  # none given (a MuJoCo world)
+    assert [line.split()[:1] for line in plain].count(['oracle']) == 0
+    got = summary(runs, 6.0, 0.75, 2, oracle)['oracle_success']
+    assert got[ENV_A.name] == pytest.approx({'first': 0.5, 'after': 1.0, 'all': 2 / 3})
+
+
+def test_the_oracles_closed_loop_is_the_cells_own_and_repeatable() -> None:
+    """The oracle's loop grasps the environment's cell from its start: the same grasps twice,
+    and each depth the one the node's policy picks on the cell's true E[w] and noise."""
+    sim = SimConfig()
+    ok = oracle_success(ENV_A, sim, 12, 64)
+    assert ok.dtype == np.bool_ and ok.shape == (12,)
+    assert np.array_equal(ok, oracle_success(ENV_A, sim, 12, 64))
+    cell, depths = ENV_A.cell(sim), np.linspace(sim.depth_min_mm, sim.depth_max_mm, 64)
+    assert isinstance(cell, SimCell)
+    for i in range(12):
+        cell.observe()
+        mu, sd = cell.expected_weight(depths), cell.noise_std(depths)
+        cdf = np.vectorize(lambda x: 0.5 * (1.0 + math.erf(x / math.sqrt(2.0))))
+        p_in = cdf((6.75 - mu) / sd) - cdf((5.25 - mu) / sd)
+        assert ok[i] == (abs(cell.grasp(float(depths[np.argmax(p_in)])) - 6.0) <= 0.75)
 
 
 def test_the_replayed_simulator_reproduces_a_cells_weights() -> None:

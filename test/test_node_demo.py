@@ -23,6 +23,7 @@ from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.sim import SimConfig
 from trendid_ros.demo.config import Environment
 from trendid_ros.demo.models import SHIPPED_NO_TREND, SHIPPED_TREND
+from trendid_ros.demo.sim_check import oracle_success
 from trendid_ros.nodes import ros_messages
 from trendid_ros.nodes.topics import NODE_NAME
 
@@ -142,6 +143,12 @@ def test_demo_runs_both_models_and_leaves_no_process(tmp_path: Path) -> None:
     pooled_row = re.search(r'^all 2 environments +Trend +([\d. ]+)$', table, re.M)
     assert pooled_row is not None
     assert float(pooled_row.group(1).split()[2]) == pytest.approx(pooled['success'], abs=0.005)
+    # the physics oracle's own closed loop on each environment, a row under its models
+    assert len(re.findall(r'^ +oracle +[\d. ]+$', table, re.M)) == ENVS + 1, table
+    for r in runs[::2]:
+        env = Environment(r['factory'], r['material'], r['seed'], r['start_s'], r['condition'])
+        ok = oracle_success(env, SimConfig(), GRASPS, 64)
+        assert summary['oracle_success'][r['environment']]['all'] == pytest.approx(ok.mean())
 
     # the pack table: each run judged by the e-mark's rules, one grasp a pack
     packs = out[out.index('packs (one grasp a pack') :]

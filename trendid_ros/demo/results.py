@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from trendid_ros.core.average_quantity import Compliance, compliance, tolerable_negative_error
 from trendid_ros.core.session import FloatArray
@@ -120,8 +121,18 @@ class Scores:
         )
 
 
-def table(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> str:
-    """Per environment and pooled: success rate and MAE, first grasps and after, per model."""
+def table(
+    runs: Sequence[Run],
+    target_g: float,
+    tol_g: float,
+    shots: int,
+    oracle: Mapping[str, npt.NDArray[np.bool_]] | None = None,
+) -> str:
+    """Per environment and pooled: success rate and MAE, first grasps and after, per model.
+
+    ``oracle``: per environment name, the physics oracle's own closed loop (in tolerance per
+    grasp, `sim_check.oracle_success`), a row of success rates under each environment's models.
+    """
     envs = list(dict.fromkeys(r.env for r in runs))
     n = max(len(r) for r in runs)
     first, after = f'1-{shots}', f'{shots + 1}-{n}' if n > shots else '-'
@@ -145,11 +156,28 @@ def table(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> str
                 f'{s.success_first:8.2f}{s.success_after:9.2f}{s.success:8.2f}  '
                 f'{s.mae_first_g:8.2f}{s.mae_after_g:9.2f}{s.oracle_mae_g:9.2f}'
             )
+        names = [r.env.name for r in group if r.method == METHODS[0]]
+        if oracle is not None and names and all(n in oracle for n in names):
+            first_ok, after_ok, every = _split_success([oracle[n] for n in names], shots)
+            lines.append(f'{"":{width}s}{"oracle":10s}{first_ok:8.2f}{after_ok:9.2f}{every:8.2f}')
     lines += [
         f'success: weighed within {target_g:g} +- {tol_g:g} g.  MAE: |weighed - predicted mean|,',
-        'predicted before the weighing.  oracle: MAE of the true expected weight (noise floor).',
+        'predicted before the weighing.  oracle: MAE of the true expected weight (noise floor);',
+        "its row: the success of the physics oracle's own closed loop on the environment.",
     ]
     return '\n'.join(lines)
+
+
+def _split_success(
+    parts: Sequence[npt.NDArray[np.bool_]], shots: int
+) -> tuple[float, float, float]:
+    """Success over the first ``shots`` grasps of each part, the rest, and all (NaN: none)."""
+
+    def mean(xs: list[npt.NDArray[np.bool_]]) -> float:
+        flat = np.concatenate(xs)
+        return float(flat.mean()) if len(flat) else math.nan
+
+    return mean([p[:shots] for p in parts]), mean([p[shots:] for p in parts]), mean(list(parts))
 
 
 def run_compliance(r: Run, target_g: float) -> Compliance:
@@ -228,8 +256,17 @@ def _plain(x: float) -> float | None:
     return None if math.isnan(x) else x
 
 
-def summary(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> dict[str, Any]:
-    """Everything the table shows, and every grasp, as plain JSON values."""
+def summary(
+    runs: Sequence[Run],
+    target_g: float,
+    tol_g: float,
+    shots: int,
+    oracle: Mapping[str, npt.NDArray[np.bool_]] | None = None,
+) -> dict[str, Any]:
+    """Everything the table shows, and every grasp, as plain JSON values.
+
+    ``oracle`` (as `table`): ``oracle_success.<environment>.{first, after, all}``.
+    """
 
     def scores(group: Sequence[Run]) -> dict[str, float | int | None]:
         s = Scores.of(group, target_g, tol_g, shots)
@@ -240,6 +277,16 @@ def summary(runs: Sequence[Run], target_g: float, tol_g: float, shots: int) -> d
         'tolerance_g': tol_g,
         'shots': shots,
         'methods': {m: scores([r for r in runs if r.method == m]) for m in METHODS},
+        'oracle_success': {
+            name: dict(
+                zip(
+                    ('first', 'after', 'all'),
+                    map(_plain, _split_success([ok], shots)),
+                    strict=True,
+                )
+            )
+            for name, ok in (oracle or {}).items()
+        },
         'runs': [
             {
                 'environment': r.env.name,

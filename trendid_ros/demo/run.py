@@ -14,7 +14,9 @@ from trendid_ros.demo.config import DemoConfig, DemoError, make_out_dir
 from trendid_ros.demo.loop import run_loops
 from trendid_ros.demo.models import demo_models
 from trendid_ros.demo.results import Run, lot_table, pack_table, summary, table, write_summary
+from trendid_ros.demo.sim_check import oracle_success
 from trendid_ros.evaluation.report import ReportError
+from trendid_ros.nodes.params import NodeParams
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,13 @@ def run_demo(
     )
     runs = run_loops(cfg, paths, out, log)
     sim = cfg.sim
-    text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots)
+    oracle = None
+    if cfg.world is None:  # the closed-form simulator's E[w]: the oracle's own closed loop
+        envs = dict.fromkeys(r.env for r in runs)
+        oracle = {
+            e.name: oracle_success(e, sim, cfg.grasps, NodeParams().num_candidates) for e in envs
+        }
+    text = table(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots, oracle)
     text += '\n\n' + pack_table(runs, sim.target_weight_g, sim.tolerance_g)
     lots_text = lot_table(runs)
     if lots_text:
@@ -68,7 +76,9 @@ def run_demo(
     except LotLibraryError as e:
         log(f'warning: no lot library for the figure: {e}')
     files = {'summary': out / 'demo.json'}
-    write_summary(files['summary'], summary(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots))
+    write_summary(
+        files['summary'], summary(runs, sim.target_weight_g, sim.tolerance_g, cfg.shots, oracle)
+    )
     try:
         if figures.trend_space(models.trend, runs, out / 'trend_space.png'):
             files['trend_space'] = out / 'trend_space.png'

@@ -3,7 +3,8 @@
 `SimCell` is deterministic given its seed and the depths it is sent (times, regions and drift
 do not depend on the depths), so replaying ``observe(); grasp(depth_i)`` reproduces every
 weight ``sim_cell`` published: a check that the topics were joined grasp by grasp without a
-slip, and the physics oracle's E[w] at each executed depth (the MAE's noise floor). A MuJoCo
+slip, and the physics oracle's E[w] at each executed depth (the MAE's noise floor);
+`oracle_success`: the oracle's own closed loop on the environment (the success floor). A MuJoCo
 world's cell (``world``) is deterministic the same way (one thread, same seed and depths) but
 has no E[w]: its expected weights are NaN.
 """
@@ -13,7 +14,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
+from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.config import Environment
@@ -41,6 +44,29 @@ def replay(
             expected[i] = cell.expected_weight([depth])[0]
         weights[i] = cell.grasp(float(depth))
     return weights, expected
+
+
+def oracle_success(
+    env: Environment, sim: SimConfig, grasps: int, candidates: int
+) -> npt.NDArray[np.bool_]:
+    """(grasps,) whether each grasp of the physics oracle's own closed loop lands in tolerance.
+
+    The environment's cell from its start, each depth chosen by the node's default policy
+    (`max_in_tolerance`, ``candidates`` depths over the simulator's range) on the cell's true
+    E[w] and noise std: the success the node's models are measured against in the demo's
+    table (no learning, no lag: what the best predictor of this environment achieves).
+    """
+    cell = env.cell(sim)
+    assert isinstance(cell, SimCell), 'the physics oracle needs the closed-form simulator'
+    depths = np.linspace(sim.depth_min_mm, sim.depth_max_mm, candidates)
+    target, tol = sim.target_weight_g, sim.tolerance_g
+    ok = np.empty(grasps, dtype=bool)
+    for i in range(grasps):
+        cell.observe()
+        mu, sd = cell.expected_weight(depths), cell.noise_std(depths)
+        k = choose_depth(depths, mu, sd, target, tol, 'max_in_tolerance')
+        ok[i] = abs(cell.grasp(float(depths[k])) - target) <= tol
+    return ok
 
 
 def stamps(
