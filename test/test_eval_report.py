@@ -82,6 +82,7 @@ def test_quick_evaluation_writes_every_interface_key(quick_runs: QuickRuns) -> N
         'no_zeta',
         'no_z_noise',
         'law_no_residual',
+        'law_no_trend_in_c',
     }
     assert set(report['inputs']) == {'auto', 'cnn', 'volume', 'both', 'law'}
     for name, row in report['inputs'].items():

@@ -25,9 +25,12 @@ from trendid_ros.core.model.inputs import knot_depths
 LAW = ModelConfig(inputs='law')
 
 
-def _law_model(residual: float = LAW.law_residual, seed: int = 3) -> GraspModel:
+def _law_model(
+    residual: float = LAW.law_residual, seed: int = 3, capacity_trend: bool = True
+) -> GraspModel:
     """A random law model whose volume read-out is a non-trivial normalisation."""
-    model = random_model(replace(LAW, law_residual=residual), seed=seed)
+    cfg = replace(LAW, law_residual=residual, law_capacity_trend=capacity_trend)
+    model = random_model(cfg, seed=seed)
     n, df = LAW.knots, LAW.feature_size
     mean = torch.zeros(df)
     std = torch.ones(df)
@@ -107,9 +110,14 @@ def test_bare_law_is_the_formula_on_the_raw_volumes() -> None:
     assert np.allclose(knot_depths(LAW), head.knot_mm.numpy())
 
 
-@pytest.mark.parametrize('residual', [0.0, LAW.law_residual, 0.9])
-def test_law_twin_matches_the_torch_head_and_autograd(residual: float) -> None:
-    model = _law_model(residual, seed=7)
+@pytest.mark.parametrize(
+    ('residual', 'capacity_trend'),
+    [(0.0, True), (LAW.law_residual, True), (0.9, True), (LAW.law_residual, False)],
+)
+def test_law_twin_matches_the_torch_head_and_autograd(
+    residual: float, capacity_trend: bool
+) -> None:
+    model = _law_model(residual, seed=7, capacity_trend=capacity_trend)
     d = model.trend_dim
     inputs = _inputs(model, 12, seed=2)
     rng = np.random.default_rng(3)
@@ -131,6 +139,28 @@ def test_law_twin_matches_the_torch_head_and_autograd(residual: float) -> None:
     assert np.abs(j_mu).max() > 1e-6  # the Trend moves the law
     assert np.allclose(j_mu, g_mu.numpy()[:, -d:], rtol=1e-9, atol=1e-12)
     assert np.allclose(j_s, g_s.numpy()[:, -d:], rtol=1e-9, atol=1e-12)
+
+
+def test_a_capacity_without_the_trend_is_the_capacity_at_z_zero(tmp_path: Path) -> None:
+    """law_capacity_trend off: c is G's capacity output at [f; 0], whatever z is; the gain and
+    the residual still follow z; the checkpoint keeps the setting."""
+    model = _law_model(seed=5, capacity_trend=False)
+    head, d, n = model.head.double(), model.trend_dim, LAW.knots
+    x = torch.tensor(_inputs(model, 6, seed=4))
+    at_zero = x.clone()
+    at_zero[:, -d:] = 0.0
+    with torch.no_grad():
+        mu_k, _ = head.knots(x)
+        out, out0 = head.mlp(x), head.mlp(at_zero)
+    g = torch.nn.functional.softplus(out[:, 2 * n : 2 * n + 1])
+    c = torch.nn.functional.softplus(out0[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
+    h = c * -torch.expm1(-head.law_volumes(x) / c)
+    dh = torch.diff(h, dim=-1, prepend=torch.zeros_like(h[:, :1]))
+    law = g * torch.cumsum(dh * (1.0 + LAW.law_residual * torch.tanh(out[:, :n])), dim=-1)
+    model.head.float()
+    assert torch.allclose(mu_k, law, rtol=1e-12, atol=1e-12)
+    model.save(tmp_path / 'law.pt')
+    assert GraspModel.load(tmp_path / 'law.pt').config.law_capacity_trend is False
 
 
 def test_law_checkpoint_round_trip(tmp_path: Path) -> None:

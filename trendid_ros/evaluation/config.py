@@ -39,11 +39,15 @@ ABLATIONS: dict[str, Callable[[TrainConfig], TrainConfig]] = {
     'law_no_residual': lambda tc: replace(
         tc, model=replace(tc.model, inputs='law', law_residual=0.0)
     ),
+    'law_no_trend_in_c': lambda tc: replace(
+        tc, model=replace(tc.model, inputs='law', law_capacity_trend=False)
+    ),
 }
 """The paper's ID-leak ablation: per-sample Trend IDs with no regularisation (beta = gamma =
 zeta = 0, no z noise), and each loss term (or the z noise) switched off alone; and the law
 head without its residual (``law_residual`` b = 0: mu is the bare volume law, its gain and
-capacity functions of [f; z]), whatever inputs the main model has."""
+capacity functions of [f; z]) and with a capacity that does not see z
+(``law_capacity_trend`` off), whatever inputs the main model has."""
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,10 @@ class ModelConfig:
     """Bound b of the law head's residual (inputs ``law``, `head`): each knot increment of
     the law is scaled by 1 + b tanh(u), so mu stays within (1 -+ b) of the law's value
     (0: the bare law, the no-residual ablation); unused by the other inputs."""
+    law_capacity_trend: bool = True
+    """Law head: whether the capacity c is a function of [f; z] (True) or of [f; 0] (False:
+    the Trend moves the gain and the residual, not the capacity; the no-Trend-in-C
+    ablation); unused by the other inputs."""
     knots: int = 9
     """Number of depth knots of G's piecewise-linear mean and std curves."""
     depth_min_mm: float = 10.0
@@ -262,6 +266,12 @@ def _typed(cls: type, raw: dict[str, Any]) -> dict[str, Any]:
         if isinstance(default, str):
             if not isinstance(value, str):
                 raise ModelConfigError(f'{cls.__name__}.{name} must be a string, got {value!r}')
+            out[name] = value
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ModelConfigError(
+                    f'{cls.__name__}.{name} must be true or false, got {value!r}'
+                )
             out[name] = value
         elif isinstance(default, tuple):
             if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):

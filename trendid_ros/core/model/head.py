@@ -130,7 +130,12 @@ class WeightHead(nn.Module):
         u, s = out[:, :n], out[:, n : 2 * n]
         if self.law:
             g = nnf.softplus(out[:, 2 * n : 2 * n + 1])
-            c = nnf.softplus(out[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
+            cap = out
+            d = cfg.trend_dim
+            if not cfg.law_capacity_trend and d > 0:  # c of [f; 0]: z does not move it
+                zero = torch.zeros_like(inputs[:, -d:])
+                cap = self.mlp(torch.cat([inputs[:, :-d], zero], dim=1))
+            c = nnf.softplus(cap[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
             h = c * -torch.expm1(-self.law_volumes(inputs) / c)
             dh = torch.diff(h, dim=-1, prepend=torch.zeros_like(h[:, :1]))
             mu = g * torch.cumsum(dh * (1.0 + cfg.law_residual * torch.tanh(u)), dim=-1)
@@ -205,6 +210,9 @@ class HeadArrays:
     law: tuple[int, float, FloatArray, FloatArray, float] | None = None
     """The law head's (vol_start, b, vol_mean, vol_std, c_s LAW_REL_MAX) (module docstring);
     None: the knot head."""
+    capacity_zero_z: int = 0
+    """Law head with ``law_capacity_trend`` off: the capacity is read from the MLP at [f; 0]
+    with these last d inputs zeroed (its z-Jacobian is 0); 0: from the inputs themselves."""
 
     @staticmethod
     def of(head: WeightHead) -> HeadArrays:
@@ -226,8 +234,14 @@ class HeadArrays:
             mean.setflags(write=False)
             std.setflags(write=False)
             law = (head.vol_start, cfg.law_residual, mean, std, c * LAW_REL_MAX)
+        fixed = cfg.trend_dim if head.law and not cfg.law_capacity_trend else 0
         return HeadArrays(
-            tuple(layers), cfg.knots, c * cfg.sigma_min, c * (cfg.sigma_max - cfg.sigma_min), law
+            tuple(layers),
+            cfg.knots,
+            c * cfg.sigma_min,
+            c * (cfg.sigma_max - cfg.sigma_min),
+            law,
+            fixed,
         )
 
     def _law(
@@ -239,7 +253,12 @@ class HeadArrays:
         n = self.knots
         v = np.maximum.accumulate(mean + std * inputs[:, start : start + n], axis=1)
         g = np.logaddexp(0.0, out[:, 2 * n : 2 * n + 1])
-        c = np.logaddexp(0.0, out[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
+        cap, d = out, self.capacity_zero_z
+        if d > 0:  # c of [f; 0] (`capacity_zero_z`)
+            zeroed = inputs.copy()
+            zeroed[:, -d:] = 0.0
+            cap = self._hidden(zeroed)[1]
+        c = np.logaddexp(0.0, cap[:, 2 * n + 1 : 2 * n + 2]) + C_MIN
         h = -c * np.expm1(-v / c)
         return g, c, v, h, np.tanh(out[:, :n])
 
@@ -265,7 +284,8 @@ class HeadArrays:
         grad = np.zeros((2, *out.shape))
         grad[:, :, :n] = g * dh * b * (1.0 - th * th) * tail
         grad[:, :, 2 * n] = _sigmoid(out[:, 2 * n]) * (dh * tw).sum(2)
-        grad[:, :, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(2)
+        if not self.capacity_zero_z:  # else c does not depend on z: no gradient through it
+            grad[:, :, 2 * n + 1] = _sigmoid(out[:, 2 * n + 1]) * g[:, 0] * (dhc * tw).sum(2)
         return (mu_k * weights).sum(1), mu_k, grad
 
     def _mu_knots(self, inputs: FloatArray, out: FloatArray) -> FloatArray:

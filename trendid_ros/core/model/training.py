@@ -649,6 +649,7 @@ _OWN_FIELDS = (
     'sigma_max',
     'sigma_scale',
     'law_residual',
+    'law_capacity_trend',
     'trend_loss',
 )
 """ModelConfig fields (G's and the Trend's) that a model over a base model's F sets itself;
