@@ -25,10 +25,12 @@ $(STAMP): $(PIP_STAMP) msg_schemas/build_into_venv.sh \
 demo: $(STAMP)
 	$(BIN)/trendid demo
 
-# The suite on every core, then the 60 Hz latency soak alone: it measures p99 latency, which
-# a CPU-heavy test on the other worker would stretch (test/test_reliability_load.py).
+# The suite on one worker more than the cores (many tests wait on node processes and DDS: on
+# 2 cores 3 workers took the suite from 10.2-10.4 to 9.0 min, 4 gave 9.1), then the 60 Hz
+# latency soak alone: it measures p99 latency, which a CPU-heavy test beside it would stretch
+# (test/test_reliability_load.py).
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest --ignore=test/test_reliability_load.py
+	PYTEST_XDIST_AUTO_NUM_WORKERS=$$(( $$(nproc) + 1 )) $(BIN)/python -m pytest --ignore=test/test_reliability_load.py
 	$(BIN)/python -m pytest -n 0 test/test_reliability_load.py
 
 # The ros-marked tests beside two CPU burners, 3 runs in a row (RUNS=n to change).
