@@ -20,6 +20,8 @@ from trendid_ros.core.policy import choose_depth
 from trendid_ros.core.session import FloatArray
 from trendid_ros.core.sim import SimCell, SimConfig
 from trendid_ros.demo.config import Environment
+from trendid_ros.evaluation.baselines import CellOracle
+from trendid_ros.evaluation.closed_loop import PredictivePolicy, run_closed_loop
 from trendid_ros.nodes import ros_messages
 
 if TYPE_CHECKING:
@@ -51,22 +53,22 @@ def oracle_success(
 ) -> npt.NDArray[np.bool_]:
     """(grasps,) whether each grasp of the physics oracle's own closed loop lands in tolerance.
 
-    The environment's cell from its start, each depth chosen by the node's default policy
-    (`max_in_tolerance`, ``candidates`` depths over the simulator's range) on the cell's true
-    E[w] and noise std: the success the node's models are measured against in the demo's
-    table (no learning, no lag: what the best predictor of this environment achieves).
+    The evaluation's closed loop (`run_closed_loop`, `CellOracle`) on the environment's cell
+    from its start, each depth chosen by the node's default policy (`max_in_tolerance`,
+    ``candidates`` depths over the simulator's range) on the cell's true E[w] and noise std:
+    the success the node's models are measured against in the demo's table (no learning, no
+    lag: what the best predictor of this environment achieves).
     """
     cell = env.cell(sim)
     assert isinstance(cell, SimCell), 'the physics oracle needs the closed-form simulator'
     depths = np.linspace(sim.depth_min_mm, sim.depth_max_mm, candidates)
     target, tol = sim.target_weight_g, sim.tolerance_g
-    ok = np.empty(grasps, dtype=bool)
-    for i in range(grasps):
-        cell.observe()
-        mu, sd = cell.expected_weight(depths), cell.noise_std(depths)
-        k = choose_depth(depths, mu, sd, target, tol, 'max_in_tolerance')
-        ok[i] = abs(cell.grasp(float(depths[k])) - target) <= tol
-    return ok
+
+    def choose(d: FloatArray, mu: FloatArray, sd: FloatArray) -> int:
+        return choose_depth(d, mu, sd, target, tol, 'max_in_tolerance')
+
+    policy = PredictivePolicy(CellOracle(cell), choose)
+    return run_closed_loop(cell, policy, depths, grasps, target, tol).success
 
 
 def stamps(
