@@ -105,19 +105,14 @@ class Scores:
             raise DemoError('no grasps to score')
         ok = [np.abs(r.weight_g - target_g) <= tol_g for r in runs]
         err = [np.abs(r.weight_g - r.mean_g) for r in runs]
-
-        def mean(parts: list[np.ndarray]) -> float:
-            flat = np.concatenate(parts)
-            return float(flat.mean()) if len(flat) else math.nan
-
         return Scores(
             grasps=sum(len(r) for r in runs),
-            success_first=mean([o[:shots] for o in ok]),
-            success_after=mean([o[shots:] for o in ok]),
-            success=mean(ok),
-            mae_first_g=mean([e[:shots] for e in err]),
-            mae_after_g=mean([e[shots:] for e in err]),
-            oracle_mae_g=mean([np.abs(r.weight_g - r.expected_g) for r in runs]),
+            success_first=_pooled([o[:shots] for o in ok]),
+            success_after=_pooled([o[shots:] for o in ok]),
+            success=_pooled(ok),
+            mae_first_g=_pooled([e[:shots] for e in err]),
+            mae_after_g=_pooled([e[shots:] for e in err]),
+            oracle_mae_g=_pooled([np.abs(r.weight_g - r.expected_g) for r in runs]),
         )
 
 
@@ -168,16 +163,18 @@ def table(
     return '\n'.join(lines)
 
 
+def _pooled(parts: Sequence[npt.NDArray[Any]]) -> float:
+    """Mean over the concatenated parts (NaN if they hold nothing)."""
+    flat = np.concatenate(parts)
+    return float(flat.mean()) if len(flat) else math.nan
+
+
 def _split_success(
     parts: Sequence[npt.NDArray[np.bool_]], shots: int
 ) -> tuple[float, float, float]:
     """Success over the first ``shots`` grasps of each part, the rest, and all (NaN: none)."""
-
-    def mean(xs: list[npt.NDArray[np.bool_]]) -> float:
-        flat = np.concatenate(xs)
-        return float(flat.mean()) if len(flat) else math.nan
-
-    return mean([p[:shots] for p in parts]), mean([p[shots:] for p in parts]), mean(list(parts))
+    first, after = [p[:shots] for p in parts], [p[shots:] for p in parts]
+    return _pooled(first), _pooled(after), _pooled(parts)
 
 
 def run_compliance(r: Run, target_g: float) -> Compliance:
