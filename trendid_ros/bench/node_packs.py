@@ -58,6 +58,7 @@ from trendid_ros.core.average_quantity import (
 from trendid_ros.core.machine import load_average
 from trendid_ros.core.packs import PackDone
 from trendid_ros.core.sim import SimConfig
+from trendid_ros.evaluation.report import plain
 from trendid_ros.nodes import process, topics
 from trendid_ros.nodes.cell_calibration import as_params
 from trendid_ros.nodes.diagnostics import NodeStats, pack_values
@@ -247,11 +248,7 @@ def _node_figures(d: dict[str, str]) -> dict[str, Any]:
 
 def _figures(c: Compliance) -> dict[str, Any]:
     d = c.as_dict()
-    return {k: _finite(d[k]) for k in FIGURES}
-
-
-def _finite(v: float | int | str | bool) -> float | int | str | bool | None:
-    return None if isinstance(v, float) and not math.isfinite(v) else v
+    return {k: plain(d[k]) for k in FIGURES}
 
 
 def _judge(packs: Sequence[PackDone], qn: float, t1: float) -> Compliance:

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from trendid_ros.core.average_quantity import Compliance, compliance, tolerable_negative_error
 from trendid_ros.core.session import FloatArray
 from trendid_ros.demo.config import LABELS, METHODS, DemoError, Environment
+from trendid_ros.evaluation.report import plain
 
 GRASP_FIELDS = ('chosen_mm', 'depth_mm', 'mean_g', 'std_g', 'weight_g', 'expected_g', 'trend_z')
 """The per-grasp arrays of a `Run` (the JSON summary lists each)."""
@@ -249,10 +250,6 @@ def lot_table(runs: Sequence[Run]) -> str:
     return '\n'.join(lines)
 
 
-def _plain(x: float) -> float | None:
-    return None if math.isnan(x) else x
-
-
 def summary(
     runs: Sequence[Run],
     target_g: float,
@@ -265,9 +262,9 @@ def summary(
     ``oracle`` (as `table`): ``oracle_success.<environment>.{first, after, all}``.
     """
 
-    def scores(group: Sequence[Run]) -> dict[str, float | int | None]:
+    def scores(group: Sequence[Run]) -> dict[str, Any]:
         s = Scores.of(group, target_g, tol_g, shots)
-        return {k: _plain(v) if isinstance(v, float) else v for k, v in vars(s).items()}
+        return {k: plain(v) for k, v in vars(s).items()}
 
     return {
         'target_weight_g': target_g,
@@ -278,7 +275,7 @@ def summary(
             name: dict(
                 zip(
                     ('first', 'after', 'all'),
-                    map(_plain, _split_success([ok], shots)),
+                    map(plain, _split_success([ok], shots)),
                     strict=True,
                 )
             )
@@ -297,8 +294,7 @@ def summary(
                 'lot_changes': [vars(n) for n in r.lots],
                 'scores': scores([r]),
                 'compliance': {
-                    k: _plain(v) if isinstance(v, float) else v
-                    for k, v in run_compliance(r, target_g).as_dict().items()
+                    k: plain(v) for k, v in run_compliance(r, target_g).as_dict().items()
                 },
                 'grasps': {name: np.asarray(getattr(r, name)).tolist() for name in GRASP_FIELDS},
             }
