@@ -4,32 +4,48 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PIP_STAMP := $(VENV)/.pip-installed
+BUILT := $(VENV)/.interfaces-built
+COMPILED := $(VENV)/.compiled
 MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg msg_schemas/trendid_interfaces/srv/*.srv)
 
 .PHONY: demo test test-stress lint typecheck lock bags model clean
 
-# The venv from the lock, then the interface package built into it (msg_schemas/README.md).
-# lint and typecheck need only the first step: under `make -j2 test` (.ci/run) they run while
-# the interface package compiles.
+# The venv from the lock, then the interface package built into it (msg_schemas/README.md),
+# and the venv's Python files compiled. lint, typecheck and the compile need only the first
+# step: under `make -j2 test` (.ci/run) they run while the interface package compiles.
+# pip installs without compiling (it compiles one file after another, half of its minute);
+# compileall compiles on every core instead (-x: a file of Python 3.12 syntax in torch's test
+# helpers, and the interface package being built beside it).
 $(PIP_STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --no-deps -r requirements.lock
-	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/pip install --quiet --no-deps --no-compile -r requirements.lock
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation --no-compile -e .
 	touch $(PIP_STAMP)
 
-$(STAMP): $(PIP_STAMP) msg_schemas/build_into_venv.sh \
+$(COMPILED): $(PIP_STAMP)
+	$(BIN)/python -m compileall -q -j 0 -x 'py312_intrinsics|trendid_interfaces' $(VENV)/lib
+	touch $(COMPILED)
+
+$(BUILT): $(PIP_STAMP) msg_schemas/build_into_venv.sh \
 		msg_schemas/trendid_interfaces/CMakeLists.txt msg_schemas/trendid_interfaces/package.xml $(MSGS)
 	bash msg_schemas/build_into_venv.sh $(VENV)
+	touch $(BUILT)
+
+$(STAMP): $(BUILT) $(COMPILED)
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/trendid demo
 
-# The suite on one worker more than the cores (many tests wait on node processes and DDS: on
-# 2 cores 3 workers took the suite from 10.2-10.4 to 9.0 min, 4 gave 9.1), then the 60 Hz
-# latency soak alone: it measures p99 latency, which a CPU-heavy test beside it would stretch
+# The project's own Python files compiled first: every test process (and every node and tool
+# it starts) then loads them instead of compiling them again (where PYTHONDONTWRITEBYTECODE is
+# set, as on this project's machines, Python never writes what it compiled). Then the suite on
+# one worker more than the cores (many tests wait on node processes and DDS: on 2 cores 3
+# workers took the suite from 10.2-10.4 to 9.0 min, 4 gave 9.1), then the 60 Hz latency soak
+# alone: it measures p99 latency, which a CPU-heavy test beside it would stretch
 # (test/test_reliability_load.py).
 test: $(STAMP) lint typecheck
+	$(BIN)/python -m compileall -q -j 0 trendid_ros test launch
 	PYTEST_XDIST_AUTO_NUM_WORKERS=$$(( $$(nproc) + 1 )) $(BIN)/python -m pytest --ignore=test/test_reliability_load.py
 	$(BIN)/python -m pytest -n 0 test/test_reliability_load.py
 

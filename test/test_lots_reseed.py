@@ -16,8 +16,8 @@ import torch
 from model_data import small_sessions
 from node_harness import tiny_model
 
-from trendid_ros.core.lots import LotLibrary, LotRecord, library_from_model, reseed
-from trendid_ros.core.lots.reseed import refit_record
+from trendid_ros.core.lots import LotLibrary, LotRecord, library_from_model
+from trendid_ros.core.lots.reseed import refit_record, reseed
 from trendid_ros.core.model import GraspModel, TrackerConfig, TrendTracker
 from trendid_ros.core.session import Grasp
 from trendid_ros.nodes.cell_session import journal_lots

@@ -1,6 +1,7 @@
 """Repeated timing and its percentiles.
 
-Each call is timed alone after ``warmup`` untimed calls and a garbage collection: wall time
+Each call is timed alone after ``warmup`` untimed calls and a garbage collection (one per
+block of calls: a full collection of a process holding torch and MuJoCo costs ~0.3 s): wall time
 (``time.perf_counter_ns``, the figure) and the calling thread's CPU time
 (``time.thread_time_ns``: what the call cost without the waits for a busy CPU, to read a
 figure from a loaded machine by). Percentiles are numpy's linear-interpolation ones.
@@ -50,11 +51,17 @@ class Timing:
         return len(self.ms)
 
 
-def time_calls(fn: Callable[[int], object], reps: int, warmup: int = 0) -> Timing:
-    """Time ``fn(i)`` for i = 0..reps-1 after ``warmup`` untimed calls fn(0..warmup-1)."""
+def time_calls(
+    fn: Callable[[int], object], reps: int, warmup: int = 0, collect: bool = True
+) -> Timing:
+    """Time ``fn(i)`` for i = 0..reps-1 after ``warmup`` untimed calls fn(0..warmup-1).
+
+    ``collect``: a garbage collection before the timed calls (False: the caller made one).
+    """
     for i in range(warmup):
         fn(i)
-    gc.collect()
+    if collect:
+        gc.collect()
     wall, cpu = np.empty(reps), np.empty(reps)
     for i in range(reps):
         t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
@@ -82,17 +89,19 @@ def interleaved(
 
     Each fn gets ``warmup`` untimed calls, then round r times calls
     ``r * reps // rounds .. (r + 1) * reps // rounds - 1`` of each fn in turn, so a change of
-    the machine's load during the run falls on all of them alike (their ratios stay fair).
+    the machine's load during the run falls on all of them alike (their ratios stay fair). One
+    garbage collection starts each round.
     """
     for fn, _ in calls.values():
         for i in range(warmup):
             fn(i)
     parts: dict[str, list[Timing]] = {name: [] for name in calls}
     for r in range(rounds):
+        gc.collect()
         for name, (fn, reps) in calls.items():
             lo, hi = r * reps // rounds, (r + 1) * reps // rounds
             if hi > lo:
-                parts[name].append(time_calls(_shifted(fn, lo), hi - lo))
+                parts[name].append(time_calls(_shifted(fn, lo), hi - lo, collect=False))
     return {
         name: Timing(
             np.concatenate([t.ms for t in ts]),

@@ -39,8 +39,8 @@ from pathlib import Path
 from typing import Generic, TypeVar
 
 from trendid_ros.core.calibration import CalibrationError, CellCalibration
-from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, model_fingerprint, reseed
-from trendid_ros.core.lots.reseed import GraspRow
+from trendid_ros.core.lots import LotConfig, LotLibrary, LotTracker, model_fingerprint
+from trendid_ros.core.lots.reseed import GraspRow, reseed
 from trendid_ros.core.model import GraspModel, TrackerConfig
 from trendid_ros.core.session import Grasp
 from trendid_ros.nodes.calibration_state import CalibrationState

@@ -28,9 +28,8 @@ from trendid_ros.core.lots import (
     library_from_model,
     model_fingerprint,
     read_library,
-    reseed,
 )
-from trendid_ros.core.lots.reseed import GraspRow
+from trendid_ros.core.lots.reseed import GraspRow, reseed
 from trendid_ros.core.model import GraspModel
 
 DAMAGED_SUFFIX = '.damaged'
