@@ -2,7 +2,7 @@
 
 The core imports no ROS, no bag library, no plotting and not the evaluation above it; bag
 I/O starts no rclpy; the node's ROS-free engine imports no ROS package; the evaluation
-imports no ROS.
+imports no ROS; the simulated cell imports no torch.
 """
 
 from __future__ import annotations
@@ -64,3 +64,9 @@ def test_evaluation_imports_no_ros() -> None:
     loaded = _loaded_after_import(modules)
     for forbidden in ROS_PACKAGES:
         assert forbidden not in _tops(loaded), forbidden
+
+
+def test_the_simulated_cell_and_the_simulator_import_no_torch() -> None:
+    """The cell peer the node tests start by the dozen loads no model (torch: ~2 s a process)."""
+    loaded = _loaded_after_import(['trendid_ros.nodes.sim_cell', 'trendid_ros.core.sim'])
+    assert 'torch' not in _tops(loaded)
