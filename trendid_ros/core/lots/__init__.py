@@ -5,7 +5,7 @@
 `lot_tracker` (`LotTracker`), `reseed` (a library carried over to another model).
 
 The names below are imported from their module on first use (PEP 562): a process that needs
-only `LotConfig` (the node's parameters, in the simulated cell and the tools) does not import
+only `LotConfig` (the node's parameters, in the simulated cell) does not import
 torch through the library and the tracker. The function `reseed` is imported from its
 module, `trendid_ros.core.lots.reseed` (here the name is the submodule's).
 """
