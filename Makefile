@@ -14,10 +14,11 @@ MSGS := $(wildcard msg_schemas/trendid_interfaces/msg/*.msg msg_schemas/trendid_
 # per package, not per byte): the lock goes in as two parts side by side, the ROS 2 wheels with
 # torch and sympy, and the rest (no file is in both parts; the step took 75 s, now 45 s on 2
 # cores).
+LOCK_PART_A := ^(ros-|torch==|sympy==)
 $(PIP_STAMP): requirements.lock setup.py
 	$(PYTHON) -m venv $(VENV)
-	grep -E '^(ros-|torch==|sympy==)' requirements.lock > $(VENV)/lock-a.txt
-	grep -vE '^(ros-|torch==|sympy==)' requirements.lock > $(VENV)/lock-b.txt
+	grep -E '$(LOCK_PART_A)' requirements.lock > $(VENV)/lock-a.txt
+	grep -vE '$(LOCK_PART_A)' requirements.lock > $(VENV)/lock-b.txt
 	$(BIN)/pip install --quiet --no-deps -r $(VENV)/lock-a.txt & a=$$!; \
 	$(BIN)/pip install --quiet --no-deps -r $(VENV)/lock-b.txt; b=$$?; wait $$a && [ $$b -eq 0 ]
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
