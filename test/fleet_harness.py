@@ -61,7 +61,9 @@ class FleetClient(Node):
             for c in cells
         }
         self.pub_exec = {
-            c: self.create_publisher(Float64, f'/{c}/{topics.EXECUTED_DEPTH}', topics.EVENT_QOS)
+            c: self.create_publisher(
+                Float64, f'/{c}/{topics.EXECUTED_DEPTH}', topics.ORDERED_EVENT_QOS
+            )
             for c in cells
         }
         self.pub_weight = {
@@ -152,7 +154,7 @@ class FleetClient(Node):
         pub.publish(LotStart(batch=batch))
 
     def grasp(self, cell: str, depth_mm: float, grams: float) -> None:
-        self.pub_exec[cell].publish(Float64(data=depth_mm))
+        assert topics.publish_in_order(self.pub_exec[cell], Float64(data=depth_mm), WAIT_S)
         self.pub_weight[cell].publish(Float64(data=grams))
 
 

@@ -162,7 +162,9 @@ class CellClient(Node):
         self._leave: Callable[[], None] | None = None
         """Closes the client's own spinner (set by :func:`cell_client`)."""
         self.pub_image = self.create_publisher(Image, topics.IMAGE, topics.PUBLISHER_IMAGE_QOS)
-        self.pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
+        self.pub_exec = self.create_publisher(
+            Float64, topics.EXECUTED_DEPTH, topics.ORDERED_EVENT_QOS
+        )
         self.pub_weight = self.create_publisher(
             WrenchStamped if wrench else Float64, topics.WEIGHT, topics.EVENT_QOS
         )
@@ -291,6 +293,16 @@ class CellClient(Node):
         wait_until(lambda: self.counter('rejected_total') > rejected, timeout_s, 'a rejection')
         with self._lock:
             assert len(self.depths) == n, 'the node answered an image it should have rejected'
+
+    def execute(self, depth_mm: float, gone: Callable[[], bool] = lambda: False) -> bool:
+        """Publish an executed depth; return once the node's reader has it (before a weight).
+
+        False if ``gone()`` (the node died meanwhile); a node that lives but never takes it
+        within WAIT_S fails the test.
+        """
+        acked = topics.publish_in_order(self.pub_exec, Float64(data=depth_mm), WAIT_S, gone)
+        assert acked or gone(), f'the node did not take executed depth {depth_mm} mm in {WAIT_S} s'
+        return acked
 
     def weigh(self, grams: float) -> None:
         if self.pub_weight.msg_type is WrenchStamped:

@@ -16,7 +16,6 @@ from node_harness import (
     wait_until,
 )
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -77,14 +76,14 @@ def test_bad_inputs_are_rejected_by_reason_and_the_node_keeps_serving(tmp_path: 
         c.weigh(1e7)
         c.weigh(math.inf)
         expected.update(weight_not_finite=2, weight_negative=1, weight_absurd=1)
-        c.pub_exec.publish(Float64(data=math.nan))
-        c.pub_exec.publish(Float64(data=-5.0))
+        c.execute(math.nan)
+        c.execute(-5.0)
         expected.update(executed_depth_not_finite=1, executed_depth_out_of_range=1)
         wait_until(lambda: _counts(c) == expected, WAIT_S, f'rejections {expected}')
         assert c.counter('labelled_grasps_total') == 0 and c.counter('trend_updates') == 0
 
         # One valid labelled grasp: it pairs; a second weight for it has no pending decision.
-        c.pub_exec.publish(Float64(data=25.0))
+        c.execute(25.0)
         c.weigh(6.0)
         wait_until(lambda: c.counter('trend_updates') == 1, WAIT_S, 'one Trend update')
         c.weigh(6.5)

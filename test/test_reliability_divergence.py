@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 import torch
 from node_harness import WAIT_S, cell_client, start_node, tiny_model, wait_until
-from std_msgs.msg import Float64
 from worker_reports_log import ReportsLog
 
 from trendid_ros.bagio.reader import read_session
@@ -150,7 +149,7 @@ def test_node_counts_the_rollback_keeps_serving_and_restarts_to_the_same_state(
             trends = len(c.trends)
             rows, _ = c.decide(c.image(s.images_mm[i], s.times_s[i]))
             assert np.isfinite(rows).all()
-            c.pub_exec.publish(Float64(data=float(s.depths_mm[i])))
+            c.execute(float(s.depths_mm[i]))
             c.weigh(grams)
             wait_until(lambda n=n: c.counter('labelled_grasps_total') == n + 1, WAIT_S, 'pairing')
             if grams == 999.0:

@@ -39,7 +39,6 @@ from node_harness import (
 )
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float64
 
 from trendid_ros.core.session import Grasp
 from trendid_ros.nodes import ros_messages, topics
@@ -104,7 +103,7 @@ def _weight(g: float) -> Callable[[CellClient, float], None]:
 
 
 def _executed(mm: float) -> Callable[[CellClient, float], None]:
-    return lambda c, t: c.pub_exec.publish(Float64(data=mm))
+    return lambda c, t: c.execute(mm)
 
 
 def _stale(c: CellClient, t: float) -> None:
@@ -268,7 +267,7 @@ def test_every_hostile_input_is_counted_and_the_node_keeps_serving(tmp_path: Pat
         # One valid labelled grasp (the Trend moves once), then a second weight for it.
         updates = c.counter('trend_updates')
         c.decide(c.image(images[0], seq.stamp()))
-        c.pub_exec.publish(Float64(data=30.0))
+        c.execute(30.0)
         c.weigh(6.25)
         wait_until(lambda: c.counter('trend_updates') == updates + 1, WAIT_S, 'the valid grasp')
         seq.send(Kind('second weight for a used decision', _weight(6.5), 'weight_duplicate'))

@@ -35,7 +35,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from node_harness import SOAK, WAIT_S, cell_client, start_node, wait_until
-from std_msgs.msg import Float64
 from trendid_interfaces.msg import GraspPrediction
 
 from trendid_ros.bagio.reader import read_session
@@ -117,7 +116,7 @@ def test_60hz_soak_holds_latency_memory_and_every_grasp(tmp_path: Path) -> None:
             time.sleep(max(0.0, t0 + sec - time.monotonic()))
             i = sec % len(session)
             phases.append(time.monotonic() - t0 - sec)
-            c.pub_exec.publish(Float64(data=float(session.depths_mm[i])))
+            c.execute(float(session.depths_mm[i]))
             time.sleep(0.05)
             c.weigh(float(session.weights_g[i]))
             grasps.append(i)

@@ -35,7 +35,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # test/: node_harn
 
 import numpy as np
 from node_harness import WAIT_S, CellClient, cell_client, wait_until
-from std_msgs.msg import Float64
 
 from trendid_ros.nodes import ros_messages
 
@@ -142,7 +141,7 @@ class Life:
                         ) from None
             self.next_i += 1
             time.sleep(self.rng.uniform(0, 0.02))
-            c.pub_exec.publish(Float64(data=float(self.depths[i])))
+            c.execute(float(self.depths[i]), lambda: not _alive(self.pid))
             time.sleep(self.rng.uniform(0, 0.02))
             c.weigh(float(self.weights[i]))
             stamp = ros_messages.stamp_to_s(ros_messages.s_to_stamp(float(self.times[i])))

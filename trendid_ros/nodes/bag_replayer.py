@@ -7,7 +7,8 @@ replay falls behind (it waited for the node), the rest of the schedule moves lat
 recorded gaps are never squeezed. With ``loops`` > 1 every later pass over a bag shifts its
 header stamps by its span plus one mean gap, so time never goes backwards for the node.
 Messages are read from the bag as they are played. The grasp cycle's order (each image waits
-for the node's decision or refusal, each labelled weight for its Trend update), which
+for the node's decision or refusal, each labelled weight for its Trend update, each executed
+depth and region of interest until the node's reader has it: `topics.publish_in_order`), which
 prediction a grasp is scored with (the node's pairing rule: `GraspPairer` fed in send order,
 the scale through `ScaleFeed`), and how a refused image or a node that exits ends the replay:
 docs/TOOLS.md (``trendid replay``). Scores: MAE, Gaussian NLL and 90% coverage
@@ -386,10 +387,11 @@ class Replayer(Node):
         self._matched = False
         self._weight_type = weight_type
         self._pub_image = self.create_publisher(Image, tc.image, topics.PUBLISHER_IMAGE_QOS)
-        self._pub_exec = self.create_publisher(Float64, tc.executed_depth, topics.EVENT_QOS)
+        ordered = topics.ORDERED_EVENT_QOS  # each reaches the node before what follows it
+        self._pub_exec = self.create_publisher(Float64, tc.executed_depth, ordered)
         weight_qos = topics.SCALE_STREAM_QOS if cfg.scale_mode == 'stream' else topics.EVENT_QOS
         self._pub_weight = self.create_publisher(_TYPES[weight_type], tc.weight, weight_qos)
-        self._pub_roi = self.create_publisher(RegionOfInterest, topics.ROI, topics.EVENT_QOS)
+        self._pub_roi = self.create_publisher(RegionOfInterest, topics.ROI, ordered)
         self._sent_types = {
             'image': (tc.image, IMAGE_TYPE, self._pub_image),
             'executed': (tc.executed_depth, FLOAT64_TYPE, self._pub_exec),
@@ -513,7 +515,15 @@ class Replayer(Node):
 
     def _send(self, kind: str, msg: Any) -> None:
         topic, type_name, pub = self._sent_types[kind]
-        pub.publish(msg)
+        if kind in ('executed', 'roi'):  # the node has it before the weight (image) after it
+            if not topics.publish_in_order(
+                pub, msg, self.cfg.decision_timeout_s, lambda: self._gone() is not None
+            ):
+                why = self._gone()
+                if why is not None:
+                    raise NodeExitedError(why)
+        else:
+            pub.publish(msg)
         if self._recorder is not None:
             self._recorder.write(topic, type_name, serialize_message(msg))
 

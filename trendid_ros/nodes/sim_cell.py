@@ -97,7 +97,10 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
         "camera's).",
     ),
     'scale_msg_type': ('float64', 'scale/weight type: float64 (g) or wrench (force.z, N).'),
-    'publish_executed_depth': (True, 'Publish grasp/executed_depth before each weight.'),
+    'publish_executed_depth': (
+        True,
+        'Publish grasp/executed_depth before each weight (the weight once the node has it).',
+    ),
     'scale_mode': (
         'per_grasp',
         'scale/weight: per_grasp (one message per grasp, its weight) or stream (a simulated '
@@ -165,7 +168,9 @@ class SimCellNode(Node):
         self._set_client = self.create_client(
             SetParametersAtomically, f'{topics.NODE_NAME}/set_parameters_atomically'
         )
-        self._pub_exec = self.create_publisher(Float64, topics.EXECUTED_DEPTH, topics.EVENT_QOS)
+        self._pub_exec = self.create_publisher(
+            Float64, topics.EXECUTED_DEPTH, topics.ORDERED_EVENT_QOS
+        )
         weight_type = WrenchStamped if p['scale_msg_type'] == 'wrench' else Float64
         weight_qos = topics.SCALE_STREAM_QOS if p['scale_mode'] == 'stream' else topics.EVENT_QOS
         self._pub_weight = self.create_publisher(weight_type, topics.WEIGHT, weight_qos)
@@ -346,8 +351,10 @@ class SimCellNode(Node):
         weight = self.cell.grasp(depth)
         stamp = self._image.header.stamp
         self._image = None
-        if self.p['publish_executed_depth']:
-            self._pub_exec.publish(Float64(data=depth))
+        if self.p['publish_executed_depth']:  # the node has it before the weight
+            topics.publish_in_order(
+                self._pub_exec, Float64(data=depth), self.p['decision_timeout_s']
+            )
         if self.p['wait_for_trend']:
             self._trends_at_weight, self._weighed_at = self._trends, time.monotonic()
         if self._scale is not None:

@@ -6,6 +6,12 @@ Names are relative, so a cell remaps or namespaces them; ``/diagnostics`` is abs
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.publisher import Publisher
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -97,6 +103,30 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10)
 PUBLISHER_IMAGE_QOS = image_qos(reliable=True)
 """What image sources here (sim_cell, replay) offer: reliable keep last 1 matches both a
 best-effort and a reliable subscriber."""
+
+
+ORDERED_EVENT_QOS = _qos(1)
+"""What a tool here (replay, sim_cell) publishes an input with that must reach the node before
+the input that follows it on another topic (an executed depth before its weight, a region of
+interest before its image): reliable, keep last 1, so each write carries a heartbeat and the
+node's reader acknowledges it within milliseconds; `publish_in_order` waits for that. DDS
+orders samples per writer, not across topics (seen on a loaded machine: a weight taken before
+the executed depth sent just ahead of it). Matches the node's EVENT_QOS subscriptions."""
+
+
+def publish_in_order(
+    pub: Publisher, msg: Any, timeout_s: float, gone: Callable[[], bool] = lambda: False
+) -> bool:
+    """Publish ``msg`` and wait until every reliable reader has it (`ORDERED_EVENT_QOS`).
+
+    False after ``timeout_s``, or as soon as ``gone()`` says the reader went away.
+    """
+    pub.publish(msg)
+    deadline = time.monotonic() + timeout_s
+    while not pub.wait_for_all_acked(Duration(seconds=min(0.1, timeout_s))):
+        if gone() or time.monotonic() >= deadline:
+            return False
+    return True
 
 
 def scale_qos(scale_mode: str) -> QoSProfile:
