@@ -108,8 +108,9 @@ best-effort and a reliable subscriber."""
 ORDERED_EVENT_QOS = _qos(1)
 """What a tool here (replay, sim_cell) publishes an input with that must reach the node before
 the input that follows it on another topic (an executed depth before its weight, a region of
-interest before its image): reliable, keep last 1, so each write carries a heartbeat and the
-node's reader acknowledges it within milliseconds; `publish_in_order` waits for that. DDS
+interest before its image): reliable, keep last 1, with which the node's reader acknowledged
+each write within 5-7 ms here (keep last 10: often only at Fast DDS's periodic heartbeat, up
+to 3 s); `publish_in_order` waits for that. DDS
 orders samples per writer, not across topics (seen on a loaded machine: a weight taken before
 the executed depth sent just ahead of it). Matches the node's EVENT_QOS subscriptions."""
 
